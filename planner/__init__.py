@@ -1,0 +1,1 @@
+"""The paper's adaptive path planner (pure: numpy and scipy only)."""

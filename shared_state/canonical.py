@@ -1,0 +1,49 @@
+"""Canonical msgpack bytes and BLAKE2b digests, so every process on every machine agrees."""
+
+from __future__ import annotations
+
+import hashlib
+import math
+from collections.abc import Mapping, Sequence
+from typing import Any
+
+import msgpack
+
+DIGEST_SIZE = 16  # bytes; 128 bits is plenty against accidental collisions between plans
+
+
+def _normalise(value: Any) -> Any:
+    """Return `value` with maps key-sorted and tuples as lists; reject what has no canonical form."""
+    if value is None or isinstance(value, bool | int | str | bytes):
+        return value
+    if isinstance(value, float):
+        if not math.isfinite(value):
+            raise ValueError(f"Expected a finite float, got {value!r}")
+        return value
+    if isinstance(value, Mapping):
+        keys = list(value)
+        if not all(isinstance(k, str) for k in keys):
+            raise ValueError(f"Expected string map keys, got {keys!r}")
+        return {k: _normalise(value[k]) for k in sorted(keys)}
+    if isinstance(value, Sequence):
+        return [_normalise(v) for v in value]
+    raise ValueError(f"Expected a msgpack-encodable value, got {type(value).__name__}")
+
+
+def canonical_bytes(value: Any) -> bytes:
+    """Encode `value` as msgpack with sorted map keys, floats always as float64."""
+    return msgpack.packb(_normalise(value), use_bin_type=True, use_single_float=False)  # type: ignore[no-any-return]
+
+
+def digest(value: Any) -> str:
+    """BLAKE2b-128 of the canonical encoding, as hex."""
+    return hashlib.blake2b(canonical_bytes(value), digest_size=DIGEST_SIZE).hexdigest()
+
+
+def plan_digest(plan: Mapping[str, Any]) -> str:
+    """Digest of a plan map (the plan contract of DESIGN.md 3) over every field but `digest`.
+
+    The proposer and any transport envelope are not part of the plan, so two agents that
+    compute the same plan from the same view produce the same digest.
+    """
+    return digest({k: v for k, v in plan.items() if k != "digest"})
