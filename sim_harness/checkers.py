@@ -1,0 +1,302 @@
+"""Pure checkers over a run's history: agreement, coverage, nothing lost and the fleet's measures.
+
+A history is a list of event maps, each with a wall time `t` (seconds) and a `kind`:
+
+- truth, written by the harness (it knows what it did): `run` (uavs, sensors), `uav_up` /
+  `uav_down` (uav), `sensor_up` / `sensor_down` (sensor), `partition` (groups), `heal`,
+  `fault` (the record, informational), `phase` (name);
+- seen from outside by the observer: `status` and `plan` (uav, epoch, digest; a `plan` also
+  carries `paths`, uav -> sensors, and `source` "put" or "query"), `gossip` (uav), `alive`
+  (uav, state put/delete);
+- written by the field and the ground station: `visit` (sensor, uav), `field_final` (sensors:
+  id -> {produced: n, held: [seq]}), `ground_final` (delivered: id -> [seq]).
+
+Every checker returns a `Check` whose `valid` is True, False or None (unknown), like maelstrom.
+"""
+
+from __future__ import annotations
+
+import itertools
+import math
+from collections import Counter
+from collections.abc import Iterable, Mapping, Sequence
+from dataclasses import dataclass, field
+from typing import Any
+
+Event = Mapping[str, Any]
+PlanKey = tuple[int, str]
+CHANGE_KINDS = ("run", "uav_up", "uav_down", "sensor_up", "sensor_down", "heal")
+MESSAGE_KINDS = ("plan", "gossip")
+
+
+@dataclass(frozen=True, slots=True)
+class Check:
+    """One checker's verdict (True, False or None for unknown) and what it measured."""
+
+    name: str
+    valid: bool | None
+    detail: Mapping[str, Any] = field(default_factory=dict)
+
+    def to_map(self) -> dict[str, Any]:
+        """The verdict as a plain JSON-able map."""
+        return {"name": self.name, "valid": self.valid, **dict(self.detail)}
+
+
+def verdict(checks: Iterable[Check]) -> bool | None:
+    """False if any check failed, else None if any is unknown, else True."""
+    vs = [c.valid for c in checks]
+    if any(v is False for v in vs):
+        return False
+    return None if any(v is None for v in vs) else True
+
+
+def exit_code(valid: bool | None) -> int:
+    """The process exit code of a verdict: 0 valid, 1 invalid, 2 unknown."""
+    return 0 if valid is True else 1 if valid is False else 2
+
+
+def quantile(xs: Sequence[float], q: float) -> float:
+    """The q-quantile of `xs` by linear interpolation between order statistics."""
+    if not xs:
+        raise ValueError("Expected at least one value, got 0")
+    if not 0.0 <= q <= 1.0:
+        raise ValueError(f"Expected q in [0, 1], got {q}")
+    s = sorted(xs)
+    pos = q * (len(s) - 1)
+    lo, hi = math.floor(pos), math.ceil(pos)
+    return s[lo] + (s[hi] - s[lo]) * (pos - lo)
+
+
+@dataclass(slots=True)
+class _Fleet:
+    """The replayed state at one moment: the truth and what each UAV last reported."""
+
+    uavs: set[str] = field(default_factory=set)
+    sensors: set[str] = field(default_factory=set)
+    partitioned: bool = False
+    latest: dict[str, PlanKey] = field(default_factory=dict)
+    plans: dict[str, dict[str, tuple[str, ...]]] = field(default_factory=dict)
+
+    def apply(self, e: Event) -> None:
+        kind = e["kind"]
+        if kind == "run":
+            self.uavs = set(e["uavs"])
+            self.sensors = set(e["sensors"])
+        elif kind == "uav_up":
+            self.uavs.add(e["uav"])
+        elif kind == "uav_down":
+            self.uavs.discard(e["uav"])
+        elif kind == "sensor_up":
+            self.sensors.add(e["sensor"])
+        elif kind == "sensor_down":
+            self.sensors.discard(e["sensor"])
+        elif kind == "partition":
+            self.partitioned = True
+        elif kind == "heal":
+            self.partitioned = False
+        elif kind in ("status", "plan"):
+            key = (int(e["epoch"]), str(e["digest"]))
+            # An agent adopts the highest plan it has seen and proposes only above it, so the
+            # highest key it ever reported is the one it holds now.
+            if key > self.latest.get(e["uav"], (-1, "")):
+                self.latest[e["uav"]] = key
+            if kind == "plan" and "paths" in e:
+                self.plans[key[1]] = {u: tuple(s) for u, s in e["paths"].items()}
+
+    def agreed(self) -> PlanKey | None:
+        """The one plan every live UAV holds, if they agree (None otherwise)."""
+        keys = {self.latest.get(u) for u in sorted(self.uavs)}
+        if len(keys) != 1 or None in keys:
+            return None
+        return next(iter(keys))
+
+    def coverage_errors(self, key: PlanKey) -> list[str]:
+        """Why the plan `key` does not cover every live sensor once with live UAVs only."""
+        paths = self.plans.get(key[1])
+        if paths is None:
+            return ["plan contents unknown"]
+        errors = []
+        if set(paths) != self.uavs:
+            errors.append(f"plan UAVs {sorted(paths)} != live UAVs {sorted(self.uavs)}")
+        on_paths = [s for u in sorted(paths) for s in paths[u]]
+        twice = sorted(s for s, n in Counter(on_paths).items() if n > 1)
+        if twice:
+            errors.append(f"sensors on two paths: {twice}")
+        missing, extra = sorted(self.sensors - set(on_paths)), sorted(set(on_paths) - self.sensors)
+        if missing:
+            errors.append(f"live sensors on no path: {missing}")
+        if extra:
+            errors.append(f"dead or unknown sensors on a path: {extra}")
+        return errors
+
+    def converged(self) -> PlanKey | None:
+        """The agreed plan if the fleet is converged (one plan, covering, not partitioned)."""
+        if self.partitioned:
+            return None
+        key = self.agreed()
+        return key if key is not None and not self.coverage_errors(key) else None
+
+
+def _ordered(history: Iterable[Event]) -> list[Event]:
+    # A stable sort by time: the harness, observer and field write separate files.
+    return sorted(history, key=lambda e: float(e["t"]))
+
+
+def _replay(history: Iterable[Event]) -> _Fleet:
+    fleet = _Fleet()
+    for e in _ordered(history):
+        fleet.apply(e)
+    return fleet
+
+
+def check_agreement(history: Iterable[Event]) -> Check:
+    """At the end, every live UAV holds the same plan (unknown if one never reported)."""
+    fleet = _replay(history)
+    held = {u: fleet.latest.get(u) for u in sorted(fleet.uavs)}
+    if not held or any(k is None for k in held.values()):
+        silent = sorted(u for u, k in held.items() if k is None)
+        return Check("agreement", None, {"silent_uavs": silent, "live_uavs": sorted(fleet.uavs)})
+    keys = sorted({k for k in held.values() if k is not None})
+    detail = {"plans": [[e, d] for e, d in keys], "live_uavs": sorted(fleet.uavs)}
+    return Check("agreement", len(keys) == 1, detail)
+
+
+def check_coverage(history: Iterable[Event]) -> Check:
+    """At the end, the agreed plan puts every live sensor on exactly one live UAV's path."""
+    fleet = _replay(history)
+    key = fleet.agreed()
+    if key is None:
+        return Check("coverage", None, {"reason": "no agreed plan"})
+    errors = fleet.coverage_errors(key)
+    if errors == ["plan contents unknown"]:
+        return Check("coverage", None, {"reason": errors[0], "plan": list(key)})
+    return Check("coverage", not errors, {"plan": list(key), "errors": errors,
+                                           "live_sensors": len(fleet.sensors)})
+
+
+def check_nothing_lost(history: Iterable[Event]) -> Check:
+    """Every reading a sensor produced was delivered to the ground station or is still held."""
+    finals = [e for e in history if e["kind"] == "field_final"]
+    grounds = [e for e in history if e["kind"] == "ground_final"]
+    if not finals or not grounds:
+        return Check("nothing_lost", None, {"reason": "no field_final or ground_final record"})
+    delivered = {s: set(seqs) for s, seqs in grounds[-1]["delivered"].items()}
+    lost: dict[str, list[int]] = {}
+    produced_total = delivered_total = held_total = 0
+    for sensor in sorted(finals[-1]["sensors"]):
+        rec = finals[-1]["sensors"][sensor]
+        held, got = set(rec["held"]), delivered.get(sensor, set())
+        produced_total += rec["produced"]
+        held_total += len(held)
+        delivered_total += len(got & set(range(1, rec["produced"] + 1)))
+        missing = [q for q in range(1, rec["produced"] + 1) if q not in got and q not in held]
+        if missing:
+            lost[sensor] = missing
+    return Check("nothing_lost", not lost, {
+        "produced": produced_total, "delivered": delivered_total, "held": held_total,
+        "lost": sum(len(v) for v in lost.values()), "lost_by_sensor": lost,
+    })
+
+
+def convergence_times(history: Iterable[Event]) -> list[tuple[Event, float | None]]:
+    """Each change of the truth and the seconds until the fleet next converged (None: never)."""
+    fleet = _Fleet()
+    pending: list[Event] = []
+    out: list[tuple[Event, float | None]] = []
+    for e in _ordered(history):
+        fleet.apply(e)
+        if e["kind"] in CHANGE_KINDS:
+            pending.append(e)
+        if pending and fleet.converged() is not None:
+            out += [(c, float(e["t"]) - float(c["t"])) for c in pending]
+            pending = []
+    return out + [(c, None) for c in pending]
+
+
+def check_convergence(history: Iterable[Event]) -> Check:
+    """After every change the fleet converged again; latency quantiles from change to agreement."""
+    times = convergence_times(history)
+    if not times:
+        return Check("convergence", None, {"reason": "no change in the history"})
+    never = [c["kind"] for c, lat in times if lat is None]
+    lats = [lat for c, lat in times if lat is not None and c["kind"] != "run"]
+    initial = [lat for c, lat in times if c["kind"] == "run"]
+    detail: dict[str, Any] = {
+        "changes": len(times), "never_converged": never,
+        "initial_s": initial[0] if initial else None,
+    }
+    if lats:
+        detail.update({f"p{int(q * 100)}_s": round(quantile(lats, q), 4) for q in (0.5, 0.9, 0.99)})
+        detail["max_s"] = round(max(lats), 4)
+        detail["by_change"] = [[c["kind"], c.get("uav", c.get("sensor", "")), round(lat, 4)]
+                               for c, lat in times if lat is not None and c["kind"] != "run"]
+    return Check("convergence", not never, detail)
+
+
+def check_messages(history: Iterable[Event]) -> Check:
+    """Plan and gossip messages seen between each change and the next convergence."""
+    events = _ordered(history)
+    times = [(c, lat) for c, lat in convergence_times(events) if lat is not None]
+    if not times:
+        return Check("messages_per_change", None, {"reason": "no converged change"})
+    stamps = [(float(e["t"]), e["kind"]) for e in events if e["kind"] in MESSAGE_KINDS
+              and e.get("source", "put") == "put"]
+    per = [sum(1 for t, _ in stamps if float(c["t"]) <= t <= float(c["t"]) + lat) for c, lat in times]
+    totals = {k: sum(1 for _, kind in stamps if kind == k) for k in MESSAGE_KINDS}
+    statuses = sum(1 for e in events if e["kind"] == "status")
+    return Check("messages_per_change", True, {
+        "mean": round(sum(per) / len(per), 2), "max": max(per), "totals": totals,
+        "status_total": statuses,
+    })
+
+
+def check_churn(history: Iterable[Event]) -> Check:
+    """How many sensors changed UAV between consecutive converged plans."""
+    fleet = _Fleet()
+    converged: list[PlanKey] = []
+    for e in _ordered(history):
+        fleet.apply(e)
+        key = fleet.converged()
+        if key is not None and (not converged or converged[-1] != key):
+            converged.append(key)
+    if not converged:
+        return Check("churn", None, {"reason": "never converged"})
+    moves = []
+    for a, b in itertools.pairwise(converged):
+        pa = {s: u for u, ss in fleet.plans[a[1]].items() for s in ss}
+        pb = {s: u for u, ss in fleet.plans[b[1]].items() for s in ss}
+        moves.append(sum(1 for s in sorted(set(pa) & set(pb)) if pa[s] != pb[s]))
+    return Check("churn", True, {"transitions": moves, "total": sum(moves),
+                                 "plans": [[e, d] for e, d in converged]})
+
+
+def check_revisits(history: Iterable[Event]) -> Check:
+    """Revisit interval per sensor; every sensor alive from start to end was visited."""
+    events = _ordered(history)
+    visits: dict[str, list[float]] = {}
+    for e in events:
+        if e["kind"] == "visit":
+            visits.setdefault(e["sensor"], []).append(float(e["t"]))
+    if not visits:
+        return Check("revisits", None, {"reason": "no visits recorded"})
+    start = next((set(e["sensors"]) for e in events if e["kind"] == "run"), set())
+    ever_down = {e["sensor"] for e in events if e["kind"] == "sensor_down"}
+    unvisited = sorted(s for s in start - ever_down if s not in visits)
+    gaps = {s: [b - a for a, b in itertools.pairwise(ts)] for s, ts in sorted(visits.items())}
+    means = [sum(g) / len(g) for g in gaps.values() if g]
+    detail: dict[str, Any] = {"sensors_visited": len(visits), "unvisited": unvisited,
+                              "mean_interval_s": {s: round(sum(g) / len(g), 3)
+                                                  for s, g in gaps.items() if g}}
+    if means:
+        detail["p50_mean_interval_s"] = round(quantile(means, 0.5), 3)
+        detail["max_interval_s"] = round(max(max(g) for g in gaps.values() if g), 3)
+    return Check("revisits", not unvisited, detail)
+
+
+CHECKERS = (check_agreement, check_coverage, check_nothing_lost, check_convergence,
+            check_messages, check_churn, check_revisits)
+
+
+def check_all(history: Sequence[Event]) -> list[Check]:
+    """Every checker over one history."""
+    return [c(history) for c in CHECKERS]

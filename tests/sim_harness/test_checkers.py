@@ -1,0 +1,176 @@
+"""The pure checkers on tiny hand-written histories: each law has a passing and a failing case."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import pytest
+from hypothesis import given
+from hypothesis import strategies as st
+
+from sim_harness.checkers import (
+    check_agreement,
+    check_all,
+    check_churn,
+    check_convergence,
+    check_coverage,
+    check_messages,
+    check_nothing_lost,
+    check_revisits,
+    convergence_times,
+    exit_code,
+    quantile,
+    verdict,
+)
+
+P1 = {"uav-0": ["a", "b"], "uav-1": ["c", "d"]}  # square4 split between two UAVs
+P2 = {"uav-0": ["a", "b", "c", "d"]}  # after uav-1 is gone: uav-0 takes everything
+P3 = {"uav-0": ["a", "d"], "uav-1": ["b", "c"]}  # a reshuffle: 2 sensors move
+
+
+def run(t: float = 0.0) -> dict[str, Any]:
+    return {"t": t, "kind": "run", "uavs": ["uav-0", "uav-1"], "sensors": ["a", "b", "c", "d"]}
+
+
+def plan(t: float, uav: str, epoch: int, digest: str, paths: dict[str, list[str]]) -> dict[str, Any]:
+    return {"t": t, "kind": "plan", "uav": uav, "epoch": epoch, "digest": digest, "paths": paths,
+            "source": "put"}
+
+
+def status(t: float, uav: str, epoch: int, digest: str) -> dict[str, Any]:
+    return {"t": t, "kind": "status", "uav": uav, "epoch": epoch, "digest": digest}
+
+
+def converged_two() -> list[dict[str, Any]]:
+    """Both UAVs adopt plan e1 one second after the start."""
+    return [run(), plan(1.0, "uav-0", 1, "e1", P1), status(1.2, "uav-1", 1, "e1")]
+
+
+def test_agreement_true_when_every_live_uav_holds_one_plan() -> None:
+    c = check_agreement(converged_two())
+    assert c.valid is True and c.detail["plans"] == [[1, "e1"]]
+
+
+def test_agreement_false_on_two_plans_and_unknown_on_a_silent_uav() -> None:
+    h = [*converged_two(), plan(2.0, "uav-0", 2, "e2", P3)]
+    assert check_agreement(h).valid is False
+    assert check_agreement([run(), status(1.0, "uav-0", 1, "e1")]).valid is None
+
+
+def test_agreement_ignores_dead_uavs_and_uses_the_highest_key_reported() -> None:
+    h = [*converged_two(), {"t": 3.0, "kind": "uav_down", "uav": "uav-1"},
+         plan(3.5, "uav-0", 2, "e2", P2), status(3.6, "uav-0", 1, "e1")]  # a late, stale status
+    c = check_agreement(h)
+    assert c.valid is True and c.detail["plans"] == [[2, "e2"]]
+
+
+def test_coverage_true_false_unknown() -> None:
+    assert check_coverage(converged_two()).valid is True
+    dead = [*converged_two(), {"t": 2.0, "kind": "sensor_down", "sensor": "d"}]
+    c = check_coverage(dead)
+    assert c.valid is False and "dead or unknown sensors on a path: ['d']" in c.detail["errors"]
+    assert check_coverage([run(), status(1, "uav-0", 1, "x"), status(1, "uav-1", 1, "x")]).valid is None
+
+
+def test_coverage_false_when_a_plan_still_has_a_dead_uav() -> None:
+    h = [*converged_two(), {"t": 2.0, "kind": "uav_down", "uav": "uav-1"}]
+    c = check_coverage(h)
+    assert c.valid is False and "plan UAVs ['uav-0', 'uav-1'] != live UAVs ['uav-0']" in c.detail["errors"]
+
+
+def test_coverage_false_on_a_sensor_on_two_paths_or_none() -> None:
+    bad = {"uav-0": ["a", "b", "c"], "uav-1": ["c"]}
+    h = [run(), plan(1.0, "uav-0", 1, "e1", bad), status(1.0, "uav-1", 1, "e1")]
+    errors = check_coverage(h).detail["errors"]
+    assert "sensors on two paths: ['c']" in errors and "live sensors on no path: ['d']" in errors
+
+
+def finals(produced: int, held: list[int], delivered: list[int]) -> list[dict[str, Any]]:
+    return [{"t": 9.0, "kind": "field_final", "sensors": {"a": {"produced": produced, "held": held}}},
+            {"t": 9.0, "kind": "ground_final", "delivered": {"a": delivered}}]
+
+
+def test_nothing_lost_counts_delivered_and_held() -> None:
+    c = check_nothing_lost(finals(5, [4, 5], [1, 2, 3]))
+    assert c.valid is True and (c.detail["produced"], c.detail["delivered"], c.detail["held"]) == (5, 3, 2)
+    lost = check_nothing_lost(finals(5, [5], [1, 2]))
+    assert lost.valid is False and lost.detail["lost_by_sensor"] == {"a": [3, 4]}
+    assert check_nothing_lost(finals(5, [], [])[:1]).valid is None
+
+
+def test_convergence_latency_from_each_change_to_the_next_agreement() -> None:
+    h = [*converged_two(), {"t": 5.0, "kind": "uav_down", "uav": "uav-1"},
+         plan(5.25, "uav-0", 2, "e2", P2)]
+    c = check_convergence(h)
+    assert c.valid is True and c.detail["initial_s"] == pytest.approx(1.2)
+    assert c.detail["p50_s"] == pytest.approx(0.25) and c.detail["by_change"] == [["uav_down", "uav-1", 0.25]]
+
+
+def test_convergence_false_when_the_last_change_never_converged() -> None:
+    h = [*converged_two(), {"t": 5.0, "kind": "uav_down", "uav": "uav-1"}]
+    c = check_convergence(h)
+    assert c.valid is False and c.detail["never_converged"] == ["uav_down"]
+
+
+def test_no_convergence_during_a_partition_only_after_heal() -> None:
+    h = [*converged_two(), {"t": 3.0, "kind": "partition", "groups": [["uav-0"], ["uav-1"]]},
+         plan(3.5, "uav-0", 2, "e2", P2), status(3.6, "uav-1", 1, "e1"), {"t": 4.0, "kind": "heal"},
+         plan(4.4, "uav-0", 3, "e3", P3), status(4.6, "uav-1", 3, "e3")]
+    times = convergence_times(h)
+    assert [(c["kind"], round(lat or -1, 3)) for c, lat in times] == [("run", 1.2), ("heal", 0.6)]
+
+
+def test_messages_counted_between_change_and_convergence() -> None:
+    h = [*converged_two(), {"t": 5.0, "kind": "uav_down", "uav": "uav-1"},
+         {"t": 5.1, "kind": "gossip", "uav": "uav-0"}, plan(5.25, "uav-0", 2, "e2", P2),
+         {"t": 7.0, "kind": "gossip", "uav": "uav-0"}]
+    c = check_messages(h)
+    # initial: plan at 1.0 (one message); after the loss: gossip + plan = 2
+    assert c.valid is True and c.detail["max"] == 2 and c.detail["mean"] == 1.5
+    assert c.detail["totals"] == {"plan": 2, "gossip": 2}
+
+
+def test_churn_counts_sensors_that_changed_uav() -> None:
+    h = [*converged_two(), plan(3.0, "uav-0", 2, "e2", P3), status(3.1, "uav-1", 2, "e2")]
+    c = check_churn(h)
+    assert c.valid is True and c.detail["transitions"] == [2] and c.detail["total"] == 2
+    assert check_churn([run()]).valid is None
+
+
+def test_revisits_interval_and_unvisited_sensors() -> None:
+    visits = [{"t": t, "kind": "visit", "sensor": s, "uav": "uav-0"}
+              for t, s in [(1, "a"), (2, "b"), (3, "c"), (4, "d"), (5, "a"), (7, "a")]]
+    c = check_revisits([run(), *visits])
+    assert c.valid is True and c.detail["mean_interval_s"] == {"a": 3.0}
+    assert c.detail["max_interval_s"] == 4.0
+    missing = check_revisits([run(), *visits[:3]])
+    assert missing.valid is False and missing.detail["unvisited"] == ["d"]
+    dead = check_revisits([run(), *visits[:3], {"t": 9, "kind": "sensor_down", "sensor": "d"}])
+    assert dead.valid is True
+    assert check_revisits([run()]).valid is None
+
+
+def test_verdict_and_exit_codes() -> None:
+    checks = check_all([*converged_two(), *finals(1, [1], [])])
+    assert verdict(checks) is None  # no visits: revisits unknown
+    assert verdict([c for c in checks if c.name != "revisits"]) is True
+    assert [exit_code(v) for v in (True, False, None)] == [0, 1, 2]
+
+
+def test_history_order_does_not_matter() -> None:
+    h = converged_two()
+    assert check_agreement(list(reversed(h))).to_map() == check_agreement(h).to_map()
+
+
+@given(st.lists(st.floats(-1e6, 1e6), min_size=1, max_size=50), st.floats(0, 1))
+def test_quantile_is_between_min_and_max(xs: list[float], q: float) -> None:
+    v = quantile(xs, q)
+    assert min(xs) <= v <= max(xs)
+    assert quantile(xs, 0.0) == min(xs) and quantile(xs, 1.0) == max(xs)
+
+
+@given(st.lists(st.sampled_from([True, False, None]), max_size=8))
+def test_verdict_is_false_dominant_then_unknown(vs: list[bool | None]) -> None:
+    from sim_harness.checkers import Check
+    v = verdict([Check(str(i), x) for i, x in enumerate(vs)])
+    assert v is (False if False in vs else None if None in vs else True)
