@@ -1,0 +1,95 @@
+"""The msgpack wire codec: canonical encoding, and a decoder that validates everything."""
+
+from __future__ import annotations
+
+from typing import Any, TypeVar
+
+import msgpack
+
+from shared_state.canonical import canonical_bytes
+from shared_state.messages import KINDS, Message
+
+WIRE_VERSION = 1  # append-only: new kinds or versions are added, never changed in place
+VERSIONS = frozenset({1})  # versions this decoder understands; others raise DecodeError
+MAX_PAYLOAD = max(t.MAX_BYTES for t in KINDS.values())
+
+M = TypeVar("M", bound=Message)
+
+
+class DecodeError(ValueError):
+    """A payload that is not a valid message of the expected kind (count it and drop it)."""
+
+
+def encode(msg: Message) -> bytes:
+    """The canonical msgpack bytes of `msg`: a map with "v", "k" and its fields, keys sorted."""
+    if not isinstance(msg, Message):
+        raise ValueError(f"Expected a wire message, got {type(msg).__name__}")
+    body = msg.to_map()
+    body["v"] = WIRE_VERSION
+    body["k"] = msg.KIND
+    data = canonical_bytes(body)
+    if len(data) > msg.MAX_BYTES:
+        raise ValueError(f"Expected a {msg.KIND} payload <= {msg.MAX_BYTES} bytes, got {len(data)}")
+    return data
+
+
+def _pairs_to_map(pairs: list[tuple[Any, Any]]) -> dict[Any, Any]:
+    out = dict(pairs)
+    if len(out) != len(pairs):
+        raise ValueError("Expected map keys without duplicates")
+    return out
+
+
+def _unpack(data: Any, limit: int) -> Any:
+    if not isinstance(data, bytes | bytearray | memoryview):
+        raise DecodeError(f"Expected bytes, got {type(data).__name__}")
+    if len(data) > limit:  # before unpacking: an oversized payload costs nothing
+        raise DecodeError(f"Expected a payload <= {limit} bytes, got {len(data)}")
+    try:
+        return msgpack.unpackb(
+            data, raw=False, strict_map_key=True, use_list=True, max_ext_len=0,
+            object_pairs_hook=_pairs_to_map)
+    except (ValueError, TypeError, OverflowError, RecursionError, msgpack.UnpackException) as e:
+        raise DecodeError(f"Expected msgpack, got {type(e).__name__}: {e}") from None
+
+
+def _build(obj: Any, expected: type[M] | None, size: int) -> Message:
+    if not isinstance(obj, dict):
+        raise DecodeError(f"Expected a msgpack map, got {type(obj).__name__}")
+    v, k = obj.get("v"), obj.get("k")
+    if isinstance(v, bool) or not isinstance(v, int) or v not in VERSIONS:
+        raise DecodeError(f"Expected a known version in {sorted(VERSIONS)}, got {v!r}")
+    cls = KINDS.get(k) if isinstance(k, str) else None
+    if cls is None:
+        raise DecodeError(f"Expected a known kind, got {k!r}")
+    if expected is not None and cls is not expected:
+        raise DecodeError(f"Expected kind {expected.KIND!r}, got {k!r}")
+    if size > cls.MAX_BYTES:
+        raise DecodeError(f"Expected a {k} payload <= {cls.MAX_BYTES} bytes, got {size}")
+    fields = {key: val for key, val in obj.items() if key not in ("v", "k")}
+    if set(fields) != set(cls.FIELDS):
+        missing = sorted(set(cls.FIELDS) - set(fields))
+        extra = sorted(str(x) for x in set(fields) - set(cls.FIELDS))
+        raise DecodeError(f"Expected {k} fields {list(cls.FIELDS)}, missing {missing}, extra {extra}")
+    try:
+        return cls.from_map(fields)
+    except (ValueError, TypeError, KeyError, IndexError, OverflowError) as e:
+        raise DecodeError(f"Invalid {k}: {e}") from None
+
+
+def decode(data: bytes, kind: type[M]) -> M:
+    """Validate `data` as a message of class `kind`; raise DecodeError (only) on anything wrong."""
+    msg = _build(_unpack(data, kind.MAX_BYTES), kind, len(data))
+    if not isinstance(msg, kind):  # unreachable: _build checked the kind
+        raise DecodeError(f"Expected kind {kind.KIND!r}")
+    return msg
+
+
+def decode_any(data: bytes) -> Message:
+    """Validate `data` as a message of any known kind (its "k" decides); DecodeError otherwise."""
+    return _build(_unpack(data, MAX_PAYLOAD), None, len(data))
+
+
+def peek_kind(data: bytes) -> str:
+    """The kind string of a valid payload of any kind (for observers); DecodeError otherwise."""
+    return decode_any(data).KIND
