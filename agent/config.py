@@ -1,0 +1,115 @@
+"""The agent's parameters: one frozen, validated record with presets, loadable from TOML."""
+
+from __future__ import annotations
+
+import math
+import tomllib
+from dataclasses import dataclass, fields, replace
+from pathlib import Path
+from typing import Any
+
+
+@dataclass(frozen=True, slots=True)
+class AgentConfig:
+    """Timing and behaviour of one agent; every fleet member should run the same values."""
+
+    # 1000 ms: a silent UAV is dropped after 0.77-1.0 s while stalls under 0.6 s never cause a
+    # false DELETE (field notes 2.3); 500 ms would false-trip on a 0.4 s GC or VM pause.
+    lease_ms: int = 1000
+    # 4 keep-alives per lease, zenoh's default: detection lands in [0.75, 1.0] x lease.
+    keep_alive: int = 4
+    # ~2 Hz status (issue 4): heartbeat and anti-entropy trigger at a negligible cost.
+    status_interval_s: float = 0.5
+    # A UAV whose token is still present but whose status stopped this long ago is dropped:
+    # the second signal, well past any lease so it never races the liveliness DELETE.
+    status_timeout_s: float = 3.0
+    # Wait this long after the view changes before replanning, so simultaneous changes
+    # (a kill while sensors are added) are planned once; small against the 150 ms target.
+    settle_s: float = 0.03
+    # Extra delay per rank (position of this UAV in the sorted live ids) before it replans:
+    # the lowest-ranked live UAV plans first and the others cancel when its plan arrives.
+    rank_delay_s: float = 0.04
+    # Before the first epoch-0 plan the membership view must stay unchanged this long: a
+    # freshly opened session sees a partial view (field notes 1.1).
+    initial_settle_s: float = 1.0
+    # Minimum time between two anti-entropy state queries to the same peer: bounds traffic
+    # when digests differ for a while (a query is in flight, a merge is propagating).
+    anti_entropy_interval_s: float = 0.5
+    # Timeout of a zenoh query (plans, state, field, data): loopback answers in ~1 ms.
+    query_timeout_s: float = 1.0
+    # Cruise speed of the simulated vehicle (m/s) and the time-scale factor of the mission.
+    speed_mps: float = 20.0
+    time_scale: float = 1.0
+    # Full fuel (seconds of flight) and the reserve at which the UAV leaves to refuel.
+    fuel_s: float = 3600.0
+    fuel_reserve_s: float = 60.0
+    # Vehicle update period in (wall) seconds.
+    step_s: float = 0.1
+    # Sensors silent on this many consecutive visits are reported lost (issue 4: two).
+    silent_visits: int = 2
+    # Radius (m) within which a sensor counts as visited.
+    visit_radius_m: float = 1.0
+    # Sizes bounding what a peer can make us keep.
+    max_payload_bytes: int = 1 << 20
+    # Planner exponent a of C = sum D_k^a (the paper's default 4).
+    exponent: float = 4.0
+
+    def __post_init__(self) -> None:
+        ints = {"lease_ms": (100, 60_000), "keep_alive": (1, 100), "silent_visits": (1, 100),
+                "max_payload_bytes": (1024, 1 << 28)}
+        for name, (lo, hi) in ints.items():
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, int) or not lo <= v <= hi:
+                raise ValueError(f"Expected {name} an integer in [{lo}, {hi}], got {v!r}")
+        for f in fields(self):
+            if f.name in ints:
+                continue
+            v = getattr(self, f.name)
+            if isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v):
+                raise ValueError(f"Expected {f.name} a finite number, got {v!r}")
+        positive = ("status_interval_s", "status_timeout_s", "query_timeout_s", "speed_mps",
+                    "time_scale", "step_s", "visit_radius_m", "anti_entropy_interval_s")
+        for name in positive:
+            if getattr(self, name) <= 0:
+                raise ValueError(f"Expected {name} > 0, got {getattr(self, name)}")
+        for name in ("settle_s", "rank_delay_s", "initial_settle_s", "fuel_reserve_s"):
+            if getattr(self, name) < 0:
+                raise ValueError(f"Expected {name} >= 0, got {getattr(self, name)}")
+        if self.fuel_s <= self.fuel_reserve_s:
+            raise ValueError(f"Expected fuel_s > fuel_reserve_s, got {self.fuel_s} <= {self.fuel_reserve_s}")
+        if not 1.0 <= self.exponent <= 64.0:
+            raise ValueError(f"Expected exponent in [1, 64], got {self.exponent}")
+
+    @property
+    def lease_s(self) -> float:
+        return self.lease_ms / 1000.0
+
+    def with_values(self, **values: Any) -> AgentConfig:
+        """A copy with some fields replaced (validated again)."""
+        known = {f.name for f in fields(self)}
+        unknown = sorted(set(values) - known)
+        if unknown:
+            raise ValueError(f"Expected known config keys, got {', '.join(unknown)}")
+        return replace(self, **values)
+
+
+DEFAULT = AgentConfig()
+# For tests and the harness: a faster mission and a shorter first-plan wait; the lease stays
+# at 1000 ms because a shorter one false-trips under the load of 16 agents on 2 cores.
+FAST = AgentConfig(initial_settle_s=0.6, speed_mps=50.0, time_scale=10.0, status_interval_s=0.5)
+PRESETS = {"default": DEFAULT, "fast": FAST}
+
+
+def load_toml(path: Path, base: AgentConfig = DEFAULT) -> tuple[AgentConfig, dict[str, Any]]:
+    """Read a TOML file: `[agent]` keys update `base`, other top-level keys are returned as flags."""
+    with path.open("rb") as fh:
+        doc = tomllib.load(fh)
+    section = doc.pop("agent", {})
+    if not isinstance(section, dict):
+        raise ValueError(f"Expected an [agent] table in {path}, got {type(section).__name__}")
+    preset = section.pop("preset", None)
+    if preset is not None:
+        if preset not in PRESETS:
+            raise ValueError(f"Expected preset one of {sorted(PRESETS)}, got {preset!r}")
+        base = PRESETS[preset]
+    return base.with_values(**section), doc

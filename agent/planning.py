@@ -1,0 +1,44 @@
+"""The planner behind a small seam: first plans and adaptations as plan records."""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+from typing import Protocol
+
+from shared_state.plan import PlanRecord
+
+Sensors = Mapping[str, tuple[float, float]]
+
+
+class Planner(Protocol):
+    """Deterministic planning: same inputs, byte-identical records in every agent."""
+
+    def first(self, sensors: Sensors, uavs: Sequence[str]) -> PlanRecord: ...
+    def adapt(self, previous: PlanRecord, sensors: Sensors, uavs: Sequence[str]) -> PlanRecord: ...
+
+
+class PaperPlanner:
+    """The paper's planner (`planner` package): plan() for epoch 0, adapt() for epoch + 1."""
+
+    def __init__(self, exponent: float = 4.0, fast: bool = True) -> None:
+        from planner import PlannerParams
+        from planner.params import FAST
+
+        self.params = FAST if fast else PlannerParams()
+        if exponent != self.params.exponent:
+            from dataclasses import replace
+
+            self.params = replace(self.params, exponent=exponent)
+
+    def first(self, sensors: Sensors, uavs: Sequence[str]) -> PlanRecord:
+        """plan(view) as the epoch-0 record."""
+        from planner import plan, to_record
+
+        return to_record(plan(dict(sensors), list(uavs), self.params), 0, None, None)
+
+    def adapt(self, previous: PlanRecord, sensors: Sensors, uavs: Sequence[str]) -> PlanRecord:
+        """adapt(previous, view) as the record of the next epoch, child of `previous`."""
+        from planner import adapt, from_record, to_record
+
+        result = adapt(from_record(previous), dict(sensors), list(uavs), self.params)
+        return to_record(result.plan, previous.epoch + 1, previous.digest, previous.origin)

@@ -1,0 +1,109 @@
+"""The vehicle behind a small protocol (a MAVLink autopilot can replace it), and a simulation."""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from typing import Protocol
+
+Point = tuple[float, float]
+
+
+class Vehicle(Protocol):
+    """What the agent asks of a vehicle: where it is, how much fuel is left, where to go."""
+
+    @property
+    def position(self) -> Point: ...
+    @property
+    def fuel(self) -> float: ...  # fraction of a full tank in [0, 1]
+    def goto(self, target: Point | None) -> None: ...  # None: hold position
+    def step(self, dt_s: float) -> bool: ...  # True when the target was reached in this step
+
+
+@dataclass
+class SimVehicle:
+    """Point-mass kinematics at constant speed; mission time runs `time_scale` x wall time."""
+
+    speed_mps: float = 20.0
+    time_scale: float = 1.0
+    fuel_s: float = 3600.0  # seconds of flight on a full tank (mission time)
+    start: Point = (0.0, 0.0)
+    burn_idle: float = 0.2  # hovering costs a fifth of cruising
+    _pos: Point = field(init=False)
+    _fuel_left_s: float = field(init=False)
+    _target: Point | None = field(init=False, default=None)
+
+    def __post_init__(self) -> None:
+        if not (math.isfinite(self.speed_mps) and self.speed_mps > 0):
+            raise ValueError(f"Expected speed_mps > 0, got {self.speed_mps}")
+        if not (math.isfinite(self.time_scale) and self.time_scale > 0):
+            raise ValueError(f"Expected time_scale > 0, got {self.time_scale}")
+        if not (math.isfinite(self.fuel_s) and self.fuel_s > 0):
+            raise ValueError(f"Expected fuel_s > 0, got {self.fuel_s}")
+        self._pos = (float(self.start[0]), float(self.start[1]))
+        self._fuel_left_s = self.fuel_s
+
+    @property
+    def position(self) -> Point:
+        return self._pos
+
+    @property
+    def fuel(self) -> float:
+        return max(0.0, self._fuel_left_s / self.fuel_s)
+
+    @property
+    def target(self) -> Point | None:
+        return self._target
+
+    def goto(self, target: Point | None) -> None:
+        self._target = target
+
+    def step(self, dt_s: float) -> bool:
+        """Advance `dt_s` wall seconds; True when the target is reached during this step."""
+        mission_dt = dt_s * self.time_scale
+        if self._target is None:
+            self._fuel_left_s -= mission_dt * self.burn_idle
+            return False
+        dx, dy = self._target[0] - self._pos[0], self._target[1] - self._pos[1]
+        dist = math.hypot(dx, dy)
+        reach = self.speed_mps * mission_dt
+        if dist <= reach:
+            used = dist / self.speed_mps if self.speed_mps else 0.0
+            self._fuel_left_s -= used + (mission_dt - used) * self.burn_idle
+            self._pos = self._target
+            return True
+        self._fuel_left_s -= mission_dt
+        self._pos = (self._pos[0] + dx / dist * reach, self._pos[1] + dy / dist * reach)
+        return False
+
+
+@dataclass
+class PathFollower:
+    """Flies a closed path of sensors: start at the nearest one, then loop in path order."""
+
+    sensors: tuple[str, ...] = ()
+    points: tuple[Point, ...] = ()
+    index: int = -1
+
+    def follow(self, sensors: Sequence[str], points: Sequence[Point], at: Point) -> str | None:
+        """Switch to a new path; return the sensor to fly to first (the nearest), or None."""
+        self.sensors, self.points = tuple(sensors), tuple(points)
+        if not self.points:
+            self.index = -1
+            return None
+        d = [(p[0] - at[0]) ** 2 + (p[1] - at[1]) ** 2 for p in self.points]
+        self.index = min(range(len(d)), key=lambda i: (d[i], i))
+        return self.sensors[self.index]
+
+    def current(self) -> tuple[str, Point] | None:
+        if self.index < 0:
+            return None
+        return self.sensors[self.index], self.points[self.index]
+
+    def advance(self) -> tuple[str, Point] | None:
+        """The next sensor on the closed path (wrapping to the first)."""
+        if self.index < 0:
+            return None
+        self.index = (self.index + 1) % len(self.points)
+        return self.sensors[self.index], self.points[self.index]

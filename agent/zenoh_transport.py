@@ -1,0 +1,168 @@
+"""The Transport over eclipse-zenoh: peer config (field notes 7.2), callbacks that only enqueue."""
+
+from __future__ import annotations
+
+import json
+import logging
+import os
+import threading
+from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import Any
+
+from agent.transport import Deliver, QueryIn, ReplyIn, SampleIn, TokenIn
+
+# More receive workers than peers that can vanish at once (field notes 3.4): each dead TCP
+# link parks one worker for zenoh's 10 s SO_LINGER. Must be set before zenoh is imported.
+os.environ.setdefault("ZENOH_RUNTIME", "(rx: (worker_threads: 40))")
+
+import zenoh
+
+log = logging.getLogger(__name__)
+
+
+@dataclass(frozen=True, slots=True)
+class SessionSpec:
+    """How to open one zenoh session; the defaults are the fleet's rules of DESIGN.md 8."""
+
+    listen: tuple[str, ...] = ()
+    connect: tuple[str, ...] = ()
+    mode: str = "peer"
+    index: int | None = None  # fleet index -> fixed zenoh id ordered like the fleet
+    lease_ms: int = 1000
+    keep_alive: int = 4
+    multicast: bool = False
+
+    def __post_init__(self) -> None:
+        if self.mode not in ("peer", "client"):
+            raise ValueError(f"Expected mode peer or client, got {self.mode!r}")
+        if self.index is not None and not 0 <= self.index < 2**32:
+            raise ValueError(f"Expected index in [0, 2**32), got {self.index}")
+        for ep in (*self.listen, *self.connect):
+            if "/" not in ep:
+                raise ValueError(f"Expected an endpoint like tcp/127.0.0.1:7447, got {ep!r}")
+
+
+def zid_for_index(index: int, salt: int = 0) -> str:
+    """A fixed zenoh id ordered like the fleet index (field notes 3: no duplicate links)."""
+    return f"{0x10 + index:x}" if salt == 0 else f"{salt:x}{0x10 + index:08x}"
+
+
+def make_config(spec: SessionSpec, zid: str | None = None) -> Any:
+    """The zenoh Config of a fleet member: explicit endpoints, no multicast, short lease."""
+    c = zenoh.Config()
+    c.insert_json5("mode", json.dumps(spec.mode))
+    if zid is not None:
+        c.insert_json5("id", json.dumps(zid))
+    elif spec.index is not None:
+        c.insert_json5("id", json.dumps(zid_for_index(spec.index)))
+    c.insert_json5("listen/endpoints", json.dumps(list(spec.listen)))
+    c.insert_json5("connect/endpoints", json.dumps(list(spec.connect)))
+    if spec.mode == "peer":
+        c.insert_json5("connect/retry", json.dumps(
+            {"period_init_ms": 250, "period_max_ms": 1000, "period_increase_factor": 2}))
+        strategy = json.dumps({"peer": {"to_router": "always", "to_peer": "greater-zid"}})
+        c.insert_json5("scouting/multicast/autoconnect_strategy", strategy)
+        c.insert_json5("scouting/gossip/autoconnect_strategy", strategy)
+    c.insert_json5("scouting/multicast/enabled", json.dumps(spec.multicast))
+    c.insert_json5("transport/link/tx/lease", str(spec.lease_ms))
+    c.insert_json5("transport/link/tx/keep_alive", str(spec.keep_alive))
+    return c
+
+
+def _bytes(z: Any) -> bytes:
+    return bytes(z.to_bytes()) if z is not None else b""
+
+
+class ZenohTransport:
+    """A Transport on one open zenoh session (or two: `field` routes field/data keys apart)."""
+
+    def __init__(self, session: Any, deliver: Deliver, field: Any | None = None,
+                 field_prefixes: Sequence[str] = ()) -> None:
+        self.session, self.deliver = session, deliver
+        self.field, self.field_prefixes = field, tuple(field_prefixes)
+        self._entities: list[Any] = []
+        self._token: Any | None = None
+        self._lock = threading.Lock()
+
+    def _for(self, key: str) -> Any:
+        if self.field is not None and key.startswith(self.field_prefixes):
+            return self.field
+        return self.session
+
+    # callbacks: only enqueue (field notes 1.6); never call zenoh here
+    def _on_sample(self, sample: Any) -> None:
+        self.deliver(SampleIn(str(sample.key_expr), _bytes(sample.payload)))
+
+    def _on_token(self, sample: Any) -> None:
+        self.deliver(TokenIn(str(sample.key_expr), sample.kind == zenoh.SampleKind.PUT))
+
+    def _on_query(self, query: Any) -> None:
+        payload = _bytes(query.payload) if query.payload is not None else None
+        self.deliver(QueryIn(str(query.key_expr), payload, str(query.parameters), query))
+
+    def subscribe(self, keyexpr: str) -> None:
+        self._entities.append(self._for(keyexpr).declare_subscriber(keyexpr, self._on_sample))
+
+    def subscribe_tokens(self, keyexpr: str) -> None:
+        self._entities.append(
+            self.session.liveliness().declare_subscriber(keyexpr, self._on_token, history=True))
+
+    def declare_queryable(self, keyexpr: str) -> None:
+        self._entities.append(self._for(keyexpr).declare_queryable(keyexpr, self._on_query))
+
+    def declare_token(self, key: str) -> None:
+        self._token = self.session.liveliness().declare_token(key)
+
+    def undeclare_token(self) -> None:
+        if self._token is not None:
+            self._token.undeclare()
+            self._token = None
+
+    def put(self, key: str, payload: bytes, *, block: bool = False) -> None:
+        cc = zenoh.CongestionControl.BLOCK if block else zenoh.CongestionControl.DROP
+        self._for(key).put(key, payload, congestion_control=cc)
+
+    def query(self, selector: str, payload: bytes | None, tag: int, timeout_s: float) -> None:
+        deliver = self.deliver
+
+        def on_reply(reply: Any) -> None:
+            ok = reply.ok
+            if ok is not None:
+                deliver(ReplyIn(tag, str(ok.key_expr), _bytes(ok.payload)))
+
+        def on_done() -> None:
+            deliver(ReplyIn(tag, selector, None, done=True))
+
+        self._for(selector).get(
+            selector, zenoh.handlers.Callback(on_reply, on_done), payload=payload,
+            timeout=timeout_s, target=zenoh.QueryTarget.ALL,
+            consolidation=zenoh.ConsolidationMode.NONE)
+
+    def reply(self, handle: object, key: str, payload: bytes | None) -> None:
+        q: Any = handle
+        try:
+            if payload is not None:
+                q.reply(key, payload)
+        finally:
+            q.drop()
+
+    def close(self) -> None:
+        # undeclare first: closing with live entities is where hangs were reported (field
+        # notes 1.7, zenoh-python#624); close() itself is bounded by the runtime's deadline
+        self.undeclare_token()
+        for e in reversed(self._entities):
+            try:
+                e.undeclare()
+            except zenoh.ZError as exc:
+                log.debug("undeclare failed: %s", exc)
+        self._entities.clear()
+        for s in (self.field, self.session):
+            if s is not None:
+                s.close()
+
+
+def open_session(spec: SessionSpec, zid: str | None = None) -> Any:
+    """Open a zenoh session for `spec` (logs to stderr only at error level)."""
+    zenoh.init_log_from_env_or("error")
+    return zenoh.open(make_config(spec, zid))
