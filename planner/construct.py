@@ -1,0 +1,157 @@
+"""Paper 2.1: widely separated seeds, K-means subnets, convex-hull paths, cheapest insertion."""
+
+from __future__ import annotations
+
+import numpy as np
+from numpy.random import PCG64, Generator
+from numpy.typing import NDArray
+from scipy.spatial import ConvexHull, QhullError, cKDTree
+
+FloatArray = NDArray[np.float64]
+IntArray = NDArray[np.int64]
+
+
+def maximin_seeds(xy: FloatArray, k: int, seed: int, max_swaps: int = 0) -> IntArray:
+    """K widely separated sensor indices: start from K random ones, then (paper 2.1) replace one
+    of the two closest seeds by the sensor farthest from the rest while the minimum separation grows.
+    """
+    n = len(xy)
+    if not 1 <= k <= n:
+        raise ValueError(f"Expected 1 <= k <= {n}, got {k}")
+    rng = Generator(PCG64(seed))
+    chosen = np.sort(rng.choice(n, size=k, replace=False)).astype(np.int64)
+    if k == 1:
+        return chosen
+    # d[i, c]: distance from every sensor to seed c, kept up to date one column per swap.
+    d = np.sqrt(((xy[:, None, :] - xy[chosen][None, :, :]) ** 2).sum(axis=2))
+    swaps = max_swaps if max_swaps > 0 else 4 * k
+    for _ in range(swaps):
+        sep = d[chosen].copy()
+        np.fill_diagonal(sep, np.inf)
+        flat = int(np.argmin(sep))  # first minimum: ties go to the lowest indices
+        m, c = divmod(flat, k)
+        current = sep[m, c]
+        # Discard the one of the pair that is more crowded by the other seeds.
+        sep_m = np.partition(sep[m], 1)[1] if k > 2 else np.inf
+        sep_c = np.partition(sep[c], 1)[1] if k > 2 else np.inf
+        drop = c if sep_c <= sep_m else m
+        rest = np.delete(np.arange(k), drop)
+        to_rest = d[:, rest].min(axis=1)
+        to_rest[chosen] = -1.0  # seeds are not candidates
+        p = int(np.argmax(to_rest))
+        rest_sep = sep[np.ix_(rest, rest)].min() if k > 2 else np.inf
+        if min(float(to_rest[p]), float(rest_sep)) <= current:
+            break  # the minimum separation stopped growing
+        chosen[drop] = p
+        d[:, drop] = np.sqrt(((xy - xy[p]) ** 2).sum(axis=1))
+    return chosen
+
+
+def kmeans(xy: FloatArray, seeds: IntArray, iterations: int) -> IntArray:
+    """Lloyd's K-means from the seed sensors; every cluster keeps at least one sensor."""
+    k = len(seeds)
+    centres = xy[seeds].copy()
+    labels = np.full(len(xy), -1, dtype=np.int64)
+    for _ in range(max(1, iterations)):
+        _, new = cKDTree(centres).query(xy, k=1)
+        new = np.asarray(new, dtype=np.int64)
+        counts = np.bincount(new, minlength=k)
+        for c in np.flatnonzero(counts == 0):
+            # An empty cluster takes the sensor farthest from its centre (ties: lowest index).
+            far = np.sqrt(((xy - centres[new]) ** 2).sum(axis=1))
+            far[counts[new] <= 1] = -1.0
+            s = int(np.argmax(far))
+            counts[new[s]] -= 1
+            new[s] = c
+            counts[c] = 1
+        if np.array_equal(new, labels):
+            break
+        labels = new
+        for dim in range(2):
+            centres[:, dim] = np.bincount(labels, weights=xy[:, dim], minlength=k) / counts
+    return labels
+
+
+def hull_order(xy: FloatArray) -> list[int]:
+    """Local indices of the convex hull in counter-clockwise order (the two extremes if collinear)."""
+    n = len(xy)
+    if n <= 2:
+        return list(range(n))
+    try:
+        return [int(v) for v in ConvexHull(xy).vertices]
+    except QhullError:
+        # Collinear or coincident: the path runs between the two extreme sensors.
+        order = np.lexsort((xy[:, 1], xy[:, 0]))
+        lo, hi = int(order[0]), int(order[-1])
+        return [lo] if np.array_equal(xy[lo], xy[hi]) else [lo, hi]
+
+
+def insertion_path(xy: FloatArray, start: list[int]) -> list[int]:
+    """Cheapest insertion (eq. 3) of every sensor not on `start` into the closed path `start`."""
+    n = len(xy)
+    if n == 0:
+        return []
+    if not start:
+        start = [0]
+    nxt = np.full(n, -1, dtype=np.int64)
+    for a, b in zip(start, start[1:] + start[:1], strict=True):
+        nxt[a] = b
+    on = np.zeros(n, dtype=bool)
+    on[start] = True
+    rest = np.flatnonzero(~on)
+    if len(rest) == 0:
+        return list(start)
+    members = np.array(start, dtype=np.int64)
+
+    def dist(a: IntArray, b: IntArray) -> FloatArray:
+        diff = xy[a] - xy[b]
+        out: FloatArray = np.sqrt(diff[..., 0] * diff[..., 0] + diff[..., 1] * diff[..., 1])
+        return out
+
+    def best_edges(q: IntArray, starts: IntArray) -> tuple[FloatArray, IntArray]:
+        ends = nxt[starts]
+        cost = dist(q[:, None], starts[None, :]) + dist(q[:, None], ends[None, :]) - dist(
+            starts, ends
+        )[None, :]
+        j = np.argmin(cost, axis=1)  # first minimum: ties to the earliest member
+        return cost[np.arange(len(q)), j], starts[j]
+
+    best_cost, best_from = best_edges(rest, members)
+    alive = np.ones(len(rest), dtype=bool)
+    for _ in range(len(rest)):
+        masked = np.where(alive, best_cost, np.inf)
+        t = int(np.argmin(masked))
+        q, a = int(rest[t]), int(best_from[t])
+        b = int(nxt[a])
+        nxt[a], nxt[q] = q, b
+        alive[t] = False
+        members = np.append(members, q)
+        # Edge a->b is gone; sensors that wanted it look again, the rest try a->q and q->b.
+        stale = alive & (best_from == a)
+        if stale.any():
+            idx = np.flatnonzero(stale)
+            best_cost[idx], best_from[idx] = best_edges(rest[idx], members)
+        fresh = np.flatnonzero(alive & ~stale)
+        if len(fresh):
+            qs = rest[fresh]
+            c1 = dist(qs, np.full(len(qs), a)) + dist(qs, np.full(len(qs), q)) - dist(
+                np.array([a]), np.array([q])
+            )
+            c2 = dist(qs, np.full(len(qs), q)) + dist(qs, np.full(len(qs), b)) - dist(
+                np.array([q]), np.array([b])
+            )
+            better1 = c1 < best_cost[fresh]
+            best_cost[fresh] = np.where(better1, c1, best_cost[fresh])
+            best_from[fresh] = np.where(better1, a, best_from[fresh])
+            better2 = c2 < best_cost[fresh]
+            best_cost[fresh] = np.where(better2, c2, best_cost[fresh])
+            best_from[fresh] = np.where(better2, q, best_from[fresh])
+    order = [start[0]]
+    for _ in range(n - 1):
+        order.append(int(nxt[order[-1]]))
+    return order
+
+
+def subnet_path(xy: FloatArray) -> list[int]:
+    """A closed path through a subnet: its convex hull, then cheapest insertion (paper 2.1)."""
+    return insertion_path(xy, hull_order(xy))

@@ -1,0 +1,53 @@
+"""The planner's parameters as one frozen, validated object (a fast preset for tests included)."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+
+@dataclass(frozen=True, slots=True)
+class PlannerParams:
+    """What the planner optimises and how much work it may do (a move budget, never a clock)."""
+
+    exponent: float = 4.0  # the paper's a in C = sum D_k^a; 3..6 work well (paper 2)
+    minmax: bool = False  # minimise the longest path instead (the limit of large a)
+    depot: tuple[float, float] | None = None  # a base every path starts and ends at
+    seed: int = 0  # seeds the choice of the K initial sensors (paper 2.1)
+    neighbours: int = 12  # KD-tree neighbours per sensor that every move tests (paper 2.1)
+    kmeans_iterations: int = 60  # Lloyd rounds; K-means settles in well under this on fields
+    seed_swaps: int = 0  # maximin replacement steps; 0 means 4 K (it stops when it stops growing)
+    max_evaluations: int = 20_000_000  # move budget: candidate moves evaluated in one call
+    rounds: int = 8  # alternations of inter-path balancing and intra-path 2-opt / Or-opt
+    perturbations: int = 0  # ruin-and-recreate rounds after local search (quality over speed)
+
+    def __post_init__(self) -> None:
+        if isinstance(self.exponent, bool) or not isinstance(self.exponent, int | float):
+            raise ValueError(f"Expected a number for exponent, got {self.exponent!r}")
+        if not (math.isfinite(self.exponent) and 1.0 <= self.exponent <= 64.0):
+            raise ValueError(f"Expected exponent in [1, 64], got {self.exponent}")
+        object.__setattr__(self, "exponent", float(self.exponent))
+        if self.depot is not None:
+            if len(self.depot) != 2 or not all(
+                isinstance(v, int | float) and not isinstance(v, bool) and math.isfinite(v)
+                for v in self.depot
+            ):
+                raise ValueError(f"Expected depot None or two finite numbers, got {self.depot!r}")
+            object.__setattr__(self, "depot", (float(self.depot[0]), float(self.depot[1])))
+        for name in ("seed", "neighbours", "kmeans_iterations", "seed_swaps", "max_evaluations",
+                     "rounds", "perturbations"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, int):
+                raise ValueError(f"Expected an integer for {name}, got {v!r}")
+        if self.seed < 0:
+            raise ValueError(f"Expected seed >= 0, got {self.seed}")
+        if self.neighbours < 1:
+            raise ValueError(f"Expected neighbours >= 1, got {self.neighbours}")
+        for name in ("kmeans_iterations", "seed_swaps", "max_evaluations", "rounds",
+                     "perturbations"):
+            if getattr(self, name) < 0:
+                raise ValueError(f"Expected {name} >= 0, got {getattr(self, name)}")
+
+
+FAST = PlannerParams(neighbours=8, kmeans_iterations=20, rounds=3, max_evaluations=2_000_000)
+"""A fast preset for tests and the harness: a little worse, several times quicker."""

@@ -1,0 +1,149 @@
+"""plan(): paper 2.1 initialisation, then balancing and local search under a move budget."""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping, Sequence
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+from planner.construct import kmeans, maximin_seeds, subnet_path
+from planner.model import Plan, Point, make_plan
+from planner.params import PlannerParams
+from planner.tours import Tours
+from shared_state.plan import ID_RE
+
+
+def check_inputs(sensors: Mapping[str, Point], uavs: Sequence[str]) -> tuple[list[str], list[str]]:
+    """Validate ids and coordinates; return sorted sensor ids and sorted UAV ids."""
+    if isinstance(uavs, str):
+        raise ValueError(f"Expected a sequence of UAV ids, got the string {uavs!r}")
+    if len(uavs) < 1:
+        raise ValueError(f"Expected k >= 1 UAVs, got {len(uavs)}")
+    ulist = sorted(uavs)
+    if len(set(ulist)) != len(ulist):
+        raise ValueError("Expected distinct UAV ids, got duplicates")
+    for u in ulist:
+        if not isinstance(u, str) or not ID_RE.match(u):
+            raise ValueError(f"Expected a UAV id matching {ID_RE.pattern}, got {u!r}")
+    ids = sorted(sensors)
+    for s in ids:
+        if not isinstance(s, str) or not ID_RE.match(s):
+            raise ValueError(f"Expected a sensor id matching {ID_RE.pattern}, got {s!r}")
+        x, y = sensors[s]
+        if not (math.isfinite(x) and math.isfinite(y)):
+            raise ValueError(f"Expected finite coordinates for sensor {s!r}, got ({x}, {y})")
+    return ids, ulist
+
+
+def neighbour_lists(xy: np.ndarray, k: int) -> list[list[int]]:
+    """The k nearest other sensors of every sensor, nearest first (ties by index)."""
+    n = len(xy)
+    if n < 2:
+        return [[] for _ in range(n)]
+    kk = min(n, k + 1)
+    dist, idx = cKDTree(xy).query(xy, k=kk)
+    dist = np.asarray(dist).reshape(n, kk)
+    idx = np.asarray(idx).reshape(n, kk)
+    out = []
+    for i in range(n):
+        order = np.lexsort((idx[i], dist[i]))
+        out.append([int(idx[i, t]) for t in order if int(idx[i, t]) != i][:k])
+    return out
+
+
+def build_tours(
+    xy: np.ndarray, routes: list[list[int]], params: PlannerParams, depot_first: bool = False
+) -> Tours:
+    """Wrap sensor routes (global indices) into Tours, adding a depot node per route if any.
+
+    The depot goes where it adds least, or first (a previous plan's paths start there).
+    """
+    n = len(xy)
+    xs = [float(v) for v in xy[:, 0]] if n else []
+    ys = [float(v) for v in xy[:, 1]] if n else []
+    if params.depot is not None:
+        xs += [params.depot[0]] * len(routes)
+        ys += [params.depot[1]] * len(routes)
+    tours = Tours(xs, ys, n, [list(r) for r in routes], neighbour_lists(xy, params.neighbours),
+                  params.exponent, params.minmax, params.max_evaluations)
+    if params.depot is not None:
+        for r in range(len(routes)):
+            dep = n + r
+            route = tours.routes[r]
+            if depot_first:
+                route.insert(0, dep)
+            elif len(route) <= 1:
+                route.append(dep)
+            else:
+                best_at, best_cost = 0, math.inf
+                for t in range(len(route)):
+                    u, w = route[t - 1], route[t]
+                    c = tours.d(u, dep) + tours.d(dep, w) - tours.d(u, w)
+                    if c < best_cost:
+                        best_at, best_cost = t, c
+                route.insert(best_at, dep)
+            tours._index(r)
+    return tours
+
+
+def improve(tours: Tours, routes: set[int], active: set[int], params: PlannerParams) -> set[int]:
+    """Alternate intra-path 2-opt/Or-opt on changed routes and balancing from active sensors."""
+    touched: set[int] = set()
+    dirty = set(routes)
+    k = params.neighbours
+    for _ in range(max(1, params.rounds)):
+        for r in sorted(dirty):
+            if tours.optimise_route(r, k):
+                touched.add(r)
+        changed: set[int] = set()
+        moves = tours.balance(active, changed)
+        touched |= changed
+        if moves == 0 or tours.budget <= 0:
+            break
+        dirty = changed
+        active = {v for r in changed for v in tours.sensors_of(r)}
+    for r in sorted(dirty):
+        if tours.optimise_route(r, k):
+            touched.add(r)
+    return touched
+
+
+def tours_to_plan(
+    tours: Tours, ids: list[str], ulist: list[str], sensors: Mapping[str, Point],
+    params: PlannerParams,
+) -> Plan:
+    """Turn the tours back into a Plan (depot first, then the sensors in flying order)."""
+    out: dict[str, list[str]] = {}
+    for r, uav in enumerate(ulist):
+        route = tours.routes[r]
+        if params.depot is not None:
+            at = next(t for t, v in enumerate(route) if v >= tours.n)
+            route = route[at + 1:] + route[:at]
+        out[uav] = [ids[v] for v in route]
+    return make_plan(out, sensors, params.exponent, params.depot, params.minmax)
+
+
+def plan(
+    sensors: Mapping[str, Point], uavs: Sequence[str], params: PlannerParams | None = None
+) -> Plan:
+    """A fresh plan: K subnets and closed paths that (locally) minimise sum D_k^a (paper 2.1)."""
+    params = params if params is not None else PlannerParams()
+    ids, ulist = check_inputs(sensors, uavs)
+    n, k = len(ids), len(ulist)
+    xy = np.array([sensors[s] for s in ids], dtype=np.float64).reshape(n, 2)
+    routes: list[list[int]] = [[] for _ in range(k)]
+    if n:
+        ke = min(k, n)
+        seeds = maximin_seeds(xy, ke, params.seed, params.seed_swaps)
+        labels = kmeans(xy, seeds, params.kmeans_iterations)
+        # Cluster c goes to the c-th UAV in order of its lowest sensor index (deterministic).
+        firsts = sorted((int(np.flatnonzero(labels == c)[0]), c) for c in range(ke))
+        for r, (_, c) in enumerate(firsts):
+            members = np.flatnonzero(labels == c)
+            local = subnet_path(xy[members])
+            routes[r] = [int(members[t]) for t in local]
+    tours = build_tours(xy, routes, params)
+    improve(tours, set(range(k)), set(range(n)), params)
+    return tours_to_plan(tours, ids, ulist, sensors, params)
