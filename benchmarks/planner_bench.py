@@ -1,0 +1,713 @@
+"""Planner benchmarks: the paper's examples, speed, adaptation and quality against baselines (JSON out).
+
+usage: planner_bench.py [--quick | --smoke] [--only SECTION,...] [--out FILE] [--compare OLD.json]
+                        [--figures DIR]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import platform
+import statistics
+import sys
+import time
+from collections.abc import Callable, Iterator, Mapping, Sequence
+from contextlib import contextmanager
+from dataclasses import dataclass
+from datetime import UTC, datetime
+from pathlib import Path
+from typing import Any
+
+import baselines as bl
+import numpy as np
+
+BENCH = Path(__file__).resolve().parent
+REPO = BENCH.parent
+SHARED = REPO.parent / "shared"
+TSPLIB = SHARED / "bench" / "tsplib"
+REFERENCE = SHARED / "bench" / "mtsp_reference"
+FIELD124 = REPO / "sim_harness" / "data" / "field124.csv"
+CHECK_PLAN = SHARED / "tools" / "check_plan.py"
+SECTIONS = ("paper", "speed", "adapt", "depot", "nodepot")
+EXPONENTS = (3.0, 4.0, 6.0)
+SMALL = ("eil51", "berlin52", "eil76", "rat99")
+LARGE = ("rat783", "pr1002", "pcb1173")
+
+Json = dict[str, Any]
+
+
+# ---------------------------------------------------------------- the planner, behind one seam
+
+
+@dataclass(frozen=True)
+class Solved:
+    """A planner result as the benchmark sees it: paths by UAV, the record and the wall time."""
+
+    uavs: tuple[str, ...]
+    paths: tuple[tuple[str, ...], ...]
+    record: Any  # shared_state.plan.PlanRecord
+    wall_s: float
+    phases_s: Mapping[str, float]
+
+    def assignment(self) -> dict[str, str]:
+        """Sensor id -> UAV id."""
+        return {s: u for u, p in zip(self.uavs, self.paths, strict=True) for s in p}
+
+    def subnet(self, uav: str) -> frozenset[str]:
+        """The sensors of one UAV."""
+        return frozenset(self.paths[self.uavs.index(uav)])
+
+
+def _params(exponent: float, minmax: bool, depot: bl.Point | None, **extra: Any) -> Any:
+    from planner import PlannerParams
+
+    kwargs: dict[str, Any] = {"exponent": exponent, "depot": depot, **extra}
+    if minmax:
+        kwargs["minmax"] = True
+    return PlannerParams(**kwargs)
+
+
+def _solved(result: Any, wall_s: float, phases_s: Mapping[str, float] | None = None) -> Solved:
+    from planner import to_record
+
+    plan = getattr(result, "plan", result)  # an AdaptResult carries its Plan
+    record = to_record(plan)
+    uavs = tuple(p.uav for p in record.paths)
+    paths = tuple(tuple(p.sensors) for p in record.paths)
+    return Solved(uavs, paths, record, wall_s, dict(phases_s or {}))
+
+
+# The planner reports no phase timings (it may not read the clock), so the benchmark wraps the
+# functions that plan() calls for each phase and times them from outside.
+PHASES = (
+    ("planner.solve", "maximin_seeds", "seeding"),
+    ("planner.solve", "kmeans", "kmeans"),
+    ("planner.solve", "subnet_path", "hull_insertion"),
+    ("planner.solve", "neighbour_lists", "neighbours"),
+    ("planner.tours:Tours", "balance", "balancing"),
+    ("planner.tours:Tours", "optimise_route", "local_search"),
+)
+
+
+@contextmanager
+def phase_timer() -> Iterator[dict[str, float]]:
+    """Time the planner's phases by wrapping its functions; yields phase -> seconds."""
+    import importlib
+
+    spent: dict[str, float] = {}
+    undo: list[tuple[Any, str, Any]] = []
+
+    def wrap(fn: Callable[..., Any], phase: str) -> Callable[..., Any]:
+        def timed(*args: Any, **kwargs: Any) -> Any:
+            start = time.perf_counter()
+            try:
+                return fn(*args, **kwargs)
+            finally:
+                spent[phase] = spent.get(phase, 0.0) + time.perf_counter() - start
+
+        return timed
+
+    for where, attr, phase in PHASES:
+        module_name, _, cls = where.partition(":")
+        owner: Any = importlib.import_module(module_name)
+        if cls:
+            owner = getattr(owner, cls, None)
+        original = getattr(owner, attr, None) if owner is not None else None
+        if original is None:
+            continue  # renamed in the planner: that phase is simply not reported
+        undo.append((owner, attr, original))
+        setattr(owner, attr, wrap(original, phase))
+    try:
+        yield spent
+    finally:
+        for owner, attr, original in reversed(undo):
+            setattr(owner, attr, original)
+
+
+def solve(
+    points: bl.Points,
+    uavs: Sequence[str],
+    exponent: float = 4.0,
+    minmax: bool = False,
+    depot: bl.Point | None = None,
+    phases: bool = False,
+    **extra: Any,
+) -> Solved:
+    """Plan from scratch with the project's planner and time it from outside."""
+    from planner import plan
+
+    params = _params(exponent, minmax, depot, **extra)
+    sensors = dict(points)
+    if not phases:
+        start = time.perf_counter()
+        result = plan(sensors, list(uavs), params)
+        return _solved(result, time.perf_counter() - start)
+    with phase_timer() as spent:
+        start = time.perf_counter()
+        result = plan(sensors, list(uavs), params)
+        wall = time.perf_counter() - start
+    return _solved(result, wall, {**spent, "other": wall - sum(spent.values())})
+
+
+def readapt(
+    previous: Solved, points: bl.Points, uavs: Sequence[str], exponent: float = 4.0, **extra: Any
+) -> Solved:
+    """Adapt a previous plan to new sensors and UAVs with the project's planner, timed from outside."""
+    from planner import adapt, from_record
+
+    params = _params(exponent, False, None, **extra)
+    prev = from_record(previous.record)
+    sensors = dict(points)
+    start = time.perf_counter()
+    result = adapt(prev, sensors, list(uavs), params)
+    return _solved(result, time.perf_counter() - start)
+
+
+def read_points(path: Path) -> dict[str, bl.Point]:
+    """Sensors from a CSV / GeoJSON / TSPLIB file through the planner's own reader."""
+    from planner.fileio import read_sensors
+
+    sensors, _origin = read_sensors(path)
+    return {str(k): (float(v[0]), float(v[1])) for k, v in sensors.items()}
+
+
+def uav_ids(k: int) -> list[str]:
+    """`--uavs K` naming: uav-0 .. uav-(K-1)."""
+    return [f"uav-{i}" for i in range(k)]
+
+
+def measure(points: bl.Points, s: Solved, depot: bl.Point | None = None) -> Json:
+    """Independent measures of a planner result (and a check that the planner's lengths agree)."""
+    ev = bl.evaluate(points, s.paths, depot)
+    claimed = [p.length for p in s.record.paths]
+    worst = max(abs(a - b) / max(1.0, b) for a, b in zip(claimed, ev.lengths, strict=True))
+    return {**ev.to_map(EXPONENTS), "wall_s": s.wall_s, "length_claim_rel_err": worst}
+
+
+# ---------------------------------------------------------------- instances
+
+
+def tsplib_instance(name: str) -> tuple[dict[str, bl.Point], bl.Point]:
+    """A TSPLIB instance split into its sensors (nodes 2..n) and its depot (node 1)."""
+    pts = read_points(TSPLIB / f"{name}.tsp")
+    depot = pts.pop("1")
+    return pts, depot
+
+
+def uniform_field(n: int, side_m: float = 10_000.0) -> dict[str, bl.Point]:
+    """N sensors uniform in a square, seeded by N so every run sees the same field."""
+    xy = np.random.default_rng(n).uniform(0.0, side_m, size=(n, 2))
+    width = len(str(n - 1))
+    return {f"s{i:0{width}d}": (float(x), float(y)) for i, (x, y) in enumerate(xy)}
+
+
+def references() -> dict[tuple[str, int], Json]:
+    """The best known min-max depot solution per (instance, m), validated by our evaluator."""
+    best: dict[tuple[str, int], Json] = {}
+    for name in ("minmax_depot1_mtsplib.json", "minmax_depot1_large_m10.json"):
+        for sol in json.loads((REFERENCE / name).read_text())["solutions"]:
+            key = (str(sol["instance"]), int(sol["m"]))
+            if key not in best or sol["max_len"] < best[key]["max_len"]:
+                best[key] = sol
+    return best
+
+
+def check_reference(sol: Json, pts: bl.Points, depot: bl.Point) -> float:
+    """Re-measure a reference solution; raise if its stated lengths are not reproduced."""
+    routes = [[str(v) for v in r[1:-1]] for r in sol["routes"]]
+    ev = bl.evaluate(pts, routes, depot)
+    for got, stated in zip(ev.lengths, sol["lengths"], strict=True):
+        if abs(got - stated) > 1e-3:
+            raise RuntimeError(f"{sol['instance']} m={sol['m']}: route length {got} vs stated {stated}")
+    return ev.longest
+
+
+# ---------------------------------------------------------------- sections
+
+
+def _range(counts: Sequence[int]) -> list[int]:
+    return [min(counts), max(counts)]
+
+
+def _churn(before: Solved, after: Solved) -> Json:
+    """Who moved: subnets changed among the UAVs in both plans, and sensors that changed UAV."""
+    a, b = before.assignment(), after.assignment()
+    common = sorted(set(a) & set(b))
+    moved = [s for s in common if a[s] != b[s]]
+    kept_uavs = sorted(set(before.uavs) & set(after.uavs))
+    changed = [u for u in kept_uavs if before.subnet(u) != after.subnet(u)]
+    return {
+        "subnets_kept": len(kept_uavs),
+        "subnets_changed": len(changed),
+        "unchanged_uavs": [u for u in kept_uavs if u not in changed],
+        "sensors_changed_uav": len(moved),
+        "moved_sensor_ids": moved,
+    }
+
+
+def paper_section(points: dict[str, bl.Point], ks: Sequence[int], leave: str, figures: Path | None) -> Json:
+    """The paper's examples on the 124-sensor field: K = 1, 10, 16, then one UAV of 16 leaves."""
+    out: Json = {"n": len(points), "plans": {}}
+    solved: dict[int, Solved] = {}
+    for k in ks:
+        s = solve(points, uav_ids(k))
+        solved[k] = s
+        m = measure(points, s)
+        m["sensors_per_path_range"] = _range(m["sensors_per_path"])
+        out["plans"][str(k)] = m
+    if 16 in solved:
+        before = solved[16]
+        survivors = [u for u in before.uavs if u != leave]
+        after = readapt(before, points, survivors)
+        m = measure(points, after)
+        forced = len(before.subnet(leave))
+        churn = _churn(before, after)
+        voluntary = churn["sensors_changed_uav"] - forced
+        out["leave"] = {
+            "uav": leave,
+            "forced": forced,
+            "voluntary": voluntary,
+            "voluntary_over_forced": voluntary / forced if forced else None,
+            "cost_before": {f"{a:g}": bl.evaluate(points, before.paths).cost(a) for a in EXPONENTS},
+            "cost_after": m["cost"],
+            "longest_before": out["plans"]["16"]["longest"],
+            "longest_after": m["longest"],
+            "wall_s": after.wall_s,
+            **{k: v for k, v in churn.items() if k != "moved_sensor_ids"},
+        }
+        immediate = _immediate(before, points, survivors)
+        out["leave"]["immediate"] = {
+            k: v for k, v in _churn(before, immediate).items() if k != "moved_sensor_ids"
+        }
+        # Every departure, not just the paper's: how many of the 15 subnets change.
+        spread = []
+        for gone in before.uavs:
+            rest = [u for u in before.uavs if u != gone]
+            spread.append(_churn(before, readapt(before, points, rest))["subnets_changed"])
+        out["leave_any"] = {
+            "subnets_changed_min": min(spread),
+            "subnets_changed_median": statistics.median(spread),
+            "subnets_changed_max": max(spread),
+        }
+        if figures is not None:
+            _figures(figures, points, solved, immediate, after)
+    return out
+
+
+def _immediate(before: Solved, points: bl.Points, survivors: Sequence[str]) -> Solved:
+    """The paper's figure 5: the departed UAV's sensors absorbed, before any rebalancing.
+
+    A move budget of zero stops the planner right after the nearest-path insertion.
+    """
+    return readapt(before, points, survivors, max_evaluations=0)
+
+
+def _figures(
+    figures: Path, points: bl.Points, solved: Mapping[int, Solved], immediate: Solved, after: Solved
+) -> None:
+    figures.mkdir(parents=True, exist_ok=True)
+    titles = {
+        2: (solved.get(1), "Figure 2: one UAV"),
+        3: (solved.get(10), "Figure 3: paths and subnets for ten UAVs"),
+        4: (solved.get(16), "Figure 4: paths and subnets for sixteen UAVs"),
+        5: (immediate, "Figure 5: after the departure of the UAV of subnet 10 (before rebalancing)"),
+        6: (after, "Figure 6: final paths after the departure"),
+    }
+    for num, (s, title) in titles.items():
+        if s is not None:
+            draw(points, s, title, figures / f"paper_fig{num}.png")
+
+
+def draw(points: bl.Points, s: Solved, title: str, path: Path) -> None:
+    """One PNG in the paper's style: one colour per UAV, sensors marked, UAV ids labelled."""
+    try:
+        from planner import draw as pdraw
+
+        pdraw.draw_plan(s.record, dict(points), path, title=title)
+        return
+    except (ImportError, AttributeError):
+        pass  # planner.draw missing or differently named: draw it here instead
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(7, 7))
+    cmap = plt.get_cmap("tab20")
+    for i, (uav, seq) in enumerate(zip(s.uavs, s.paths, strict=True)):
+        if not seq:
+            continue
+        xy = np.array([points[p] for p in (*seq, seq[0])])
+        ax.plot(xy[:, 0], xy[:, 1], "-o", color=cmap(i % 20), ms=3, lw=1.2)
+        cx, cy = xy[:-1].mean(axis=0)
+        ax.annotate(uav.removeprefix("uav-"), (cx, cy), ha="center", fontsize=9, weight="bold")
+    ax.set_title(title, fontsize=10)
+    ax.set_aspect("equal")
+    fig.savefig(path, dpi=110, bbox_inches="tight")
+    plt.close(fig)
+
+
+def _fit_exponent(ns: Sequence[int], ts: Sequence[float]) -> float | None:
+    pairs = [(math.log(n), math.log(t)) for n, t in zip(ns, ts, strict=True) if t > 0]
+    if len(pairs) < 2:
+        return None
+    x, y = np.array(pairs).T
+    return float(np.polyfit(x, y, 1)[0])
+
+
+def speed_section(ns: Sequence[int], cap_s: float) -> Json:
+    """Wall time (and per phase, when the planner reports it) on uniform fields, and its exponent in N."""
+    out: Json = {"cap_s": cap_s, "runs": []}
+    for label, kfun in (("K=10", lambda n: 10), ("K=N/100", lambda n: max(1, round(n / 100)))):
+        last: tuple[int, float] | None = None
+        times: list[tuple[int, float]] = []
+        for n in ns:
+            k = kfun(n)
+            if last is not None and last[1] * (n / last[0]) ** 2 > cap_s:
+                out["runs"].append({"series": label, "n": n, "k": k, "skipped": "projected over cap"})
+                continue
+            pts = uniform_field(n)
+            s = solve(pts, uav_ids(k), phases=True)
+            ev = bl.evaluate(pts, s.paths)
+            out["runs"].append(
+                {"series": label, "n": n, "k": k, "wall_s": s.wall_s, "phases_s": dict(s.phases_s),
+                 "longest": ev.longest, "total": ev.total}
+            )
+            last = (n, s.wall_s)
+            times.append(last)
+        big = [(n, t) for n, t in times if n >= 1000]
+        out[f"exponent_{label}"] = _fit_exponent([n for n, _ in times], [t for _, t in times])
+        out[f"exponent_1000plus_{label}"] = _fit_exponent([n for n, _ in big], [t for _, t in big])
+    return out
+
+
+def adapt_section(n: int, k: int, changes: int, repeats: int) -> Json:
+    """Time and churn of each of the four exceptions at N sensors and K UAVs."""
+    pts = uniform_field(n)
+    uavs = uav_ids(k)
+    base = solve(pts, uavs)
+    rng = np.random.default_rng(n * 1000 + k)
+    gone_sensors = sorted(rng.choice(sorted(pts), size=changes, replace=False).tolist())
+    fresh_xy = rng.uniform(0.0, 10_000.0, size=(changes, 2))
+    fresh = {f"new{i:03d}": (float(x), float(y)) for i, (x, y) in enumerate(fresh_xy)}
+    leaving = uavs[len(uavs) // 2]
+    cases: dict[str, tuple[dict[str, bl.Point], list[str]]] = {
+        "uav_leaves": (pts, [u for u in uavs if u != leaving]),
+        "uav_enters": (pts, [*uavs, "uav-new"]),
+        "sensors_leave": ({s: p for s, p in pts.items() if s not in gone_sensors}, uavs),
+        "sensors_enter": ({**pts, **fresh}, uavs),
+    }
+    out: Json = {"n": n, "k": k, "changes": changes, "plan_wall_s": base.wall_s, "cases": {}}
+    for name, (new_pts, new_uavs) in cases.items():
+        walls = []
+        after = base
+        for _ in range(repeats):
+            after = readapt(base, new_pts, new_uavs)
+            walls.append(after.wall_s)
+        churn = _churn(base, after)
+        if name == "uav_leaves":
+            forced = len(base.subnet(leaving))
+        elif name == "uav_enters":
+            forced = len(after.subnet("uav-new"))
+        else:
+            forced = changes
+        # Sensors that had to move are the departed UAV's (or the newcomer's); all others moved by choice.
+        voluntary = churn["sensors_changed_uav"] - (forced if name.startswith("uav") else 0)
+        ev = bl.evaluate(new_pts, after.paths)
+        out["cases"][name] = {
+            "wall_s_median": statistics.median(walls),
+            "wall_s_max": max(walls),
+            "forced": forced,
+            "voluntary": voluntary,
+            "voluntary_over_forced": voluntary / forced if forced else None,
+            "subnets_changed": churn["subnets_changed"],
+            "subnets_kept": churn["subnets_kept"],
+            "cost_before": bl.evaluate(pts, base.paths).cost(4.0),
+            "cost_after": ev.cost(4.0),
+            "longest_after": ev.longest,
+        }
+    return out
+
+
+def depot_section(small: Sequence[str], ms: Sequence[int], large: Sequence[str], ortools: bool) -> Json:
+    """Min-max with depot node 1: planner vs the best known solution and vs OR-Tools at equal time."""
+    refs = references()
+    out: Json = {"cases": []}
+    todo = [(name, m) for name in small for m in ms] + [(name, 10) for name in large]
+    cache: dict[str, tuple[dict[str, bl.Point], bl.Point]] = {}
+    for name, m in todo:
+        if name not in cache:
+            cache[name] = tsplib_instance(name)
+        pts, depot = cache[name]
+        ref = refs[(name, m)]
+        ref_longest = check_reference(ref, pts, depot)
+        s = solve(pts, uav_ids(m), minmax=True, depot=depot)
+        ours = bl.evaluate(pts, s.paths, depot)
+        row: Json = {
+            "instance": name, "m": m, "reference": ref_longest, "planner": ours.longest,
+            "planner_wall_s": s.wall_s, "ratio_to_reference": ours.longest / ref_longest,
+        }
+        if ortools:
+            start = time.perf_counter()
+            routes = bl.ortools_minmax_depot(pts, depot, m, s.wall_s)
+            row["ortools_wall_s"] = time.perf_counter() - start
+            if routes is None:
+                row["ortools"] = None
+                row["ratio_to_ortools"] = None
+            else:
+                theirs = bl.evaluate(pts, routes, depot).longest
+                row["ortools"] = theirs
+                row["ratio_to_ortools"] = ours.longest / theirs
+        out["cases"].append(row)
+        print(f"  depot {name} m={m}: {row['ratio_to_reference']:.3f} of ref", file=sys.stderr)
+    small_rows = [r for r in out["cases"] if r["instance"] in SMALL]
+    if small_rows:
+        out["mean_ratio_to_reference_mtsplib"] = statistics.fmean(r["ratio_to_reference"] for r in small_rows)
+    vs = [r["ratio_to_ortools"] for r in out["cases"] if r.get("ratio_to_ortools") is not None]
+    if vs:
+        out["worst_ratio_to_ortools"] = max(vs)
+    return out
+
+
+def nodepot_section(instances: Sequence[tuple[str, Sequence[int]]], exponents: Sequence[float], runs: int) -> Json:
+    """The paper's problem (no depot) against K-means+elkai and one elkai tour cut into K paths."""
+    out: Json = {"cases": []}
+    for name, ks in instances:
+        pts, depot = tsplib_instance(name)
+        pts = {**pts, "1": depot}  # without a depot node 1 is an ordinary sensor
+        start = time.perf_counter()
+        tour = bl.elkai_tour(pts, sorted(pts), runs=runs)
+        tour_s = time.perf_counter() - start
+        for k in ks:
+            cut = bl.evaluate(pts, bl.cut_tour(pts, tour, k))
+            km = bl.evaluate(pts, bl.kmeans_elkai(pts, k, runs=runs))
+            better = min(cut.longest, km.longest)
+            row: Json = {
+                "instance": name, "k": k, "tour_s": tour_s,
+                "cut": cut.to_map(EXPONENTS), "kmeans_elkai": km.to_map(EXPONENTS),
+                "better_baseline_longest": better, "planner": {},
+            }
+            for a in exponents:
+                s = solve(pts, uav_ids(k), exponent=a)
+                m = measure(pts, s)
+                m["longest_over_better_baseline"] = m["longest"] / better
+                row["planner"][f"{a:g}"] = m
+            out["cases"].append(row)
+            r4 = row["planner"].get("4", next(iter(row["planner"].values())))
+            print(f"  nodepot {name} K={k}: {r4['longest_over_better_baseline']:.3f} of baseline", file=sys.stderr)
+    return out
+
+
+def cross_check(points: bl.Points, s: Solved, k: int, scratch: Path) -> Json:
+    """Run the shared independent checker on one plan file and compare with our evaluator."""
+    import subprocess
+
+    scratch.mkdir(parents=True, exist_ok=True)
+    csv = scratch / "crosscheck_sensors.csv"
+    csv.write_text("id,x,y\n" + "".join(f"{i},{x!r},{y!r}\n" for i, (x, y) in sorted(points.items())))
+    plan_file = scratch / "crosscheck_plan.json"
+    plan_file.write_text(json.dumps(s.record.to_map()))
+    proc = subprocess.run(
+        [sys.executable, str(CHECK_PLAN), str(csv), str(plan_file), "--uavs", str(k)],
+        capture_output=True, text=True, timeout=60, check=False,
+    )
+    if proc.returncode != 0:
+        return {"valid": False, "stderr": proc.stderr.strip()}
+    theirs = json.loads(proc.stdout)
+    ours = bl.evaluate(points, s.paths)
+    return {
+        "valid": True,
+        "max_agrees": abs(theirs["max"] - ours.longest) <= 1e-6 * max(1.0, ours.longest),
+        "sum_agrees": abs(theirs["sum"] - ours.total) <= 1e-6 * max(1.0, ours.total),
+    }
+
+
+# ---------------------------------------------------------------- targets, compare, main
+
+
+def targets(r: Json) -> list[Json]:
+    """Each target of issue 2 with the measured value and met / not met."""
+    rows: list[Json] = []
+
+    def add(name: str, value: float | None, limit: float, unit: str = "") -> None:
+        met = value is not None and value <= limit
+        rows.append({"target": name, "value": value, "limit": limit, "unit": unit, "met": met})
+
+    speed = r.get("speed")
+    if speed:
+        by = {(x["series"], x["n"]): x for x in speed["runs"] if "wall_s" in x}
+        if ("K=10", 1000) in by:
+            add("plan N=1000 K=10", by[("K=10", 1000)]["wall_s"], 0.5, "s")
+        if ("K=N/100", 10000) in by:
+            add("plan N=10000 K=100", by[("K=N/100", 10000)]["wall_s"], 10.0, "s")
+        for label in ("K=10", "K=N/100"):
+            e = speed.get(f"exponent_1000plus_{label}")
+            if e is not None:
+                add(f"time exponent N=1000..10000 ({label})", e, 1.3)
+    adapt = r.get("adapt")
+    if adapt:
+        for name, c in adapt["cases"].items():
+            add(f"adapt {name} N={adapt['n']} K={adapt['k']}", c["wall_s_max"], 0.05, "s")
+        for name, c in adapt["cases"].items():
+            if c["voluntary_over_forced"] is not None:
+                add(f"churn {name}: voluntary / forced", c["voluntary_over_forced"], 2.0)
+    paper = r.get("paper")
+    if paper and "leave" in paper and paper["leave"]["voluntary_over_forced"] is not None:
+        add("churn field124 K=16 UAV leaves: voluntary / forced", paper["leave"]["voluntary_over_forced"], 2.0)
+    depot = r.get("depot")
+    if depot:
+        if "mean_ratio_to_reference_mtsplib" in depot:
+            add("depot min-max mTSPLib mean ratio to reference", depot["mean_ratio_to_reference_mtsplib"], 1.03)
+        if "worst_ratio_to_ortools" in depot:
+            add("depot min-max worst ratio to OR-Tools at equal time", depot["worst_ratio_to_ortools"], 1.0)
+        for c in depot["cases"]:
+            if c["instance"] in LARGE:
+                add(f"depot {c['instance']} m=10 ratio to reference", c["ratio_to_reference"], 1.05)
+                add(f"depot {c['instance']} m=10 wall time", c["planner_wall_s"], 30.0, "s")
+    nodepot = r.get("nodepot")
+    if nodepot and nodepot["cases"]:
+        for a in ("4",):
+            vals = [c["planner"][a]["longest_over_better_baseline"] for c in nodepot["cases"] if a in c["planner"]]
+            if vals:
+                add(f"no depot (a={a}) worst longest / better baseline", max(vals), 0.95)
+    return rows
+
+
+def _item_key(v: Any, i: int) -> str:
+    if isinstance(v, dict) and "series" in v:
+        return f"{v['series']}/n{v['n']}"
+    if isinstance(v, dict) and "instance" in v:
+        return "/".join([str(v["instance"]), *(f"{x}{v[x]}" for x in ("m", "k") if x in v)])
+    return str(i)
+
+
+def _flatten(prefix: str, value: Any, out: dict[str, float]) -> None:
+    """Numeric leaves by dotted key; lists of numbers (sensors per path) are left out."""
+    if isinstance(value, bool):
+        return
+    if isinstance(value, int | float):
+        out[prefix] = float(value)
+    elif isinstance(value, dict):
+        for k in sorted(value):
+            _flatten(f"{prefix}.{k}" if prefix else str(k), value[k], out)
+    elif isinstance(value, list):
+        for i, v in enumerate(value):
+            if isinstance(v, dict):
+                _flatten(f"{prefix}[{_item_key(v, i)}]", v, out)
+
+
+def compare(new: Json, old: Json) -> list[str]:
+    """Lines `metric old new new/old` for every numeric result present in both files."""
+    a: dict[str, float] = {}
+    b: dict[str, float] = {}
+    _flatten("", old.get("results", old), a)
+    _flatten("", new.get("results", new), b)
+    lines = []
+    for key in sorted(set(a) & set(b)):
+        ratio = b[key] / a[key] if a[key] else float("nan")
+        lines.append(f"{key}\t{a[key]:.6g}\t{b[key]:.6g}\t{ratio:.3f}")
+    return lines
+
+
+@dataclass(frozen=True)
+class Preset:
+    """What one run covers."""
+
+    paper_ks: tuple[int, ...]
+    speed_ns: tuple[int, ...]
+    speed_cap_s: float
+    adapt: tuple[int, int, int, int]  # n, k, changes, repeats
+    depot_small: tuple[str, ...]
+    depot_ms: tuple[int, ...]
+    depot_large: tuple[str, ...]
+    nodepot: tuple[tuple[str, tuple[int, ...]], ...]
+    exponents: tuple[float, ...]
+    lkh_runs: int
+
+
+PRESETS: dict[str, Preset] = {
+    "full": Preset(
+        paper_ks=(1, 10, 16), speed_ns=(125, 250, 500, 1000, 2000, 5000, 10000), speed_cap_s=120.0,
+        adapt=(1000, 16, 10, 5), depot_small=SMALL, depot_ms=(2, 3, 5, 7), depot_large=LARGE,
+        nodepot=tuple((n, (2, 3, 5, 7, 10)) for n in SMALL) + tuple((n, (10,)) for n in LARGE),
+        exponents=EXPONENTS, lkh_runs=1,
+    ),
+    "quick": Preset(
+        paper_ks=(1, 10, 16), speed_ns=(125, 250, 500, 1000, 2000), speed_cap_s=10.0,
+        adapt=(1000, 16, 10, 3), depot_small=("eil51", "rat99"), depot_ms=(2, 5), depot_large=(),
+        nodepot=(("eil51", (3, 7)), ("berlin52", (5,))), exponents=(4.0,), lkh_runs=1,
+    ),
+    "smoke": Preset(
+        paper_ks=(10, 16), speed_ns=(125, 250), speed_cap_s=5.0,
+        adapt=(250, 4, 3, 1), depot_small=("eil51",), depot_ms=(3,), depot_large=(),
+        nodepot=(("eil51", (3,)),), exponents=(4.0,), lkh_runs=1,
+    ),
+}
+
+
+def run(preset: Preset, sections: Sequence[str], figures: Path | None, ortools: bool) -> Json:
+    """Run the chosen sections of one preset and return the results map."""
+    results: Json = {}
+    steps: dict[str, Callable[[], Json]] = {
+        "paper": lambda: paper_section(read_points(FIELD124), preset.paper_ks, "uav-9", figures),
+        "speed": lambda: speed_section(preset.speed_ns, preset.speed_cap_s),
+        "adapt": lambda: adapt_section(*preset.adapt),
+        "depot": lambda: depot_section(preset.depot_small, preset.depot_ms, preset.depot_large, ortools),
+        "nodepot": lambda: nodepot_section(preset.nodepot, preset.exponents, preset.lkh_runs),
+    }
+    for name in sections:
+        start = time.perf_counter()
+        print(f"section {name} ...", file=sys.stderr)
+        results[name] = steps[name]()
+        results[name]["section_wall_s"] = time.perf_counter() - start
+        print(f"section {name}: {results[name]['section_wall_s']:.1f} s", file=sys.stderr)
+    return results
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Parse flags, run, write the JSON, print targets (and ratios against an older file)."""
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    size = ap.add_mutually_exclusive_group()
+    size.add_argument("--quick", action="store_true", help="a subset in under 2 minutes")
+    size.add_argument("--smoke", action="store_true", help="tiny instances, for the test suite")
+    ap.add_argument("--only", default=",".join(SECTIONS), help=f"comma-separated sections of {SECTIONS}")
+    ap.add_argument("--out", type=Path, default=None, help="result JSON (default benchmarks/out/planner[_quick].json)")
+    ap.add_argument("--compare", type=Path, default=None, help="an older result JSON to print ratios against")
+    ap.add_argument("--figures", type=Path, default=None, help="where to draw the paper's figures 2-6")
+    ap.add_argument("--no-ortools", action="store_true", help="skip the OR-Tools baseline")
+    args = ap.parse_args(argv)
+    name = "smoke" if args.smoke else "quick" if args.quick else "full"
+    sections = [s for s in args.only.split(",") if s]
+    unknown = sorted(set(sections) - set(SECTIONS))
+    if unknown:
+        ap.error(f"unknown sections {unknown}; expected some of {SECTIONS}")
+    out = args.out or BENCH / "out" / ("planner.json" if name == "full" else f"planner_{name}.json")
+    started = time.perf_counter()
+    results = run(PRESETS[name], sections, args.figures, not args.no_ortools)
+    doc: Json = {
+        "bench": "planner",
+        "preset": name,
+        "date": datetime.now(UTC).isoformat(timespec="seconds"),
+        "command": " ".join(["python", "benchmarks/planner_bench.py", *(argv if argv is not None else sys.argv[1:])]),
+        "machine": {"python": platform.python_version(), "cpu": platform.processor() or platform.machine()},
+        "wall_s": time.perf_counter() - started,
+        "results": results,
+    }
+    doc["targets"] = targets(results)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.write_text(json.dumps(doc, indent=1, sort_keys=True) + "\n")
+    for t in doc["targets"]:
+        value = "n/a" if t["value"] is None else f"{t['value']:.4g}"
+        print(f"{'met    ' if t['met'] else 'NOT MET'}  {t['target']}: {value} (limit {t['limit']:g}{t['unit']})")
+    if args.compare is not None:
+        print("metric\told\tnew\tnew/old")
+        for line in compare(doc, json.loads(args.compare.read_text())):
+            print(line)
+    print(f"wrote {out}", file=sys.stderr)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
