@@ -1,0 +1,169 @@
+"""The simulated sensor field: every sensor a zenoh queryable that keeps readings until acked.
+
+One process serves every sensor on `uavfleet/<fleet>/field/<sensor>`. A sensor makes one
+reading per interval (computed lazily from its birth time, so nothing is held in memory per
+reading), answers a UAV's FieldQuery with its unacknowledged readings after dropping those up
+to the UAV's `ack_upto`, records each visit, beacons while it is new and unvisited, and stops
+answering when it dies (commands on stdin). At the end it writes what each sensor produced and
+still holds, for the nothing-lost checker.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import hashlib
+import logging
+import math
+import queue
+import struct
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from shared_state.messages import Beacon, FieldQuery, FieldReply, Reading
+from shared_state.wire import DecodeError, decode, encode
+from sim_harness import zconf
+from sim_harness.proc import JsonLines, command_queue, ready
+
+log = logging.getLogger(__name__)
+BEACON_PERIOD_S = 0.5
+MAX_REPLY = 5000  # readings per reply: well under FieldReply's 1 MiB cap
+
+
+def load_sensors(path: Path, only: int = 0) -> list[tuple[str, float, float]]:
+    """Sensors (id, x, y) of an `id,x,y` CSV, sorted by id; the first `only` if > 0."""
+    with path.open(newline="") as f:
+        rows = sorted((r["id"], float(r["x"]), float(r["y"])) for r in csv.DictReader(f))
+    return rows[:only] if only > 0 else rows
+
+
+def reading_value(sensor: str, seq: int) -> float:
+    """A reproducible reading value (the ground station could verify it)."""
+    h = hashlib.blake2b(f"{sensor}:{seq}".encode(), digest_size=8).digest()
+    return float(struct.unpack(">Q", h)[0]) / 2**64 * 100.0
+
+
+@dataclass(slots=True)
+class SimSensor:
+    """One sensor: readings 1..produced made so far; those <= acked were dropped."""
+
+    id: str
+    x: float
+    y: float
+    born_s: float
+    interval_s: float
+    new: bool = False
+    died_s: float | None = None
+    acked: int = 0
+    visits: int = 0
+
+    def produced(self, now: float) -> int:
+        end = now if self.died_s is None else min(now, self.died_s)
+        return max(0, math.floor((end - self.born_s) / self.interval_s))
+
+    def held(self, now: float) -> range:
+        return range(self.acked + 1, self.produced(now) + 1)
+
+    def reading(self, seq: int) -> Reading:
+        t_ms = int((self.born_s + seq * self.interval_s) * 1000)
+        return Reading(seq, t_ms, reading_value(self.id, seq))
+
+
+class Field:
+    """The field's state and its answers; the process loop does the zenoh calls."""
+
+    def __init__(self, interval_s: float) -> None:
+        self.interval_s = interval_s
+        self.sensors: dict[str, SimSensor] = {}
+
+    def add(self, sid: str, x: float, y: float, now: float, new: bool) -> None:
+        if sid not in self.sensors:
+            self.sensors[sid] = SimSensor(sid, x, y, now, self.interval_s, new=new)
+
+    def kill(self, sid: str, now: float) -> None:
+        s = self.sensors.get(sid)
+        if s is not None and s.died_s is None:
+            s.died_s = now
+
+    def answer(self, sid: str, q: FieldQuery, now: float) -> FieldReply | None:
+        """A live sensor drops what the UAV says was acked and replies with the rest."""
+        s = self.sensors.get(sid)
+        if s is None or s.died_s is not None:
+            return None
+        s.acked = max(s.acked, min(q.ack_upto, s.produced(now)))
+        s.visits += 1
+        held = s.held(now)
+        return FieldReply(sid, s.x, s.y, tuple(s.reading(i) for i in held[:MAX_REPLY]))
+
+    def final(self, now: float) -> dict[str, Any]:
+        return {sid: {"produced": s.produced(now), "held": list(s.held(now)),
+                      "alive": s.died_s is None, "visits": s.visits}
+                for sid, s in sorted(self.sensors.items())}
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Run the field until stdin closes or a stop command or SIGTERM arrives."""
+    ap = argparse.ArgumentParser(prog="uav-sim-field", description=__doc__)
+    ap.add_argument("--fleet", required=True)
+    ap.add_argument("--sensors", type=Path, required=True)
+    ap.add_argument("--only", type=int, default=0)
+    ap.add_argument("--listen", required=True)
+    ap.add_argument("--interval", type=float, default=0.5)
+    ap.add_argument("--history", type=Path, required=True)
+    a = ap.parse_args(argv)
+    logging.basicConfig(level=logging.INFO, format="field %(levelname)s %(message)s")
+    hist = JsonLines(a.history)
+    field = Field(a.interval)
+    now = time.time()
+    for sid, x, y in load_sensors(a.sensors, a.only):
+        field.add(sid, x, y, now, new=False)
+    prefix = f"uavfleet/{a.fleet}/field/"
+    cmds = command_queue()
+    session = zconf.open_session(zconf.config("peer", listen=[a.listen]))
+    try:
+        qbl = session.declare_queryable(prefix + "*", lambda q: cmds.put({"cmd": "query", "q": q}))
+        ready(listen=a.listen)
+        next_beacon = 0.0
+        while True:
+            try:
+                cmd = cmds.get(timeout=0.05)
+            except queue.Empty:
+                cmd = {"cmd": "tick"}
+            now = time.time()
+            if cmd["cmd"] == "stop":
+                break
+            if cmd["cmd"] == "query":
+                q = cmd["q"]
+                sid = str(q.key_expr)[len(prefix):]
+                try:
+                    fq = decode(zconf.payload(q.payload), FieldQuery)
+                except DecodeError:
+                    continue  # a malformed uplink request is dropped, like radio noise
+                reply = field.answer(sid, fq, now)
+                if reply is not None:
+                    q.reply(q.key_expr, encode(reply))
+                    hist.write("visit", sensor=sid, uav=fq.uav, readings=len(reply.readings))
+                del q
+            elif cmd["cmd"] == "die":
+                for sid in cmd["sensors"]:
+                    field.kill(sid, now)
+            elif cmd["cmd"] == "add":
+                for sid, x, y in cmd["sensors"]:
+                    field.add(sid, float(x), float(y), now, new=True)
+            if now >= next_beacon:
+                next_beacon = now + BEACON_PERIOD_S
+                for s in field.sensors.values():
+                    if s.new and s.visits == 0 and s.died_s is None:
+                        session.put(prefix + s.id, encode(Beacon(s.id, s.x, s.y)))
+        qbl.undeclare()
+    finally:
+        hist.write("field_final", sensors=field.final(time.time()))
+        hist.close()
+        zconf.close_within([session])
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
