@@ -1,0 +1,1 @@
+"""Tests of the pure shared_state package."""
