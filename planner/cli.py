@@ -1,0 +1,145 @@
+"""`uav-plan plan` and `uav-plan adapt` (DESIGN.md 3): files in, a plan file out, exit 2 on bad input."""
+
+from __future__ import annotations
+
+import argparse
+import math
+import sys
+from collections.abc import Sequence
+from pathlib import Path as FilePath
+from typing import NoReturn
+
+from planner.adapt import adapt, params_of
+from planner.fileio import InputError, plan_json, read_plan, read_sensors
+from planner.model import Plan
+from planner.params import PlannerParams
+from planner.record import from_record, to_record
+from planner.solve import plan as make_plan
+from shared_state.plan import ID_RE
+
+
+class _Parser(argparse.ArgumentParser):
+    def error(self, message: str) -> NoReturn:
+        # One line, no usage block: bad input is reported like every other bad input.
+        raise InputError(f"uav-plan: {message}")
+
+
+def _uavs(text: str) -> list[str]:
+    text = text.strip()
+    if text.isdigit():
+        k = int(text)
+        if k < 1:
+            raise InputError(f"Expected k >= 1 UAVs, got {k}")
+        return [f"uav-{i}" for i in range(k)]
+    ids = [t.strip() for t in text.split(",") if t.strip()]
+    if not ids:
+        raise InputError("Expected k >= 1 UAVs, got 0")
+    for u in ids:
+        if not ID_RE.match(u):
+            raise InputError(f"Expected a UAV id matching {ID_RE.pattern}, got {u!r}")
+    if len(set(ids)) != len(ids):
+        raise InputError("Expected distinct UAV ids, got duplicates")
+    return ids
+
+
+def _point(text: str) -> tuple[float, float]:
+    parts = text.split(",")
+    try:
+        x, y = (float(v) for v in parts)
+    except ValueError:
+        raise InputError(f"Expected --depot X,Y, got {text!r}") from None
+    if not (math.isfinite(x) and math.isfinite(y)):
+        raise InputError(f"Expected a finite --depot X,Y, got {text!r}")
+    return (x, y)
+
+
+def _parser() -> argparse.ArgumentParser:
+    ap = _Parser(prog="uav-plan", description="Plan or adapt closed UAV paths over a sensor field.")
+    sub = ap.add_subparsers(dest="command", required=True, parser_class=_Parser)
+    p = sub.add_parser("plan", help="a fresh plan (paper 2.1)")
+    p.add_argument("--sensors", required=True, help="CSV id,x,y or id,lat,lon; GeoJSON; TSPLIB .tsp")
+    p.add_argument("--uavs", required=True, help="a count K (uav-0..uav-K-1) or comma-separated ids")
+    obj = p.add_mutually_exclusive_group()
+    obj.add_argument("--exponent", type=float, default=4.0, help="a in C = sum D_k^a (default 4)")
+    obj.add_argument("--minmax", action="store_true", help="minimise the longest path")
+    p.add_argument("--depot", help="X,Y: every path starts and ends there")
+    p.add_argument("--seed", type=int, default=0, help="seeds the initial sensor choice")
+    p.add_argument("--out", help="plan JSON file (default: stdout)")
+    p.add_argument("--png", help="draw the plan to this PNG file")
+    a = sub.add_parser("adapt", help="adapt a plan to new sensors and UAVs (paper 2.2)")
+    a.add_argument("--plan", required=True, help="the previous plan JSON")
+    a.add_argument("--sensors", required=True, help="the sensor field now")
+    a.add_argument("--uavs", required=True, help="the UAVs now: a count or comma-separated ids")
+    a.add_argument("--out", help="plan JSON file (default: stdout)")
+    a.add_argument("--png", help="draw before and after to this PNG file")
+    return ap
+
+
+def _summary(verb: str, p: Plan, extra: str = "") -> str:
+    n = sum(len(x.sensors) for x in p.paths)
+    longest = max(p.lengths, default=0.0)
+    return (f"uav-plan {verb}: {len(p.paths)} paths, {n} sensors, longest {longest:.1f}, "
+            f"cost {p.cost:.6g}{extra}")
+
+
+def run(argv: Sequence[str] | None = None) -> int:
+    """Parse, compute, then write; raise InputError before anything is written."""
+    args = _parser().parse_args(argv)
+    outputs: list[tuple[FilePath, bytes]] = []
+    if args.command == "plan":
+        if not (math.isfinite(args.exponent) and 1.0 <= args.exponent <= 64.0):
+            raise InputError(f"Expected --exponent in [1, 64], got {args.exponent}")
+        if args.seed < 0:
+            raise InputError(f"Expected --seed >= 0, got {args.seed}")
+        uavs = _uavs(args.uavs)
+        sensors, origin = read_sensors(args.sensors)
+        depot = _point(args.depot) if args.depot else None
+        params = PlannerParams(exponent=args.exponent, minmax=args.minmax, depot=depot,
+                               seed=args.seed)
+        result = make_plan(sensors, uavs, params)
+        record = to_record(result, origin=origin)
+        line = _summary("plan", result)
+        if args.png:
+            from planner.draw import render_plan
+
+            outputs.append((FilePath(args.png), render_plan(result, sensors)))
+    else:
+        old = read_plan(args.plan)
+        uavs = _uavs(args.uavs)
+        sensors, origin = read_sensors(args.sensors, origin=old.origin)
+        previous = from_record(old)
+        adapted = adapt(previous, sensors, uavs, params_of(previous))
+        result = adapted.plan
+        record = to_record(result, epoch=old.epoch + 1, parent=old.digest,
+                           origin=origin if origin is not None else old.origin)
+        applied = ",".join(adapted.applied) or "none"
+        line = _summary("adapt", result, f", churn {adapted.churn} ({applied})")
+        if args.png:
+            from planner.draw import render_pair
+
+            outputs.append((FilePath(args.png), render_pair(previous, result, sensors)))
+    text = plan_json(record)
+    if args.out:
+        outputs.insert(0, (FilePath(args.out), text.encode()))
+    for path, data in outputs:
+        path.write_bytes(data)
+    if not args.out:
+        sys.stdout.write(text)
+    sys.stderr.write(line + "\n")
+    return 0
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Entry point of the `uav-plan` console script."""
+    from planner.draw import DrawError
+
+    try:
+        return run(argv)
+    except (InputError, DrawError, ValueError) as e:
+        msg = " ".join(str(e).split())
+        sys.stderr.write(f"{msg if msg.startswith('uav-plan') else 'uav-plan: ' + msg}\n")
+        return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main())
