@@ -31,7 +31,7 @@ def _colours(*plans: Plan) -> dict[str, str]:
     # One colour per UAV id across every panel, so a UAV keeps its colour before and after.
     import matplotlib.colors as mcolors
 
-    palette = [*mcolors.TABLEAU_COLORS.values(), "#000000", "#8b4513", "#2f4f4f", "#6a5acd"]
+    palette: list[str] = [*(str(c) for c in mcolors.TABLEAU_COLORS.values()), "#000000", "#8b4513", "#2f4f4f", "#6a5acd"]
     uavs = sorted({u for p in plans for u in p.uavs})
     return {u: palette[i % len(palette)] for i, u in enumerate(uavs)}
 
