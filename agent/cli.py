@@ -1,0 +1,166 @@
+"""`uav-agent`: one UAV as one process and one zenoh peer (flags in agent/README.md)."""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import math
+import os
+import signal
+import sys
+import threading
+import time
+from collections.abc import Sequence
+from pathlib import Path
+from types import FrameType
+from typing import NoReturn
+
+from agent.config import PRESETS, AgentConfig, load_toml
+from shared_state.plan import ID_RE
+
+CLOSE_DEADLINE_S = 0.6  # SIGTERM -> exit within 1 s even when close() hangs (field notes 1.7)
+
+
+class _Parser(argparse.ArgumentParser):
+    def error(self, message: str) -> NoReturn:
+        # one line, exit 2 (DESIGN.md 3), not argparse's usage block
+        sys.stderr.write(f"uav-agent: error: {message}\n")
+        raise SystemExit(2)
+
+
+def _point(text: str) -> tuple[float, float]:
+    parts = text.split(",")
+    if len(parts) != 2:
+        raise argparse.ArgumentTypeError(f"expected X,Y, got {text!r}")
+    try:
+        x, y = float(parts[0]), float(parts[1])
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected X,Y numbers, got {text!r}") from None
+    if not (math.isfinite(x) and math.isfinite(y)):
+        raise argparse.ArgumentTypeError(f"expected finite X,Y, got {text!r}")
+    return (x, y)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The flags of DESIGN.md 3 plus the harness's (documented in agent/README.md)."""
+    p = _Parser(prog="uav-agent", description="One UAV of a uavfleet: a zenoh peer.")
+    p.add_argument("--id", required=True, help="UAV id, e.g. uav-3")
+    p.add_argument("--fleet", required=True, help="fleet name (the key prefix uavfleet/<fleet>)")
+    p.add_argument("--sensors", required=True, type=Path, help="sensors file (CSV id,x,y, ...)")
+    p.add_argument("--listen", action="append", default=[], help="zenoh listen endpoint")
+    p.add_argument("--connect", action="append", default=[], help="zenoh connect endpoint")
+    p.add_argument("--config", type=Path, help="agent.toml ([agent] keys of AgentConfig)")
+    p.add_argument("--preset", choices=sorted(PRESETS), help="config preset (default: default)")
+    p.add_argument("--index", type=int, help="fleet index: fixed zenoh id ordered like it")
+    p.add_argument("--lease-ms", type=int, help="zenoh lease (the same on every UAV)")
+    p.add_argument("--time-scale", type=float, help="mission time per wall second")
+    p.add_argument("--speed", type=float, help="cruise speed, m/s")
+    p.add_argument("--start", type=_point, help="start position X,Y (m)")
+    p.add_argument("--fuel", type=float, help="seconds of flight on a full tank")
+    p.add_argument("--history", type=Path, help="JSON-lines history file (appended)")
+    p.add_argument("--field-connect", help="endpoint of the separate field/data network")
+    p.add_argument("--sim-control", action="store_true",
+                   help="obey uavfleet/<fleet>/sim/<id> (in-agent loss, delay, partitions)")
+    p.add_argument("--multicast", action="store_true", help="enable multicast scouting")
+    p.add_argument("--log-level", default="INFO", help="stderr log level")
+    return p
+
+
+def read_sensors(path: Path) -> dict[str, tuple[float, float]]:
+    """Sensors from a file, with the planner's reader (CSV, GeoJSON, TSPLIB)."""
+    from planner.fileio import read_sensors as planner_read
+
+    sensors, _origin = planner_read(path)
+    return sensors
+
+
+def config_from(args: argparse.Namespace) -> AgentConfig:
+    """AgentConfig from the preset, the TOML file, then the flags (the last wins)."""
+    cfg = PRESETS[args.preset or "default"]
+    if args.config is not None:
+        cfg, _ = load_toml(args.config, cfg)
+    flags = {"lease_ms": args.lease_ms, "time_scale": args.time_scale, "speed_mps": args.speed,
+             "fuel_s": args.fuel}
+    return cfg.with_values(**{k: v for k, v in flags.items() if v is not None})
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Parse flags, open the zenoh session(s), run the agent until a signal or a leave."""
+    args = build_parser().parse_args(argv)
+    if not ID_RE.match(args.id) or not ID_RE.match(args.fleet):
+        sys.stderr.write(f"uav-agent: error: bad --id or --fleet (must match {ID_RE.pattern})\n")
+        return 2
+    try:
+        cfg = config_from(args)
+        sensors = read_sensors(args.sensors)
+    except (OSError, ValueError) as e:
+        sys.stderr.write(f"uav-agent: error: {e}\n")
+        return 2
+    logging.basicConfig(
+        stream=sys.stderr, level=args.log_level.upper(),
+        format=f"%(asctime)s {args.id} %(levelname)s %(name)s: %(message)s")
+    # the RX pool must be larger than any set of peers lost at once (field notes 3.4)
+    os.environ.setdefault("ZENOH_RUNTIME", "(rx: (worker_threads: 40))")
+    from agent.node import Node, initial_state
+    from agent.planning import PaperPlanner
+    from agent.runtime import Runtime, open_history
+    from agent.vehicle import SimVehicle
+    from agent.zenoh_transport import SessionSpec, ZenohTransport, open_session
+
+    try:
+        spec = SessionSpec(listen=tuple(args.listen), connect=tuple(args.connect),
+                           index=args.index, lease_ms=cfg.lease_ms, keep_alive=cfg.keep_alive,
+                           multicast=args.multicast)
+        field_spec = (SessionSpec(connect=(args.field_connect,), mode="client")
+                      if args.field_connect else None)
+    except ValueError as e:
+        sys.stderr.write(f"uav-agent: error: {e}\n")
+        return 2
+    start = args.start if args.start is not None else (0.0, 0.0)
+    vehicle = SimVehicle(cfg.speed_mps, cfg.time_scale, cfg.fuel_s, start)
+    node = Node(args.id, cfg, PaperPlanner(cfg.exponent), initial_state(sensors),
+                incarnation=int(time.time() * 1000), position=start)
+    runtime = Runtime(node, args.fleet, cfg, vehicle, open_history(args.history),
+                      sim_control=args.sim_control)
+
+    def on_signal(signum: int, frame: FrameType | None) -> None:
+        runtime.stop.set()
+        runtime.enqueue(None)
+
+    signal.signal(signal.SIGTERM, on_signal)
+    signal.signal(signal.SIGINT, on_signal)
+    session = open_session(spec)
+    field = open_session(field_spec) if field_spec is not None else None
+    transport = ZenohTransport(session, runtime.enqueue, field,
+                               (f"uavfleet/{args.fleet}/field/", f"uavfleet/{args.fleet}/data/"))
+    code = 0
+    try:
+        runtime.run(transport)
+    finally:
+        runtime.record("stop", {"left": runtime.left, "bad": runtime.counters.bad,
+                                "sent": runtime.counters.sent})
+        _bounded_close(transport)
+    logging.shutdown()
+    sys.stderr.flush()
+    os._exit(code)
+
+
+def _bounded_close(transport: object) -> None:
+    """Close the session in a daemon thread; give up after CLOSE_DEADLINE_S (zenoh#2675)."""
+    close = getattr(transport, "close", None)
+    if close is None:
+        return
+
+    def run() -> None:
+        try:
+            close()
+        except Exception as e:  # zenoh raises ZError('close operation timed out!'): log it
+            logging.getLogger(__name__).warning("close failed: %s", e)
+
+    t = threading.Thread(target=run, name="close", daemon=True)
+    t.start()
+    t.join(CLOSE_DEADLINE_S)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

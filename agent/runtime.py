@@ -1,0 +1,449 @@
+"""The agent's loop: one worker thread decodes inbound items, runs the node, executes effects."""
+
+from __future__ import annotations
+
+import heapq
+import itertools
+import json
+import logging
+import queue
+import threading
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import IO, Any
+
+from agent import events as ev
+from agent.config import AgentConfig
+from agent.node import Node
+from agent.transport import (
+    FaultFilter,
+    FilteredTransport,
+    Inbound,
+    QueryIn,
+    ReplyIn,
+    SampleIn,
+    TokenIn,
+    Transport,
+)
+from agent.vehicle import PathFollower, Vehicle
+from shared_state import wire
+from shared_state.messages import (
+    Beacon,
+    DataAck,
+    DataMsg,
+    FieldQuery,
+    FieldReply,
+    Gossip,
+    Message,
+    OpsCommand,
+    PlanMsg,
+    SimControl,
+    StateQuery,
+    StateReply,
+    Status,
+)
+from shared_state.model import FleetState
+from shared_state.sync import VersionVector, state_digest
+
+log = logging.getLogger(__name__)
+
+
+@dataclass
+class Timers:
+    """Named one-shot timers on a heap; setting a name again replaces its earlier time."""
+
+    heap: list[tuple[float, int, str]] = field(default_factory=list)
+    due: dict[str, float] = field(default_factory=dict)
+    seq: itertools.count[int] = field(default_factory=itertools.count)
+
+    def set(self, name: str, at_s: float) -> None:
+        self.due[name] = at_s
+        heapq.heappush(self.heap, (at_s, next(self.seq), name))
+
+    def next_at(self) -> float | None:
+        while self.heap and self.due.get(self.heap[0][2]) != self.heap[0][0]:
+            heapq.heappop(self.heap)  # superseded
+        return self.heap[0][0] if self.heap else None
+
+    def pop_due(self, now_s: float) -> list[str]:
+        out = []
+        while (at := self.next_at()) is not None and at <= now_s:
+            _, _, name = heapq.heappop(self.heap)
+            del self.due[name]
+            out.append(name)
+        return out
+
+
+@dataclass
+class Counters:
+    """What the agent counts for its status and for the benchmarks."""
+
+    bad: int = 0  # payloads dropped by the decoder (or spoofed keys)
+    sent: int = 0  # puts and queries sent
+    received: int = 0  # samples, queries and replies received
+    by_kind: dict[str, int] = field(default_factory=dict)
+
+    def count_sent(self, kind: str) -> None:
+        self.sent += 1
+        self.by_kind[kind] = self.by_kind.get(kind, 0) + 1
+
+
+class Runtime:
+    """Owns the node, the transport, the vehicle, the timers, the history; runs until stopped."""
+
+    def __init__(self, node: Node, fleet: str, cfg: AgentConfig, vehicle: Vehicle,
+                 history: IO[str] | None = None, sim_control: bool = False,
+                 clock: Callable[[], float] = time.time) -> None:
+        self.node, self.fleet, self.cfg, self.vehicle = node, fleet, cfg, vehicle
+        self.me = node.me
+        self.prefix = f"uavfleet/{fleet}/"
+        self.history = history
+        self.sim_control = sim_control
+        self.clock = clock
+        self.inbox: queue.SimpleQueue[Inbound | None] = queue.SimpleQueue()
+        self.timers = Timers()
+        self.later: list[tuple[float, int, Inbound]] = []  # delayed deliveries (--sim-control)
+        self.counters = Counters()
+        self.follower = PathFollower()
+        self.queries: dict[int, tuple[str, str, bool]] = {}  # tag -> (kind, target, answered)
+        self.tags = itertools.count(1)
+        self.stop = threading.Event()
+        self.left = False
+        self.status_seq = 0
+        self.fuel_low_sent = False
+        self.filter: FilteredTransport | None = None
+        self._filtered: Callable[[Inbound], None] | None = None
+        self.transport: Transport | None = None
+        self._delayed_fns: list[tuple[float, Callable[[], None]]] = []
+        self._exit_at: float | None = None
+
+    # ---- wiring ------------------------------------------------------------------------
+
+    def enqueue(self, item: Inbound | None) -> None:
+        """The only thing zenoh callbacks do (field notes 1.6): hand the item to our loop."""
+        self.inbox.put(item)
+
+    def attach(self, transport: Transport) -> None:
+        """Declare everything on `transport` (called from the worker thread)."""
+        if self.sim_control:
+            # the filter runs on this worker thread, on items the callbacks queued
+            self.filter = FilteredTransport(transport, self._peer_of, self._delay)
+            self._filtered = self.filter.wrap(self._receive)
+            transport = self.filter
+        self.transport = transport
+        p = self.prefix
+        transport.subscribe_tokens(p + "alive/*")
+        for k in ("status/*", "gossip/*", "plan/*", "ops/**", "field/*"):
+            transport.subscribe(p + k)
+        if self.sim_control:
+            transport.subscribe(p + "sim/" + self.me)
+        transport.declare_queryable(p + "plan/" + self.me)
+        transport.declare_queryable(p + "state/" + self.me)
+        transport.declare_token(p + "alive/" + self.me)
+
+    def _peer_of(self, key: str) -> str | None:
+        rest = key[len(self.prefix):] if key.startswith(self.prefix) else ""
+        kind, _, ident = rest.partition("/")
+        if kind in ("alive", "status", "gossip", "plan", "state") and ident != self.me:
+            return ident
+        return None
+
+    def _delay(self, delay_s: float, fn: Callable[[], None]) -> None:
+        # delayed items go through our own heap, not a thread: the loop releases them
+        self._delayed_fns.append((self.clock() + delay_s, fn))
+
+    # ---- the loop ----------------------------------------------------------------------
+
+    def run(self, transport: Transport) -> None:
+        """Run until stopped (signal, leave) on the worker thread that owns `transport`."""
+        self.attach(transport)
+        self.dispatch(ev.Started())
+        next_step = self.clock() + self.cfg.step_s
+        while not self.stop.is_set():
+            now = self.clock()
+            wake = min(next_step, self.timers.next_at() or next_step)
+            if self._delayed_fns:
+                wake = min(wake, min(t for t, _ in self._delayed_fns))
+            try:
+                item = self.inbox.get(timeout=max(0.0, wake - now))
+            except queue.Empty:
+                item = None
+            else:
+                if item is None:
+                    break  # the stop sentinel
+                self.receive(item)
+                # drain what is already queued before looking at timers (cheap batching)
+                while True:
+                    try:
+                        more = self.inbox.get_nowait()
+                    except queue.Empty:
+                        break
+                    if more is None:
+                        self.stop.set()
+                        break
+                    self.receive(more)
+            now = self.clock()
+            if self._delayed_fns:
+                ready = [f for t, f in self._delayed_fns if t <= now]
+                self._delayed_fns = [(t, f) for t, f in self._delayed_fns if t > now]
+                for f in ready:
+                    f()
+            for name in self.timers.pop_due(now):
+                self.dispatch(ev.TimerFired(name))
+            if now >= next_step:
+                self.fly(now - next_step + self.cfg.step_s)
+                next_step = now + self.cfg.step_s
+
+    def dispatch(self, event: ev.Event) -> None:
+        now = self.clock()
+        for effect in self.node.handle(event, now):
+            self.execute(effect, now)
+
+    # ---- inbound: decode everything, count and drop what fails ---------------------------
+
+    def _decode(self, data: bytes | None, kind: type[Any]) -> Any:
+        if data is None or len(data) > self.cfg.max_payload_bytes:
+            self.counters.bad += 1
+            return None
+        try:
+            return wire.decode(data, kind)
+        except wire.DecodeError as e:
+            self.counters.bad += 1
+            log.debug("dropped a bad %s payload: %s", kind.KIND, e)
+            return None
+
+    def receive(self, item: Inbound) -> None:
+        """Handle one queued item (through the fault filter under --sim-control)."""
+        self.counters.received += 1
+        if self._filtered is not None:
+            self._filtered(item)
+        else:
+            self._receive(item)
+
+    def _receive(self, item: Inbound) -> None:
+        if isinstance(item, ReplyIn):
+            self._reply(item)
+            return
+        rest = item.key[len(self.prefix):] if item.key.startswith(self.prefix) else ""
+        kind, _, ident = rest.partition("/")
+        if isinstance(item, TokenIn):
+            if kind == "alive" and ident:
+                self.dispatch(ev.UavAlive(ident) if item.alive else ev.UavLost(ident))
+            return
+        if isinstance(item, QueryIn):
+            self._query_in(kind, item)
+            return
+        if not isinstance(item, SampleIn) or (ident == self.me and kind != "sim"):
+            return
+        if kind == "status":
+            st = self._decode(item.payload, Status)
+            if st is not None and self._owned(st.uav, ident):
+                self.dispatch(ev.StatusReceived(st.uav, st.state, st.plan, st.state_digest))
+        elif kind == "gossip":
+            g = self._decode(item.payload, Gossip)
+            if g is not None and self._owned(g.sender, ident):
+                self.dispatch(ev.StateReceived(g.state, g.sender))
+        elif kind == "plan":
+            pm = self._decode(item.payload, PlanMsg)
+            if pm is not None and self._owned(pm.proposer, ident):
+                self.dispatch(ev.PlanReceived(pm.plan, pm.proposer))
+        elif kind == "ops":
+            op = self._decode(item.payload, OpsCommand)
+            if op is not None:
+                self.dispatch(_ops_event(op))
+        elif kind == "field":
+            b = self._decode(item.payload, Beacon)
+            if b is not None and self._owned(b.sensor, ident):
+                self.dispatch(ev.BeaconReceived(b.sensor, b.x, b.y))
+        elif kind == "sim" and self.filter is not None:
+            sc = self._decode(item.payload, SimControl)
+            if sc is not None:
+                self.filter.set_filter(FaultFilter(sc.seed, sc.loss, sc.delay_ms / 1000.0,
+                                                   frozenset(sc.blocked)))
+                self.record("sim_control", {"loss": sc.loss, "delay_ms": sc.delay_ms,
+                                            "blocked": list(sc.blocked)})
+
+    def _owned(self, claimed: str, key_id: str) -> bool:
+        # a message about X must come on X's key: spoofed ids are counted as bad
+        if claimed != key_id:
+            self.counters.bad += 1
+            return False
+        return True
+
+    def _query_in(self, kind: str, q: QueryIn) -> None:
+        if kind == "plan":
+            self.dispatch(ev.QueryReceived("plan", q.handle))
+        elif kind == "state":
+            vv: VersionVector | None = None
+            if q.payload:
+                sq = self._decode(q.payload, StateQuery)
+                vv = sq.vv if sq is not None else None
+            self.dispatch(ev.QueryReceived("state", q.handle, vv))
+        else:
+            self._answer(q.handle, q.key, None)
+
+    def _reply(self, r: ReplyIn) -> None:
+        entry = self.queries.get(r.tag)
+        if entry is None:
+            return
+        kind, target, answered = entry
+        if r.done:
+            del self.queries[r.tag]
+            if kind == "field" and not answered:
+                self.dispatch(ev.FieldSilent(target))
+            return
+        self.queries[r.tag] = (kind, target, True)
+        if kind == "plan":
+            pm = self._decode(r.payload, PlanMsg)
+            if pm is not None:
+                self.dispatch(ev.PlanReceived(pm.plan, pm.proposer))
+        elif kind == "state":
+            sr = self._decode(r.payload, StateReply)
+            if sr is not None:
+                self.dispatch(ev.StateReceived(sr.state, sr.sender))
+        elif kind == "field":
+            fr = self._decode(r.payload, FieldReply)
+            if fr is not None and fr.sensor == target:
+                self.dispatch(ev.FieldReplied(target, fr.readings))
+        elif kind == "data":
+            ack = self._decode(r.payload, DataAck)
+            if ack is not None and ack.sensor == target:
+                self.dispatch(ev.DataAcked(target, ack.upto))
+
+    # ---- effects -----------------------------------------------------------------------
+
+    def _put(self, kind: str, msg: Message, block: bool = False) -> None:
+        assert self.transport is not None
+        self.counters.count_sent(kind)
+        self.transport.put(self.prefix + kind + "/" + self.me, wire.encode(msg), block=block)
+
+    def _answer(self, handle: object, key: str, payload: bytes | None) -> None:
+        assert self.transport is not None
+        self.transport.reply(handle, key, payload)
+
+    def status(self, now: float) -> Status:
+        """Our heartbeat as a wire message."""
+        self.status_seq += 1
+        x, y = self.vehicle.position
+        n = self.node
+        state = "leaving" if n.leaving else ("active" if self.follower.current() else "holding")
+        return Status(self.me, n.incarnation, self.status_seq, max(0, int(now * 1000)), x, y,
+                      min(1.0, max(0.0, self.vehicle.fuel)), state, n.plan_key(),
+                      n.state_digest(), self.counters.bad, n.view)
+
+    def execute(self, e: ev.Effect, now: float) -> None:
+        """Carry out one effect of the node."""
+        assert self.transport is not None
+        if isinstance(e, ev.PublishStatus):
+            self._put("status", self.status(now))
+        elif isinstance(e, ev.PublishPlan):
+            self._put("plan", PlanMsg(self.me, e.plan), block=True)
+        elif isinstance(e, ev.PublishGossip):
+            self._put("gossip", Gossip(self.me, e.delta))
+        elif isinstance(e, ev.Query):
+            self._send_query(e)
+        elif isinstance(e, ev.Reply):
+            key = self.prefix + e.kind + "/" + self.me
+            payload: bytes | None = None
+            if e.kind == "plan" and e.body is not None:
+                payload = wire.encode(PlanMsg(self.me, e.body))
+            elif e.kind == "state" and isinstance(e.body, FleetState):
+                full = len(e.body) == len(self.node.state)
+                payload = wire.encode(StateReply(self.me, e.body, full, self.node.state_digest()))
+            if payload is not None:
+                self.counters.count_sent("reply_" + e.kind)
+            self._answer(e.handle, key, payload)
+        elif isinstance(e, ev.Adopt):
+            self.follow(e.plan)
+            self.record("adopt", {"epoch": e.plan.epoch, "digest": e.plan.digest,
+                                  "previous": list(e.previous) if e.previous else None,
+                                  "covers": sum(len(p.sensors) for p in e.plan.paths),
+                                  "uavs": list(e.plan.uavs())})
+        elif isinstance(e, ev.SetTimer):
+            self.timers.set(e.name, e.at_s)
+        elif isinstance(e, ev.Log):
+            log.info("%s", e.message)
+        elif isinstance(e, ev.Record):
+            if e.kind != "adopt":  # the Adopt effect writes the richer line
+                self.record(e.kind, e.fields)
+        elif isinstance(e, ev.Leave):
+            self.left = True
+            self.transport.undeclare_token()
+            self.vehicle.goto(None)
+            self.follower.follow((), (), self.vehicle.position)
+            # give the leaving status and gossip a moment on the wire, then stop
+            self.timers.set("exit", now + 0.2)
+            self._exit_at = now + 0.2
+
+    def _send_query(self, q: ev.Query) -> None:
+        assert self.transport is not None
+        tag = next(self.tags)
+        payload: bytes | None = None
+        if q.kind == "state":
+            vv = q.body if isinstance(q.body, VersionVector) else None
+            payload = wire.encode(StateQuery(self.me, vv))
+        elif q.kind == "field":
+            payload = wire.encode(FieldQuery(self.me, int(q.body)))
+        elif q.kind == "data":
+            payload = wire.encode(DataMsg(q.target, self.me, tuple(q.body)))
+        self.queries[tag] = (q.kind, q.target, False)
+        self.counters.count_sent("query_" + q.kind)
+        self.transport.query(self.prefix + q.kind + "/" + q.target, payload, tag,
+                             self.cfg.query_timeout_s)
+
+    def follow(self, plan: Any) -> None:
+        """Fly our path in `plan`: nearest sensor first; no path (or an empty one): hold."""
+        mine = next((p for p in plan.paths if p.uav == self.me), None)
+        sensors = self.node.state.sensors
+        ids = [s for s in (mine.sensors if mine else ()) if s in sensors]
+        first = self.follower.follow(ids, [(sensors[s].x, sensors[s].y) for s in ids],
+                                     self.vehicle.position)
+        cur = self.follower.current()
+        self.vehicle.goto(cur[1] if cur and first else None)
+
+    def fly(self, dt_s: float) -> None:
+        """One vehicle step: arrivals become SensorReached, an empty tank FuelLow."""
+        if self._exit_at is not None and self.clock() >= self._exit_at:
+            self.stop.set()
+            return
+        if self.vehicle.step(dt_s):
+            cur = self.follower.current()
+            if cur is not None:
+                self.dispatch(ev.SensorReached(cur[0]))
+                nxt = self.follower.advance()
+                self.vehicle.goto(nxt[1] if nxt else None)
+        reserve = self.cfg.fuel_reserve_s / self.cfg.fuel_s
+        if not self.fuel_low_sent and self.vehicle.fuel <= reserve:
+            self.fuel_low_sent = True
+            self.dispatch(ev.FuelLow())
+
+    def record(self, kind: str, fields: dict[str, Any]) -> None:
+        """One history line (JSON) for the harness."""
+        if self.history is None:
+            return
+        line = {"t": round(self.clock(), 6), "uav": self.me, "kind": kind, **fields}
+        self.history.write(json.dumps(line, sort_keys=True) + "\n")
+        self.history.flush()
+
+
+def _ops_event(op: OpsCommand) -> ev.OpsReceived:
+    if op.action == "add_sensors":
+        return ev.OpsReceived(add=tuple((s.id, s.x, s.y) for s in op.sensors))
+    if op.action == "remove_sensors":
+        return ev.OpsReceived(remove=op.ids)
+    return ev.OpsReceived(home=(op.uav,) if op.uav else ())
+
+
+def open_history(path: Path | None) -> IO[str] | None:
+    """The JSON-lines history file (appended), or None."""
+    if path is None:
+        return None
+    path.parent.mkdir(parents=True, exist_ok=True)
+    return path.open("a", encoding="utf-8")
+
+
+def digest_of(state: FleetState) -> str:
+    """The state digest (re-exported for observers)."""
+    return state_digest(state)

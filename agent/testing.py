@@ -1,0 +1,272 @@
+"""Spawn real agent processes on loopback and watch them from outside (tests, harness, benches)."""
+
+from __future__ import annotations
+
+import ctypes
+import json
+import os
+import signal
+import socket
+import subprocess
+import sys
+import threading
+import time
+from collections.abc import Iterator, Sequence
+from contextlib import contextmanager
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from agent.zenoh_transport import SessionSpec, open_session
+from shared_state import wire
+from shared_state.messages import Message, OpsCommand, PlanMsg, SimControl, StateReply, Status
+from shared_state.plan import PlanRecord
+
+REPO = Path(__file__).resolve().parent.parent
+PR_SET_PDEATHSIG = 1
+
+
+def free_port() -> int:
+    """A TCP port on 127.0.0.1 that was free a moment ago (bind port 0: never a fixed port)."""
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+def _die_with_parent() -> None:  # pragma: no cover - runs in the child between fork and exec
+    # the kernel kills the agent if the test process dies (no orphans, even on a crash)
+    libc = ctypes.CDLL("libc.so.6", use_errno=True)
+    libc.prctl(PR_SET_PDEATHSIG, signal.SIGKILL)
+
+
+@dataclass
+class AgentProc:
+    """One spawned agent: its id, fleet index, endpoint, process and files."""
+
+    uav: str
+    index: int
+    port: int
+    proc: subprocess.Popen[bytes]
+    history: Path
+    stderr: Path
+
+    @property
+    def endpoint(self) -> str:
+        return f"tcp/127.0.0.1:{self.port}"
+
+    def alive(self) -> bool:
+        return self.proc.poll() is None
+
+    def signal(self, sig: int) -> None:
+        if self.alive():
+            os.kill(self.proc.pid, sig)
+
+    def history_lines(self) -> list[dict[str, Any]]:
+        """The agent's JSON-lines history so far."""
+        if not self.history.exists():
+            return []
+        out = []
+        for line in self.history.read_text(encoding="utf-8").splitlines():
+            try:
+                out.append(json.loads(line))
+            except json.JSONDecodeError:
+                break  # a line being written
+        return out
+
+
+@dataclass
+class Fleet:
+    """N agent processes of one fleet; every process is killed and reaped by `close()`."""
+
+    workdir: Path
+    sensors: Path
+    name: str = field(default_factory=lambda: f"t{os.getpid()}x{time.monotonic_ns() % 10**9}")
+    preset: str = "fast"
+    extra: tuple[str, ...] = ()
+    timeout_s: float = 240.0  # hard limit of every process, enforced by a watchdog thread
+    agents: dict[str, AgentProc] = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        self.workdir.mkdir(parents=True, exist_ok=True)
+        self._deadline = time.monotonic() + self.timeout_s
+        self._closed = threading.Event()
+        self._watchdog = threading.Thread(target=self._watch, daemon=True, name="fleet-watchdog")
+        self._watchdog.start()
+
+    def _watch(self) -> None:
+        while not self._closed.wait(0.5):
+            if time.monotonic() > self._deadline:
+                self.close()
+                return
+
+    def spawn(self, index: int, uav: str | None = None, extra: Sequence[str] = (),
+              env: dict[str, str] | None = None) -> AgentProc:
+        """Start agent `index` (id uav-<index>), connected to every lower-index agent."""
+        uav = uav or f"uav-{index}"
+        port = free_port()
+        connects = [a.endpoint for a in sorted(self.agents.values(), key=lambda a: a.index)
+                    if a.index < index]
+        hist = self.workdir / f"{uav}.jsonl"
+        err = self.workdir / f"{uav}.stderr"
+        cmd = [sys.executable, "-m", "agent.cli", "--id", uav, "--fleet", self.name,
+               "--sensors", str(self.sensors), "--listen", f"tcp/127.0.0.1:{port}",
+               "--index", str(index), "--history", str(hist), "--preset", self.preset]
+        for c in connects:
+            cmd += ["--connect", c]
+        cmd += [*self.extra, *extra]
+        full_env = {**os.environ, "PYTHONPATH": str(REPO), **(env or {})}
+        with err.open("ab") as fh:
+            proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=fh, env=full_env,
+                                    cwd=str(REPO), start_new_session=True,
+                                    preexec_fn=_die_with_parent)
+        a = AgentProc(uav, index, port, proc, hist, err)
+        self.agents[uav] = a
+        return a
+
+    def start(self, n: int, extra: Sequence[str] = ()) -> list[AgentProc]:
+        """Spawn agents 0..n-1."""
+        return [self.spawn(i, extra=extra) for i in range(n)]
+
+    def endpoints(self) -> list[str]:
+        return [a.endpoint for a in sorted(self.agents.values(), key=lambda a: a.index)]
+
+    def live(self) -> list[str]:
+        return sorted(u for u, a in self.agents.items() if a.alive())
+
+    def kill(self, uav: str, sig: int = signal.SIGKILL) -> None:
+        self.agents[uav].signal(sig)
+
+    def terminate(self, uav: str, timeout_s: float = 3.0) -> int | None:
+        """SIGTERM one agent and wait for it; SIGKILL after `timeout_s`."""
+        a = self.agents[uav]
+        a.signal(signal.SIGCONT)
+        a.signal(signal.SIGTERM)
+        try:
+            return a.proc.wait(timeout_s)
+        except subprocess.TimeoutExpired:
+            a.signal(signal.SIGKILL)
+            return a.proc.wait(5)
+
+    def close(self) -> None:
+        """Stop every agent (SIGTERM, then SIGKILL) and reap it."""
+        self._closed.set()
+        for a in self.agents.values():
+            if a.alive():
+                a.signal(signal.SIGCONT)
+                a.signal(signal.SIGTERM)
+        deadline = time.monotonic() + 2.0
+        for a in self.agents.values():
+            try:
+                a.proc.wait(max(0.05, deadline - time.monotonic()))
+            except subprocess.TimeoutExpired:
+                a.signal(signal.SIGKILL)
+                a.proc.wait(5)
+
+    def __enter__(self) -> Fleet:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+
+@contextmanager
+def spawn_fleet(n: int, workdir: Path, sensors: Path, **kw: Any) -> Iterator[Fleet]:
+    """A fleet of `n` agents that is always torn down (even when the test fails)."""
+    fleet = Fleet(workdir, sensors, **kw)
+    try:
+        fleet.start(n)
+        yield fleet
+    finally:
+        fleet.close()
+
+
+class Observer:
+    """A zenoh session outside the fleet: statuses, plans, state, and ops/sim input."""
+
+    def __init__(self, fleet: str, connect: Sequence[str]) -> None:
+        self.fleet = fleet
+        self.prefix = f"uavfleet/{fleet}/"
+        self.lock = threading.Lock()
+        self.statuses: dict[str, tuple[float, Status]] = {}
+        self.bad = 0
+        self.session = open_session(SessionSpec(connect=tuple(connect)))
+        self._sub = self.session.declare_subscriber(self.prefix + "status/*", self._on_status)
+
+    def _on_status(self, sample: Any) -> None:
+        try:
+            st = wire.decode(bytes(sample.payload.to_bytes()), Status)
+        except wire.DecodeError:
+            with self.lock:
+                self.bad += 1
+            return
+        with self.lock:
+            self.statuses[st.uav] = (time.monotonic(), st)
+
+    def status(self, uav: str) -> Status | None:
+        with self.lock:
+            got = self.statuses.get(uav)
+        return got[1] if got else None
+
+    def status_since(self, uav: str, t: float) -> Status | None:
+        """The latest status of `uav` received after monotonic time `t`."""
+        with self.lock:
+            got = self.statuses.get(uav)
+        return got[1] if got and got[0] >= t else None
+
+    def _get(self, selector: str, kind: type[Message], payload: bytes | None = None,
+             timeout_s: float = 2.0) -> list[Any]:
+        out = []
+        for reply in self.session.get(selector, payload=payload, timeout=timeout_s):
+            ok = reply.ok
+            if ok is None:
+                continue
+            try:
+                out.append(wire.decode(bytes(ok.payload.to_bytes()), kind))
+            except wire.DecodeError:
+                self.bad += 1
+        return out
+
+    def plans(self, uav: str = "*") -> dict[str, PlanRecord]:
+        """The adopted plan of each agent, by querying plan/<uav>."""
+        return {m.proposer: m.plan for m in self._get(self.prefix + "plan/" + uav, PlanMsg)}
+
+    def states(self, uav: str = "*") -> dict[str, StateReply]:
+        """The full replicated state of each agent, by querying state/<uav>."""
+        return {m.sender: m for m in self._get(self.prefix + "state/" + uav, StateReply)}
+
+    def ops(self, cmd: OpsCommand) -> None:
+        self.session.put(self.prefix + "ops/" + cmd.op, wire.encode(cmd))
+
+    def sim(self, uav: str, ctl: SimControl) -> None:
+        self.session.put(self.prefix + "sim/" + uav, wire.encode(ctl))
+
+    def put_raw(self, key: str, payload: bytes) -> None:
+        self.session.put(self.prefix + key, payload)
+
+    def agreed(self, uavs: Sequence[str], since: float = 0.0) -> tuple[int, str] | None:
+        """The plan key every one of `uavs` reports (in a status newer than `since`), if one."""
+        keys = set()
+        for u in uavs:
+            st = self.status_since(u, since)
+            if st is None or st.plan is None:
+                return None
+            keys.add(st.plan)
+        return keys.pop() if len(keys) == 1 else None
+
+    def close(self) -> None:
+        try:
+            self._sub.undeclare()
+        finally:
+            self.session.close()
+
+    def __enter__(self) -> Observer:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+
+def covers(plan: PlanRecord, sensors: Sequence[str], uavs: Sequence[str]) -> bool:
+    """Every sensor on exactly one path, and paths for exactly `uavs`."""
+    flat = [s for p in plan.paths for s in p.sensors]
+    return sorted(flat) == sorted(sensors) and sorted(plan.uavs()) == sorted(uavs)
