@@ -48,6 +48,7 @@ class Solved:
     uavs: tuple[str, ...]
     paths: tuple[tuple[str, ...], ...]
     record: Any  # shared_state.plan.PlanRecord
+    plan: Any  # planner.Plan
     wall_s: float
     phases_s: Mapping[str, float]
 
@@ -60,10 +61,13 @@ class Solved:
         return frozenset(self.paths[self.uavs.index(uav)])
 
 
+EXTRA_PARAMS: dict[str, Any] = {}  # --param KEY=VALUE: PlannerParams fields for every call
+
+
 def _params(exponent: float, minmax: bool, depot: bl.Point | None, **extra: Any) -> Any:
     from planner import PlannerParams
 
-    kwargs: dict[str, Any] = {"exponent": exponent, "depot": depot, **extra}
+    kwargs: dict[str, Any] = {"exponent": exponent, "depot": depot, **EXTRA_PARAMS, **extra}
     if minmax:
         kwargs["minmax"] = True
     return PlannerParams(**kwargs)
@@ -76,7 +80,7 @@ def _solved(result: Any, wall_s: float, phases_s: Mapping[str, float] | None = N
     record = to_record(plan)
     uavs = tuple(p.uav for p in record.paths)
     paths = tuple(tuple(p.sensors) for p in record.paths)
-    return Solved(uavs, paths, record, wall_s, dict(phases_s or {}))
+    return Solved(uavs, paths, record, plan, wall_s, dict(phases_s or {}))
 
 
 # The planner reports no phase timings (it may not read the clock), so the benchmark wraps the
@@ -158,7 +162,7 @@ def readapt(
     from planner import adapt, from_record
 
     params = _params(exponent, False, None, **extra)
-    prev = from_record(previous.record)
+    prev = from_record(previous.record)  # as an agent would: from the plan file contract
     sensors = dict(points)
     start = time.perf_counter()
     result = adapt(prev, sensors, list(uavs), params)
@@ -257,6 +261,7 @@ def paper_section(points: dict[str, bl.Point], ks: Sequence[int], leave: str, fi
         m = measure(points, s)
         m["sensors_per_path_range"] = _range(m["sensors_per_path"])
         out["plans"][str(k)] = m
+        out.setdefault("crosscheck", {})[str(k)] = cross_check(points, s, k, BENCH / "out" / "crosscheck")
     if 16 in solved:
         before = solved[16]
         survivors = [u for u in before.uavs if u != leave]
@@ -318,6 +323,11 @@ def _figures(
     for num, (s, title) in titles.items():
         if s is not None:
             draw(points, s, title, figures / f"paper_fig{num}.png")
+    if 16 in solved:
+        from planner import draw as pdraw
+
+        pdraw.draw_pair(solved[16].plan, after.plan, dict(points), figures / "paper_fig4_vs_6.png",
+                        titles=("sixteen UAVs (fig. 4)", "after UAV 10 left, rebalanced (fig. 6)"))
 
 
 def draw(points: bl.Points, s: Solved, title: str, path: Path) -> None:
@@ -325,10 +335,10 @@ def draw(points: bl.Points, s: Solved, title: str, path: Path) -> None:
     try:
         from planner import draw as pdraw
 
-        pdraw.draw_plan(s.record, dict(points), path, title=title)
+        pdraw.draw_plan(s.plan, dict(points), path, title=title)
         return
-    except (ImportError, AttributeError):
-        pass  # planner.draw missing or differently named: draw it here instead
+    except ImportError:
+        pass  # no planner.draw (or no matplotlib behind it): draw it here instead
     import matplotlib
 
     matplotlib.use("Agg")
@@ -380,6 +390,7 @@ def speed_section(ns: Sequence[int], cap_s: float) -> Json:
         big = [(n, t) for n, t in times if n >= 1000]
         out[f"exponent_{label}"] = _fit_exponent([n for n, _ in times], [t for _, t in times])
         out[f"exponent_1000plus_{label}"] = _fit_exponent([n for n, _ in big], [t for _, t in big])
+        out[f"exponent_1000plus_range_{label}"] = [big[0][0], big[-1][0]] if big else None
     return out
 
 
@@ -431,8 +442,31 @@ def adapt_section(n: int, k: int, changes: int, repeats: int) -> Json:
     return out
 
 
-def depot_section(small: Sequence[str], ms: Sequence[int], large: Sequence[str], ortools: bool) -> Json:
-    """Min-max with depot node 1: planner vs the best known solution and vs OR-Tools at equal time."""
+def available(module: str) -> bool:
+    """Whether an optional [bench] dependency can be imported."""
+    import importlib.util
+
+    return importlib.util.find_spec(module) is not None
+
+
+def _ortools_row(pts: bl.Points, depot: bl.Point, m: int, limit_s: float, ours: float) -> Json:
+    start = time.perf_counter()
+    routes = bl.ortools_minmax_depot(pts, depot, m, limit_s)
+    row: Json = {"limit_s": limit_s, "wall_s": time.perf_counter() - start}
+    if routes is None:
+        return {**row, "longest": None, "planner_over": None}
+    theirs = bl.evaluate(pts, routes, depot).longest
+    return {**row, "longest": theirs, "planner_over": ours / theirs}
+
+
+def depot_section(
+    small: Sequence[str], ms: Sequence[int], large: Sequence[str], ortools: bool,
+    long_s: tuple[float, float] | None,
+) -> Json:
+    """Min-max with depot node 1: planner vs the best known solution and vs OR-Tools at equal time.
+
+    With `long_s` = (small, large) OR-Tools also gets that fixed time, to show what time buys.
+    """
     refs = references()
     out: Json = {"cases": []}
     todo = [(name, m) for name in small for m in ms] + [(name, 10) for name in large]
@@ -446,20 +480,18 @@ def depot_section(small: Sequence[str], ms: Sequence[int], large: Sequence[str],
         s = solve(pts, uav_ids(m), minmax=True, depot=depot)
         ours = bl.evaluate(pts, s.paths, depot)
         row: Json = {
-            "instance": name, "m": m, "reference": ref_longest, "planner": ours.longest,
+            "instance": name, "m": m, "reference": ref_longest,
+            "reference_found_by": ref.get("found_by"), "planner": ours.longest,
             "planner_wall_s": s.wall_s, "ratio_to_reference": ours.longest / ref_longest,
+            "planner_total": ours.total,
         }
         if ortools:
-            start = time.perf_counter()
-            routes = bl.ortools_minmax_depot(pts, depot, m, s.wall_s)
-            row["ortools_wall_s"] = time.perf_counter() - start
-            if routes is None:
-                row["ortools"] = None
-                row["ratio_to_ortools"] = None
-            else:
-                theirs = bl.evaluate(pts, routes, depot).longest
-                row["ortools"] = theirs
-                row["ratio_to_ortools"] = ours.longest / theirs
+            # OR-Tools' own clock starts after the model is built: give it the planner's time.
+            row["ortools_equal_time"] = _ortools_row(pts, depot, m, s.wall_s, ours.longest)
+            row["ratio_to_ortools"] = row["ortools_equal_time"]["planner_over"]
+            if long_s is not None:
+                limit = long_s[1] if name in LARGE else long_s[0]
+                row["ortools_long"] = _ortools_row(pts, depot, m, limit, ours.longest)
         out["cases"].append(row)
         print(f"  depot {name} m={m}: {row['ratio_to_reference']:.3f} of ref", file=sys.stderr)
     small_rows = [r for r in out["cases"] if r["instance"] in SMALL]
@@ -468,35 +500,51 @@ def depot_section(small: Sequence[str], ms: Sequence[int], large: Sequence[str],
     vs = [r["ratio_to_ortools"] for r in out["cases"] if r.get("ratio_to_ortools") is not None]
     if vs:
         out["worst_ratio_to_ortools"] = max(vs)
+    missing = [r for r in out["cases"] if "ortools_equal_time" in r and r["ratio_to_ortools"] is None]
+    out["ortools_no_solution"] = len(missing)
     return out
 
 
-def nodepot_section(instances: Sequence[tuple[str, Sequence[int]]], exponents: Sequence[float], runs: int) -> Json:
+def nodepot_section(
+    instances: Sequence[tuple[str, Sequence[int]]], exponents: Sequence[float], runs: int,
+    baselines: bool,
+) -> Json:
     """The paper's problem (no depot) against K-means+elkai and one elkai tour cut into K paths."""
-    out: Json = {"cases": []}
+    out: Json = {"cases": [], "baselines": baselines}
+    configs: list[tuple[str, dict[str, Any]]] = [(f"{a:g}", {"exponent": a}) for a in exponents]
+    configs.append(("minmax", {"minmax": True}))
     for name, ks in instances:
         pts, depot = tsplib_instance(name)
         pts = {**pts, "1": depot}  # without a depot node 1 is an ordinary sensor
-        start = time.perf_counter()
-        tour = bl.elkai_tour(pts, sorted(pts), runs=runs)
-        tour_s = time.perf_counter() - start
+        tour: list[str] | None = None
+        tour_s = None
+        if baselines:
+            start = time.perf_counter()
+            tour = bl.elkai_tour(pts, sorted(pts), runs=runs)
+            tour_s = time.perf_counter() - start
         for k in ks:
-            cut = bl.evaluate(pts, bl.cut_tour(pts, tour, k))
-            km = bl.evaluate(pts, bl.kmeans_elkai(pts, k, runs=runs))
-            better = min(cut.longest, km.longest)
-            row: Json = {
-                "instance": name, "k": k, "tour_s": tour_s,
-                "cut": cut.to_map(EXPONENTS), "kmeans_elkai": km.to_map(EXPONENTS),
-                "better_baseline_longest": better, "planner": {},
-            }
-            for a in exponents:
-                s = solve(pts, uav_ids(k), exponent=a)
+            row: Json = {"instance": name, "n": len(pts), "k": k, "tour_s": tour_s, "planner": {}}
+            better = None
+            if tour is not None:
+                start = time.perf_counter()
+                cut = bl.evaluate(pts, bl.cut_tour(pts, tour, k))
+                cut_s = time.perf_counter() - start
+                start = time.perf_counter()
+                km = bl.evaluate(pts, bl.kmeans_elkai(pts, k, runs=runs))
+                km_s = time.perf_counter() - start
+                better = min(cut.longest, km.longest)
+                row["cut"] = {**cut.to_map(EXPONENTS), "wall_s": cut_s}
+                row["kmeans_elkai"] = {**km.to_map(EXPONENTS), "wall_s": km_s}
+                row["better_baseline_longest"] = better
+            for label, kwargs in configs:
+                s = solve(pts, uav_ids(k), **kwargs)
                 m = measure(pts, s)
-                m["longest_over_better_baseline"] = m["longest"] / better
-                row["planner"][f"{a:g}"] = m
+                m["longest_over_better_baseline"] = m["longest"] / better if better else None
+                row["planner"][label] = m
             out["cases"].append(row)
-            r4 = row["planner"].get("4", next(iter(row["planner"].values())))
-            print(f"  nodepot {name} K={k}: {r4['longest_over_better_baseline']:.3f} of baseline", file=sys.stderr)
+            r4 = row["planner"].get("4", row["planner"][configs[0][0]])
+            if better:
+                print(f"  nodepot {name} K={k}: {r4['longest_over_better_baseline']:.3f} of baseline", file=sys.stderr)
     return out
 
 
@@ -544,8 +592,9 @@ def targets(r: Json) -> list[Json]:
             add("plan N=10000 K=100", by[("K=N/100", 10000)]["wall_s"], 10.0, "s")
         for label in ("K=10", "K=N/100"):
             e = speed.get(f"exponent_1000plus_{label}")
-            if e is not None:
-                add(f"time exponent N=1000..10000 ({label})", e, 1.3)
+            lo_hi = speed.get(f"exponent_1000plus_range_{label}")
+            if e is not None and lo_hi:
+                add(f"time exponent N={lo_hi[0]}..{lo_hi[1]} ({label})", e, 1.3)
     adapt = r.get("adapt")
     if adapt:
         for name, c in adapt["cases"].items():
@@ -568,10 +617,14 @@ def targets(r: Json) -> list[Json]:
                 add(f"depot {c['instance']} m=10 wall time", c["planner_wall_s"], 30.0, "s")
     nodepot = r.get("nodepot")
     if nodepot and nodepot["cases"]:
-        for a in ("4",):
-            vals = [c["planner"][a]["longest_over_better_baseline"] for c in nodepot["cases"] if a in c["planner"]]
+        for a in ("4", "minmax"):
+            vals = [
+                c["planner"][a]["longest_over_better_baseline"] for c in nodepot["cases"]
+                if a in c["planner"] and c["planner"][a]["longest_over_better_baseline"] is not None
+            ]
             if vals:
-                add(f"no depot (a={a}) worst longest / better baseline", max(vals), 0.95)
+                add(f"no depot ({'a=' + a if a != 'minmax' else 'minmax'}) worst longest / better baseline",
+                    max(vals), 0.95)
     return rows
 
 
@@ -598,6 +651,9 @@ def _flatten(prefix: str, value: Any, out: dict[str, float]) -> None:
                 _flatten(f"{prefix}[{_item_key(v, i)}]", v, out)
 
 
+IDENTITY_KEYS = frozenset({"n", "k", "m", "changes", "limit", "limit_s", "cap_s"})
+
+
 def compare(new: Json, old: Json) -> list[str]:
     """Lines `metric old new new/old` for every numeric result present in both files."""
     a: dict[str, float] = {}
@@ -606,6 +662,8 @@ def compare(new: Json, old: Json) -> list[str]:
     _flatten("", new.get("results", new), b)
     lines = []
     for key in sorted(set(a) & set(b)):
+        if key.rsplit(".", 1)[-1] in IDENTITY_KEYS:
+            continue  # sizes that name a case, not results
         ratio = b[key] / a[key] if a[key] else float("nan")
         lines.append(f"{key}\t{a[key]:.6g}\t{b[key]:.6g}\t{ratio:.3f}")
     return lines
@@ -625,6 +683,7 @@ class Preset:
     nodepot: tuple[tuple[str, tuple[int, ...]], ...]
     exponents: tuple[float, ...]
     lkh_runs: int
+    ortools_long_s: tuple[float, float] | None  # extra OR-Tools runs at a fixed time (small, large)
 
 
 PRESETS: dict[str, Preset] = {
@@ -632,30 +691,36 @@ PRESETS: dict[str, Preset] = {
         paper_ks=(1, 10, 16), speed_ns=(125, 250, 500, 1000, 2000, 5000, 10000), speed_cap_s=120.0,
         adapt=(1000, 16, 10, 5), depot_small=SMALL, depot_ms=(2, 3, 5, 7), depot_large=LARGE,
         nodepot=tuple((n, (2, 3, 5, 7, 10)) for n in SMALL) + tuple((n, (10,)) for n in LARGE),
-        exponents=EXPONENTS, lkh_runs=1,
+        exponents=EXPONENTS, lkh_runs=1, ortools_long_s=(2.0, 30.0),
     ),
     "quick": Preset(
         paper_ks=(1, 10, 16), speed_ns=(125, 250, 500, 1000, 2000), speed_cap_s=10.0,
         adapt=(1000, 16, 10, 3), depot_small=("eil51", "rat99"), depot_ms=(2, 5), depot_large=(),
         nodepot=(("eil51", (3, 7)), ("berlin52", (5,))), exponents=(4.0,), lkh_runs=1,
+        ortools_long_s=None,
     ),
     "smoke": Preset(
         paper_ks=(10, 16), speed_ns=(125, 250), speed_cap_s=5.0,
         adapt=(250, 4, 3, 1), depot_small=("eil51",), depot_ms=(3,), depot_large=(),
-        nodepot=(("eil51", (3,)),), exponents=(4.0,), lkh_runs=1,
+        nodepot=(("eil51", (3,)),), exponents=(4.0,), lkh_runs=1, ortools_long_s=None,
     ),
 }
 
 
-def run(preset: Preset, sections: Sequence[str], figures: Path | None, ortools: bool) -> Json:
+def run(
+    preset: Preset, sections: Sequence[str], figures: Path | None, ortools: bool, baselines: bool
+) -> Json:
     """Run the chosen sections of one preset and return the results map."""
     results: Json = {}
+    long_s = preset.ortools_long_s
     steps: dict[str, Callable[[], Json]] = {
         "paper": lambda: paper_section(read_points(FIELD124), preset.paper_ks, "uav-9", figures),
         "speed": lambda: speed_section(preset.speed_ns, preset.speed_cap_s),
         "adapt": lambda: adapt_section(*preset.adapt),
-        "depot": lambda: depot_section(preset.depot_small, preset.depot_ms, preset.depot_large, ortools),
-        "nodepot": lambda: nodepot_section(preset.nodepot, preset.exponents, preset.lkh_runs),
+        "depot": lambda: depot_section(
+            preset.depot_small, preset.depot_ms, preset.depot_large, ortools, long_s
+        ),
+        "nodepot": lambda: nodepot_section(preset.nodepot, preset.exponents, preset.lkh_runs, baselines),
     }
     for name in sections:
         start = time.perf_counter()
@@ -664,6 +729,139 @@ def run(preset: Preset, sections: Sequence[str], figures: Path | None, ortools: 
         results[name]["section_wall_s"] = time.perf_counter() - start
         print(f"section {name}: {results[name]['section_wall_s']:.1f} s", file=sys.stderr)
     return results
+
+
+def _f(v: Any, digits: int = 3) -> str:
+    if v is None:
+        return "-"
+    if isinstance(v, float):
+        return f"{v:.{digits}f}" if abs(v) < 1e5 else f"{v:.4g}"
+    return str(v)
+
+
+def _table(head: Sequence[str], rows: Sequence[Sequence[Any]]) -> list[str]:
+    lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    lines += ["| " + " | ".join(_f(v) if not isinstance(v, str) else v for v in row) + " |" for row in rows]
+    return [*lines, ""]
+
+
+def render_markdown(doc: Json) -> str:
+    """The result file as the markdown tables of the RESULTS.md Planner section."""
+    r = doc["results"]
+    out = [f"Command: `{doc['command']}` ({doc['preset']} preset), {doc['date']}, commit {doc['machine'].get('commit')},"
+           f" {doc['machine'].get('cpus')} CPUs shared (load {_f(doc['machine']['load_avg_at_start'][0], 2)} at start),"
+           f" total {doc['wall_s']:.0f} s.", ""]
+    out += ["### Targets", ""]
+    out += _table(["target", "measured", "limit", ""], [
+        [t["target"], _f(t["value"], 3) + t["unit"], f"{t['limit']:g}{t['unit']}", "met" if t["met"] else "**not met**"]
+        for t in doc["targets"]
+    ])
+    if "paper" in r:
+        p = r["paper"]
+        out += ["### The paper's examples (field124)", ""]
+        out += _table(["K", "sensors per path", "longest m", "shortest m", "longest/shortest", "C (a=4)", "time s"], [
+            [k, f"{v['sensors_per_path_range'][0]}-{v['sensors_per_path_range'][1]}", v["longest"], v["shortest"],
+             v["longest"] / v["shortest"] if v["shortest"] else None, v["cost"]["4"], v["wall_s"]]
+            for k, v in sorted(p["plans"].items(), key=lambda kv: int(kv[0]))
+        ])
+        out.append("Paper: 7-18 sensors per path for K=10, 5-11 for K=16.")
+        if "leave" in p:
+            lv = p["leave"]
+            out += ["", f"UAV {lv['uav']} of 16 leaves ({lv['forced']} sensors to re-home):", ""]
+            out += _table(["", "subnets changed (of 15)", "sensors that changed UAV", "C (a=4)", "longest m"], [
+                ["before", "-", "-", lv["cost_before"]["4"], lv["longest_before"]],
+                ["absorbed, not rebalanced (fig. 5)", lv["immediate"]["subnets_changed"],
+                 lv["immediate"]["sensors_changed_uav"], "-", "-"],
+                ["after rebalancing (fig. 6)", lv["subnets_changed"], lv["sensors_changed_uav"],
+                 lv["cost_after"]["4"], lv["longest_after"]],
+            ])
+            la = p["leave_any"]
+            out.append(f"Paper: all but 2 of the 15 subnets changed. Over all 16 possible departures: "
+                       f"{la['subnets_changed_min']}-{la['subnets_changed_max']} subnets changed "
+                       f"(median {la['subnets_changed_median']}).")
+            if "crosscheck" in p:
+                ok = all(c.get("valid") and c.get("max_agrees") and c.get("sum_agrees") for c in p["crosscheck"].values())
+                out.append(f"`shared/tools/check_plan.py` on the K={','.join(p['crosscheck'])} plans: "
+                           f"{'valid, same max and sum as our evaluator' if ok else 'DISAGREES: see JSON'}.")
+            out.append("")
+    if "speed" in r:
+        sp = r["speed"]
+        phases = ["seeding", "kmeans", "hull_insertion", "neighbours", "balancing", "local_search", "other"]
+        out += ["### Speed (uniform random fields, seconds)", ""]
+        out += _table(["series", "N", "K", "wall", *phases], [
+            [x["series"], x["n"], x["k"], x.get("wall_s", x.get("skipped")), *[x.get("phases_s", {}).get(ph) for ph in phases]]
+            for x in sp["runs"]
+        ])
+        out.append("Fitted exponent of time vs N: " + ", ".join(
+            f"{lab}: {_f(sp.get('exponent_' + lab), 2)} overall, {_f(sp.get('exponent_1000plus_' + lab), 2)} for N >= 1000"
+            for lab in ("K=10", "K=N/100")) + ".")
+        out.append("")
+    if "adapt" in r:
+        ad = r["adapt"]
+        out += [f"### Adaptation (N={ad['n']}, K={ad['k']}, {ad['changes']} sensors per sensor exception)", ""]
+        out += _table(["exception", "median ms", "max ms", "had to move", "moved by choice", "choice/forced",
+                       "subnets changed"], [
+            [name, c["wall_s_median"] * 1e3, c["wall_s_max"] * 1e3, c["forced"], c["voluntary"],
+             c["voluntary_over_forced"], f"{c['subnets_changed']}/{c['subnets_kept']}"]
+            for name, c in ad["cases"].items()
+        ])
+    if "depot" in r:
+        dp = r["depot"]
+        out += ["### Depot, min-max (longest path; depot = node 1; unrounded Euclidean)", ""]
+        out += _table(["instance", "m", "reference", "planner", "planner/ref", "planner s", "OR-Tools same time",
+                       "planner/OR", "OR-Tools fixed time", "planner/OR"], [
+            [c["instance"], c["m"], c["reference"], c["planner"], c["ratio_to_reference"], c["planner_wall_s"],
+             c.get("ortools_equal_time", {}).get("longest"), c.get("ratio_to_ortools"),
+             (f"{_f(c['ortools_long']['longest'])} ({c['ortools_long']['limit_s']:g} s)" if c.get("ortools_long") else "-"),
+             c.get("ortools_long", {}).get("planner_over")]
+            for c in dp["cases"]
+        ])
+    if "nodepot" in r:
+        nd = r["nodepot"]
+        labels = sorted({lab for c in nd["cases"] for lab in c["planner"]}, key=lambda x: (x == "minmax", x))
+        out += ["### No depot (the paper's problem): longest path, planner / better baseline", ""]
+        out += _table(["instance", "K", "cut tour", "K-means+LKH", *[f"a={lab}" if lab != "minmax" else "minmax" for lab in labels]], [
+            [c["instance"], c["k"], c.get("cut", {}).get("longest"), c.get("kmeans_elkai", {}).get("longest"),
+             *[c["planner"][lab]["longest_over_better_baseline"] if lab in c["planner"] else None for lab in labels]]
+            for c in nd["cases"]
+        ])
+        exps = [lab for lab in labels if lab != "minmax"]
+        out += ["Total length and C, planner (at that a) / better baseline (at that a):", ""]
+        out += _table(["instance", "K", *[f"total a={a}" for a in exps], *[f"C a={a}" for a in exps]], [
+            [c["instance"], c["k"],
+             *[c["planner"][a]["total"] / min(c["cut"]["total"], c["kmeans_elkai"]["total"]) if "cut" in c else None for a in exps],
+             *[c["planner"][a]["cost"][a] / min(c["cut"]["cost"][a], c["kmeans_elkai"]["cost"][a]) if "cut" in c else None for a in exps]]
+            for c in nd["cases"]
+        ])
+    return "\n".join(out)
+
+
+def _parse_param(text: str) -> tuple[str, Any]:
+    key, sep, raw = text.partition("=")
+    if not sep or not key:
+        raise argparse.ArgumentTypeError(f"Expected KEY=VALUE, got {text!r}")
+    try:
+        return key, json.loads(raw)
+    except json.JSONDecodeError:
+        return key, raw
+
+
+def _provenance() -> Json:
+    import os
+    import subprocess
+
+    def git(*args: str) -> str:
+        proc = subprocess.run(["git", *args], cwd=REPO, capture_output=True, text=True, timeout=30, check=False)
+        return proc.stdout.strip()
+
+    return {
+        "python": platform.python_version(),
+        "cpu": platform.processor() or platform.machine(),
+        "cpus": os.cpu_count(),
+        "load_avg_at_start": list(os.getloadavg()),
+        "commit": git("rev-parse", "--short", "HEAD"),
+        "planner_dirty": bool(git("status", "--porcelain", "--", "planner")),
+    }
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -676,26 +874,40 @@ def main(argv: Sequence[str] | None = None) -> int:
     ap.add_argument("--out", type=Path, default=None, help="result JSON (default benchmarks/out/planner[_quick].json)")
     ap.add_argument("--compare", type=Path, default=None, help="an older result JSON to print ratios against")
     ap.add_argument("--figures", type=Path, default=None, help="where to draw the paper's figures 2-6")
+    ap.add_argument("--param", type=_parse_param, action="append", default=[], metavar="KEY=VALUE",
+                    help="a PlannerParams field for every planner call (repeatable), e.g. rounds=4")
     ap.add_argument("--no-ortools", action="store_true", help="skip the OR-Tools baseline")
+    ap.add_argument("--no-baselines", action="store_true", help="skip the elkai baselines")
+    ap.add_argument("--render", type=Path, default=None, help="print a result JSON as markdown tables and exit")
     args = ap.parse_args(argv)
+    if args.render is not None:
+        print(render_markdown(json.loads(args.render.read_text())))
+        return 0
     name = "smoke" if args.smoke else "quick" if args.quick else "full"
     sections = [s for s in args.only.split(",") if s]
     unknown = sorted(set(sections) - set(SECTIONS))
     if unknown:
         ap.error(f"unknown sections {unknown}; expected some of {SECTIONS}")
+    EXTRA_PARAMS.clear()
+    EXTRA_PARAMS.update(dict(args.param))
+    _params(4.0, False, None)  # fail now, not mid-run, on a bad --param
+    ortools = not args.no_ortools and available("ortools")
+    baselines = not args.no_baselines and available("elkai")
     out = args.out or BENCH / "out" / ("planner.json" if name == "full" else f"planner_{name}.json")
-    started = time.perf_counter()
-    results = run(PRESETS[name], sections, args.figures, not args.no_ortools)
     doc: Json = {
         "bench": "planner",
         "preset": name,
         "date": datetime.now(UTC).isoformat(timespec="seconds"),
         "command": " ".join(["python", "benchmarks/planner_bench.py", *(argv if argv is not None else sys.argv[1:])]),
-        "machine": {"python": platform.python_version(), "cpu": platform.processor() or platform.machine()},
-        "wall_s": time.perf_counter() - started,
-        "results": results,
+        "machine": _provenance(),
+        "planner_params": dict(EXTRA_PARAMS),
+        "ortools": ortools,
+        "elkai": baselines,
     }
-    doc["targets"] = targets(results)
+    started = time.perf_counter()
+    doc["results"] = run(PRESETS[name], sections, args.figures, ortools, baselines)
+    doc["wall_s"] = time.perf_counter() - started
+    doc["targets"] = targets(doc["results"])
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text(json.dumps(doc, indent=1, sort_keys=True) + "\n")
     for t in doc["targets"]:
@@ -705,7 +917,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         print("metric\told\tnew\tnew/old")
         for line in compare(doc, json.loads(args.compare.read_text())):
             print(line)
-    print(f"wrote {out}", file=sys.stderr)
+    print(f"wrote {out} in {doc['wall_s']:.1f} s", file=sys.stderr)
     return 0
 
 
