@@ -1,0 +1,155 @@
+"""plan(): the hand-checkable fixtures, the contract invariants as properties, the objectives."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from planner import PlannerParams, from_record, plan, to_record
+from planner.construct import hull_order, insertion_path, maximin_seeds
+from tests.planner.strategies import check_valid, crossings, fields, uav_ids
+
+
+def test_square4_one_uav_flies_the_perimeter(square4: dict[str, tuple[float, float]]) -> None:
+    p = plan(square4, ["uav-0"])
+    assert p.paths[0].length == pytest.approx(400.0)
+    assert p.cost == pytest.approx(400.0**4)
+    check_valid(p, square4, ["uav-0"])
+
+
+def test_line3_goes_out_and_back(line3: dict[str, tuple[float, float]]) -> None:
+    p = plan(line3, ["a"])
+    assert p.paths[0].length == pytest.approx(40.0)
+
+
+def test_one_point_has_length_zero(one_point: dict[str, tuple[float, float]]) -> None:
+    p = plan(one_point, ["u"])
+    assert p.paths[0].sensors == ("only",)
+    assert p.paths[0].length == 0.0
+
+
+def test_more_uavs_than_sensors_leaves_paths_empty(
+    two_uavs_one_sensor: tuple[dict[str, tuple[float, float]], list[str]],
+) -> None:
+    sensors, uavs = two_uavs_one_sensor
+    p = plan(sensors, uavs)
+    assert sorted(len(x.sensors) for x in p.paths) == [0, 1]
+    check_valid(p, sensors, uavs)
+
+
+def test_no_sensors_gives_empty_paths() -> None:
+    p = plan({}, ["b", "a"])
+    assert [x.uav for x in p.paths] == ["a", "b"]
+    assert p.cost == 0.0
+
+
+def test_square4_two_uavs_split_into_two_pairs(square4: dict[str, tuple[float, float]]) -> None:
+    # Two adjacent corners per UAV: 200 m each, cost 2 * 200^4, better than 400 + 0.
+    p = plan(square4, ["u0", "u1"])
+    assert sorted(x.length for x in p.paths) == pytest.approx([200.0, 200.0])
+
+
+def test_depot_is_on_every_path(square4: dict[str, tuple[float, float]]) -> None:
+    p = plan(square4, ["u0", "u1"], PlannerParams(depot=(50.0, 50.0)))
+    check_valid(p, square4, ["u0", "u1"])
+    # From the centre to two adjacent corners and back: 2 * 50 sqrt(2) + 100.
+    assert sorted(x.length for x in p.paths) == pytest.approx([100 + 100 * math.sqrt(2)] * 2)
+
+
+def test_minmax_cost_is_the_longest_path(square4: dict[str, tuple[float, float]]) -> None:
+    p = plan(square4, ["u0", "u1", "u2"], PlannerParams(minmax=True))
+    check_valid(p, square4, ["u0", "u1", "u2"])
+    assert p.cost == max(p.lengths)
+
+
+@pytest.mark.parametrize(
+    ("bad", "message"),
+    [
+        ({"exponent": 0.5}, "exponent"),
+        ({"neighbours": 0}, "neighbours >= 1"),
+        ({"seed": -1}, "seed >= 0"),
+        ({"depot": (math.nan, 0.0)}, "depot"),
+        ({"max_evaluations": -1}, "max_evaluations >= 0"),
+    ],
+)
+def test_params_are_validated(bad: dict[str, object], message: str) -> None:
+    with pytest.raises(ValueError, match=message):
+        PlannerParams(**bad)  # type: ignore[arg-type]
+
+
+def test_bad_inputs_raise() -> None:
+    with pytest.raises(ValueError, match="k >= 1"):
+        plan({"a": (0.0, 0.0)}, [])
+    with pytest.raises(ValueError, match="distinct"):
+        plan({"a": (0.0, 0.0)}, ["u", "u"])
+    with pytest.raises(ValueError, match="finite"):
+        plan({"a": (math.inf, 0.0)}, ["u"])
+
+
+def test_hull_handles_degenerate_subnets() -> None:
+    assert hull_order(np.zeros((0, 2))) == []
+    assert hull_order(np.array([[1.0, 1.0]])) == [0]
+    assert sorted(hull_order(np.array([[0.0, 0.0], [5.0, 0.0], [2.0, 0.0]]))) == [0, 1]
+    assert hull_order(np.array([[3.0, 3.0]] * 4)) == [0]
+    square = np.array([[0.0, 0.0], [1.0, 0.0], [1.0, 1.0], [0.0, 1.0], [0.5, 0.5]])
+    assert sorted(hull_order(square)) == [0, 1, 2, 3]
+
+
+def test_cheapest_insertion_puts_the_centre_on_one_edge() -> None:
+    square = np.array([[0.0, 0.0], [2.0, 0.0], [2.0, 2.0], [0.0, 2.0], [1.0, 0.5]])
+    order = insertion_path(square, [0, 1, 2, 3])
+    assert sorted(order) == [0, 1, 2, 3, 4]
+    i = order.index(4)
+    # (1, 0.5) is cheapest between (0, 0) and (2, 0), the bottom edge.
+    assert {order[i - 1], order[(i + 1) % 5]} == {0, 1}
+
+
+def test_maximin_seeds_pick_far_apart_sensors() -> None:
+    pts = np.array([[0.0, 0.0], [0.1, 0.0], [0.2, 0.0], [10.0, 0.0], [10.1, 0.0]])
+    seeds = maximin_seeds(pts, 2, seed=3)
+    assert {int(s) // 3 for s in seeds} == {0, 1}, "one seed per far-apart group"
+
+
+@settings(max_examples=40, deadline=None)
+@given(sensors=fields(), k=st.integers(min_value=1, max_value=6),
+       depot=st.none() | st.tuples(st.just(500.0), st.just(500.0)), minmax=st.booleans())
+def test_plan_invariants(
+    sensors: dict[str, tuple[float, float]], k: int, depot: tuple[float, float] | None,
+    minmax: bool,
+) -> None:
+    uavs = uav_ids(k)
+    params = PlannerParams(depot=depot, minmax=minmax)
+    p = plan(sensors, uavs, params)
+    check_valid(p, sensors, uavs)
+    assert plan(sensors, list(reversed(uavs)), params) == p, "deterministic, input order free"
+    assert from_record(to_record(p)) == p
+
+
+@settings(max_examples=40, deadline=None)
+@given(sensors=fields(min_size=4, max_size=12), k=st.integers(min_value=1, max_value=3))
+def test_small_paths_never_cross_themselves(sensors: dict[str, tuple[float, float]], k: int) -> None:
+    p = plan(sensors, uav_ids(k))
+    for x in p.paths:
+        assert crossings([sensors[s] for s in x.sensors]) == 0, x
+
+
+@settings(max_examples=30, deadline=None)
+@given(sensors=fields(min_size=1, max_size=30), k=st.integers(min_value=1, max_value=5),
+       a=st.sampled_from([1.0, 3.0, 4.0, 6.0]))
+def test_search_never_worsens_the_construction(
+    sensors: dict[str, tuple[float, float]], k: int, a: float
+) -> None:
+    built = plan(sensors, uav_ids(k), PlannerParams(exponent=a, max_evaluations=0))
+    searched = plan(sensors, uav_ids(k), PlannerParams(exponent=a))
+    assert searched.cost <= built.cost * (1 + 1e-9) + 1e-9
+
+
+def test_field124_matches_the_papers_subnet_sizes(field124: dict[str, tuple[float, float]]) -> None:
+    p = plan(field124, uav_ids(16))
+    sizes = sorted(len(x.sensors) for x in p.paths)
+    assert sizes[0] >= 3 and sizes[-1] <= 14, sizes  # the paper: 5 to 11
+    assert max(p.lengths) / min(p.lengths) < 2.5
