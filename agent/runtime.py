@@ -148,6 +148,8 @@ class Runtime:
         kind, _, ident = rest.partition("/")
         if kind in ("alive", "status", "gossip", "plan", "state") and ident != self.me:
             return ident
+        if kind in ("ops", "field"):
+            return kind  # blocking "ops" or "field" cuts this agent off the operator or radio
         return None
 
     def _delay(self, delay_s: float, fn: Callable[[], None]) -> None:

@@ -1,0 +1,175 @@
+"""Integration: real agent processes over real zenoh on loopback (issue 4's list)."""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import time
+from collections.abc import Sequence
+
+import pytest
+
+from agent.testing import REPO, Fleet, Observer, covers
+from shared_state.messages import OpsCommand, SensorSpec, SimControl
+from shared_state.plan import PlanRecord
+from tests.agent.conftest import observe
+from tests.conftest import FIELD124, wait_until
+
+pytestmark = pytest.mark.integration
+
+
+def converged(obs: Observer, uavs: Sequence[str], sensors: Sequence[str], timeout_s: float,
+              since: float = 0.0, what: str = "agreement") -> PlanRecord:
+    """Wait until every one of `uavs` reports one plan that covers `sensors` with `uavs` only."""
+    found: list[PlanRecord] = []
+
+    def check() -> bool:
+        key = obs.agreed(uavs, since)
+        if key is None:
+            return False
+        plan = obs.plans(uavs[0]).get(uavs[0])
+        if plan is None or plan.key != key or not covers(plan, sensors, uavs):
+            return False
+        found.append(plan)
+        return True
+
+    wait_until(check, timeout_s, f"{what}: one covering plan held by {list(uavs)}", poll_s=0.05)
+    return found[-1]
+
+
+def test_five_agents_converge_on_one_covering_plan(fleet: Fleet, field124_ids: list[str]) -> None:
+    fleet.start(5)
+    with observe(fleet) as obs:
+        plan = converged(obs, fleet.live(), field124_ids, 30.0)
+        plans = obs.plans()
+        assert {u: p.digest for u, p in plans.items()} == {u: plan.digest for u in fleet.live()}
+        assert sorted(s for p in plan.paths for s in p.sensors) == field124_ids
+
+
+def test_kill_then_sigstop_then_sigcont(fleet: Fleet, field124_ids: list[str]) -> None:
+    fleet.start(5)
+    with observe(fleet) as obs:
+        first = converged(obs, fleet.live(), field124_ids, 30.0)
+        t = time.monotonic()
+        fleet.kill("uav-3")
+        survivors = [u for u in fleet.live() if u != "uav-3"]
+        after_kill = converged(obs, survivors, field124_ids, 10.0, t, "kill -9")
+        assert after_kill.key > first.key
+        t = time.monotonic()
+        fleet.kill("uav-1", signal.SIGSTOP)
+        rest = [u for u in survivors if u != "uav-1"]
+        after_stop = converged(obs, rest, field124_ids, 10.0, t, "SIGSTOP")
+        assert after_stop.key > after_kill.key
+        t = time.monotonic()
+        fleet.kill("uav-1", signal.SIGCONT)
+        back = converged(obs, survivors, field124_ids, 15.0, t, "SIGCONT rejoin")
+        path = next(p for p in back.paths if p.uav == "uav-1")
+        assert path.sensors, "the rejoined UAV got a path back"
+
+
+def test_sixth_agent_joins_and_gets_a_path(fleet: Fleet, field124_ids: list[str]) -> None:
+    fleet.start(5)
+    with observe(fleet) as obs:
+        first = converged(obs, fleet.live(), field124_ids, 30.0)
+        t = time.monotonic()
+        fleet.spawn(5)
+        plan = converged(obs, fleet.live(), field124_ids, 15.0, t, "join")
+        assert plan.key > first.key
+        assert next(p for p in plan.paths if p.uav == "uav-5").sensors
+
+
+def test_ops_add_and_remove_sensors(fleet: Fleet, field124_ids: list[str]) -> None:
+    fleet.start(3)
+    with observe(fleet) as obs:
+        converged(obs, fleet.live(), field124_ids, 30.0)
+        t = time.monotonic()
+        obs.ops(OpsCommand("op1", "add_sensors", (SensorSpec("n1", 100.0, 200.0),
+                                                  SensorSpec("n2", 5000.0, 5000.0))))
+        added = [*field124_ids, "n1", "n2"]
+        converged(obs, fleet.live(), added, 10.0, t, "ops add (exception 4)")
+        t = time.monotonic()
+        obs.ops(OpsCommand("op2", "remove_sensors", ids=("n1", "s000", "s001")))
+        left = [s for s in added if s not in ("n1", "s000", "s001")]
+        converged(obs, fleet.live(), left, 10.0, t, "ops remove (exception 3)")
+        states = obs.states()
+        assert len({s.digest for s in states.values()}) == 1, "replicated states agree"
+
+
+def test_ops_go_home_is_a_graceful_leave(fleet: Fleet, field124_ids: list[str]) -> None:
+    fleet.start(3)
+    with observe(fleet) as obs:
+        converged(obs, fleet.live(), field124_ids, 30.0)
+        t = time.monotonic()
+        obs.ops(OpsCommand("op3", "go_home", uav="uav-2"))
+        converged(obs, ["uav-0", "uav-1"], field124_ids, 5.0, t, "go home")
+        wait_until(lambda: not fleet.agents["uav-2"].alive(), 5.0, "uav-2 exits after leaving")
+        assert fleet.agents["uav-2"].proc.returncode == 0
+        kinds = [h["kind"] for h in fleet.agents["uav-2"].history_lines()]
+        assert "leave" in kinds
+
+
+def test_two_exceptions_at_once_seen_by_different_agents(
+        sim_fleet: Fleet, field124_ids: list[str]) -> None:
+    sim_fleet.start(5)
+    with observe(sim_fleet) as obs:
+        converged(obs, sim_fleet.live(), field124_ids, 30.0)
+        # the operator reaches uav-0 only: the others block "ops" (an in-agent filter), so
+        # uav-0 sees the new sensors first while the others see the kill first
+        for u in ("uav-1", "uav-3", "uav-4"):
+            obs.sim(u, SimControl(blocked=("ops",)))
+        wait_until(lambda: all(any(h["kind"] == "sim_control" for h in
+                                   sim_fleet.agents[u].history_lines())
+                               for u in ("uav-1", "uav-3", "uav-4")), 5.0, "filters applied")
+        t = time.monotonic()
+        obs.ops(OpsCommand("op4", "add_sensors", (SensorSpec("z1", 3000.0, 3000.0),)))
+        sim_fleet.kill("uav-2")
+        survivors = [u for u in sim_fleet.live() if u != "uav-2"]
+        plan = converged(obs, survivors, [*field124_ids, "z1"], 15.0, t, "both exceptions")
+        assert "uav-2" not in plan.uavs()
+        for u in ("uav-1", "uav-3", "uav-4"):
+            kinds = [h["kind"] for h in sim_fleet.agents[u].history_lines()]
+            assert "ops_add" not in kinds, f"{u} must learn the sensor by gossip, not from ops"
+
+
+def test_junk_on_every_fleet_key_changes_nothing(fleet: Fleet, field124_ids: list[str]) -> None:
+    fleet.start(3)
+    with observe(fleet) as obs:
+        plan = converged(obs, fleet.live(), field124_ids, 30.0)
+        junk = [b"", b"\x00", b"\xff" * 64, os.urandom(512), b"\x81\xa1v\x01",
+                b"\x83\xa1v\x01\xa1k\xa6status\xa3uav\xa5uav-0"]
+        keys = [f"{k}/uav-{i}" for k in ("status", "gossip", "plan") for i in range(3)]
+        keys += ["ops/x", "field/s000", "alive/uav-9", "status/uav-9", "plan/evil"]
+        for k in keys:
+            for j in junk:
+                obs.put_raw(k, j)
+        # a well-formed status whose id does not match its key is spoofing: dropped too
+        wait_until(lambda: all((st := obs.status(u)) is not None and st.bad_messages > 0
+                               for u in fleet.live()), 10.0, "every agent counted bad input")
+        assert all(a.alive() for a in fleet.agents.values())
+        assert obs.agreed(fleet.live(), time.monotonic()) in (None, plan.key)
+        converged(obs, fleet.live(), field124_ids, 5.0, time.monotonic(), "unchanged plan")
+        assert obs.plans()["uav-0"].key == plan.key
+
+
+def test_sigterm_exits_within_one_second(fleet: Fleet, field124_ids: list[str]) -> None:
+    fleet.start(2)
+    with observe(fleet) as obs:
+        converged(obs, fleet.live(), field124_ids, 30.0)
+    t = time.monotonic()
+    code = fleet.terminate("uav-1", timeout_s=3.0)
+    assert time.monotonic() - t < 1.0
+    assert code == 0
+
+
+def test_bad_flags_exit_2_with_one_line() -> None:
+    env = {**os.environ, "PYTHONPATH": str(REPO)}
+    for args in (["--id", "uav-0"], ["--id", "bad id!", "--fleet", "f", "--sensors", str(FIELD124)],
+                 ["--id", "u", "--fleet", "f", "--sensors", "/nonexistent.csv"],
+                 ["--id", "u", "--fleet", "f", "--sensors", str(FIELD124), "--start", "1,x"],
+                 ["--id", "u", "--fleet", "f", "--sensors", str(FIELD124), "--lease-ms", "5"]):
+        r = subprocess.run([sys.executable, "-m", "agent.cli", *args], capture_output=True,
+                           env=env, timeout=30, text=True)
+        assert r.returncode == 2, (args, r.stderr)
+        assert len(r.stderr.strip().splitlines()) == 1, r.stderr
