@@ -35,10 +35,16 @@ def check_int(v: Any, name: str, lo: int, hi: int) -> int:
 
 
 def check_float(v: Any, name: str, lo: float, hi: float) -> float:
-    """Return `v` as a float if it is a finite number (int or float, not bool) in [lo, hi]."""
+    """Return `v` as a float if it is a finite number (int or float, not bool) in [lo, hi].
+
+    -0.0 becomes 0.0: the two compare equal but encode differently, and equal views must
+    have equal digests (a fuzzer found this; tests/data/crashers keeps the inputs).
+    """
     if isinstance(v, bool) or not isinstance(v, int | float):
         raise ValueError(f"Expected {name} a number, got {v!r}")
-    f = float(v)
+    if isinstance(v, int) and not -(2**1023) < v < 2**1023:
+        raise ValueError(f"Expected {name} a finite number, got an integer of {v.bit_length()} bits")
+    f = float(v) + 0.0
     if not math.isfinite(f) or not lo <= f <= hi:
         raise ValueError(f"Expected {name} a finite number in [{lo}, {hi}], got {v!r}")
     return f

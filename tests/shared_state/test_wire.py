@@ -246,6 +246,16 @@ def test_floats_travel_as_float64_and_ints_are_accepted_for_floats() -> None:
     assert encode(decode(from_ints, Beacon)) == encode(b)
 
 
+def test_negative_zero_is_normalised_so_equal_views_have_equal_digests() -> None:
+    # Found by the fuzzer: -0.0 == 0.0, yet they encode differently.
+    h = Hlc(1, 0, "u")
+    a = FleetState.of([SensorRecord("s", -0.0, 0.0, True, h, "u")])
+    b = FleetState.of([SensorRecord("s", 0.0, 0.0, True, h, "u")])
+    assert a == b
+    assert state_digest(a) == state_digest(b)
+    assert encode(Beacon("n", -0.0, 0.0)) == encode(Beacon("n", 0.0, 0.0))
+
+
 def test_encode_refuses_an_oversized_message() -> None:
     # 100 ids of 64 characters: a valid status by its fields, but over the 4 KiB cap.
     status = Status("u" * 64, 0, 0, 0, 0.0, 0.0, 0.0, "active", None, "0" * 32, 0,
