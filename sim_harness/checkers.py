@@ -68,7 +68,7 @@ def quantile(xs: Sequence[float], q: float) -> float:
 
 
 @dataclass(slots=True)
-class _Fleet:
+class FleetView:
     """The replayed state at one moment: the truth and what each UAV last reported."""
 
     uavs: set[str] = field(default_factory=set)
@@ -142,8 +142,8 @@ def _ordered(history: Iterable[Event]) -> list[Event]:
     return sorted(history, key=lambda e: float(e["t"]))
 
 
-def _replay(history: Iterable[Event]) -> _Fleet:
-    fleet = _Fleet()
+def _replay(history: Iterable[Event]) -> FleetView:
+    fleet = FleetView()
     for e in _ordered(history):
         fleet.apply(e)
     return fleet
@@ -200,7 +200,7 @@ def check_nothing_lost(history: Iterable[Event]) -> Check:
 
 def convergence_times(history: Iterable[Event]) -> list[tuple[Event, float | None]]:
     """Each change of the truth and the seconds until the fleet next converged (None: never)."""
-    fleet = _Fleet()
+    fleet = FleetView()
     pending: list[Event] = []
     out: list[tuple[Event, float | None]] = []
     for e in _ordered(history):
@@ -252,7 +252,7 @@ def check_messages(history: Iterable[Event]) -> Check:
 
 def check_churn(history: Iterable[Event]) -> Check:
     """How many sensors changed UAV between consecutive converged plans."""
-    fleet = _Fleet()
+    fleet = FleetView()
     converged: list[PlanKey] = []
     for e in _ordered(history):
         fleet.apply(e)

@@ -114,7 +114,7 @@ class Observer:
         """Decode one received sample and write its event."""
         if part == "alive":
             state = "put" if str(smp.kind).endswith("PUT") else "delete"
-            self.hist.write("alive", uav=uav, state=state, t_seen=t)
+            self.hist.write("alive", t=t, uav=uav, state=state)
             return
         data = zconf.payload(smp.payload)
         try:
@@ -133,11 +133,13 @@ class Observer:
                     self.jobs.put(("plan", uav))
             elif part in ("plan", "plan_reply"):
                 pm = decode(data, PlanMsg)
+                # The full record once per digest (for figures); paths always (for checkers).
+                extra = {} if pm.plan.digest in self.known else {"record": pm.plan.to_map()}
                 self.known.add(pm.plan.digest)
                 self._write_at(t, "plan", uav=uav, proposer=pm.proposer, epoch=pm.plan.epoch,
                                digest=pm.plan.digest, parent=pm.plan.parent,
                                paths=plan_paths(pm), cost=pm.plan.cost,
-                               source="put" if part == "plan" else "query")
+                               source="put" if part == "plan" else "query", **extra)
             elif part == "gossip":
                 g = decode(data, Gossip)
                 self._write_at(t, "gossip", uav=uav, sender=g.sender, bytes=len(data))
@@ -151,7 +153,7 @@ class Observer:
 
     def _write_at(self, t: float, kind: str, **fields: Any) -> None:
         # The arrival time, not the time the loop got to it.
-        self.hist.write(kind, t_seen=t, **fields)
+        self.hist.write(kind, t=t, **fields)
 
     def put(self, uav: str, part: str, payload: bytes) -> None:
         """Put `payload` on `part/<uav>` through the session of `uav` (or any when gone)."""

@@ -20,9 +20,10 @@ class JsonLines:
         self._f: TextIO = path.open("a", encoding="utf-8")
         self._lock = threading.Lock()
 
-    def write(self, kind: str, **fields: Any) -> None:
-        """Append one event stamped with the wall time (shared by every process here)."""
-        line = json.dumps({"t": time.time(), "kind": kind, **fields}, sort_keys=True)
+    def write(self, kind: str, t: float | None = None, **fields: Any) -> None:
+        """Append one event stamped `t` or now (wall time: shared by every process here)."""
+        line = json.dumps({"t": time.time() if t is None else t, "kind": kind, **fields},
+                          sort_keys=True)
         with self._lock:
             self._f.write(line + "\n")
             self._f.flush()

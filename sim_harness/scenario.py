@@ -55,7 +55,7 @@ class Scenario:
     uavs: int
     field: str = "field124"
     sensors: int = 0  # 0 = every sensor of the field; else the first n by id (small fleets)
-    time_scale: float = 20.0  # simulated seconds per wall second: visits come often enough
+    time_scale: float = 100.0  # simulated s per wall s: a 20 km path is flown in 8 s
     speed_mps: float = 25.0
     reading_interval_s: float = 0.5  # wall seconds between readings of one sensor
     converge_timeout_s: float = 30.0

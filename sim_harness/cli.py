@@ -1,0 +1,99 @@
+"""uav-sim: run the demo, a scenario file or a seeded random fault schedule; exit 0/1/2 by verdict."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from collections.abc import Sequence
+from pathlib import Path
+from typing import NoReturn
+
+from sim_harness.checkers import exit_code
+from sim_harness.run import RunResult, print_progress, run_scenario
+from sim_harness.scenario import Fault, Scenario, ScenarioError, load_scenario, random_scenario
+
+
+def demo_scenario(netns: str = "off") -> Scenario:
+    """The embedded default: field124, 16 UAVs, the paper's exceptions one after another."""
+    return Scenario(
+        name="demo", uavs=16, field="field124", time_scale=40.0, speed_mps=25.0,
+        converge_timeout_s=25.0, recovery_s=8.0, netns=netns, faults=(
+            Fault(0.5, "leave", "uav-10"),  # exception 1, the paper's figures 4-6
+            Fault(4.0, "join", "uav-16"),  # exception 2
+            Fault(7.5, "sensors_die", args={"sensors": ["s042"]}),  # exception 3
+            Fault(11.0, "sensors_add", args={"count": 4, "prefix": "new"}),  # exception 4
+        ))
+
+
+class _Parser(argparse.ArgumentParser):
+    def error(self, message: str) -> NoReturn:
+        # Bad arguments: one clear line, exit 2 (DESIGN.md 3), never a traceback.
+        sys.stderr.write(f"uav-sim: error: {message}\n")
+        raise SystemExit(2)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The uav-sim command line."""
+    p = _Parser(prog="uav-sim", description=__doc__)
+    sub = p.add_subparsers(dest="cmd", required=True)
+    d = sub.add_parser("demo", help="the embedded default scenario (field124, 16 UAVs)")
+    r = sub.add_parser("run", help="run a scenario TOML file")
+    r.add_argument("scenario", type=Path)
+    x = sub.add_parser("random", help="a seeded random fault schedule (soak runs)")
+    x.add_argument("--seed", type=int, required=True)
+    x.add_argument("--faults", type=int, default=4)
+    x.add_argument("--uavs", type=int, default=5)
+    x.add_argument("--sensors", type=int, default=40)
+    for q in (d, r, x):
+        q.add_argument("--out", type=Path, help="results directory (default results/<name>-<time>)")
+        q.add_argument("--netns", choices=("auto", "on", "off"),
+                       help="partitions by network namespaces (root) or in-agent filters")
+        q.add_argument("--no-figures", action="store_true", help="skip the PNG figures")
+        q.add_argument("--quiet", action="store_true", help="no live progress")
+    return p
+
+
+def report(res: RunResult) -> None:
+    """The summary on stdout: one line per check, then the verdict and where results are."""
+    for c in res.checks:
+        mark = {True: "ok     ", False: "FAILED ", None: "unknown"}[c.valid]
+        brief = {k: v for k, v in c.detail.items()
+                 if k in ("p50_s", "p90_s", "max_s", "initial_s", "produced", "delivered",
+                          "held", "lost", "mean", "total", "plans", "errors", "never_converged",
+                          "p50_mean_interval_s", "unvisited", "reason")}
+        print(f"  {mark} {c.name:20} {brief}")
+    verdict = {True: "VALID", False: "INVALID", None: "UNKNOWN"}[res.valid]
+    print(f"{verdict}: results in {res.out}")
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Parse, build the scenario, run it, print the summary; exit 0 valid, 1 invalid, 2 unknown."""
+    a = build_parser().parse_args(argv)
+    try:
+        if a.cmd == "demo":
+            sc = demo_scenario(a.netns or "off")
+        elif a.cmd == "run":
+            sc = load_scenario(a.scenario)
+        else:
+            sc = random_scenario(a.seed, a.faults, a.uavs, a.sensors)
+    except (OSError, ScenarioError, ValueError) as e:
+        sys.stderr.write(f"uav-sim: error: {e}\n")
+        return 2
+    if a.netns is not None and a.cmd != "demo":
+        from dataclasses import replace
+        sc = replace(sc, netns=a.netns)
+    out = a.out or Path("results") / f"{sc.name}-{time.strftime('%Y%m%d-%H%M%S')}"
+    t0 = time.monotonic()
+    try:
+        res = run_scenario(sc, out, None if a.quiet else print_progress, draw=not a.no_figures)
+    except PermissionError as e:
+        sys.stderr.write(f"uav-sim: error: {e}\n")
+        return 2
+    print(f"{sc.name}: {len(sc.faults)} faults, {time.monotonic() - t0:.1f} s")
+    report(res)
+    return exit_code(res.valid)
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,134 @@
+"""Where the processes of a run live: loopback with in-agent partitions, or network namespaces.
+
+Namespaces (root only): every agent in its own namespace with `eth0` on a mesh bridge and
+`eth1` on a field bridge. The mesh bridges (br0, and br1 for the split side) live in one
+namespace, the field bridge with the field and ground station in another that is never
+partitioned. A partition moves the split side's bridge ports to br1; heal moves them back.
+Every name carries the pid, and `close()` deletes every namespace it made, also on failure.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import os
+import subprocess
+from collections.abc import Sequence
+
+from sim_harness.spawn import free_port
+
+
+def is_root() -> bool:
+    """True when this process may create network namespaces."""
+    return os.geteuid() == 0
+
+
+def _ip(*args: str) -> None:
+    subprocess.run(["ip", *args], check=True, capture_output=True, timeout=10)
+
+
+class LoopbackNet:
+    """Every process on 127.0.0.1; partitions are the agents' own filters (SimControl)."""
+
+    netns = False
+
+    def __init__(self) -> None:
+        self.field_endpoint = f"tcp/127.0.0.1:{free_port()}"
+
+    def add_uav(self, index: int) -> str:
+        """The listen endpoint of the agent with this fleet index."""
+        return f"tcp/127.0.0.1:{free_port()}"
+
+    def ns_of(self, index: int) -> str | None:
+        return None
+
+    field_ns: str | None = None
+
+    def partition(self, side: Sequence[int]) -> None:
+        raise NotImplementedError("loopback partitions are in-agent filters")
+
+    def heal(self) -> None:
+        raise NotImplementedError("loopback partitions are in-agent filters")
+
+    def close(self) -> None:
+        pass
+
+
+class NetnsNet:
+    """One namespace per agent, joined by bridges; the field network is never partitioned."""
+
+    netns = True
+
+    def __init__(self, tag: str | None = None) -> None:
+        if not is_root():
+            raise PermissionError("Expected root to create network namespaces")
+        self.tag = tag or f"uf{os.getpid()}"
+        self.mesh_ns = f"{self.tag}-mesh"
+        self.field_ns = f"{self.tag}-field"
+        self.made: list[str] = []
+        self.split: set[int] = set()
+        self.port = free_port()  # one port number, each agent on its own address
+        try:
+            for ns in (self.mesh_ns, self.field_ns):
+                _ip("netns", "add", ns)
+                self.made.append(ns)
+            for br in ("br0", "br1"):
+                _ip("-n", self.mesh_ns, "link", "add", br, "type", "bridge")
+                _ip("-n", self.mesh_ns, "link", "set", br, "up")
+            _ip("-n", self.field_ns, "link", "add", "brf", "type", "bridge")
+            _ip("-n", self.field_ns, "addr", "add", "10.99.0.1/16", "dev", "brf")
+            _ip("-n", self.field_ns, "link", "set", "brf", "up")
+            _ip("-n", self.field_ns, "link", "set", "lo", "up")
+        except (subprocess.CalledProcessError, subprocess.TimeoutExpired):
+            self.close()
+            raise
+        self.field_endpoint = f"tcp/10.99.0.1:{free_port()}"
+
+    def ns_of(self, index: int) -> str:
+        return f"{self.tag}-u{index}"
+
+    def add_uav(self, index: int) -> str:
+        """Create the agent's namespace and links; return its listen endpoint."""
+        if not 0 <= index < 250:
+            raise ValueError(f"Expected index in [0, 250), got {index}")
+        ns = self.ns_of(index)
+        _ip("netns", "add", ns)
+        self.made.append(ns)
+        _ip("-n", self.mesh_ns, "link", "add", f"vu{index}", "type", "veth", "peer", "name", "eth0",
+            "netns", ns)
+        _ip("-n", self.mesh_ns, "link", "set", f"vu{index}", "master", "br0")
+        _ip("-n", self.mesh_ns, "link", "set", f"vu{index}", "up")
+        _ip("-n", self.field_ns, "link", "add", f"vf{index}", "type", "veth", "peer", "name",
+            "eth1", "netns", ns)
+        _ip("-n", self.field_ns, "link", "set", f"vf{index}", "master", "brf")
+        _ip("-n", self.field_ns, "link", "set", f"vf{index}", "up")
+        _ip("-n", ns, "addr", "add", f"10.98.0.{index + 1}/16", "dev", "eth0")
+        _ip("-n", ns, "addr", "add", f"10.99.1.{index + 1}/16", "dev", "eth1")
+        for dev in ("lo", "eth0", "eth1"):
+            _ip("-n", ns, "link", "set", dev, "up")
+        return f"tcp/10.98.0.{index + 1}:{self.port}"
+
+    def partition(self, side: Sequence[int]) -> None:
+        """Move the ports of `side` to the second bridge: the two sides cannot reach each other."""
+        for i in sorted(side):
+            _ip("-n", self.mesh_ns, "link", "set", f"vu{i}", "master", "br1")
+            self.split.add(i)
+
+    def heal(self) -> None:
+        """Move every split port back to the first bridge."""
+        for i in sorted(self.split):
+            _ip("-n", self.mesh_ns, "link", "set", f"vu{i}", "master", "br0")
+        self.split.clear()
+
+    def close(self) -> None:
+        """Delete every namespace this run made (their veths go with them)."""
+        for ns in reversed(self.made):
+            with contextlib.suppress(subprocess.CalledProcessError, subprocess.TimeoutExpired):
+                _ip("netns", "del", ns)
+        self.made.clear()
+
+
+def leftover_namespaces(tag: str) -> list[str]:
+    """Namespaces whose name starts with `tag` (a test asserts none survive a run)."""
+    out = subprocess.run(["ip", "netns", "list"], capture_output=True, text=True, timeout=10)
+    return sorted(line.split()[0] for line in out.stdout.splitlines()
+                  if line.split() and line.split()[0].startswith(tag))

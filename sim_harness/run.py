@@ -1,0 +1,502 @@
+"""Run one scenario: spawn the field, ground station, agents and observer, inject faults, judge.
+
+Phases (maelstrom's): converge (until the fleet first agrees), faults (the schedule, times
+relative to the first agreement), recovery (until the fleet has agreed again for a while, or
+`recovery_s`), final (stop everything, merge the histories, run the checkers, draw).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import csv
+import json
+import logging
+import random
+import signal
+import sys
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from sim_harness.checkers import Check, FleetView, check_all, verdict
+from sim_harness.field import load_sensors
+from sim_harness.net import LoopbackNet, NetnsNet, is_root
+from sim_harness.proc import JsonLines, read_jsonl
+from sim_harness.scenario import HOSTILE_MODES, Fault, Scenario
+from sim_harness.spawn import Child, Children, python_module
+
+log = logging.getLogger(__name__)
+Progress = Callable[[str], None]
+STABLE_S = 1.5  # the fleet must hold one covering plan this long before recovery ends early
+AGENT_MODULE = "agent.cli"
+
+
+def agent_argv(uav: str, index: int, fleet: str, sensors: Path, listen: str, connect: list[str],
+               field_ep: str, history: Path, sc: Scenario, start: tuple[float, float]) -> list[str]:
+    """The uav-agent command line of one fleet member (flags of the agent's CLI)."""
+    argv = python_module(
+        AGENT_MODULE, "--id", uav, "--fleet", fleet, "--sensors", str(sensors),
+        "--listen", listen, "--index", str(index), "--lease-ms", str(sc.lease_ms),
+        "--time-scale", str(sc.time_scale), "--speed", str(sc.speed_mps),
+        "--start", f"{start[0]:.1f},{start[1]:.1f}", "--history", str(history),
+        "--field-connect", field_ep, "--sim-control", "--preset", "fast",
+        "--fuel", "1e9")  # fuel never runs out in a scenario: leaving is a scheduled fault
+    for ep in connect:
+        argv += ["--connect", ep]
+    return argv
+
+
+class Tail:
+    """Reads the complete lines appended to a JSON-lines file since the last call."""
+
+    def __init__(self, path: Path) -> None:
+        self.path, self.offset, self.rest = path, 0, b""
+
+    def read(self) -> list[dict[str, Any]]:
+        if not self.path.exists():
+            return []
+        with self.path.open("rb") as f:
+            f.seek(self.offset)
+            chunk = f.read()
+        self.offset += len(chunk)
+        lines = (self.rest + chunk).split(b"\n")
+        self.rest = lines.pop()
+        out = []
+        for line in lines:
+            with contextlib.suppress(ValueError):
+                rec = json.loads(line)
+                if isinstance(rec, dict):
+                    out.append(rec)
+        return out
+
+
+@dataclass
+class Agent:
+    """One agent process and what the harness knows about it."""
+
+    uav: str
+    index: int
+    endpoint: str
+    child: Child
+    live: bool = True
+    stopped: bool = False
+
+
+@dataclass
+class RunResult:
+    """What a run produced: its directory, the checks and the verdict."""
+
+    out: Path
+    checks: list[Check]
+    valid: bool | None
+    summary: dict[str, Any] = field(default_factory=dict)
+
+
+class Run:
+    """The processes and the truth of one scenario run."""
+
+    def __init__(self, sc: Scenario, out: Path, progress: Progress | None = None) -> None:
+        self.sc, self.out = sc, out
+        self.progress = progress or (lambda line: None)
+        self.fleet = f"{sc.name}-{int(time.time() * 1000) % 10**9}"
+        self.rng = random.Random(sc.seed)  # explicit seed: new sensors, loss seeds
+        use_netns = sc.netns == "on" or (sc.netns == "auto" and is_root())
+        if sc.netns == "on" and not is_root():
+            raise PermissionError("Expected root for netns = \"on\"")
+        self.net: LoopbackNet | NetnsNet = NetnsNet() if use_netns else LoopbackNet()
+        self.kids = Children(out / "logs")
+        self.truth = JsonLines(out / "truth.jsonl")
+        self.agents: dict[str, Agent] = {}
+        self.observers: dict[str, Child] = {}  # one per UAV (netns) or one for all ("*")
+        self.view = FleetView()
+        self.tails: list[Tail] = []
+        self.field_tail = Tail(out / "field.jsonl")
+        self.visited: set[str] = set()
+        self.sim: dict[str, dict[str, Any]] = {}  # per-UAV SimControl state (full messages)
+        self.groups: list[list[str]] | None = None
+        self.hostile: Child | None = None
+        self.next_index = sc.uavs
+        self.sensors = load_sensors(sc.field_path(), sc.sensors)
+        self.sensor_file = out / "sensors.csv"
+        self.last_change = time.time()
+        self.phase = "setup"
+
+    # --- processes ---------------------------------------------------------------------
+    def start(self) -> None:
+        self.out.mkdir(parents=True, exist_ok=True)
+        with self.sensor_file.open("w", newline="") as fh:
+            w = csv.writer(fh)
+            w.writerow(["id", "x", "y"])
+            w.writerows(self.sensors)
+        fns = self.net.field_ns
+        f = self.kids.spawn("field", python_module(
+            "sim_harness.field", "--fleet", self.fleet, "--sensors", str(self.sensor_file),
+            "--listen", self.net.field_endpoint, "--interval", str(self.sc.reading_interval_s),
+            "--history", str(self.out / "field.jsonl")), netns=fns)
+        f.wait_ready(30)
+        g = self.kids.spawn("ground", python_module(
+            "sim_harness.ground", "--fleet", self.fleet, "--connect", self.net.field_endpoint,
+            "--store", str(self.out / "ground-store.jsonl"),
+            "--history", str(self.out / "ground.jsonl")), netns=fns)
+        g.wait_ready(30)
+        self.phase_mark("converge")
+        self.truth.write("run", uavs=self.sc.uav_ids(), sensors=[s[0] for s in self.sensors],
+                         scenario=self.sc.name, netns=self.net.netns)
+        self.view.apply({"t": time.time(), "kind": "run", "uavs": self.sc.uav_ids(),
+                         "sensors": [s[0] for s in self.sensors]})
+        for i, uav in enumerate(self.sc.uav_ids()):
+            self.spawn_agent(uav, i)
+        if not self.net.netns:
+            obs = self.kids.spawn("observer", python_module(
+                "sim_harness.observer", "--fleet", self.fleet,
+                "--history", str(self.out / "observer.jsonl")))
+            obs.wait_ready(30)
+            self.observers["*"] = obs
+            self.tails.append(Tail(self.out / "observer.jsonl"))
+        for a in self.agents.values():
+            self.watch(a)
+
+    def start_point(self, index: int) -> tuple[float, float]:
+        """UAVs take off near the field's centre, spread a little so they are distinct."""
+        xs = [s[1] for s in self.sensors]
+        ys = [s[2] for s in self.sensors]
+        cx, cy = (min(xs) + max(xs)) / 2, (min(ys) + max(ys)) / 2
+        return (cx + 10.0 * index, cy)
+
+    def spawn_agent(self, uav: str, index: int) -> Agent:
+        endpoint = self.net.add_uav(index)
+        lower = sorted(self.agents.values(), key=lambda a: a.index)
+        argv = agent_argv(uav, index, self.fleet, self.sensor_file, endpoint,
+                          [a.endpoint for a in lower if a.index < index],
+                          self.net.field_endpoint, self.out / "agents" / f"{uav}.jsonl", self.sc,
+                          self.start_point(index))
+        (self.out / "agents").mkdir(parents=True, exist_ok=True)
+        child = self.kids.spawn(uav, argv, pipe=False, netns=self.net.ns_of(index))
+        a = Agent(uav, index, endpoint, child)
+        self.agents[uav] = a
+        self.sim[uav] = {"loss": 0.0, "delay_ms": 0, "seed": self.rng.randrange(2**31),
+                         "blocked": []}
+        return a
+
+    def watch(self, a: Agent) -> None:
+        if self.net.netns:
+            obs = self.kids.spawn(f"observer-{a.uav}", python_module(
+                "sim_harness.observer", "--fleet", self.fleet,
+                "--history", str(self.out / f"observer-{a.uav}.jsonl"),
+                "--watch", f"{a.uav}={a.endpoint}"), netns=self.net.ns_of(a.index))
+            self.observers[a.uav] = obs
+            self.tails.append(Tail(self.out / f"observer-{a.uav}.jsonl"))
+        else:
+            self.observers["*"].send({"cmd": "watch", "uav": a.uav, "endpoint": a.endpoint})
+
+    def observer_of(self, uav: str) -> Child | None:
+        return self.observers.get(uav) or self.observers.get("*")
+
+    # --- truth and progress ------------------------------------------------------------
+    def note(self, kind: str, **fields: Any) -> None:
+        """Record a truth event and apply it to the live view."""
+        t = time.time()
+        self.truth.write(kind, t=t, **fields)
+        self.view.apply({"t": t, "kind": kind, **fields})
+        self.last_change = t
+
+    def phase_mark(self, name: str) -> None:
+        self.phase = name
+        self.truth.write("phase", name=name)
+
+    def poll(self) -> None:
+        for tail in self.tails:
+            for e in tail.read():
+                if e.get("kind") in ("status", "plan"):
+                    self.view.apply(e)
+
+    def all_visited(self) -> bool:
+        """Every sensor alive now was visited at least once (revisits can be measured)."""
+        self.visited.update(e["sensor"] for e in self.field_tail.read() if e.get("kind") == "visit")
+        return self.view.sensors <= self.visited
+
+    def converged_now(self) -> bool:
+        self.poll()
+        return self.view.converged() is not None
+
+    def line(self) -> str:
+        live = sorted(self.view.uavs)
+        keys = [self.view.latest.get(u) for u in live]
+        epochs = sorted({k[0] for k in keys if k is not None})
+        agreed = self.view.converged()
+        agree = "agreed" if agreed else ("one plan" if self.view.agreed() else "differ")
+        return (f"[{self.phase:9}] agents alive {len(live):2}  sensors {len(self.view.sensors):3}  "
+                f"epoch {epochs[-1] if epochs else '-':>3}  {agree}")
+
+    def wait(self, until: float, stop_when_converged: bool = False) -> bool:
+        """Poll until wall time `until` (or convergence); print progress about every second."""
+        last_print = 0.0
+        while True:
+            now = time.time()
+            conv = self.converged_now()
+            if now - last_print >= 1.0:
+                self.progress(self.line())
+                last_print = now
+            if stop_when_converged and conv:
+                return True
+            if now >= until:
+                return conv
+            self.reap_dead()
+            time.sleep(0.05)
+
+    def reap_dead(self) -> None:
+        # An agent that exits on its own (a graceful leave) is recorded once as down.
+        for a in self.agents.values():
+            if a.live and not a.child.alive():
+                a.live = False
+                self.note("uav_down", uav=a.uav, how=f"exited {a.child.popen.returncode}")
+
+    # --- faults ------------------------------------------------------------------------
+    def targets(self, f: Fault) -> list[str]:
+        if f.target in ("", "*"):
+            return sorted(u for u, a in self.agents.items() if a.live)
+        return [f.target]
+
+    def send_sim(self, uav: str) -> None:
+        obs = self.observer_of(uav)
+        if obs is not None:
+            obs.send({"cmd": "sim", "uav": uav, "msg": self.sim[uav]})
+
+    def apply(self, f: Fault, undo: list[tuple[float, Callable[[], None]]]) -> None:
+        """Inject one fault; schedule its undo (loss, delay, hostile) in `undo`."""
+        self.truth.write("fault", fault=f.to_map())
+        now = time.time()
+        if f.kind in ("kill9", "sigstop", "sigcont", "leave"):
+            a = self.agents.get(f.target)
+            if a is None:
+                return
+            if f.kind == "kill9" and a.child.alive():
+                a.child.signal(signal.SIGKILL)
+                if a.live:
+                    a.live = False
+                    self.note("uav_down", uav=a.uav, how="kill9")
+            elif f.kind == "sigstop" and a.live:
+                a.child.signal(signal.SIGSTOP)
+                a.live, a.stopped = False, True
+                self.note("uav_down", uav=a.uav, how="sigstop")
+            elif f.kind == "sigcont" and a.stopped:
+                a.child.signal(signal.SIGCONT)
+                a.live, a.stopped = True, False
+                self.note("uav_up", uav=a.uav, how="sigcont")
+            elif f.kind == "leave" and a.live:
+                obs = self.observer_of(a.uav)
+                if obs is not None:
+                    obs.send({"cmd": "ops", "uav": a.uav, "msg": {
+                        "op": f"home-{a.uav}-{int(now * 1000)}", "action": "go_home",
+                        "uav": a.uav}})
+                a.live = False
+                self.note("uav_down", uav=a.uav, how="leave")
+        elif f.kind == "join":
+            index = self.next_index
+            self.next_index += 1
+            a = self.spawn_agent(f.target, index)
+            self.note("uav_up", uav=a.uav, how="join")
+            self.watch(a)
+            if self.groups is not None:
+                self.groups[0].append(a.uav)
+                self.apply_groups()
+        elif f.kind == "sensors_die":
+            alive = sorted(self.view.sensors)
+            ids = list(f.args.get("sensors", []))
+            if not ids:
+                rng = random.Random(int(f.args.get("seed", self.rng.randrange(2**31))))
+                ids = rng.sample(alive, min(int(f.args.get("count", 1)), max(0, len(alive) - 1)))
+            ids = [s for s in ids if s in self.view.sensors]
+            self.kids.all["field"].send({"cmd": "die", "sensors": ids})
+            for s in sorted(ids):
+                self.note("sensor_down", sensor=s)
+        elif f.kind == "sensors_add":
+            xs = [s[1] for s in self.sensors]
+            ys = [s[2] for s in self.sensors]
+            prefix = str(f.args.get("prefix", "n"))
+            new = [(f"{prefix}{i:03d}", round(self.rng.uniform(min(xs), max(xs)), 1),
+                    round(self.rng.uniform(min(ys), max(ys)), 1))
+                   for i in range(int(f.args.get("count", 1)))]
+            self.kids.all["field"].send({"cmd": "add", "sensors": new})
+            self.sensors += new
+            for sid, x, y in new:
+                self.note("sensor_up", sensor=sid, x=x, y=y)
+        elif f.kind in ("loss", "delay"):
+            field_name, value = (("loss", float(f.args.get("rate", 0.1))) if f.kind == "loss"
+                                 else ("delay_ms", int(f.args.get("ms", 50))))
+            targets = [u for u in self.targets(f) if u in self.sim]
+            for uav in targets:
+                self.sim[uav][field_name] = value
+                self.send_sim(uav)
+
+            def reset(field_name: str = field_name, uavs: list[str] = targets) -> None:
+                for uav in uavs:
+                    self.sim[uav][field_name] = 0.0 if field_name == "loss" else 0
+                    self.send_sim(uav)
+            undo.append((now + float(f.args.get("duration_s", 2.0)), reset))
+        elif f.kind == "hostile":
+            self.start_hostile(f, undo, now)
+        elif f.kind == "partition":
+            groups = [list(g) for g in f.args.get("groups", [])]
+            if len(groups) < 2:
+                return
+            self.groups = groups
+            self.apply_groups()
+            self.note("partition", groups=groups)
+        elif f.kind == "heal" and self.groups is not None:
+            self.groups = None
+            self.apply_groups()
+            self.note("heal")
+
+    def apply_groups(self) -> None:
+        """Split (or join) the mesh: bridges under netns, SimControl blocked lists otherwise."""
+        groups = self.groups
+        if self.net.netns:
+            assert isinstance(self.net, NetnsNet)
+            self.net.heal()
+            if groups is not None:
+                side = [self.agents[u].index for g in groups[1:] for u in g if u in self.agents]
+                self.net.partition(side)
+            return
+        side_of = {u: i for i, g in enumerate(groups or []) for u in g}
+        for uav in sorted(self.agents):
+            blocked = [] if groups is None else sorted(
+                u for u in self.agents if u != uav and side_of.get(u, 0) != side_of.get(uav, 0))
+            if self.sim[uav]["blocked"] != blocked:
+                self.sim[uav]["blocked"] = blocked
+                self.send_sim(uav)
+
+    def start_hostile(self, f: Fault, undo: list[tuple[float, Callable[[], None]]], now: float) -> None:
+        if self.hostile is not None and self.hostile.alive():
+            return
+        modes = [m for m in f.args.get("modes", list(HOSTILE_MODES)) if m in HOSTILE_MODES]
+        live = sorted((a for a in self.agents.values() if a.live), key=lambda a: a.index)
+        argv = python_module(
+            "sim_harness.hostile", "--fleet", self.fleet, "--modes", ",".join(modes),
+            "--duration", str(float(f.args.get("duration_s", 2.0))),
+            "--seed", str(self.rng.randrange(2**31)),
+            "--victims", ",".join(a.uav for a in live),
+            *[x for a in live for x in ("--connect", a.endpoint)])
+        ns = self.net.ns_of(live[0].index) if self.net.netns and live else None
+        self.hostile = self.kids.spawn("hostile", argv, netns=ns)
+        hostile = self.hostile
+
+        def stop_hostile() -> None:
+            hostile.stop()
+        undo.append((now + float(f.args.get("duration_s", 2.0)) + 5.0, stop_hostile))
+
+    # --- the whole run -----------------------------------------------------------------
+    def execute(self) -> None:
+        self.start()
+        t_conv = time.time() + self.sc.converge_timeout_s
+        if not self.wait(t_conv, stop_when_converged=True):
+            self.progress(f"not converged after {self.sc.converge_timeout_s:.0f} s")
+        self.phase_mark("faults")
+        t0 = time.time()
+        undo: list[tuple[float, Callable[[], None]]] = []
+        for f in self.sc.faults:
+            self.wait_undo(t0 + f.t_s, undo)
+            self.apply(f, undo)
+            self.progress(f"{time.time() - t0:6.2f} s  fault {f.kind} {f.target} {dict(f.args) or ''}")
+        self.wait_undo(time.time(), undo)
+        self.phase_mark("recovery")
+        end = time.time() + self.sc.recovery_s
+        while time.time() < end:
+            self.wait_undo(min(end, time.time() + 0.2), undo)
+            stable = self.view.converged() is not None and time.time() - self.last_change > STABLE_S
+            if stable and not undo and self.all_visited():
+                break
+        for _, fn in undo:
+            fn()
+        self.progress(self.line())
+        self.phase_mark("final")
+
+    def wait_undo(self, until: float, undo: list[tuple[float, Callable[[], None]]]) -> None:
+        while True:
+            due = min((t for t, _ in undo if t <= until), default=None)
+            step_until = min(until, due) if due is not None else until
+            self.wait(step_until)
+            for item in [u for u in undo if u[0] <= time.time()]:
+                undo.remove(item)
+                item[1]()
+            if time.time() >= until:
+                return
+
+    def finish(self) -> list[dict[str, Any]]:
+        """Stop every process (observer first, field last), merge and return the history."""
+        for name in sorted(self.observers):
+            self.observers[name].send({"cmd": "stop"})
+        for a in self.agents.values():
+            a.child.signal(signal.SIGCONT)
+        for name in sorted(self.observers):
+            self.observers[name].stop(8.0)
+        for a in sorted(self.agents.values(), key=lambda a: a.index):
+            a.child.signal(signal.SIGTERM)
+        for a in self.agents.values():
+            a.child.stop(5.0)
+        for name in ("ground", "field"):
+            if name in self.kids.all:
+                self.kids.all[name].stop(8.0)
+        self.kids.close()
+        self.truth.close()
+        parts = ["truth.jsonl", "field.jsonl", "ground.jsonl",
+                 *sorted(p.name for p in self.out.glob("observer*.jsonl"))]
+        history = [e for p in parts for e in read_jsonl(self.out / p)]
+        history.sort(key=lambda e: float(e["t"]))
+        with (self.out / "history.jsonl").open("w") as f:
+            for e in history:
+                f.write(json.dumps(e, sort_keys=True) + "\n")
+        return history
+
+    def close(self) -> None:
+        self.kids.close()
+        self.net.close()
+
+
+def summarise(sc: Scenario, history: list[dict[str, Any]], checks: list[Check]) -> dict[str, Any]:
+    """The run's headline numbers for results.json and the terminal."""
+    by = {c.name: c for c in checks}
+    conv = by["convergence"].detail
+    lost = by["nothing_lost"].detail
+    return {
+        "scenario": sc.name, "valid": verdict(checks),
+        "checks": {c.name: c.valid for c in checks},
+        "convergence_p50_s": conv.get("p50_s"), "convergence_max_s": conv.get("max_s"),
+        "initial_convergence_s": conv.get("initial_s"),
+        "readings": {k: lost.get(k) for k in ("produced", "delivered", "held", "lost")},
+        "messages_per_change": by["messages_per_change"].detail.get("mean"),
+        "churn_total": by["churn"].detail.get("total"),
+        "events": len(history),
+    }
+
+
+def run_scenario(sc: Scenario, out: Path, progress: Progress | None = None,
+                 draw: bool = True) -> RunResult:
+    """Run `sc` with its results in `out`: history.jsonl, results.json, logs/, figures."""
+    out.mkdir(parents=True, exist_ok=True)
+    run = Run(sc, out, progress)
+    try:
+        run.execute()
+        history = run.finish()
+    finally:
+        run.close()
+    checks = check_all(history)
+    summary = summarise(sc, history, checks)
+    figures: list[str] = []
+    if draw:
+        from sim_harness.figures import draw_run
+        figures = draw_run(history, run.sensors, out)
+    results = {"scenario": {"name": sc.name, "uavs": sc.uavs, "sensors": len(run.sensors),
+                            "netns": run.net.netns,
+                            "faults": [f.to_map() for f in sc.faults]},
+               "summary": summary, "checks": [c.to_map() for c in checks], "figures": figures}
+    (out / "results.json").write_text(json.dumps(results, indent=2, sort_keys=True) + "\n")
+    return RunResult(out, checks, verdict(checks), summary)
+
+
+def print_progress(line: str) -> None:
+    """Live progress on the terminal (stderr keeps stdout for the summary)."""
+    sys.stderr.write(line + "\n")
+    sys.stderr.flush()
