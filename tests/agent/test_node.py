@@ -1,0 +1,229 @@
+"""The pure node: detection, settle, rank delay, adoption, re-entry, servicing (no zenoh)."""
+
+from __future__ import annotations
+
+import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+from agent import events as ev
+from agent.config import FAST
+from agent.node import REPLAN, Node, initial_state
+from agent.planning import PaperPlanner
+from shared_state.exceptions import exceptions
+from shared_state.messages import Reading
+from shared_state.model import present_sensors
+from tests.agent.sim import Cluster
+
+FIELD = {f"s{i:02d}": (float((i * 37) % 100) * 10.0, float((i * 61) % 100) * 10.0)
+         for i in range(24)}
+PLANNER = PaperPlanner()
+
+
+def settled(c: Cluster) -> None:
+    """Every live node holds one plan that matches its view of sensors and UAVs."""
+    keys = c.plan_keys()
+    assert len(keys) == 1 and None not in keys, keys
+    live = sorted(c.nodes)
+    for n in c.nodes.values():
+        assert n.adopted is not None
+        assert not exceptions(n.adopted, present_sensors(n.state), live)
+
+
+def cluster(n: int, sensors: dict[str, tuple[float, float]] | None = None) -> Cluster:
+    c = Cluster(dict(sensors or FIELD), planner=PLANNER)
+    for i in range(n):
+        c.add(f"uav-{i}")
+    c.run(3.0)
+    return c
+
+
+def test_first_plan_waits_for_a_stable_view_then_everyone_agrees_on_epoch_0() -> None:
+    c = Cluster(dict(FIELD), planner=PLANNER)
+    for i in range(3):
+        c.add(f"uav-{i}")
+    c.run(FAST.initial_settle_s * 0.9)
+    assert c.plan_keys() == {None}, "no plan before the initial settle time"
+    c.run(2.0)
+    settled(c)
+    assert next(iter(c.nodes.values())).adopted.epoch == 0  # type: ignore[union-attr]
+
+
+def test_kill_replans_once_by_the_lowest_rank_and_others_cancel() -> None:
+    c = cluster(4)
+    before = c.nodes["uav-0"].plan_key()
+    assert before is not None
+    replans = {u: n.counters["replans"] for u, n in c.nodes.items()}
+    c.kill("uav-0")
+    c.run(2.0)
+    settled(c)
+    after = c.nodes["uav-1"].adopted
+    assert after is not None and after.epoch == before[0] + 1 and after.parent == before[1]
+    assert "uav-0" not in after.uavs()
+    new = {u: n.counters["replans"] - replans[u] for u, n in c.nodes.items()}
+    assert new == {"uav-1": 1, "uav-2": 0, "uav-3": 0}, "rank delay: one planner, others cancel"
+
+
+def test_replan_timer_is_settle_plus_rank_delay() -> None:
+    n = Node("uav-2", FAST, PLANNER, initial_state(FIELD), incarnation=1)
+    n.handle(ev.Started(), 10.0)
+    for u in ("uav-0", "uav-1"):
+        n.handle(ev.UavAlive(u), 10.0)
+        n.handle(ev.StatusReceived(u, "active", None, n.state_digest()), 10.0)
+    plan = PLANNER.first(FIELD, ["uav-0", "uav-1", "uav-2"])
+    n.handle(ev.PlanReceived(plan, "uav-0"), 10.1)
+    assert n.replan_at is None
+    out = n.handle(ev.UavLost("uav-0"), 11.0)
+    timers = [e for e in out if isinstance(e, ev.SetTimer) and e.name == REPLAN]
+    # rank of uav-2 among the live (uav-1, uav-2) is 1
+    assert timers and timers[0].at_s == pytest.approx(11.0 + FAST.settle_s + FAST.rank_delay_s)
+    # a newer plan that matches the view cancels the pending replan
+    child = PLANNER.adapt(plan, FIELD, ["uav-1", "uav-2"])
+    n.handle(ev.PlanReceived(child, "uav-1"), 11.01)
+    assert n.replan_at is None and n.plan_key() == child.key
+    assert n.handle(ev.TimerFired(REPLAN), 12.0) == []
+
+
+def test_adopts_only_higher_plans() -> None:
+    n = Node("uav-0", FAST, PLANNER, initial_state(FIELD), incarnation=1)
+    n.handle(ev.Started(), 0.0)
+    a = PLANNER.first(FIELD, ["uav-0"])
+    b = PLANNER.adapt(a, FIELD, ["uav-0", "uav-1"])
+    n.handle(ev.PlanReceived(b, "x"), 1.0)
+    out = n.handle(ev.PlanReceived(a, "x"), 1.1)
+    assert n.plan_key() == b.key and not any(isinstance(e, ev.Adopt) for e in out)
+
+
+def test_a_uav_dropped_by_an_adopted_plan_reenters_only_on_fresh_evidence() -> None:
+    n = Node("uav-0", FAST, PLANNER, initial_state(FIELD), incarnation=1)
+    n.handle(ev.Started(), 0.0)
+    for u in ("uav-1", "uav-2"):
+        n.handle(ev.UavAlive(u), 0.0)
+    three = PLANNER.first(FIELD, ["uav-0", "uav-1", "uav-2"])
+    n.handle(ev.PlanReceived(three, "uav-1"), 1.0)
+    # another agent timed uav-2 out first; we still hold its token
+    two = PLANNER.adapt(three, FIELD, ["uav-0", "uav-1"])
+    n.handle(ev.PlanReceived(two, "uav-1"), 1.5)
+    assert n.view == ("uav-0", "uav-1") and n.replan_at is None, "no flapping back"
+    # its token vanishes later: still nothing to do
+    n.handle(ev.UavLost("uav-2"), 1.7)
+    assert n.replan_at is None
+    # fresh evidence newer than the plan: it re-enters and we replan
+    n.handle(ev.UavAlive("uav-2"), 2.0)
+    assert n.view == ("uav-0", "uav-1", "uav-2") and n.replan_at is not None
+
+
+def test_a_status_saying_leaving_drops_the_uav_at_once() -> None:
+    c = cluster(3)
+    leaving = c.nodes["uav-2"]
+    c.run(0.0)
+    n = c.nodes["uav-0"]
+    n.handle(ev.StatusReceived("uav-2", "leaving", leaving.plan_key(), n.state_digest()), c.now)
+    assert "uav-2" not in n.view
+
+
+def test_graceful_leave_by_ops_replans_without_waiting_for_a_lease() -> None:
+    c = cluster(3)
+    c.at(c.now, "uav-1", ev.OpsReceived(home=("uav-1",)))
+    c.run(1.0)
+    assert sorted(c.nodes) == ["uav-0", "uav-2"]
+    settled(c)
+
+
+def test_join_gets_a_path() -> None:
+    c = cluster(2)
+    c.add("uav-9")
+    c.run(3.0)
+    settled(c)
+    plan = c.nodes["uav-9"].adopted
+    assert plan is not None and next(p for p in plan.paths if p.uav == "uav-9").sensors
+
+
+def test_sensor_silent_on_two_visits_is_lost_and_replanned() -> None:
+    c = cluster(2)
+    c.at(c.now, "uav-0", ev.FieldSilent("s03"))
+    c.run(0.5)
+    assert c.nodes["uav-1"].state.sensors["s03"].present, "one silent visit is not enough"
+    c.at(c.now, "uav-0", ev.FieldSilent("s03"))
+    c.run(1.0)
+    settled(c)
+    assert "s03" not in c.nodes["uav-1"].adopted.assignment()  # type: ignore[union-attr]
+
+
+def test_beacon_from_an_unknown_sensor_adds_it() -> None:
+    c = cluster(2)
+    c.at(c.now, "uav-1", ev.BeaconReceived("new-1", 123.0, 456.0))
+    c.run(1.0)
+    settled(c)
+    assert "new-1" in c.nodes["uav-0"].adopted.assignment()  # type: ignore[union-attr]
+
+
+def test_store_and_forward_keeps_readings_until_acked() -> None:
+    n = Node("uav-0", FAST, PLANNER, initial_state(FIELD), incarnation=1)
+    assert n.handle(ev.SensorReached("s01"), 0.0)[0] == ev.Query("field", "s01", -1)
+    r = (Reading(1, 10, 1.0), Reading(2, 20, 2.0))
+    fwd = [e for e in n.handle(ev.FieldReplied("s01", r), 0.1) if isinstance(e, ev.Query)]
+    assert fwd == [ev.Query("data", "s01", r)]
+    n.handle(ev.DataAcked("s01", 1), 0.2)
+    assert n.handle(ev.SensorReached("s01"), 5.0)[0] == ev.Query("field", "s01", 1)
+    again = n.handle(ev.FieldReplied("s01", (Reading(2, 20, 2.0), Reading(3, 30, 3.0))), 5.1)
+    assert [e for e in again if isinstance(e, ev.Query)] == [
+        ev.Query("data", "s01", (Reading(2, 20, 2.0), Reading(3, 30, 3.0)))]
+
+
+def test_status_with_a_higher_plan_or_other_digest_triggers_rate_limited_queries() -> None:
+    n = Node("uav-0", FAST, PLANNER, initial_state(FIELD), incarnation=1)
+    n.handle(ev.Started(), 0.0)
+    st_ = ev.StatusReceived("uav-1", "active", (3, "ab" * 16), "cd" * 16)
+    qs = [e for e in n.handle(st_, 1.0) if isinstance(e, ev.Query)]
+    assert {q.kind for q in qs} == {"plan", "state"}
+    assert not [e for e in n.handle(st_, 1.1) if isinstance(e, ev.Query)], "rate-limited"
+    assert {q.kind for q in n.handle(st_, 2.0) if isinstance(q, ev.Query)} == {"plan", "state"}
+
+
+def test_plan_and_state_queryables_answer() -> None:
+    c = cluster(2)
+    n = c.nodes["uav-0"]
+    (rp,) = n.handle(ev.QueryReceived("plan", "h"), c.now)[:1]
+    assert isinstance(rp, ev.Reply) and rp.body == n.adopted
+    (rs,) = n.handle(ev.QueryReceived("state", "h"), c.now)[:1]
+    assert isinstance(rs, ev.Reply) and rs.body == n.state
+
+
+actions = st.lists(
+    st.tuples(st.sampled_from(["kill", "join", "restart", "add", "remove", "lose"]),
+              st.integers(0, 50), st.floats(0.0, 0.3)),
+    min_size=1, max_size=6)
+
+
+@settings(max_examples=25, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(n=st.integers(1, 4), script=actions)
+def test_any_schedule_of_exceptions_converges_to_one_matching_plan(
+        n: int, script: list[tuple[str, int, float]]) -> None:
+    c = cluster(n)
+    joined = n
+    for kind, pick, gap in script:
+        live = sorted(c.nodes)
+        if kind == "kill" and len(live) > 1:
+            c.kill(live[pick % len(live)])
+        elif kind == "join":
+            c.add(f"uav-{joined}")
+            joined += 1
+        elif kind == "restart" and len(live) > 1:
+            victim = live[pick % len(live)]
+            c.kill(victim)
+            c.run(0.01)
+            c.add(victim)  # the same id in a new incarnation
+        elif kind == "add":
+            c.at(c.now, live[pick % len(live)],
+                 ev.OpsReceived(add=((f"n{pick}", pick * 17.0, pick * 29.0),)))
+        elif kind == "remove":
+            c.at(c.now, live[pick % len(live)], ev.OpsReceived(remove=(f"s{pick % 24:02d}",)))
+        elif kind == "lose":
+            target = live[pick % len(live)]
+            for _ in range(FAST.silent_visits):
+                c.at(c.now, target, ev.FieldSilent(f"s{pick % 24:02d}"))
+        c.run(gap)
+    c.run(4.0)
+    settled(c)
+    assert len({nd.state_digest() for nd in c.nodes.values()}) == 1
