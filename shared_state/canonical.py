@@ -12,8 +12,22 @@ import msgpack
 DIGEST_SIZE = 16  # bytes; 128 bits is plenty against accidental collisions between plans
 
 
+_SCALARS = frozenset({str, int, bool, bytes, type(None)})
+
+
 def _normalise(value: Any) -> Any:
     """Return `value` with maps key-sorted and tuples as lists; reject what has no canonical form."""
+    t = type(value)
+    # Exact-type fast paths first (a state is thousands of small rows); subclasses and
+    # other mappings and sequences take the general path below, with the same result.
+    if t in _SCALARS:
+        return value
+    if t is float:
+        if not math.isfinite(value):
+            raise ValueError(f"Expected a finite float, got {value!r}")
+        return value
+    if t is list or t is tuple:
+        return [v if type(v) in _SCALARS else _normalise(v) for v in value]
     if value is None or isinstance(value, bool | int | str | bytes):
         return value
     if isinstance(value, float):
