@@ -9,7 +9,7 @@ from typing import Any
 
 from shared_state.canonical import digest
 from shared_state.checks import MAX_COUNTER, MAX_TIME_MS, check_id, check_int, check_len
-from shared_state.model import MAX_SENSORS, MAX_UAVS, FleetState
+from shared_state.model import MAX_SENSORS, MAX_UAVS, FleetState, Hlc
 
 MAX_WRITERS = MAX_SENSORS  # every sensor record could, in principle, come from its own writer
 
@@ -94,3 +94,28 @@ def delta_since(state: FleetState, vv: VersionVector) -> FleetState:
         if held is None or u.version > held:
             uavs[k] = u
     return FleetState(sensors, uavs)
+
+
+def latest_stamp(state: FleetState) -> Hlc | None:
+    """The greatest sensor stamp in `state` (None if it has no sensor rows).
+
+    An agent passes it to `model.observe` after merging received rows, so its next local
+    write (a re-add after someone else's remove, say) is stamped above everything it has seen.
+    """
+    return max((r.stamp for r in state.sensors.values()), default=None)
+
+
+def drop_future(state: FleetState, now_ms: int, max_skew_ms: int = 60_000) -> FleetState:
+    """`state` without the sensor rows stamped more than `max_skew_ms` after `now_ms`.
+
+    Last-writer-wins trusts clocks: one row stamped far in the future (a broken clock or a
+    hostile peer) would beat every honest write of that sensor until then. Receivers filter
+    incoming deltas with this before merging; the rows come back once their time is near.
+    """
+    check_int(now_ms, "now_ms", 0, MAX_TIME_MS)
+    check_int(max_skew_ms, "max_skew_ms", 0, MAX_TIME_MS)
+    limit = now_ms + max_skew_ms
+    if all(r.stamp.wall_ms <= limit for r in state.sensors.values()):
+        return state
+    return FleetState({k: r for k, r in state.sensors.items() if r.stamp.wall_ms <= limit},
+                      state.uavs)

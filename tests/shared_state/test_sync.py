@@ -7,7 +7,14 @@ from hypothesis import strategies as st
 
 from shared_state.merge import apply_all, merge
 from shared_state.model import FleetState, Hlc, SensorRecord, UavRecord
-from shared_state.sync import VersionVector, delta_since, state_digest, version_vector
+from shared_state.sync import (
+    VersionVector,
+    delta_since,
+    drop_future,
+    latest_stamp,
+    state_digest,
+    version_vector,
+)
 from tests.shared_state.strategies import states
 
 
@@ -80,3 +87,24 @@ def test_version_vector_takes_the_highest_version_per_writer() -> None:
     assert dict(vv.writers) == {"w1": (5, 1), "w2": (2, 0)}
     assert dict(vv.uavs) == {"w1": (4, 8)}
     assert vv.to_map() == {"writers": {"w1": [5, 1], "w2": [2, 0]}, "uavs": {"w1": [4, 8]}}
+
+
+def test_latest_stamp_is_the_greatest_sensor_stamp() -> None:
+    assert latest_stamp(FleetState()) is None
+    s = apply_all(FleetState(), [
+        SensorRecord("a", 0, 0, True, Hlc(5, 1, "w1"), "w1"),
+        SensorRecord("b", 0, 0, True, Hlc(5, 1, "w2"), "w2"),
+        SensorRecord("c", 0, 0, True, Hlc(4, 9, "w3"), "w3"),
+    ])
+    assert latest_stamp(s) == Hlc(5, 1, "w2")
+
+
+def test_drop_future_keeps_a_far_future_stamp_from_winning() -> None:
+    honest = SensorRecord("s", 1, 1, False, Hlc(1_000, 0, "uav-0"), "uav-0")
+    forged = SensorRecord("s", 9, 9, True, Hlc(2**61, 0, "evil"), "evil")
+    ok = SensorRecord("t", 1, 1, True, Hlc(1_050, 0, "uav-1"), "uav-1")
+    incoming = FleetState.of([forged, ok])
+    kept = drop_future(incoming, now_ms=1_000, max_skew_ms=60_000)
+    assert list(kept.sensors) == ["t"]
+    assert merge(FleetState.of([honest]), kept).sensors["s"] == honest
+    assert drop_future(kept, 1_000) is kept  # nothing to drop: the same object back
