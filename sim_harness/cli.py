@@ -87,7 +87,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     t0 = time.monotonic()
     try:
         res = run_scenario(sc, out, None if a.quiet else print_progress, draw=not a.no_figures)
-    except PermissionError as e:
+    except (PermissionError, FileExistsError) as e:
         sys.stderr.write(f"uav-sim: error: {e}\n")
         return 2
     print(f"{sc.name}: {len(sc.faults)} faults, {time.monotonic() - t0:.1f} s")

@@ -159,8 +159,9 @@ class Observer:
         """Put `payload` on `part/<uav>` through the session of `uav` (or any when gone)."""
         p = self.probes.get(uav) or next(iter(self.probes.values()), None)
         if p is not None:
+            # Operator input travels on the operator's own key, never on a UAV's.
             p.session.put(self.key(part, uav) if part == "sim" else
-                          f"uavfleet/{self.fleet}/ops/{uav}", payload)
+                          f"uavfleet/{self.fleet}/ops/harness", payload)
 
     def final_state(self) -> None:
         """Ask every watched UAV for its full state once (for the record)."""

@@ -475,6 +475,8 @@ def summarise(sc: Scenario, history: list[dict[str, Any]], checks: list[Check]) 
 def run_scenario(sc: Scenario, out: Path, progress: Progress | None = None,
                  draw: bool = True) -> RunResult:
     """Run `sc` with its results in `out`: history.jsonl, results.json, logs/, figures."""
+    if out.exists() and any(out.iterdir()):
+        raise FileExistsError(f"Expected an empty or new results directory, got {out}")
     out.mkdir(parents=True, exist_ok=True)
     run = Run(sc, out, progress)
     try:
