@@ -228,7 +228,15 @@ class PlanMsg(Message):
         check_hex(pm["digest"], "plan digest")  # the wire always carries it: it is re-checked
         for p in check_len(pm["paths"], "paths", MAX_UAVS):
             _exact_keys(p, PATH_KEYS, "path")
-        return cls(m["proposer"], plan_from_map(pm, max_paths=MAX_UAVS, max_sensors=MAX_SENSORS))
+        plan = plan_from_map(pm, max_paths=MAX_UAVS, max_sensors=MAX_SENSORS)
+        # Bounds plan_from_map leaves open (it only asks for finite numbers).
+        if plan.depot is not None:
+            check_coord(plan.depot[0], "depot x")
+            check_coord(plan.depot[1], "depot y")
+        if plan.origin is not None:
+            check_float(plan.origin[0], "origin lat", -90.0, 90.0)
+            check_float(plan.origin[1], "origin lon", -180.0, 180.0)
+        return cls(m["proposer"], plan)
 
 
 @dataclass(frozen=True, slots=True)

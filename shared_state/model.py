@@ -203,6 +203,11 @@ class FleetState:
     def __len__(self) -> int:
         return len(self.sensors) + len(self.uavs)
 
+    def __hash__(self) -> int:
+        # Explicit, because the read-only mappings are not hashable (messages holding a
+        # view can then go in sets); O(n), so do not hash big views in a hot loop.
+        return hash((tuple(self.sensors.items()), tuple(self.uavs.items())))
+
     def to_map(self) -> dict[str, Any]:
         """The view as a plain map of wire rows (sorted by id): {"sensors": [...], "uavs": [...]}."""
         return {

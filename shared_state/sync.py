@@ -54,6 +54,9 @@ class VersionVector:
                            _pairs(self.writers, "writers", MAX_WRITERS, MAX_COUNTER))
         object.__setattr__(self, "uavs", _pairs(self.uavs, "uavs", MAX_UAVS, MAX_TIME_MS))
 
+    def __hash__(self) -> int:
+        return hash((tuple(self.writers.items()), tuple(self.uavs.items())))
+
     def to_map(self) -> dict[str, Any]:
         """The vector as a plain map: {"writers": {id: [wall, counter]}, "uavs": {id: [inc, seq]}}."""
         return {

@@ -11,6 +11,7 @@ import msgpack
 import pytest
 from hypothesis import given
 
+from shared_state.canonical import plan_digest
 from shared_state.messages import (
     KINDS,
     Beacon,
@@ -190,6 +191,22 @@ def test_plan_digest_is_rechecked() -> None:
     raw["plan"]["digest"] = None
     with pytest.raises(DecodeError, match="digest"):
         decode(_pack(raw), PlanMsg)
+
+
+@pytest.mark.parametrize(("field", "value", "match"), [
+    ("depot", [2e8, 0.0], "depot x"), ("origin", [91.0, 0.0], "origin lat"),
+    ("origin", [0.0, -181.0], "origin lon")])
+def test_plan_depot_and_origin_are_bounded(field: str, value: list[float], match: str) -> None:
+    p = golden_messages()["plan"].plan  # type: ignore[attr-defined]
+    m = {**p.to_map(), field: value, "digest": None}
+    m["digest"] = plan_digest(m)  # a consistent digest: only the bound can reject it
+    with pytest.raises(DecodeError, match=match):
+        decode(_pack({"v": 1, "k": "plan", "proposer": "u", "plan": m}), PlanMsg)
+
+
+@given(messages)
+def test_messages_are_hashable_and_equal_messages_hash_alike(m: Message) -> None:
+    assert hash(m) == hash(decode(encode(m), type(m)))
 
 
 def test_plan_with_extra_or_missing_fields_is_rejected() -> None:
