@@ -11,6 +11,8 @@ from typing import Any
 
 import msgpack
 import pytest
+from hypothesis import given
+from hypothesis import strategies as st
 
 from shared_state.messages import KINDS, Message
 from shared_state.wire import DecodeError, decode, decode_any, encode
@@ -156,6 +158,27 @@ def test_crasher_corpus_replays() -> None:
         if err is not None:
             bad.append(f"{path.name}: {err}")
     assert not bad, "\n".join(bad)
+
+
+msgpack_values = st.recursive(
+    st.none() | st.booleans() | st.integers(-(2**63), 2**64 - 1) | st.floats() | st.text(max_size=8)
+    | st.binary(max_size=8) | st.sampled_from(["v", "k", "status", "uav-0", "0" * 32]),
+    lambda inner: st.lists(inner, max_size=5) | st.dictionaries(
+        st.sampled_from(["v", "k", "uav", "sensor", "x", "y", "state", "plan", "sensors", "uavs"])
+        | st.text(max_size=4), inner, max_size=6),
+    max_leaves=30)
+
+
+@given(st.binary(max_size=200), st.sampled_from(sorted(KINDS)))
+def test_random_bytes_only_raise_decode_error(data: bytes, kind: str) -> None:
+    assert check_one(data, KINDS[kind]) is None
+
+
+@given(msgpack_values, st.sampled_from(sorted(KINDS)), st.integers(0, 1))
+def test_random_msgpack_values_only_raise_decode_error(obj: Any, kind: str, v: int) -> None:
+    if isinstance(obj, dict):
+        obj = {**obj, "v": v, "k": kind}  # get past the envelope checks half of the time
+    assert check_one(msgpack.packb(obj, use_bin_type=True), KINDS[kind]) is None
 
 
 def test_fuzz_smoke() -> None:
