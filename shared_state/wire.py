@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from typing import Any, TypeVar
+from typing import Any, TypeVar, overload
 
 import msgpack
 
@@ -53,7 +53,7 @@ def _unpack(data: Any, limit: int) -> Any:
         raise DecodeError(f"Expected msgpack, got {type(e).__name__}: {e}") from None
 
 
-def _build(obj: Any, expected: type[M] | None, size: int) -> Message:
+def _build(obj: Any, expected: type[Message] | None, size: int) -> Message:
     if not isinstance(obj, dict):
         raise DecodeError(f"Expected a msgpack map, got {type(obj).__name__}")
     v, k = obj.get("v"), obj.get("k")
@@ -77,11 +77,23 @@ def _build(obj: Any, expected: type[M] | None, size: int) -> Message:
         raise DecodeError(f"Invalid {k}: {e}") from None
 
 
-def decode(data: bytes, kind: type[M]) -> M:
-    """Validate `data` as a message of class `kind`; raise DecodeError (only) on anything wrong."""
-    msg = _build(_unpack(data, kind.MAX_BYTES), kind, len(data))
-    if not isinstance(msg, kind):  # unreachable: _build checked the kind
-        raise DecodeError(f"Expected kind {kind.KIND!r}")
+@overload
+def decode(data: bytes, kind: type[M]) -> M: ...
+@overload
+def decode(data: bytes, kind: str) -> Message: ...
+
+
+def decode(data: bytes, kind: type[M] | str) -> M | Message:
+    """Validate `data` as a message of `kind` (a class or its "k"); raise only DecodeError."""
+    if isinstance(kind, str):
+        if kind not in KINDS:
+            raise ValueError(f"Expected a kind in {sorted(KINDS)}, got {kind!r}")  # caller's bug
+        cls: type[Message] = KINDS[kind]
+    else:
+        cls = kind
+    msg = _build(_unpack(data, cls.MAX_BYTES), cls, len(data))
+    if not isinstance(msg, cls):  # unreachable: _build checked the kind
+        raise DecodeError(f"Expected kind {cls.KIND!r}")
     return msg
 
 
