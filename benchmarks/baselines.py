@@ -207,7 +207,8 @@ def cut_tour(points: Points, tour: Sequence[str], k: int) -> list[list[str]]:
 
 
 def ortools_minmax_depot(
-    points: Points, depot: Point, k: int, time_limit_s: float, scale: float | None = None
+    points: Points, depot: Point, k: int, time_limit_s: float, scale: float | None = None,
+    first_solution: str = "PATH_CHEAPEST_ARC", span_coefficient: int = 100,
 ) -> list[list[str]] | None:
     """Baseline 1 (depot, min-max): OR-Tools routing, global span cost, guided local search.
 
@@ -234,9 +235,9 @@ def ortools_minmax_depot(
     bound = int(matrix.sum(axis=1).max()) * 2 + 1  # no route can be longer than this
     routing.AddDimension(transit, 0, bound, True, "distance")
     # The OR-Tools VRP guide's min-max recipe: arc costs plus a large span coefficient.
-    routing.GetDimensionOrDie("distance").SetGlobalSpanCostCoefficient(100)
+    routing.GetDimensionOrDie("distance").SetGlobalSpanCostCoefficient(span_coefficient)
     params = pywrapcp.DefaultRoutingSearchParameters()
-    params.first_solution_strategy = routing_enums_pb2.FirstSolutionStrategy.PATH_CHEAPEST_ARC
+    params.first_solution_strategy = getattr(routing_enums_pb2.FirstSolutionStrategy, first_solution)
     params.local_search_metaheuristic = (
         routing_enums_pb2.LocalSearchMetaheuristic.GUIDED_LOCAL_SEARCH
     )

@@ -836,6 +836,22 @@ def render_markdown(doc: Json) -> str:
     return "\n".join(out)
 
 
+def summarise(doc: Json) -> Json:
+    """The result file without per-path lists outside the paper's section (for committing)."""
+
+    def trim(value: Any, keep: bool) -> Any:
+        if isinstance(value, dict):
+            return {
+                k: trim(v, keep or k == "paper") for k, v in value.items()
+                if keep or k not in ("sensors_per_path", "unchanged_uavs")
+            }
+        if isinstance(value, list):
+            return [trim(v, keep) for v in value]
+        return value
+
+    return {**trim(doc, False), "summary_of": "full result JSON minus per-path lists"}
+
+
 def _parse_param(text: str) -> tuple[str, Any]:
     key, sep, raw = text.partition("=")
     if not sep or not key:
@@ -878,6 +894,7 @@ def main(argv: Sequence[str] | None = None) -> int:
                     help="a PlannerParams field for every planner call (repeatable), e.g. rounds=4")
     ap.add_argument("--no-ortools", action="store_true", help="skip the OR-Tools baseline")
     ap.add_argument("--no-baselines", action="store_true", help="skip the elkai baselines")
+    ap.add_argument("--summary", type=Path, default=None, help="also write a trimmed JSON (to commit)")
     ap.add_argument("--render", type=Path, default=None, help="print a result JSON as markdown tables and exit")
     args = ap.parse_args(argv)
     if args.render is not None:
@@ -910,6 +927,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     doc["targets"] = targets(doc["results"])
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text(json.dumps(doc, indent=1, sort_keys=True) + "\n")
+    if args.summary is not None:
+        args.summary.parent.mkdir(parents=True, exist_ok=True)
+        args.summary.write_text(json.dumps(summarise(doc), indent=1, sort_keys=True) + "\n")
     for t in doc["targets"]:
         value = "n/a" if t["value"] is None else f"{t['value']:.4g}"
         print(f"{'met    ' if t['met'] else 'NOT MET'}  {t['target']}: {value} (limit {t['limit']:g}{t['unit']})")
