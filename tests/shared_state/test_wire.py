@@ -252,7 +252,7 @@ def test_malformed_msgpack_raises_decode_error(data: bytes) -> None:
 
 def test_non_bytes_input_is_a_decode_error() -> None:
     with pytest.raises(DecodeError, match="bytes"):
-        decode("not bytes", Status)  # type: ignore[arg-type]
+        decode("not bytes", Status)  # type: ignore[call-overload]
 
 
 def test_floats_travel_as_float64_and_ints_are_accepted_for_floats() -> None:
