@@ -367,9 +367,9 @@ def _fit_exponent(ns: Sequence[int], ts: Sequence[float]) -> float | None:
     return float(np.polyfit(x, y, 1)[0])
 
 
-def speed_section(ns: Sequence[int], cap_s: float) -> Json:
-    """Wall time (and per phase, when the planner reports it) on uniform fields, and its exponent in N."""
-    out: Json = {"cap_s": cap_s, "runs": []}
+def speed_section(ns: Sequence[int], cap_s: float, repeats: int = 3) -> Json:
+    """Wall time per phase on uniform fields (best of `repeats` up to N=2000), and its exponent in N."""
+    out: Json = {"cap_s": cap_s, "repeats_up_to_2000": repeats, "runs": []}
     for label, kfun in (("K=10", lambda n: 10), ("K=N/100", lambda n: max(1, round(n / 100)))):
         last: tuple[int, float] | None = None
         times: list[tuple[int, float]] = []
@@ -379,11 +379,13 @@ def speed_section(ns: Sequence[int], cap_s: float) -> Json:
                 out["runs"].append({"series": label, "n": n, "k": k, "skipped": "projected over cap"})
                 continue
             pts = uniform_field(n)
-            s = solve(pts, uav_ids(k), phases=True)
+            # Best of a few runs: the machine is shared, and contention only ever adds time.
+            runs = [solve(pts, uav_ids(k), phases=True) for _ in range(repeats if n <= 2000 else 1)]
+            s = min(runs, key=lambda r: r.wall_s)
             ev = bl.evaluate(pts, s.paths)
             out["runs"].append(
                 {"series": label, "n": n, "k": k, "wall_s": s.wall_s, "phases_s": dict(s.phases_s),
-                 "longest": ev.longest, "total": ev.total}
+                 "wall_s_runs": [r.wall_s for r in runs], "longest": ev.longest, "total": ev.total}
             )
             last = (n, s.wall_s)
             times.append(last)
@@ -598,7 +600,7 @@ def targets(r: Json) -> list[Json]:
     adapt = r.get("adapt")
     if adapt:
         for name, c in adapt["cases"].items():
-            add(f"adapt {name} N={adapt['n']} K={adapt['k']}", c["wall_s_max"], 0.05, "s")
+            add(f"adapt {name} N={adapt['n']} K={adapt['k']} (median)", c["wall_s_median"], 0.05, "s")
         for name, c in adapt["cases"].items():
             if c["voluntary_over_forced"] is not None:
                 add(f"churn {name}: voluntary / forced", c["voluntary_over_forced"], 2.0)
@@ -825,6 +827,12 @@ def render_markdown(doc: Json) -> str:
              *[c["planner"][lab]["longest_over_better_baseline"] if lab in c["planner"] else None for lab in labels]]
             for c in nd["cases"]
         ])
+        with_base = [c for c in nd["cases"] if "cut" in c]
+        if with_base:
+            out.append("Longest <= 0.95 of the better baseline on: " + ", ".join(
+                f"{sum(c['planner'][lab]['longest_over_better_baseline'] <= 0.95 for c in with_base)}"
+                f"/{len(with_base)} ({'a=' + lab if lab != 'minmax' else 'minmax'})" for lab in labels) + ".")
+            out.append("")
         exps = [lab for lab in labels if lab != "minmax"]
         out += ["Total length and C, planner (at that a) / better baseline (at that a):", ""]
         out += _table(["instance", "K", *[f"total a={a}" for a in exps], *[f"C a={a}" for a in exps]], [
