@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Mapping, Sequence
+from dataclasses import replace
 
 import numpy as np
 from scipy.spatial import cKDTree
@@ -11,6 +12,7 @@ from scipy.spatial import cKDTree
 from planner.construct import kmeans, maximin_seeds, subnet_path
 from planner.model import Plan, Point, make_plan
 from planner.params import PlannerParams
+from planner.perturb import ruin_and_recreate
 from planner.tours import Tours
 from shared_state.plan import ID_RE
 
@@ -88,24 +90,29 @@ def build_tours(
     return tours
 
 
-def improve(tours: Tours, routes: set[int], active: set[int], params: PlannerParams) -> set[int]:
-    """Alternate intra-path 2-opt/Or-opt on changed routes and balancing from active sensors."""
+def improve(
+    tours: Tours, routes: set[int], seeds: set[int] | None, params: PlannerParams
+) -> set[int]:
+    """Alternate intra-path 2-opt/Or-opt and balancing between paths, starting from `seeds`
+    (every sensor if None) in `routes`, until neither helps; returns the routes changed."""
     touched: set[int] = set()
     dirty = set(routes)
     k = params.neighbours
+    active = set(range(tours.n)) if seeds is None else set(seeds)
+    intra = seeds
     for _ in range(max(1, params.rounds)):
         for r in sorted(dirty):
-            if tours.optimise_route(r, k):
+            if tours.optimise_route(r, k, intra):
                 touched.add(r)
         changed: set[int] = set()
-        moves = tours.balance(active, changed)
+        woken: set[int] = set()
+        moves = tours.balance(active, changed, woken)
         touched |= changed
         if moves == 0 or tours.budget <= 0:
-            break
-        dirty = changed
-        active = {v for r in changed for v in tours.sensors_of(r)}
+            return touched
+        dirty, active, intra = changed, woken, woken
     for r in sorted(dirty):
-        if tours.optimise_route(r, k):
+        if tours.optimise_route(r, k, intra):
             touched.add(r)
     return touched
 
@@ -123,6 +130,10 @@ def tours_to_plan(
             route = route[at + 1:] + route[:at]
         out[uav] = [ids[v] for v in route]
     return make_plan(out, sensors, params.exponent, params.depot, params.minmax)
+
+
+def _discard(_: object) -> None:
+    return None
 
 
 def plan(
@@ -145,5 +156,11 @@ def plan(
             local = subnet_path(xy[members])
             routes[r] = [int(members[t]) for t in local]
     tours = build_tours(xy, routes, params)
-    improve(tours, set(range(k)), set(range(n)), params)
+    improve(tours, set(range(k)), None, params)
+    if params.perturbations:
+        quick = replace(params, rounds=2)
+        ruin_and_recreate(
+            tours, params.perturbations, params.seed,
+            lambda t, routes, active: _discard(improve(t, routes, active, quick)),
+        )
     return tours_to_plan(tours, ids, ulist, sensors, params)

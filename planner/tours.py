@@ -41,6 +41,7 @@ class Tours:
         self.route_of = [-1] * len(self.xs)
         self.pos = [-1] * len(self.xs)
         self.lengths = [0.0] * len(routes)
+        self.changed: set[int] = set()  # routes re-indexed since the caller last cleared it
         for r in range(len(routes)):
             self._index(r)
 
@@ -62,6 +63,7 @@ class Tours:
             self.route_of[v] = r
             self.pos[v] = i
         self.lengths[r] = self.route_length(route)
+        self.changed.add(r)
 
     def is_depot(self, v: int) -> bool:
         return v >= self.n
@@ -92,76 +94,89 @@ class Tours:
 
     # --- intra-route search: 2-opt and Or-opt ------------------------------------------------
     def _candidates(self, r: int, a: int, k: int) -> list[int]:
+        """Nodes of route r near node a, nearest first: the whole route when it is small."""
         route = self.routes[r]
+        xs, ys, hyp = self.xs, self.ys, math.hypot
+        ax, ay = xs[a], ys[a]
         if len(route) <= k + 1:
-            cand = [v for v in route if v != a]
-            cand.sort(key=lambda v: (self.d(a, v), v))
-            return cand
-        cand = [v for v in self.nbrs[a] if self.route_of[v] == r] if a < self.n else []
+            return sorted((v for v in route if v != a),
+                          key=lambda v: (hyp(ax - xs[v], ay - ys[v]), v))
+        route_of = self.route_of
+        cand = [v for v in self.nbrs[a] if route_of[v] == r] if a < self.n else []
         if len(cand) < 3:
-            cand = sorted((v for v in route if v != a), key=lambda v: (self.d(a, v), v))[:k]
-        dep = [v for v in route if v >= self.n]
-        for v in dep:
-            if v != a and v not in cand:
-                cand.append(v)
+            cand = sorted((v for v in route if v != a),
+                          key=lambda v: (hyp(ax - xs[v], ay - ys[v]), v))[:k]
+        elif self.n < len(xs):
+            dep = self.n + r
+            if dep != a and dep not in cand:
+                cand.append(dep)  # the depot: not in the sensors' neighbour lists
         return cand
 
-    def optimise_route(self, r: int, k: int) -> bool:
-        """2-opt and Or-opt inside route r until neither helps; True if the route changed."""
-        changed = False
-        while self.budget > 0:
-            a = self._two_opt(r, k)
-            b = self._or_opt(r, k)
-            changed = changed or a or b
-            if not (a or b):
-                break
-        if changed:
-            self._index(r)
-        return changed
-
-    def _two_opt(self, r: int, k: int) -> bool:
+    def optimise_route(self, r: int, k: int, seeds: set[int] | None = None) -> bool:
+        """2-opt and Or-opt inside route r from the `seeds` (all nodes if None) with don't-look
+        bits, until no move helps; True if the route changed."""
         route = self.routes[r]
         m = len(route)
         if m < 4:
             return False
+        order = route if seeds is None else [v for v in route if v in seeds]
+        if not order:
+            return False
+        cands: dict[int, list[int]] = {}
         pos = {v: i for i, v in enumerate(route)}
-        cands = {v: self._candidates(r, v, k) for v in route}
-        queue = deque(route)
-        queued = set(route)
-        improved = False
-        d = self.d
+        queue = deque(order)
+        queued = set(order)
+        changed = False
         while queue and self.budget > 0:
             a = queue.popleft()
             queued.discard(a)
-            i = pos[a]
-            done = False
-            for direction in (1, -1):
-                b = route[(i + direction) % m]
-                dab = d(a, b)
-                for c in cands[a]:
-                    self.budget -= 1
-                    dac = d(a, c)
-                    if dac >= dab:
-                        break
-                    j = pos[c]
-                    e = route[(j + direction) % m]
-                    if c == b or e == a:
-                        continue
-                    delta = dac + d(b, e) - dab - d(c, e)
-                    if delta < -EPS:
-                        if direction == 1:
-                            self._reverse(route, pos, (i + 1) % m, j)
-                        else:
-                            self._reverse(route, pos, j, (i - 1) % m)
-                        for v in (a, b, c, e):
-                            if v not in queued:
-                                queue.append(v)
-                                queued.add(v)
-                        improved = done = True
-                        break
-                if done:
+            if a not in cands:
+                cands[a] = self._candidates(r, a, k)
+            woken = self._two_opt_at(route, pos, a, cands[a])
+            if woken is None:
+                woken = self._or_opt_at(route, pos, a, r, k, cands)
+            if woken is None:
+                continue
+            changed = True
+            for v in woken:
+                if v not in queued:
+                    queue.append(v)
+                    queued.add(v)
+        if changed:
+            self._index(r)
+        return changed
+
+    def _two_opt_at(self, route: list[int], pos: dict[int, int], a: int, cand: list[int]
+                    ) -> list[int] | None:
+        m = len(route)
+        xs, ys, hyp = self.xs, self.ys, math.hypot
+        ax, ay = xs[a], ys[a]
+        i = pos[a]
+        evals = 0
+        for direction in (1, -1):
+            b = route[(i + direction) % m]
+            bx, by = xs[b], ys[b]
+            dab = hyp(ax - bx, ay - by)
+            for c in cand:
+                evals += 1
+                dac = hyp(ax - xs[c], ay - ys[c])
+                if dac >= dab:
                     break
-        return improved
+                j = pos[c]
+                e = route[(j + direction) % m]
+                if c == b or e == a:
+                    continue
+                ex, ey = xs[e], ys[e]
+                delta = dac + hyp(bx - ex, by - ey) - dab - hyp(xs[c] - ex, ys[c] - ey)
+                if delta < -EPS:
+                    if direction == 1:
+                        self._reverse(route, pos, (i + 1) % m, j)
+                    else:
+                        self._reverse(route, pos, j, (i - 1) % m)
+                    self.budget -= evals
+                    return [a, b, c, e]
+        self.budget -= evals
+        return None
 
     @staticmethod
     def _reverse(route: list[int], pos: dict[int, int], s: int, e: int) -> None:
@@ -178,132 +193,159 @@ class Tours:
             s = (s + 1) % m
             e = (e - 1) % m
 
-    def _or_opt(self, r: int, k: int) -> bool:
-        route = self.routes[r]
-        improved = False
-        d = self.d
+    def _or_opt_at(self, route: list[int], pos: dict[int, int], a: int, r: int, k: int,
+                   cands: dict[int, list[int]]) -> list[int] | None:
+        """Move the stretch of 1-3 nodes starting at a (either way round) next to a near node."""
+        xs, ys, hyp, n = self.xs, self.ys, math.hypot, self.n
+        m = len(route)
+        if a >= n:
+            return None
+        i = pos[a]
+        evals = 0
         for seg_len in (1, 2, 3):
-            i = 0
-            while i < len(route) and self.budget > 0:
-                m = len(route)
-                if m < seg_len + 3:
-                    break
-                seg = [route[(i + t) % m] for t in range(seg_len)]
-                if any(v >= self.n for v in seg):
-                    i += 1
-                    continue
-                p, q = route[(i - 1) % m], route[(i + seg_len) % m]
-                s0, s1 = seg[0], seg[-1]
-                gain = d(p, s0) + d(s1, q) - d(p, q)
-                if gain <= EPS:
-                    i += 1
-                    continue
-                best: tuple[float, int, int, bool] | None = None
-                pos = {v: t for t, v in enumerate(route)}
-                seen: set[int] = set()
-                for end in (s0, s1):
-                    for c in self._candidates(r, end, k):
-                        self.budget -= 1
-                        if c in seg:
+            if m < seg_len + 3:
+                break
+            seg = [route[(i + t) % m] for t in range(seg_len)]
+            if seg[-1] >= n:
+                break
+            s0, s1 = seg[0], seg[-1]
+            p, q = route[(i - 1) % m], route[(i + seg_len) % m]
+            gain = (hyp(xs[p] - xs[s0], ys[p] - ys[s0]) + hyp(xs[s1] - xs[q], ys[s1] - ys[q])
+                    - hyp(xs[p] - xs[q], ys[p] - ys[q]))
+            if gain <= EPS:
+                continue
+            best_cost, best_c, best_flip = gain - EPS, -1, False
+            for end in (s0, s1) if seg_len > 1 else (s0,):
+                if end not in cands:
+                    cands[end] = self._candidates(r, end, k)
+                ex0, ey0 = xs[end], ys[end]
+                for c in cands[end]:
+                    evals += 1
+                    if c in seg:
+                        continue
+                    if hyp(xs[c] - ex0, ys[c] - ey0) >= gain:
+                        break  # the gain criterion: a new edge must be shorter than the gain
+                    pc = pos[c]
+                    for c2 in (c, route[(pc - 1) % m]):
+                        if c2 == p or c2 in seg:
                             continue
-                        for c2 in (c, route[(pos[c] - 1) % m]):
-                            if c2 in seen or c2 in seg or c2 == p:
-                                continue
-                            seen.add(c2)
-                            e = route[(pos[c2] + 1) % m]
-                            if e in seg:
-                                continue
-                            base = d(c2, e)
-                            fwd = d(c2, s0) + d(s1, e) - base
-                            rev = d(c2, s1) + d(s0, e) - base
-                            cost, flip = (fwd, False) if fwd <= rev else (rev, True)
-                            if cost < gain - EPS and (best is None or cost < best[0]):
-                                best = (cost, c2, 0, flip)
-                if best is None:
-                    i += 1
-                    continue
-                _, c2, _, flip = best
-                rest = [v for v in route if v not in seg]
-                at = rest.index(c2) + 1
-                piece = seg[::-1] if flip else seg
-                route[:] = rest[:at] + piece + rest[at:]
-                improved = True
-                i = 0 if i >= len(route) else i
-        return improved
+                        e = route[(pos[c2] + 1) % m]
+                        if e in seg:
+                            continue
+                        cx, cy, ex, ey = xs[c2], ys[c2], xs[e], ys[e]
+                        base = hyp(cx - ex, cy - ey)
+                        fwd = hyp(cx - xs[s0], cy - ys[s0]) + hyp(xs[s1] - ex, ys[s1] - ey) - base
+                        rev = hyp(cx - xs[s1], cy - ys[s1]) + hyp(xs[s0] - ex, ys[s0] - ey) - base
+                        if fwd < best_cost:
+                            best_cost, best_c, best_flip = fwd, c2, False
+                        if rev < best_cost:
+                            best_cost, best_c, best_flip = rev, c2, True
+            if best_c < 0:
+                continue
+            segset = set(seg)
+            rest = [v for v in route if v not in segset]
+            at = rest.index(best_c) + 1
+            e = rest[at % len(rest)]
+            piece = seg[::-1] if best_flip else seg
+            route[:] = rest[:at] + piece + rest[at:]
+            pos.clear()
+            pos.update((v, t) for t, v in enumerate(route))
+            self.budget -= evals
+            return [p, q, s0, s1, best_c, e, a]
+        self.budget -= evals
+        return None
 
     # --- inter-route search: relocate (eqs. 4-6) and swap -----------------------------------
-    def balance(self, active: Iterable[int], touched: set[int]) -> int:
+    def balance(self, active: Iterable[int], touched: set[int], woken: set[int]) -> int:
         """Relocate and swap sensors between nearby paths while the cost falls; returns moves made.
 
         Starts from the `active` sensors only (don't-look bits), so paths far from a change
-        stay as they are unless a move reaches them. Routes that change are added to `touched`.
+        stay as they are unless a move reaches them. Routes that change are added to `touched`,
+        the nodes around each move to `woken`.
         """
         queue = deque(sorted(set(active)))
         queued = set(queue)
         moves = 0
-        d = self.d
-        while queue and self.budget > 0:
+        xs, ys, hyp, n = self.xs, self.ys, math.hypot, self.n
+        route_of, pos, routes, lengths, better = self.route_of, self.pos, self.routes, self.lengths, self.better
+        evals = 0
+        while queue and self.budget > evals:
             j = queue.popleft()
             queued.discard(j)
-            if j >= self.n:
+            if j >= n:
                 continue
-            p = self.route_of[j]
-            rp = self.routes[p]
+            p = route_of[j]
+            rp = routes[p]
             mp = len(rp)
-            ij = rp[(self.pos[j] - 1) % mp]
-            kj = rp[(self.pos[j] + 1) % mp]
-            dp = self.lengths[p]
-            dp_out = 0.0 if mp == 1 or mp == 2 else dp - (d(ij, j) + d(j, kj) - d(ij, kj))
+            jx, jy = xs[j], ys[j]
+            ij = rp[(pos[j] - 1) % mp]
+            kj = rp[(pos[j] + 1) % mp]
+            dij = hyp(xs[ij] - jx, ys[ij] - jy)
+            djk = hyp(xs[kj] - jx, ys[kj] - jy)
+            dp = lengths[p]
+            dp_out = 0.0 if mp <= 2 else dp - (dij + djk - hyp(xs[ij] - xs[kj], ys[ij] - ys[kj]))
             best: tuple[tuple[float, float], int, int, int] | None = None  # score, kind, m, at
             for m_ in self.nbrs[j]:
-                q = self.route_of[m_]
+                q = route_of[m_]
                 if q == p or q < 0:
                     continue
-                self.budget -= 1
-                rq = self.routes[q]
+                evals += 1
+                rq = routes[q]
                 mq = len(rq)
-                dq = self.lengths[q]
-                pm = self.pos[m_]
+                dq = lengths[q]
+                pm = pos[m_]
+                mx, my = xs[m_], ys[m_]
+                djm = hyp(jx - mx, jy - my)
                 # Relocate j next to m (eqs. 4-6): between pred(m)-m and m-succ(m).
-                for at, (u, w) in ((pm, (rq[(pm - 1) % mq], m_)), (pm + 1, (m_, rq[(pm + 1) % mq]))):
-                    dq2 = 2.0 * d(m_, j) if mq == 1 else dq + d(u, j) + d(j, w) - d(u, w)
-                    score = self.better(dp, dp_out, dq, dq2)
+                if mq == 1:
+                    score = better(dp, dp_out, dq, 2.0 * djm)
                     if score is not None and (best is None or score < best[0]):
-                        best = (score, 0, m_, at)
-                # Swap j and m in place.
-                if mp > 1 and mq > 1 and m_ < self.n:
-                    um, wm = rq[(pm - 1) % mq], rq[(pm + 1) % mq]
-                    if mp == 2:
-                        dp2 = 2.0 * d(ij, m_)
-                    else:
-                        dp2 = dp - d(ij, j) - d(j, kj) + d(ij, m_) + d(m_, kj)
-                    if mq == 2:
-                        dq2 = 2.0 * d(um, j)
-                    else:
-                        dq2 = dq - d(um, m_) - d(m_, wm) + d(um, j) + d(j, wm)
-                    score = self.better(dp, dp2, dq, dq2)
-                    if score is not None and (best is None or score < best[0]):
-                        best = (score, 1, m_, pm)
+                        best = (score, 0, m_, pm + 1)
+                else:
+                    u = rq[(pm - 1) % mq]
+                    w = rq[(pm + 1) % mq]
+                    ux, uy, wx, wy = xs[u], ys[u], xs[w], ys[w]
+                    dum = hyp(ux - mx, uy - my)
+                    dmw = hyp(wx - mx, wy - my)
+                    duj = hyp(ux - jx, uy - jy)
+                    djw = hyp(wx - jx, wy - jy)
+                    for at, dq2 in ((pm, dq + duj + djm - dum), (pm + 1, dq + djm + djw - dmw)):
+                        score = better(dp, dp_out, dq, dq2)
+                        if score is not None and (best is None or score < best[0]):
+                            best = (score, 0, m_, at)
+                    # Swap j and m in place.
+                    if mp > 1 and m_ < n:
+                        if mp == 2:
+                            dp2 = 2.0 * hyp(xs[ij] - mx, ys[ij] - my)
+                        else:
+                            dp2 = (dp - dij - djk + hyp(xs[ij] - mx, ys[ij] - my)
+                                   + hyp(xs[kj] - mx, ys[kj] - my))
+                        dq2 = 2.0 * duj if mq == 2 else dq - dum - dmw + duj + djw
+                        score = better(dp, dp2, dq, dq2)
+                        if score is not None and (best is None or score < best[0]):
+                            best = (score, 1, m_, pm)
             if best is None:
                 continue
             _, kind, m_, at = best
-            q = self.route_of[m_]
+            q = route_of[m_]
             wake = [j, ij, kj, m_, *self.nbrs[j][:4], *self.nbrs[m_][:4]]
             if kind == 0:
-                del rp[self.pos[j]]
-                self.routes[q].insert(at, j)
+                del rp[pos[j]]
+                routes[q].insert(at, j)
             else:
-                rq = self.routes[q]
-                rp[self.pos[j]], rq[self.pos[m_]] = m_, j
+                rq = routes[q]
+                rp[pos[j]], rq[pos[m_]] = m_, j
                 wake += [rq[(at - 1) % len(rq)], rq[(at + 1) % len(rq)]]
             self._index(p)
             self._index(q)
             touched.update((p, q))
+            woken.update(wake)
             moves += 1
             for v in wake:
-                if v < self.n and v not in queued:
+                if v < n and v not in queued:
                     queue.append(v)
                     queued.add(v)
+        self.budget -= evals
         return moves
 
     def insert_cheapest(self, j: int, r: int) -> None:
@@ -330,3 +372,65 @@ class Tours:
         self.route_of[j] = -1
         self.pos[j] = -1
         self._index(r)
+
+    # --- ruin and recreate support ------------------------------------------------------------
+    def snapshot(self) -> list[list[int]]:
+        """A copy of every route (restore() brings it back)."""
+        return [list(r) for r in self.routes]
+
+    def restore(self, snap: list[list[int]], routes: Iterable[int]) -> None:
+        """Bring `routes` back to a snapshot (all routes that changed since it was taken)."""
+        for r in sorted(set(routes)):
+            self.routes[r] = list(snap[r])
+            self._index(r)
+
+    def key(self) -> tuple[float, float]:
+        """The objective, lower is better: (cost, 0), or (longest, total) under min-max."""
+        if self.minmax:
+            return (max(self.lengths, default=0.0), math.fsum(self.lengths))
+        return (self.cost(), 0.0)
+
+    def best_insert(self, j: int) -> int:
+        """Insert an unrouted sensor j where the objective grows least; returns its route."""
+        d = self.d
+        top = max(self.lengths, default=0.0)
+        best: tuple[tuple[float, float], int, int] | None = None
+
+        def consider(r: int, at: int, grow: float) -> None:
+            nonlocal best
+            new = self.lengths[r] + grow
+            if self.minmax:
+                k = (max(0.0, new - top), grow)
+            else:
+                k = (new**self.a - self.lengths[r] ** self.a, grow)
+            if best is None or k < best[0]:
+                best = (k, r, at)
+
+        def edges_at(r: int, p: int) -> None:
+            route = self.routes[r]
+            m = len(route)
+            if m == 1:
+                consider(r, 1, 2.0 * d(route[0], j))
+                return
+            u, w = route[(p - 1) % m], route[p]
+            consider(r, p, d(u, j) + d(j, w) - d(u, w))
+            u, w = route[p], route[(p + 1) % m]
+            consider(r, p + 1, d(u, j) + d(j, w) - d(u, w))
+
+        for m_ in self.nbrs[j]:
+            if self.route_of[m_] >= 0:
+                edges_at(self.route_of[m_], self.pos[m_])
+        for r, route in enumerate(self.routes):
+            if not route:
+                consider(r, 0, 0.0)
+            elif self.n < len(self.xs):
+                edges_at(r, self.pos[self.n + r])
+        if best is None:
+            for r, route in enumerate(self.routes):
+                for p in range(len(route)):
+                    edges_at(r, p)
+        assert best is not None
+        _, r, at = best
+        self.routes[r].insert(at, j)
+        self._index(r)
+        return r

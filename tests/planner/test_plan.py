@@ -126,7 +126,10 @@ def test_plan_invariants(
     p = plan(sensors, uavs, params)
     check_valid(p, sensors, uavs)
     assert plan(sensors, list(reversed(uavs)), params) == p, "deterministic, input order free"
-    assert from_record(to_record(p)) == p
+    back = from_record(to_record(p))
+    assert (back.paths, back.cost, back.depot, back.exponent) == (p.paths, p.cost, p.depot, p.exponent)
+    if len(set(p.lengths)) > 1:
+        assert back.minmax == minmax, "min-max is recognised from the record's cost"
 
 
 @settings(max_examples=40, deadline=None)

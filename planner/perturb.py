@@ -1,0 +1,82 @@
+"""Ruin and recreate after local search: remove a spatial cluster of sensors, reinsert them
+greedily, re-optimise the touched paths, and keep the result under threshold acceptance.
+
+Deterministic: the random choices come from a PCG64 generator seeded by the parameters.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+
+from numpy.random import PCG64, Generator
+
+from planner.tours import Tours
+
+
+def _score(key: tuple[float, float], minmax: bool, exponent: float, k: int) -> float:
+    # A length-like scalar so one relative threshold suits both objectives.
+    if minmax:
+        return key[0] + 1e-3 * key[1] / max(1, k)
+    return float(key[0] ** (1.0 / exponent)) if key[0] > 0 else 0.0
+
+
+def ruin_and_recreate(
+    tours: Tours,
+    rounds: int,
+    seed: int,
+    reoptimise: Callable[[Tours, set[int], set[int]], None],
+    threshold: float = 0.01,
+) -> int:
+    """Run up to `rounds` ruin-and-recreate steps; leaves `tours` at the best found; returns accepts."""
+    n = tours.n
+    if n < 4 or rounds <= 0:
+        return 0
+    rng = Generator(PCG64([seed, n, len(tours.routes)]))
+    k = len(tours.routes)
+    best_key = tours.key()
+    best = tours.snapshot()
+    current = tours.snapshot()
+    since_best: set[int] = set()
+    cur = _score(best_key, tours.minmax, tours.a, k)
+    accepted = 0
+    biggest = max(2, min(15, n // 4))
+    for it in range(rounds):
+        if tours.budget <= 0:
+            break
+        tours.changed.clear()
+        if tours.minmax and rng.random() < 0.5:
+            longest = max(range(k), key=lambda r: (tours.lengths[r], -r))
+            members = tours.sensors_of(longest)
+            centre = members[int(rng.integers(len(members)))] if members else int(rng.integers(n))
+        else:
+            centre = int(rng.integers(n))
+        size = int(rng.integers(2, biggest + 1))
+        removed = [centre, *tours.nbrs[centre][: size - 1]]
+        seeds = set(removed)
+        for v in removed:
+            route = tours.routes[tours.route_of[v]]
+            at = tours.pos[v]
+            seeds.update((route[at - 1], route[(at + 1) % len(route)]))
+            tours.remove(v)
+        for t in rng.permutation(len(removed)):
+            tours.best_insert(removed[int(t)])
+        reoptimise(tours, set(tours.changed), seeds)
+        changed = set(tours.changed)
+        key = tours.key()
+        score = _score(key, tours.minmax, tours.a, k)
+        limit = cur * (1.0 + threshold * (1.0 - it / rounds))
+        if score <= limit:
+            cur = score
+            accepted += 1
+            for r in changed:
+                current[r] = list(tours.routes[r])
+            since_best |= changed
+            if key < best_key:
+                best_key = key
+                for r in since_best:
+                    best[r] = list(tours.routes[r])
+                since_best.clear()
+        else:
+            tours.restore(current, changed)
+    tours.restore(best, since_best)
+    return accepted
