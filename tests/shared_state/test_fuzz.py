@@ -14,7 +14,10 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
-from shared_state.messages import KINDS, Message
+from shared_state.messages import KINDS, Gossip, Message, PlanMsg, StateQuery, StateReply
+from shared_state.model import FleetState, Hlc, SensorRecord, UavRecord
+from shared_state.plan import PathRecord, PlanRecord
+from shared_state.sync import state_digest, version_vector
 from shared_state.wire import DecodeError, decode, decode_any, encode
 from tests.shared_state.test_wire import golden_messages
 
@@ -73,11 +76,26 @@ def _mutate_bytes(rng: random.Random, data: bytes) -> bytes:
     return bytes(b)
 
 
+def _bigger_messages() -> list[Message]:
+    """Seeds with many rows, so mutations also land deep inside states and plans."""
+    h = [Hlc(1000 + i, i % 3, f"uav-{i % 4}") for i in range(20)]
+    view = FleetState.of(
+        [SensorRecord(f"s{i:02d}", i * 1.5, -i * 2.0, i % 5 != 0, h[i], h[i].node)
+         for i in range(20)],
+        [UavRecord(f"uav-{i}", "active", i, i, 0.5, 7, 100 + i, 5000) for i in range(4)])
+    ids = sorted(view.sensors)
+    plan = PlanRecord(epoch=3, exponent=4.0, cost=5.5e9, depot=(1.0, 2.0),
+                      paths=tuple(PathRecord(f"uav-{k}", tuple(ids[k::4]), 100.0 * k)
+                                  for k in range(4)))
+    return [Gossip("uav-1", view), StateReply("uav-2", view, False, state_digest(view)),
+            PlanMsg("uav-3", plan), StateQuery("uav-0", version_vector(view))]
+
+
 def fuzz_inputs(seed: int, n: int) -> list[tuple[bytes, type[Message], Message | None]]:
     """`n` seeded inputs: random bytes, byte-level and structure-level mutations of real messages."""
     rng = random.Random(seed)  # a local, seeded generator: never the global RNG
     seeds: list[tuple[bytes, type[Message], Message | None]] = [
-        (encode(m), type(m), m) for m in golden_messages().values()]
+        (encode(m), type(m), m) for m in [*golden_messages().values(), *_bigger_messages()]]
     kinds = list(KINDS.values())
     out: list[tuple[bytes, type[Message], Message | None]] = []
     for _ in range(n):
@@ -186,8 +204,8 @@ def test_fuzz_smoke() -> None:
 
 
 @pytest.mark.slow
-def test_fuzz_100k() -> None:
-    failures = run(seed=20011, n=100_000)
+def test_fuzz_400k() -> None:
+    failures = run(seed=20011, n=400_000)
     assert not failures, f"{len(failures)} inputs escaped DecodeError (saved):\n" + "\n".join(
         failures[:20])
 
