@@ -411,6 +411,11 @@ def adapt_section(n: int, k: int, changes: int, repeats: int) -> Json:
         "uav_enters": (pts, [*uavs, "uav-new"]),
         "sensors_leave": ({s: p for s, p in pts.items() if s not in gone_sensors}, uavs),
         "sensors_enter": ({**pts, **fresh}, uavs),
+        # Several exceptions at once (the planner applies them in its fixed order).
+        "combined": (
+            {**{s: p for s, p in pts.items() if s not in gone_sensors}, **fresh},
+            [u for u in uavs if u != leaving] + ["uav-new"],
+        ),
     }
     out: Json = {"n": n, "k": k, "changes": changes, "plan_wall_s": base.wall_s, "cases": {}}
     for name, (new_pts, new_uavs) in cases.items():
@@ -420,14 +425,16 @@ def adapt_section(n: int, k: int, changes: int, repeats: int) -> Json:
             after = readapt(base, new_pts, new_uavs)
             walls.append(after.wall_s)
         churn = _churn(base, after)
-        if name == "uav_leaves":
-            forced = len(base.subnet(leaving))
-        elif name == "uav_enters":
-            forced = len(after.subnet("uav-new"))
-        else:
-            forced = changes
-        # Sensors that had to move are the departed UAV's (or the newcomer's); all others moved by choice.
-        voluntary = churn["sensors_changed_uav"] - (forced if name.startswith("uav") else 0)
+        # Sensors that had to move: the departed UAV's that are still there, and the newcomer's.
+        # Added or removed sensors are not in both plans, so they never count as moved.
+        alive = set(new_pts)
+        forced_moves = 0
+        if leaving not in new_uavs:
+            forced_moves += len(base.subnet(leaving) & alive)
+        if "uav-new" in new_uavs:
+            forced_moves += len(after.subnet("uav-new") & set(pts))
+        forced = forced_moves if name in ("uav_leaves", "uav_enters", "combined") else changes
+        voluntary = churn["sensors_changed_uav"] - forced_moves
         ev = bl.evaluate(new_pts, after.paths)
         out["cases"][name] = {
             "wall_s_median": statistics.median(walls),
@@ -494,6 +501,8 @@ def depot_section(
             if long_s is not None:
                 limit = long_s[1] if name in LARGE else long_s[0]
                 row["ortools_long"] = _ortools_row(pts, depot, m, limit, ours.longest)
+        if not out["cases"]:
+            out["crosscheck"] = {f"{name}/m{m}": cross_check(pts, s, m, BENCH / "out" / "crosscheck", depot)}
         out["cases"].append(row)
         print(f"  depot {name} m={m}: {row['ratio_to_reference']:.3f} of ref", file=sys.stderr)
     small_rows = [r for r in out["cases"] if r["instance"] in SMALL]
@@ -543,6 +552,8 @@ def nodepot_section(
                 m = measure(pts, s)
                 m["longest_over_better_baseline"] = m["longest"] / better if better else None
                 row["planner"][label] = m
+                if not out["cases"] and label == configs[0][0]:
+                    out["crosscheck"] = {f"{name}/k{k}": cross_check(pts, s, k, BENCH / "out" / "crosscheck")}
             out["cases"].append(row)
             r4 = row["planner"].get("4", row["planner"][configs[0][0]])
             if better:
@@ -550,7 +561,7 @@ def nodepot_section(
     return out
 
 
-def cross_check(points: bl.Points, s: Solved, k: int, scratch: Path) -> Json:
+def cross_check(points: bl.Points, s: Solved, k: int, scratch: Path, depot: bl.Point | None = None) -> Json:
     """Run the shared independent checker on one plan file and compare with our evaluator."""
     import subprocess
 
@@ -566,7 +577,7 @@ def cross_check(points: bl.Points, s: Solved, k: int, scratch: Path) -> Json:
     if proc.returncode != 0:
         return {"valid": False, "stderr": proc.stderr.strip()}
     theirs = json.loads(proc.stdout)
-    ours = bl.evaluate(points, s.paths)
+    ours = bl.evaluate(points, s.paths, depot)
     return {
         "valid": True,
         "max_agrees": abs(theirs["max"] - ours.longest) <= 1e-6 * max(1.0, ours.longest),
@@ -605,6 +616,11 @@ def targets(r: Json) -> list[Json]:
             if c["voluntary_over_forced"] is not None:
                 add(f"churn {name}: voluntary / forced", c["voluntary_over_forced"], 2.0)
     paper = r.get("paper")
+    for section in ("depot", "nodepot", "paper"):
+        for case, c in (r.get(section) or {}).get("crosscheck", {}).items():
+            ok = bool(c.get("valid") and c.get("max_agrees") and c.get("sum_agrees"))
+            rows.append({"target": f"check_plan.py agrees ({section} {case})", "value": float(ok),
+                         "limit": 1.0, "unit": "", "met": ok})
     if paper and "leave" in paper and paper["leave"]["voluntary_over_forced"] is not None:
         add("churn field124 K=16 UAV leaves: voluntary / forced", paper["leave"]["voluntary_over_forced"], 2.0)
     depot = r.get("depot")
@@ -752,7 +768,9 @@ def render_markdown(doc: Json) -> str:
     r = doc["results"]
     out = [f"Command: `{doc['command']}` ({doc['preset']} preset), {doc['date']}, commit {doc['machine'].get('commit')},"
            f" {doc['machine'].get('cpus')} CPUs shared (load {_f(doc['machine']['load_avg_at_start'][0], 2)} at start),"
-           f" total {doc['wall_s']:.0f} s.", ""]
+           f" total {doc['wall_s']:.0f} s"
+           + (" (planner/ had uncommitted changes)" if doc["machine"].get("planner_dirty") else "")
+           + (f", PlannerParams overrides {doc['planner_params']}" if doc.get("planner_params") else "") + ".", ""]
     out += ["### Targets", ""]
     out += _table(["target", "measured", "limit", ""], [
         [t["target"], _f(t["value"], 3) + t["unit"], f"{t['limit']:g}{t['unit']}", "met" if t["met"] else "**not met**"]
