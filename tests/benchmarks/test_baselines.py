@@ -130,3 +130,25 @@ def test_ortools_minmax_depot_on_a_square(square4) -> None:
     ev = bl.evaluate(square4, routes, (50.0, 50.0))
     # two corners each: centre -> a -> b -> centre is 2 * 70.71 + 100; nothing better splits 2/2
     assert ev.longest == pytest.approx(100.0 + 2 * math.hypot(50.0, 50.0), rel=1e-4)
+
+
+@settings(max_examples=60, deadline=None)
+@given(xy=st.lists(st.tuples(coords, coords), min_size=1, max_size=12), shift=st.integers(0, 11),
+       depot=st.none() | st.tuples(coords, coords))
+def test_a_closed_length_ignores_rotation_and_direction(xy, shift, depot) -> None:
+    # Without a depot a closed path has no start; with one, reversing still gives the same loop.
+    rotated = xy[shift % len(xy):] + xy[:shift % len(xy)]
+    base = bl.closed_length(xy, depot)
+    assert bl.closed_length(xy[::-1], depot) == pytest.approx(base, rel=1e-9, abs=1e-9)
+    if depot is None:
+        assert bl.closed_length(rotated, None) == pytest.approx(base, rel=1e-9, abs=1e-9)
+    # the triangle inequality: a loop through p and q is at least 2 d(p, q) long
+    stops = [*xy, depot] if depot is not None else xy
+    far = max(math.dist(p, q) for p in stops for q in stops)
+    assert base >= 2 * far - 1e-6
+
+
+def test_kmeans_elkai_is_deterministic() -> None:
+    pytest.importorskip("elkai")
+    points = _tsp("berlin52")
+    assert bl.kmeans_elkai(points, 5, seed=3) == bl.kmeans_elkai(points, 5, seed=3)
