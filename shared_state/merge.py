@@ -42,12 +42,12 @@ def _join(a: Mapping[str, R], b: Mapping[str, R], pick: type[R]) -> Mapping[str,
         return b
     best = sensor_max if pick is SensorRecord else uav_max
     out = dict(a)
-    changed = False
+    changed = added = False
     for k, rb in b.items():
         ra = out.get(k)
         if ra is None:
             out[k] = rb
-            changed = True
+            changed = added = True
         elif ra is not rb:
             w = best(ra, rb)  # type: ignore[arg-type]
             if w is not ra:
@@ -55,6 +55,8 @@ def _join(a: Mapping[str, R], b: Mapping[str, R], pick: type[R]) -> Mapping[str,
                 changed = True
     if not changed:
         return a
+    if not added:  # replacing values keeps a dict's (sorted) key order: no re-sort needed
+        return MappingProxyType(out)
     return MappingProxyType({k: out[k] for k in sorted(out)})
 
 
@@ -66,7 +68,8 @@ def merge(a: FleetState, b: FleetState) -> FleetState:
         return a
     if sensors is b.sensors and uavs is b.uavs:
         return b
-    return FleetState(sensors, uavs)
+    # Both inputs were validated and _join keeps ids sorted and records keyed by their id.
+    return FleetState.trusted(sensors, uavs)
 
 
 def merge_all(states: Iterable[FleetState]) -> FleetState:

@@ -191,6 +191,18 @@ class FleetState:
         object.__setattr__(self, "uavs", _frozen_map(self.uavs, UavRecord, MAX_UAVS, "uavs"))
 
     @classmethod
+    def trusted(cls, sensors: Mapping[str, SensorRecord],
+                uavs: Mapping[str, UavRecord]) -> FleetState:
+        """A view from read-only mappings already sorted by id and keyed by record id (no checks).
+
+        For the merge's hot path only; everything else goes through the validating constructor.
+        """
+        state = object.__new__(cls)
+        object.__setattr__(state, "sensors", sensors)
+        object.__setattr__(state, "uavs", uavs)
+        return state
+
+    @classmethod
     def of(cls, sensors: tuple[SensorRecord, ...] | list[SensorRecord] = (),
            uavs: tuple[UavRecord, ...] | list[UavRecord] = ()) -> FleetState:
         """A view from record lists; ids must be unique (merge records first otherwise)."""

@@ -99,6 +99,9 @@ class Fleet(RuleBasedStateMachine):
     def every_replica_equals_the_model_of_what_it_saw(self) -> None:
         for i in range(N):
             assert view_of(self.states[i]) == model_view(self.writes, self.seen[i])
+            # sorted-id iteration survives every merge (the digest depends on it)
+            assert list(self.states[i].sensors) == sorted(self.states[i].sensors)
+            assert list(self.states[i].uavs) == sorted(self.states[i].uavs)
 
     def teardown(self) -> None:
         # Full exchange (a ring, twice): every replica ends equal to the model of all writes.

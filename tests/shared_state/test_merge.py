@@ -46,6 +46,14 @@ def test_merge_is_idempotent(a: FleetState) -> None:
 
 
 @given(states(), states())
+def test_merge_keeps_ids_sorted_and_digests_canonical(a: FleetState, b: FleetState) -> None:
+    m = merge(a, b)
+    assert list(m.sensors) == sorted(m.sensors)
+    assert list(m.uavs) == sorted(m.uavs)
+    assert m == FleetState(dict(m.sensors), dict(m.uavs))  # the validating constructor agrees
+
+
+@given(states(), states())
 def test_merge_is_an_upper_bound(a: FleetState, b: FleetState) -> None:
     m = merge(a, b)
     assert leq(a, m)
