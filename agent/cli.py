@@ -61,6 +61,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--field-connect", help="endpoint of the separate field/data network")
     p.add_argument("--sim-control", action="store_true",
                    help="obey uavfleet/<fleet>/sim/<id> (in-agent loss, delay, partitions)")
+    p.add_argument("--no-service", action="store_true",
+                   help="fly without querying the field (no sensor field is running)")
     p.add_argument("--multicast", action="store_true", help="enable multicast scouting")
     p.add_argument("--log-level", default="INFO", help="stderr log level")
     return p
@@ -100,7 +102,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         stream=sys.stderr, level=args.log_level.upper(),
         format=f"%(asctime)s {args.id} %(levelname)s %(name)s: %(message)s")
     # the RX pool must be larger than any set of peers lost at once (field notes 3.4)
-    os.environ.setdefault("ZENOH_RUNTIME", "(rx: (worker_threads: 40))")
+    os.environ.setdefault("ZENOH_RUNTIME", "(rx: (worker_threads: 16))")
     from agent.node import Node, initial_state
     from agent.planning import PaperPlanner
     from agent.runtime import Runtime, open_history
@@ -121,7 +123,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     node = Node(args.id, cfg, PaperPlanner(cfg.exponent), initial_state(sensors),
                 incarnation=int(time.time() * 1000), position=start)
     runtime = Runtime(node, args.fleet, cfg, vehicle, open_history(args.history),
-                      sim_control=args.sim_control)
+                      sim_control=args.sim_control, service=not args.no_service)
 
     def on_signal(signum: int, frame: FrameType | None) -> None:
         runtime.stop.set()
@@ -137,8 +139,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     try:
         runtime.run(transport)
     finally:
-        runtime.record("stop", {"left": runtime.left, "bad": runtime.counters.bad,
-                                "sent": runtime.counters.sent})
+        c = runtime.counters
+        runtime.record("stop", {"left": runtime.left, "bad": c.bad, "sent": c.sent,
+                                "received": c.received, "sent_by_kind": c.by_kind})
         _bounded_close(transport)
     logging.shutdown()
     sys.stderr.flush()

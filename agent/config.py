@@ -24,11 +24,14 @@ class AgentConfig:
     # the second signal, well past any lease so it never races the liveliness DELETE.
     status_timeout_s: float = 3.0
     # Wait this long after the view changes before replanning, so simultaneous changes
-    # (a kill while sensors are added) are planned once; small against the 150 ms target.
-    settle_s: float = 0.03
+    # (kill -9 DELETEs reach 16 agents within ~15 ms of each other) are planned once; small
+    # against the 150 ms convergence target.
+    settle_s: float = 0.015
     # Extra delay per rank (position of this UAV in the sorted live ids) before it replans:
     # the lowest-ranked live UAV plans first and the others cancel when its plan arrives.
-    rank_delay_s: float = 0.04
+    # On 2 cores a plan took up to 90 ms to reach 15 peers, so 40 ms let rank 1 replan in
+    # vain; the fallback only matters when rank 0 is stalled, which costs a lease anyway.
+    rank_delay_s: float = 0.1
     # Before the first epoch-0 plan the membership view must stay unchanged this long: a
     # freshly opened session sees a partial view (field notes 1.1).
     initial_settle_s: float = 1.0
@@ -43,8 +46,8 @@ class AgentConfig:
     # Full fuel (seconds of flight) and the reserve at which the UAV leaves to refuel.
     fuel_s: float = 3600.0
     fuel_reserve_s: float = 60.0
-    # Vehicle update period in (wall) seconds.
-    step_s: float = 0.1
+    # Vehicle update period in (wall) seconds: 4 Hz keeps an idle agent's wake-ups low.
+    step_s: float = 0.25
     # Sensors silent on this many consecutive visits are reported lost (issue 4: two).
     silent_visits: int = 2
     # Radius (m) within which a sensor counts as visited.

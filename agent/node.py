@@ -76,6 +76,7 @@ class Node:
         self.view: tuple[str, ...] = (me,)
         self.changed_at = 0.0  # when the view, the sensors or the adopted plan last changed
         self.replan_at: float | None = None
+        self.retry_at = 0.0  # after a failed replan, not again before this (no busy loop)
         self.last_query: dict[tuple[str, str], float] = {}
         self.mismatches: dict[str, int] = {}  # peer -> state digests differing in a row
         self.silent: dict[str, int] = {}  # sensor -> consecutive visits without an answer
@@ -324,7 +325,7 @@ class Node:
             return []
         wait = self.cfg.initial_settle_s if self.adopted is None else self.cfg.settle_s
         start = max(self.changed_at, self.started_at) if self.adopted is None else self.changed_at
-        at = start + wait + self._rank() * self.cfg.rank_delay_s
+        at = max(start + wait + self._rank() * self.cfg.rank_delay_s, self.retry_at)
         if self.replan_at is not None and abs(self.replan_at - at) < 1e-9:
             return []
         self.replan_at = at
@@ -340,8 +341,11 @@ class Node:
                 new = self.planner.first(sensors, uavs)
             else:
                 new = self.planner.adapt(self.adopted, sensors, uavs)
-        except ValueError as e:
-            return [Log(f"cannot plan: {e}")]
+        except Exception as e:  # a planner bug on some input must not take the UAV down
+            self.counters["plan_errors"] = self.counters.get("plan_errors", 0) + 1
+            self.retry_at = now + 1.0
+            return [Log(f"cannot plan: {type(e).__name__}: {e}"),
+                    Record("plan_error", {"error": f"{type(e).__name__}: {e}"})]
         self.counters["replans"] += 1
         self.counters["plans_sent"] += 1
         note = Record("replan", {"epoch": new.epoch, "digest": new.digest,

@@ -83,6 +83,7 @@ class Counters:
     bad: int = 0  # payloads dropped by the decoder (or spoofed keys)
     sent: int = 0  # puts and queries sent
     received: int = 0  # samples, queries and replies received
+    errors: int = 0  # events whose handling raised (logged with a traceback)
     by_kind: dict[str, int] = field(default_factory=dict)
 
     def count_sent(self, kind: str) -> None:
@@ -95,12 +96,13 @@ class Runtime:
 
     def __init__(self, node: Node, fleet: str, cfg: AgentConfig, vehicle: Vehicle,
                  history: IO[str] | None = None, sim_control: bool = False,
-                 clock: Callable[[], float] = time.time) -> None:
+                 clock: Callable[[], float] = time.time, service: bool = True) -> None:
         self.node, self.fleet, self.cfg, self.vehicle = node, fleet, cfg, vehicle
         self.me = node.me
         self.prefix = f"uavfleet/{fleet}/"
         self.history = history
         self.sim_control = sim_control
+        self.service = service  # query the field at each sensor (off when no field runs)
         self.clock = clock
         self.inbox: queue.SimpleQueue[Inbound | None] = queue.SimpleQueue()
         self.timers = Timers()
@@ -175,7 +177,7 @@ class Runtime:
             else:
                 if item is None:
                     break  # the stop sentinel
-                self.receive(item)
+                batch = [item]
                 # drain what is already queued before looking at timers (cheap batching)
                 while True:
                     try:
@@ -185,7 +187,12 @@ class Runtime:
                     if more is None:
                         self.stop.set()
                         break
-                    self.receive(more)
+                    batch.append(more)
+                # plans and membership first: after a replan every adopter's status floods
+                # the queues of agents that have not yet seen the plan itself
+                batch.sort(key=self._priority)
+                for it in batch:
+                    self.receive(it)
             now = self.clock()
             if self._delayed_fns:
                 ready = [f for t, f in self._delayed_fns if t <= now]
@@ -198,10 +205,23 @@ class Runtime:
                 self.fly(now - next_step + self.cfg.step_s)
                 next_step = now + self.cfg.step_s
 
+    def _priority(self, item: Inbound) -> int:
+        if isinstance(item, TokenIn):
+            return 0
+        if isinstance(item, SampleIn) and item.key.startswith(self.prefix + "plan/"):
+            return 0
+        return 1
+
     def dispatch(self, event: ev.Event) -> None:
         now = self.clock()
-        for effect in self.node.handle(event, now):
-            self.execute(effect, now)
+        try:
+            effects = self.node.handle(event, now)
+            for effect in effects:
+                self.execute(effect, now)
+        except Exception:  # one bad event must not kill the UAV: log it, count it, go on
+            self.counters.errors += 1
+            log.exception("error handling %s", type(event).__name__)
+            self.record("error", {"event": type(event).__name__})
 
     # ---- inbound: decode everything, count and drop what fails ---------------------------
 
@@ -412,7 +432,7 @@ class Runtime:
             return
         if self.vehicle.step(dt_s):
             cur = self.follower.current()
-            if cur is not None:
+            if cur is not None and self.service:
                 self.dispatch(ev.SensorReached(cur[0]))
                 nxt = self.follower.advance()
                 self.vehicle.goto(nxt[1] if nxt else None)

@@ -84,6 +84,10 @@ class Fleet:
     preset: str = "fast"
     extra: tuple[str, ...] = ()
     timeout_s: float = 240.0  # hard limit of every process, enforced by a watchdog thread
+    service: bool = False  # query the field at sensors: only when a sensor field runs
+    # zenoh RX workers per agent: more than the peers one agent can lose at once (field
+    # notes 3.4); raise it for fleets larger than 16
+    rx_workers: int = 16
     agents: dict[str, AgentProc] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
@@ -113,8 +117,11 @@ class Fleet:
                "--index", str(index), "--history", str(hist), "--preset", self.preset]
         for c in connects:
             cmd += ["--connect", c]
+        if not self.service:
+            cmd.append("--no-service")
         cmd += [*self.extra, *extra]
-        full_env = {**os.environ, "PYTHONPATH": str(REPO), **(env or {})}
+        full_env = {**os.environ, "PYTHONPATH": str(REPO),
+                    "ZENOH_RUNTIME": f"(rx: (worker_threads: {self.rx_workers}))", **(env or {})}
         with err.open("ab") as fh:
             proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=fh, env=full_env,
                                     cwd=str(REPO), start_new_session=True,
@@ -183,14 +190,33 @@ def spawn_fleet(n: int, workdir: Path, sensors: Path, **kw: Any) -> Iterator[Fle
 class Observer:
     """A zenoh session outside the fleet: statuses, plans, state, and ops/sim input."""
 
-    def __init__(self, fleet: str, connect: Sequence[str]) -> None:
+    def __init__(self, fleet: str, connect: Sequence[str], count_puts: bool = False) -> None:
         self.fleet = fleet
         self.prefix = f"uavfleet/{fleet}/"
         self.lock = threading.Lock()
         self.statuses: dict[str, tuple[float, Status]] = {}
+        self.log: list[tuple[float, str, tuple[int, str] | None]] = []  # (t, uav, plan key)
         self.bad = 0
         self.session = open_session(SessionSpec(connect=tuple(connect)))
         self._sub = self.session.declare_subscriber(self.prefix + "status/*", self._on_status)
+        self.puts: list[tuple[float, str]] = []  # (t, kind) of every put on the fleet's keys
+        self._all = (self.session.declare_subscriber(self.prefix + "**", self._on_put)
+                     if count_puts else None)
+
+    def _on_put(self, sample: Any) -> None:
+        kind = str(sample.key_expr)[len(self.prefix):].split("/", 1)[0]
+        now = time.monotonic()
+        with self.lock:
+            self.puts.append((now, kind))
+
+    def puts_between(self, t0: float, t1: float) -> dict[str, int]:
+        """Puts seen on the fleet's keys in [t0, t1], by kind (status, plan, gossip, ...)."""
+        out: dict[str, int] = {}
+        with self.lock:
+            for t, k in self.puts:
+                if t0 <= t <= t1:
+                    out[k] = out.get(k, 0) + 1
+        return out
 
     def _on_status(self, sample: Any) -> None:
         try:
@@ -199,8 +225,10 @@ class Observer:
             with self.lock:
                 self.bad += 1
             return
+        now = time.monotonic()
         with self.lock:
-            self.statuses[st.uav] = (time.monotonic(), st)
+            self.statuses[st.uav] = (now, st)
+            self.log.append((now, st.uav, st.plan))
 
     def status(self, uav: str) -> Status | None:
         with self.lock:
@@ -253,9 +281,29 @@ class Observer:
             keys.add(st.plan)
         return keys.pop() if len(keys) == 1 else None
 
+    def first_agreement(self, uavs: Sequence[str], since: float,
+                        target: tuple[int, str]) -> float | None:
+        """The earliest time after `since` from which every one of `uavs` last reported plan
+        `target`, replayed from the status log (None if that never happened)."""
+        want = set(uavs)
+        latest: dict[str, tuple[int, str] | None] = {}
+        with self.lock:
+            log = [e for e in self.log if e[0] >= since and e[1] in want]
+        start: float | None = None
+        for t, u, key in log:
+            latest[u] = key
+            agree = len(latest) == len(want) and all(k == target for k in latest.values())
+            if agree and start is None:
+                start = t
+            elif not agree:
+                start = None
+        return start
+
     def close(self) -> None:
         try:
             self._sub.undeclare()
+            if self._all is not None:
+                self._all.undeclare()
         finally:
             self.session.close()
 

@@ -14,7 +14,7 @@ from agent.transport import Deliver, QueryIn, ReplyIn, SampleIn, TokenIn
 
 # More receive workers than peers that can vanish at once (field notes 3.4): each dead TCP
 # link parks one worker for zenoh's 10 s SO_LINGER. Must be set before zenoh is imported.
-os.environ.setdefault("ZENOH_RUNTIME", "(rx: (worker_threads: 40))")
+os.environ.setdefault("ZENOH_RUNTIME", "(rx: (worker_threads: 16))")
 
 import zenoh
 
@@ -67,6 +67,16 @@ def make_config(spec: SessionSpec, zid: str | None = None) -> Any:
     c.insert_json5("scouting/multicast/enabled", json.dumps(spec.multicast))
     c.insert_json5("transport/link/tx/lease", str(spec.lease_ms))
     c.insert_json5("transport/link/tx/keep_alive", str(spec.keep_alive))
+    # fleet messages are a few KB: shared memory buys nothing, and every peer's mapped pool
+    # counted ~18 MB of resident memory per neighbour (283 MB in a 16-agent mesh)
+    c.insert_json5("transport/shared_memory/enabled", "false")
+    # 16 priorities x 2 batches x 64 KB of TX queue per link, and a 64 KB RX buffer, add up
+    # over N-1 links; fleet messages fit 16 KB batches (bigger ones are fragmented)
+    c.insert_json5("transport/link/tx/batch_size", "16384")
+    c.insert_json5("transport/link/rx/buffer_size", "16384")
+    c.insert_json5("transport/link/tx/queue/size", json.dumps(
+        {"control": 1, "real_time": 1, "interactive_high": 1, "interactive_low": 1,
+         "data_high": 1, "data": 2, "data_low": 1, "background": 1}))
     return c
 
 

@@ -227,3 +227,21 @@ def test_any_schedule_of_exceptions_converges_to_one_matching_plan(
     c.run(4.0)
     settled(c)
     assert len({nd.state_digest() for nd in c.nodes.values()}) == 1
+
+
+class BrokenPlanner:
+    """A planner with a bug: raises on every call."""
+
+    def first(self, sensors: object, uavs: object) -> object:
+        raise IndexError("list assignment index out of range")
+
+    adapt = first
+
+
+def test_a_planner_bug_is_logged_and_retried_later_not_in_a_busy_loop() -> None:
+    n = Node("uav-0", FAST, BrokenPlanner(), initial_state(FIELD), incarnation=1)  # type: ignore[arg-type]
+    n.handle(ev.Started(), 0.0)
+    out = n.handle(ev.TimerFired(REPLAN), 5.0)
+    assert any(isinstance(e, ev.Record) and e.kind == "plan_error" for e in out)
+    timers = [e for e in out if isinstance(e, ev.SetTimer) and e.name == REPLAN]
+    assert timers and timers[0].at_s >= 6.0

@@ -1,0 +1,173 @@
+"""Fleet convergence on this machine: kill -9 and SIGSTOP latency, idle CPU and RSS, messages.
+
+    .venv/bin/python benchmarks/convergence_bench.py [--agents 16] [--trials 20] [--out FILE]
+
+Writes JSON (default benchmarks/results/convergence.json). Latency is measured by an outside
+observer: from the signal to the first moment every survivor's latest status names the same
+new plan, a plan that covers every sensor with the survivors only.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import signal
+import statistics
+import sys
+import tempfile
+import time
+from pathlib import Path
+from typing import Any
+
+REPO = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(REPO))
+
+from agent.testing import Fleet, Observer, covers  # noqa: E402
+from planner.fileio import read_sensors  # noqa: E402
+
+FIELD = REPO / "sim_harness" / "data" / "field124.csv"
+TICK = os.sysconf("SC_CLK_TCK")
+
+
+def quantile(xs: list[float], q: float) -> float:
+    """Nearest-rank quantile (q in [0, 1])."""
+    s = sorted(xs)
+    return s[min(len(s) - 1, max(0, int(round(q * len(s) + 0.5)) - 1))]
+
+
+def wait_converged(obs: Observer, uavs: list[str], sensors: list[str], since: float,
+                   timeout_s: float, old: tuple[int, str] | None) -> tuple[int, str] | None:
+    """Poll until the survivors agree on a new covering plan; its key, or None on timeout."""
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        key = obs.agreed(uavs, since)
+        if key is not None and key != old:
+            plan = obs.plans(uavs[0]).get(uavs[0])
+            if plan is not None and plan.key == key and covers(plan, sensors, uavs):
+                return key
+        time.sleep(0.01)
+    return None
+
+
+def cpu_ticks(pid: int) -> int:
+    fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+    return int(fields[11]) + int(fields[12])  # utime + stime
+
+
+def rss_mb(pid: int) -> float:
+    for line in Path(f"/proc/{pid}/status").read_text().splitlines():
+        if line.startswith("VmRSS:"):
+            return int(line.split()[1]) / 1024.0
+    return float("nan")
+
+
+def trial(fleet: Fleet, obs: Observer, sensors: list[str], victim: str, sig: int,
+          timeout_s: float) -> dict[str, Any]:
+    """Signal `victim`, measure convergence of the rest, then bring it back and reconverge."""
+    live = fleet.live()
+    before = obs.agreed(live)
+    survivors = [u for u in live if u != victim]
+    t0 = time.monotonic()
+    fleet.kill(victim, sig)
+    key = wait_converged(obs, survivors, sensors, t0, timeout_s, before)
+    out: dict[str, Any] = {"victim": victim, "signal": signal.Signals(sig).name}
+    if key is None:
+        out["latency_s"] = None
+    else:
+        t1 = obs.first_agreement(survivors, t0, key)
+        out["latency_s"] = None if t1 is None else t1 - t0
+        out["epoch"] = key[0]
+        # puts from the fault to one lease after the agreement (stragglers included)
+        settle_end = (t1 or time.monotonic()) + 1.0
+        while time.monotonic() < settle_end:
+            time.sleep(0.05)
+        out["puts"] = obs.puts_between(t0, settle_end)
+    # recover: SIGCONT, or respawn the killed UAV (a new incarnation of the same id)
+    t2 = time.monotonic()
+    if sig == signal.SIGSTOP:
+        fleet.kill(victim, signal.SIGCONT)
+    else:
+        fleet.agents[victim].proc.wait(5)
+        fleet.spawn(fleet.agents[victim].index, victim)
+    back = wait_converged(obs, fleet.live(), sensors, t2, 30.0, key)
+    out["recovered"] = back is not None
+    return out
+
+
+def obs_messages(obs: Observer) -> int:
+    with obs.lock:
+        return len(obs.log)
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(description=__doc__)
+    p.add_argument("--agents", type=int, default=16)
+    p.add_argument("--trials", type=int, default=20)
+    p.add_argument("--stop-trials", type=int, default=5)
+    p.add_argument("--idle-s", type=float, default=10.0)
+    p.add_argument("--out", type=Path, default=REPO / "benchmarks" / "results" / "convergence.json")
+    args = p.parse_args(argv)
+    sensors = sorted(read_sensors(FIELD)[0])
+    result: dict[str, Any] = {"agents": args.agents, "sensors": len(sensors),
+                              "machine_cpus": os.cpu_count()}
+    with tempfile.TemporaryDirectory() as tmp, \
+            Fleet(Path(tmp), FIELD, timeout_s=900.0) as fleet:
+        fleet.start(args.agents)
+        obs = Observer(fleet.name, fleet.endpoints(), count_puts=True)
+        try:
+            t0 = time.monotonic()
+            first = wait_converged(obs, fleet.live(), sensors, 0.0, 60.0, None)
+            result["initial_convergence_s"] = time.monotonic() - t0 if first else None
+            # idle footprint: a converged fleet doing nothing but heartbeats
+            time.sleep(2.0)
+            pids = {u: a.proc.pid for u, a in fleet.agents.items()}
+            c0, w0 = {u: cpu_ticks(pid) for u, pid in pids.items()}, time.monotonic()
+            m0 = obs_messages(obs)
+            time.sleep(args.idle_s)
+            c1, w1 = {u: cpu_ticks(pid) for u, pid in pids.items()}, time.monotonic()
+            cpu = [100.0 * (c1[u] - c0[u]) / TICK / (w1 - w0) for u in pids]
+            rss = [rss_mb(pid) for pid in pids.values()]
+            result["idle"] = {
+                "window_s": round(w1 - w0, 2), "cpu_pct_mean": statistics.fmean(cpu),
+                "cpu_pct_max": max(cpu), "rss_mb_mean": statistics.fmean(rss),
+                "rss_mb_max": max(rss),
+                "status_per_s_fleet": (obs_messages(obs) - m0) / (w1 - w0)}
+            kills = []
+            for i in range(args.trials):
+                victim = f"uav-{(i * 5 + 3) % args.agents}"
+                kills.append(trial(fleet, obs, sensors, victim, signal.SIGKILL, 10.0))
+                print(json.dumps(kills[-1]), file=sys.stderr)
+            stops = []
+            for i in range(args.stop_trials):
+                victim = f"uav-{(i * 7 + 2) % args.agents}"
+                stops.append(trial(fleet, obs, sensors, victim, signal.SIGSTOP, 10.0))
+                print(json.dumps(stops[-1]), file=sys.stderr)
+        finally:
+            obs.close()
+    for name, runs in (("kill9", kills), ("sigstop", stops)):
+        lat = [r["latency_s"] for r in runs if r.get("latency_s") is not None]
+        result[name] = {
+            "trials": len(runs), "converged": len(lat),
+            "p50_ms": 1000 * quantile(lat, 0.5) if lat else None,
+            "p99_ms": 1000 * quantile(lat, 0.99) if lat else None,
+            "max_ms": 1000 * max(lat) if lat else None,
+            "runs": runs}
+    measured = [r["puts"] for r in kills + stops if "puts" in r]
+    kinds = sorted({k for m in measured for k in m})
+    result["puts_per_exception"] = {
+        k: statistics.fmean(m.get(k, 0) for m in measured) for k in kinds} if measured else {}
+    result["puts_window"] = "from the fault to 1 s after agreement, every agent, every kind"
+    result["targets"] = {"kill9_p50_ms": 150, "kill9_p99_ms": 500, "sigstop_ms": 1300,
+                         "idle_cpu_pct": 2.0, "rss_mb": 80}
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    args.out.write_text(json.dumps(result, indent=2, sort_keys=True) + "\n")
+    summary = {k: v for k, v in result.items() if k not in ("kill9", "sigstop")}
+    summary["kill9"] = {k: v for k, v in result["kill9"].items() if k != "runs"}
+    summary["sigstop"] = {k: v for k, v in result["sigstop"].items() if k != "runs"}
+    print(json.dumps(summary, indent=2, sort_keys=True))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
