@@ -192,7 +192,8 @@ def random_scenario(seed: int, n_faults: int, uavs: int = 5, sensors: int = 40) 
         faults.append(Fault(t, "sigcont", uav))
     return Scenario(
         name=f"random-{seed}-{n_faults}", uavs=uavs, sensors=sensors, seed=seed,
-        faults=tuple(faults),
+        # a dead sensor is reported after two silent visits: give a thinned fleet time for two
+        recovery_s=30.0, faults=tuple(faults),
     )
 
 

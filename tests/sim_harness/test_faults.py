@@ -1,0 +1,63 @@
+"""The fault-injection suite: real agents, field, ground station and observer over real zenoh.
+
+Each test runs one scenario (small fleets, a high time scale) and asserts the checkers'
+verdict from the outside history; the failure message carries every check's detail.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import replace
+from pathlib import Path
+
+import pytest
+
+from sim_harness.net import is_root, leftover_namespaces
+from sim_harness.run import RunResult, run_scenario
+from sim_harness.scenario import load_scenario, random_scenario
+
+SCENARIOS = Path(__file__).resolve().parents[2] / "scenarios"
+pytestmark = pytest.mark.integration
+
+
+def explain(res: RunResult) -> str:
+    return json.dumps([c.to_map() for c in res.checks], indent=1, default=str)[:4000]
+
+
+def run_file(name: str, tmp_path: Path, netns: str = "off") -> RunResult:
+    sc = replace(load_scenario(SCENARIOS / f"{name}.toml"), netns=netns)
+    return run_scenario(sc, tmp_path / name, draw=False)
+
+
+@pytest.mark.parametrize("name", ["kill", "pause", "join-leave", "sensors", "hostile", "loss-delay"])
+def test_scenario_recovers_and_loses_nothing(name: str, tmp_path: Path) -> None:
+    res = run_file(name, tmp_path)
+    assert res.valid is True, explain(res)
+    assert res.summary["readings"]["lost"] == 0 and res.summary["readings"]["delivered"] > 0
+
+
+def test_partition_and_heal_with_in_agent_filters(tmp_path: Path) -> None:
+    res = run_file("partition", tmp_path, netns="off")
+    assert res.valid is True, explain(res)
+    history = [json.loads(line) for line in (res.out / "history.jsonl").read_text().splitlines()]
+    # both sides replanned on their own while split: at least two epochs above the first
+    epochs = {e["epoch"] for e in history if e["kind"] == "plan"}
+    assert len(epochs) >= 3, epochs
+
+
+@pytest.mark.netns
+@pytest.mark.skipif(not is_root(), reason="network namespaces need root")
+def test_partition_and_heal_with_network_namespaces(tmp_path: Path) -> None:
+    res = run_file("partition", tmp_path, netns="on")
+    assert res.valid is True, explain(res)
+    by = {c.name: c for c in res.checks}
+    heal = [lat for kind, _, lat in by["convergence"].detail["by_change"] if kind == "heal"]
+    assert heal, "the heal was measured"
+    assert not leftover_namespaces("uf"), "every namespace of the run was deleted"
+
+
+@pytest.mark.parametrize("seed", [1, 2, 3])
+def test_random_schedule(seed: int, tmp_path: Path) -> None:
+    sc = replace(random_scenario(seed, 3, uavs=4, sensors=24), netns="off")
+    res = run_scenario(sc, tmp_path / sc.name, draw=False)
+    assert res.valid is True, f"{[f.to_map() for f in sc.faults]}\n{explain(res)}"
