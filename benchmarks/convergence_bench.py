@@ -33,7 +33,7 @@ TICK = os.sysconf("SC_CLK_TCK")
 def quantile(xs: list[float], q: float) -> float:
     """Nearest-rank quantile (q in [0, 1])."""
     s = sorted(xs)
-    return s[min(len(s) - 1, max(0, int(round(q * len(s) + 0.5)) - 1))]
+    return s[min(len(s) - 1, max(0, round(q * len(s) + 0.5) - 1))]
 
 
 def wait_converged(obs: Observer, uavs: list[str], sensors: list[str], since: float,
