@@ -122,6 +122,8 @@ class Run:
         self.sensor_file = out / "sensors.csv"
         self.last_change = time.time()
         self.phase = "setup"
+        self.t_start = time.time()
+        self.last_line, self.last_print = "", 0.0
 
     # --- processes ---------------------------------------------------------------------
     def start(self) -> None:
@@ -228,17 +230,17 @@ class Run:
         agreed = self.view.converged()
         agree = "agreed" if agreed else ("one plan" if self.view.agreed() else "differ")
         return (f"[{self.phase:9}] agents alive {len(live):2}  sensors {len(self.view.sensors):3}  "
-                f"epoch {epochs[-1] if epochs else '-':>3}  {agree}")
+                f"plan epoch {epochs[-1] if epochs else '-':>3}  {agree}")
 
     def wait(self, until: float, stop_when_converged: bool = False) -> bool:
-        """Poll until wall time `until` (or convergence); print progress about every second."""
-        last_print = 0.0
+        """Poll until wall time `until` (or convergence); print progress when it changes."""
         while True:
             now = time.time()
             conv = self.converged_now()
-            if now - last_print >= 1.0:
-                self.progress(self.line())
-                last_print = now
+            line = self.line()
+            if line != self.last_line or now - self.last_print >= 5.0:
+                self.progress(f"{now - self.t_start:6.1f} s {line}")
+                self.last_line, self.last_print = line, now
             if stop_when_converged and conv:
                 return True
             if now >= until:
@@ -399,7 +401,8 @@ class Run:
         for f in self.sc.faults:
             self.wait_undo(t0 + f.t_s, undo)
             self.apply(f, undo)
-            self.progress(f"{time.time() - t0:6.2f} s  fault {f.kind} {f.target} {dict(f.args) or ''}")
+            self.progress(f"{time.time() - self.t_start:6.1f} s fault {f.kind} {f.target} "
+                          f"{dict(f.args) or ''}")
         self.wait_undo(time.time(), undo)
         self.phase_mark("recovery")
         end = time.time() + self.sc.recovery_s
