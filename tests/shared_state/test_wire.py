@@ -9,7 +9,7 @@ from typing import Any
 
 import msgpack
 import pytest
-from hypothesis import given
+from hypothesis import find, given, settings
 
 from shared_state.canonical import plan_digest
 from shared_state.messages import (
@@ -48,8 +48,15 @@ def test_every_kind_round_trips_canonically(m: Message) -> None:
     assert decode_any(data) == m
 
 
-def test_every_kind_has_a_strategy_and_a_golden_vector() -> None:
+def test_every_kind_has_a_golden_vector() -> None:
     assert {type(m).KIND for m in golden_messages().values()} == set(KINDS)
+
+
+@pytest.mark.parametrize("kind", sorted(KINDS))
+def test_the_round_trip_strategy_covers_every_kind(kind: str) -> None:
+    cls = KINDS[kind]
+    found = find(messages, lambda m: isinstance(m, cls), settings=settings(database=None))
+    assert isinstance(found, cls)
 
 
 def golden_messages() -> dict[str, Message]:
