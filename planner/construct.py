@@ -87,7 +87,11 @@ def hull_order(xy: FloatArray) -> list[int]:
 
 
 def insertion_path(xy: FloatArray, start: list[int]) -> list[int]:
-    """Cheapest insertion (eq. 3) of every sensor not on `start` into the closed path `start`."""
+    """Cheapest insertion (eq. 3) of every sensor not on `start` into the closed path `start`.
+
+    Exact and lazy: when its best edge is split, a sensor's stored cost becomes a lower bound
+    and is recomputed only when it comes out as the cheapest.
+    """
     n = len(xy)
     if n == 0:
         return []
@@ -101,51 +105,68 @@ def insertion_path(xy: FloatArray, start: list[int]) -> list[int]:
     rest = np.flatnonzero(~on)
     if len(rest) == 0:
         return list(start)
-    members = np.array(start, dtype=np.int64)
+    xs = np.ascontiguousarray(xy[:, 0])
+    ys = np.ascontiguousarray(xy[:, 1])
+    rx, ry = xs[rest], ys[rest]
+    members = list(start)
 
-    def dist(a: IntArray, b: IntArray) -> FloatArray:
-        diff = xy[a] - xy[b]
-        out: FloatArray = np.sqrt(diff[..., 0] * diff[..., 0] + diff[..., 1] * diff[..., 1])
+    def to_point(px: float, py: float) -> FloatArray:
+        out: FloatArray = np.hypot(rx - px, ry - py)
         return out
 
-    def best_edges(q: IntArray, starts: IntArray) -> tuple[FloatArray, IntArray]:
-        ends = nxt[starts]
-        cost = dist(q[:, None], starts[None, :]) + dist(q[:, None], ends[None, :]) - dist(
-            starts, ends
-        )[None, :]
-        j = np.argmin(cost, axis=1)  # first minimum: ties to the earliest member
-        return cost[np.arange(len(q)), j], starts[j]
+    def exact(t: int) -> tuple[float, int]:
+        m = np.array(members, dtype=np.int64)
+        e = nxt[m]
+        qx, qy = rx[t], ry[t]
+        cost = (np.hypot(xs[m] - qx, ys[m] - qy) + np.hypot(xs[e] - qx, ys[e] - qy)
+                - np.hypot(xs[m] - xs[e], ys[m] - ys[e]))
+        j = int(np.argmin(cost))  # first minimum: ties to the earliest member
+        return float(cost[j]), int(m[j])
 
-    best_cost, best_from = best_edges(rest, members)
-    alive = np.ones(len(rest), dtype=bool)
-    for _ in range(len(rest)):
-        masked = np.where(alive, best_cost, np.inf)
-        t = int(np.argmin(masked))
+    best_cost = np.empty(len(rest))
+    best_from = np.empty(len(rest), dtype=np.int64)
+    m0 = np.array(members, dtype=np.int64)
+    e0 = nxt[m0]
+    full = (np.hypot(rx[:, None] - xs[m0][None, :], ry[:, None] - ys[m0][None, :])
+            + np.hypot(rx[:, None] - xs[e0][None, :], ry[:, None] - ys[e0][None, :])
+            - np.hypot(xs[m0] - xs[e0], ys[m0] - ys[e0])[None, :])
+    j0 = np.argmin(full, axis=1)
+    best_cost[:] = full[np.arange(len(rest)), j0]
+    best_from[:] = m0[j0]
+    stale = np.zeros(len(rest), dtype=bool)
+    done = np.zeros(len(rest), dtype=bool)
+    inserted = 0
+    total = len(rest)
+    while inserted < total:
+        if 2 * (total - inserted) < len(rest) and len(rest) > 64:
+            # Compact: later steps only touch sensors still to insert.
+            keep = ~done
+            rest, rx, ry = rest[keep], rx[keep], ry[keep]
+            best_cost, best_from = best_cost[keep], best_from[keep]
+            stale, done = stale[keep], done[keep]
+        t = int(np.argmin(best_cost))
+        if stale[t]:
+            best_cost[t], best_from[t] = exact(t)
+            stale[t] = False
+            continue
         q, a = int(rest[t]), int(best_from[t])
         b = int(nxt[a])
         nxt[a], nxt[q] = q, b
-        alive[t] = False
-        members = np.append(members, q)
-        # Edge a->b is gone; sensors that wanted it look again, the rest try a->q and q->b.
-        stale = alive & (best_from == a)
-        if stale.any():
-            idx = np.flatnonzero(stale)
-            best_cost[idx], best_from[idx] = best_edges(rest[idx], members)
-        fresh = np.flatnonzero(alive & ~stale)
-        if len(fresh):
-            qs = rest[fresh]
-            c1 = dist(qs, np.full(len(qs), a)) + dist(qs, np.full(len(qs), q)) - dist(
-                np.array([a]), np.array([q])
-            )
-            c2 = dist(qs, np.full(len(qs), q)) + dist(qs, np.full(len(qs), b)) - dist(
-                np.array([q]), np.array([b])
-            )
-            better1 = c1 < best_cost[fresh]
-            best_cost[fresh] = np.where(better1, c1, best_cost[fresh])
-            best_from[fresh] = np.where(better1, a, best_from[fresh])
-            better2 = c2 < best_cost[fresh]
-            best_cost[fresh] = np.where(better2, c2, best_cost[fresh])
-            best_from[fresh] = np.where(better2, q, best_from[fresh])
+        members.append(q)
+        best_cost[t] = np.inf
+        done[t] = True
+        inserted += 1
+        # Edge a->b is gone: costs that used it become lower bounds (stale).
+        stale |= (best_from == a) & np.isfinite(best_cost)
+        ax, ay, qx, qy, bx, by = xs[a], ys[a], xs[q], ys[q], xs[b], ys[b]
+        dq = to_point(qx, qy)
+        c1 = to_point(ax, ay) + dq - float(np.hypot(ax - qx, ay - qy))
+        c2 = dq + to_point(bx, by) - float(np.hypot(qx - bx, qy - by))
+        for c, frm in ((c1, a), (c2, q)):
+            better = (c < best_cost) & ~done
+            best_cost = np.where(better, c, best_cost)
+            best_from = np.where(better, frm, best_from)
+            stale &= ~better
     order = [start[0]]
     for _ in range(n - 1):
         order.append(int(nxt[order[-1]]))

@@ -47,11 +47,14 @@ def neighbour_lists(xy: np.ndarray, k: int) -> list[list[int]]:
     kk = min(n, k + 1)
     dist, idx = cKDTree(xy).query(xy, k=kk)
     dist = np.asarray(dist).reshape(n, kk)
-    idx = np.asarray(idx).reshape(n, kk)
+    idx = np.asarray(idx, dtype=np.int64).reshape(n, kk)
+    # Sort each row by (distance, index) so ties never depend on the tree's traversal order.
+    rows = np.repeat(np.arange(n), kk)
+    order = np.lexsort((idx.ravel(), dist.ravel(), rows)).reshape(n, kk)
+    idx = idx.ravel()[order]
     out = []
-    for i in range(n):
-        order = np.lexsort((idx[i], dist[i]))
-        out.append([int(idx[i, t]) for t in order if int(idx[i, t]) != i][:k])
+    for i, row in enumerate(idx.tolist()):
+        out.append([v for v in row if v != i][:k])
     return out
 
 
