@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import shutil
 import sys
 import time
 from collections.abc import Sequence
@@ -83,7 +84,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     if a.netns is not None and a.cmd != "demo":
         from dataclasses import replace
         sc = replace(sc, netns=a.netns)
-    out = a.out or Path("results") / f"{sc.name}-{time.strftime('%Y%m%d-%H%M%S')}"
+    out = a.out or Path("results") / sc.name
+    if a.out is None and (out / "truth.jsonl").exists():
+        shutil.rmtree(out)  # our own previous run of the same name (README: results/demo/)
     t0 = time.monotonic()
     try:
         res = run_scenario(sc, out, None if a.quiet else print_progress, draw=not a.no_figures)

@@ -1,0 +1,188 @@
+"""Harness benchmarks (JSON out): 32 agents converge (CPU, RSS per agent), heal-to-one-plan, soak.
+
+    .venv/bin/python benchmarks/harness_bench.py converge --uavs 32
+    .venv/bin/python benchmarks/harness_bench.py heal --trials 3
+    .venv/bin/python benchmarks/harness_bench.py soak --runs 50 [--first-seed 100]
+
+Each part writes benchmarks/out/harness_<part>.json (or --out) and prints it. Nothing here is a
+timed test: the numbers come from the outside observer's history and from /proc.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import shutil
+import sys
+import tempfile
+import time
+from dataclasses import replace
+from pathlib import Path
+from typing import Any
+
+ROOT = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(ROOT))
+
+from sim_harness.checkers import check_all, quantile  # noqa: E402
+from sim_harness.net import is_root  # noqa: E402
+from sim_harness.run import Run, run_scenario  # noqa: E402
+from sim_harness.scenario import Fault, Scenario, random_scenario  # noqa: E402
+
+TICK_S = os.sysconf("SC_CLK_TCK")
+
+
+def proc_cpu_s(pid: int) -> float | None:
+    """utime + stime of a process in seconds (None when it is gone)."""
+    try:
+        fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+    except OSError:
+        return None
+    return (int(fields[11]) + int(fields[12])) / TICK_S
+
+
+def proc_rss_mb(pid: int) -> float | None:
+    """Resident set size of a process in MB."""
+    try:
+        for line in Path(f"/proc/{pid}/status").read_text().splitlines():
+            if line.startswith("VmRSS:"):
+                return int(line.split()[1]) / 1024
+    except OSError:
+        return None
+    return None
+
+
+def stats(xs: list[float]) -> dict[str, float]:
+    return {"p50": round(quantile(xs, 0.5), 4), "p90": round(quantile(xs, 0.9), 4),
+            "max": round(max(xs), 4), "mean": round(sum(xs) / len(xs), 4)} if xs else {}
+
+
+def bench_converge(uavs: int, window_s: float, workdir: Path) -> dict[str, Any]:
+    """N agents over field124 from cold start to one covering plan; then idle CPU and RSS."""
+    sc = Scenario(name=f"converge{uavs}", uavs=uavs, converge_timeout_s=90.0, recovery_s=0.0,
+                  netns="off")
+    run = Run(sc, workdir / sc.name)
+    t0 = time.time()
+    try:
+        run.start()
+        spawned = time.time()
+        converged = run.wait(t0 + sc.converge_timeout_s, stop_when_converged=True)
+        t_conv = time.time()
+        pids = {a.uav: a.child.pid for a in run.agents.values()}
+        cpu0 = {u: proc_cpu_s(p) for u, p in pids.items()}
+        w0 = time.time()
+        run.wait(w0 + window_s)
+        w1 = time.time()
+        cpu1 = {u: proc_cpu_s(p) for u, p in pids.items()}
+        rss = [r for r in (proc_rss_mb(p) for p in pids.values()) if r is not None]
+        history = run.finish()
+    finally:
+        run.close()
+    cpu_pct = [100.0 * (b - a) / (w1 - w0) for u in pids
+               if (a := cpu0[u]) is not None and (b := cpu1[u]) is not None]
+    checks = check_all(history)
+    by = {c.name: c for c in checks}
+    return {
+        "uavs": uavs, "sensors": len(run.sensors), "converged": converged,
+        "spawn_s": round(spawned - t0, 3),
+        "observed_convergence_s": by["convergence"].detail.get("initial_s"),
+        "harness_wall_to_converge_s": round(t_conv - t0, 3),
+        "steady_window_s": round(w1 - w0, 2),
+        "cpu_percent_per_agent": stats(cpu_pct), "rss_mb_per_agent": stats(rss),
+        "checks": {c.name: c.valid for c in checks if c.name in ("agreement", "coverage")},
+    }
+
+
+def bench_heal(trials: int, workdir: Path, uavs: int) -> dict[str, Any]:
+    """Split the fleet in half, let both sides replan, heal: time to one covering plan."""
+    netns = "on" if is_root() else "off"
+    half = uavs // 2
+    groups = [[f"uav-{i}" for i in range(half)], [f"uav-{i}" for i in range(half, uavs)]]
+    out: list[dict[str, Any]] = []
+    for k in range(trials):
+        sc = Scenario(name=f"heal{k}", uavs=uavs, sensors=40, netns=netns, recovery_s=12.0,
+                      seed=k, faults=(Fault(1.0, "partition", args={"groups": groups}),
+                                      Fault(5.0, "heal")))
+        res = run_scenario(sc, workdir / sc.name, draw=False)
+        by = {c.name: c for c in res.checks}
+        heal = [lat for kind, _, lat in by["convergence"].detail.get("by_change", [])
+                if kind == "heal"]
+        out.append({"trial": k, "valid": res.valid, "heal_to_one_plan_s": heal[0] if heal else None})
+    lats = [t["heal_to_one_plan_s"] for t in out if t["heal_to_one_plan_s"] is not None]
+    return {"uavs": uavs, "netns": netns == "on", "trials": out, "heal_s": stats(lats),
+            "within_1s": sum(1 for x in lats if x <= 1.0), "measured": len(lats)}
+
+
+def bench_soak(runs: int, first_seed: int, faults: int, workdir: Path,
+               out_path: Path) -> dict[str, Any]:
+    """`runs` seeded random fault schedules back to back: how many valid, readings lost."""
+    rows: list[dict[str, Any]] = []
+    t0 = time.time()
+    for seed in range(first_seed, first_seed + runs):
+        sc = replace(random_scenario(seed, faults), netns="off")
+        d = workdir / sc.name
+        try:
+            res = run_scenario(sc, d, draw=False)
+            rows.append({"seed": seed, "valid": res.valid,
+                         "checks": {c.name: c.valid for c in res.checks},
+                         "lost": res.summary["readings"]["lost"],
+                         "produced": res.summary["readings"]["produced"],
+                         "faults": [f"{f.kind}:{f.target}" for f in sc.faults]})
+            if res.valid is True:
+                shutil.rmtree(d, ignore_errors=True)  # keep only the failures' evidence
+        except (OSError, TimeoutError, ValueError) as e:
+            rows.append({"seed": seed, "valid": None, "error": str(e)[:300]})
+        summary = soak_summary(rows, time.time() - t0, faults)
+        out_path.write_text(json.dumps(summary, indent=2) + "\n")  # partial results survive
+    return soak_summary(rows, time.time() - t0, faults)
+
+
+def soak_summary(rows: list[dict[str, Any]], wall_s: float, faults: int) -> dict[str, Any]:
+    return {"runs": len(rows), "faults_per_run": faults,
+            "valid": sum(1 for r in rows if r["valid"] is True),
+            "invalid": [r["seed"] for r in rows if r["valid"] is False],
+            "unknown": [r["seed"] for r in rows if r["valid"] is None],
+            "readings_lost": sum(r.get("lost") or 0 for r in rows),
+            "readings_produced": sum(r.get("produced") or 0 for r in rows),
+            "wall_s": round(wall_s, 1), "rows": rows}
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
+    ap.add_argument("part", choices=("converge", "heal", "soak"))
+    ap.add_argument("--uavs", type=int, default=32)
+    ap.add_argument("--window", type=float, default=10.0, help="steady-state CPU window (s)")
+    ap.add_argument("--trials", type=int, default=3)
+    ap.add_argument("--runs", type=int, default=50)
+    ap.add_argument("--faults", type=int, default=4)
+    ap.add_argument("--first-seed", type=int, default=100)
+    ap.add_argument("--out", type=Path)
+    ap.add_argument("--keep", type=Path, help="keep run directories here (default: a temp dir)")
+    a = ap.parse_args(argv)
+    out = a.out or ROOT / "benchmarks" / "out" / f"harness_{a.part}.json"
+    out.parent.mkdir(parents=True, exist_ok=True)
+    work = a.keep or Path(tempfile.mkdtemp(prefix="harness-bench-"))
+    t0 = time.time()
+    if a.part == "converge":
+        result = bench_converge(a.uavs, a.window, work)
+    elif a.part == "heal":
+        result = bench_heal(a.trials, work, a.uavs if a.uavs != 32 else 6)
+    else:
+        result = bench_soak(a.runs, a.first_seed, a.faults, work, out)
+    result = {"part": a.part, "date": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()),
+              "load_avg_1m": os.getloadavg()[0], "wall_s": round(time.time() - t0, 1),
+              "workdir": str(work), **result}
+    out.write_text(json.dumps(result, indent=2) + "\n")
+    print(json.dumps({k: v for k, v in result.items() if k != "rows"}, indent=2))
+    # The exit code says whether the part met its target (issue 5).
+    if a.part == "soak":
+        ok = result["valid"] == result["runs"] and result["readings_lost"] == 0
+    elif a.part == "heal":
+        ok = result["within_1s"] == result["measured"] == a.trials
+    else:
+        ok = bool(result["converged"])
+    return 0 if ok else 1
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
