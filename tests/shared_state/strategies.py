@@ -95,22 +95,24 @@ def ops_commands(draw: st.DrawFn) -> OpsCommand:
     return OpsCommand(op, action, uav=draw(any_id))
 
 
-messages: st.SearchStrategy[Message] = st.one_of(
-    st.builds(Status, any_id, st.integers(0, 2**62 - 1), st.integers(0, 2**62 - 1),
-              st.integers(0, 2**62 - 1), coords, coords, st.floats(0, 1),
-              st.sampled_from(["active", "leaving", "holding", "gone"]),
-              st.none() | st.tuples(st.integers(0, 2**62 - 1), digests), digests,
-              st.integers(0, 10**9), sorted_ids),
-    st.builds(Gossip, any_id, states()),
-    st.builds(PlanMsg, any_id, plans()),
-    st.builds(StateQuery, any_id, st.none() | states().map(version_vector)),
-    st.builds(StateReply, any_id, states(), st.booleans(), digests),
-    ops_commands(),
-    st.builds(FieldQuery, any_id, st.integers(-1, 2**62 - 1)),
-    st.builds(FieldReply, any_id, coords, coords, readings),
-    st.builds(Beacon, any_id, coords, coords),
-    st.builds(DataMsg, any_id, any_id, readings),
-    st.builds(DataAck, any_id, st.integers(-1, 2**62 - 1)),
-    st.builds(SimControl, st.floats(0, 1), st.integers(0, 600_000), st.integers(0, 2**63 - 1),
-              sorted_ids),
-)
+messages_by_kind: dict[str, st.SearchStrategy[Message]] = {
+    "status": st.builds(
+        Status, any_id, st.integers(0, 2**62 - 1), st.integers(0, 2**62 - 1),
+        st.integers(0, 2**62 - 1), coords, coords, st.floats(0, 1),
+        st.sampled_from(["active", "leaving", "holding", "gone"]),
+        st.none() | st.tuples(st.integers(0, 2**62 - 1), digests), digests,
+        st.integers(0, 10**9), sorted_ids),
+    "gossip": st.builds(Gossip, any_id, states()),
+    "plan": st.builds(PlanMsg, any_id, plans()),
+    "state_query": st.builds(StateQuery, any_id, st.none() | states().map(version_vector)),
+    "state": st.builds(StateReply, any_id, states(), st.booleans(), digests),
+    "ops": ops_commands(),
+    "field_query": st.builds(FieldQuery, any_id, st.integers(-1, 2**62 - 1)),
+    "field_reply": st.builds(FieldReply, any_id, coords, coords, readings),
+    "beacon": st.builds(Beacon, any_id, coords, coords),
+    "data": st.builds(DataMsg, any_id, any_id, readings),
+    "data_ack": st.builds(DataAck, any_id, st.integers(-1, 2**62 - 1)),
+    "sim": st.builds(SimControl, st.floats(0, 1), st.integers(0, 600_000),
+                     st.integers(0, 2**63 - 1), sorted_ids),
+}
+messages: st.SearchStrategy[Message] = st.one_of(*messages_by_kind.values())

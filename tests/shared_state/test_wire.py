@@ -9,7 +9,8 @@ from typing import Any
 
 import msgpack
 import pytest
-from hypothesis import find, given, settings
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from shared_state.canonical import plan_digest
 from shared_state.messages import (
@@ -34,7 +35,7 @@ from shared_state.model import FleetState, Hlc, SensorRecord, UavRecord
 from shared_state.plan import PathRecord, PlanRecord
 from shared_state.sync import state_digest, version_vector
 from shared_state.wire import DecodeError, decode, decode_any, encode
-from tests.shared_state.strategies import messages
+from tests.shared_state.strategies import messages, messages_by_kind
 
 GOLDEN = Path(__file__).resolve().parent.parent / "data" / "wire_golden.json"
 
@@ -52,11 +53,12 @@ def test_every_kind_has_a_golden_vector() -> None:
     assert {type(m).KIND for m in golden_messages().values()} == set(KINDS)
 
 
-@pytest.mark.parametrize("kind", sorted(KINDS))
-def test_the_round_trip_strategy_covers_every_kind(kind: str) -> None:
-    cls = KINDS[kind]
-    found = find(messages, lambda m: isinstance(m, cls), settings=settings(database=None))
-    assert isinstance(found, cls)
+@settings(max_examples=20)
+@given(st.data())
+def test_the_round_trip_strategy_covers_every_kind(data: st.DataObject) -> None:
+    assert sorted(messages_by_kind) == sorted(KINDS)
+    for kind, strategy in sorted(messages_by_kind.items()):
+        assert isinstance(data.draw(strategy), KINDS[kind])
 
 
 def golden_messages() -> dict[str, Message]:
