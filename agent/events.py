@@ -52,10 +52,12 @@ class PlanReceived:
 
 @dataclass(frozen=True, slots=True)
 class StateReceived:
-    """Replicated state arrived: a gossip delta or a state-queryable reply."""
+    """Replicated state arrived: a gossip delta or a state-queryable reply (with the digest
+    of the sender's full view, to tell whether a delta brought us level)."""
 
     state: FleetState
     source: str
+    digest: str | None = None
 
 
 @dataclass(frozen=True, slots=True)

@@ -39,10 +39,25 @@ from agent.events import (
 )
 from agent.planning import Planner
 from shared_state.exceptions import Exceptions, exceptions
-from shared_state.merge import apply, merge
-from shared_state.model import FleetState, Hlc, SensorRecord, UavRecord, present_sensors, tick
+from shared_state.merge import apply, apply_all, merge, ops_records
+from shared_state.model import (
+    FleetState,
+    Hlc,
+    SensorRecord,
+    UavRecord,
+    observe,
+    present_sensors,
+    tick,
+)
 from shared_state.plan import PlanRecord
-from shared_state.sync import VersionVector, delta_since, state_digest, version_vector
+from shared_state.sync import (
+    VersionVector,
+    delta_since,
+    drop_future,
+    latest_stamp,
+    state_digest,
+    version_vector,
+)
 
 REPLAN, STATUS = "replan", "status"
 
@@ -78,7 +93,6 @@ class Node:
         self.replan_at: float | None = None
         self.retry_at = 0.0  # after a failed replan, not again before this (no busy loop)
         self.last_query: dict[tuple[str, str], float] = {}
-        self.mismatches: dict[str, int] = {}  # peer -> state digests differing in a row
         self.silent: dict[str, int] = {}  # sensor -> consecutive visits without an answer
         self.acks: dict[str, int] = {}  # sensor -> ground-station ack to carry to the sensor
         self.held: dict[str, dict[int, Any]] = {}  # sensor -> seq -> reading not yet acked
@@ -130,7 +144,7 @@ class Node:
         self.started_at = self.changed_at = now
         return [
             Query("plan", "*"),
-            Query("state", "*", VersionVector()),
+            Query("state", "*", None),  # a joiner asks for the full state at once
             PublishGossip(FleetState({}, {self.me: self.state.uavs[self.me]})),
             PublishStatus(),
             SetTimer(STATUS, now + self.cfg.status_interval_s),
@@ -164,13 +178,9 @@ class Node:
         if ev.plan is not None and (mine is None or ev.plan > mine):
             out += self._query("plan", ev.uav, None, now)
         if ev.state_digest != self.state_digest():
-            n = self.mismatches.get(ev.uav, 0) + 1
-            self.mismatches[ev.uav] = n
-            # a delta by version vector first; a full state when a delta did not fix it
-            vv = version_vector(self.state) if n < 3 else VersionVector()
-            out += self._query("state", ev.uav, vv, now)
-        else:
-            self.mismatches.pop(ev.uav, None)
+            # a delta by version vector; StateReceived asks for the full state if that
+            # delta did not bring us level (docs/PROTOCOL.md 7)
+            out += self._query("state", ev.uav, version_vector(self.state), now)
         return out
 
     def _on_PlanReceived(self, ev: PlanReceived, now: float) -> list[Effect]:
@@ -180,9 +190,17 @@ class Node:
         return self._adopt(ev.plan, now, f"from {ev.source}")
 
     def _on_StateReceived(self, ev: StateReceived, now: float) -> list[Effect]:
-        merged = merge(self.state, ev.state)
+        now_ms = max(0, int(now * 1000))
+        # rows stamped far in the future would beat every honest write (PROTOCOL.md 5)
+        delta = drop_future(ev.state, now_ms)
+        merged = merge(self.state, delta)
         if merged != self.state:
             self._set_state(merged)
+        latest = latest_stamp(delta)
+        if latest is not None and latest > self.clock:
+            self.clock = observe(self.clock, latest, now_ms)
+        if ev.digest is not None and ev.digest != self.state_digest():
+            return self._query("state_full", ev.source, None, now)
         return []
 
     def _on_TimerFired(self, ev: TimerFired, now: float) -> list[Effect]:
@@ -246,14 +264,14 @@ class Node:
 
     def _on_OpsReceived(self, ev: OpsReceived, now: float) -> list[Effect]:
         out: list[Effect] = []
-        for sid, x, y in ev.add:
-            out += self._write_sensor(SensorRecord(sid, x, y, True, self.clock, "ops"), now,
-                                      "ops_add")
-        for sid in ev.remove:
-            rec = self.state.sensors.get(sid)
-            if rec is not None and rec.present:
-                out += self._write_sensor(replace(rec, present=False, reporter="ops"), now,
-                                          "ops_remove")
+        if ev.add or ev.remove:
+            self.clock = tick(self.clock, max(0, int(now * 1000)))
+            recs = ops_records(self.state, ev.add, ev.remove, self.clock)
+            self._set_state(apply_all(self.state, recs))
+            out += [PublishGossip(FleetState({r.id: r for r in recs}, {})),
+                    Record("ops", {"add": [a[0] for a in ev.add], "remove": list(ev.remove)}),
+                    Log(f"ops: add {len(ev.add)}, remove {len(ev.remove)}")]
+            out += [Record("ops_add", {"sensor": a[0]}) for a in ev.add]
         if self.me in ev.home:
             out += self._leave(now, "sent home")
         return out

@@ -324,7 +324,7 @@ class Runtime:
         elif kind == "state":
             sr = self._decode(r.payload, StateReply)
             if sr is not None:
-                self.dispatch(ev.StateReceived(sr.state, sr.sender))
+                self.dispatch(ev.StateReceived(sr.state, sr.sender, sr.digest))
         elif kind == "field":
             fr = self._decode(r.payload, FieldReply)
             if fr is not None and fr.sensor == target:
@@ -403,16 +403,17 @@ class Runtime:
         assert self.transport is not None
         tag = next(self.tags)
         payload: bytes | None = None
-        if q.kind == "state":
+        kind = "state" if q.kind == "state_full" else q.kind
+        if kind == "state":
             vv = q.body if isinstance(q.body, VersionVector) else None
             payload = wire.encode(StateQuery(self.me, vv))
         elif q.kind == "field":
             payload = wire.encode(FieldQuery(self.me, int(q.body)))
         elif q.kind == "data":
             payload = wire.encode(DataMsg(q.target, self.me, tuple(q.body)))
-        self.queries[tag] = (q.kind, q.target, False)
+        self.queries[tag] = (kind, q.target, False)
         self.counters.count_sent("query_" + q.kind)
-        self.transport.query(self.prefix + q.kind + "/" + q.target, payload, tag,
+        self.transport.query(self.prefix + kind + "/" + q.target, payload, tag,
                              self.cfg.query_timeout_s)
 
     def follow(self, plan: Any) -> None:

@@ -96,10 +96,10 @@ class Cluster:
                     continue
                 if e.kind == "plan" and peer.adopted is not None:
                     self.at(self.now + 2 * LATENCY_S, src, ev.PlanReceived(peer.adopted, t))
-                elif e.kind == "state":
+                elif e.kind in ("state", "state_full"):
                     vv = e.body if isinstance(e.body, VersionVector) else VersionVector()
                     self.at(self.now + 2 * LATENCY_S, src,
-                            ev.StateReceived(delta_since(peer.state, vv), t))
+                            ev.StateReceived(delta_since(peer.state, vv), t, peer.state_digest()))
         elif isinstance(e, ev.Leave):
             self.kill(src)
 
