@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from hypothesis import HealthCheck, settings
 from hypothesis import strategies as st
 
 from shared_state.messages import (
@@ -24,6 +25,9 @@ from shared_state.messages import (
 from shared_state.model import FleetState, Hlc, SensorRecord, UavRecord
 from shared_state.plan import PathRecord, PlanRecord
 from shared_state.sync import version_vector
+
+# Two shared cores under load: no per-example deadline, no "data generation too slow" failure.
+RELAXED = settings(deadline=None, suppress_health_check=[HealthCheck.too_slow])
 
 SENSOR_IDS = [f"s{i}" for i in range(6)]
 UAV_IDS = [f"uav-{i}" for i in range(4)]

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from hypothesis import settings
+from hypothesis import HealthCheck, settings
 from hypothesis import strategies as st
 from hypothesis.stateful import RuleBasedStateMachine, invariant, precondition, rule
 
@@ -115,5 +115,6 @@ class Fleet(RuleBasedStateMachine):
             assert view_of(s) == model_view(self.writes, everything)
 
 
-Fleet.TestCase.settings = settings(max_examples=150, stateful_step_count=30, deadline=None)
+Fleet.TestCase.settings = settings(max_examples=150, stateful_step_count=30, deadline=None,
+                                  suppress_health_check=[HealthCheck.too_slow])
 TestFleetConvergence = Fleet.TestCase

@@ -19,6 +19,7 @@ from shared_state.model import FleetState, Hlc, SensorRecord, UavRecord
 from shared_state.plan import PathRecord, PlanRecord
 from shared_state.sync import state_digest, version_vector
 from shared_state.wire import DecodeError, decode, decode_any, encode
+from tests.shared_state.strategies import RELAXED
 from tests.shared_state.test_wire import golden_messages
 
 CRASHERS = Path(__file__).resolve().parent.parent / "data" / "crashers"
@@ -187,11 +188,13 @@ msgpack_values = st.recursive(
     max_leaves=30)
 
 
+@RELAXED
 @given(st.binary(max_size=200), st.sampled_from(sorted(KINDS)))
 def test_random_bytes_only_raise_decode_error(data: bytes, kind: str) -> None:
     assert check_one(data, KINDS[kind]) is None
 
 
+@RELAXED
 @given(msgpack_values, st.sampled_from(sorted(KINDS)), st.integers(0, 1))
 def test_random_msgpack_values_only_raise_decode_error(obj: Any, kind: str, v: int) -> None:
     if isinstance(obj, dict):

@@ -26,25 +26,36 @@ from shared_state.model import (
     present_sensors,
     tick,
 )
-from tests.shared_state.strategies import hlcs, records, sensor_records, states, uav_records
+from tests.shared_state.strategies import (
+    RELAXED,
+    hlcs,
+    records,
+    sensor_records,
+    states,
+    uav_records,
+)
 
 
+@RELAXED
 @given(states(), states())
 def test_merge_is_commutative(a: FleetState, b: FleetState) -> None:
     assert merge(a, b) == merge(b, a)
 
 
+@RELAXED
 @given(states(), states(), states())
 def test_merge_is_associative(a: FleetState, b: FleetState, c: FleetState) -> None:
     assert merge(merge(a, b), c) == merge(a, merge(b, c))
 
 
+@RELAXED
 @given(states())
 def test_merge_is_idempotent(a: FleetState) -> None:
     assert merge(a, a) == a
     assert merge(a, FleetState()) == a
 
 
+@RELAXED
 @given(states(), states())
 def test_merge_keeps_ids_sorted_and_digests_canonical(a: FleetState, b: FleetState) -> None:
     m = merge(a, b)
@@ -53,6 +64,7 @@ def test_merge_keeps_ids_sorted_and_digests_canonical(a: FleetState, b: FleetSta
     assert m == FleetState(dict(m.sensors), dict(m.uavs))  # the validating constructor agrees
 
 
+@RELAXED
 @given(states(), states())
 def test_merge_is_an_upper_bound(a: FleetState, b: FleetState) -> None:
     m = merge(a, b)
@@ -60,6 +72,7 @@ def test_merge_is_an_upper_bound(a: FleetState, b: FleetState) -> None:
     assert leq(b, m)
 
 
+@RELAXED
 @given(states(), records)
 def test_apply_is_inflationary_and_idempotent(s: FleetState, r: SensorRecord | UavRecord) -> None:
     once = apply(s, r)
@@ -67,6 +80,7 @@ def test_apply_is_inflationary_and_idempotent(s: FleetState, r: SensorRecord | U
     assert apply(once, r) == once
 
 
+@RELAXED
 @given(st.lists(records, max_size=10), st.permutations(range(10)))
 def test_apply_all_is_order_independent(rs: list[SensorRecord | UavRecord], perm: list[int]) -> None:
     shuffled = [rs[i] for i in perm if i < len(rs)]
@@ -77,6 +91,7 @@ def test_apply_all_is_order_independent(rs: list[SensorRecord | UavRecord], perm
     assert one_by_one == apply_all(FleetState(), rs)
 
 
+@RELAXED
 @given(sensor_records, sensor_records)
 def test_sensor_order_is_total(a: SensorRecord, b: SensorRecord) -> None:
     b = SensorRecord(a.id, b.x, b.y, b.present, b.stamp, b.reporter)
@@ -87,6 +102,7 @@ def test_sensor_order_is_total(a: SensorRecord, b: SensorRecord) -> None:
         assert w.stamp == max(a.stamp, b.stamp)
 
 
+@RELAXED
 @given(uav_records, uav_records)
 def test_uav_order_is_total(a: UavRecord, b: UavRecord) -> None:
     b = UavRecord(a.id, b.status, b.x, b.y, b.fuel, b.incarnation, b.seq, b.time_ms)
@@ -148,6 +164,7 @@ def test_ops_records_write_adds_and_tombstones_with_one_stamp() -> None:
     assert present_sensors(apply_all(held, recs)) == {"new": (1.0, 2.0)}
 
 
+@RELAXED
 @given(hlcs, st.integers(0, 10))
 def test_tick_is_strictly_increasing(c: Hlc, now: int) -> None:
     t = tick(c, now)
@@ -156,6 +173,7 @@ def test_tick_is_strictly_increasing(c: Hlc, now: int) -> None:
     assert t.node == c.node
 
 
+@RELAXED
 @given(hlcs, hlcs, st.integers(0, 10))
 def test_observe_exceeds_both_clocks(c: Hlc, remote: Hlc, now: int) -> None:
     o = observe(c, remote, now)

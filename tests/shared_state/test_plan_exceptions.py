@@ -7,9 +7,10 @@ from hypothesis import strategies as st
 
 from shared_state.exceptions import Exceptions, exceptions
 from shared_state.plan import PathRecord, PlanRecord, newer, plan_from_map
-from tests.shared_state.strategies import plans
+from tests.shared_state.strategies import RELAXED, plans
 
 
+@RELAXED
 @given(plans(), plans())
 def test_plan_order_is_total_and_newer_is_symmetric(a: PlanRecord, b: PlanRecord) -> None:
     assert (a.key < b.key) or (a.key > b.key) or (a.key == b.key and a == b)
@@ -17,17 +18,20 @@ def test_plan_order_is_total_and_newer_is_symmetric(a: PlanRecord, b: PlanRecord
     assert newer(a, b) == max(a, b, key=lambda p: p.key)
 
 
+@RELAXED
 @given(plans(), plans(), plans())
 def test_newer_is_associative(a: PlanRecord, b: PlanRecord, c: PlanRecord) -> None:
     assert newer(newer(a, b), c) == newer(a, newer(b, c))
 
 
+@RELAXED
 @given(plans())
 def test_none_loses_to_any_plan_and_maps_round_trip(p: PlanRecord) -> None:
     assert newer(None, p) == p == newer(p, None)
     assert plan_from_map(p.to_map()) == p
 
 
+@RELAXED
 @given(plans())
 def test_a_higher_epoch_wins_whatever_the_digest(p: PlanRecord) -> None:
     later = p.with_epoch(p.epoch + 1, p.digest)
@@ -39,6 +43,7 @@ def _plan(paths: dict[str, list[str]]) -> PlanRecord:
                       paths=tuple(PathRecord(u, tuple(s), 0.0) for u, s in sorted(paths.items())))
 
 
+@RELAXED
 @given(plans(), st.data())
 def test_exceptions_finds_exactly_the_injected_changes(p: PlanRecord, data: st.DataObject) -> None:
     uavs = set(p.uavs())

@@ -15,20 +15,23 @@ from shared_state.sync import (
     state_digest,
     version_vector,
 )
-from tests.shared_state.strategies import states
+from tests.shared_state.strategies import RELAXED, states
 
 
+@RELAXED
 @given(states(), states())
 def test_digest_is_equal_exactly_when_views_are(a: FleetState, b: FleetState) -> None:
     assert (state_digest(a) == state_digest(b)) == (a == b)
 
 
+@RELAXED
 @given(states())
 def test_digest_ignores_how_the_view_was_built(a: FleetState) -> None:
     rebuilt = FleetState(dict(reversed(list(a.sensors.items()))), dict(a.uavs))
     assert state_digest(rebuilt) == state_digest(a)
 
 
+@RELAXED
 @given(states(), st.integers(0, 6), st.integers(0, 4))
 def test_delta_brings_a_gapless_replica_level(peer: FleetState, wall: int, seq: int) -> None:
     # A replica holding every write up to its vector (no gaps) catches up with one delta.
@@ -40,11 +43,13 @@ def test_delta_brings_a_gapless_replica_level(peer: FleetState, wall: int, seq: 
     assert state_digest(got) == state_digest(peer)
 
 
+@RELAXED
 @given(states())
 def test_delta_since_the_empty_vector_is_everything(s: FleetState) -> None:
     assert delta_since(s, VersionVector()) == s
 
 
+@RELAXED
 @given(states(), states())
 def test_delta_never_holds_records_the_asker_already_has(a: FleetState, b: FleetState) -> None:
     d = delta_since(b, version_vector(a))

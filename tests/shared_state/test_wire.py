@@ -35,11 +35,12 @@ from shared_state.model import FleetState, Hlc, SensorRecord, UavRecord
 from shared_state.plan import PathRecord, PlanRecord
 from shared_state.sync import state_digest, version_vector
 from shared_state.wire import DecodeError, decode, decode_any, encode
-from tests.shared_state.strategies import messages, messages_by_kind
+from tests.shared_state.strategies import RELAXED, messages, messages_by_kind
 
 GOLDEN = Path(__file__).resolve().parent.parent / "data" / "wire_golden.json"
 
 
+@RELAXED
 @given(messages)
 def test_every_kind_round_trips_canonically(m: Message) -> None:
     data = encode(m)
@@ -53,7 +54,7 @@ def test_every_kind_has_a_golden_vector() -> None:
     assert {type(m).KIND for m in golden_messages().values()} == set(KINDS)
 
 
-@settings(max_examples=20)
+@settings(RELAXED, max_examples=20)
 @given(st.data())
 def test_the_round_trip_strategy_covers_every_kind(data: st.DataObject) -> None:
     assert sorted(messages_by_kind) == sorted(KINDS)
@@ -213,6 +214,7 @@ def test_plan_depot_and_origin_are_bounded(field: str, value: list[float], match
         decode(_pack({"v": 1, "k": "plan", "proposer": "u", "plan": m}), PlanMsg)
 
 
+@RELAXED
 @given(messages)
 def test_messages_are_hashable_and_equal_messages_hash_alike(m: Message) -> None:
     assert hash(m) == hash(decode(encode(m), type(m)))
