@@ -57,12 +57,14 @@ class Tours:
             return 0.0
         return sum(self.d(route[i - 1], route[i]) for i in range(m))
 
-    def _index(self, r: int) -> None:
+    def _index(self, r: int, length: float | None = None) -> None:
+        """Refresh positions on route r and its length (recomputed unless the caller knows it)."""
         route = self.routes[r]
+        route_of, pos = self.route_of, self.pos
         for i, v in enumerate(route):
-            self.route_of[v] = r
-            self.pos[v] = i
-        self.lengths[r] = self.route_length(route)
+            route_of[v] = r
+            pos[v] = i
+        self.lengths[r] = self.route_length(route) if length is None else max(0.0, length)
         self.changed.add(r)
 
     def is_depot(self, v: int) -> bool:
@@ -72,21 +74,6 @@ class Tours:
         return [v for v in self.routes[r] if v < self.n]
 
     # --- the objective --------------------------------------------------------------------
-    def better(self, dp: float, dp2: float, dq: float, dq2: float) -> tuple[float, float] | None:
-        """Score of changing two path lengths dp->dp2, dq->dq2 (lower is better); None if no gain."""
-        if self.minmax:
-            first = max(dp2, dq2) - max(dp, dq)
-            second = (dp2 + dq2) - (dp + dq)
-            if first < -EPS or (first <= 0.0 and second < -EPS):
-                return (first, second)
-            return None
-        a = self.a
-        old = dp**a + dq**a
-        delta = (dp2**a + dq2**a) - old
-        if delta < -REL * old:
-            return (delta, 0.0)
-        return None
-
     def cost(self) -> float:
         if self.minmax:
             return max(self.lengths, default=0.0)
@@ -266,8 +253,9 @@ class Tours:
         queue = deque(sorted(set(active)))
         queued = set(queue)
         moves = 0
-        xs, ys, hyp, n = self.xs, self.ys, math.hypot, self.n
-        route_of, pos, routes, lengths, better = self.route_of, self.pos, self.routes, self.lengths, self.better
+        xs, ys, hyp, n, a = self.xs, self.ys, math.hypot, self.n, self.a
+        route_of, pos, routes, lengths = self.route_of, self.pos, self.routes, self.lengths
+        minmax = self.minmax
         evals = 0
         while queue and self.budget > evals:
             j = queue.popleft()
@@ -284,7 +272,12 @@ class Tours:
             djk = hyp(xs[kj] - jx, ys[kj] - jy)
             dp = lengths[p]
             dp_out = 0.0 if mp <= 2 else dp - (dij + djk - hyp(xs[ij] - xs[kj], ys[ij] - ys[kj]))
-            best: tuple[tuple[float, float], int, int, int] | None = None  # score, kind, m, at
+            dpa = dp**a
+            # Best move so far: score (lexicographic, lower is better), kind, m, at, new lengths.
+            b1, b2 = 0.0, 0.0
+            found = False
+            bkind = bm = bat = 0
+            bdp = bdq = 0.0
             for m_ in self.nbrs[j]:
                 q = route_of[m_]
                 if q == p or q < 0:
@@ -296,11 +289,9 @@ class Tours:
                 pm = pos[m_]
                 mx, my = xs[m_], ys[m_]
                 djm = hyp(jx - mx, jy - my)
-                # Relocate j next to m (eqs. 4-6): between pred(m)-m and m-succ(m).
+                options: tuple[tuple[int, int, float, float], ...]
                 if mq == 1:
-                    score = better(dp, dp_out, dq, 2.0 * djm)
-                    if score is not None and (best is None or score < best[0]):
-                        best = (score, 0, m_, pm + 1)
+                    options = ((0, pm + 1, dp_out, 2.0 * djm),)
                 else:
                     u = rq[(pm - 1) % mq]
                     w = rq[(pm + 1) % mq]
@@ -309,35 +300,49 @@ class Tours:
                     dmw = hyp(wx - mx, wy - my)
                     duj = hyp(ux - jx, uy - jy)
                     djw = hyp(wx - jx, wy - jy)
-                    for at, dq2 in ((pm, dq + duj + djm - dum), (pm + 1, dq + djm + djw - dmw)):
-                        score = better(dp, dp_out, dq, dq2)
-                        if score is not None and (best is None or score < best[0]):
-                            best = (score, 0, m_, at)
-                    # Swap j and m in place.
+                    # Relocate j next to m (eqs. 4-6): between pred(m)-m and m-succ(m).
+                    reloc1 = (0, pm, dp_out, dq + duj + djm - dum)
+                    reloc2 = (0, pm + 1, dp_out, dq + djm + djw - dmw)
                     if mp > 1 and m_ < n:
+                        # Swap j and m in place.
                         if mp == 2:
                             dp2 = 2.0 * hyp(xs[ij] - mx, ys[ij] - my)
                         else:
                             dp2 = (dp - dij - djk + hyp(xs[ij] - mx, ys[ij] - my)
                                    + hyp(xs[kj] - mx, ys[kj] - my))
                         dq2 = 2.0 * duj if mq == 2 else dq - dum - dmw + duj + djw
-                        score = better(dp, dp2, dq, dq2)
-                        if score is not None and (best is None or score < best[0]):
-                            best = (score, 1, m_, pm)
-            if best is None:
+                        options = (reloc1, reloc2, (1, pm, dp2, dq2))
+                    else:
+                        options = (reloc1, reloc2)
+                for kind, at, np_, nq in options:
+                    if minmax:
+                        s1 = max(np_, nq) - max(dp, dq)
+                        s2 = (np_ + nq) - (dp + dq)
+                        if not (s1 < -EPS or (s1 <= 0.0 and s2 < -EPS)):
+                            continue
+                    else:
+                        dqa = dq**a
+                        s1 = (np_**a + nq**a) - (dpa + dqa)
+                        s2 = 0.0
+                        if not s1 < -REL * (dpa + dqa):
+                            continue
+                    if not found or s1 < b1 or (s1 == b1 and s2 < b2):
+                        found = True
+                        b1, b2, bkind, bm, bat, bdp, bdq = s1, s2, kind, m_, at, np_, nq
+            if not found:
                 continue
-            _, kind, m_, at = best
+            m_ = bm
             q = route_of[m_]
             wake = [j, ij, kj, m_, *self.nbrs[j][:4], *self.nbrs[m_][:4]]
-            if kind == 0:
+            if bkind == 0:
                 del rp[pos[j]]
-                routes[q].insert(at, j)
+                routes[q].insert(bat, j)
             else:
                 rq = routes[q]
                 rp[pos[j]], rq[pos[m_]] = m_, j
-                wake += [rq[(at - 1) % len(rq)], rq[(at + 1) % len(rq)]]
-            self._index(p)
-            self._index(q)
+                wake += [rq[(bat - 1) % len(rq)], rq[(bat + 1) % len(rq)]]
+            self._index(p, bdp)
+            self._index(q, bdq)
             touched.update((p, q))
             woken.update(wake)
             moves += 1
@@ -352,7 +357,9 @@ class Tours:
         """Insert sensor j into route r at the position of least added length (eq. 3)."""
         route = self.routes[r]
         m = len(route)
+        grow = 0.0
         if m <= 1:
+            grow = 2.0 * self.d(route[0], j) if m == 1 else 0.0
             route.append(j)
         else:
             d = self.d
@@ -363,15 +370,23 @@ class Tours:
                 if c < best_cost - EPS:
                     best_at, best_cost = t, c
             route.insert(best_at, j)
-        self._index(r)
+            grow = best_cost
+        self._index(r, self.lengths[r] + grow)
 
     def remove(self, j: int) -> None:
         """Take sensor j off its route."""
         r = self.route_of[j]
-        del self.routes[r][self.pos[j]]
+        route = self.routes[r]
+        m, at = len(route), self.pos[j]
+        if m <= 2:
+            length = 0.0
+        else:
+            i, k = route[at - 1], route[(at + 1) % m]
+            length = self.lengths[r] - (self.d(i, j) + self.d(j, k) - self.d(i, k))
+        del route[at]
         self.route_of[j] = -1
         self.pos[j] = -1
-        self._index(r)
+        self._index(r, length)
 
     # --- ruin and recreate support ------------------------------------------------------------
     def snapshot(self) -> list[list[int]]:
@@ -430,7 +445,7 @@ class Tours:
                 for p in range(len(route)):
                     edges_at(r, p)
         assert best is not None
-        _, r, at = best
+        (_, grow), r, at = best
         self.routes[r].insert(at, j)
-        self._index(r)
+        self._index(r, self.lengths[r] + grow)
         return r
