@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import shutil
+import signal
 import sys
 import time
 from collections.abc import Sequence
@@ -87,6 +88,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     out = a.out or Path("results") / sc.name
     if a.out is None and (out / "truth.jsonl").exists():
         shutil.rmtree(out)  # our own previous run of the same name (README: results/demo/)
+    # SIGTERM unwinds like Ctrl-C, so every child is reaped and every namespace deleted.
+    signal.signal(signal.SIGTERM, lambda signum, frame: sys.exit(128 + signum))
     t0 = time.monotonic()
     try:
         res = run_scenario(sc, out, None if a.quiet else print_progress, draw=not a.no_figures)

@@ -102,10 +102,6 @@ class Run:
         self.progress = progress or (lambda line: None)
         self.fleet = f"{sc.name}-{int(time.time() * 1000) % 10**9}"
         self.rng = random.Random(sc.seed)  # explicit seed: new sensors, loss seeds
-        use_netns = sc.netns == "on" or (sc.netns == "auto" and is_root())
-        if sc.netns == "on" and not is_root():
-            raise PermissionError("Expected root for netns = \"on\"")
-        self.net: LoopbackNet | NetnsNet = NetnsNet() if use_netns else LoopbackNet()
         self.kids = Children(out / "logs")
         self.truth = JsonLines(out / "truth.jsonl")
         self.agents: dict[str, Agent] = {}
@@ -124,6 +120,11 @@ class Run:
         self.phase = "setup"
         self.t_start = time.time()
         self.last_line, self.last_print = "", 0.0
+        use_netns = sc.netns == "on" or (sc.netns == "auto" and is_root())
+        if sc.netns == "on" and not is_root():
+            raise PermissionError("Expected root for netns = \"on\"")
+        # Last: nothing after this may fail before run_scenario's finally owns the namespaces.
+        self.net: LoopbackNet | NetnsNet = NetnsNet() if use_netns else LoopbackNet()
 
     # --- processes ---------------------------------------------------------------------
     def start(self) -> None:

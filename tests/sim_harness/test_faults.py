@@ -61,3 +61,38 @@ def test_random_schedule(seed: int, tmp_path: Path) -> None:
     sc = replace(random_scenario(seed, 3, uavs=4, sensors=24), netns="off")
     res = run_scenario(sc, tmp_path / sc.name, draw=False)
     assert res.valid is True, f"{[f.to_map() for f in sc.faults]}\n{explain(res)}"
+
+
+def processes_mentioning(text: str) -> list[int]:
+    pids = []
+    for p in Path("/proc").iterdir():
+        if p.name.isdigit():
+            try:
+                if text.encode() in (p / "cmdline").read_bytes():
+                    pids.append(int(p.name))
+            except OSError:
+                continue
+    return pids
+
+
+@pytest.mark.netns
+@pytest.mark.skipif(not is_root(), reason="network namespaces need root")
+def test_a_failing_run_deletes_its_namespaces_and_reaps_its_processes(tmp_path: Path) -> None:
+    import os
+
+    from sim_harness.scenario import Scenario
+
+    name = f"boom{os.getpid()}"
+    sc = Scenario(name=name, uavs=2, sensors=6, netns="on")
+    seen: list[str] = []
+
+    def boom(line: str) -> None:
+        seen.append(line)
+        if "agents alive" in line:
+            raise RuntimeError("the harness itself failed mid-run")
+
+    with pytest.raises(RuntimeError, match="failed mid-run"):
+        run_scenario(sc, tmp_path / name, progress=boom, draw=False)
+    assert seen, "the run got as far as the fleet"
+    assert not leftover_namespaces(f"uf{os.getpid()}"), "namespaces survived a failed run"
+    assert processes_mentioning(name) == [], "processes survived a failed run"
