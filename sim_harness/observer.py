@@ -64,7 +64,7 @@ class Observer:
         self.jobs: queue.Queue[tuple[str, str] | None] = queue.Queue()
         self.probes: dict[str, Probe] = {}
         self.known: set[str] = set()  # plan digests whose contents are in the history
-        self.asked: set[tuple[str, str]] = set()
+        self.asked: dict[tuple[str, str], float] = {}  # (uav, digest) -> when we last asked
         self.bad = 0
         self._worker = threading.Thread(target=self._queries, daemon=True)
         self._worker.start()
@@ -128,8 +128,9 @@ class Observer:
                 self._write_at(t, "status", uav=uav, epoch=epoch, digest=digest, state=st.state,
                                live=list(st.live), bad_messages=st.bad_messages, x=st.x, y=st.y,
                                fuel=st.fuel, state_digest=st.state_digest)
-                if digest not in self.known and (uav, digest) not in self.asked:
-                    self.asked.add((uav, digest))
+                # Ask the UAV's plan queryable for contents we lack, again if a reply was lost.
+                if digest not in self.known and t - self.asked.get((uav, digest), 0.0) > 1.0:
+                    self.asked[(uav, digest)] = t
                     self.jobs.put(("plan", uav))
             elif part in ("plan", "plan_reply"):
                 pm = decode(data, PlanMsg)
