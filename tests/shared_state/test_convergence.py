@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from hypothesis import HealthCheck, settings
+from hypothesis import HealthCheck, event, settings
 from hypothesis import strategies as st
 from hypothesis.stateful import RuleBasedStateMachine, invariant, precondition, rule
 
@@ -85,11 +85,23 @@ class Fleet(RuleBasedStateMachine):
         self.states[i] = merge(self.states[i], self.states[j])
         self.seen[i] |= self.seen[j]
 
+    @rule(i=st.integers(0, N - 1), j=st.integers(0, N - 1), keep=st.lists(st.booleans()))
+    def lossy_gossip(self, i: int, j: int, keep: list[bool]) -> None:
+        # Only some of j's rows arrive: i may now hold a later write of a writer and miss an
+        # earlier one, the case where a version vector alone under-sends.
+        rows: list[Write] = [*self.states[j].sensors.values(), *self.states[j].uavs.values()]
+        got = [r for r, k in zip(rows, keep, strict=False) if k]
+        for r in got:
+            self.states[i] = apply(self.states[i], r)
+            self.seen[i].add(next(n for n in sorted(self.seen[j]) if self.writes[n] == r))
+
     @rule(i=st.integers(0, N - 1), j=st.integers(0, N - 1))
     def pull_delta(self, i: int, j: int) -> None:
         # Anti-entropy as the protocol runs it: a delta, then full state if digests differ.
         mine, peer = self.states[i], self.states[j]
         got = merge(mine, delta_since(peer, version_vector(mine)))
+        if merge(got, peer) != got:
+            event("the delta under-sent")  # see: pytest --hypothesis-show-statistics
         if state_digest(got) != state_digest(peer):
             got = merge(got, peer)  # digests differ after the delta: the full-state fallback
         self.states[i] = got
