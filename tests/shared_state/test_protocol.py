@@ -7,8 +7,10 @@ import re
 import subprocess
 import sys
 
-from shared_state.messages import KINDS, MAX_LIVE, MAX_READINGS
-from shared_state.model import MAX_SENSORS, MAX_UAVS
+from shared_state.canonical import canonical_bytes
+from shared_state.messages import KINDS, MAX_LIVE, MAX_READINGS, DataAck
+from shared_state.model import MAX_SENSORS, MAX_UAVS, FleetState
+from shared_state.sync import state_digest
 from shared_state.wire import VERSIONS, WIRE_VERSION, decode, encode
 from tests.conftest import REPO
 from tests.shared_state.test_wire import golden_messages
@@ -35,6 +37,16 @@ def test_documented_kinds_fields_and_limits_are_the_codes() -> None:
     for limit in (MAX_SENSORS, MAX_UAVS, MAX_READINGS):
         assert f"{limit:,}".replace(",", " ") in text
     assert f"| {MAX_LIVE} |" in text
+
+
+def test_the_worked_examples_in_the_document_are_right() -> None:
+    text = PROTOCOL.read_text()
+    block = text.split("30 bytes:\n\n```\n", 1)[1].split("```", 1)[0]
+    hex_bytes = "".join(line.split("  ")[0].replace(" ", "") for line in block.splitlines())
+    assert bytes.fromhex(hex_bytes) == encode(DataAck("s", 3))
+    assert len(encode(DataAck("s", 3))) == 30
+    assert canonical_bytes(FleetState().to_map()).hex(" ") in text
+    assert state_digest(FleetState()) in text
 
 
 def test_decode_takes_a_kind_string_too() -> None:
