@@ -174,3 +174,60 @@ def test_verdict_is_false_dominant_then_unknown(vs: list[bool | None]) -> None:
     from sim_harness.checkers import Check
     v = verdict([Check(str(i), x) for i, x in enumerate(vs)])
     assert v is (False if False in vs else None if None in vs else True)
+
+
+@st.composite
+def histories(draw: st.DrawFn) -> list[dict[str, Any]]:
+    """Random small histories over square4: plans, statuses, losses and sensor deaths."""
+    events: list[dict[str, Any]] = [run()]
+    plans = {"e1": (1, P1), "e2": (2, P2), "e3": (3, P3)}
+    n = draw(st.integers(0, 12))
+    for i in range(n):
+        t = 1.0 + i * 0.5
+        kind = draw(st.sampled_from(["plan", "status", "uav_down", "sensor_down"]))
+        if kind in ("plan", "status"):
+            uav = draw(st.sampled_from(["uav-0", "uav-1"]))
+            d = draw(st.sampled_from(sorted(plans)))
+            e, paths = plans[d]
+            events.append(plan(t, uav, e, d, paths) if kind == "plan" else status(t, uav, e, d))
+        elif kind == "uav_down":
+            events.append({"t": t, "kind": "uav_down", "uav": "uav-1"})
+        else:
+            events.append({"t": t, "kind": "sensor_down", "sensor": draw(st.sampled_from("abcd"))})
+    return events
+
+
+@given(histories(), st.randoms(use_true_random=False))
+def test_every_checker_ignores_the_order_records_arrive_in(h: list[dict[str, Any]], rnd: Any) -> None:
+    shuffled = list(h)
+    rnd.shuffle(shuffled)
+    assert [c.to_map() for c in check_all(shuffled)] == [c.to_map() for c in check_all(h)]
+
+
+@given(histories())
+def test_each_change_gets_one_nonnegative_latency_or_none(h: list[dict[str, Any]]) -> None:
+    times = convergence_times(h)
+    changes = [e for e in h if e["kind"] in ("run", "uav_down", "sensor_down")]
+    assert len(times) == len(changes)
+    assert all(lat is None or lat >= 0 for _, lat in times)
+    # the last change converged exactly when the end state is converged (or it never did)
+    c = check_convergence(h)
+    assert c.valid is (times[-1][1] is not None)
+
+
+@given(histories())
+def test_agreement_true_iff_all_live_uavs_hold_the_same_highest_plan(h: list[dict[str, Any]]) -> None:
+    live = {"uav-0"} | ({"uav-1"} if not any(e["kind"] == "uav_down" for e in h) else set())
+    best: dict[str, tuple[int, str]] = {}
+    for e in h:
+        if e["kind"] in ("plan", "status"):
+            best[e["uav"]] = max(best.get(e["uav"], (-1, "")), (e["epoch"], e["digest"]))
+    expected = None if any(u not in best for u in live) else len({best[u] for u in live}) == 1
+    assert check_agreement(h).valid is expected
+
+
+@given(st.integers(0, 30), st.sets(st.integers(1, 30)), st.sets(st.integers(1, 30)))
+def test_nothing_lost_iff_every_reading_is_delivered_or_held(
+        produced: int, held: set[int], delivered: set[int]) -> None:
+    c = check_nothing_lost(finals(produced, sorted(held), sorted(delivered)))
+    assert c.valid is all(q in held or q in delivered for q in range(1, produced + 1))
