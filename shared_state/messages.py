@@ -230,6 +230,8 @@ class PlanMsg(Message):
             _exact_keys(p, PATH_KEYS, "path")
         plan = plan_from_map(pm, max_paths=MAX_UAVS, max_sensors=MAX_SENSORS)
         # Bounds plan_from_map leaves open (it only asks for finite numbers).
+        if plan.cost < 0 or any(p.length < 0 for p in plan.paths):
+            raise ValueError("Expected a plan cost and path lengths >= 0")
         if plan.depot is not None:
             check_coord(plan.depot[0], "depot x")
             check_coord(plan.depot[1], "depot y")

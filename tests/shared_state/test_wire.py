@@ -205,8 +205,8 @@ def test_plan_digest_is_rechecked() -> None:
 
 @pytest.mark.parametrize(("field", "value", "match"), [
     ("depot", [2e8, 0.0], "depot x"), ("origin", [91.0, 0.0], "origin lat"),
-    ("origin", [0.0, -181.0], "origin lon")])
-def test_plan_depot_and_origin_are_bounded(field: str, value: list[float], match: str) -> None:
+    ("origin", [0.0, -181.0], "origin lon"), ("cost", -1.0, ">= 0")])
+def test_plan_depot_origin_and_cost_are_bounded(field: str, value: Any, match: str) -> None:
     p = golden_messages()["plan"].plan  # type: ignore[attr-defined]
     m = {**p.to_map(), field: value, "digest": None}
     m["digest"] = plan_digest(m)  # a consistent digest: only the bound can reject it
