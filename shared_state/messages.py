@@ -75,10 +75,12 @@ class Reading:
         object.__setattr__(self, "value", check_float(self.value, "value", -1e300, 1e300))
 
     def to_row(self) -> list[Any]:
+        """The reading as its wire row [seq, time_ms, value]."""
         return [self.seq, self.time_ms, self.value]
 
     @classmethod
     def from_row(cls, row: Any) -> Reading:
+        """Validate a wire row and return the reading (ValueError on anything wrong)."""
         r = check_len(row, "reading", 3)
         if len(r) != 3:
             raise ValueError(f"Expected a reading [seq, time_ms, value], got {r!r}")
@@ -315,10 +317,12 @@ class SensorSpec:
         object.__setattr__(self, "y", check_coord(self.y, "y"))
 
     def to_row(self) -> list[Any]:
+        """The sensor as its wire row [id, x, y]."""
         return [self.id, self.x, self.y]
 
     @classmethod
     def from_row(cls, row: Any) -> SensorSpec:
+        """Validate a wire row and return the spec (ValueError on anything wrong)."""
         r = check_len(row, "sensor", 3)
         if len(r) != 3:
             raise ValueError(f"Expected a sensor [id, x, y], got {r!r}")
