@@ -29,7 +29,8 @@ from sim_harness.spawn import Child, Children, python_module
 
 log = logging.getLogger(__name__)
 Progress = Callable[[str], None]
-STABLE_S = 1.5  # the fleet must hold one covering plan this long before recovery ends early
+STABLE_S = 1.5
+SIM_RESEND_S = 1.0  # the fleet must hold one covering plan this long before recovery ends early
 AGENT_MODULE = "agent.cli"
 
 
@@ -120,6 +121,8 @@ class Run:
         self.phase = "setup"
         self.t_start = time.time()
         self.last_line, self.last_print = "", 0.0
+        self.last_sim = 0.0
+        self.sim_used = False  # once a filter was set, its full state is repeated every second
         use_netns = sc.netns == "on" or (sc.netns == "auto" and is_root())
         if sc.netns == "on" and not is_root():
             raise PermissionError("Expected root for netns = \"on\"")
@@ -242,6 +245,8 @@ class Run:
             if line != self.last_line or now - self.last_print >= 5.0:
                 self.progress(f"{now - self.t_start:6.1f} s {line}")
                 self.last_line, self.last_print = line, now
+            if now - self.last_sim >= SIM_RESEND_S:
+                self.resend_sim()
             if stop_when_converged and conv:
                 return True
             if now >= until:
@@ -262,8 +267,17 @@ class Run:
             return sorted(u for u, a in self.agents.items() if a.live)
         return [f.target]
 
+    def resend_sim(self) -> None:
+        # A SimControl put to a paused or reconnecting UAV is lost with its link: repeat each
+        # live UAV's full filter state (idempotent), resets to defaults included.
+        self.last_sim = time.time()
+        if self.sim_used:
+            for uav in sorted(u for u, a in self.agents.items() if a.live):
+                self.send_sim(uav)
+
     def send_sim(self, uav: str) -> None:
         obs = self.observer_of(uav)
+        self.sim_used = True
         if obs is not None:
             obs.send({"cmd": "sim", "uav": uav, "msg": self.sim[uav]})
 
