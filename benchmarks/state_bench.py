@@ -123,6 +123,33 @@ def run(budget_s: float) -> dict[str, Any]:
     return results
 
 
+def run_large(n: int = 100_000) -> dict[str, Any]:
+    """One timing each at the view size limit (100 000 sensors): the cost of a full sync."""
+    rng = random.Random(2)
+    view = FleetState.of([
+        SensorRecord(f"s{i:06d}", round(rng.uniform(0, 5e4), 3), round(rng.uniform(0, 5e4), 3),
+                     True, Hlc(T0 + i, 0, f"uav-{i % N_UAVS}"), f"uav-{i % N_UAVS}")
+        for i in range(n)])
+    delta = FleetState.of([SensorRecord("s000005", 1.0, 1.0, False,
+                                        Hlc(T0 + 10**7, 0, "uav-1"), "uav-1")])
+    out: dict[str, Any] = {"sensors": n}
+
+    def once(name: str, fn: Callable[[], object]) -> object:
+        t = time.perf_counter()
+        result = fn()
+        out[name + "_s"] = round(time.perf_counter() - t, 4)
+        return result
+
+    digest = once("state_digest", lambda: state_digest(view))
+    data = once("encode_full", lambda: encode(StateReply("uav-0", view, True, str(digest))))
+    assert isinstance(data, bytes)
+    out["full_bytes"] = len(data)
+    once("decode_full", lambda: decode(data, StateReply))
+    once("merge_delta", lambda: merge(view, delta))
+    once("delta_since_self", lambda: delta_since(view, version_vector(view)))
+    return out
+
+
 def compare(new: dict[str, Any], old: dict[str, Any]) -> list[str]:
     """Lines "metric old -> new (ratio)" for every rate in both results."""
     lines = []
@@ -140,6 +167,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--quick", action="store_true", help="short timing budget (a smoke run)")
     p.add_argument("--out", type=Path, default=BENCH / "out" / "state_bench.json")
     p.add_argument("--compare", type=Path, help="an earlier JSON result to compare with")
+    p.add_argument("--large", action="store_true", help="also time one full sync of 100 000 sensors")
     args = p.parse_args(argv)
     t = time.perf_counter()
     out: dict[str, Any] = {
@@ -148,6 +176,8 @@ def main(argv: list[str] | None = None) -> int:
         "view": {"sensors": N_SENSORS, "uavs": N_UAVS},
         "results": run(0.05 if args.quick else 0.5),
     }
+    if args.large:
+        out["results"]["large"] = run_large()
     out["wall_s"] = round(time.perf_counter() - t, 2)
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text(json.dumps(out, indent=1) + "\n")
