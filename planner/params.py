@@ -19,7 +19,9 @@ class PlannerParams:
     seed_swaps: int = 0  # maximin replacement steps; 0 means 4 K (it stops when it stops growing)
     max_evaluations: int = 20_000_000  # move budget: candidate moves evaluated in one call
     rounds: int = 8  # alternations of inter-path balancing and intra-path 2-opt / Or-opt
-    perturbations: int = 0  # ruin-and-recreate rounds after local search (quality over speed)
+    # Ruin-and-recreate rounds after local search; -1 means auto: clamp(100000 // N, 50, 1000),
+    # about a quarter second on small fields and a few per cent of the time on large ones.
+    perturbations: int = -1
 
     def __post_init__(self) -> None:
         if isinstance(self.exponent, bool) or not isinstance(self.exponent, int | float):
@@ -43,11 +45,19 @@ class PlannerParams:
             raise ValueError(f"Expected seed >= 0, got {self.seed}")
         if self.neighbours < 1:
             raise ValueError(f"Expected neighbours >= 1, got {self.neighbours}")
-        for name in ("kmeans_iterations", "seed_swaps", "max_evaluations", "rounds",
-                     "perturbations"):
+        for name in ("kmeans_iterations", "seed_swaps", "max_evaluations", "rounds"):
             if getattr(self, name) < 0:
                 raise ValueError(f"Expected {name} >= 0, got {getattr(self, name)}")
+        if self.perturbations < -1:
+            raise ValueError(f"Expected perturbations >= -1, got {self.perturbations}")
+
+    def perturbation_rounds(self, n: int) -> int:
+        """The number of ruin-and-recreate rounds for a field of n sensors."""
+        if self.perturbations >= 0:
+            return self.perturbations
+        return min(1000, max(50, 100_000 // max(n, 1)))
 
 
-FAST = PlannerParams(neighbours=8, kmeans_iterations=20, rounds=3, max_evaluations=2_000_000)
+FAST = PlannerParams(neighbours=8, kmeans_iterations=20, rounds=3, max_evaluations=2_000_000,
+                     perturbations=0)
 """A fast preset for tests and the harness: a little worse, several times quicker."""

@@ -160,10 +160,11 @@ def plan(
             routes[r] = [int(members[t]) for t in local]
     tours = build_tours(xy, routes, params)
     improve(tours, set(range(k)), None, params)
-    if params.perturbations:
+    rounds = params.perturbation_rounds(n)
+    if rounds:
         quick = replace(params, rounds=2)
         ruin_and_recreate(
-            tours, params.perturbations, params.seed,
+            tours, rounds, params.seed,
             lambda t, routes, active: _discard(improve(t, routes, active, quick)),
         )
     return tours_to_plan(tours, ids, ulist, sensors, params)

@@ -79,7 +79,8 @@ def test_adapt_to_arbitrary_changes_is_valid(
     before: dict[str, tuple[float, float]], after: dict[str, tuple[float, float]],
     k0: int, k1: int, shift: int, depot: bool, minmax: bool,
 ) -> None:
-    params = PlannerParams(depot=(500.0, 500.0) if depot else None, minmax=minmax)
+    params = PlannerParams(depot=(500.0, 500.0) if depot else None, minmax=minmax,
+                           perturbations=20)
     old_uavs = uav_ids(k0) if k0 else []
     previous = plan(before, old_uavs, params) if old_uavs else Plan(paths=())
     # Overlapping but different UAV sets: some leave, some stay, some are new.

@@ -122,7 +122,7 @@ def test_plan_invariants(
     minmax: bool,
 ) -> None:
     uavs = uav_ids(k)
-    params = PlannerParams(depot=depot, minmax=minmax)
+    params = PlannerParams(depot=depot, minmax=minmax, perturbations=20)
     p = plan(sensors, uavs, params)
     check_valid(p, sensors, uavs)
     assert plan(sensors, list(reversed(uavs)), params) == p, "deterministic, input order free"
@@ -135,7 +135,7 @@ def test_plan_invariants(
 @settings(max_examples=40, deadline=None)
 @given(sensors=fields(min_size=4, max_size=12), k=st.integers(min_value=1, max_value=3))
 def test_small_paths_never_cross_themselves(sensors: dict[str, tuple[float, float]], k: int) -> None:
-    p = plan(sensors, uav_ids(k))
+    p = plan(sensors, uav_ids(k), PlannerParams(perturbations=20))
     for x in p.paths:
         assert crossings([sensors[s] for s in x.sensors]) == 0, x
 
@@ -147,7 +147,7 @@ def test_search_never_worsens_the_construction(
     sensors: dict[str, tuple[float, float]], k: int, a: float
 ) -> None:
     built = plan(sensors, uav_ids(k), PlannerParams(exponent=a, max_evaluations=0))
-    searched = plan(sensors, uav_ids(k), PlannerParams(exponent=a))
+    searched = plan(sensors, uav_ids(k), PlannerParams(exponent=a, perturbations=20))
     assert searched.cost <= built.cost * (1 + 1e-9) + 1e-9
 
 
