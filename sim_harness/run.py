@@ -122,6 +122,7 @@ class Run:
         self.t_start = time.time()
         self.last_line, self.last_print = "", 0.0
         self.last_sim = 0.0
+        self.conv_since: float | None = None  # the fleet has been converged since then
         self.sim_used = False  # once a filter was set, its full state is repeated every second
         use_netns = sc.netns == "on" or (sc.netns == "auto" and is_root())
         if sc.netns == "on" and not is_root():
@@ -225,7 +226,12 @@ class Run:
 
     def converged_now(self) -> bool:
         self.poll()
-        return self.view.converged() is not None
+        conv = self.view.converged() is not None
+        if not conv:
+            self.conv_since = None
+        elif self.conv_since is None:
+            self.conv_since = time.time()
+        return conv
 
     def line(self) -> str:
         live = sorted(self.view.uavs)
@@ -423,7 +429,8 @@ class Run:
         end = time.time() + self.sc.recovery_s
         while time.time() < end:
             self.wait_undo(min(end, time.time() + 0.2), undo)
-            stable = self.view.converged() is not None and time.time() - self.last_change > STABLE_S
+            since = self.conv_since
+            stable = since is not None and time.time() - max(since, self.last_change) > STABLE_S
             if stable and not undo and self.all_visited():
                 break
         for _, fn in undo:
