@@ -169,8 +169,7 @@ def _frozen_map(records: Any, kind: type, limit: int, name: str) -> Mapping[str,
         rec = records[key]
         if not isinstance(rec, kind) or rec.id != key:  # type: ignore[attr-defined]
             raise ValueError(f"Expected {name}[{key!r}] a {kind.__name__} with that id")
-    if isinstance(records, MappingProxyType) and list(records) == sorted(records):
-        return records
+    # Always a private copy: a caller's dict (even behind a proxy) must not mutate the view.
     return MappingProxyType({k: records[k] for k in sorted(records)})
 
 

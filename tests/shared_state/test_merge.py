@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from types import MappingProxyType
+
 import pytest
 from hypothesis import given
 from hypothesis import strategies as st
@@ -148,6 +150,14 @@ def test_present_sensors_and_active_uavs_are_sorted_and_filtered() -> None:
     assert list(present_sensors(s).items()) == [("a", (2.0, 2.0)), ("b", (1.0, 1.0))]
     assert active_uavs(s) == ("u1",)
     assert list(s.sensors) == ["a", "b", "c"]
+
+
+def test_a_view_does_not_change_when_the_callers_dict_does() -> None:
+    r = SensorRecord("a", 0, 0, True, Hlc(1, 0, "u"), "u")
+    d = {"a": r}
+    s = FleetState(MappingProxyType(d), {})
+    d.clear()
+    assert list(s.sensors) == ["a"]
 
 
 def test_merge_all_of_nothing_is_empty() -> None:
