@@ -11,7 +11,8 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import NoReturn
 
-from sim_harness.checkers import exit_code
+from sim_harness.checkers import check_all, exit_code, verdict
+from sim_harness.proc import read_jsonl
 from sim_harness.run import RunResult, print_progress, run_scenario
 from sim_harness.scenario import Fault, Scenario, ScenarioError, load_scenario, random_scenario
 
@@ -47,6 +48,8 @@ def build_parser() -> argparse.ArgumentParser:
     x.add_argument("--faults", type=int, default=4)
     x.add_argument("--uavs", type=int, default=5)
     x.add_argument("--sensors", type=int, default=40)
+    c = sub.add_parser("check", help="run the checkers again over a run's history.jsonl")
+    c.add_argument("history", type=Path)
     for q in (d, r, x):
         q.add_argument("--out", type=Path, help="results directory (default results/<name>-<time>)")
         q.add_argument("--netns", choices=("auto", "on", "off"),
@@ -69,9 +72,21 @@ def report(res: RunResult) -> None:
     print(f"{verdict}: results in {res.out}")
 
 
+def recheck(path: Path) -> int:
+    """Judge an existing history again (the checkers are pure: same history, same verdict)."""
+    if not path.is_file():
+        sys.stderr.write(f"uav-sim: error: Expected a history.jsonl file, got {path}\n")
+        return 2
+    checks = check_all(read_jsonl(path))
+    report(RunResult(path.parent, checks, verdict(checks)))
+    return exit_code(verdict(checks))
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """Parse, build the scenario, run it, print the summary; exit 0 valid, 1 invalid, 2 unknown."""
     a = build_parser().parse_args(argv)
+    if a.cmd == "check":
+        return recheck(a.history)
     try:
         if a.cmd == "demo":
             sc = demo_scenario(a.netns or "off")
