@@ -11,15 +11,29 @@ from __future__ import annotations
 
 import contextlib
 import os
+import shutil
 import subprocess
 from collections.abc import Sequence
 
 from sim_harness.spawn import free_port
 
 
+_PROBED: list[bool] = []
+
+
 def is_root() -> bool:
-    """True when this process may create network namespaces."""
-    return os.geteuid() == 0
+    """True when this process can create network namespaces (root, and `ip netns` works)."""
+    if not _PROBED:
+        ok = os.geteuid() == 0 and shutil.which("ip") is not None
+        if ok:
+            probe = f"uf{os.getpid()}-probe"
+            try:
+                _ip("netns", "add", probe)
+                _ip("netns", "del", probe)
+            except (subprocess.CalledProcessError, subprocess.TimeoutExpired, OSError):
+                ok = False  # root in a container without CAP_NET_ADMIN: use the filters
+        _PROBED.append(ok)
+    return _PROBED[0]
 
 
 def _ip(*args: str) -> None:
