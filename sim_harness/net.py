@@ -17,7 +17,6 @@ from collections.abc import Sequence
 
 from sim_harness.spawn import free_port
 
-
 _PROBED: list[bool] = []
 
 
