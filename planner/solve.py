@@ -110,6 +110,7 @@ def improve(
         changed: set[int] = set()
         woken: set[int] = set()
         moves = tours.balance(active, changed, woken)
+        moves += tours.two_opt_star(active | woken, changed, woken)
         touched |= changed
         if moves == 0 or tours.budget <= 0:
             return touched
