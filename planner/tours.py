@@ -68,14 +68,13 @@ class Tours:
         self.lengths[r] = self.route_length(route) if length is None else max(0.0, length)
         self.changed.add(r)
 
-    def is_depot(self, v: int) -> bool:
-        return v >= self.n
-
     def sensors_of(self, r: int) -> list[int]:
+        """The sensor nodes of route r in flying order (the depot left out)."""
         return [v for v in self.routes[r] if v < self.n]
 
     # --- the objective --------------------------------------------------------------------
     def cost(self) -> float:
+        """The objective: sum of length**a, or the longest length under min-max."""
         if self.minmax:
             return max(self.lengths, default=0.0)
         return math.fsum(length**self.a for length in self.lengths)

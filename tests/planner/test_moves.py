@@ -1,0 +1,77 @@
+"""The local-search moves on hand-made tours whose best answer is obvious."""
+
+from __future__ import annotations
+
+import math
+
+import pytest
+
+from planner.tours import Tours
+
+
+def make(points: list[tuple[float, float]], routes: list[list[int]], depot: bool = False,
+         minmax: bool = False, exponent: float = 4.0) -> Tours:
+    n = len(points)
+    xs = [p[0] for p in points] + ([0.0] * len(routes) if depot else [])
+    ys = [p[1] for p in points] + ([0.0] * len(routes) if depot else [])
+    nbrs = [sorted((j for j in range(n) if j != i),
+                   key=lambda j: (math.dist(points[i], points[j]), j)) for i in range(n)]
+    if depot:
+        routes = [[n + r, *route] for r, route in enumerate(routes)]
+    return Tours(xs, ys, n, routes, nbrs, exponent, minmax, 10**6)
+
+
+def test_two_opt_uncrosses_a_bow_tie() -> None:
+    t = make([(0, 0), (10, 10), (10, 0), (0, 10)], [[0, 1, 2, 3]])
+    assert t.lengths[0] == pytest.approx(20 + 20 * math.sqrt(2))
+    assert t.optimise_route(0, 8)
+    assert t.lengths[0] == pytest.approx(40.0)
+
+
+def test_or_opt_moves_a_stray_sensor_home() -> None:
+    # (5, 0.1) sits on the bottom edge but the route visits it between the top corners.
+    pts = [(0, 0), (10, 0), (10, 10), (5, 10.1), (0, 10), (5, 0.1)]
+    t = make(pts, [[0, 1, 2, 5, 3, 4]])
+    t.optimise_route(0, 8)
+    route = t.routes[0]
+    i = route.index(5)
+    assert {route[i - 1], route[(i + 1) % 6]} == {0, 1}
+
+
+def test_balance_relocates_from_the_long_path_to_the_short_one() -> None:
+    # Route 0 holds three sensors of a tight group at x = 0 and one at x = 9 next to route 1.
+    pts = [(0, 0), (0, 1), (1, 0), (9, 0), (10, 0), (10, 1)]
+    t = make(pts, [[0, 1, 2, 3], [4, 5]])
+    before = t.cost()
+    moved = t.balance(range(6), set(), set())
+    assert moved >= 1 and t.route_of[3] == 1 and t.cost() < before
+
+
+def test_swap_exchanges_misassigned_sensors() -> None:
+    # Each route owns one sensor of the other group: a swap (not a relocate) fixes both.
+    pts = [(0, 0), (0, 1), (10, 0.5), (10, 0), (10, 1), (0, 0.5)]
+    t = make(pts, [[0, 1, 2], [3, 4, 5]])
+    t.balance(range(6), set(), set())
+    assert {t.route_of[v] for v in (0, 1, 5)} == {t.route_of[0]}
+    assert {t.route_of[v] for v in (2, 3, 4)} == {t.route_of[3]}
+
+
+def test_two_opt_star_uncrosses_two_depot_paths() -> None:
+    # From a depot at the origin: one path goes up then down, the other down then up.
+    pts = [(10, 10), (20, -10), (10, -10), (20, 10)]
+    t = make(pts, [[0, 1], [2, 3]], depot=True, minmax=True)
+    before = max(t.lengths)
+    assert t.two_opt_star(range(4), set(), set()) >= 1
+    assert {frozenset(t.sensors_of(r)) for r in (0, 1)} == {frozenset({0, 3}), frozenset({1, 2})}
+    assert max(t.lengths) < before
+    for r in (0, 1):
+        assert t.lengths[r] == pytest.approx(t.route_length(t.routes[r]))
+
+
+def test_ruin_and_recreate_support_round_trips() -> None:
+    t = make([(0, 0), (1, 0), (2, 0), (3, 0)], [[0, 1], [2, 3]])
+    snap = t.snapshot()
+    t.remove(1)
+    r = t.best_insert(1)
+    t.restore(snap, {0, 1, r})
+    assert t.routes == snap and t.route_of[1] == 0
