@@ -3,13 +3,14 @@
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 
 import pytest
 
 from planner.tours import Tours
 
 
-def make(points: list[tuple[float, float]], routes: list[list[int]], depot: bool = False,
+def make(points: Sequence[tuple[float, float]], routes: list[list[int]], depot: bool = False,
          minmax: bool = False, exponent: float = 4.0) -> Tours:
     n = len(points)
     xs = [p[0] for p in points] + ([0.0] * len(routes) if depot else [])
