@@ -81,6 +81,8 @@ class Node:
         own = UavRecord(me, "active", position[0], position[1], 1.0, incarnation, 0)
         self.state = apply(state, own)
         self._digest: str | None = None
+        self._version = 0  # bumped on every state change (cache key of `pending`)
+        self._pending: tuple[Any, Exceptions] | None = None
         self.tokens: set[str] = set()  # peers whose liveliness token is present
         self.evidence: dict[str, float] = {}  # peer -> last token PUT or status (local time)
         self.suppressed: dict[str, float] = {}  # peer -> re-enters only on evidence after this
@@ -129,7 +131,11 @@ class Node:
 
     def pending(self) -> Exceptions:
         """How the adopted plan differs from the view (empty: nothing to do)."""
-        return exceptions(self.adopted, self.sensors(), self.view)
+        # cached: most events (heartbeats) change neither the state, the view nor the plan
+        key = (self._version, self.view, self.plan_key())
+        if self._pending is None or self._pending[0] != key:
+            self._pending = (key, exceptions(self.adopted, self.sensors(), self.view))
+        return self._pending[1]
 
     # ---- the one entry point -----------------------------------------------------------
 
@@ -284,6 +290,7 @@ class Node:
     def _set_state(self, state: FleetState) -> None:
         self.state = state
         self._digest = None
+        self._version += 1
 
     def _write_sensor(self, rec: SensorRecord, now: float, kind: str) -> list[Effect]:
         """A local write: stamp it with a fresh clock, join it, gossip it."""

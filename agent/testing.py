@@ -107,7 +107,10 @@ class Fleet:
               env: dict[str, str] | None = None) -> AgentProc:
         """Start agent `index` (id uav-<index>), connected to every lower-index agent."""
         uav = uav or f"uav-{index}"
-        port = free_port()
+        # a UAV that comes back listens where it listened before: the higher-index peers
+        # only dial lower ones, so their connect retries are how they find it again
+        old = self.agents.get(uav)
+        port = old.port if old is not None else free_port()
         connects = [a.endpoint for a in sorted(self.agents.values(), key=lambda a: a.index)
                     if a.index < index]
         hist = self.workdir / f"{uav}.jsonl"

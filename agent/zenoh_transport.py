@@ -111,15 +111,20 @@ class ZenohTransport:
         payload = _bytes(query.payload) if query.payload is not None else None
         self.deliver(QueryIn(str(query.key_expr), payload, str(query.parameters), query))
 
+    # indirect=False: the callback runs on the zenoh thread that received the item (it only
+    # enqueues), instead of one extra Python thread per subscriber and a second hand-off
+    # (field notes 1.6, 2.1: lower latency at fleet rates, fewer wake-ups when idle)
     def subscribe(self, keyexpr: str) -> None:
-        self._entities.append(self._for(keyexpr).declare_subscriber(keyexpr, self._on_sample))
+        self._entities.append(self._for(keyexpr).declare_subscriber(
+            keyexpr, zenoh.handlers.Callback(self._on_sample, indirect=False)))
 
     def subscribe_tokens(self, keyexpr: str) -> None:
-        self._entities.append(
-            self.session.liveliness().declare_subscriber(keyexpr, self._on_token, history=True))
+        self._entities.append(self.session.liveliness().declare_subscriber(
+            keyexpr, zenoh.handlers.Callback(self._on_token, indirect=False), history=True))
 
     def declare_queryable(self, keyexpr: str) -> None:
-        self._entities.append(self._for(keyexpr).declare_queryable(keyexpr, self._on_query))
+        self._entities.append(self._for(keyexpr).declare_queryable(
+            keyexpr, zenoh.handlers.Callback(self._on_query, indirect=False)))
 
     def declare_token(self, key: str) -> None:
         self._token = self.session.liveliness().declare_token(key)

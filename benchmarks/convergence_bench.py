@@ -74,6 +74,9 @@ def trial(fleet: Fleet, obs: Observer, sensors: list[str], victim: str, sig: int
     out: dict[str, Any] = {"victim": victim, "signal": signal.Signals(sig).name}
     if key is None:
         out["latency_s"] = None
+        # what each survivor reported when it did not converge (for the record)
+        out["stuck"] = {u: {"plan": list(st.plan) if st.plan else None, "live": list(st.live)}
+                        for u in survivors if (st := obs.status(u)) is not None}
     else:
         t1 = obs.first_agreement(survivors, t0, key)
         out["latency_s"] = None if t1 is None else t1 - t0
@@ -106,13 +109,14 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--trials", type=int, default=20)
     p.add_argument("--stop-trials", type=int, default=5)
     p.add_argument("--idle-s", type=float, default=10.0)
+    p.add_argument("--workdir", type=Path, help="keep agent histories here (default: temp)")
     p.add_argument("--out", type=Path, default=REPO / "benchmarks" / "results" / "convergence.json")
     args = p.parse_args(argv)
     sensors = sorted(read_sensors(FIELD)[0])
     result: dict[str, Any] = {"agents": args.agents, "sensors": len(sensors),
                               "machine_cpus": os.cpu_count()}
     with tempfile.TemporaryDirectory() as tmp, \
-            Fleet(Path(tmp), FIELD, timeout_s=900.0) as fleet:
+            Fleet(args.workdir or Path(tmp), FIELD, timeout_s=900.0) as fleet:
         fleet.start(args.agents)
         obs = Observer(fleet.name, fleet.endpoints(), count_puts=True)
         try:
