@@ -1,0 +1,175 @@
+"""Search inside one closed path: 2-opt and Or-opt with neighbour lists and don't-look bits."""
+
+from __future__ import annotations
+
+import math
+from collections import deque
+
+from planner.routes import EPS, TourState
+
+
+class IntraSearch(TourState):
+    """2-opt and Or-opt moves inside a route (no path crosses itself at a 2-opt optimum)."""
+
+    def _candidates(self, r: int, a: int, k: int) -> list[int]:
+        """Nodes of route r near node a, nearest first: the whole route when it is small."""
+        route = self.routes[r]
+        xs, ys, hyp = self.xs, self.ys, math.hypot
+        ax, ay = xs[a], ys[a]
+        if len(route) <= k + 1:
+            return sorted((v for v in route if v != a),
+                          key=lambda v: (hyp(ax - xs[v], ay - ys[v]), v))
+        route_of = self.route_of
+        cand = [v for v in self.nbrs[a] if route_of[v] == r] if a < self.n else []
+        if len(cand) < 3:
+            cand = sorted((v for v in route if v != a),
+                          key=lambda v: (hyp(ax - xs[v], ay - ys[v]), v))[:k]
+        elif self.n < len(xs):
+            dep = self.n + r
+            if dep != a and dep not in cand:
+                cand.append(dep)  # the depot: not in the sensors' neighbour lists
+        return cand
+
+    def optimise_route(self, r: int, k: int, seeds: set[int] | None = None) -> bool:
+        """2-opt and Or-opt inside route r from the `seeds` (all nodes if None) with don't-look
+        bits, until no move helps; True if the route changed."""
+        route = self.routes[r]
+        m = len(route)
+        if m < 4:
+            return False
+        order = route if seeds is None else [v for v in route if v in seeds]
+        if not order:
+            return False
+        cands: dict[int, list[int]] = {}
+        pos = {v: i for i, v in enumerate(route)}
+        queue = deque(order)
+        queued = set(order)
+        changed = False
+        while queue and self.budget > 0:
+            a = queue.popleft()
+            queued.discard(a)
+            if a not in cands:
+                cands[a] = self._candidates(r, a, k)
+            woken = self._two_opt_at(route, pos, a, cands[a])
+            if woken is None:
+                woken = self._or_opt_at(route, pos, a, r, k, cands)
+            if woken is None:
+                continue
+            changed = True
+            for v in woken:
+                if v not in queued:
+                    queue.append(v)
+                    queued.add(v)
+        if changed:
+            self._index(r)
+        return changed
+
+    def _two_opt_at(self, route: list[int], pos: dict[int, int], a: int, cand: list[int]
+                    ) -> list[int] | None:
+        m = len(route)
+        xs, ys, hyp = self.xs, self.ys, math.hypot
+        ax, ay = xs[a], ys[a]
+        i = pos[a]
+        evals = 0
+        for direction in (1, -1):
+            b = route[(i + direction) % m]
+            bx, by = xs[b], ys[b]
+            dab = hyp(ax - bx, ay - by)
+            for c in cand:
+                evals += 1
+                dac = hyp(ax - xs[c], ay - ys[c])
+                if dac >= dab:
+                    break
+                j = pos[c]
+                e = route[(j + direction) % m]
+                if c == b or e == a:
+                    continue
+                ex, ey = xs[e], ys[e]
+                delta = dac + hyp(bx - ex, by - ey) - dab - hyp(xs[c] - ex, ys[c] - ey)
+                if delta < -EPS:
+                    if direction == 1:
+                        self._reverse(route, pos, (i + 1) % m, j)
+                    else:
+                        self._reverse(route, pos, j, (i - 1) % m)
+                    self.budget -= evals
+                    return [a, b, c, e]
+        self.budget -= evals
+        return None
+
+    @staticmethod
+    def _reverse(route: list[int], pos: dict[int, int], s: int, e: int) -> None:
+        """Reverse the cyclic stretch s..e (inclusive), or its complement when that is shorter."""
+        m = len(route)
+        length = (e - s) % m + 1
+        if 2 * length > m:
+            s, e = (e + 1) % m, (s - 1) % m
+            length = m - length
+        for _ in range(length // 2):
+            route[s], route[e] = route[e], route[s]
+            pos[route[s]] = s
+            pos[route[e]] = e
+            s = (s + 1) % m
+            e = (e - 1) % m
+
+    def _or_opt_at(self, route: list[int], pos: dict[int, int], a: int, r: int, k: int,
+                   cands: dict[int, list[int]]) -> list[int] | None:
+        """Move the stretch of 1-3 nodes starting at a (either way round) next to a near node."""
+        xs, ys, hyp, n = self.xs, self.ys, math.hypot, self.n
+        m = len(route)
+        if a >= n:
+            return None
+        i = pos[a]
+        evals = 0
+        for seg_len in (1, 2, 3):
+            if m < seg_len + 3:
+                break
+            seg = [route[(i + t) % m] for t in range(seg_len)]
+            if seg[-1] >= n:
+                break
+            s0, s1 = seg[0], seg[-1]
+            p, q = route[(i - 1) % m], route[(i + seg_len) % m]
+            gain = (hyp(xs[p] - xs[s0], ys[p] - ys[s0]) + hyp(xs[s1] - xs[q], ys[s1] - ys[q])
+                    - hyp(xs[p] - xs[q], ys[p] - ys[q]))
+            if gain <= EPS:
+                continue
+            best_cost, best_c, best_flip = gain - EPS, -1, False
+            for end in (s0, s1) if seg_len > 1 else (s0,):
+                if end not in cands:
+                    cands[end] = self._candidates(r, end, k)
+                ex0, ey0 = xs[end], ys[end]
+                for c in cands[end]:
+                    evals += 1
+                    if c in seg:
+                        continue
+                    if hyp(xs[c] - ex0, ys[c] - ey0) >= gain:
+                        break  # the gain criterion: a new edge must be shorter than the gain
+                    pc = pos[c]
+                    for c2 in (c, route[(pc - 1) % m]):
+                        if c2 == p or c2 in seg:
+                            continue
+                        e = route[(pos[c2] + 1) % m]
+                        if e in seg:
+                            continue
+                        cx, cy, ex, ey = xs[c2], ys[c2], xs[e], ys[e]
+                        base = hyp(cx - ex, cy - ey)
+                        fwd = hyp(cx - xs[s0], cy - ys[s0]) + hyp(xs[s1] - ex, ys[s1] - ey) - base
+                        rev = hyp(cx - xs[s1], cy - ys[s1]) + hyp(xs[s0] - ex, ys[s0] - ey) - base
+                        if fwd < best_cost:
+                            best_cost, best_c, best_flip = fwd, c2, False
+                        if rev < best_cost:
+                            best_cost, best_c, best_flip = rev, c2, True
+            if best_c < 0:
+                continue
+            segset = set(seg)
+            rest = [v for v in route if v not in segset]
+            at = rest.index(best_c) + 1
+            e = rest[at % len(rest)]
+            piece = seg[::-1] if best_flip else seg
+            route[:] = rest[:at] + piece + rest[at:]
+            pos.clear()
+            pos.update((v, t) for t, v in enumerate(route))
+            self.budget -= evals
+            return [p, q, s0, s1, best_c, e, a]
+        self.budget -= evals
+        return None
+

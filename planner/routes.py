@@ -1,0 +1,79 @@
+"""The state of K closed tours over indexed points: positions, lengths, the objective.
+
+Routes are Python lists of node indices. Sensor nodes are 0..n-1; with a depot every route also
+holds its own depot node (n + route index) that never leaves it. Every decision compares floats
+computed the same way in every process (IEEE elementwise arithmetic and math.hypot, no BLAS
+reductions) with a strict tolerance, so byte-identical inputs give byte-identical tours.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+
+EPS = 1e-7  # metres: a move must shorten a path by more than this to count (no float cycling)
+REL = 1e-12  # relative tolerance on the cost sum D^a of the two paths a move touches
+
+
+class TourState:
+    """K closed tours with per-route lengths, node positions and neighbour lists."""
+
+    def __init__(
+        self,
+        xs: Sequence[float],
+        ys: Sequence[float],
+        n_sensors: int,
+        routes: list[list[int]],
+        neighbours: list[list[int]],
+        exponent: float,
+        minmax: bool,
+        budget: int,
+    ) -> None:
+        self.xs = list(xs)
+        self.ys = list(ys)
+        self.n = n_sensors
+        self.routes = routes
+        self.nbrs = neighbours
+        self.a = exponent
+        self.minmax = minmax
+        self.budget = budget
+        self.route_of = [-1] * len(self.xs)
+        self.pos = [-1] * len(self.xs)
+        self.lengths = [0.0] * len(routes)
+        self.changed: set[int] = set()  # routes re-indexed since the caller last cleared it
+        for r in range(len(routes)):
+            self._index(r)
+
+    # --- basic geometry -------------------------------------------------------------------
+    def d(self, i: int, j: int) -> float:
+        """Distance between nodes i and j."""
+        return math.hypot(self.xs[i] - self.xs[j], self.ys[i] - self.ys[j])
+
+    def route_length(self, route: Sequence[int]) -> float:
+        """Closed length of a node sequence."""
+        m = len(route)
+        if m < 2:
+            return 0.0
+        return sum(self.d(route[i - 1], route[i]) for i in range(m))
+
+    def _index(self, r: int, length: float | None = None) -> None:
+        """Refresh positions on route r and its length (recomputed unless the caller knows it)."""
+        route = self.routes[r]
+        route_of, pos = self.route_of, self.pos
+        for i, v in enumerate(route):
+            route_of[v] = r
+            pos[v] = i
+        self.lengths[r] = self.route_length(route) if length is None else max(0.0, length)
+        self.changed.add(r)
+
+    def sensors_of(self, r: int) -> list[int]:
+        """The sensor nodes of route r in flying order (the depot left out)."""
+        return [v for v in self.routes[r] if v < self.n]
+
+    # --- the objective --------------------------------------------------------------------
+    def cost(self) -> float:
+        """The objective: sum of length**a, or the longest length under min-max."""
+        if self.minmax:
+            return max(self.lengths, default=0.0)
+        return math.fsum(length**self.a for length in self.lengths)
+
