@@ -92,6 +92,8 @@ PHASES = (
     ("planner.solve", "neighbour_lists", "neighbours"),
     ("planner.tours:Tours", "balance", "balancing"),
     ("planner.tours:Tours", "optimise_route", "local_search"),
+    ("planner.tours:Tours", "two_opt_star", "local_search"),
+    ("planner.solve", "ruin_and_recreate", "ruin_recreate"),
 )
 
 
@@ -102,13 +104,18 @@ def phase_timer() -> Iterator[dict[str, float]]:
 
     spent: dict[str, float] = {}
     undo: list[tuple[Any, str, Any]] = []
+    depth = [0]  # phases nest (ruin-and-recreate runs local search): the outermost one owns the time
 
     def wrap(fn: Callable[..., Any], phase: str) -> Callable[..., Any]:
         def timed(*args: Any, **kwargs: Any) -> Any:
+            if depth[0]:
+                return fn(*args, **kwargs)
+            depth[0] += 1
             start = time.perf_counter()
             try:
                 return fn(*args, **kwargs)
             finally:
+                depth[0] -= 1
                 spent[phase] = spent.get(phase, 0.0) + time.perf_counter() - start
 
         return timed
@@ -393,6 +400,10 @@ def speed_section(ns: Sequence[int], cap_s: float, repeats: int = 3) -> Json:
         out[f"exponent_{label}"] = _fit_exponent([n for n, _ in times], [t for _, t in times])
         out[f"exponent_1000plus_{label}"] = _fit_exponent([n for n, _ in big], [t for _, t in big])
         out[f"exponent_1000plus_range_{label}"] = [big[0][0], big[-1][0]] if big else None
+        # Without the ruin-and-recreate rounds, whose default number shrinks as N grows.
+        core = [(x["n"], x["wall_s"] - x["phases_s"].get("ruin_recreate", 0.0)) for x in out["runs"]
+                if x["series"] == label and "wall_s" in x and x["n"] >= 1000]
+        out[f"exponent_core_1000plus_{label}"] = _fit_exponent([n for n, _ in core], [t for _, t in core])
     return out
 
 
@@ -702,6 +713,7 @@ class Preset:
     exponents: tuple[float, ...]
     lkh_runs: int
     ortools_long_s: tuple[float, float] | None  # extra OR-Tools runs at a fixed time (small, large)
+    speed_repeats: int = 3  # best of this many runs per size up to N = 2000
 
 
 PRESETS: dict[str, Preset] = {
@@ -721,6 +733,7 @@ PRESETS: dict[str, Preset] = {
         paper_ks=(10, 16), speed_ns=(125, 250), speed_cap_s=5.0,
         adapt=(250, 4, 3, 1), depot_small=("eil51",), depot_ms=(3,), depot_large=(),
         nodepot=(("eil51", (3,)),), exponents=(4.0,), lkh_runs=1, ortools_long_s=None,
+        speed_repeats=1,
     ),
 }
 
@@ -733,7 +746,7 @@ def run(
     long_s = preset.ortools_long_s
     steps: dict[str, Callable[[], Json]] = {
         "paper": lambda: paper_section(read_points(FIELD124), preset.paper_ks, "uav-9", figures),
-        "speed": lambda: speed_section(preset.speed_ns, preset.speed_cap_s),
+        "speed": lambda: speed_section(preset.speed_ns, preset.speed_cap_s, preset.speed_repeats),
         "adapt": lambda: adapt_section(*preset.adapt),
         "depot": lambda: depot_section(
             preset.depot_small, preset.depot_ms, preset.depot_large, ortools, long_s
@@ -806,7 +819,8 @@ def render_markdown(doc: Json) -> str:
             out.append("")
     if "speed" in r:
         sp = r["speed"]
-        phases = ["seeding", "kmeans", "hull_insertion", "neighbours", "balancing", "local_search", "other"]
+        phases = ["seeding", "kmeans", "hull_insertion", "neighbours", "balancing", "local_search",
+                  "ruin_recreate", "other"]
         out += ["### Speed (uniform random fields, seconds)", ""]
         out += _table(["series", "N", "K", "wall", *phases], [
             [x["series"], x["n"], x["k"], x.get("wall_s", x.get("skipped")), *[x.get("phases_s", {}).get(ph) for ph in phases]]
@@ -815,6 +829,8 @@ def render_markdown(doc: Json) -> str:
         out.append("Fitted exponent of time vs N: " + ", ".join(
             f"{lab}: {_f(sp.get('exponent_' + lab), 2)} overall, {_f(sp.get('exponent_1000plus_' + lab), 2)} for N >= 1000"
             for lab in ("K=10", "K=N/100")) + ".")
+        out.append("Without ruin-and-recreate (its default round count falls as N grows), N >= 1000: " + ", ".join(
+            f"{lab}: {_f(sp.get('exponent_core_1000plus_' + lab), 2)}" for lab in ("K=10", "K=N/100")) + ".")
         out.append("")
     if "adapt" in r:
         ad = r["adapt"]

@@ -23,7 +23,8 @@ def _run(*args: str, timeout_s: float = 120.0) -> subprocess.CompletedProcess[st
 
 def test_smoke_run_writes_every_section_targets_and_figures(tmp_path: Path) -> None:
     out = tmp_path / "smoke.json"
-    proc = _run("--smoke", "--out", str(out), "--figures", str(tmp_path / "fig"))
+    # No ruin-and-recreate rounds: a fast run that still goes through every section and flag.
+    proc = _run("--smoke", "--out", str(out), "--figures", str(tmp_path / "fig"), "--param", "perturbations=0")
     assert proc.returncode == 0, proc.stderr
     doc = json.loads(out.read_text())
     assert set(doc["results"]) == set(pb.SECTIONS)
@@ -31,6 +32,7 @@ def test_smoke_run_writes_every_section_targets_and_figures(tmp_path: Path) -> N
     assert paper["n"] == 124
     assert all(c["valid"] and c["max_agrees"] and c["sum_agrees"] for c in paper["crosscheck"].values())
     assert paper["leave"]["subnets_kept"] == 15
+    assert doc["planner_params"] == {"perturbations": 0}
     # every plan the bench measured covers all sensors (the evaluator raises otherwise) and its
     # lengths agree with the planner's own
     assert all(v["length_claim_rel_err"] < 1e-9 for v in paper["plans"].values())
