@@ -481,11 +481,12 @@ def _ortools_row(pts: bl.Points, depot: bl.Point, m: int, limit_s: float, ours: 
 
 def depot_section(
     small: Sequence[str], ms: Sequence[int], large: Sequence[str], ortools: bool,
-    long_s: tuple[float, float] | None,
+    long_s: tuple[float, float] | None, budget: int = 0,
 ) -> Json:
     """Min-max with depot node 1: planner vs the best known solution and vs OR-Tools at equal time.
 
-    With `long_s` = (small, large) OR-Tools also gets that fixed time, to show what time buys.
+    With `long_s` = (small, large) OR-Tools also gets that fixed time, to show what time buys;
+    with `budget` the planner runs the large cases again with that many ruin-and-recreate rounds.
     """
     refs = references()
     out: Json = {"cases": []}
@@ -505,6 +506,12 @@ def depot_section(
             "planner_wall_s": s.wall_s, "ratio_to_reference": ours.longest / ref_longest,
             "planner_total": ours.total,
         }
+        if budget and name in LARGE:
+            # The target allows 30 s on these: what a larger ruin-and-recreate budget buys.
+            sb = solve(pts, uav_ids(m), minmax=True, depot=depot, perturbations=budget)
+            longest = bl.evaluate(pts, sb.paths, depot).longest
+            row["planner_budget"] = {"perturbations": budget, "longest": longest, "wall_s": sb.wall_s,
+                                     "ratio_to_reference": longest / ref_longest}
         if ortools:
             # OR-Tools' own clock starts after the model is built: give it the planner's time.
             row["ortools_equal_time"] = _ortools_row(pts, depot, m, s.wall_s, ours.longest)
@@ -642,8 +649,13 @@ def targets(r: Json) -> list[Json]:
             add("depot min-max worst ratio to OR-Tools at equal time", depot["worst_ratio_to_ortools"], 1.0)
         for c in depot["cases"]:
             if c["instance"] in LARGE:
-                add(f"depot {c['instance']} m=10 ratio to reference", c["ratio_to_reference"], 1.05)
-                add(f"depot {c['instance']} m=10 wall time", c["planner_wall_s"], 30.0, "s")
+                add(f"depot {c['instance']} m=10 ratio to reference (default)", c["ratio_to_reference"], 1.05)
+                add(f"depot {c['instance']} m=10 wall time (default)", c["planner_wall_s"], 30.0, "s")
+                b = c.get("planner_budget")
+                if b:
+                    add(f"depot {c['instance']} m=10 ratio to reference ({b['perturbations']} R&R rounds)",
+                        b["ratio_to_reference"], 1.05)
+                    add(f"depot {c['instance']} m=10 wall time ({b['perturbations']} R&R rounds)", b["wall_s"], 30.0, "s")
     nodepot = r.get("nodepot")
     if nodepot and nodepot["cases"]:
         for a in ("4", "minmax"):
@@ -714,6 +726,7 @@ class Preset:
     lkh_runs: int
     ortools_long_s: tuple[float, float] | None  # extra OR-Tools runs at a fixed time (small, large)
     speed_repeats: int = 3  # best of this many runs per size up to N = 2000
+    depot_budget: int = 0  # ruin-and-recreate rounds for a second run of the large depot cases
 
 
 PRESETS: dict[str, Preset] = {
@@ -721,13 +734,13 @@ PRESETS: dict[str, Preset] = {
         paper_ks=(1, 10, 16), speed_ns=(125, 250, 500, 1000, 2000, 5000, 10000), speed_cap_s=120.0,
         adapt=(1000, 16, 10, 5), depot_small=SMALL, depot_ms=(2, 3, 5, 7), depot_large=LARGE,
         nodepot=tuple((n, (2, 3, 5, 7, 10)) for n in SMALL) + tuple((n, (10,)) for n in LARGE),
-        exponents=EXPONENTS, lkh_runs=1, ortools_long_s=(2.0, 30.0),
+        exponents=EXPONENTS, lkh_runs=1, ortools_long_s=(2.0, 30.0), depot_budget=6000,
     ),
     "quick": Preset(
         paper_ks=(1, 10, 16), speed_ns=(125, 250, 500, 1000, 2000), speed_cap_s=10.0,
-        adapt=(1000, 16, 10, 3), depot_small=("eil51", "rat99"), depot_ms=(2, 5), depot_large=(),
-        nodepot=(("eil51", (3, 7)), ("berlin52", (5,))), exponents=(4.0,), lkh_runs=1,
-        ortools_long_s=None,
+        adapt=(1000, 16, 10, 3), depot_small=("eil51", "rat99"), depot_ms=(2, 5), depot_large=("pr1002",),
+        nodepot=(("eil51", (3, 7)), ("berlin52", (5,)), ("pr1002", (10,))), exponents=(4.0,), lkh_runs=1,
+        ortools_long_s=None, depot_budget=2000,
     ),
     "smoke": Preset(
         paper_ks=(10, 16), speed_ns=(125, 250), speed_cap_s=5.0,
@@ -749,7 +762,7 @@ def run(
         "speed": lambda: speed_section(preset.speed_ns, preset.speed_cap_s, preset.speed_repeats),
         "adapt": lambda: adapt_section(*preset.adapt),
         "depot": lambda: depot_section(
-            preset.depot_small, preset.depot_ms, preset.depot_large, ortools, long_s
+            preset.depot_small, preset.depot_ms, preset.depot_large, ortools, long_s, preset.depot_budget
         ),
         "nodepot": lambda: nodepot_section(preset.nodepot, preset.exponents, preset.lkh_runs, baselines),
     }
@@ -852,6 +865,14 @@ def render_markdown(doc: Json) -> str:
              c.get("ortools_long", {}).get("planner_over")]
             for c in dp["cases"]
         ])
+        budget = [c for c in dp["cases"] if c.get("planner_budget")]
+        if budget:
+            out += ["With a larger ruin-and-recreate budget (`perturbations`):", ""]
+            out += _table(["instance", "m", "rounds", "planner", "planner/ref", "planner s"], [
+                [c["instance"], c["m"], c["planner_budget"]["perturbations"], c["planner_budget"]["longest"],
+                 c["planner_budget"]["ratio_to_reference"], c["planner_budget"]["wall_s"]]
+                for c in budget
+            ])
     if "nodepot" in r:
         nd = r["nodepot"]
         labels = sorted({lab for c in nd["cases"] for lab in c["planner"]}, key=lambda x: (x == "minmax", x))
