@@ -8,6 +8,7 @@ import sys
 from pathlib import Path
 
 import planner_bench as pb
+import planner_report as pr
 
 from tests.conftest import REPO
 
@@ -47,11 +48,11 @@ def test_smoke_run_writes_every_section_targets_and_figures(tmp_path: Path) -> N
 def test_compare_prints_ratios_of_one_for_the_same_file(tmp_path: Path) -> None:
     doc = {"results": {"depot": {"cases": [{"instance": "eil51", "m": 3, "planner": 170.0}]},
                        "speed": {"runs": [{"series": "K=10", "n": 125, "wall_s": 0.5}]}}}
-    lines = pb.compare(doc, doc)
+    lines = pr.compare(doc, doc)
     assert "depot.cases[eil51/m3].planner\t170\t170\t1.000" in lines
     assert "speed.runs[K=10/n125].wall_s\t0.5\t0.5\t1.000" in lines
     slower = {"results": {"speed": {"runs": [{"series": "K=10", "n": 125, "wall_s": 1.0}]}}}
-    assert pb.compare(slower, doc) == ["speed.runs[K=10/n125].wall_s\t0.5\t1\t2.000"]
+    assert pr.compare(slower, doc) == ["speed.runs[K=10/n125].wall_s\t0.5\t1\t2.000"]
 
 
 def test_bad_flags_exit_2(tmp_path: Path) -> None:
