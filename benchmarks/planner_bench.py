@@ -466,9 +466,13 @@ def adapt_section(n: int, k: int, changes: int, repeats: int) -> Json:
 
 def available(module: str) -> bool:
     """Whether an optional [bench] dependency can be imported."""
-    import importlib.util
+    import importlib
 
-    return importlib.util.find_spec(module) is not None
+    try:
+        importlib.import_module(module)
+    except ImportError:
+        return False
+    return True
 
 
 def _ortools_row(pts: bl.Points, depot: bl.Point, m: int, limit_s: float, ours: float) -> Json:
