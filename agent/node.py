@@ -87,6 +87,10 @@ class Node:
         self.evidence: dict[str, float] = {}  # peer -> last token PUT or status (local time)
         self.suppressed: dict[str, float] = {}  # peer -> re-enters only on evidence after this
         self.left_at: dict[str, float] = {}  # peer -> when its status said "leaving"
+        # peers an adopted plan added while we hold no token of theirs yet: someone saw them
+        # alive after our previous plan, so they stay in our view for a grace period instead
+        # of being planned out again (a rejoining UAV reaches peers one link at a time)
+        self.vouched: dict[str, float] = {}
         self.adopted: PlanRecord | None = None
         self.leaving = False
         self.started_at: float | None = None
@@ -124,6 +128,9 @@ class Node:
             if now_s - seen > self.cfg.status_timeout_s:
                 continue  # the second signal: a token without heartbeats for a long time
             live.add(u)
+        for u, since in sorted(self.vouched.items()):
+            if u not in self.tokens and now_s - since < self.cfg.status_timeout_s:
+                live.add(u)
         return tuple(sorted(live))
 
     def sensors(self) -> dict[str, tuple[float, float]]:
@@ -163,13 +170,15 @@ class Node:
         fresh = ev.uav not in self.tokens
         self.tokens.add(ev.uav)
         self.evidence[ev.uav] = now
-        return [Record("uav_alive", {"uav": ev.uav}), Log(f"{ev.uav} alive")] if fresh else []
+        self.vouched.pop(ev.uav, None)
+        return [Record("uav_alive", {"peer": ev.uav}), Log(f"{ev.uav} alive")] if fresh else []
 
     def _on_UavLost(self, ev: UavLost, now: float) -> list[Effect]:
+        self.vouched.pop(ev.uav, None)
         if ev.uav not in self.tokens:
             return []
         self.tokens.discard(ev.uav)
-        return [Record("uav_lost", {"uav": ev.uav}), Log(f"{ev.uav} lost")]
+        return [Record("uav_lost", {"peer": ev.uav}), Log(f"{ev.uav} lost")]
 
     def _on_StatusReceived(self, ev: StatusReceived, now: float) -> list[Effect]:
         if ev.uav == self.me:
@@ -320,6 +329,7 @@ class Node:
         return [Query(kind, target, body)]
 
     def _adopt(self, plan: PlanRecord, now: float, why: str) -> list[Effect]:
+        held = self.adopted
         previous = self.plan_key()
         self.adopted = plan
         self.changed_at = now
@@ -328,6 +338,11 @@ class Node:
         for u in sorted(self.tokens):
             if u not in planned:
                 self.suppressed[u] = now  # DESIGN.md 4: no flapping back to the older view
+        if held is not None:
+            for u in sorted(planned - set(held.uavs()) - self.tokens - {self.me}):
+                self.vouched[u] = now
+        for u in sorted(set(self.vouched) - planned):
+            del self.vouched[u]
         return [Adopt(plan, previous), PublishStatus(),
                 Record("adopt", {"epoch": plan.epoch, "digest": plan.digest,
                                  "uavs": list(plan.uavs()), "why": why}),
@@ -378,9 +393,14 @@ class Node:
         return [note, *self._adopt(new, now, "own replan"), PublishPlan(new)]
 
 
-def _exc_map(exc: Exceptions) -> dict[str, list[str]]:
-    return {"uavs_left": list(exc.uavs_left), "uavs_entered": list(exc.uavs_entered),
-            "sensors_left": list(exc.sensors_left), "sensors_entered": list(exc.sensors_entered)}
+def _exc_map(exc: Exceptions, cap: int = 50) -> dict[str, Any]:
+    """The exceptions for the history: ids (the first `cap` of each) and counts."""
+    out: dict[str, Any] = {}
+    for name in ("uavs_left", "uavs_entered", "sensors_left", "sensors_entered"):
+        ids = getattr(exc, name)
+        out[name] = list(ids[:cap])
+        out["n_" + name] = len(ids)
+    return out
 
 
 def nearest_index(points: Sequence[tuple[float, float]], at: tuple[float, float]) -> int:

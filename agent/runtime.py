@@ -446,7 +446,7 @@ class Runtime:
         """One history line (JSON) for the harness."""
         if self.history is None:
             return
-        line = {"t": round(self.clock(), 6), "uav": self.me, "kind": kind, **fields}
+        line = {**fields, "t": round(self.clock(), 6), "uav": self.me, "kind": kind}
         self.history.write(json.dumps(line, sort_keys=True) + "\n")
         self.history.flush()
 

@@ -59,8 +59,9 @@ def make_config(spec: SessionSpec, zid: str | None = None) -> Any:
     c.insert_json5("listen/endpoints", json.dumps(list(spec.listen)))
     c.insert_json5("connect/endpoints", json.dumps(list(spec.connect)))
     if spec.mode == "peer":
+        # a UAV that comes back is re-dialled by its higher-index peers within 0.5 s
         c.insert_json5("connect/retry", json.dumps(
-            {"period_init_ms": 250, "period_max_ms": 1000, "period_increase_factor": 2}))
+            {"period_init_ms": 250, "period_max_ms": 500, "period_increase_factor": 2}))
         strategy = json.dumps({"peer": {"to_router": "always", "to_peer": "greater-zid"}})
         c.insert_json5("scouting/multicast/autoconnect_strategy", strategy)
         c.insert_json5("scouting/gossip/autoconnect_strategy", strategy)

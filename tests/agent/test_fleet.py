@@ -173,3 +173,37 @@ def test_bad_flags_exit_2_with_one_line() -> None:
                            env=env, timeout=30, text=True)
         assert r.returncode == 2, (args, r.stderr)
         assert len(r.stderr.strip().splitlines()) == 1, r.stderr
+
+
+def test_partition_by_filter_then_heal_merges_into_one_plan(
+        sim_fleet: Fleet, field124_ids: list[str]) -> None:
+    sim_fleet.start(4)
+    a, b = ["uav-0", "uav-1"], ["uav-2", "uav-3"]
+    with observe(sim_fleet) as obs:
+        converged(obs, a + b, field124_ids, 30.0)
+        t = time.monotonic()
+        for side, other in ((a, b), (b, a)):
+            for u in side:
+                obs.sim(u, SimControl(blocked=tuple(other)))
+        pa = converged(obs, a, field124_ids, 10.0, t, "side a alone")
+        pb = converged(obs, b, field124_ids, 10.0, t, "side b alone")
+        assert sorted(pa.uavs()) == a and sorted(pb.uavs()) == b
+        t = time.monotonic()
+        for u in a + b:
+            obs.sim(u, SimControl())
+        healed = converged(obs, a + b, field124_ids, 10.0, t, "heal")
+        assert healed.epoch > max(pa.epoch, pb.epoch)
+
+
+def test_low_fuel_is_a_graceful_leave(fleet: Fleet, field124_ids: list[str]) -> None:
+    fleet.start(2)
+    # 100 s of fuel with a 60 s reserve at time scale 10: the reserve is hit after ~4 s
+    fleet.spawn(2, extra=["--fuel", "100"])
+    with observe(fleet) as obs:
+        converged(obs, ["uav-0", "uav-1", "uav-2"], field124_ids, 30.0)
+        wait_until(lambda: not fleet.agents["uav-2"].alive(), 20.0, "uav-2 leaves on low fuel")
+        t = time.monotonic()
+        converged(obs, ["uav-0", "uav-1"], field124_ids, 5.0, 0.0, "replan without uav-2")
+        assert time.monotonic() - t < 5.0
+        leave = [h for h in fleet.agents["uav-2"].history_lines() if h["kind"] == "leave"]
+        assert leave and leave[0]["reason"] == "low fuel"

@@ -245,3 +245,32 @@ def test_a_planner_bug_is_logged_and_retried_later_not_in_a_busy_loop() -> None:
     assert any(isinstance(e, ev.Record) and e.kind == "plan_error" for e in out)
     timers = [e for e in out if isinstance(e, ev.SetTimer) and e.name == REPLAN]
     assert timers and timers[0].at_s >= 6.0
+
+
+def test_a_uav_added_by_a_newer_plan_is_vouched_for_until_its_token_arrives() -> None:
+    n = Node("uav-3", FAST, PLANNER, initial_state(FIELD), incarnation=1)
+    n.handle(ev.Started(), 0.0)
+    for u in ("uav-0", "uav-1"):
+        n.handle(ev.UavAlive(u), 0.0)
+    base = PLANNER.first(FIELD, ["uav-0", "uav-1", "uav-3"])
+    n.handle(ev.PlanReceived(base, "uav-0"), 1.0)
+    # uav-2 came back and reached uav-0 first; its link to us is still being re-dialled
+    joined = PLANNER.adapt(base, FIELD, ["uav-0", "uav-1", "uav-2", "uav-3"])
+    n.handle(ev.PlanReceived(joined, "uav-0"), 2.0)
+    assert "uav-2" in n.view and n.replan_at is None, "no replan that drops it again"
+    n.handle(ev.TimerFired("status"), 2.0 + FAST.status_timeout_s + 0.1)
+    assert "uav-2" not in n.view and n.replan_at is not None, "never seen: dropped after a grace"
+
+
+def test_a_killed_uav_is_not_vouched_for_by_a_plan_that_merely_kept_it() -> None:
+    n = Node("uav-1", FAST, PLANNER, initial_state(FIELD), incarnation=1)
+    n.handle(ev.Started(), 0.0)
+    for u in ("uav-0", "uav-2"):
+        n.handle(ev.UavAlive(u), 0.0)
+    base = PLANNER.first(FIELD, ["uav-0", "uav-1", "uav-2"])
+    n.handle(ev.PlanReceived(base, "uav-0"), 1.0)
+    n.handle(ev.UavLost("uav-2"), 2.0)
+    # a plan made at the same moment by someone who had not yet seen the DELETE
+    other = PLANNER.adapt(base, {**FIELD, "x": (1.0, 1.0)}, ["uav-0", "uav-1", "uav-2"])
+    n.handle(ev.PlanReceived(other, "uav-0"), 2.01)
+    assert "uav-2" not in n.view and n.replan_at is not None
