@@ -107,7 +107,7 @@ def insertion_path(xy: FloatArray, start: list[int]) -> list[int]:
         return list(start)
     xs = np.ascontiguousarray(xy[:, 0])
     ys = np.ascontiguousarray(xy[:, 1])
-    rx, ry = xs[rest], ys[rest]
+    rx, ry = xs[rest].copy(), ys[rest].copy()
     members = list(start)
 
     def to_point(px: float, py: float) -> FloatArray:
@@ -155,18 +155,20 @@ def insertion_path(xy: FloatArray, start: list[int]) -> list[int]:
         members.append(q)
         best_cost[t] = np.inf
         done[t] = True
+        rx[t] = ry[t] = np.nan  # a placed sensor's insertion costs are NaN: never "better"
         inserted += 1
         # Edge a->b is gone: costs that used it become lower bounds (stale).
-        stale |= (best_from == a) & np.isfinite(best_cost)
+        stale |= best_from == a
         ax, ay, qx, qy, bx, by = xs[a], ys[a], xs[q], ys[q], xs[b], ys[b]
         dq = to_point(qx, qy)
         c1 = to_point(ax, ay) + dq - float(np.hypot(ax - qx, ay - qy))
         c2 = dq + to_point(bx, by) - float(np.hypot(qx - bx, qy - by))
-        for c, frm in ((c1, a), (c2, q)):
-            better = (c < best_cost) & ~done
-            best_cost = np.where(better, c, best_cost)
-            best_from = np.where(better, frm, best_from)
-            stale &= ~better
+        # The new edges a->q and q->b; on a tie a->q wins, as if tried first.
+        cmin = np.minimum(c1, c2)
+        better = cmin < best_cost
+        np.copyto(best_cost, cmin, where=better)
+        np.copyto(best_from, np.where(c2 < c1, q, a), where=better)
+        stale &= ~better
     order = [start[0]]
     for _ in range(n - 1):
         order.append(int(nxt[order[-1]]))

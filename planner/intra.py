@@ -160,14 +160,24 @@ class IntraSearch(TourState):
                             best_cost, best_c, best_flip = rev, c2, True
             if best_c < 0:
                 continue
-            segset = set(seg)
-            rest = [v for v in route if v not in segset]
-            at = rest.index(best_c) + 1
-            e = rest[at % len(rest)]
             piece = seg[::-1] if best_flip else seg
-            route[:] = rest[:at] + piece + rest[at:]
-            pos.clear()
-            pos.update((v, t) for t, v in enumerate(route))
+            e = route[(pos[best_c] + 1) % m]
+            if i + seg_len <= m:
+                # No wrap-around: cut and paste, renumbering only the stretch in between.
+                del route[i:i + seg_len]
+                at = pos[best_c] + 1
+                if at > i:
+                    at -= seg_len
+                route[at:at] = piece
+                for t in range(min(i, at), max(at, i) + seg_len):
+                    pos[route[t]] = t
+            else:
+                segset = set(seg)
+                rest = [v for v in route if v not in segset]
+                at = rest.index(best_c) + 1
+                route[:] = rest[:at] + piece + rest[at:]
+                pos.clear()
+                pos.update((v, t) for t, v in enumerate(route))
             self.budget -= evals
             return [p, q, s0, s1, best_c, e, a]
         self.budget -= evals
