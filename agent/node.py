@@ -338,9 +338,10 @@ class Node:
         for u in sorted(self.tokens):
             if u not in planned:
                 self.suppressed[u] = now  # DESIGN.md 4: no flapping back to the older view
-        if held is not None:
-            for u in sorted(planned - set(held.uavs()) - self.tokens - {self.me}):
-                self.vouched[u] = now
+        # a starting agent has seen nobody lost yet: its first plan vouches for every member
+        before = set(held.uavs()) if held is not None else set()
+        for u in sorted(planned - before - self.tokens - {self.me}):
+            self.vouched[u] = now
         for u in sorted(set(self.vouched) - planned):
             del self.vouched[u]
         return [Adopt(plan, previous), PublishStatus(),
