@@ -19,7 +19,7 @@ from scipy.spatial import cKDTree
 from planner.construct import kmeans, maximin_seeds, subnet_path
 from planner.model import AdaptResult, Plan, Point
 from planner.params import PlannerParams
-from planner.solve import build_tours, check_inputs, improve, plan, tours_to_plan
+from planner.solve import build_tours, check_inputs, improve, overflow, plan, tours_to_plan
 
 UAV_LEFT = "uav_left"
 SENSORS_LEFT = "sensors_left"
@@ -63,6 +63,15 @@ def adapt(
     is a pure function of its arguments.
     """
     params = params if params is not None else params_of(previous)
+    try:
+        return _adapt(previous, sensors, uavs, params)
+    except OverflowError:
+        raise overflow(params) from None
+
+
+def _adapt(
+    previous: Plan, sensors: Mapping[str, Point], uavs: Sequence[str], params: PlannerParams
+) -> AdaptResult:
     ids, ulist = check_inputs(sensors, uavs)
     index = {s: i for i, s in enumerate(ids)}
     live = set(ulist)

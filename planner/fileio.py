@@ -150,7 +150,7 @@ def read_sensors(path: str | Path, origin: Point | None = None) -> tuple[dict[st
     if suffix not in (".csv", ".geojson", ".json", ".tsp"):
         raise InputError(f"Expected a .csv, .geojson, .json or .tsp sensor file, got {p.name!r}")
     try:
-        text = p.read_text(encoding="utf-8")
+        text = p.read_text(encoding="utf-8-sig")
     except (OSError, UnicodeDecodeError) as e:
         raise InputError(f"Cannot read {str(p)!r}: {getattr(e, 'strerror', None) or e}") from None
     if not text.strip():
@@ -170,7 +170,7 @@ def read_plan(path: str | Path) -> PlanRecord:
     """A plan file, validated against the plan contract."""
     p = Path(path)
     try:
-        text = p.read_text(encoding="utf-8")
+        text = p.read_text(encoding="utf-8-sig")
     except (OSError, UnicodeDecodeError) as e:
         raise InputError(f"Cannot read {str(p)!r}: {getattr(e, 'strerror', None) or e}") from None
     try:

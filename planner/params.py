@@ -32,6 +32,7 @@ class PlannerParams:
         if self.depot is not None:
             if len(self.depot) != 2 or not all(
                 isinstance(v, int | float) and not isinstance(v, bool) and math.isfinite(v)
+                and abs(v) <= 1e12
                 for v in self.depot
             ):
                 raise ValueError(f"Expected depot None or two finite numbers, got {self.depot!r}")

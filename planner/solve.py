@@ -16,6 +16,8 @@ from planner.perturb import ruin_and_recreate
 from planner.tours import Tours
 from shared_state.plan import ID_RE
 
+MAX_COORD = 1e12  # metres; squares stay far inside the float range, Earth is ~1.3e7 m across
+
 
 def check_inputs(sensors: Mapping[str, Point], uavs: Sequence[str]) -> tuple[list[str], list[str]]:
     """Validate ids and coordinates; return sorted sensor ids and sorted UAV ids."""
@@ -36,6 +38,8 @@ def check_inputs(sensors: Mapping[str, Point], uavs: Sequence[str]) -> tuple[lis
         x, y = sensors[s]
         if not (math.isfinite(x) and math.isfinite(y)):
             raise ValueError(f"Expected finite coordinates for sensor {s!r}, got ({x}, {y})")
+        if abs(x) > MAX_COORD or abs(y) > MAX_COORD:
+            raise ValueError(f"Expected |coordinates| <= {MAX_COORD:g} for sensor {s!r}, got ({x}, {y})")
     return ids, ulist
 
 
@@ -54,7 +58,7 @@ def neighbour_lists(xy: np.ndarray, k: int) -> list[list[int]]:
     idx = idx.ravel()[order]
     out = []
     for i, row in enumerate(idx.tolist()):
-        out.append([v for v in row if v != i][:k])
+        out.append([v for v in row if v != i and v < n][:k])
     return out
 
 
@@ -145,6 +149,21 @@ def plan(
 ) -> Plan:
     """A fresh plan: K subnets and closed paths that (locally) minimise sum D_k^a (paper 2.1)."""
     params = params if params is not None else PlannerParams()
+    try:
+        return _plan(sensors, uavs, params)
+    except OverflowError:
+        raise overflow(params) from None
+
+
+def overflow(params: PlannerParams) -> ValueError:
+    """The error for fields whose path lengths**exponent exceed the float range."""
+    return ValueError(
+        f"Expected path lengths**{params.exponent:g} to stay finite; use min-max or a smaller "
+        "exponent (or coordinates in larger units)"
+    )
+
+
+def _plan(sensors: Mapping[str, Point], uavs: Sequence[str], params: PlannerParams) -> Plan:
     ids, ulist = check_inputs(sensors, uavs)
     n, k = len(ids), len(ulist)
     xy = np.array([sensors[s] for s in ids], dtype=np.float64).reshape(n, 2)

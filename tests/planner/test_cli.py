@@ -91,6 +91,9 @@ def test_readers_csv_latlon_geojson_and_tsp(tmp_path: Path) -> None:
     assert gorigin == (37.0, -122.0) and g["a"] == pytest.approx((0.0, 0.0), abs=1e-6)
     tsp = tmp_path / "t.tsp"
     tsp.write_text("NAME : t\nTYPE : TSP\nDIMENSION : 3\nNODE_COORD_SECTION\n1 0 0\n2 3 0\n3 0 4\n")
+    bom = tmp_path / "bom.csv"
+    bom.write_text("\ufeffid,x,y\na,1,2\n", encoding="utf-8")
+    assert read_sensors(bom) == ({"a": (1.0, 2.0)}, None)
     t, none = read_sensors(tsp)
     assert t == {"1": (0.0, 0.0), "2": (3.0, 0.0), "3": (0.0, 4.0)} and none is None
     r = uav_plan("plan", "--sensors", str(ll), "--uavs", "a,b")
@@ -108,6 +111,11 @@ BAD_CSV = {
     "badid.csv": "id,x,y\na b,0,0\n",
     "kind.txt": "id,x,y\na,0,0\n",
     "onlyheader.csv": "id,x,y\n",
+    "lat.csv": "id,lat,lon\na,91,0\n",
+    "geo.geojson": '{"type": "FeatureCollection", "features": [{"type": "Feature"}]}',
+    "bad.geojson": "{",
+    "nocoords.tsp": "NAME : x\nDIMENSION : 1\n",
+    "huge.csv": "id,x,y\na,0,0\nb,1e300,0\n",
 }
 
 

@@ -156,3 +156,19 @@ def test_field124_matches_the_papers_subnet_sizes(field124: dict[str, tuple[floa
     sizes = sorted(len(x.sensors) for x in p.paths)
     assert sizes[0] >= 3 and sizes[-1] <= 14, sizes  # the paper: 5 to 11
     assert max(p.lengths) / min(p.lengths) < 2.5
+
+
+def test_coincident_sensors_and_collinear_fields() -> None:
+    same = {f"s{i}": (5.0, 5.0) for i in range(10)}
+    p = plan(same, uav_ids(3))
+    check_valid(p, same, uav_ids(3))
+    assert p.cost == 0.0
+    line = {f"s{i:02d}": (float(i), 0.0) for i in range(20)}
+    q = plan(line, uav_ids(3))
+    check_valid(q, line, uav_ids(3))
+    assert max(q.lengths) <= 14.0  # three stretches of about 6-7 m, out and back
+
+
+def test_an_objective_beyond_the_float_range_is_a_value_error() -> None:
+    with pytest.raises(ValueError, match="stay finite"):
+        plan({"a": (0.0, 0.0), "b": (1e6, 0.0)}, ["u"], PlannerParams(exponent=64))
