@@ -55,6 +55,14 @@ def cpu_ticks(pid: int) -> int:
     return int(fields[11]) + int(fields[12])  # utime + stime
 
 
+def pss_mb(pid: int) -> float:
+    """Proportional set size: shared library pages divided among the processes mapping them."""
+    for line in Path(f"/proc/{pid}/smaps_rollup").read_text().splitlines():
+        if line.startswith("Pss:"):
+            return int(line.split()[1]) / 1024.0
+    return float("nan")
+
+
 def rss_mb(pid: int) -> float:
     for line in Path(f"/proc/{pid}/status").read_text().splitlines():
         if line.startswith("VmRSS:"):
@@ -110,7 +118,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--stop-trials", type=int, default=5)
     p.add_argument("--idle-s", type=float, default=10.0)
     p.add_argument("--workdir", type=Path, help="keep agent histories here (default: temp)")
-    p.add_argument("--out", type=Path, default=REPO / "benchmarks" / "results" / "convergence.json")
+    p.add_argument("--out", type=Path,
+                   default=REPO / "benchmarks" / "results" / "convergence.json")
     args = p.parse_args(argv)
     sensors = sorted(read_sensors(FIELD)[0])
     result: dict[str, Any] = {"agents": args.agents, "sensors": len(sensors),
@@ -132,10 +141,11 @@ def main(argv: list[str] | None = None) -> int:
             c1, w1 = {u: cpu_ticks(pid) for u, pid in pids.items()}, time.monotonic()
             cpu = [100.0 * (c1[u] - c0[u]) / TICK / (w1 - w0) for u in pids]
             rss = [rss_mb(pid) for pid in pids.values()]
+            pss = [pss_mb(pid) for pid in pids.values()]
             result["idle"] = {
                 "window_s": round(w1 - w0, 2), "cpu_pct_mean": statistics.fmean(cpu),
                 "cpu_pct_max": max(cpu), "rss_mb_mean": statistics.fmean(rss),
-                "rss_mb_max": max(rss),
+                "rss_mb_max": max(rss), "pss_mb_mean": statistics.fmean(pss),
                 "status_per_s_fleet": (obs_messages(obs) - m0) / (w1 - w0)}
             kills = []
             for i in range(args.trials):
