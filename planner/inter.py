@@ -86,7 +86,8 @@ class InterSearch(TourState):
                         options = (reloc1, reloc2)
                 for kind, at, np_, nq in options:
                     if minmax:
-                        s1 = max(np_, nq) - max(dp, dq)
+                        # max() spelled out: this is the hottest line of min-max search.
+                        s1 = (np_ if np_ > nq else nq) - (dp if dp > dq else dq)
                         s2 = (np_ + nq) - (dp + dq)
                         if not (s1 < -EPS or (s1 <= 0.0 and s2 < -EPS)):
                             continue
@@ -138,7 +139,7 @@ class InterSearch(TourState):
     def _gain_key(self, dp: float, dp2: float, dq: float, dq2: float) -> tuple[float, float] | None:
         """Lexicographic score of two new path lengths (lower is better), None if no gain."""
         if self.minmax:
-            s1 = max(dp2, dq2) - max(dp, dq)
+            s1 = (dp2 if dp2 > dq2 else dq2) - (dp if dp > dq else dq)
             s2 = (dp2 + dq2) - (dp + dq)
             return (s1, s2) if s1 < -EPS or (s1 <= 0.0 and s2 < -EPS) else None
         a = self.a
