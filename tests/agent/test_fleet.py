@@ -12,7 +12,8 @@ from collections.abc import Sequence
 import pytest
 
 from agent.testing import REPO, Fleet, Observer, covers
-from shared_state.messages import OpsCommand, SensorSpec, SimControl
+from shared_state import wire
+from shared_state.messages import OpsCommand, PlanMsg, SensorSpec, SimControl
 from shared_state.plan import PlanRecord
 from tests.agent.conftest import observe
 from tests.conftest import FIELD124, wait_until
@@ -134,9 +135,13 @@ def test_two_exceptions_at_once_seen_by_different_agents(
 
 
 def test_junk_on_every_fleet_key_changes_nothing(fleet: Fleet, field124_ids: list[str]) -> None:
-    fleet.start(3)
+    fleet.start(4)
     with observe(fleet) as obs:
-        plan = converged(obs, fleet.live(), field124_ids, 30.0)
+        first = converged(obs, fleet.live(), field124_ids, 30.0)
+        t = time.monotonic()
+        fleet.kill("uav-3")
+        live = ["uav-0", "uav-1", "uav-2"]
+        plan = converged(obs, live, field124_ids, 10.0, t, "kill before the junk")
         junk = [b"", b"\x00", b"\xff" * 64, os.urandom(512), b"\x81\xa1v\x01",
                 b"\x83\xa1v\x01\xa1k\xa6status\xa3uav\xa5uav-0"]
         keys = [f"{k}/uav-{i}" for k in ("status", "gossip", "plan") for i in range(3)]
@@ -144,13 +149,16 @@ def test_junk_on_every_fleet_key_changes_nothing(fleet: Fleet, field124_ids: lis
         for k in keys:
             for j in junk:
                 obs.put_raw(k, j)
-        # a well-formed status whose id does not match its key is spoofing: dropped too
+        obs.put_raw("gossip/uav-1", b"\x00" * (2 << 20))  # oversized
+        # a well-formed plan on another UAV's key is spoofing, and a replayed older plan,
+        # even on its proposer's own key, cannot roll the fleet back
+        obs.put_raw("plan/uav-1", wire.encode(PlanMsg("uav-0", plan)))
+        obs.put_raw("plan/uav-0", wire.encode(PlanMsg("uav-0", first)))
         wait_until(lambda: all((st := obs.status(u)) is not None and st.bad_messages > 0
-                               for u in fleet.live()), 10.0, "every agent counted bad input")
-        assert all(a.alive() for a in fleet.agents.values())
-        assert obs.agreed(fleet.live(), time.monotonic()) in (None, plan.key)
-        converged(obs, fleet.live(), field124_ids, 5.0, time.monotonic(), "unchanged plan")
-        assert obs.plans()["uav-0"].key == plan.key
+                               for u in live), 10.0, "every agent counted bad input")
+        assert all(fleet.agents[u].alive() for u in live)
+        converged(obs, live, field124_ids, 5.0, time.monotonic(), "unchanged plan")
+        assert {u: p.key for u, p in obs.plans().items()} == {u: plan.key for u in live}
 
 
 def test_sigterm_exits_within_one_second(fleet: Fleet, field124_ids: list[str]) -> None:
