@@ -129,14 +129,21 @@ def phase_timer() -> Iterator[dict[str, float]]:
             owner = getattr(owner, cls, None)
         original = getattr(owner, attr, None) if owner is not None else None
         if original is None:
-            continue  # renamed in the planner: that phase is simply not reported
-        undo.append((owner, attr, original))
+            spent.setdefault("missing_hooks", 0.0)
+            spent["missing_hooks"] += 1  # renamed in the planner: that phase lands in "other"
+            continue
+        # A method may be inherited: shadow it on the class, then remove the shadow again.
+        own = isinstance(owner, type) and attr not in vars(owner)
+        undo.append((owner, attr, None if own else original))
         setattr(owner, attr, wrap(original, phase))
     try:
         yield spent
     finally:
         for owner, attr, original in reversed(undo):
-            setattr(owner, attr, original)
+            if original is None:
+                delattr(owner, attr)
+            else:
+                setattr(owner, attr, original)
 
 
 def solve(
@@ -161,7 +168,9 @@ def solve(
         start = time.perf_counter()
         result = plan(sensors, list(uavs), params)
         wall = time.perf_counter() - start
-    return _solved(result, wall, {**spent, "other": wall - sum(spent.values())})
+    missing = spent.pop("missing_hooks", 0.0)
+    timed = {**spent, "other": wall - sum(spent.values())}
+    return _solved(result, wall, {**timed, "missing_hooks": missing} if missing else timed)
 
 
 def readapt(
