@@ -12,6 +12,31 @@ from numpy.random import PCG64, Generator
 
 from planner.tours import Tours
 
+STRINGS = 0.5  # share of rounds that ruin strings of consecutive sensors instead of a disc
+
+
+def _strings(tours: Tours, centre: int, size: int, rng: Generator) -> list[int]:
+    """Up to three strings of consecutive sensors, on the paths nearest `centre` (SISR-like)."""
+    removed: list[int] = []
+    seen: set[int] = set()
+    routes: list[int] = []
+    for v in [centre, *tours.nbrs[centre]]:
+        r = tours.route_of[v]
+        if r >= 0 and r not in routes:
+            routes.append(r)
+            route = tours.routes[r]
+            m = len(route)
+            length = min(m, max(1, size // 2 + int(rng.integers(0, size // 2 + 1))))
+            start = tours.pos[v] - int(rng.integers(0, length))
+            for t in range(length):
+                u = route[(start + t) % m]
+                if u < tours.n and u not in seen:
+                    seen.add(u)
+                    removed.append(u)
+        if len(routes) == 3:
+            break
+    return removed
+
 
 def _score(key: tuple[float, float], minmax: bool, exponent: float, k: int) -> float:
     # A length-like scalar so one relative threshold suits both objectives.
@@ -51,7 +76,10 @@ def ruin_and_recreate(
         else:
             centre = int(rng.integers(n))
         size = int(rng.integers(2, biggest + 1))
-        removed = [centre, *tours.nbrs[centre][: size - 1]]
+        if rng.random() < STRINGS:
+            removed = _strings(tours, centre, size, rng)
+        else:
+            removed = [centre, *tours.nbrs[centre][: size - 1]]
         seeds = set(removed)
         for v in removed:
             route = tours.routes[tours.route_of[v]]
