@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import gc
 import logging
 import math
 import os
@@ -136,6 +137,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     transport = ZenohTransport(session, runtime.enqueue, field,
                                (f"uavfleet/{args.fleet}/field/", f"uavfleet/{args.fleet}/data/"))
     code = 0
+    # the imports and the initial state are long-lived: keep the cyclic GC from rescanning
+    # them on every collection of an otherwise idle agent
+    gc.collect()
+    gc.freeze()
     try:
         runtime.run(transport)
     finally:

@@ -21,8 +21,9 @@ class AgentConfig:
     # ~2 Hz status (issue 4): heartbeat and anti-entropy trigger at a negligible cost.
     status_interval_s: float = 0.5
     # A UAV whose token is still present but whose status stopped this long ago is dropped:
-    # the second signal, well past any lease so it never races the liveliness DELETE.
-    status_timeout_s: float = 3.0
+    # the second signal, well past any lease so it never races the liveliness DELETE, and
+    # 10 heartbeats so that 30 % in-agent loss (--sim-control) drops one in ~10^5 windows.
+    status_timeout_s: float = 5.0
     # Wait this long after the view changes before replanning, so simultaneous changes
     # (kill -9 DELETEs reach 16 agents within ~15 ms of each other) are planned once; small
     # against the 150 ms convergence target.
