@@ -89,6 +89,7 @@ def _adapt(
     )
     old_routes = {p.uav: [index[s] for s in p.sensors if s in index] for p in previous.paths}
     kept = [u for u in ulist if u in old_uavs]
+    before_count = {p.uav: len(p.sensors) for p in previous.paths}
     if not any(old_routes[u] for u in kept):
         # Nothing survives to adapt from (an empty or fully replaced plan): plan afresh.
         new = plan(sensors, ulist, params)
@@ -98,10 +99,7 @@ def _adapt(
     n = len(ids)
     xy = np.array([sensors[s] for s in ids], dtype=np.float64).reshape(n, 2)
     routes = [old_routes.get(u, []) for u in ulist]
-    touched = {
-        r for r, u in enumerate(ulist)
-        if u in old_uavs and len(routes[r]) != len(previous.paths[previous.uavs.index(u)].sensors)
-    }
+    touched = {r for r, u in enumerate(ulist) if u in old_uavs and len(routes[r]) != before_count[u]}
     tours = build_tours(xy, routes, params, depot_first=True)
 
     # Exceptions 1 and 4: orphans and new sensors go to the nearest path, cheapest position.
@@ -116,8 +114,10 @@ def _adapt(
             tours.insert_cheapest(j, r)
             touched.add(r)
 
-    # Exception 2: each new UAV (in id order) splits the longest path in two.
-    for u in entered:
+    # Exception 2: each new UAV (in id order) splits the longest path in two. A UAV whose
+    # sensors all left is idle, so it takes half of the longest path the same way.
+    emptied = [u for u in kept if not old_routes[u] and before_count[u] > 0]
+    for u in sorted(entered + emptied):
         r_new = ulist.index(u)
         r_long = max(range(len(ulist)), key=lambda r: (tours.lengths[r], -r))
         members = tours.sensors_of(r_long)

@@ -90,3 +90,14 @@ def test_adapt_to_arbitrary_changes_is_valid(
     assert list(r.applied) == [a for a in ORDER if a in r.applied]
     assert r.churn == len(r.moved) and list(r.moved) == sorted(r.moved)
     assert adapt(previous, after, list(reversed(new_uavs)), params) == r, "deterministic"
+
+
+def test_a_uav_whose_sensors_all_left_takes_half_of_the_longest_path(
+    square4: dict[str, tuple[float, float]],
+) -> None:
+    field = dict(square4, e=(1000.0, 0.0), f=(1000.0, 10.0))
+    p = plan(field, ["u0", "u1"])
+    far = p.assignment()["e"]
+    r = adapt(p, square4, ["u0", "u1"])
+    assert r.applied == ("sensors_left",)
+    assert len(dict((x.uav, x.sensors) for x in r.plan.paths)[far]) == 2, "not left idle"
