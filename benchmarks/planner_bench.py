@@ -449,14 +449,13 @@ def adapt_section(n: int, k: int, changes: int, repeats: int) -> Json:
         churn = _churn(base, after)
         # Sensors that had to move: the departed UAV's that are still there, and the newcomer's.
         # Added or removed sensors are not in both plans, so they never count as moved.
-        alive = set(new_pts)
-        forced_moves = 0
+        must: set[str] = set()
         if leaving not in new_uavs:
-            forced_moves += len(base.subnet(leaving) & alive)
+            must |= base.subnet(leaving) & set(new_pts)
         if "uav-new" in new_uavs:
-            forced_moves += len(after.subnet("uav-new") & set(pts))
-        forced = forced_moves if name in ("uav_leaves", "uav_enters", "combined") else changes
-        voluntary = churn["sensors_changed_uav"] - forced_moves
+            must |= after.subnet("uav-new") & set(pts)
+        forced = len(must) if name in ("uav_leaves", "uav_enters", "combined") else changes
+        voluntary = len(set(churn["moved_sensor_ids"]) - must)
         ev = bl.evaluate(new_pts, after.paths)
         out["cases"][name] = {
             "wall_s_median": statistics.median(walls),

@@ -26,9 +26,12 @@ def targets(r: Json) -> list[Json]:
             add("plan N=10000 K=100", by[("K=N/100", 10000)]["wall_s"], 10.0, "s")
         for label in ("K=10", "K=N/100"):
             e = speed.get(f"exponent_1000plus_{label}")
+            core = speed.get(f"exponent_core_1000plus_{label}")
             lo_hi = speed.get(f"exponent_1000plus_range_{label}")
             if e is not None and lo_hi:
                 add(f"time exponent N={lo_hi[0]}..{lo_hi[1]} ({label})", e, 1.3)
+            if core is not None and lo_hi:
+                add(f"time exponent N={lo_hi[0]}..{lo_hi[1]} ({label}), without ruin-and-recreate", core, 1.3)
     adapt = r.get("adapt")
     if adapt:
         for name, c in adapt["cases"].items():
