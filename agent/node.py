@@ -113,6 +113,7 @@ class Node:
         return self._digest
 
     def plan_key(self) -> PlanKey | None:
+        """(epoch, digest) of the adopted plan, None before the first."""
         return self.adopted.key if self.adopted is not None else None
 
     def live_uavs(self, now_s: float) -> tuple[str, ...]:
@@ -134,6 +135,7 @@ class Node:
         return tuple(sorted(live))
 
     def sensors(self) -> dict[str, tuple[float, float]]:
+        """The present sensors of the replicated view (what a plan must cover)."""
         return present_sensors(self.state)
 
     def pending(self) -> Exceptions:

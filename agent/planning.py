@@ -13,8 +13,11 @@ Sensors = Mapping[str, tuple[float, float]]
 class Planner(Protocol):
     """Deterministic planning: same inputs, byte-identical records in every agent."""
 
-    def first(self, sensors: Sensors, uavs: Sequence[str]) -> PlanRecord: ...
-    def adapt(self, previous: PlanRecord, sensors: Sensors, uavs: Sequence[str]) -> PlanRecord: ...
+    def first(self, sensors: Sensors, uavs: Sequence[str]) -> PlanRecord:
+        """The epoch-0 plan of a fleet that has none."""
+
+    def adapt(self, previous: PlanRecord, sensors: Sensors, uavs: Sequence[str]) -> PlanRecord:
+        """`previous` adapted to the view, as epoch + 1 with parent = its digest."""
 
 
 class PaperPlanner:

@@ -59,15 +59,18 @@ class Timers:
     seq: itertools.count[int] = field(default_factory=itertools.count)
 
     def set(self, name: str, at_s: float) -> None:
+        """Fire `name` at `at_s` (replacing its earlier time)."""
         self.due[name] = at_s
         heapq.heappush(self.heap, (at_s, next(self.seq), name))
 
     def next_at(self) -> float | None:
+        """The time of the next live timer, if any."""
         while self.heap and self.due.get(self.heap[0][2]) != self.heap[0][0]:
             heapq.heappop(self.heap)  # superseded
         return self.heap[0][0] if self.heap else None
 
     def pop_due(self, now_s: float) -> list[str]:
+        """The names of the timers due at `now_s`, in time order (removed)."""
         out = []
         while (at := self.next_at()) is not None and at <= now_s:
             _, _, name = heapq.heappop(self.heap)
@@ -213,6 +216,7 @@ class Runtime:
         return 1
 
     def dispatch(self, event: ev.Event) -> None:
+        """Run one event through the node and carry out its effects."""
         now = self.clock()
         try:
             effects = self.node.handle(event, now)

@@ -52,15 +52,32 @@ Deliver = Callable[[Inbound], None]
 class Transport(Protocol):
     """What the agent needs from the network; every method is called from one worker thread."""
 
-    def subscribe(self, keyexpr: str) -> None: ...
-    def subscribe_tokens(self, keyexpr: str) -> None: ...
-    def declare_queryable(self, keyexpr: str) -> None: ...
-    def declare_token(self, key: str) -> None: ...
-    def undeclare_token(self) -> None: ...
-    def put(self, key: str, payload: bytes, *, block: bool = False) -> None: ...
-    def query(self, selector: str, payload: bytes | None, tag: int, timeout_s: float) -> None: ...
-    def reply(self, handle: object, key: str, payload: bytes | None) -> None: ...
-    def close(self) -> None: ...
+    def subscribe(self, keyexpr: str) -> None:
+        """Deliver a SampleIn for every put matching `keyexpr` (our own puts included)."""
+
+    def subscribe_tokens(self, keyexpr: str) -> None:
+        """Deliver TokenIn for tokens matching `keyexpr`: those present now, then changes."""
+
+    def declare_queryable(self, keyexpr: str) -> None:
+        """Deliver a QueryIn for every query reaching `keyexpr`; answer it with reply()."""
+
+    def declare_token(self, key: str) -> None:
+        """Hold one liveliness token on `key` until undeclared, closed or crashed."""
+
+    def undeclare_token(self) -> None:
+        """Drop our token: peers see it vanish at once (a graceful leave)."""
+
+    def put(self, key: str, payload: bytes, *, block: bool = False) -> None:
+        """Publish `payload` on `key`; `block` waits for queue space instead of dropping."""
+
+    def query(self, selector: str, payload: bytes | None, tag: int, timeout_s: float) -> None:
+        """Query `selector`; replies come as ReplyIn(tag, ...), then one with done=True."""
+
+    def reply(self, handle: object, key: str, payload: bytes | None) -> None:
+        """Answer the query `handle` (None: finish it without an answer)."""
+
+    def close(self) -> None:
+        """Undeclare everything and close (may block: callers bound it)."""
 
 
 def key_matches(keyexpr: str, key: str) -> bool:
@@ -97,6 +114,7 @@ class MemoryNetwork:
         return t
 
     def can_talk(self, a: str, b: str) -> bool:
+        """Whether the link between `a` and `b` is up."""
         return a == b or frozenset((a, b)) not in self.blocked
 
     def _peers(self, of: str) -> list[MemoryTransport]:

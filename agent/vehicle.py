@@ -14,11 +14,18 @@ class Vehicle(Protocol):
     """What the agent asks of a vehicle: where it is, how much fuel is left, where to go."""
 
     @property
-    def position(self) -> Point: ...
+    def position(self) -> Point:
+        """Where the vehicle is (m, local frame)."""
+
     @property
-    def fuel(self) -> float: ...  # fraction of a full tank in [0, 1]
-    def goto(self, target: Point | None) -> None: ...  # None: hold position
-    def step(self, dt_s: float) -> bool: ...  # True when the target was reached in this step
+    def fuel(self) -> float:
+        """Fuel left as a fraction of a full tank, in [0, 1]."""
+
+    def goto(self, target: Point | None) -> None:
+        """Fly to `target`; None: hold position."""
+
+    def step(self, dt_s: float) -> bool:
+        """Advance `dt_s` wall seconds; True when the target was reached in this step."""
 
 
 @dataclass
