@@ -121,8 +121,15 @@ def run(argv: Sequence[str] | None = None) -> int:
     text = plan_json(record)
     if args.out:
         outputs.insert(0, (FilePath(args.out), text.encode()))
+    written: list[FilePath] = []
     for path, data in outputs:
-        path.write_bytes(data)
+        try:
+            path.write_bytes(data)
+        except OSError as e:
+            for done in written:  # all or nothing: take back what this run wrote
+                done.unlink(missing_ok=True)
+            raise InputError(f"Cannot write {str(path)!r}: {e.strerror or e}") from None
+        written.append(path)
     if not args.out:
         sys.stdout.write(text)
     sys.stderr.write(line + "\n")

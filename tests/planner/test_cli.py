@@ -143,6 +143,7 @@ def test_bad_sensor_files_exit_2_with_one_line(tmp_path: Path, name: str) -> Non
         ["plan", "--uavs", "2"],
         ["adapt", "--plan", "MISSING.json", "--sensors", str(FIELD124), "--uavs", "2"],
         ["nonsense"],
+        ["plan", "--sensors", str(FIELD124), "--uavs", "2", "--png", "no/such/dir/p.png"],
     ],
 )
 def test_bad_arguments_exit_2_with_one_line(tmp_path: Path, args: list[str]) -> None:
