@@ -116,3 +116,36 @@ def test_store_and_forward_lost_and_new_sensors(tmp_path: Path) -> None:
                         assert set(range(1, fld.acked[sid] + 1)) <= fld.ground[sid]
             finally:
                 fld.close()
+
+
+def test_field_connect_services_the_field_over_a_second_session(tmp_path: Path) -> None:
+    from agent.testing import free_port
+    from agent.zenoh_transport import SessionSpec, open_session
+
+    csv = tmp_path / "square.csv"
+    csv.write_text("id,x,y\n" + "".join(f"{k},{x},{y}\n" for k, (x, y) in SQUARE.items()))
+    port = free_port()
+    # the sensors' radio network: a separate zenoh session the mesh knows nothing about
+    radio = open_session(SessionSpec(listen=(f"tcp/127.0.0.1:{port}",)))
+    try:
+        with Fleet(tmp_path / "fleet", csv, timeout_s=120.0, service=True) as fleet:
+            fleet.spawn(0, extra=["--start", "0,0", "--field-connect", f"tcp/127.0.0.1:{port}"])
+            fld = TinyField(radio, f"uavfleet/{fleet.name}/")
+            try:
+                fld.station()
+                for sid in ("a", "b", "c"):
+                    fld.sensor(sid)
+                with Observer(fleet.name, fleet.endpoints()) as obs:
+                    wait_until(lambda: all(fld.acked.get(s, -1) >= 1 for s in "abc"), 30.0,
+                               "acks carried back over the radio session")
+
+                    def plan_sensors() -> set[str]:
+                        p = obs.plans("uav-0").get("uav-0")
+                        return set(p.assignment()) if p else set()
+
+                    wait_until(lambda: plan_sensors() == {"a", "b", "c"}, 30.0,
+                               "d reported lost, seen on the mesh")
+            finally:
+                fld.close()
+    finally:
+        radio.close()
