@@ -56,6 +56,25 @@ class Cluster:
             if self.talk(uav, other):
                 self.at(self.now + DELETE_S, other, ev.UavLost(uav))
 
+    def partition(self, side: set[str]) -> None:
+        """Cut `side` off the rest: each side sees the other's tokens vanish after a lease."""
+        rest = set(self.nodes) - side
+        for a in sorted(side):
+            for b in sorted(rest):
+                if self.talk(a, b):
+                    self.cut.add(frozenset((a, b)))
+                    self.at(self.now + 0.8, a, ev.UavLost(b))
+                    self.at(self.now + 0.8, b, ev.UavLost(a))
+
+    def heal(self) -> None:
+        """Restore every link: tokens reappear on both sides."""
+        pairs = sorted(tuple(sorted(p)) for p in self.cut)
+        self.cut.clear()
+        for a, b in pairs:
+            if a in self.nodes and b in self.nodes:
+                self.at(self.now + LATENCY_S, a, ev.UavAlive(b))
+                self.at(self.now + LATENCY_S, b, ev.UavAlive(a))
+
     def run(self, duration_s: float) -> None:
         end = self.now + duration_s
         while self.queue and self.queue[0][0] <= end:

@@ -191,12 +191,12 @@ def test_plan_and_state_queryables_answer() -> None:
 
 
 actions = st.lists(
-    st.tuples(st.sampled_from(["kill", "join", "restart", "add", "remove", "lose"]),
+    st.tuples(st.sampled_from(["kill", "join", "restart", "add", "remove", "lose", "split"]),
               st.integers(0, 50), st.floats(0.0, 0.3)),
     min_size=1, max_size=6)
 
 
-@settings(max_examples=25, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(n=st.integers(1, 4), script=actions)
 def test_any_schedule_of_exceptions_converges_to_one_matching_plan(
         n: int, script: list[tuple[str, int, float]]) -> None:
@@ -219,12 +219,17 @@ def test_any_schedule_of_exceptions_converges_to_one_matching_plan(
                  ev.OpsReceived(add=((f"n{pick}", pick * 17.0, pick * 29.0),)))
         elif kind == "remove":
             c.at(c.now, live[pick % len(live)], ev.OpsReceived(remove=(f"s{pick % 24:02d}",)))
+        elif kind == "split" and len(live) > 1:
+            c.heal()
+            c.partition(set(live[: 1 + pick % (len(live) - 1)]))
         elif kind == "lose":
             target = live[pick % len(live)]
             for _ in range(FAST.silent_visits):
                 c.at(c.now, target, ev.FieldSilent(f"s{pick % 24:02d}"))
         c.run(gap)
-    c.run(4.0)
+    c.run(2.0)
+    c.heal()
+    c.run(6.0)
     settled(c)
     assert len({nd.state_digest() for nd in c.nodes.values()}) == 1
 
