@@ -108,7 +108,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     from agent.planning import PaperPlanner
     from agent.runtime import Runtime, open_history
     from agent.vehicle import SimVehicle
-    from agent.zenoh_transport import SessionSpec, ZenohTransport, open_session
+    from agent.zenoh_transport import SessionError, SessionSpec, ZenohTransport, open_session
 
     try:
         spec = SessionSpec(listen=tuple(args.listen), connect=tuple(args.connect),
@@ -132,8 +132,17 @@ def main(argv: Sequence[str] | None = None) -> int:
 
     signal.signal(signal.SIGTERM, on_signal)
     signal.signal(signal.SIGINT, on_signal)
-    session = open_session(spec)
-    field = open_session(field_spec) if field_spec is not None else None
+    try:
+        session = open_session(spec)
+    except SessionError as e:
+        sys.stderr.write(f"uav-agent: error: cannot open the zenoh session: {e}\n")
+        return 2
+    try:
+        field = open_session(field_spec) if field_spec is not None else None
+    except SessionError as e:
+        sys.stderr.write(f"uav-agent: error: cannot open the field session: {e}\n")
+        _bounded_close(session)
+        os._exit(2)
     transport = ZenohTransport(session, runtime.enqueue, field,
                                (f"uavfleet/{args.fleet}/field/", f"uavfleet/{args.fleet}/data/"))
     code = 0

@@ -178,7 +178,14 @@ class ZenohTransport:
                 s.close()
 
 
+class SessionError(RuntimeError):
+    """zenoh refused to open the session (an endpoint in use or malformed)."""
+
+
 def open_session(spec: SessionSpec, zid: str | None = None) -> Any:
-    """Open a zenoh session for `spec` (logs to stderr only at error level)."""
+    """Open a zenoh session for `spec` (zenoh logs only at error level); SessionError if not."""
     zenoh.init_log_from_env_or("error")
-    return zenoh.open(make_config(spec, zid))
+    try:
+        return zenoh.open(make_config(spec, zid))
+    except zenoh.ZError as e:
+        raise SessionError(str(e).splitlines()[0] if str(e) else "zenoh.open failed") from None

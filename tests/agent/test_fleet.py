@@ -8,6 +8,7 @@ import subprocess
 import sys
 import time
 from collections.abc import Sequence
+from pathlib import Path
 
 import pytest
 
@@ -171,16 +172,40 @@ def test_sigterm_exits_within_one_second(fleet: Fleet, field124_ids: list[str]) 
     assert code == 0
 
 
-def test_bad_flags_exit_2_with_one_line() -> None:
+def test_bad_flags_exit_2_with_one_line(tmp_path: Path) -> None:
     env = {**os.environ, "PYTHONPATH": str(REPO)}
+    bad_toml = tmp_path / "agent.toml"
+    bad_toml.write_text("[agent]\nsettle_s = -1\n")
+    unknown_toml = tmp_path / "unknown.toml"
+    unknown_toml.write_text("[agent]\nnope = 1\n")
     for args in (["--id", "uav-0"], ["--id", "bad id!", "--fleet", "f", "--sensors", str(FIELD124)],
                  ["--id", "u", "--fleet", "f", "--sensors", "/nonexistent.csv"],
                  ["--id", "u", "--fleet", "f", "--sensors", str(FIELD124), "--start", "1,x"],
-                 ["--id", "u", "--fleet", "f", "--sensors", str(FIELD124), "--lease-ms", "5"]):
+                 ["--id", "u", "--fleet", "f", "--sensors", str(FIELD124), "--lease-ms", "5"],
+                 ["--id", "u", "--fleet", "f", "--sensors", str(FIELD124), "--config",
+                  str(bad_toml)],
+                 ["--id", "u", "--fleet", "f", "--sensors", str(FIELD124), "--config",
+                  str(unknown_toml)],
+                 ["--id", "u", "--fleet", "f", "--sensors", str(FIELD124), "--connect", "nope"]):
         r = subprocess.run([sys.executable, "-m", "agent.cli", *args], capture_output=True,
                            env=env, timeout=30, text=True)
         assert r.returncode == 2, (args, r.stderr)
         assert len(r.stderr.strip().splitlines()) == 1, r.stderr
+
+
+def test_a_listen_endpoint_in_use_exits_2_with_one_line() -> None:
+    import socket
+
+    with socket.socket() as busy:
+        busy.bind(("127.0.0.1", 0))
+        busy.listen()
+        port = busy.getsockname()[1]
+        r = subprocess.run([sys.executable, "-m", "agent", "--id", "u", "--fleet", "f",
+                            "--sensors", str(FIELD124), "--listen", f"tcp/127.0.0.1:{port}"],
+                           capture_output=True, env={**os.environ, "PYTHONPATH": str(REPO)},
+                           timeout=30, text=True)
+    assert r.returncode == 2 and len(r.stderr.strip().splitlines()) == 1, r.stderr
+    assert "cannot open the zenoh session" in r.stderr
 
 
 def test_partition_by_filter_then_heal_merges_into_one_plan(
