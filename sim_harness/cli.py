@@ -68,6 +68,10 @@ def report(res: RunResult) -> None:
                           "held", "lost", "mean", "total", "plans", "errors", "never_converged",
                           "p50_mean_interval_s", "unvisited", "reason")}
         print(f"  {mark} {c.name:20} {brief}")
+    for c in res.checks:
+        if c.name == "convergence":
+            for kind, target, lat in c.detail.get("by_change", []):
+                print(f"           {kind:11} {target:10} -> one covering plan in {lat:.3f} s")
     verdict = {True: "VALID", False: "INVALID", None: "UNKNOWN"}[res.valid]
     print(f"{verdict}: results in {res.out}")
 

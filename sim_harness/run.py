@@ -435,7 +435,7 @@ class Run:
                 break
         for _, fn in undo:
             fn()
-        self.progress(self.line())
+        self.progress(f"{time.time() - self.t_start:6.1f} s {self.line()}")
         self.phase_mark("final")
 
     def wait_undo(self, until: float, undo: list[tuple[float, Callable[[], None]]]) -> None:
