@@ -212,6 +212,12 @@ class Node:
         delta = drop_future(ev.state, now_ms)
         merged = merge(self.state, delta)
         if merged != self.state:
+            for u, rec in delta.uavs.items():
+                # a newly learnt departure counts from now: only later evidence (a new token
+                # or heartbeat, a new incarnation) brings that UAV back
+                if u != self.me and rec.status != "active" and merged.uavs[u] == rec \
+                        and self.state.uavs.get(u) != rec:
+                    self.left_at[u] = max(self.left_at.get(u, 0.0), now)
             self._set_state(merged)
         latest = latest_stamp(delta)
         if latest is not None and latest > self.clock:

@@ -279,3 +279,18 @@ def test_a_killed_uav_is_not_vouched_for_by_a_plan_that_merely_kept_it() -> None
     other = PLANNER.adapt(base, {**FIELD, "x": (1.0, 1.0)}, ["uav-0", "uav-1", "uav-2"])
     n.handle(ev.PlanReceived(other, "uav-0"), 2.01)
     assert "uav-2" not in n.view and n.replan_at is not None
+
+
+def test_a_gossiped_leaving_row_drops_the_uav_even_without_its_status() -> None:
+    c = cluster(3)
+    n = c.nodes["uav-0"]
+    own = c.nodes["uav-2"].state.uavs["uav-2"]
+    from dataclasses import replace
+
+    from shared_state.model import FleetState
+
+    leaving = replace(own, status="leaving", seq=own.seq + 1)
+    n.handle(ev.StateReceived(FleetState({}, {"uav-2": leaving}), "uav-1"), c.now)
+    assert "uav-2" not in n.view
+    n.handle(ev.UavAlive("uav-2"), c.now + 1.0)  # a new token: fresh evidence
+    assert "uav-2" in n.view
