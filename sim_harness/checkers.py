@@ -74,6 +74,7 @@ class FleetView:
     uavs: set[str] = field(default_factory=set)
     sensors: set[str] = field(default_factory=set)
     partitioned: bool = False
+    groups: list[set[str]] = field(default_factory=list)
     latest: dict[str, PlanKey] = field(default_factory=dict)
     plans: dict[str, dict[str, tuple[str, ...]]] = field(default_factory=dict)
 
@@ -92,8 +93,10 @@ class FleetView:
             self.sensors.discard(e["sensor"])
         elif kind == "partition":
             self.partitioned = True
+            self.groups = [set(g) for g in e["groups"]]
         elif kind == "heal":
             self.partitioned = False
+            self.groups = []
         elif kind in ("status", "plan"):
             key = (int(e["epoch"]), str(e["digest"]))
             # An agent adopts the highest plan it has seen and proposes only above it, so the
@@ -103,21 +106,22 @@ class FleetView:
             if kind == "plan" and "paths" in e:
                 self.plans[key[1]] = {u: tuple(s) for u, s in e["paths"].items()}
 
-    def agreed(self) -> PlanKey | None:
-        """The one plan every live UAV holds, if they agree (None otherwise)."""
-        keys = {self.latest.get(u) for u in sorted(self.uavs)}
+    def agreed(self, uavs: set[str] | None = None) -> PlanKey | None:
+        """The one plan every live UAV (of `uavs`, default all) holds, if they agree."""
+        keys = {self.latest.get(u) for u in sorted(self.uavs if uavs is None else uavs)}
         if len(keys) != 1 or None in keys:
             return None
         return next(iter(keys))
 
-    def coverage_errors(self, key: PlanKey) -> list[str]:
+    def coverage_errors(self, key: PlanKey, uavs: set[str] | None = None) -> list[str]:
         """Why the plan `key` does not cover every live sensor once with live UAVs only."""
         paths = self.plans.get(key[1])
         if paths is None:
             return ["plan contents unknown"]
         errors = []
-        if set(paths) != self.uavs:
-            errors.append(f"plan UAVs {sorted(paths)} != live UAVs {sorted(self.uavs)}")
+        live = self.uavs if uavs is None else uavs
+        if set(paths) != live:
+            errors.append(f"plan UAVs {sorted(paths)} != live UAVs {sorted(live)}")
         on_paths = [s for u in sorted(paths) for s in paths[u]]
         twice = sorted(s for s, n in Counter(on_paths).items() if n > 1)
         if twice:
@@ -135,6 +139,16 @@ class FleetView:
             return None
         key = self.agreed()
         return key if key is not None and not self.coverage_errors(key) else None
+
+
+    def sides_converged(self) -> list[bool]:
+        """During a partition: has each side (its live UAVs) one plan covering every sensor?"""
+        out = []
+        for g in self.groups:
+            side = g & self.uavs
+            key = self.agreed(side) if side else None
+            out.append(key is not None and not self.coverage_errors(key, side))
+        return out
 
 
 def _ordered(history: Iterable[Event]) -> list[Event]:
@@ -293,10 +307,47 @@ def check_revisits(history: Iterable[Event]) -> Check:
     return Check("revisits", not unvisited, detail)
 
 
+def check_partition_sides(history: Iterable[Event]) -> Check:
+    """While split, each side agreed on its own plan covering every sensor with its own UAVs."""
+    fleet = FleetView()
+    results: list[dict[str, Any]] = []
+    current: dict[str, Any] | None = None
+    for e in _ordered(history):
+        fleet.apply(e)
+        t = float(e["t"])
+        if e["kind"] == "partition":
+            current = {"t": t, "sides": [sorted(g) for g in fleet.groups],
+                       "latency_s": [None] * len(fleet.groups)}
+            results.append(current)
+        elif e["kind"] == "heal":
+            current = None
+        if current is not None:
+            for i, ok in enumerate(fleet.sides_converged()):
+                if ok and current["latency_s"][i] is None:
+                    current["latency_s"][i] = round(t - current["t"], 4)
+    if not results:
+        return Check("partition_sides", None, {"reason": "no partition in the history"})
+    never = [r["sides"][i] for r in results for i, lat in enumerate(r["latency_s"]) if lat is None]
+    lats = [lat for r in results for lat in r["latency_s"] if lat is not None]
+    detail: dict[str, Any] = {"partitions": [{"sides": r["sides"], "latency_s": r["latency_s"]}
+                                             for r in results], "never_agreed": never}
+    if lats:
+        detail["max_s"] = max(lats)
+    return Check("partition_sides", not never, detail)
+
+
 CHECKERS = (check_agreement, check_coverage, check_nothing_lost, check_convergence,
             check_messages, check_churn, check_revisits)
+# Informative, not part of the verdict: a side too short-lived (a split shorter than a
+# lease plus a replan) cannot agree before the heal, and the schedule decides that.
+MEASURES = (check_partition_sides,)
 
 
 def check_all(history: Sequence[Event]) -> list[Check]:
-    """Every checker over one history."""
+    """Every checker over one history (the verdict's checks)."""
     return [c(history) for c in CHECKERS]
+
+
+def measure_all(history: Sequence[Event]) -> list[Check]:
+    """The informative measures over one history (reported, not part of the verdict)."""
+    return [m(history) for m in MEASURES]

@@ -72,6 +72,9 @@ def report(res: RunResult) -> None:
         if c.name == "convergence":
             for kind, target, lat in c.detail.get("by_change", []):
                 print(f"           {kind:11} {target:10} -> one covering plan in {lat:.3f} s")
+    for m in res.measures:
+        if m.valid is not None:
+            print(f"  (measure) {m.name:18} {m.valid} {m.detail.get('partitions')}")
     verdict = {True: "VALID", False: "INVALID", None: "UNKNOWN"}[res.valid]
     print(f"{verdict}: results in {res.out}")
 

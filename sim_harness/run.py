@@ -20,7 +20,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from sim_harness.checkers import Check, FleetView, check_all, verdict
+from sim_harness.checkers import Check, FleetView, check_all, measure_all, verdict
 from sim_harness.field import load_sensors
 from sim_harness.net import LoopbackNet, NetnsNet, is_root
 from sim_harness.proc import JsonLines, read_jsonl
@@ -93,6 +93,7 @@ class RunResult:
     checks: list[Check]
     valid: bool | None
     summary: dict[str, Any] = field(default_factory=dict)
+    measures: list[Check] = field(default_factory=list)
 
 
 class Run:
@@ -511,6 +512,7 @@ def run_scenario(sc: Scenario, out: Path, progress: Progress | None = None,
         run.close()
     checks = check_all(history)
     summary = summarise(sc, history, checks)
+    measures = measure_all(history)
     figures: list[str] = []
     if draw:
         from sim_harness.figures import draw_run
@@ -518,9 +520,10 @@ def run_scenario(sc: Scenario, out: Path, progress: Progress | None = None,
     results = {"scenario": {"name": sc.name, "uavs": sc.uavs, "sensors": len(run.sensors),
                             "netns": run.net.netns,
                             "faults": [f.to_map() for f in sc.faults]},
-               "summary": summary, "checks": [c.to_map() for c in checks], "figures": figures}
+               "summary": summary, "checks": [c.to_map() for c in checks],
+               "measures": [m.to_map() for m in measures], "figures": figures}
     (out / "results.json").write_text(json.dumps(results, indent=2, sort_keys=True) + "\n")
-    return RunResult(out, checks, verdict(checks), summary)
+    return RunResult(out, checks, verdict(checks), summary, measures)
 
 
 def print_progress(line: str) -> None:

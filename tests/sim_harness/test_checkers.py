@@ -16,6 +16,7 @@ from sim_harness.checkers import (
     check_coverage,
     check_messages,
     check_nothing_lost,
+    check_partition_sides,
     check_revisits,
     convergence_times,
     exit_code,
@@ -118,6 +119,18 @@ def test_no_convergence_during_a_partition_only_after_heal() -> None:
          plan(4.4, "uav-0", 3, "e3", P3), status(4.6, "uav-1", 3, "e3")]
     times = convergence_times(h)
     assert [(c["kind"], round(lat or -1, 3)) for c, lat in times] == [("run", 1.2), ("heal", 0.6)]
+
+
+def test_each_partition_side_agrees_on_its_own_plan() -> None:
+    split = {"t": 3.0, "kind": "partition", "groups": [["uav-0"], ["uav-1"]]}
+    alone0, alone1 = {"uav-0": ["a", "b", "c", "d"]}, {"uav-1": ["a", "b", "c", "d"]}
+    h = [*converged_two(), split, plan(3.5, "uav-0", 2, "s0", alone0),
+         plan(3.8, "uav-1", 2, "s1", alone1), {"t": 5.0, "kind": "heal"}]
+    c = check_partition_sides(h)
+    assert c.valid is True and c.detail["partitions"][0]["latency_s"] == [0.5, 0.8]
+    one_side = [*converged_two(), split, plan(3.5, "uav-0", 2, "s0", alone0), {"t": 5.0, "kind": "heal"}]
+    assert check_partition_sides(one_side).detail["never_agreed"] == [["uav-1"]]
+    assert check_partition_sides(converged_two()).valid is None
 
 
 def test_messages_counted_between_change_and_convergence() -> None:

@@ -53,6 +53,10 @@ def test_partition_and_heal_with_network_namespaces(tmp_path: Path) -> None:
     by = {c.name: c for c in res.checks}
     heal = [lat for kind, _, lat in by["convergence"].detail["by_change"] if kind == "heal"]
     assert heal, "the heal was measured"
+    from sim_harness.checkers import check_partition_sides
+    history = [json.loads(line) for line in (res.out / "history.jsonl").read_text().splitlines()]
+    sides = check_partition_sides(history)
+    assert sides.valid is True, sides.to_map()  # each side replanned on its own while split
     assert not leftover_namespaces("uf"), "every namespace of the run was deleted"
 
 
