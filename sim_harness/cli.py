@@ -11,7 +11,7 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import NoReturn
 
-from sim_harness.checkers import check_all, exit_code, verdict
+from sim_harness.checkers import check_all, exit_code, measure_all, verdict
 from sim_harness.proc import read_jsonl
 from sim_harness.run import RunResult, print_progress, run_scenario
 from sim_harness.scenario import Fault, Scenario, ScenarioError, load_scenario, random_scenario
@@ -84,8 +84,9 @@ def recheck(path: Path) -> int:
     if not path.is_file():
         sys.stderr.write(f"uav-sim: error: Expected a history.jsonl file, got {path}\n")
         return 2
-    checks = check_all(read_jsonl(path))
-    report(RunResult(path.parent, checks, verdict(checks)))
+    history = read_jsonl(path)
+    checks = check_all(history)
+    report(RunResult(path.parent, checks, verdict(checks), measures=measure_all(history)))
     return exit_code(verdict(checks))
 
 
