@@ -11,6 +11,7 @@ so paths far from the change stay exactly as they were (the paper's figures 4-6)
 
 from __future__ import annotations
 
+import itertools
 from collections.abc import Mapping, Sequence
 
 import numpy as np
@@ -101,6 +102,13 @@ def _adapt(
     routes = [old_routes.get(u, []) for u in ulist]
     touched = {r for r, u in enumerate(ulist) if u in old_uavs and len(routes[r]) != before_count[u]}
     tours = build_tours(xy, routes, params, depot_first=True)
+    # Intra-path search restarts only where a path changed: the rest is still locally optimal.
+    seeds: set[int] = set()
+    for p in previous.paths:
+        if p.uav in live and gone:
+            kept_here = [s for s in p.sensors if s in index]
+            for a, b in itertools.pairwise([*kept_here, *kept_here[:1]]):
+                seeds.update((index[a], index[b]))
 
     # Exceptions 1 and 4: orphans and new sensors go to the nearest path, cheapest position.
     incoming = sorted(orphans + fresh, key=lambda s: index[s])
@@ -113,6 +121,9 @@ def _adapt(
             r = tours.route_of[int(placed[int(t)])]
             tours.insert_cheapest(j, r)
             touched.add(r)
+            route = tours.routes[r]
+            at = tours.pos[j]
+            seeds.update((j, route[at - 1], route[(at + 1) % len(route)]))
 
     # Exception 2: each new UAV (in id order) splits the longest path in two. A UAV whose
     # sensors all left is idle, so it takes half of the longest path the same way.
@@ -138,9 +149,12 @@ def _adapt(
                 tours.insert_cheapest(dep, r)
             tours._index(r)
             touched.add(r)
+            seeds.update(tours.routes[r])
 
+    # Balancing starts from every sensor of a changed path, as the paper rebalances after each
+    # exception; paths no move reaches keep their exact order.
     active = {v for r in touched for v in tours.sensors_of(r)}
-    improve(tours, touched, active, params)
+    improve(tours, touched, seeds, params, active)
     new = tours_to_plan(tours, ids, ulist, sensors, params)
     moved = _churn(previous, new)
     return AdaptResult(new, len(moved), moved, applied)

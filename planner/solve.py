@@ -98,14 +98,16 @@ def build_tours(
 
 
 def improve(
-    tours: Tours, routes: set[int], seeds: set[int] | None, params: PlannerParams
+    tours: Tours, routes: set[int], seeds: set[int] | None, params: PlannerParams,
+    active: set[int] | None = None,
 ) -> set[int]:
-    """Alternate intra-path 2-opt/Or-opt and balancing between paths, starting from `seeds`
-    (every sensor if None) in `routes`, until neither helps; returns the routes changed."""
+    """Alternate intra-path 2-opt/Or-opt from `seeds` in `routes` and balancing between paths
+    from `active` (both default to every sensor), until neither helps; returns routes changed."""
     touched: set[int] = set()
     dirty = set(routes)
     k = params.neighbours
-    active = set(range(tours.n)) if seeds is None else set(seeds)
+    if active is None:
+        active = set(range(tours.n)) if seeds is None else set(seeds)
     intra = seeds
     for _ in range(max(1, params.rounds)):
         for r in sorted(dirty):

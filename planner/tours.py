@@ -23,13 +23,20 @@ class Tours(IntraSearch, InterSearch):
             grow = 2.0 * self.d(route[0], j) if m == 1 else 0.0
             route.append(j)
         else:
-            d = self.d
+            xs, ys, hyp = self.xs, self.ys, math.hypot
+            jx, jy = xs[j], ys[j]
             best_at, best_cost = 0, math.inf
+            u = route[-1]
+            ux, uy = xs[u], ys[u]
+            duj = hyp(ux - jx, uy - jy)
             for t in range(m):
-                u, w = route[t - 1], route[t]
-                c = d(u, j) + d(j, w) - d(u, w)
+                w = route[t]
+                wx, wy = xs[w], ys[w]
+                dwj = hyp(wx - jx, wy - jy)
+                c = duj + dwj - hyp(ux - wx, uy - wy)
                 if c < best_cost - EPS:
                     best_at, best_cost = t, c
+                ux, uy, duj = wx, wy, dwj
             route.insert(best_at, j)
             grow = best_cost
         self._index(r, self.lengths[r] + grow)
