@@ -437,8 +437,9 @@ class Runtime:
             return
         if self.vehicle.step(dt_s):
             cur = self.follower.current()
-            if cur is not None and self.service:
-                self.dispatch(ev.SensorReached(cur[0]))
+            if cur is not None:
+                if self.service:
+                    self.dispatch(ev.SensorReached(cur[0]))
                 nxt = self.follower.advance()
                 self.vehicle.goto(nxt[1] if nxt else None)
         reserve = self.cfg.fuel_reserve_s / self.cfg.fuel_s

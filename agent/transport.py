@@ -164,6 +164,7 @@ class MemoryTransport:
         self.token: str | None = None
         self.closed = False
         self.sent = 0
+        self.open_queries: dict[int, tuple[str, int]] = {}  # tag -> (key, answers to come)
 
     def token_event(self, key: str, alive: bool) -> None:
         if any(key_matches(k, key) for k in self.token_subs):
@@ -206,23 +207,32 @@ class MemoryTransport:
     def query(self, selector: str, payload: bytes | None, tag: int, timeout_s: float) -> None:
         key, _, params = selector.partition("?")
         self.sent += 1
-        for peer in self.net._peers(self.name):
-            if peer.closed:
-                continue
-            for qk in peer.queryables:
-                if key_matches(key, qk) or key_matches(qk, key):
-                    peer.deliver(QueryIn(key, payload, params, (self, tag)))
-                    break
-        # the end of replies comes after every answer a peer gives from its own loop; the fake
-        # marks it at once, and answers that come later are still delivered (as with zenoh)
-        self.deliver(ReplyIn(tag, key, None, done=True))
+        reached = [peer for peer in self.net._peers(self.name) if not peer.closed
+                   and any(key_matches(key, qk) or key_matches(qk, key) for qk in peer.queryables)]
+        if not reached:
+            self.deliver(ReplyIn(tag, key, None, done=True))
+            return
+        # like zenoh, the end of replies comes once every queryable reached has finished
+        self.open_queries[tag] = (key, len(reached))
+        for peer in reached:
+            peer.deliver(QueryIn(key, payload, params, (self, tag)))
+
+    def _finished(self, tag: int) -> None:
+        key, left = self.open_queries.pop(tag, ("", 0))
+        if left > 1:
+            self.open_queries[tag] = (key, left - 1)
+        elif left == 1:
+            self.deliver(ReplyIn(tag, key, None, done=True))
 
     def reply(self, handle: object, key: str, payload: bytes | None) -> None:
-        if payload is None or not isinstance(handle, tuple):
+        if not isinstance(handle, tuple):
             return
         asker, tag = handle
-        if isinstance(asker, MemoryTransport) and self.net.can_talk(self.name, asker.name):
+        if not isinstance(asker, MemoryTransport):
+            return
+        if payload is not None and self.net.can_talk(self.name, asker.name):
             asker.deliver(ReplyIn(tag, key, payload))
+        asker._finished(tag)
 
     def close(self) -> None:
         self.closed = True

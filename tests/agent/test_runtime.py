@@ -1,0 +1,80 @@
+"""The runtime loop over the in-memory transport: decoding, effects, flying, history, stop."""
+
+from __future__ import annotations
+
+import io
+import json
+import threading
+
+from agent.config import FAST
+from agent.node import Node, initial_state
+from agent.planning import PaperPlanner
+from agent.runtime import Runtime
+from agent.transport import MemoryNetwork
+from agent.vehicle import SimVehicle
+from shared_state import wire
+from shared_state.messages import PlanMsg, Status
+from tests.conftest import wait_until
+
+SQUARE = {"a": (0.0, 0.0), "b": (200.0, 0.0), "c": (200.0, 200.0), "d": (0.0, 200.0)}
+
+
+def start(net: MemoryNetwork, uav: str, service: bool = False) -> tuple[Runtime, threading.Thread,
+                                                                        io.StringIO]:
+    hist = io.StringIO()
+    node = Node(uav, FAST, PaperPlanner(), initial_state(SQUARE), incarnation=1)
+    rt = Runtime(node, "mem", FAST, SimVehicle(FAST.speed_mps, FAST.time_scale, FAST.fuel_s),
+                 hist, service=service)
+    transport = net.connect(uav, rt.enqueue)
+    t = threading.Thread(target=rt.run, args=(transport,), daemon=True)
+    t.start()
+    return rt, t, hist
+
+
+def stop(rt: Runtime, t: threading.Thread) -> None:
+    rt.stop.set()
+    rt.enqueue(None)
+    t.join(5)
+    assert not t.is_alive()
+
+
+def test_two_runtimes_agree_and_fly_their_paths() -> None:
+    net = MemoryNetwork()
+    seen: list[bytes] = []
+    spy = net.connect("spy", lambda item: seen.append(getattr(item, "payload", b"")))
+    spy.subscribe("uavfleet/mem/status/*")
+    (r0, t0, h0), (r1, t1, _h1) = start(net, "uav-0"), start(net, "uav-1")
+    try:
+        wait_until(lambda: r0.node.plan_key() is not None
+                   and r0.node.plan_key() == r1.node.plan_key(), 10.0, "one plan")
+        # a path of two or more sensors is flown in a loop: the follower moves on
+        busy = [r for r in (r0, r1) if len(r.follower.sensors) >= 2]
+        assert busy
+        start_index = busy[0].follower.index
+        wait_until(lambda: busy[0].follower.index != start_index, 10.0, "the UAV moves on")
+        statuses = [wire.decode(p, Status) for p in seen if p]
+        assert {s.uav for s in statuses} == {"uav-0", "uav-1"}
+    finally:
+        stop(r0, t0)
+        stop(r1, t1)
+    kinds = [json.loads(line)["kind"] for line in h0.getvalue().splitlines()]
+    assert kinds[0] == "start" and "adopt" in kinds
+
+
+def test_bad_and_spoofed_payloads_are_counted_and_dropped() -> None:
+    net = MemoryNetwork()
+    rt, t, _ = start(net, "uav-0")
+    evil = net.connect("evil", lambda item: None)
+    try:
+        wait_until(lambda: rt.node.plan_key() is not None, 10.0, "a plan")
+        key = rt.node.plan_key()
+        assert rt.node.adopted is not None
+        evil.put("uavfleet/mem/plan/uav-7", b"\x00garbage")
+        evil.put("uavfleet/mem/status/uav-7", b"")
+        # a valid plan claiming another proposer than its key: spoofing
+        newer = rt.node.adopted.with_epoch(99, rt.node.adopted.digest)
+        evil.put("uavfleet/mem/plan/uav-7", wire.encode(PlanMsg("uav-0", newer)))
+        wait_until(lambda: rt.counters.bad >= 3, 5.0, "three bad payloads counted")
+        assert rt.node.plan_key() == key
+    finally:
+        stop(rt, t)
