@@ -11,7 +11,6 @@ so paths far from the change stay exactly as they were (the paper's figures 4-6)
 
 from __future__ import annotations
 
-import itertools
 from collections.abc import Mapping, Sequence
 
 import numpy as np
@@ -105,10 +104,15 @@ def _adapt(
     # Intra-path search restarts only where a path changed: the rest is still locally optimal.
     seeds: set[int] = set()
     for p in previous.paths:
-        if p.uav in live and gone:
-            kept_here = [s for s in p.sensors if s in index]
-            for a, b in itertools.pairwise([*kept_here, *kept_here[:1]]):
-                seeds.update((index[a], index[b]))
+        if p.uav in live and len(old_routes[p.uav]) != len(p.sensors):
+            # The sensors on either side of each gap are the ends of a new edge.
+            alive = [s in index for s in p.sensors]
+            m = len(p.sensors)
+            for t in range(m):
+                if alive[t] and not alive[(t + 1) % m]:
+                    seeds.add(index[p.sensors[t]])
+                if alive[t] and not alive[t - 1]:
+                    seeds.add(index[p.sensors[t]])
 
     # Exceptions 1 and 4: orphans and new sensors go to the nearest path, cheapest position.
     incoming = sorted(orphans + fresh, key=lambda s: index[s])
