@@ -21,10 +21,11 @@ from pathlib import Path
 from typing import Any
 
 from sim_harness.checkers import Check, FleetView, check_all, measure_all, verdict
+from sim_harness.faults import FaultInjector
 from sim_harness.field import load_sensors
 from sim_harness.net import LoopbackNet, NetnsNet, is_root
 from sim_harness.proc import JsonLines, read_jsonl
-from sim_harness.scenario import HOSTILE_MODES, Fault, Scenario
+from sim_harness.scenario import Scenario
 from sim_harness.spawn import Child, Children, python_module
 
 log = logging.getLogger(__name__)
@@ -113,8 +114,6 @@ class Run:
         self.field_tail = Tail(out / "field.jsonl")
         self.visited: set[str] = set()
         self.sim: dict[str, dict[str, Any]] = {}  # per-UAV SimControl state (full messages)
-        self.groups: list[list[str]] | None = None
-        self.hostile: Child | None = None
         self.next_index = sc.uavs
         self.sensors = load_sensors(sc.field_path(), sc.sensors)
         self.sensor_file = out / "sensors.csv"
@@ -122,14 +121,13 @@ class Run:
         self.phase = "setup"
         self.t_start = time.time()
         self.last_line, self.last_print = "", 0.0
-        self.last_sim = 0.0
         self.conv_since: float | None = None  # the fleet has been converged since then
-        self.sim_used = False  # once a filter was set, its full state is repeated every second
         use_netns = sc.netns == "on" or (sc.netns == "auto" and is_root())
         if sc.netns == "on" and not is_root():
             raise PermissionError("Expected root for netns = \"on\"")
         # Last: nothing after this may fail before run_scenario's finally owns the namespaces.
         self.net: LoopbackNet | NetnsNet = NetnsNet() if use_netns else LoopbackNet()
+        self.faults = FaultInjector(self)
 
     # --- processes ---------------------------------------------------------------------
     def start(self) -> None:
@@ -252,8 +250,8 @@ class Run:
             if line != self.last_line or now - self.last_print >= 5.0:
                 self.progress(f"{now - self.t_start:6.1f} s {line}")
                 self.last_line, self.last_print = line, now
-            if now - self.last_sim >= SIM_RESEND_S:
-                self.resend_sim()
+            if now - self.faults.last_sim >= SIM_RESEND_S:
+                self.faults.resend_sim()
             if stop_when_converged and conv:
                 return True
             if now >= until:
@@ -268,149 +266,6 @@ class Run:
                 a.live = False
                 self.note("uav_down", uav=a.uav, how=f"exited {a.child.popen.returncode}")
 
-    # --- faults ------------------------------------------------------------------------
-    def targets(self, f: Fault) -> list[str]:
-        if f.target in ("", "*"):
-            return sorted(u for u, a in self.agents.items() if a.live)
-        return [f.target]
-
-    def resend_sim(self) -> None:
-        # A SimControl put to a paused or reconnecting UAV is lost with its link: repeat each
-        # live UAV's full filter state (idempotent), resets to defaults included.
-        self.last_sim = time.time()
-        if self.sim_used:
-            for uav in sorted(u for u, a in self.agents.items() if a.live):
-                self.send_sim(uav)
-
-    def send_sim(self, uav: str) -> None:
-        obs = self.observer_of(uav)
-        self.sim_used = True
-        if obs is not None:
-            obs.send({"cmd": "sim", "uav": uav, "msg": self.sim[uav]})
-
-    def apply(self, f: Fault, undo: list[tuple[float, Callable[[], None]]]) -> None:
-        """Inject one fault; schedule its undo (loss, delay, hostile) in `undo`."""
-        self.truth.write("fault", fault=f.to_map())
-        now = time.time()
-        if f.kind in ("kill9", "sigstop", "sigcont", "leave"):
-            a = self.agents.get(f.target)
-            if a is None:
-                return
-            if f.kind == "kill9" and a.child.alive():
-                a.child.signal(signal.SIGKILL)
-                if a.live:
-                    a.live = False
-                    self.note("uav_down", uav=a.uav, how="kill9")
-            elif f.kind == "sigstop" and a.live:
-                a.child.signal(signal.SIGSTOP)
-                a.live, a.stopped = False, True
-                self.note("uav_down", uav=a.uav, how="sigstop")
-            elif f.kind == "sigcont" and a.stopped:
-                a.child.signal(signal.SIGCONT)
-                a.live, a.stopped = True, False
-                self.note("uav_up", uav=a.uav, how="sigcont")
-            elif f.kind == "leave" and a.live:
-                obs = self.observer_of(a.uav)
-                if obs is not None:
-                    obs.send({"cmd": "ops", "uav": a.uav, "msg": {
-                        "op": f"home-{a.uav}-{int(now * 1000)}", "action": "go_home",
-                        "uav": a.uav}})
-                a.live = False
-                self.note("uav_down", uav=a.uav, how="leave")
-        elif f.kind == "join":
-            index = self.next_index
-            self.next_index += 1
-            a = self.spawn_agent(f.target, index)
-            self.note("uav_up", uav=a.uav, how="join")
-            self.watch(a)
-            if self.groups is not None:
-                self.groups[0].append(a.uav)
-                self.apply_groups()
-        elif f.kind == "sensors_die":
-            alive = sorted(self.view.sensors)
-            ids = list(f.args.get("sensors", []))
-            if not ids:
-                rng = random.Random(int(f.args.get("seed", self.rng.randrange(2**31))))
-                ids = rng.sample(alive, min(int(f.args.get("count", 1)), max(0, len(alive) - 1)))
-            ids = [s for s in ids if s in self.view.sensors]
-            self.kids.all["field"].send({"cmd": "die", "sensors": ids})
-            for s in sorted(ids):
-                self.note("sensor_down", sensor=s)
-        elif f.kind == "sensors_add":
-            xs = [s[1] for s in self.sensors]
-            ys = [s[2] for s in self.sensors]
-            prefix = str(f.args.get("prefix", "n"))
-            new = [(f"{prefix}{i:03d}", round(self.rng.uniform(min(xs), max(xs)), 1),
-                    round(self.rng.uniform(min(ys), max(ys)), 1))
-                   for i in range(int(f.args.get("count", 1)))]
-            self.kids.all["field"].send({"cmd": "add", "sensors": new})
-            self.sensors += new
-            for sid, x, y in new:
-                self.note("sensor_up", sensor=sid, x=x, y=y)
-        elif f.kind in ("loss", "delay"):
-            field_name, value = (("loss", float(f.args.get("rate", 0.1))) if f.kind == "loss"
-                                 else ("delay_ms", int(f.args.get("ms", 50))))
-            targets = [u for u in self.targets(f) if u in self.sim]
-            for uav in targets:
-                self.sim[uav][field_name] = value
-                self.send_sim(uav)
-
-            def reset(field_name: str = field_name, uavs: list[str] = targets) -> None:
-                for uav in uavs:
-                    self.sim[uav][field_name] = 0.0 if field_name == "loss" else 0
-                    self.send_sim(uav)
-            undo.append((now + float(f.args.get("duration_s", 2.0)), reset))
-        elif f.kind == "hostile":
-            self.start_hostile(f, undo, now)
-        elif f.kind == "partition":
-            groups = [list(g) for g in f.args.get("groups", [])]
-            if len(groups) < 2:
-                return
-            self.groups = groups
-            self.apply_groups()
-            self.note("partition", groups=groups)
-        elif f.kind == "heal" and self.groups is not None:
-            self.groups = None
-            self.apply_groups()
-            self.note("heal")
-
-    def apply_groups(self) -> None:
-        """Split (or join) the mesh: bridges under netns, SimControl blocked lists otherwise."""
-        groups = self.groups
-        if self.net.netns:
-            assert isinstance(self.net, NetnsNet)
-            self.net.heal()
-            if groups is not None:
-                side = [self.agents[u].index for g in groups[1:] for u in g if u in self.agents]
-                self.net.partition(side)
-            return
-        side_of = {u: i for i, g in enumerate(groups or []) for u in g}
-        for uav in sorted(self.agents):
-            blocked = [] if groups is None else sorted(
-                u for u in self.agents if u != uav and side_of.get(u, 0) != side_of.get(uav, 0))
-            if self.sim[uav]["blocked"] != blocked:
-                self.sim[uav]["blocked"] = blocked
-                self.send_sim(uav)
-
-    def start_hostile(self, f: Fault, undo: list[tuple[float, Callable[[], None]]], now: float) -> None:
-        if self.hostile is not None and self.hostile.alive():
-            return
-        modes = [m for m in f.args.get("modes", list(HOSTILE_MODES)) if m in HOSTILE_MODES]
-        live = sorted((a for a in self.agents.values() if a.live), key=lambda a: a.index)
-        argv = python_module(
-            "sim_harness.hostile", "--fleet", self.fleet, "--modes", ",".join(modes),
-            "--duration", str(float(f.args.get("duration_s", 2.0))),
-            "--seed", str(self.rng.randrange(2**31)),
-            "--victims", ",".join(a.uav for a in live),
-            *[x for a in live for x in ("--connect", a.endpoint)])
-        ns = self.net.ns_of(live[0].index) if self.net.netns and live else None
-        self.hostile = self.kids.spawn("hostile", argv, netns=ns)
-        hostile = self.hostile
-
-        def stop_hostile() -> None:
-            hostile.stop()
-        undo.append((now + float(f.args.get("duration_s", 2.0)) + 5.0, stop_hostile))
-
     # --- the whole run -----------------------------------------------------------------
     def execute(self) -> None:
         self.start()
@@ -422,7 +277,7 @@ class Run:
         undo: list[tuple[float, Callable[[], None]]] = []
         for f in self.sc.faults:
             self.wait_undo(t0 + f.t_s, undo)
-            self.apply(f, undo)
+            self.faults.apply(f, undo)
             self.progress(f"{time.time() - self.t_start:6.1f} s fault {f.kind} {f.target} "
                           f"{dict(f.args) or ''}")
         self.wait_undo(time.time(), undo)
