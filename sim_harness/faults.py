@@ -163,7 +163,7 @@ class FaultInjector:
             "--victims", ",".join(a.uav for a in live),
             *[x for a in live for x in ("--connect", a.endpoint)])
         ns = self.run.net.ns_of(live[0].index) if self.run.net.netns and live else None
-        self.hostile = self.run.kids.spawn("hostile", argv, netns=ns)
+        self.hostile = self.run.kids.spawn("hostile", argv, pipe=False, netns=ns)
         hostile = self.hostile
 
         def stop_hostile() -> None:

@@ -349,6 +349,11 @@ def summarise(sc: Scenario, history: list[dict[str, Any]], checks: list[Check]) 
         "readings": {k: lost.get(k) for k in ("produced", "delivered", "held", "lost")},
         "messages_per_change": by["messages_per_change"].detail.get("mean"),
         "churn_total": by["churn"].detail.get("total"),
+        # what the agents say they dropped (malformed, oversized, spoofed: the hostile peer)
+        "bad_messages_reported": sum(
+            max((int(e.get("bad_messages", 0)) for e in history
+                 if e["kind"] == "status" and e["uav"] == u), default=0)
+            for u in sorted({e["uav"] for e in history if e["kind"] == "status"})),
         "events": len(history),
     }
 
