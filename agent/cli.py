@@ -108,12 +108,18 @@ def main(argv: Sequence[str] | None = None) -> int:
     from agent.planning import PaperPlanner
     from agent.runtime import Runtime, open_history
     from agent.vehicle import SimVehicle
-    from agent.zenoh_transport import SessionError, SessionSpec, ZenohTransport, open_session
+    from agent.zenoh_transport import (
+        SessionError,
+        SessionSpec,
+        ZenohTransport,
+        fleet_salt,
+        open_session,
+    )
 
     try:
         spec = SessionSpec(listen=tuple(args.listen), connect=tuple(args.connect),
-                           index=args.index, lease_ms=cfg.lease_ms, keep_alive=cfg.keep_alive,
-                           multicast=args.multicast)
+                           index=args.index, salt=fleet_salt(args.fleet), lease_ms=cfg.lease_ms,
+                           keep_alive=cfg.keep_alive, multicast=args.multicast)
         field_spec = (SessionSpec(connect=(args.field_connect,), mode="client")
                       if args.field_connect else None)
     except ValueError as e:

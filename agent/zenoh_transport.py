@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import hashlib
 import json
 import logging
 import os
@@ -29,6 +30,7 @@ class SessionSpec:
     connect: tuple[str, ...] = ()
     mode: str = "peer"
     index: int | None = None  # fleet index -> fixed zenoh id ordered like the fleet
+    salt: int = 0  # fleet_salt(fleet): keeps fleets sharing a host apart (0: bare 0x10 + index)
     lease_ms: int = 1000
     keep_alive: int = 4
     multicast: bool = False
@@ -44,8 +46,19 @@ class SessionSpec:
 
 
 def zid_for_index(index: int, salt: int = 0) -> str:
-    """A fixed zenoh id ordered like the fleet index (field notes 3: no duplicate links)."""
+    """A fixed zenoh id ordered like the fleet index (field notes 3: no duplicate links).
+
+    With a salt (from the fleet name) the index sits in the low 32 bits under a fleet
+    prefix: still ordered like the index inside the fleet, but two fleets on one host never
+    share an id, even when one fleet's agent re-dials a port another fleet now listens on.
+    """
     return f"{0x10 + index:x}" if salt == 0 else f"{salt:x}{0x10 + index:08x}"
+
+
+def fleet_salt(fleet: str) -> int:
+    """A 24-bit, never-zero prefix for the zenoh ids of `fleet` (stable across processes)."""
+    h = int.from_bytes(hashlib.blake2b(fleet.encode(), digest_size=3).digest(), "big")
+    return h | 0x100000  # a leading nibble >= 1 keeps every id the same length
 
 
 def make_config(spec: SessionSpec, zid: str | None = None) -> Any:
@@ -55,7 +68,7 @@ def make_config(spec: SessionSpec, zid: str | None = None) -> Any:
     if zid is not None:
         c.insert_json5("id", json.dumps(zid))
     elif spec.index is not None:
-        c.insert_json5("id", json.dumps(zid_for_index(spec.index)))
+        c.insert_json5("id", json.dumps(zid_for_index(spec.index, spec.salt)))
     c.insert_json5("listen/endpoints", json.dumps(list(spec.listen)))
     c.insert_json5("connect/endpoints", json.dumps(list(spec.connect)))
     if spec.mode == "peer":
