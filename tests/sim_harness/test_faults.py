@@ -34,6 +34,8 @@ def test_scenario_recovers_and_loses_nothing(name: str, tmp_path: Path) -> None:
     res = run_file(name, tmp_path)
     assert res.valid is True, explain(res)
     assert res.summary["readings"]["lost"] == 0 and res.summary["readings"]["delivered"] > 0
+    if name == "hostile":  # the junk arrived, was counted and dropped, and changed nothing
+        assert res.summary["bad_messages_reported"] > 0
 
 
 def test_partition_and_heal_with_in_agent_filters(tmp_path: Path) -> None:
