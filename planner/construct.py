@@ -11,6 +11,13 @@ FloatArray = NDArray[np.float64]
 IntArray = NDArray[np.int64]
 
 
+def _norm(dx: FloatArray | float, dy: FloatArray | float) -> FloatArray:
+    """sqrt(dx^2 + dy^2) with IEEE-exact operations only (np.hypot is libm's and may differ in
+    the last bit between platforms; a decision must not)."""
+    out: FloatArray = np.sqrt(np.multiply(dx, dx) + np.multiply(dy, dy))
+    return out
+
+
 def maximin_seeds(xy: FloatArray, k: int, seed: int, max_swaps: int = 0) -> IntArray:
     """K widely separated sensor indices: start from K random ones, then (paper 2.1) replace one
     of the two closest seeds by the sensor farthest from the rest while the minimum separation grows.
@@ -47,14 +54,32 @@ def maximin_seeds(xy: FloatArray, k: int, seed: int, max_swaps: int = 0) -> IntA
     return chosen
 
 
+def _nearest_centre(xy: FloatArray, centres: FloatArray) -> IntArray:
+    """Index of the nearest centre of every point; ties go to the lowest centre index."""
+    k = len(centres)
+    if len(xy) * k <= 4_000_000:
+        dx = xy[:, 0:1] - centres[None, :, 0]
+        dy = xy[:, 1:2] - centres[None, :, 1]
+        nearest: IntArray = np.argmin(dx * dx + dy * dy, axis=1).astype(np.int64)
+        return nearest
+    # Large K: a KD-tree for the candidates, then the same exact comparison among them.
+    _, cand = cKDTree(centres).query(xy, k=min(k, 4))
+    cand = np.asarray(cand, dtype=np.int64).reshape(len(xy), -1)
+    dx = xy[:, 0:1] - centres[cand, 0]
+    dy = xy[:, 1:2] - centres[cand, 1]
+    d2 = dx * dx + dy * dy
+    order = np.lexsort((cand, d2), axis=1)[:, 0]
+    out: IntArray = cand[np.arange(len(xy)), order]
+    return out
+
+
 def kmeans(xy: FloatArray, seeds: IntArray, iterations: int) -> IntArray:
     """Lloyd's K-means from the seed sensors; every cluster keeps at least one sensor."""
     k = len(seeds)
     centres = xy[seeds].copy()
     labels = np.full(len(xy), -1, dtype=np.int64)
     for _ in range(max(1, iterations)):
-        _, new = cKDTree(centres).query(xy, k=1)
-        new = np.asarray(new, dtype=np.int64)
+        new = _nearest_centre(xy, centres)
         counts = np.bincount(new, minlength=k)
         for c in np.flatnonzero(counts == 0):
             # An empty cluster takes the sensor farthest from its centre (ties: lowest index).
@@ -111,15 +136,15 @@ def insertion_path(xy: FloatArray, start: list[int]) -> list[int]:
     members = list(start)
 
     def to_point(px: float, py: float) -> FloatArray:
-        out: FloatArray = np.hypot(rx - px, ry - py)
+        out: FloatArray = _norm(rx - px, ry - py)
         return out
 
     def exact(t: int) -> tuple[float, int]:
         m = np.array(members, dtype=np.int64)
         e = nxt[m]
         qx, qy = rx[t], ry[t]
-        cost = (np.hypot(xs[m] - qx, ys[m] - qy) + np.hypot(xs[e] - qx, ys[e] - qy)
-                - np.hypot(xs[m] - xs[e], ys[m] - ys[e]))
+        cost = (_norm(xs[m] - qx, ys[m] - qy) + _norm(xs[e] - qx, ys[e] - qy)
+                - _norm(xs[m] - xs[e], ys[m] - ys[e]))
         j = int(np.argmin(cost))  # first minimum: ties to the earliest member
         return float(cost[j]), int(m[j])
 
@@ -127,9 +152,9 @@ def insertion_path(xy: FloatArray, start: list[int]) -> list[int]:
     best_from = np.empty(len(rest), dtype=np.int64)
     m0 = np.array(members, dtype=np.int64)
     e0 = nxt[m0]
-    full = (np.hypot(rx[:, None] - xs[m0][None, :], ry[:, None] - ys[m0][None, :])
-            + np.hypot(rx[:, None] - xs[e0][None, :], ry[:, None] - ys[e0][None, :])
-            - np.hypot(xs[m0] - xs[e0], ys[m0] - ys[e0])[None, :])
+    full = (_norm(rx[:, None] - xs[m0][None, :], ry[:, None] - ys[m0][None, :])
+            + _norm(rx[:, None] - xs[e0][None, :], ry[:, None] - ys[e0][None, :])
+            - _norm(xs[m0] - xs[e0], ys[m0] - ys[e0])[None, :])
     j0 = np.argmin(full, axis=1)
     best_cost[:] = full[np.arange(len(rest)), j0]
     best_from[:] = m0[j0]
@@ -161,8 +186,8 @@ def insertion_path(xy: FloatArray, start: list[int]) -> list[int]:
         stale |= best_from == a
         ax, ay, qx, qy, bx, by = xs[a], ys[a], xs[q], ys[q], xs[b], ys[b]
         dq = to_point(qx, qy)
-        c1 = to_point(ax, ay) + dq - float(np.hypot(ax - qx, ay - qy))
-        c2 = dq + to_point(bx, by) - float(np.hypot(qx - bx, qy - by))
+        c1 = to_point(ax, ay) + dq - float(_norm(ax - qx, ay - qy))
+        c2 = dq + to_point(bx, by) - float(_norm(qx - bx, qy - by))
         # The new edges a->q and q->b; on a tie a->q wins, as if tried first.
         cmin = np.minimum(c1, c2)
         better = cmin < best_cost
