@@ -125,7 +125,8 @@ def test_plan_invariants(
     params = PlannerParams(depot=depot, minmax=minmax, perturbations=20)
     p = plan(sensors, uavs, params)
     check_valid(p, sensors, uavs)
-    assert plan(sensors, list(reversed(uavs)), params) == p, "deterministic, input order free"
+    shuffled = dict(reversed(list(sensors.items())))
+    assert plan(shuffled, list(reversed(uavs)), params) == p, "deterministic, input order free"
     back = from_record(to_record(p))
     assert (back.paths, back.cost, back.depot, back.exponent) == (p.paths, p.cost, p.depot, p.exponent)
     if len(set(p.lengths)) > 1:
