@@ -101,3 +101,16 @@ def test_a_uav_whose_sensors_all_left_takes_half_of_the_longest_path(
     r = adapt(p, square4, ["u0", "u1"])
     assert r.applied == ("sensors_left",)
     assert len(dict((x.uav, x.sensors) for x in r.plan.paths)[far]) == 2, "not left idle"
+
+
+@settings(max_examples=30, deadline=None)
+@given(sensors=fields(max_size=20), k=st.integers(min_value=1, max_value=5),
+       depot=st.booleans(), minmax=st.booleans())
+def test_adapt_without_a_change_keeps_every_path(
+    sensors: dict[str, tuple[float, float]], k: int, depot: bool, minmax: bool,
+) -> None:
+    params = PlannerParams(depot=(500.0, 500.0) if depot else None, minmax=minmax,
+                           perturbations=20)
+    p = plan(sensors, uav_ids(k), params)
+    r = adapt(p, sensors, uav_ids(k), params)
+    assert r.plan.paths == p.paths and r.churn == 0 and r.applied == ()
