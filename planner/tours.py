@@ -50,7 +50,10 @@ class Tours(IntraSearch, InterSearch):
             length = 0.0
         else:
             i, k = route[at - 1], route[(at + 1) % m]
-            length = self.lengths[r] - (self.d(i, j) + self.d(j, k) - self.d(i, k))
+            xs, ys, hyp = self.xs, self.ys, math.hypot
+            length = self.lengths[r] - (hyp(xs[i] - xs[j], ys[i] - ys[j])
+                                        + hyp(xs[j] - xs[k], ys[j] - ys[k])
+                                        - hyp(xs[i] - xs[k], ys[i] - ys[k]))
         del route[at]
         self.route_of[j] = -1
         self.pos[j] = -1
@@ -75,45 +78,53 @@ class Tours(IntraSearch, InterSearch):
 
     def best_insert(self, j: int) -> int:
         """Insert an unrouted sensor j where the objective grows least; returns its route."""
-        d = self.d
-        top = max(self.lengths, default=0.0)
-        best: tuple[tuple[float, float], int, int] | None = None
+        xs, ys, hyp, a, lengths = self.xs, self.ys, math.hypot, self.a, self.lengths
+        jx, jy = xs[j], ys[j]
+        top = max(lengths, default=0.0)
+        best_key = (math.inf, math.inf)
+        best_r = best_at = -1
+        tried: set[tuple[int, int]] = set()
 
         def consider(r: int, at: int, grow: float) -> None:
-            nonlocal best
-            new = self.lengths[r] + grow
-            if self.minmax:
-                k = (max(0.0, new - top), grow)
-            else:
-                k = (new**self.a - self.lengths[r] ** self.a, grow)
-            if best is None or k < best[0]:
-                best = (k, r, at)
+            nonlocal best_key, best_r, best_at
+            new = lengths[r] + grow
+            k = (max(0.0, new - top), grow) if self.minmax else (new**a - lengths[r] ** a, grow)
+            if k < best_key:
+                best_key, best_r, best_at = k, r, at
+
+        def edge(r: int, at: int) -> None:
+            # Between route[at - 1] and route[at] (cyclically); each edge is costed once.
+            if (r, at) in tried:
+                return
+            tried.add((r, at))
+            route = self.routes[r]
+            u, w = route[at - 1], route[at % len(route)]
+            ux, uy, wx, wy = xs[u], ys[u], xs[w], ys[w]
+            consider(r, at, hyp(ux - jx, uy - jy) + hyp(wx - jx, wy - jy) - hyp(ux - wx, uy - wy))
 
         def edges_at(r: int, p: int) -> None:
             route = self.routes[r]
             m = len(route)
             if m == 1:
-                consider(r, 1, 2.0 * d(route[0], j))
+                consider(r, 1, 2.0 * hyp(xs[route[0]] - jx, ys[route[0]] - jy))
                 return
-            u, w = route[(p - 1) % m], route[p]
-            consider(r, p, d(u, j) + d(j, w) - d(u, w))
-            u, w = route[p], route[(p + 1) % m]
-            consider(r, p + 1, d(u, j) + d(j, w) - d(u, w))
+            edge(r, p if p > 0 else m)
+            edge(r, p + 1)
 
+        route_of, pos = self.route_of, self.pos
         for m_ in self.nbrs[j]:
-            if self.route_of[m_] >= 0:
-                edges_at(self.route_of[m_], self.pos[m_])
+            if route_of[m_] >= 0:
+                edges_at(route_of[m_], pos[m_])
         for r, route in enumerate(self.routes):
             if not route:
                 consider(r, 0, 0.0)
-            elif self.n < len(self.xs):
-                edges_at(r, self.pos[self.n + r])
-        if best is None:
+            elif self.n < len(xs):
+                edges_at(r, pos[self.n + r])
+        if best_r < 0:
             for r, route in enumerate(self.routes):
                 for p in range(len(route)):
                     edges_at(r, p)
-        assert best is not None
-        (_, grow), r, at = best
-        self.routes[r].insert(at, j)
-        self._index(r, self.lengths[r] + grow)
-        return r
+        grow = best_key[1]
+        self.routes[best_r].insert(best_at, j)
+        self._index(best_r, lengths[best_r] + grow)
+        return best_r
