@@ -326,10 +326,8 @@ class FilteredTransport:
         self.inner.undeclare_token()
 
     def put(self, key: str, payload: bytes, *, block: bool = False) -> None:
-        # our own puts reach every peer; blocked peers drop them on their side (both run the
-        # filter symmetrically in a partition), so only loss applies here
-        if self.filter.drops():
-            return
+        # SimControl faults apply to incoming messages (PROTOCOL 4.9): our puts go out, and
+        # blocked peers drop them on their side (a partition filters both ends)
         self.inner.put(key, payload, block=block)
 
     def query(self, selector: str, payload: bytes | None, tag: int, timeout_s: float) -> None:
