@@ -57,19 +57,18 @@ def maximin_seeds(xy: FloatArray, k: int, seed: int, max_swaps: int = 0) -> IntA
 def _nearest_centre(xy: FloatArray, centres: FloatArray) -> IntArray:
     """Index of the nearest centre of every point; ties go to the lowest centre index."""
     k = len(centres)
-    if len(xy) * k <= 4_000_000:
+    if len(xy) * k <= 250_000:
         dx = xy[:, 0:1] - centres[None, :, 0]
         dy = xy[:, 1:2] - centres[None, :, 1]
         nearest: IntArray = np.argmin(dx * dx + dy * dy, axis=1).astype(np.int64)
         return nearest
     # Large K: a KD-tree for the candidates, then the same exact comparison among them.
     _, cand = cKDTree(centres).query(xy, k=min(k, 4))
-    cand = np.asarray(cand, dtype=np.int64).reshape(len(xy), -1)
+    cand = np.sort(np.asarray(cand, dtype=np.int64).reshape(len(xy), -1), axis=1)
     dx = xy[:, 0:1] - centres[cand, 0]
     dy = xy[:, 1:2] - centres[cand, 1]
-    d2 = dx * dx + dy * dy
-    order = np.lexsort((cand, d2), axis=1)[:, 0]
-    out: IntArray = cand[np.arange(len(xy)), order]
+    first = np.argmin(dx * dx + dy * dy, axis=1)  # candidates by index: ties to the lowest
+    out: IntArray = cand[np.arange(len(xy)), first]
     return out
 
 
