@@ -51,26 +51,19 @@ def neighbour_lists(xy: np.ndarray, k: int) -> list[list[int]]:
     kk = min(n, k + 1)
     _, idx = cKDTree(xy).query(xy, k=kk)
     idx = np.asarray(idx, dtype=np.int64).reshape(n, kk)
-    idx = np.minimum(idx, n - 1)  # a missing neighbour (index n) becomes a harmless repeat
     # Distances recomputed with IEEE-exact operations: the tree's own may differ in the last
     # bit between builds and platforms, and the order of neighbours steers the search.
     dx = xy[idx, 0] - xy[:, 0:1]
     dy = xy[idx, 1] - xy[:, 1:2]
     dist = np.sqrt(dx * dx + dy * dy)
+    # A sensor is not its own neighbour: it sorts last and is cut (if many sensors share a
+    # point it may be missing, and then the farthest of the kk is cut instead).
+    dist[idx == np.arange(n)[:, None]] = np.inf
     # Sort each row by (distance, index) so ties never depend on the tree's traversal order.
     rows = np.repeat(np.arange(n), kk)
-    order = np.lexsort((idx.ravel(), dist.ravel(), rows)).reshape(n, kk)
-    idx = idx.ravel()[order]
-    out = []
-    for i, row in enumerate(idx.tolist()):
-        seen: set[int] = set()
-        keep = []
-        for v in row:
-            if v != i and v not in seen:
-                seen.add(v)
-                keep.append(v)
-        out.append(keep[:k])
-    return out
+    order = np.lexsort((idx.ravel(), dist.ravel(), rows))
+    ranked: list[list[int]] = idx.ravel()[order].reshape(n, kk)[:, : kk - 1].tolist()
+    return ranked
 
 
 def build_tours(
