@@ -40,6 +40,7 @@ from agent.events import (
 from agent.planning import Planner
 from shared_state.exceptions import Exceptions, exceptions
 from shared_state.merge import apply, apply_all, merge, ops_records
+from shared_state.messages import MAX_READINGS
 from shared_state.model import (
     FleetState,
     Hlc,
@@ -259,8 +260,10 @@ class Node:
                 held[seq] = r
         if not held:
             return []
-        # store and forward: everything not yet acknowledged, oldest first
-        return [Query("data", ev.sensor, tuple(held[s] for s in sorted(held)))]
+        # store and forward: everything not yet acknowledged, oldest first, in batches the wire
+        # accepts (after a long ground-station outage the rest follows on later visits)
+        oldest = sorted(held)[:MAX_READINGS]
+        return [Query("data", ev.sensor, tuple(held[s] for s in oldest))]
 
     def _on_FieldSilent(self, ev: FieldSilent, now: float) -> list[Effect]:
         n = self.silent.get(ev.sensor, 0) + 1

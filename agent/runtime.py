@@ -84,6 +84,7 @@ class Counters:
     """What the agent counts for its status and for the benchmarks."""
 
     bad: int = 0  # payloads dropped by the decoder (or spoofed keys)
+    unsent: int = 0  # our own messages over a wire cap, not sent
     sent: int = 0  # puts and queries sent
     received: int = 0  # samples, queries and replies received
     errors: int = 0  # events whose handling raised (logged with a traceback)
@@ -408,13 +409,18 @@ class Runtime:
         tag = next(self.tags)
         payload: bytes | None = None
         kind = "state" if q.kind == "state_full" else q.kind
-        if kind == "state":
-            vv = q.body if isinstance(q.body, VersionVector) else None
-            payload = wire.encode(StateQuery(self.me, vv))
-        elif q.kind == "field":
-            payload = wire.encode(FieldQuery(self.me, int(q.body)))
-        elif q.kind == "data":
-            payload = wire.encode(DataMsg(q.target, self.me, tuple(q.body)))
+        try:
+            if kind == "state":
+                vv = q.body if isinstance(q.body, VersionVector) else None
+                payload = wire.encode(StateQuery(self.me, vv))
+            elif q.kind == "field":
+                payload = wire.encode(FieldQuery(self.me, int(q.body)))
+            elif q.kind == "data":
+                payload = wire.encode(DataMsg(q.target, self.me, tuple(q.body)))
+        except ValueError as err:  # over a wire cap: nothing is sent, the data stays held
+            log.warning("%s: not sending %s query to %s: %s", self.me, q.kind, q.target, err)
+            self.counters.unsent += 1
+            return
         self.queries[tag] = (kind, q.target, False)
         self.counters.count_sent("query_" + q.kind)
         self.transport.query(self.prefix + kind + "/" + q.target, payload, tag,

@@ -11,7 +11,7 @@ from agent.config import FAST
 from agent.node import REPLAN, Node, initial_state
 from agent.planning import PaperPlanner
 from shared_state.exceptions import exceptions
-from shared_state.messages import Reading
+from shared_state.messages import MAX_READINGS, DataMsg, Reading
 from shared_state.model import present_sensors
 from tests.agent.sim import Cluster
 
@@ -169,6 +169,17 @@ def test_store_and_forward_keeps_readings_until_acked() -> None:
     again = n.handle(ev.FieldReplied("s01", (Reading(2, 20, 2.0), Reading(3, 30, 3.0))), 5.1)
     assert [e for e in again if isinstance(e, ev.Query)] == [
         ev.Query("data", "s01", (Reading(2, 20, 2.0), Reading(3, 30, 3.0)))]
+
+
+def test_a_backlog_longer_than_the_wire_cap_is_forwarded_in_batches_oldest_first() -> None:
+    n = Node("uav-0", FAST, PLANNER, initial_state(FIELD), incarnation=1)
+    backlog = tuple(Reading(i, i, 0.0) for i in range(MAX_READINGS + 5))
+    (fwd,) = [e for e in n.handle(ev.FieldReplied("s01", backlog), 0.1) if isinstance(e, ev.Query)]
+    assert fwd.body == backlog[:MAX_READINGS]
+    DataMsg("s01", "uav-0", fwd.body)  # the batch is one the wire accepts
+    n.handle(ev.DataAcked("s01", MAX_READINGS - 1), 0.2)
+    (rest,) = [e for e in n.handle(ev.FieldReplied("s01", ()), 5.0) if isinstance(e, ev.Query)]
+    assert rest.body == backlog[MAX_READINGS:]
 
 
 def test_status_with_a_higher_plan_or_other_digest_triggers_rate_limited_queries() -> None:
