@@ -12,7 +12,7 @@ from numpy.random import PCG64, Generator
 
 from planner.tours import Tours
 
-STRINGS = 0.5  # share of rounds that ruin strings of consecutive sensors instead of a disc
+STRINGS = 0.8  # share of rounds that ruin strings of consecutive sensors instead of a disc
 
 
 def _strings(tours: Tours, centre: int, size: int, rng: Generator) -> list[int]:
