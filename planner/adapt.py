@@ -149,9 +149,9 @@ def _adapt(
                 dep = n + r
                 route.remove(dep)
                 tours.routes[r] = route
-                tours._index(r)
+                tours.reindex(r)
                 tours.insert_cheapest(dep, r)
-            tours._index(r)
+            tours.reindex(r)
             touched.add(r)
             seeds.update(tours.routes[r])
 

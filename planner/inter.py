@@ -112,8 +112,8 @@ class InterSearch(TourState):
                 rq = routes[q]
                 rp[pos[j]], rq[pos[m_]] = m_, j
                 wake += [rq[(bat - 1) % len(rq)], rq[(bat + 1) % len(rq)]]
-            self._index(p, bdp)
-            self._index(q, bdq)
+            self.reindex(p, bdp)
+            self.reindex(q, bdq)
             touched.update((p, q))
             woken.update(wake)
             moves += 1
@@ -207,8 +207,8 @@ class InterSearch(TourState):
                 new_p = [dp_, *head_p, *reversed([*head_q, sq[j]])]
                 new_q = [dq_, *reversed(tail_p), *tail_q[1:]]
             self.routes[p], self.routes[q] = new_p, new_q
-            self._index(p)
-            self._index(q)
+            self.reindex(p)
+            self.reindex(q)
             cache.pop(p, None)
             cache.pop(q, None)
             touched.update((p, q))

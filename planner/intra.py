@@ -61,7 +61,7 @@ class IntraSearch(TourState):
                     queue.append(v)
                     queued.add(v)
         if changed:
-            self._index(r)
+            self.reindex(r)
         return changed
 
     def _two_opt_at(self, route: list[int], pos: dict[int, int], a: int, cand: list[int]

@@ -49,7 +49,7 @@ def ruin_and_recreate(
     tours: Tours,
     rounds: int,
     seed: int,
-    reoptimise: Callable[[Tours, set[int], set[int]], None],
+    reoptimise: Callable[[Tours, set[int], set[int]], object],
     threshold: float = 0.01,
 ) -> int:
     """Run up to `rounds` ruin-and-recreate steps; leaves `tours` at the best found; returns accepts."""

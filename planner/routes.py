@@ -42,7 +42,7 @@ class TourState:
         self.lengths = [0.0] * len(routes)
         self.changed: set[int] = set()  # routes re-indexed since the caller last cleared it
         for r in range(len(routes)):
-            self._index(r)
+            self.reindex(r)
 
     # --- basic geometry -------------------------------------------------------------------
     def d(self, i: int, j: int) -> float:
@@ -56,7 +56,7 @@ class TourState:
             return 0.0
         return sum(self.d(route[i - 1], route[i]) for i in range(m))
 
-    def _index(self, r: int, length: float | None = None) -> None:
+    def reindex(self, r: int, length: float | None = None) -> None:
         """Refresh positions on route r and its length (recomputed unless the caller knows it)."""
         route = self.routes[r]
         route_of, pos = self.route_of, self.pos

@@ -97,7 +97,7 @@ def build_tours(
                     if c < best_cost:
                         best_at, best_cost = t, c
                 route.insert(best_at, dep)
-            tours._index(r)
+            tours.reindex(r)
     return tours
 
 
@@ -146,10 +146,6 @@ def tours_to_plan(
     return make_plan(out, sensors, params.exponent, params.depot, params.minmax)
 
 
-def _discard(_: object) -> None:
-    return None
-
-
 def plan(
     sensors: Mapping[str, Point], uavs: Sequence[str], params: PlannerParams | None = None
 ) -> Plan:
@@ -191,6 +187,6 @@ def _plan(sensors: Mapping[str, Point], uavs: Sequence[str], params: PlannerPara
         quick = replace(params, rounds=2)
         ruin_and_recreate(
             tours, rounds, params.seed,
-            lambda t, routes, active: _discard(improve(t, routes, active, quick)),
+            lambda t, routes, active: improve(t, routes, active, quick),
         )
     return tours_to_plan(tours, ids, ulist, sensors, params)

@@ -39,7 +39,7 @@ class Tours(IntraSearch, InterSearch):
                 ux, uy, duj = wx, wy, dwj
             route.insert(best_at, j)
             grow = best_cost
-        self._index(r, self.lengths[r] + grow)
+        self.reindex(r, self.lengths[r] + grow)
 
     def remove(self, j: int) -> None:
         """Take sensor j off its route."""
@@ -57,7 +57,7 @@ class Tours(IntraSearch, InterSearch):
         del route[at]
         self.route_of[j] = -1
         self.pos[j] = -1
-        self._index(r, length)
+        self.reindex(r, length)
 
     # --- ruin and recreate support ------------------------------------------------------------
     def snapshot(self) -> list[list[int]]:
@@ -68,7 +68,7 @@ class Tours(IntraSearch, InterSearch):
         """Bring `routes` back to a snapshot (all routes that changed since it was taken)."""
         for r in sorted(set(routes)):
             self.routes[r] = list(snap[r])
-            self._index(r)
+            self.reindex(r)
 
     def key(self) -> tuple[float, float]:
         """The objective, lower is better: (cost, 0), or (longest, total) under min-max."""
@@ -126,5 +126,5 @@ class Tours(IntraSearch, InterSearch):
                     edges_at(r, p)
         grow = best_key[1]
         self.routes[best_r].insert(best_at, j)
-        self._index(best_r, lengths[best_r] + grow)
+        self.reindex(best_r, lengths[best_r] + grow)
         return best_r

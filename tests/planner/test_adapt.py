@@ -10,8 +10,10 @@ from planner.adapt import ORDER
 from tests.planner.strategies import check_valid, fields, uav_ids
 
 
-def test_no_change_returns_the_same_paths(field124: dict[str, tuple[float, float]]) -> None:
-    p = plan(field124, uav_ids(16))
+def test_no_change_returns_the_same_paths(
+    field124: dict[str, tuple[float, float]], plan16: Plan
+) -> None:
+    p = plan16
     r = adapt(p, field124, uav_ids(16))
     assert r.plan == p
     assert (r.churn, r.moved, r.applied) == (0, (), ())
@@ -40,8 +42,8 @@ def test_uav_enters_splits_the_longest_path(square4: dict[str, tuple[float, floa
     assert r.churn == 2 and r.applied == ("uav_entered",)
 
 
-def test_sensors_leave_and_enter(field124: dict[str, tuple[float, float]]) -> None:
-    p = plan(field124, uav_ids(16))
+def test_sensors_leave_and_enter(field124: dict[str, tuple[float, float]], plan16: Plan) -> None:
+    p = plan16
     fewer = {s: v for s, v in field124.items() if s not in {"s000", "s001", "s002"}}
     r = adapt(p, fewer, uav_ids(16))
     check_valid(r.plan, fewer, uav_ids(16))
@@ -55,10 +57,12 @@ def test_sensors_leave_and_enter(field124: dict[str, tuple[float, float]]) -> No
     assert r2.plan.assignment()["n1"] == owner or r2.churn > 0
 
 
-def test_the_papers_scenario_is_local(field124: dict[str, tuple[float, float]]) -> None:
+def test_the_papers_scenario_is_local(
+    field124: dict[str, tuple[float, float]], plan16: Plan
+) -> None:
     """Figures 4-6: UAV 10 of 16 leaves; far-away subnets keep their paths."""
     uavs = uav_ids(16)
-    p = plan(field124, uavs)
+    p = plan16
     r = adapt(p, field124, [u for u in uavs if u != "uav-10"])
     check_valid(r.plan, field124, [u for u in uavs if u != "uav-10"])
     before = {x.uav: x.sensors for x in p.paths}

@@ -10,6 +10,7 @@ from pathlib import Path
 
 import pytest
 
+from planner.cli import main
 from planner.fileio import read_sensors, to_enu
 from tests.conftest import FIELD124, SHARED
 
@@ -20,6 +21,28 @@ def uav_plan(*args: str, env: dict[str, str] | None = None, cwd: Path | None = N
              ) -> subprocess.CompletedProcess[str]:
     cmd = [sys.executable, "-m", "planner.cli", *args]
     return subprocess.run(cmd, capture_output=True, text=True, timeout=120, env=env, cwd=cwd)
+
+
+class Ran:
+    """What an in-process `uav-plan` run returned and printed."""
+
+    def __init__(self, returncode: int, stdout: str, stderr: str) -> None:
+        self.returncode, self.stdout, self.stderr = returncode, stdout, stderr
+
+
+def in_process(capsys: pytest.CaptureFixture[str], *args: str) -> Ran:
+    """`uav-plan` through main() in this process (the bad-input paths import nothing new)."""
+    code = main(list(args))
+    out, err = capsys.readouterr()
+    return Ran(code, out, err)
+
+
+def test_bad_input_in_a_real_process_has_no_traceback(tmp_path: Path) -> None:
+    f = tmp_path / "dup.csv"
+    f.write_text("id,x,y\na,0,0\na,1,1\n")
+    r = uav_plan("plan", "--sensors", str(f), "--uavs", "2", "--out", str(tmp_path / "o.json"))
+    assert r.returncode == 2 and r.stderr.count("\n") == 1 and "Traceback" not in r.stderr
+    assert not (tmp_path / "o.json").exists()
 
 
 def test_plan_then_adapt_pass_the_contract_checker(tmp_path: Path) -> None:
@@ -62,13 +85,18 @@ def test_plan_json_is_byte_identical_across_processes(tmp_path: Path) -> None:
     assert outs[0] != outs[1]
 
 
-def test_depot_and_minmax_on_tsplib(tmp_path: Path) -> None:
-    tsp = SHARED / "bench" / "tsplib" / "eil51.tsp"
-    r = uav_plan("plan", "--sensors", str(tsp), "--uavs", "3", "--minmax", "--depot", "37,52")
+def test_depot_and_minmax_on_tsplib(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    # The first 16 nodes of eil51, as a TSPLIB file of its own (small: the test stays fast).
+    lines = (SHARED / "bench" / "tsplib" / "eil51.tsp").read_text().splitlines()
+    start = next(i for i, ln in enumerate(lines) if ln.startswith("NODE_COORD_SECTION"))
+    tsp = tmp_path / "eil16.tsp"
+    tsp.write_text("\n".join([*lines[: start + 1], *lines[start + 1 : start + 17], "EOF"]) + "\n")
+    r = in_process(capsys, "plan", "--sensors", str(tsp), "--uavs", "3", "--minmax",
+                   "--depot", "37,52")
     assert r.returncode == 0, r.stderr
     m = json.loads(r.stdout)
     assert m["depot"] == [37.0, 52.0] and len(m["paths"]) == 3
-    assert sorted(s for p in m["paths"] for s in p["sensors"]) == sorted(str(i) for i in range(1, 52))
+    assert sorted(s for p in m["paths"] for s in p["sensors"]) == sorted(str(i) for i in range(1, 17))
     assert m["cost"] == max(p["length"] for p in m["paths"])
 
 
@@ -120,11 +148,13 @@ BAD_CSV = {
 
 
 @pytest.mark.parametrize("name", sorted(BAD_CSV))
-def test_bad_sensor_files_exit_2_with_one_line(tmp_path: Path, name: str) -> None:
+def test_bad_sensor_files_exit_2_with_one_line(
+    tmp_path: Path, name: str, capsys: pytest.CaptureFixture[str]
+) -> None:
     f = tmp_path / name
     f.write_text(BAD_CSV[name])
     out = tmp_path / "out.json"
-    r = uav_plan("plan", "--sensors", str(f), "--uavs", "2", "--out", str(out))
+    r = in_process(capsys, "plan", "--sensors", str(f), "--uavs", "2", "--out", str(out))
     assert r.returncode == 2
     assert r.stderr.count("\n") == 1 and "Traceback" not in r.stderr, r.stderr
     assert not out.exists() and r.stdout == ""
@@ -146,9 +176,12 @@ def test_bad_sensor_files_exit_2_with_one_line(tmp_path: Path, name: str) -> Non
         ["plan", "--sensors", str(FIELD124), "--uavs", "2", "--png", "no/such/dir/p.png"],
     ],
 )
-def test_bad_arguments_exit_2_with_one_line(tmp_path: Path, args: list[str]) -> None:
+def test_bad_arguments_exit_2_with_one_line(
+    tmp_path: Path, args: list[str], capsys: pytest.CaptureFixture[str], monkeypatch: pytest.MonkeyPatch
+) -> None:
+    monkeypatch.chdir(tmp_path)
     out = tmp_path / "out.json"
-    r = uav_plan(*args, "--out", str(out), cwd=tmp_path)
+    r = in_process(capsys, *args, "--out", str(out))
     assert r.returncode == 2
     assert r.stderr.count("\n") == 1 and "Traceback" not in r.stderr, r.stderr
     assert not out.exists() and r.stdout == ""
@@ -167,10 +200,10 @@ def test_bad_arguments_exit_2_with_one_line(tmp_path: Path, args: list[str]) -> 
         '{"format": "uav-plan/1", "epoch": 0, "exponent": 4, "cost": 0, "digest": "00", "paths": []}',
     ],
 )
-def test_bad_plan_files_exit_2(tmp_path: Path, text: str) -> None:
+def test_bad_plan_files_exit_2(tmp_path: Path, text: str, capsys: pytest.CaptureFixture[str]) -> None:
     old, out = tmp_path / "old.json", tmp_path / "new.json"
     old.write_text(text)
-    r = uav_plan("adapt", "--plan", str(old), "--sensors", str(FIELD124), "--uavs", "3",
+    r = in_process(capsys, "adapt", "--plan", str(old), "--sensors", str(FIELD124), "--uavs", "3",
                  "--out", str(out))
     assert r.returncode == 2
     assert r.stderr.count("\n") == 1 and "Traceback" not in r.stderr, r.stderr

@@ -9,7 +9,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from planner import PlannerParams, from_record, plan, to_record
+from planner import Plan, PlannerParams, from_record, plan, to_record
 from planner.construct import hull_order, insertion_path, maximin_seeds
 from tests.planner.strategies import check_valid, crossings, fields, uav_ids
 
@@ -152,8 +152,11 @@ def test_search_never_worsens_the_construction(
     assert searched.cost <= built.cost * (1 + 1e-9) + 1e-9
 
 
-def test_field124_matches_the_papers_subnet_sizes(field124: dict[str, tuple[float, float]]) -> None:
-    p = plan(field124, uav_ids(16))
+def test_field124_matches_the_papers_subnet_sizes(
+    field124: dict[str, tuple[float, float]], plan16: Plan
+) -> None:
+    p = plan16
+    check_valid(p, field124, uav_ids(16))
     sizes = sorted(len(x.sensors) for x in p.paths)
     assert sizes[0] >= 3 and sizes[-1] <= 14, sizes  # the paper: 5 to 11
     assert max(p.lengths) / min(p.lengths) < 2.5
