@@ -2,11 +2,11 @@
 
 from planner.adapt import adapt
 from planner.model import AdaptResult, Path, Plan
-from planner.params import FAST, PlannerParams
+from planner.params import FAST, QUALITY, PlannerParams
 from planner.record import from_record, to_record
 from planner.solve import plan
 
 __all__ = [
-    "FAST", "AdaptResult", "Path", "Plan", "PlannerParams", "adapt", "from_record", "plan",
-    "to_record",
+    "FAST", "QUALITY", "AdaptResult", "Path", "Plan", "PlannerParams", "adapt", "from_record",
+    "plan", "to_record",
 ]
