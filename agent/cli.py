@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import argparse
+import ctypes
+import ctypes.util
 import gc
 import logging
 import math
@@ -20,6 +22,7 @@ from agent.config import PRESETS, AgentConfig, load_toml
 from shared_state.plan import ID_RE
 
 CLOSE_DEADLINE_S = 0.6  # SIGTERM -> exit within 1 s even when close() hangs (field notes 1.7)
+M_ARENA_MAX = -8  # glibc mallopt parameter (malloc.h)
 
 
 class _Parser(argparse.ArgumentParser):
@@ -90,6 +93,9 @@ def config_from(args: argparse.Namespace) -> AgentConfig:
 def main(argv: Sequence[str] | None = None) -> int:
     """Parse flags, open the zenoh session(s), run the agent until a signal or a leave."""
     args = build_parser().parse_args(argv)
+    # before numpy loads (the sensors reader imports the planner): the planner's arrays are
+    # tiny, so BLAS worker threads (numpy's and scipy's each) only cost memory and wake-ups
+    os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
     if not ID_RE.match(args.id) or not ID_RE.match(args.fleet):
         sys.stderr.write(f"uav-agent: error: bad --id or --fleet (must match {ID_RE.pattern})\n")
         return 2
@@ -104,6 +110,11 @@ def main(argv: Sequence[str] | None = None) -> int:
         format=f"%(asctime)s {args.id} %(levelname)s %(name)s: %(message)s")
     # the RX pool must be larger than any set of peers lost at once (field notes 3.4)
     os.environ.setdefault("ZENOH_RUNTIME", "(rx: (worker_threads: 16))")
+    libc = _libc()
+    if libc is not None:
+        # zenoh's ~20 threads would each get a glibc malloc arena (up to 8 per core), each
+        # keeping its own freed pages resident; two arenas serve an agent's few allocations
+        libc.mallopt(M_ARENA_MAX, 2)
     from agent.node import Node, initial_state
     from agent.planning import PaperPlanner
     from agent.runtime import Runtime, open_history
@@ -156,6 +167,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     # them on every collection of an otherwise idle agent
     gc.collect()
     gc.freeze()
+    if libc is not None:
+        runtime.trim = lambda: libc.malloc_trim(0)  # hand freed heap pages back (planner runs)
+        runtime.trim()
     try:
         runtime.run(transport)
     finally:
@@ -166,6 +180,17 @@ def main(argv: Sequence[str] | None = None) -> int:
     logging.shutdown()
     sys.stderr.flush()
     os._exit(code)
+
+
+def _libc() -> ctypes.CDLL | None:
+    """glibc, for its malloc tuning (None elsewhere: the agent runs without the tuning)."""
+    name = ctypes.util.find_library("c")
+    try:
+        libc = ctypes.CDLL(name or "libc.so.6")
+        libc.mallopt, libc.malloc_trim  # noqa: B018 - both exist in glibc only
+    except (OSError, AttributeError):
+        return None
+    return libc
 
 
 def _bounded_close(transport: object) -> None:

@@ -9,6 +9,7 @@ import logging
 import queue
 import threading
 import time
+from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -48,6 +49,7 @@ from shared_state.model import FleetState
 from shared_state.sync import VersionVector, state_digest
 
 log = logging.getLogger(__name__)
+TRIM, TRIM_AFTER_S = "_trim", 1.0  # a runtime timer (not the node's): malloc_trim after adopting
 
 
 @dataclass
@@ -109,6 +111,11 @@ class Runtime:
         self.service = service  # query the field at each sensor (off when no field runs)
         self.clock = clock
         self.inbox: queue.SimpleQueue[Inbound | None] = queue.SimpleQueue()
+        # heartbeats wait here without waking the loop: they are handled at its next wake-up
+        # (a timer, a vehicle step, any other item; at most step_s later). ~30 statuses/s in a
+        # 16-fleet each cost a futex wake, a GIL hand-off and a loop pass otherwise
+        self.heartbeats: deque[Inbound] = deque()
+        self._status_prefix = self.prefix + "status/"
         self.timers = Timers()
         self.later: list[tuple[float, int, Inbound]] = []  # delayed deliveries (--sim-control)
         self.counters = Counters()
@@ -124,12 +131,18 @@ class Runtime:
         self.transport: Transport | None = None
         self._delayed_fns: list[tuple[float, Callable[[], None]]] = []
         self._exit_at: float | None = None
+        # returns freed heap to the OS (set by the CLI to glibc's malloc_trim): run once a
+        # while after a plan is adopted, when the planner's temporaries are garbage
+        self.trim: Callable[[], object] | None = None
 
     # ---- wiring ------------------------------------------------------------------------
 
     def enqueue(self, item: Inbound | None) -> None:
         """The only thing zenoh callbacks do (field notes 1.6): hand the item to our loop."""
-        self.inbox.put(item)
+        if isinstance(item, SampleIn) and item.key.startswith(self._status_prefix):
+            self.heartbeats.append(item)  # deque.append is atomic: no lock, no wake-up
+        else:
+            self.inbox.put(item)
 
     def attach(self, transport: Transport) -> None:
         """Declare everything on `transport` (called from the worker thread)."""
@@ -168,20 +181,23 @@ class Runtime:
         """Run until stopped (signal, leave) on the worker thread that owns `transport`."""
         self.attach(transport)
         self.dispatch(ev.Started())
-        next_step = self.clock() + self.cfg.step_s
+        step = self.cfg.step_s
+        last_step = self.clock()
         while not self.stop.is_set():
             now = self.clock()
+            next_step = last_step + step
             wake = min(next_step, self.timers.next_at() or next_step)
             if self._delayed_fns:
                 wake = min(wake, min(t for t, _ in self._delayed_fns))
+            batch: list[Inbound] = []
             try:
                 item = self.inbox.get(timeout=max(0.0, wake - now))
             except queue.Empty:
-                item = None
+                pass
             else:
                 if item is None:
                     break  # the stop sentinel
-                batch = [item]
+                batch.append(item)
                 # drain what is already queued before looking at timers (cheap batching)
                 while True:
                     try:
@@ -192,6 +208,9 @@ class Runtime:
                         self.stop.set()
                         break
                     batch.append(more)
+            while self.heartbeats:
+                batch.append(self.heartbeats.popleft())
+            if batch:
                 # plans and membership first: after a replan every adopter's status floods
                 # the queues of agents that have not yet seen the plan itself
                 batch.sort(key=self._priority)
@@ -203,11 +222,19 @@ class Runtime:
                 self._delayed_fns = [(t, f) for t, f in self._delayed_fns if t > now]
                 for f in ready:
                     f()
-            for name in self.timers.pop_due(now):
-                self.dispatch(ev.TimerFired(name))
-            if now >= next_step:
-                self.fly(now - next_step + self.cfg.step_s)
-                next_step = now + self.cfg.step_s
+            fired = self.timers.pop_due(now)
+            for name in fired:
+                if name == TRIM:
+                    if self.trim is not None:
+                        self.trim()
+                else:
+                    self.dispatch(ev.TimerFired(name))
+            # a timer wake-up within half a step of the next step takes the step with it, so
+            # the 2 Hz status timer and the 4 Hz steps share wake-ups (the step uses the true
+            # elapsed time, so the kinematics do not change)
+            if now >= next_step or (fired and now >= next_step - step / 2):
+                self.fly(now - last_step)
+                last_step = now
 
     def _priority(self, item: Inbound) -> int:
         if isinstance(item, TokenIn):
@@ -384,6 +411,8 @@ class Runtime:
             self._answer(e.handle, key, payload)
         elif isinstance(e, ev.Adopt):
             self.follow(e.plan)
+            if self.trim is not None:
+                self.timers.set(TRIM, now + TRIM_AFTER_S)
             self.record("adopt", {"epoch": e.plan.epoch, "digest": e.plan.digest,
                                   "previous": list(e.previous) if e.previous else None,
                                   "covers": sum(len(p.sensors) for p in e.plan.paths),
