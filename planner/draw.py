@@ -31,8 +31,14 @@ def _colours(*plans: Plan) -> dict[str, str]:
     # One colour per UAV id across every panel, so a UAV keeps its colour before and after.
     import matplotlib.colors as mcolors
 
-    palette: list[str] = [*(str(c) for c in mcolors.TABLEAU_COLORS.values()), "#000000", "#8b4513", "#2f4f4f", "#6a5acd"]
     uavs = sorted({u for p in plans for u in p.uavs})
+    if len(uavs) <= 10:
+        palette = [str(c) for c in mcolors.TABLEAU_COLORS.values()]
+    else:
+        import matplotlib
+
+        cmap = matplotlib.colormaps["tab20"]
+        palette = [str(mcolors.to_hex(cmap(i))) for i in range(20)]
     return {u: palette[i % len(palette)] for i, u in enumerate(uavs)}
 
 
@@ -50,9 +56,10 @@ def _panel(ax: Any, plan: Plan, sensors: Mapping[str, Point], title: str | None,
         ax.plot([q[0] for q in pts], [q[1] for q in pts], "o", color=colour, ms=3.5)
         cx = sum(q[0] for q in pts) / len(pts)
         cy = sum(q[1] for q in pts) / len(pts)
-        ax.annotate(p.uav, (cx, cy), color=colour, fontsize=8, ha="center", va="center",
+        # Black text on a box edged in the path's colour: readable for light colours too.
+        ax.annotate(p.uav, (cx, cy), color="black", fontsize=8, ha="center", va="center",
                     fontweight="bold", bbox={"boxstyle": "round,pad=0.15", "fc": "white",
-                                             "ec": colour, "alpha": 0.8})
+                                             "ec": colour, "lw": 1.5, "alpha": 0.85})
     stray = [sensors[s] for s in sorted(sensors) if s not in on_path]
     if stray:
         ax.plot([q[0] for q in stray], [q[1] for q in stray], "x", color="grey", ms=4)
