@@ -92,6 +92,8 @@ def config_from(args: argparse.Namespace) -> AgentConfig:
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Parse flags, open the zenoh session(s), run the agent until a signal or a leave."""
+    if argv is None:
+        _reexec_optimized()
     args = build_parser().parse_args(argv)
     # before numpy loads (the sensors reader imports the planner): the planner's arrays are
     # tiny, so BLAS worker threads (numpy's and scipy's each) only cost memory and wake-ups
@@ -180,6 +182,24 @@ def main(argv: Sequence[str] | None = None) -> int:
     logging.shutdown()
     sys.stderr.flush()
     os._exit(code)
+
+
+def _reexec_optimized() -> None:
+    """Become `python -OO <the same command line>` (same pid), unless already or opted out.
+
+    numpy's and scipy's docstrings are ~2 MB of every agent's resident memory, and nothing
+    here reads a docstring; the asserts -OO drops are type narrowing only. An agent process
+    starts once, so the second interpreter start (~50 ms) is paid once. UAV_AGENT_OPTIMIZE=0
+    keeps the interpreter as launched (for debugging with asserts).
+    """
+    if sys.flags.optimize >= 2 or os.environ.get("UAV_AGENT_OPTIMIZE", "1") == "0":
+        return
+    orig = list(getattr(sys, "orig_argv", ()))
+    if not orig or not os.path.isabs(sys.executable):
+        return
+    sys.stdout.flush()
+    sys.stderr.flush()
+    os.execv(sys.executable, [sys.executable, "-OO", *orig[1:]])
 
 
 def _libc() -> ctypes.CDLL | None:

@@ -1,8 +1,10 @@
 """Fleet convergence on this machine: kill -9 and SIGSTOP latency, idle CPU and RSS, messages.
 
     .venv/bin/python benchmarks/convergence_bench.py [--agents 16] [--trials 20] [--out FILE]
+        [--baseline OLD.json]
 
-Writes JSON (default benchmarks/results/convergence.json). Latency is measured by an outside
+Writes JSON (default benchmarks/results/convergence.json); with --baseline, the headline
+numbers of an earlier run and the ratios new / old are added. Latency is measured by an outside
 observer: from the signal to the first moment every survivor's latest status names the same
 new plan, a plan that covers every sensor with the survivors only.
 """
@@ -111,6 +113,24 @@ def obs_messages(obs: Observer) -> int:
         return len(obs.log)
 
 
+HEADLINES = (("idle", "cpu_pct_mean"), ("idle", "cpu_pct_max"), ("idle", "rss_mb_mean"),
+             ("idle", "rss_mb_max"), ("idle", "pss_mb_mean"), ("kill9", "p50_ms"),
+             ("kill9", "p99_ms"), ("sigstop", "p50_ms"), ("sigstop", "max_ms"))
+
+
+def compare(old: dict[str, Any], new: dict[str, Any]) -> tuple[dict[str, Any], dict[str, Any]]:
+    """The headline numbers of an earlier run, and new / old for each (None if missing)."""
+    base: dict[str, Any] = {"note": old.get("note")} if old.get("note") else {}
+    ratios: dict[str, Any] = {}
+    for section, key in HEADLINES:
+        name = f"{section}.{key}"
+        a = old.get(section, {}).get(key)
+        b = new.get(section, {}).get(key)
+        base[name] = a
+        ratios[name] = round(b / a, 3) if a and b is not None else None
+    return base, ratios
+
+
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__)
     p.add_argument("--agents", type=int, default=16)
@@ -118,6 +138,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--stop-trials", type=int, default=5)
     p.add_argument("--idle-s", type=float, default=10.0)
     p.add_argument("--workdir", type=Path, help="keep agent histories here (default: temp)")
+    p.add_argument("--baseline", type=Path, help="an earlier result JSON to compare against")
     p.add_argument("--out", type=Path,
                    default=REPO / "benchmarks" / "results" / "convergence.json")
     args = p.parse_args(argv)
@@ -146,6 +167,7 @@ def main(argv: list[str] | None = None) -> int:
                 "window_s": round(w1 - w0, 2), "cpu_pct_mean": statistics.fmean(cpu),
                 "cpu_pct_max": max(cpu), "rss_mb_mean": statistics.fmean(rss),
                 "rss_mb_max": max(rss), "pss_mb_mean": statistics.fmean(pss),
+                "pss_mb_max": max(pss),
                 "status_per_s_fleet": (obs_messages(obs) - m0) / (w1 - w0)}
             kills = []
             for i in range(args.trials):
@@ -174,6 +196,8 @@ def main(argv: list[str] | None = None) -> int:
     result["puts_window"] = "from the fault to 1 s after agreement, every agent, every kind"
     result["targets"] = {"kill9_p50_ms": 150, "kill9_p99_ms": 500, "sigstop_ms": 1300,
                          "idle_cpu_pct": 2.0, "rss_mb": 80}
+    if args.baseline is not None:
+        result["baseline"], result["ratios"] = compare(json.loads(args.baseline.read_text()), result)
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text(json.dumps(result, indent=2, sort_keys=True) + "\n")
     summary = {k: v for k, v in result.items() if k not in ("kill9", "sigstop")}
