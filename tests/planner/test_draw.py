@@ -10,7 +10,7 @@ from planner import PlannerParams, adapt, plan
 
 pytest.importorskip("matplotlib")
 
-from planner.draw import draw_pair, draw_plan  # noqa: E402
+from planner.draw import draw_pair, draw_plan
 
 PNG = b"\x89PNG\r\n\x1a\n"
 
