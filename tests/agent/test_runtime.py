@@ -10,7 +10,7 @@ from agent.config import FAST
 from agent.node import Node, initial_state
 from agent.planning import PaperPlanner
 from agent.runtime import Runtime
-from agent.transport import MemoryNetwork
+from agent.transport import MemoryNetwork, SampleIn
 from agent.vehicle import SimVehicle
 from shared_state import wire
 from shared_state.messages import PlanMsg, Status
@@ -76,5 +76,42 @@ def test_bad_and_spoofed_payloads_are_counted_and_dropped() -> None:
         evil.put("uavfleet/mem/plan/uav-7", wire.encode(PlanMsg("uav-0", newer)))
         wait_until(lambda: rt.counters.bad >= 3, 5.0, "three bad payloads counted")
         assert rt.node.plan_key() == key
+    finally:
+        stop(rt, t)
+
+
+def _status(uav: str, digest: str) -> bytes:
+    return wire.encode(Status(uav, 1, 1, 1, 0.0, 0.0, 1.0, "active", None, digest, 0, (uav,)))
+
+
+def test_heartbeats_wait_for_the_next_wake_up_other_items_wake_the_loop() -> None:
+    node = Node("uav-0", FAST, PaperPlanner(), initial_state(SQUARE), incarnation=1)
+    rt = Runtime(node, "mem", FAST, SimVehicle())
+    rt.enqueue(SampleIn("uavfleet/mem/status/uav-9", _status("uav-9", node.state_digest())))
+    assert len(rt.heartbeats) == 1 and rt.inbox.empty()  # queued, nobody woken
+    rt.enqueue(SampleIn("uavfleet/mem/plan/uav-9", b"x"))
+    rt.enqueue(SampleIn("uavfleet/mem/statusx/uav-9", b"x"))  # not a heartbeat key
+    assert len(rt.heartbeats) == 1 and rt.inbox.qsize() == 2
+
+
+def test_a_queued_heartbeat_is_handled_and_the_heap_trimmed_after_a_plan() -> None:
+    net = MemoryNetwork()
+    trims: list[float] = []
+    hist = io.StringIO()
+    node = Node("uav-0", FAST, PaperPlanner(), initial_state(SQUARE), incarnation=1)
+    rt = Runtime(node, "mem", FAST, SimVehicle(FAST.speed_mps, FAST.time_scale, FAST.fuel_s),
+                 hist)
+    rt.trim = lambda: trims.append(rt.clock())
+    t = threading.Thread(target=rt.run, args=(net.connect("uav-0", rt.enqueue),), daemon=True)
+    t.start()
+    peer = net.connect("uav-9", lambda item: None)
+    try:
+        wait_until(lambda: rt.node.plan_key() is not None, 10.0, "a plan")
+        adopted_at = rt.clock()
+        peer.put("uavfleet/mem/status/uav-9", _status("uav-9", rt.node.state_digest()))
+        # handled at the loop's next wake-up (a step, 0.25 s at most), without a wake of its own
+        wait_until(lambda: "uav-9" in rt.node.evidence, 5.0, "the heartbeat handled")
+        wait_until(lambda: bool(trims), 5.0, "malloc_trim after adopting")
+        assert trims[-1] >= adopted_at - 0.5
     finally:
         stop(rt, t)
