@@ -110,7 +110,7 @@ def test_a_uav_dropped_by_an_adopted_plan_reenters_only_on_fresh_evidence() -> N
     assert n.replan_at is None
     # fresh evidence newer than the plan: it re-enters and we replan
     n.handle(ev.UavAlive("uav-2"), 2.0)
-    assert n.view == ("uav-0", "uav-1", "uav-2") and n.replan_at is not None
+    assert tuple(n.view) == ("uav-0", "uav-1", "uav-2") and n.replan_at is not None
 
 
 def test_a_status_saying_leaving_drops_the_uav_at_once() -> None:
