@@ -187,10 +187,11 @@ def main(argv: Sequence[str] | None = None) -> int:
 def _reexec_optimized() -> None:
     """Become `python -OO <the same command line>` (same pid), unless already or opted out.
 
-    numpy's and scipy's docstrings are ~2 MB of every agent's resident memory, and nothing
-    here reads a docstring; the asserts -OO drops are type narrowing only. An agent process
-    starts once, so the second interpreter start (~50 ms) is paid once. UAV_AGENT_OPTIMIZE=0
-    keeps the interpreter as launched (for debugging with asserts).
+    Measured 5 MB less resident memory per running agent (numpy's and scipy's docstrings
+    and what they pin), and nothing here reads a docstring; the asserts -OO drops are type
+    narrowing only. The second interpreter start costs ~50 ms once the -OO bytecode is
+    cached (under PYTHONDONTWRITEBYTECODE compile it once: agent/README.md).
+    UAV_AGENT_OPTIMIZE=0 keeps the interpreter as launched (for debugging with asserts).
     """
     if sys.flags.optimize >= 2 or os.environ.get("UAV_AGENT_OPTIMIZE", "1") == "0":
         return
