@@ -6,10 +6,14 @@ STAMP := $(VENV)/.installed
 
 .PHONY: demo test lint bench clean
 
+# Agents run under -OO (agent/cli.py): the install caches that bytecode once, so no agent
+# start recompiles numpy and scipy (this machine sets PYTHONDONTWRITEBYTECODE).
 $(STAMP): pyproject.toml
 	test -x $(BIN)/python || $(PY) -m venv $(VENV)
 	$(BIN)/python -m pip install --quiet --upgrade pip
 	$(BIN)/python -m pip install --quiet -e '.[test,bench]'
+	site=$$($(BIN)/python -c 'import sysconfig; print(sysconfig.get_paths()["purelib"])'); \
+	  $(BIN)/python -OO -m compileall -q -j 2 "$$site/numpy" "$$site/scipy" "$$site/msgpack" "$$site/zenoh" > /dev/null
 	touch $(STAMP)
 
 demo: $(STAMP)
