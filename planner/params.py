@@ -19,8 +19,8 @@ class PlannerParams:
     seed_swaps: int = 0  # maximin replacement steps; 0 means 4 K (it stops when it stops growing)
     max_evaluations: int = 20_000_000  # move budget: candidate moves evaluated in one call
     rounds: int = 8  # alternations of inter-path balancing and intra-path 2-opt / Or-opt
-    # Ruin-and-recreate rounds after local search; -1 means auto: clamp(300000 // N, 100, 1000),
-    # 0.3-2.5 s on fields of 50-100 sensors (min-max with a depot is the slowest), ~0.15 s at
+    # Ruin-and-recreate rounds after local search; -1 means auto: clamp(400000 // N, 100, 1000),
+    # 0.3-2.5 s on fields of 50-100 sensors (min-max with a depot is the slowest), ~0.2 s at
     # N = 1000, a few per cent of the time at N = 10000.
     perturbations: int = -1
 
@@ -57,7 +57,7 @@ class PlannerParams:
         """The number of ruin-and-recreate rounds for a field of n sensors."""
         if self.perturbations >= 0:
             return self.perturbations
-        return min(1000, max(100, 300_000 // max(n, 1)))
+        return min(1000, max(100, 400_000 // max(n, 1)))
 
 
 FAST = PlannerParams(neighbours=8, kmeans_iterations=20, rounds=3, max_evaluations=2_000_000,

@@ -54,7 +54,15 @@ class TourState:
         m = len(route)
         if m < 2:
             return 0.0
-        return sum(self.d(route[i - 1], route[i]) for i in range(m))
+        # The same sum in the same order as sum(d(route[i - 1], route[i])) (0.0 + x == 0 + x for
+        # x >= 0), without the method calls: reindex runs this after every ruin-and-recreate edit.
+        xs, ys, hyp = self.xs, self.ys, math.hypot
+        total = 0.0
+        u = route[-1]
+        for w in route:
+            total += hyp(xs[u] - xs[w], ys[u] - ys[w])
+            u = w
+        return total
 
     def reindex(self, r: int, length: float | None = None) -> None:
         """Refresh positions on route r and its length (recomputed unless the caller knows it)."""
