@@ -6,6 +6,7 @@ import hashlib
 import json
 import logging
 import os
+import re
 import threading
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -21,6 +22,95 @@ import zenoh
 
 log = logging.getLogger(__name__)
 
+# Certificate common names of the non-UAV principals the ACL knows (agent/README.md, Security)
+OPERATOR_CN = "operator"  # may put on ops/** and sim/**, and read everything
+FIELD_CN = "field"  # the sensor field and ground station on the mesh: field/** and data/**
+ACL_MESSAGES = ("put", "delete", "declare_subscriber", "query", "reply", "declare_queryable",
+                "liveliness_token", "declare_liveliness_subscriber", "liveliness_query")
+
+
+@dataclass(frozen=True, slots=True)
+class TlsSpec:
+    """Mutual TLS with a fleet CA and the zenoh ACL of DESIGN.md 7 (field notes 4).
+
+    `peers` are the UAV ids (= certificate CNs) allowed to speak for themselves in `fleet`:
+    zenoh ACL rules cannot say "the sender's own CN", so one subject per id is generated.
+    """
+
+    ca: str
+    cert: str
+    key: str
+    fleet: str
+    peers: tuple[str, ...]
+
+    def __post_init__(self) -> None:
+        for name in ("ca", "cert", "key", "fleet"):
+            if not getattr(self, name):
+                raise ValueError(f"Expected a non-empty TLS {name}, got {getattr(self, name)!r}")
+        if not self.peers:
+            raise ValueError("Expected at least one TLS peer id, got none")
+        bad = sorted(p for p in self.peers if not _ACL_ID_RE.match(p))
+        if bad:
+            raise ValueError(f"Expected TLS peer ids like uav-3, got {', '.join(bad)}")
+        reserved = sorted({OPERATOR_CN, FIELD_CN} & set(self.peers))
+        if reserved:
+            raise ValueError(f"Expected UAV ids other than {', '.join(reserved)}, got them")
+
+
+# the id syntax of shared_state.plan.ID_RE: no key-expression wildcards can slip into a rule
+_ACL_ID_RE = re.compile(r"^[A-Za-z0-9_.:-]{1,64}$")
+
+
+def acl_config(fleet: str, peers: Sequence[str]) -> dict[str, Any]:
+    """The zenoh `access_control` block: default deny; each UAV puts only under its own id.
+
+    Every UAV id in `peers` (its certificate CN) may put, delete, declare a queryable,
+    reply and hold a liveliness token only on its own keys; everyone in the fleet (UAVs,
+    the operator, the field) may subscribe and query anything under `uavfleet/<fleet>/`;
+    the operator may also put on ops/** and sim/**; the field may put, reply and declare
+    queryables on field/** and data/**. This peer sends anything under the prefix to all.
+    """
+    p = f"uavfleet/{fleet}/"
+    rules: list[dict[str, Any]] = [
+        {"id": "fleet-read", "flows": ["ingress"], "permission": "allow",
+         "messages": ["declare_subscriber", "declare_liveliness_subscriber", "liveliness_query",
+                      "query"],
+         "key_exprs": [p + "**"]},
+        {"id": "fleet-egress", "flows": ["egress"], "permission": "allow",
+         "messages": list(ACL_MESSAGES), "key_exprs": [p + "**"]},
+        {"id": "operator-input", "flows": ["ingress"], "permission": "allow",
+         "messages": ["put", "delete"], "key_exprs": [p + "ops/**", p + "sim/**"]},
+        {"id": "field-input", "flows": ["ingress"], "permission": "allow",
+         "messages": ["put", "delete", "reply", "declare_queryable"],
+         "key_exprs": [p + "field/**", p + "data/**"]},
+    ]
+    subjects: list[dict[str, Any]] = [
+        {"id": "operator", "cert_common_names": [OPERATOR_CN]},
+        {"id": "field", "cert_common_names": [FIELD_CN]},
+    ]
+    policies: list[dict[str, Any]] = [
+        {"rules": ["fleet-read", "fleet-egress", "operator-input"], "subjects": ["operator"]},
+        {"rules": ["fleet-read", "fleet-egress", "field-input"], "subjects": ["field"]},
+    ]
+    # subject and rule ids are positional: a UAV id may hold characters an ACL id should not
+    for i, uav in enumerate(sorted(set(peers))):
+        own = [p + f"{kind}/{uav}" for kind in ("status", "gossip", "plan", "state")]
+        served = [p + f"plan/{uav}", p + f"state/{uav}"]
+        rules += [
+            {"id": f"own-put-{i}", "flows": ["ingress"], "permission": "allow",
+             "messages": ["put", "delete"], "key_exprs": own},
+            {"id": f"own-token-{i}", "flows": ["ingress"], "permission": "allow",
+             "messages": ["liveliness_token"], "key_exprs": [p + f"alive/{uav}"]},
+            {"id": f"own-serve-{i}", "flows": ["ingress"], "permission": "allow",
+             "messages": ["declare_queryable", "reply"], "key_exprs": served},
+        ]
+        subjects.append({"id": f"uav-{i}", "cert_common_names": [uav]})
+        policies.append({"rules": ["fleet-read", "fleet-egress", f"own-put-{i}",
+                                   f"own-token-{i}", f"own-serve-{i}"],
+                         "subjects": [f"uav-{i}"]})
+    return {"enabled": True, "default_permission": "deny", "rules": rules,
+            "subjects": subjects, "policies": policies}
+
 
 @dataclass(frozen=True, slots=True)
 class SessionSpec:
@@ -34,6 +124,7 @@ class SessionSpec:
     lease_ms: int = 1000
     keep_alive: int = 4
     multicast: bool = False
+    tls: TlsSpec | None = None  # None: plain tcp/ as before; else tls/ endpoints only, mTLS, ACL
 
     def __post_init__(self) -> None:
         if self.mode not in ("peer", "client"):
@@ -43,6 +134,8 @@ class SessionSpec:
         for ep in (*self.listen, *self.connect):
             if "/" not in ep:
                 raise ValueError(f"Expected an endpoint like tcp/127.0.0.1:7447, got {ep!r}")
+            if self.tls is not None and not ep.startswith("tls/"):
+                raise ValueError(f"Expected tls/ endpoints with TLS on, got {ep!r}")
 
 
 def zid_for_index(index: int, salt: int = 0) -> str:
@@ -91,6 +184,16 @@ def make_config(spec: SessionSpec, zid: str | None = None) -> Any:
     c.insert_json5("transport/link/tx/queue/size", json.dumps(
         {"control": 1, "real_time": 1, "interactive_high": 1, "interactive_low": 1,
          "data_high": 1, "data": 2, "data_low": 1, "background": 1}))
+    if spec.tls is not None:
+        t = spec.tls
+        c.insert_json5("transport/link/protocols", json.dumps(["tls"]))  # refuse plain tcp
+        # one key pair for both directions: every UAV is both server and client
+        c.insert_json5("transport/link/tls", json.dumps({
+            "root_ca_certificate": t.ca,
+            "listen_private_key": t.key, "listen_certificate": t.cert,
+            "connect_private_key": t.key, "connect_certificate": t.cert,
+            "enable_mtls": True, "verify_name_on_connect": True}))
+        c.insert_json5("access_control", json.dumps(acl_config(t.fleet, t.peers)))
     return c
 
 
