@@ -9,14 +9,16 @@ import gc
 import logging
 import math
 import os
+import re
 import signal
 import sys
 import threading
 import time
 from collections.abc import Sequence
+from dataclasses import dataclass
 from pathlib import Path
 from types import FrameType
-from typing import NoReturn
+from typing import Any, NoReturn
 
 from agent.config import PRESETS, AgentConfig, load_toml
 from shared_state.plan import ID_RE
@@ -69,7 +71,87 @@ def build_parser() -> argparse.ArgumentParser:
                    help="fly without querying the field (no sensor field is running)")
     p.add_argument("--multicast", action="store_true", help="enable multicast scouting")
     p.add_argument("--log-level", default="INFO", help="stderr log level")
+    p.add_argument("--tls-ca", help="fleet CA certificate (PEM): mutual TLS and the ACL on")
+    p.add_argument("--tls-cert", help="this UAV's certificate (PEM, CN = its id)")
+    p.add_argument("--tls-key", help="this UAV's private key (PEM)")
+    p.add_argument("--tls-peers", help="UAV ids the ACL lets speak for themselves: "
+                   "uav-0,uav-1 or uav-{0..15} (this UAV's id is always added)")
     return p
+
+
+@dataclass(frozen=True, slots=True)
+class TlsOptions:
+    """The TLS files and the ACL's UAV ids, from the flags or the TOML `[tls]` table."""
+
+    ca: str
+    cert: str
+    key: str
+    peers: tuple[str, ...]
+
+
+_RANGE_RE = re.compile(r"^(.*)\{(\d+)\.\.(\d+)\}(.*)$")
+
+
+def parse_peers(text: str) -> tuple[str, ...]:
+    """`uav-0,uav-1` or `uav-{0..15}` (ranges inclusive, mixable) -> sorted unique ids."""
+    out: set[str] = set()
+    for item in (t.strip() for t in text.split(",")):
+        if not item:
+            continue
+        m = _RANGE_RE.match(item)
+        if m is None:
+            names = [item]
+        else:
+            lo, hi = int(m.group(2)), int(m.group(3))
+            if hi < lo or hi - lo >= 10_000:
+                raise ValueError(f"Expected a range {{lo..hi}} with lo <= hi, got {item!r}")
+            names = [f"{m.group(1)}{i}{m.group(4)}" for i in range(lo, hi + 1)]
+        for name in names:
+            if not ID_RE.match(name):
+                raise ValueError(f"Expected TLS peer ids matching {ID_RE.pattern}, got {name!r}")
+            out.add(name)
+    return tuple(sorted(out))
+
+
+def tls_from(args: argparse.Namespace) -> TlsOptions | None:
+    """TLS options (flags win over `[tls]` in --config), or None: all three files or none."""
+    table: dict[str, Any] = {}
+    if args.config is not None:
+        _, doc = load_toml(args.config)
+        raw = doc.get("tls", {})
+        if not isinstance(raw, dict):
+            raise ValueError(f"Expected a [tls] table in {args.config}, got {type(raw).__name__}")
+        unknown = sorted(set(raw) - {"ca", "cert", "key", "peers"})
+        if unknown:
+            raise ValueError(f"Expected [tls] keys ca, cert, key, peers, got {', '.join(unknown)}")
+        table = raw
+    files: dict[str, str] = {}
+    for name in ("ca", "cert", "key"):
+        v = getattr(args, f"tls_{name}") or table.get(name)
+        if v is not None:
+            if not isinstance(v, str) or not v:
+                raise ValueError(f"Expected [tls] {name} a path, got {v!r}")
+            files[name] = v
+    peers_raw = args.tls_peers if args.tls_peers is not None else table.get("peers")
+    if not files:
+        if peers_raw is not None:
+            raise ValueError("--tls-peers needs --tls-ca, --tls-cert and --tls-key")
+        return None
+    missing = [f"--tls-{n}" for n in ("ca", "cert", "key") if n not in files]
+    if missing:
+        raise ValueError(f"--tls-ca, --tls-cert and --tls-key go together; missing {', '.join(missing)}")
+    for name, path in files.items():
+        try:
+            with open(path, "rb") as fh:
+                fh.read(1)
+        except OSError as e:
+            raise ValueError(f"cannot read --tls-{name} {path}: {e.strerror or e}") from None
+    if isinstance(peers_raw, list) and all(isinstance(x, str) for x in peers_raw):
+        peers_raw = ",".join(peers_raw)
+    if not isinstance(peers_raw, str):
+        raise ValueError("--tls-peers (or [tls] peers) is required with TLS: the ACL's UAV ids")
+    peers = tuple(sorted({*parse_peers(peers_raw), args.id}))
+    return TlsOptions(files["ca"], files["cert"], files["key"], peers)
 
 
 def read_sensors(path: Path) -> dict[str, tuple[float, float]]:
@@ -103,6 +185,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 2
     try:
         cfg = config_from(args)
+        tls = tls_from(args)
         sensors = read_sensors(args.sensors)
     except (OSError, ValueError) as e:
         sys.stderr.write(f"uav-agent: error: {e}\n")
@@ -124,15 +207,19 @@ def main(argv: Sequence[str] | None = None) -> int:
     from agent.zenoh_transport import (
         SessionError,
         SessionSpec,
+        TlsSpec,
         ZenohTransport,
         fleet_salt,
         open_session,
     )
 
     try:
+        tls_spec = (TlsSpec(tls.ca, tls.cert, tls.key, args.fleet, tls.peers)
+                    if tls is not None else None)
         spec = SessionSpec(listen=tuple(args.listen), connect=tuple(args.connect),
                            index=args.index, salt=fleet_salt(args.fleet), lease_ms=cfg.lease_ms,
-                           keep_alive=cfg.keep_alive, multicast=args.multicast)
+                           keep_alive=cfg.keep_alive, multicast=args.multicast, tls=tls_spec)
+        # the field/data link is a separate radio network (client mode): it stays plain tcp
         field_spec = (SessionSpec(connect=(args.field_connect,), mode="client")
                       if args.field_connect else None)
     except ValueError as e:
