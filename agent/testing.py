@@ -17,7 +17,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from agent.zenoh_transport import SessionSpec, open_session
+from agent.cli import parse_peers
+from agent.zenoh_transport import SessionSpec, TlsSpec, open_session
 from shared_state import wire
 from shared_state.messages import Message, OpsCommand, PlanMsg, SimControl, StateReply, Status
 from shared_state.plan import PlanRecord
@@ -49,10 +50,11 @@ class AgentProc:
     proc: subprocess.Popen[bytes]
     history: Path
     stderr: Path
+    scheme: str = "tcp"  # "tls" when the fleet runs mutual TLS
 
     @property
     def endpoint(self) -> str:
-        return f"tcp/127.0.0.1:{self.port}"
+        return f"{self.scheme}/127.0.0.1:{self.port}"
 
     def alive(self) -> bool:
         return self.proc.poll() is None
@@ -88,6 +90,10 @@ class Fleet:
     # zenoh RX workers per agent: more than the peers one agent can lose at once (field
     # notes 3.4); raise it for fleets larger than 16
     rx_workers: int = 16
+    # mutual TLS and the ACL (agent/README.md, Security): a directory made by agent.pki with
+    # ca.pem and <uav>.pem / <uav>.key for every agent spawned; None keeps plain tcp/
+    tls: Path | None = None
+    tls_peers: str = "uav-{0..31}"  # the ACL's UAV ids (--tls-peers)
     agents: dict[str, AgentProc] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
@@ -115,13 +121,17 @@ class Fleet:
                     if a.index < index]
         hist = self.workdir / f"{uav}.jsonl"
         err = self.workdir / f"{uav}.stderr"
+        scheme = "tcp" if self.tls is None else "tls"
         cmd = [sys.executable, "-m", "agent.cli", "--id", uav, "--fleet", self.name,
-               "--sensors", str(self.sensors), "--listen", f"tcp/127.0.0.1:{port}",
+               "--sensors", str(self.sensors), "--listen", f"{scheme}/127.0.0.1:{port}",
                "--index", str(index), "--history", str(hist), "--preset", self.preset]
         for c in connects:
             cmd += ["--connect", c]
         if not self.service:
             cmd.append("--no-service")
+        if self.tls is not None:  # before `extra`, so a test can swap in other files
+            cmd += ["--tls-ca", str(self.tls / "ca.pem"), "--tls-cert", str(self.tls / f"{uav}.pem"),
+                    "--tls-key", str(self.tls / f"{uav}.key"), "--tls-peers", self.tls_peers]
         cmd += [*self.extra, *extra]
         full_env = {**os.environ, "PYTHONPATH": str(REPO),
                     "ZENOH_RUNTIME": f"(rx: (worker_threads: {self.rx_workers}))", **(env or {})}
@@ -129,13 +139,23 @@ class Fleet:
             proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=fh, env=full_env,
                                     cwd=str(REPO), start_new_session=True,
                                     preexec_fn=_die_with_parent)
-        a = AgentProc(uav, index, port, proc, hist, err)
+        a = AgentProc(uav, index, port, proc, hist, err, scheme)
         self.agents[uav] = a
         return a
 
     def start(self, n: int, extra: Sequence[str] = ()) -> list[AgentProc]:
         """Spawn agents 0..n-1."""
         return [self.spawn(i, extra=extra) for i in range(n)]
+
+    def tls_spec(self, cn: str = "operator", directory: Path | None = None,
+                 ca: Path | None = None) -> TlsSpec:
+        """TLS for an outside session with certificate `cn` (from `directory`, default the
+        fleet's) trusting `ca` (default the fleet CA), under this fleet's ACL."""
+        if self.tls is None:
+            raise ValueError("Expected a fleet started with tls=<pki directory>, got tls=None")
+        d = directory or self.tls
+        return TlsSpec(str(ca or self.tls / "ca.pem"), str(d / f"{cn}.pem"), str(d / f"{cn}.key"),
+                       self.name, parse_peers(self.tls_peers))
 
     def endpoints(self) -> list[str]:
         return [a.endpoint for a in sorted(self.agents.values(), key=lambda a: a.index)]
@@ -193,14 +213,15 @@ def spawn_fleet(n: int, workdir: Path, sensors: Path, **kw: Any) -> Iterator[Fle
 class Observer:
     """A zenoh session outside the fleet: statuses, plans, state, and ops/sim input."""
 
-    def __init__(self, fleet: str, connect: Sequence[str], count_puts: bool = False) -> None:
+    def __init__(self, fleet: str, connect: Sequence[str], count_puts: bool = False,
+                 tls: TlsSpec | None = None) -> None:
         self.fleet = fleet
         self.prefix = f"uavfleet/{fleet}/"
         self.lock = threading.Lock()
         self.statuses: dict[str, tuple[float, Status]] = {}
         self.log: list[tuple[float, str, tuple[int, str] | None]] = []  # (t, uav, plan key)
         self.bad = 0
-        self.session = open_session(SessionSpec(connect=tuple(connect)))
+        self.session = open_session(SessionSpec(connect=tuple(connect), tls=tls))
         self._sub = self.session.declare_subscriber(self.prefix + "status/*", self._on_status)
         self.puts: list[tuple[float, str]] = []  # (t, kind) of every put on the fleet's keys
         self._all = (self.session.declare_subscriber(self.prefix + "**", self._on_put)
