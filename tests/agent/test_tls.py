@@ -1,24 +1,27 @@
-"""Integration: agents over mutual TLS with the ACL (DESIGN.md 7), real processes on loopback."""
+"""Mutual TLS and the ACL (DESIGN.md 7): real agent processes on loopback, and the flags and config."""
 
 from __future__ import annotations
 
 import dataclasses
+import json
 import time
 from collections.abc import Iterator, Sequence
 from pathlib import Path
 from typing import Any
 
 import pytest
+from hypothesis import given
+from hypothesis import strategies as st
 
+from agent.cli import build_parser, main, parse_peers, tls_from
+from agent.pki import main as pki_main
 from agent.pki import make_ca, make_cert, make_fleet
 from agent.testing import Fleet, Observer, covers
-from agent.zenoh_transport import SessionSpec, TlsSpec, open_session
+from agent.zenoh_transport import SessionSpec, TlsSpec, acl_config, make_config, open_session
 from shared_state import wire
 from shared_state.messages import PlanMsg, Status
 from shared_state.plan import PlanRecord
 from tests.conftest import FIELD124, wait_until
-
-pytestmark = pytest.mark.integration
 
 UAVS = ("uav-0", "uav-1", "uav-2")
 
@@ -84,6 +87,7 @@ def adopted_digests(f: Fleet) -> set[str]:
             if line.get("kind") == "adopt"}
 
 
+@pytest.mark.integration
 def test_three_agents_converge_over_mutual_tls(tls_fleet: Fleet, obs: Observer,
                                                sensor_ids: list[str]) -> None:
     assert all(ep.startswith("tls/127.0.0.1:") for ep in tls_fleet.endpoints())
@@ -94,6 +98,7 @@ def test_three_agents_converge_over_mutual_tls(tls_fleet: Fleet, obs: Observer,
         assert st is not None and st.live == UAVS
 
 
+@pytest.mark.integration
 def test_peer_with_a_rogue_ca_cert_cannot_connect_or_inject(
         tls_fleet: Fleet, obs: Observer, pki: tuple[Path, Path], sensor_ids: list[str]) -> None:
     plan = agreed_plan(obs, UAVS, sensor_ids, 30.0)
@@ -124,6 +129,7 @@ def test_peer_with_a_rogue_ca_cert_cannot_connect_or_inject(
         honest.close()
 
 
+@pytest.mark.integration
 def test_valid_cert_cannot_publish_under_another_uavs_id(
         tls_fleet: Fleet, obs: Observer, sensor_ids: list[str]) -> None:
     plan = agreed_plan(obs, UAVS, sensor_ids, 30.0)
@@ -158,3 +164,145 @@ def test_valid_cert_cannot_publish_under_another_uavs_id(
         if token is not None:
             token.undeclare()
         spoof.close()
+
+
+# --- flags, config and the generated ACL (no processes) ---
+
+def _args(*flags: str) -> Any:
+    return build_parser().parse_args(["--id", "uav-1", "--fleet", "f", "--sensors", "x.csv",
+                                      *flags])
+
+
+@pytest.fixture
+def files(tmp_path: Path) -> dict[str, str]:
+    out = {}
+    for name in ("ca", "cert", "key"):
+        (tmp_path / f"{name}.pem").write_text("PEM\n", encoding="ascii")
+        out[name] = str(tmp_path / f"{name}.pem")
+    return out
+
+
+def _tls_flags(f: dict[str, str]) -> list[str]:
+    return ["--tls-ca", f["ca"], "--tls-cert", f["cert"], "--tls-key", f["key"]]
+
+
+def test_parse_peers_ranges_lists_and_errors() -> None:
+    assert parse_peers("uav-{0..2}") == ("uav-0", "uav-1", "uav-2")
+    assert parse_peers("b, a,a,,x{9..10}y") == ("a", "b", "x10y", "x9y")
+    for bad in ("uav-{3..1}", "uav 1", "uav/1", "uav-*"):
+        with pytest.raises(ValueError, match="Expected"):
+            parse_peers(bad)
+
+
+@given(st.lists(st.from_regex(r"[A-Za-z0-9_.:-]{1,12}", fullmatch=True), max_size=8))
+def test_parse_peers_of_a_list_is_its_sorted_set(ids: list[str]) -> None:
+    assert parse_peers(",".join(ids)) == tuple(sorted(set(ids)))
+
+
+def test_no_tls_flags_means_no_tls() -> None:
+    assert tls_from(_args()) is None
+
+
+def test_tls_flags_give_options_with_own_id(files: dict[str, str]) -> None:
+    got = tls_from(_args(*_tls_flags(files), "--tls-peers", "uav-{2..3}"))
+    assert got is not None and got.peers == ("uav-1", "uav-2", "uav-3")
+    assert (got.ca, got.cert, got.key) == (files["ca"], files["cert"], files["key"])
+
+
+@pytest.mark.parametrize(("drop", "extra", "message"), [
+    ("key", ["--tls-peers", "uav-0"], "go together; missing --tls-key"),
+    ("", [], "--tls-peers .*is required"),
+])
+def test_tls_flag_errors(files: dict[str, str], drop: str, extra: list[str],
+                         message: str) -> None:
+    flags = _tls_flags(files)
+    if drop:
+        i = flags.index(f"--tls-{drop}")
+        flags = flags[:i] + flags[i + 2:]
+    with pytest.raises(ValueError, match=message):
+        tls_from(_args(*flags, *extra))
+
+
+def test_peers_without_files_and_unreadable_files(files: dict[str, str], tmp_path: Path) -> None:
+    with pytest.raises(ValueError, match="--tls-peers needs"):
+        tls_from(_args("--tls-peers", "uav-0"))
+    files["key"] = str(tmp_path / "missing.key")
+    with pytest.raises(ValueError, match="cannot read --tls-key"):
+        tls_from(_args(*_tls_flags(files), "--tls-peers", "uav-0"))
+
+
+def test_tls_table_in_the_config_file_and_flags_win(files: dict[str, str], tmp_path: Path) -> None:
+    toml = tmp_path / "agent.toml"
+    toml.write_text(f'[tls]\nca = "{files["ca"]}"\ncert = "{files["cert"]}"\n'
+                    f'key = "{files["key"]}"\npeers = ["uav-0", "uav-4"]\n', encoding="utf-8")
+    got = tls_from(_args("--config", str(toml)))
+    assert got is not None and got.peers == ("uav-0", "uav-1", "uav-4")
+    got = tls_from(_args("--config", str(toml), "--tls-peers", "uav-7"))
+    assert got is not None and got.peers == ("uav-1", "uav-7")
+    toml.write_text('[tls]\ncafile = "x"\n', encoding="utf-8")
+    with pytest.raises(ValueError, match="Expected \\[tls\\] keys"):
+        tls_from(_args("--config", str(toml)))
+
+
+def test_main_exits_2_with_one_line(files: dict[str, str], capsys: pytest.CaptureFixture[str]) -> None:
+    argv = ["--id", "uav-1", "--fleet", "f", "--sensors", str(FIELD124),
+            "--tls-ca", files["ca"], "--tls-cert", files["cert"]]
+    assert main(argv) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "missing --tls-key" in err
+
+
+def test_session_spec_with_tls_takes_only_tls_endpoints(files: dict[str, str]) -> None:
+    tls = TlsSpec(files["ca"], files["cert"], files["key"], "f", ("uav-0",))
+    with pytest.raises(ValueError, match="Expected tls/ endpoints"):
+        SessionSpec(listen=("tcp/127.0.0.1:7447",), tls=tls)
+    SessionSpec(listen=("tls/127.0.0.1:7447",), connect=("tls/127.0.0.1:7448",), tls=tls)
+    SessionSpec(listen=("tcp/127.0.0.1:7447",))  # without TLS: as before
+    for peers in ((), ("operator",), ("uav*",)):
+        with pytest.raises(ValueError, match="Expected"):
+            TlsSpec(files["ca"], files["cert"], files["key"], "f", peers)
+
+
+def test_make_config_with_tls(files: dict[str, str]) -> None:
+    tls = TlsSpec(files["ca"], files["cert"], files["key"], "f", ("uav-0", "uav-1"))
+    c = make_config(SessionSpec(listen=("tls/127.0.0.1:7447",), tls=tls))
+    assert json.loads(c.get_json("transport/link/protocols")) == ["tls"]
+    link = json.loads(c.get_json("transport/link/tls"))
+    assert link["enable_mtls"] is True and link["root_ca_certificate"] == files["ca"]
+    assert link["connect_certificate"] == link["listen_certificate"] == files["cert"]
+    acl = json.loads(c.get_json("access_control"))
+    assert acl["enabled"] is True and acl["default_permission"] == "deny"
+    plain = make_config(SessionSpec(listen=("tcp/127.0.0.1:7447",)))
+    assert json.loads(plain.get_json("access_control"))["enabled"] is False
+
+
+def test_acl_lets_each_uav_write_only_its_own_keys() -> None:
+    acl = acl_config("f", ["uav-1", "uav-0"])
+    rules = {r["id"]: r for r in acl["rules"]}
+    by_cn = {tuple(s["cert_common_names"]): s["id"] for s in acl["subjects"]}
+    assert sorted(by_cn) == [("field",), ("operator",), ("uav-0",), ("uav-1",)]
+    for pol in acl["policies"]:
+        (subject,) = pol["subjects"]
+        cn = next(c for c, sid in by_cn.items() if sid == subject)[0]
+        writes = {k for rid in pol["rules"] for k in rules[rid]["key_exprs"]
+                  if rules[rid]["flows"] == ["ingress"]
+                  and set(rules[rid]["messages"]) & {"put", "delete", "reply",
+                                                      "liveliness_token", "declare_queryable"}}
+        if cn.startswith("uav-"):
+            assert writes == {f"uavfleet/f/{k}/{cn}" for k in
+                              ("status", "gossip", "plan", "state", "alive")}
+        elif cn == "operator":
+            assert writes == {"uavfleet/f/ops/**", "uavfleet/f/sim/**"}
+        else:
+            assert writes == {"uavfleet/f/field/**", "uavfleet/f/data/**"}
+
+
+def test_pki_reuses_its_ca_and_fails_cleanly_without_openssl(
+        tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    make_fleet(tmp_path, ["uav-0"])
+    ca = (tmp_path / "ca.pem").read_bytes()
+    make_fleet(tmp_path, ["uav-1"])
+    assert (tmp_path / "ca.pem").read_bytes() == ca
+    assert (tmp_path / "uav-1.pem").exists() and not (tmp_path / "uav-1.csr").exists()
+    monkeypatch.setenv("PATH", str(tmp_path / "empty"))
+    assert pki_main([str(tmp_path / "other"), "uav-0"]) == 2
