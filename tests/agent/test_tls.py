@@ -19,7 +19,7 @@ from agent.pki import make_ca, make_cert, make_fleet
 from agent.testing import Fleet, Observer, covers
 from agent.zenoh_transport import SessionSpec, TlsSpec, acl_config, make_config, open_session
 from shared_state import wire
-from shared_state.messages import PlanMsg, Status
+from shared_state.messages import OpsCommand, PlanMsg, Status
 from shared_state.plan import PlanRecord
 from tests.conftest import FIELD124, wait_until
 
@@ -164,6 +164,34 @@ def test_valid_cert_cannot_publish_under_another_uavs_id(
         if token is not None:
             token.undeclare()
         spoof.close()
+
+
+@pytest.mark.integration
+def test_only_the_operator_may_send_ops(tls_fleet: Fleet, obs: Observer,
+                                        sensor_ids: list[str]) -> None:
+    plan = agreed_plan(obs, UAVS, sensor_ids, 30.0)
+    uav0 = outside(tls_fleet, tls_fleet.tls_spec("uav-0"))
+    try:
+        wait_until(lambda: len(list(uav0.info.peers_zid())) == len(UAVS), 10.0,
+                   "the uav-0 session linked to every agent")
+        control = dataclasses.replace(plan, epoch=plan.epoch + 100, digest="")
+        uav0.put(obs.prefix + "ops/op-spoof",
+                 wire.encode(OpsCommand("op-spoof", "go_home", uav="uav-1")))
+        uav0.put(obs.prefix + "plan/uav-0", wire.encode(PlanMsg("uav-0", control)))
+        # uav-1 handles messages of one link in order: the plan's adoption comes after the ops
+        wait_until(lambda: any(h.get("digest") == control.digest and h["kind"] == "adopt"
+                               for h in tls_fleet.agents["uav-1"].history_lines()),
+                   10.0, "uav-1 adopts uav-0's plan")
+        assert "leave" not in [h["kind"] for h in tls_fleet.agents["uav-1"].history_lines()]
+        assert tls_fleet.agents["uav-1"].alive()
+    finally:
+        uav0.close()
+    # the operator's certificate may: uav-2 goes home and the others cover the field
+    t = time.monotonic()
+    obs.ops(OpsCommand("op-home", "go_home", uav="uav-2"))
+    agreed_plan(obs, ["uav-0", "uav-1"], sensor_ids, 10.0, t)
+    wait_until(lambda: not tls_fleet.agents["uav-2"].alive(), 5.0, "uav-2 exits after leaving")
+    assert "leave" in [h["kind"] for h in tls_fleet.agents["uav-2"].history_lines()]
 
 
 # --- flags, config and the generated ACL (no processes) ---
