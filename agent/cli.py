@@ -151,7 +151,20 @@ def tls_from(args: argparse.Namespace) -> TlsOptions | None:
     if not isinstance(peers_raw, str):
         raise ValueError("--tls-peers (or [tls] peers) is required with TLS: the ACL's UAV ids")
     peers = tuple(sorted({*parse_peers(peers_raw), args.id}))
+    _check_cn(Path(files["cert"]), args.id)
     return TlsOptions(files["ca"], files["cert"], files["key"], peers)
+
+
+def _check_cn(cert: Path, uav: str) -> None:
+    """Refuse a certificate whose CN is not our id: every peer's ACL would drop all we send."""
+    from agent.pki import PkiError, cert_cn
+
+    try:
+        cn = cert_cn(cert)
+    except PkiError as e:
+        raise ValueError(f"--tls-cert: {e}") from None
+    if cn is not None and cn != uav:
+        raise ValueError(f"--tls-cert has CN {cn!r}, expected the --id {uav!r} (the ACL keys on it)")
 
 
 def read_sensors(path: Path) -> dict[str, tuple[float, float]]:

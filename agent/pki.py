@@ -100,6 +100,22 @@ def make_fleet(directory: Path, cns: Sequence[str], days: int = 30,
     return {cn: make_cert(directory, cn, ca, days, san) for cn in sorted(set(cns))}
 
 
+def cert_cn(path: Path) -> str | None:
+    """The subject CN of a PEM certificate, or None without openssl; PkiError if unreadable."""
+    exe = shutil.which("openssl")
+    if exe is None:
+        return None
+    r = subprocess.run([exe, "x509", "-noout", "-subject", "-nameopt", "RFC2253", "-in", str(path)],
+                       capture_output=True, text=True, timeout=30, check=False)
+    if r.returncode != 0:
+        raise PkiError(f"{path} is not a PEM certificate")
+    # "subject=CN=uav-1" (RFC 2253 lists the most specific RDN first)
+    for part in r.stdout.strip().removeprefix("subject=").split(","):
+        if part.startswith("CN="):
+            return part[3:]
+    return ""
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """`python -m agent.pki DIR CN...`: exit 0, or 2 with one line on stderr."""
     p = argparse.ArgumentParser(prog="python -m agent.pki",

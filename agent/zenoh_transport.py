@@ -6,13 +6,13 @@ import hashlib
 import json
 import logging
 import os
-import re
 import threading
 from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any
 
 from agent.transport import Deliver, QueryIn, ReplyIn, SampleIn, TokenIn
+from shared_state.plan import ID_RE
 
 # More receive workers than peers that can vanish at once (field notes 3.4): each dead TCP
 # link parks one worker for zenoh's 10 s SO_LINGER. Must be set before zenoh is imported.
@@ -49,16 +49,13 @@ class TlsSpec:
                 raise ValueError(f"Expected a non-empty TLS {name}, got {getattr(self, name)!r}")
         if not self.peers:
             raise ValueError("Expected at least one TLS peer id, got none")
-        bad = sorted(p for p in self.peers if not _ACL_ID_RE.match(p))
+        # the UAV id syntax: no key-expression wildcard can slip into a rule
+        bad = sorted(p for p in self.peers if not ID_RE.match(p))
         if bad:
             raise ValueError(f"Expected TLS peer ids like uav-3, got {', '.join(bad)}")
         reserved = sorted({OPERATOR_CN, FIELD_CN} & set(self.peers))
         if reserved:
             raise ValueError(f"Expected UAV ids other than {', '.join(reserved)}, got them")
-
-
-# the id syntax of shared_state.plan.ID_RE: no key-expression wildcards can slip into a rule
-_ACL_ID_RE = re.compile(r"^[A-Za-z0-9_.:-]{1,64}$")
 
 
 def acl_config(fleet: str, peers: Sequence[str]) -> dict[str, Any]:

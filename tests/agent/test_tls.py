@@ -202,12 +202,10 @@ def _args(*flags: str) -> Any:
 
 
 @pytest.fixture
-def files(tmp_path: Path) -> dict[str, str]:
-    out = {}
-    for name in ("ca", "cert", "key"):
-        (tmp_path / f"{name}.pem").write_text("PEM\n", encoding="ascii")
-        out[name] = str(tmp_path / f"{name}.pem")
-    return out
+def files(pki: tuple[Path, Path]) -> dict[str, str]:
+    """uav-1's TLS files (the flags' --id is uav-1)."""
+    d = pki[0]
+    return {"ca": str(d / "ca.pem"), "cert": str(d / "uav-1.pem"), "key": str(d / "uav-1.key")}
 
 
 def _tls_flags(f: dict[str, str]) -> list[str]:
@@ -256,6 +254,17 @@ def test_peers_without_files_and_unreadable_files(files: dict[str, str], tmp_pat
         tls_from(_args("--tls-peers", "uav-0"))
     files["key"] = str(tmp_path / "missing.key")
     with pytest.raises(ValueError, match="cannot read --tls-key"):
+        tls_from(_args(*_tls_flags(files), "--tls-peers", "uav-0"))
+
+
+def test_certificate_cn_must_be_the_id(files: dict[str, str], pki: tuple[Path, Path],
+                                       tmp_path: Path) -> None:
+    files["cert"] = str(pki[0] / "uav-0.pem")
+    with pytest.raises(ValueError, match="CN 'uav-0', expected the --id 'uav-1'"):
+        tls_from(_args(*_tls_flags(files), "--tls-peers", "uav-0"))
+    (tmp_path / "junk.pem").write_text("not a certificate\n", encoding="ascii")
+    files["cert"] = str(tmp_path / "junk.pem")
+    with pytest.raises(ValueError, match="not a PEM certificate"):
         tls_from(_args(*_tls_flags(files), "--tls-peers", "uav-0"))
 
 
