@@ -116,6 +116,7 @@ class Runtime:
         # 16-fleet each cost a futex wake, a GIL hand-off and a loop pass otherwise
         self.heartbeats: deque[Inbound] = deque()
         self._status_prefix = self.prefix + "status/"
+        self._plan_prefix = self.prefix + "plan/"  # _priority runs on every inbound item
         self.timers = Timers()
         self.later: list[tuple[float, int, Inbound]] = []  # delayed deliveries (--sim-control)
         self.counters = Counters()
@@ -162,9 +163,14 @@ class Runtime:
         transport.declare_queryable(p + "state/" + self.me)
         transport.declare_token(p + "alive/" + self.me)
 
-    def _peer_of(self, key: str) -> str | None:
+    def _split(self, key: str) -> tuple[str, str]:
+        # "<prefix><kind>/<id>" -> (kind, id); a key outside the fleet's prefix gives ("", "")
         rest = key[len(self.prefix):] if key.startswith(self.prefix) else ""
         kind, _, ident = rest.partition("/")
+        return kind, ident
+
+    def _peer_of(self, key: str) -> str | None:
+        kind, ident = self._split(key)
         if kind in ("alive", "status", "gossip", "plan", "state") and ident != self.me:
             return ident
         if kind in ("ops", "field"):
@@ -239,7 +245,7 @@ class Runtime:
     def _priority(self, item: Inbound) -> int:
         if isinstance(item, TokenIn):
             return 0
-        if isinstance(item, SampleIn) and item.key.startswith(self.prefix + "plan/"):
+        if isinstance(item, SampleIn) and item.key.startswith(self._plan_prefix):
             return 0
         return 1
 
@@ -280,8 +286,7 @@ class Runtime:
         if isinstance(item, ReplyIn):
             self._reply(item)
             return
-        rest = item.key[len(self.prefix):] if item.key.startswith(self.prefix) else ""
-        kind, _, ident = rest.partition("/")
+        kind, ident = self._split(item.key)
         if isinstance(item, TokenIn):
             if kind == "alive" and ident:
                 self.dispatch(ev.UavAlive(ident) if item.alive else ev.UavLost(ident))
