@@ -46,7 +46,7 @@ from shared_state.messages import (
     Status,
 )
 from shared_state.model import FleetState
-from shared_state.sync import VersionVector, state_digest
+from shared_state.sync import VersionVector
 
 log = logging.getLogger(__name__)
 TRIM, TRIM_AFTER_S = "_trim", 1.0  # a runtime timer (not the node's): malloc_trim after adopting
@@ -118,7 +118,6 @@ class Runtime:
         self._status_prefix = self.prefix + "status/"
         self._plan_prefix = self.prefix + "plan/"  # _priority runs on every inbound item
         self.timers = Timers()
-        self.later: list[tuple[float, int, Inbound]] = []  # delayed deliveries (--sim-control)
         self.counters = Counters()
         self.follower = PathFollower()
         self.queries: dict[int, tuple[str, str, bool]] = {}  # tag -> (kind, target, answered)
@@ -510,8 +509,3 @@ def open_history(path: Path | None) -> IO[str] | None:
         return None
     path.parent.mkdir(parents=True, exist_ok=True)
     return path.open("a", encoding="utf-8")
-
-
-def digest_of(state: FleetState) -> str:
-    """The state digest (re-exported for observers)."""
-    return state_digest(state)
