@@ -10,6 +10,14 @@ from collections.abc import Iterable
 from planner.routes import EPS, REL, TourState
 
 
+def _requeue(queue: deque[int], queued: set[int], wake: list[int], n: int) -> None:
+    """Queue the sensors of `wake` that are not queued yet, in order (depot nodes never)."""
+    for v in wake:
+        if v < n and v not in queued:
+            queue.append(v)
+            queued.add(v)
+
+
 class InterSearch(TourState):
     """Moves that change which UAV serves a sensor, tested only against nearby sensors."""
 
@@ -117,10 +125,7 @@ class InterSearch(TourState):
             touched.update((p, q))
             woken.update(wake)
             moves += 1
-            for v in wake:
-                if v < n and v not in queued:
-                    queue.append(v)
-                    queued.add(v)
+            _requeue(queue, queued, wake, n)
         self.budget -= evals
         return moves
 
@@ -215,10 +220,7 @@ class InterSearch(TourState):
             wake = [a, *sp[max(0, i - 1):i + 3], *sq[max(0, j - 2):j + 2]]
             woken.update(wake)
             moves += 1
-            for v in wake:
-                if v < n and v not in queued:
-                    queue.append(v)
-                    queued.add(v)
+            _requeue(queue, queued, wake, n)
         self.budget -= evals
         return moves
 
