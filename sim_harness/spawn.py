@@ -14,7 +14,7 @@ import sys
 import threading
 import time
 from collections.abc import Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 from typing import IO, Any
 
@@ -41,8 +41,6 @@ class Child:
     name: str
     popen: subprocess.Popen[bytes]
     log_path: Path
-    stopped: bool = False
-    extra: dict[str, Any] = field(default_factory=dict)
 
     @property
     def pid(self) -> int:
