@@ -8,6 +8,7 @@ import signal
 import sys
 import threading
 import time
+from collections.abc import Iterable
 from pathlib import Path
 from typing import Any, TextIO
 
@@ -33,19 +34,24 @@ class JsonLines:
             self._f.close()
 
 
-def read_jsonl(path: Path) -> list[dict[str, Any]]:
-    """Every complete record of a JSON-lines file (a torn last line from a kill is skipped)."""
+def records(lines: Iterable[str | bytes]) -> list[dict[str, Any]]:
+    """The JSON objects among `lines` (torn or malformed lines and non-objects are skipped)."""
     out: list[dict[str, Any]] = []
-    if not path.exists():
-        return out
-    for line in path.read_text(encoding="utf-8").splitlines():
+    for line in lines:
         try:
             rec = json.loads(line)
-        except json.JSONDecodeError:
+        except ValueError:  # JSONDecodeError, or bytes that are not UTF-8
             continue
         if isinstance(rec, dict):
             out.append(rec)
     return out
+
+
+def read_jsonl(path: Path) -> list[dict[str, Any]]:
+    """Every complete record of a JSON-lines file (a torn last line from a kill is skipped)."""
+    if not path.exists():
+        return []
+    return records(path.read_text(encoding="utf-8").splitlines())
 
 
 def command_queue() -> queue.Queue[dict[str, Any]]:

@@ -7,7 +7,6 @@ relative to the first agreement), recovery (until the fleet has agreed again for
 
 from __future__ import annotations
 
-import contextlib
 import csv
 import json
 import logging
@@ -24,7 +23,7 @@ from sim_harness.checkers import Check, FleetView, check_all, measure_all, verdi
 from sim_harness.faults import FaultInjector
 from sim_harness.field import load_sensors
 from sim_harness.net import LoopbackNet, NetnsNet, is_root
-from sim_harness.proc import JsonLines, read_jsonl
+from sim_harness.proc import JsonLines, read_jsonl, records
 from sim_harness.scenario import Scenario
 from sim_harness.spawn import Child, Children, python_module
 
@@ -65,13 +64,7 @@ class Tail:
         self.offset += len(chunk)
         lines = (self.rest + chunk).split(b"\n")
         self.rest = lines.pop()
-        out = []
-        for line in lines:
-            with contextlib.suppress(ValueError):
-                rec = json.loads(line)
-                if isinstance(rec, dict):
-                    out.append(rec)
-        return out
+        return records(lines)
 
 
 @dataclass
