@@ -152,6 +152,12 @@ class Observer:
             self.bad += 1
             self._write_at(t, "observer_bad", uav=uav, part=part, error=str(e)[:200])
 
+    def drain(self) -> None:
+        """Handle every sample queued so far."""
+        with contextlib.suppress(queue.Empty):
+            while True:
+                self.handle(*self.inbox.get_nowait())
+
     def _write_at(self, t: float, kind: str, **fields: Any) -> None:
         # The arrival time, not the time the loop got to it.
         self.hist.write(kind, t=t, **fields)
@@ -196,9 +202,7 @@ def main(argv: list[str] | None = None) -> int:
     stop_at: float | None = None
     try:
         while stop_at is None or time.time() < stop_at:
-            with contextlib.suppress(queue.Empty):
-                while True:
-                    obs.handle(*obs.inbox.get_nowait())
+            obs.drain()
             try:
                 cmd = cmds.get(timeout=0.02)
             except queue.Empty:
@@ -213,9 +217,7 @@ def main(argv: list[str] | None = None) -> int:
                 obs.put(cmd["uav"], "sim", encode(msg))
             elif cmd["cmd"] == "ops":
                 obs.put(cmd["uav"], "ops", encode(OpsCommand(**cmd["msg"])))
-        with contextlib.suppress(queue.Empty):
-            while True:
-                obs.handle(*obs.inbox.get_nowait())
+        obs.drain()
     finally:
         hist.write("observer_final", bad=obs.bad, watched=sorted(obs.probes))
         obs.close()
