@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import math
 
-from planner.model import Path, Plan
+from planner.model import Path, Plan, plan_cost
 from shared_state.plan import PathRecord, PlanRecord
 
 
@@ -28,8 +28,8 @@ def from_record(record: PlanRecord) -> Plan:
     """
     paths = tuple(Path(p.uav, tuple(p.sensors), p.length) for p in record.paths)
     lengths = [p.length for p in paths]
-    longest = max(lengths, default=0.0)
-    powered = math.fsum(length**record.exponent for length in lengths)
+    longest = plan_cost(lengths, record.exponent, minmax=True)
+    powered = plan_cost(lengths, record.exponent, minmax=False)
     minmax = (
         len(lengths) > 0 and math.isclose(record.cost, longest, rel_tol=1e-12, abs_tol=1e-9)
         and not math.isclose(record.cost, powered, rel_tol=1e-12, abs_tol=1e-9)

@@ -11,6 +11,8 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 
+from planner.model import plan_cost
+
 EPS = 1e-7  # metres: a move must shorten a path by more than this to count (no float cycling)
 REL = 1e-12  # relative tolerance on the cost sum D^a of the two paths a move touches
 
@@ -81,7 +83,5 @@ class TourState:
     # --- the objective --------------------------------------------------------------------
     def cost(self) -> float:
         """The objective: sum of length**a, or the longest length under min-max."""
-        if self.minmax:
-            return max(self.lengths, default=0.0)
-        return math.fsum(length**self.a for length in self.lengths)
+        return plan_cost(self.lengths, self.a, self.minmax)
 
