@@ -2,13 +2,14 @@
 
 from __future__ import annotations
 
-from collections.abc import Iterator
+from collections.abc import Iterator, Sequence
 from pathlib import Path
 
 import pytest
 
-from agent.testing import Fleet, Observer
-from tests.conftest import FIELD124
+from agent.testing import Fleet, Observer, covers
+from shared_state.plan import PlanRecord
+from tests.conftest import FIELD124, wait_until
 
 
 @pytest.fixture
@@ -41,3 +42,22 @@ def sim_fleet(tmp_path: Path) -> Iterator[Fleet]:
 def observe(f: Fleet) -> Observer:
     """An observer connected to every agent of `f` (close it in a finally)."""
     return Observer(f.name, f.endpoints())
+
+
+def converged(obs: Observer, uavs: Sequence[str], sensors: Sequence[str], timeout_s: float,
+              since: float = 0.0, what: str = "agreement") -> PlanRecord:
+    """Wait until every one of `uavs` reports one plan that covers `sensors` with `uavs` only."""
+    found: list[PlanRecord] = []
+
+    def check() -> bool:
+        key = obs.agreed(uavs, since)
+        if key is None:
+            return False
+        plan = obs.plans(uavs[0]).get(uavs[0])
+        if plan is None or plan.key != key or not covers(plan, sensors, uavs):
+            return False
+        found.append(plan)
+        return True
+
+    wait_until(check, timeout_s, f"{what}: one covering plan held by {list(uavs)}", poll_s=0.05)
+    return found[-1]

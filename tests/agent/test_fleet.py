@@ -7,38 +7,17 @@ import signal
 import subprocess
 import sys
 import time
-from collections.abc import Sequence
 from pathlib import Path
 
 import pytest
 
-from agent.testing import REPO, Fleet, Observer, covers
+from agent.testing import REPO, Fleet
 from shared_state import wire
 from shared_state.messages import OpsCommand, PlanMsg, SensorSpec, SimControl
-from shared_state.plan import PlanRecord
-from tests.agent.conftest import observe
+from tests.agent.conftest import converged, observe
 from tests.conftest import FIELD124, wait_until
 
 pytestmark = pytest.mark.integration
-
-
-def converged(obs: Observer, uavs: Sequence[str], sensors: Sequence[str], timeout_s: float,
-              since: float = 0.0, what: str = "agreement") -> PlanRecord:
-    """Wait until every one of `uavs` reports one plan that covers `sensors` with `uavs` only."""
-    found: list[PlanRecord] = []
-
-    def check() -> bool:
-        key = obs.agreed(uavs, since)
-        if key is None:
-            return False
-        plan = obs.plans(uavs[0]).get(uavs[0])
-        if plan is None or plan.key != key or not covers(plan, sensors, uavs):
-            return False
-        found.append(plan)
-        return True
-
-    wait_until(check, timeout_s, f"{what}: one covering plan held by {list(uavs)}", poll_s=0.05)
-    return found[-1]
 
 
 def test_five_agents_converge_on_one_covering_plan(fleet: Fleet, field124_ids: list[str]) -> None:

@@ -5,7 +5,7 @@ from __future__ import annotations
 import dataclasses
 import json
 import time
-from collections.abc import Iterator, Sequence
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
@@ -16,11 +16,11 @@ from hypothesis import strategies as st
 from agent.cli import build_parser, main, parse_peers, tls_from
 from agent.pki import main as pki_main
 from agent.pki import make_ca, make_cert, make_fleet
-from agent.testing import Fleet, Observer, covers
+from agent.testing import Fleet, Observer
 from agent.zenoh_transport import SessionSpec, TlsSpec, acl_config, make_config, open_session
 from shared_state import wire
 from shared_state.messages import OpsCommand, PlanMsg, Status
-from shared_state.plan import PlanRecord
+from tests.agent.conftest import converged
 from tests.conftest import FIELD124, wait_until
 
 UAVS = ("uav-0", "uav-1", "uav-2")
@@ -60,23 +60,6 @@ def sensor_ids() -> list[str]:
     return sorted(read_sensors(FIELD124)[0])
 
 
-def agreed_plan(obs: Observer, uavs: Sequence[str], sensors: Sequence[str],
-                timeout_s: float, since: float = 0.0) -> PlanRecord:
-    """Wait until every one of `uavs` reports one plan that covers `sensors` with `uavs`."""
-    found: list[PlanRecord] = []
-
-    def check() -> bool:
-        key = obs.agreed(uavs, since)
-        plan = obs.plans(uavs[0]).get(uavs[0]) if key is not None else None
-        if plan is None or plan.key != key or not covers(plan, sensors, uavs):
-            return False
-        found.append(plan)
-        return True
-
-    wait_until(check, timeout_s, f"one covering plan held by {list(uavs)}", poll_s=0.05)
-    return found[-1]
-
-
 def outside(f: Fleet, tls: TlsSpec) -> Any:
     """A zenoh session that dials every agent of `f` with the given certificate."""
     return open_session(SessionSpec(connect=tuple(f.endpoints()), tls=tls))
@@ -91,7 +74,7 @@ def adopted_digests(f: Fleet) -> set[str]:
 def test_three_agents_converge_over_mutual_tls(tls_fleet: Fleet, obs: Observer,
                                                sensor_ids: list[str]) -> None:
     assert all(ep.startswith("tls/127.0.0.1:") for ep in tls_fleet.endpoints())
-    plan = agreed_plan(obs, UAVS, sensor_ids, 30.0)
+    plan = converged(obs, UAVS, sensor_ids, 30.0)
     assert {u: p.digest for u, p in obs.plans().items()} == {u: plan.digest for u in UAVS}
     for u in UAVS:
         st = obs.status(u)
@@ -101,7 +84,7 @@ def test_three_agents_converge_over_mutual_tls(tls_fleet: Fleet, obs: Observer,
 @pytest.mark.integration
 def test_peer_with_a_rogue_ca_cert_cannot_connect_or_inject(
         tls_fleet: Fleet, obs: Observer, pki: tuple[Path, Path], sensor_ids: list[str]) -> None:
-    plan = agreed_plan(obs, UAVS, sensor_ids, 30.0)
+    plan = converged(obs, UAVS, sensor_ids, 30.0)
     rogue_dir = pki[1]
     # the attacker knows the public fleet CA, but its own certificate is from another CA
     rogue = outside(tls_fleet, tls_fleet.tls_spec("uav-1", rogue_dir))
@@ -132,7 +115,7 @@ def test_peer_with_a_rogue_ca_cert_cannot_connect_or_inject(
 @pytest.mark.integration
 def test_valid_cert_cannot_publish_under_another_uavs_id(
         tls_fleet: Fleet, obs: Observer, sensor_ids: list[str]) -> None:
-    plan = agreed_plan(obs, UAVS, sensor_ids, 30.0)
+    plan = converged(obs, UAVS, sensor_ids, 30.0)
     # a session holding uav-2's genuine certificate speaks for uav-1 and a made-up uav-9
     spoof = outside(tls_fleet, tls_fleet.tls_spec("uav-2"))
     token = None
@@ -169,7 +152,7 @@ def test_valid_cert_cannot_publish_under_another_uavs_id(
 @pytest.mark.integration
 def test_only_the_operator_may_send_ops(tls_fleet: Fleet, obs: Observer,
                                         sensor_ids: list[str]) -> None:
-    plan = agreed_plan(obs, UAVS, sensor_ids, 30.0)
+    plan = converged(obs, UAVS, sensor_ids, 30.0)
     uav0 = outside(tls_fleet, tls_fleet.tls_spec("uav-0"))
     try:
         wait_until(lambda: len(list(uav0.info.peers_zid())) == len(UAVS), 10.0,
@@ -189,7 +172,7 @@ def test_only_the_operator_may_send_ops(tls_fleet: Fleet, obs: Observer,
     # the operator's certificate may: uav-2 goes home and the others cover the field
     t = time.monotonic()
     obs.ops(OpsCommand("op-home", "go_home", uav="uav-2"))
-    agreed_plan(obs, ["uav-0", "uav-1"], sensor_ids, 10.0, t)
+    converged(obs, ["uav-0", "uav-1"], sensor_ids, 10.0, t)
     wait_until(lambda: not tls_fleet.agents["uav-2"].alive(), 5.0, "uav-2 exits after leaving")
     assert "leave" in [h["kind"] for h in tls_fleet.agents["uav-2"].history_lines()]
 
