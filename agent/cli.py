@@ -206,8 +206,6 @@ def main(argv: Sequence[str] | None = None) -> int:
     logging.basicConfig(
         stream=sys.stderr, level=args.log_level.upper(),
         format=f"%(asctime)s {args.id} %(levelname)s %(name)s: %(message)s")
-    # the RX pool must be larger than any set of peers lost at once (field notes 3.4)
-    os.environ.setdefault("ZENOH_RUNTIME", "(rx: (worker_threads: 16))")
     libc = _libc()
     if libc is not None:
         # zenoh's ~20 threads would each get a glibc malloc arena (up to 8 per core), each
