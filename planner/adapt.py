@@ -109,9 +109,7 @@ def _adapt(
             alive = [s in index for s in p.sensors]
             m = len(p.sensors)
             for t in range(m):
-                if alive[t] and not alive[(t + 1) % m]:
-                    seeds.add(index[p.sensors[t]])
-                if alive[t] and not alive[t - 1]:
+                if alive[t] and not (alive[(t + 1) % m] and alive[t - 1]):
                     seeds.add(index[p.sensors[t]])
 
     # Exceptions 1 and 4: orphans and new sensors go to the nearest path, cheapest position.
@@ -145,12 +143,10 @@ def _adapt(
             for v in part:
                 tours.routes[r].append(v)
             if params.depot is not None:
-                route = tours.routes[r]
-                dep = n + r
-                route.remove(dep)
-                tours.routes[r] = route
+                # The depot goes back where it adds least to the new path.
+                tours.routes[r].remove(n + r)
                 tours.reindex(r)
-                tours.insert_cheapest(dep, r)
+                tours.insert_cheapest(n + r, r)
             tours.reindex(r)
             touched.add(r)
             seeds.update(tours.routes[r])
