@@ -76,7 +76,7 @@ class SimVehicle:
         dist = math.hypot(dx, dy)
         reach = self.speed_mps * mission_dt
         if dist <= reach:
-            used = dist / self.speed_mps if self.speed_mps else 0.0
+            used = dist / self.speed_mps  # > 0: checked in __post_init__
             self._fuel_left_s -= used + (mission_dt - used) * self.burn_idle
             self._pos = self._target
             return True
