@@ -148,6 +148,13 @@ def cut_tour(points: Points, tour: Sequence[str], k: int) -> list[list[str]]:
     step = np.hypot(*(xy2[1:] - xy2[:-1]).T)
     prefix = np.concatenate([[0.0], np.cumsum(step)])  # prefix[j] - prefix[i] = open length i..j
 
+    def segment_end(i: int, stop: int, limit: float) -> int:
+        """The end (exclusive) of the longest segment from i, before `stop`, closing within limit."""
+        js = np.arange(i, stop)
+        closed = prefix[js] - prefix[i] + np.hypot(*(xy2[js] - xy2[i]).T)
+        over = np.nonzero(closed > limit)[0]
+        return i + (int(over[0]) if len(over) else len(js))
+
     def segments(start: int, limit: float) -> list[int] | None:
         """End indices (exclusive) of greedy segments from `start`, or None if more than k."""
         ends: list[int] = []
@@ -156,11 +163,7 @@ def cut_tour(points: Points, tour: Sequence[str], k: int) -> list[list[str]]:
         while i < stop:
             if len(ends) == k:
                 return None
-            js = np.arange(i, stop)
-            closing = np.hypot(*(xy2[js] - xy2[i]).T)
-            closed = prefix[js] - prefix[i] + closing
-            over = np.nonzero(closed > limit)[0]
-            end = i + (int(over[0]) if len(over) else len(js))
+            end = segment_end(i, stop, limit)
             if end == i:
                 return None  # a single sensor has closed length 0, so this means limit < 0
             ends.append(end)
@@ -174,18 +177,12 @@ def cut_tour(points: Points, tour: Sequence[str], k: int) -> list[list[str]]:
         first = segments(0, limit)
         if first is not None:
             return 0, first
-        window = segments_first_end(limit)
+        window = segment_end(0, n, limit)
         for start in range(1, window + 1):
             ends = segments(start, limit)
             if ends is not None:
                 return start, ends
         return None
-
-    def segments_first_end(limit: float) -> int:
-        js = np.arange(0, n)
-        closed = prefix[js] + np.hypot(*(xy2[js] - xy2[0]).T)
-        over = np.nonzero(closed > limit)[0]
-        return int(over[0]) if len(over) else n
 
     lo, hi = 0.0, float(prefix[n])  # the whole tour as one path always fits
     best = feasible(hi)
