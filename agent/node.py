@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from collections.abc import Callable, Sequence
+from collections.abc import Callable
 from dataclasses import replace
 from typing import Any
 
@@ -103,7 +103,7 @@ class Node:
         self.silent: dict[str, int] = {}  # sensor -> consecutive visits without an answer
         self.acks: dict[str, int] = {}  # sensor -> ground-station ack to carry to the sensor
         self.held: dict[str, dict[int, Any]] = {}  # sensor -> seq -> reading not yet acked
-        self.counters: dict[str, int] = {"replans": 0, "adopted": 0, "plans_sent": 0}
+        self.counters: dict[str, int] = {"replans": 0, "adopted": 0}
 
     # ---- derived view ------------------------------------------------------------------
 
@@ -399,7 +399,6 @@ class Node:
             return [Log(f"cannot plan: {type(e).__name__}: {e}"),
                     Record("plan_error", {"error": f"{type(e).__name__}: {e}"})]
         self.counters["replans"] += 1
-        self.counters["plans_sent"] += 1
         note = Record("replan", {"epoch": new.epoch, "digest": new.digest,
                                  "exceptions": _exc_map(exc)})
         return [note, *self._adopt(new, now, "own replan"), PublishPlan(new)]
@@ -413,13 +412,3 @@ def _exc_map(exc: Exceptions, cap: int = 50) -> dict[str, Any]:
         out[name] = list(ids[:cap])
         out["n_" + name] = len(ids)
     return out
-
-
-def nearest_index(points: Sequence[tuple[float, float]], at: tuple[float, float]) -> int:
-    """Index of the point nearest `at` (the lowest index on ties); -1 for no points."""
-    best, best_d = -1, float("inf")
-    for i, (x, y) in enumerate(points):
-        d = (x - at[0]) ** 2 + (y - at[1]) ** 2
-        if d < best_d:
-            best, best_d = i, d
-    return best
