@@ -30,7 +30,7 @@ def maximin_seeds(xy: FloatArray, k: int, seed: int, max_swaps: int = 0) -> IntA
     if k == 1:
         return chosen
     # d[i, c]: distance from every sensor to seed c, kept up to date one column per swap.
-    d = np.sqrt(((xy[:, None, :] - xy[chosen][None, :, :]) ** 2).sum(axis=2))
+    d = _norm(xy[:, 0:1] - xy[chosen, 0], xy[:, 1:2] - xy[chosen, 1])
     swaps = max_swaps if max_swaps > 0 else 4 * k
     for _ in range(swaps):
         sep = d[chosen].copy()
@@ -50,7 +50,7 @@ def maximin_seeds(xy: FloatArray, k: int, seed: int, max_swaps: int = 0) -> IntA
         if min(float(to_rest[p]), float(rest_sep)) <= current:
             break  # the minimum separation stopped growing
         chosen[drop] = p
-        d[:, drop] = np.sqrt(((xy - xy[p]) ** 2).sum(axis=1))
+        d[:, drop] = _norm(xy[:, 0] - xy[p, 0], xy[:, 1] - xy[p, 1])
     return chosen
 
 
@@ -82,7 +82,7 @@ def kmeans(xy: FloatArray, seeds: IntArray, iterations: int) -> IntArray:
         counts = np.bincount(new, minlength=k)
         for c in np.flatnonzero(counts == 0):
             # An empty cluster takes the sensor farthest from its centre (ties: lowest index).
-            far = np.sqrt(((xy - centres[new]) ** 2).sum(axis=1))
+            far = _norm(xy[:, 0] - centres[new, 0], xy[:, 1] - centres[new, 1])
             far[counts[new] <= 1] = -1.0
             s = int(np.argmax(far))
             counts[new[s]] -= 1
