@@ -48,9 +48,12 @@ def test_readings_are_kept_until_acked_and_nothing_is_lost(tmp_path: Path) -> No
             first = visit(-1)
             assert first.sensor == "s000" and first.readings[0].seq == 1
             acks: list[DataAck] = []
-            wait_until(lambda: bool(acks.extend(decode(b, DataAck) for b in ask(
-                uav, "uavfleet/t/data/s000", encode(DataMsg("s000", "uav-0", first.readings))))
-                or acks), 10, "the ground station's ack")
+
+            def acked() -> bool:
+                acks.extend(decode(b, DataAck) for b in ask(
+                    uav, "uavfleet/t/data/s000", encode(DataMsg("s000", "uav-0", first.readings))))
+                return bool(acks)
+            wait_until(acked, 10, "the ground station's ack")
             upto = acks[0].upto
             assert upto == first.readings[-1].seq
             second = visit(upto)  # the ack carried back: the sensor dropped <= upto
