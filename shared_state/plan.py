@@ -51,6 +51,7 @@ class PlanRecord:
         return (self.epoch, self.digest)
 
     def uavs(self) -> tuple[str, ...]:
+        """The UAV ids in path order (sorted in any plan that plan_from_map accepted)."""
         return tuple(p.uav for p in self.paths)
 
     def assignment(self) -> dict[str, str]:
