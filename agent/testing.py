@@ -275,7 +275,8 @@ class Observer:
             try:
                 out.append(wire.decode(bytes(ok.payload.to_bytes()), kind))
             except wire.DecodeError:
-                self.bad += 1
+                with self.lock:  # _on_status counts on a zenoh thread at the same time
+                    self.bad += 1
         return out
 
     def plans(self, uav: str = "*") -> dict[str, PlanRecord]:

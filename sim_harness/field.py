@@ -140,12 +140,13 @@ def main(argv: list[str] | None = None) -> int:
                 try:
                     fq = decode(zconf.payload(q.payload), FieldQuery)
                 except DecodeError:
-                    continue  # a malformed uplink request is dropped, like radio noise
+                    q.drop()  # a malformed uplink request is dropped, like radio noise
+                    continue
                 reply = field.answer(sid, fq, now)
                 if reply is not None:
                     q.reply(q.key_expr, encode(reply))
                     hist.write("visit", sensor=sid, uav=fq.uav, readings=len(reply.readings))
-                del q
+                q.drop()  # end the query now (a dead sensor's silence is the end of it too)
             elif cmd["cmd"] == "die":
                 for sid in cmd["sensors"]:
                     field.kill(sid, now)

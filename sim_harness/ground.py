@@ -101,9 +101,11 @@ def main(argv: list[str] | None = None) -> int:
                     msg = decode(zconf.payload(q.payload), DataMsg)
                 except DecodeError:
                     bad += 1
+                    q.drop()  # end the query now: the sender need not wait for its timeout
                     continue
                 if str(q.key_expr) != prefix + msg.sensor:
                     bad += 1  # readings must travel on their own sensor's key
+                    q.drop()
                     continue
                 q.reply(q.key_expr, encode(store.receive(msg)))
                 del q
