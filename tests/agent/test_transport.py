@@ -96,26 +96,26 @@ def test_tokens_have_history_and_vanish_when_undeclared(pair: tuple[End, End]) -
 def test_query_reply_and_end_of_replies(pair: tuple[End, End]) -> None:
     a, b = pair
     b.transport.declare_queryable("uavfleet/f/plan/b")
-    tag = 0
+    asked: list[int] = []
+
+    def replies(tag: int) -> list[ReplyIn]:
+        for q in [i for i in b.pump() if isinstance(i, QueryIn)]:  # b's worker answers
+            b.seen.remove(q)
+            assert q.payload == b"ask"
+            b.transport.reply(q.handle, "uavfleet/f/plan/b", b"answer")
+        return [i for i in a.pump() if isinstance(i, ReplyIn) and i.tag == tag]
 
     def answered() -> bool:
-        nonlocal tag
-        tag += 1
-        a.transport.query("uavfleet/f/plan/*", b"ask", tag, 2.0)
-        for _ in range(50):  # b's worker answers what reached it
-            for q in [i for i in b.pump() if isinstance(i, QueryIn)]:
-                b.seen.remove(q)
-                assert q.payload == b"ask"
-                b.transport.reply(q.handle, "uavfleet/f/plan/b", b"answer")
-            replies = [i for i in a.pump() if isinstance(i, ReplyIn) and i.tag == tag]
-            if any(r.payload == b"answer" for r in replies):
-                return True
-            wait_until(lambda: True, 0.1, "")
-        return False
+        # ask again only once the last query has ended without an answer: the first query
+        # right after opening a session can miss replies (field notes 1.1)
+        if not asked or any(r.done for r in replies(asked[-1])):
+            asked.append(len(asked) + 1)
+            a.transport.query("uavfleet/f/plan/*", b"ask", asked[-1], 2.0)
+        return any(r.payload == b"answer" for t in asked for r in replies(t))
 
     wait_until(answered, 20.0, "a reply to a query")
-    wait_until(lambda: any(isinstance(i, ReplyIn) and i.tag == tag and i.done
-                           for i in a.pump()), 5.0, "the end of replies")
+    tag = next(t for t in asked if any(r.payload == b"answer" for r in replies(t)))
+    wait_until(lambda: any(r.done for r in replies(tag)), 5.0, "the end of replies")
 
 
 def test_key_expressions() -> None:
