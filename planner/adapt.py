@@ -17,6 +17,7 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from planner.construct import kmeans, maximin_seeds, subnet_path
+from planner.geometry import nearest
 from planner.model import AdaptResult, Plan, Point
 from planner.params import PlannerParams
 from planner.solve import build_tours, check_inputs, improve, overflow, plan, tours_to_plan
@@ -117,10 +118,10 @@ def _adapt(
     if incoming:
         placed = np.array(sorted(v for r in routes for v in r if v < n), dtype=np.int64)
         tree = cKDTree(xy[placed])
-        for s in incoming:
+        near = nearest(tree, xy[placed], xy[[index[s] for s in incoming]], 1)[:, 0]
+        for s, t in zip(incoming, near.tolist(), strict=True):
             j = index[s]
-            _, t = tree.query(xy[j], k=1)
-            r = tours.route_of[int(placed[int(t)])]
+            r = tours.route_of[int(placed[t])]
             tours.insert_cheapest(j, r)
             touched.add(r)
             route = tours.routes[r]

@@ -2,20 +2,18 @@
 
 from __future__ import annotations
 
+__all__ = ["hull_order", "insertion_path", "kmeans", "maximin_seeds", "subnet_path"]
+
 import numpy as np
 from numpy.random import PCG64, Generator
 from numpy.typing import NDArray
-from scipy.spatial import ConvexHull, QhullError, cKDTree
+from scipy.spatial import cKDTree
+
+from planner.geometry import hull_order, nearest
+from planner.geometry import norm as _norm
 
 FloatArray = NDArray[np.float64]
 IntArray = NDArray[np.int64]
-
-
-def _norm(dx: FloatArray | float, dy: FloatArray | float) -> FloatArray:
-    """sqrt(dx^2 + dy^2) with IEEE-exact operations only (np.hypot is libm's and may differ in
-    the last bit between platforms; a decision must not)."""
-    out: FloatArray = np.sqrt(np.multiply(dx, dx) + np.multiply(dy, dy))
-    return out
 
 
 def maximin_seeds(xy: FloatArray, k: int, seed: int, max_swaps: int = 0) -> IntArray:
@@ -60,15 +58,10 @@ def _nearest_centre(xy: FloatArray, centres: FloatArray) -> IntArray:
     if len(xy) * k <= 250_000:
         dx = xy[:, 0:1] - centres[None, :, 0]
         dy = xy[:, 1:2] - centres[None, :, 1]
-        nearest: IntArray = np.argmin(dx * dx + dy * dy, axis=1).astype(np.int64)
-        return nearest
-    # Large K: a KD-tree for the candidates, then the same exact comparison among them.
-    _, cand = cKDTree(centres).query(xy, k=min(k, 4))
-    cand = np.sort(np.asarray(cand, dtype=np.int64).reshape(len(xy), -1), axis=1)
-    dx = xy[:, 0:1] - centres[cand, 0]
-    dy = xy[:, 1:2] - centres[cand, 1]
-    first = np.argmin(dx * dx + dy * dy, axis=1)  # candidates by index: ties to the lowest
-    out: IntArray = cand[np.arange(len(xy)), first]
+        first: IntArray = np.argmin(dx * dx + dy * dy, axis=1).astype(np.int64)
+        return first
+    # Large K: a KD-tree proposes, exact distances decide (ties to the lowest centre index).
+    out: IntArray = nearest(cKDTree(centres), centres, xy, 1)[:, 0]
     return out
 
 
@@ -94,20 +87,6 @@ def kmeans(xy: FloatArray, seeds: IntArray, iterations: int) -> IntArray:
         for dim in range(2):
             centres[:, dim] = np.bincount(labels, weights=xy[:, dim], minlength=k) / counts
     return labels
-
-
-def hull_order(xy: FloatArray) -> list[int]:
-    """Local indices of the convex hull in counter-clockwise order (the two extremes if collinear)."""
-    n = len(xy)
-    if n <= 2:
-        return list(range(n))
-    try:
-        return [int(v) for v in ConvexHull(xy).vertices]
-    except QhullError:
-        # Collinear or coincident: the path runs between the two extreme sensors.
-        order = np.lexsort((xy[:, 1], xy[:, 0]))
-        lo, hi = int(order[0]), int(order[-1])
-        return [lo] if np.array_equal(xy[lo], xy[hi]) else [lo, hi]
 
 
 def insertion_path(xy: FloatArray, start: list[int]) -> list[int]:

@@ -3,10 +3,10 @@
 from __future__ import annotations
 
 import itertools
-import math
 from collections import deque
 from collections.abc import Iterable
 
+from planner.model import hyp as _hyp
 from planner.routes import EPS, REL, TourState
 
 
@@ -31,7 +31,7 @@ class InterSearch(TourState):
         queue = deque(sorted(set(active)))
         queued = set(queue)
         moves = 0
-        xs, ys, hyp, n, a = self.xs, self.ys, math.hypot, self.n, self.a
+        xs, ys, hyp, n, pw = self.xs, self.ys, _hyp, self.n, self.pw
         route_of, pos, routes, lengths = self.route_of, self.pos, self.routes, self.lengths
         minmax = self.minmax
         evals = 0
@@ -50,7 +50,7 @@ class InterSearch(TourState):
             djk = hyp(xs[kj] - jx, ys[kj] - jy)
             dp = lengths[p]
             dp_out = 0.0 if mp <= 2 else dp - (dij + djk - hyp(xs[ij] - xs[kj], ys[ij] - ys[kj]))
-            dpa = dp**a
+            dpa = pw(dp)
             # Best move so far: score (lexicographic, lower is better), kind, m, at, new lengths.
             b1, b2 = 0.0, 0.0
             found = False
@@ -100,8 +100,8 @@ class InterSearch(TourState):
                         if not (s1 < -EPS or (s1 <= 0.0 and s2 < -EPS)):
                             continue
                     else:
-                        dqa = dq**a
-                        s1 = (np_**a + nq**a) - (dpa + dqa)
+                        dqa = pw(dq)
+                        s1 = (pw(np_) + pw(nq)) - (dpa + dqa)
                         s2 = 0.0
                         if not s1 < -REL * (dpa + dqa):
                             continue
@@ -135,7 +135,7 @@ class InterSearch(TourState):
         route = self.routes[r]
         at = self.pos[self.n + r]
         seq = route[at:] + route[:at] + [route[at]]
-        xs, ys, hyp = self.xs, self.ys, math.hypot
+        xs, ys, hyp = self.xs, self.ys, _hyp
         cum = [0.0]
         for u, w in itertools.pairwise(seq):
             cum.append(cum[-1] + hyp(xs[u] - xs[w], ys[u] - ys[w]))
@@ -147,9 +147,9 @@ class InterSearch(TourState):
             s1 = (dp2 if dp2 > dq2 else dq2) - (dp if dp > dq else dq)
             s2 = (dp2 + dq2) - (dp + dq)
             return (s1, s2) if s1 < -EPS or (s1 <= 0.0 and s2 < -EPS) else None
-        a = self.a
-        old = dp**a + dq**a
-        s = (dp2**a + dq2**a) - old
+        pw = self.pw
+        old = pw(dp) + pw(dq)
+        s = (pw(dp2) + pw(dq2)) - old
         return (s, 0.0) if s < -REL * old else None
 
     def two_opt_star(self, active: Iterable[int], touched: set[int], woken: set[int]) -> int:
@@ -157,7 +157,7 @@ class InterSearch(TourState):
         either keeping both directions or reversing the pieces; returns moves made."""
         if self.n >= len(self.xs):
             return 0
-        xs, ys, hyp, n = self.xs, self.ys, math.hypot, self.n
+        xs, ys, hyp, n = self.xs, self.ys, _hyp, self.n
         cache: dict[int, tuple[list[int], list[float]]] = {}
         queue = deque(sorted(set(active)))
         queued = set(queue)

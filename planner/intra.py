@@ -2,9 +2,9 @@
 
 from __future__ import annotations
 
-import math
 from collections import deque
 
+from planner.model import hyp as _hyp
 from planner.routes import EPS, TourState
 
 
@@ -14,7 +14,7 @@ class IntraSearch(TourState):
     def _candidates(self, r: int, a: int, k: int) -> list[int]:
         """Nodes of route r near node a, nearest first: the whole route when it is small."""
         route = self.routes[r]
-        xs, ys, hyp = self.xs, self.ys, math.hypot
+        xs, ys, hyp = self.xs, self.ys, _hyp
         ax, ay = xs[a], ys[a]
         if len(route) <= k + 1:
             return sorted((v for v in route if v != a),
@@ -67,7 +67,7 @@ class IntraSearch(TourState):
     def _two_opt_at(self, route: list[int], pos: dict[int, int], a: int, cand: list[int]
                     ) -> list[int] | None:
         m = len(route)
-        xs, ys, hyp = self.xs, self.ys, math.hypot
+        xs, ys, hyp = self.xs, self.ys, _hyp
         ax, ay = xs[a], ys[a]
         i = pos[a]
         evals = 0
@@ -114,7 +114,7 @@ class IntraSearch(TourState):
     def _or_opt_at(self, route: list[int], pos: dict[int, int], a: int, r: int, k: int,
                    cands: dict[int, list[int]]) -> list[int] | None:
         """Move the stretch of 1-3 nodes starting at a (either way round) next to a near node."""
-        xs, ys, hyp, n = self.xs, self.ys, math.hypot, self.n
+        xs, ys, hyp, n = self.xs, self.ys, _hyp, self.n
         m = len(route)
         if a >= n:
             return None

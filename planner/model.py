@@ -4,10 +4,52 @@ from __future__ import annotations
 
 import itertools
 import math
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 
 Point = tuple[float, float]
+
+# Every number a decision depends on is built from IEEE-754 basic operations (+ - * / sqrt), one
+# Python operation at a time, so it has the same bits on every platform and Python version: no
+# libm (pow, hypot) and no C code a compiler may contract into fused multiply-adds (CPython's own
+# math.hypot and math.dist). Only a fractional exponent falls back to the C library's pow.
+
+
+def hyp(dx: float, dy: float) -> float:
+    """sqrt(dx*dx + dy*dy) in basic IEEE operations: the same bits everywhere."""
+    return math.sqrt(dx * dx + dy * dy)
+
+
+def _integer_power(k: int) -> Callable[[float], float]:
+    """x**k by repeated squaring in a fixed order of multiplications (k >= 1)."""
+    if k == 1:
+        return lambda x: x
+    if k == 2:
+        return lambda x: x * x
+    if k == 3:
+        return lambda x: x * x * x
+    if k == 4:
+        def fourth(x: float) -> float:
+            y = x * x
+            return y * y
+        return fourth
+    bits = [int(b) for b in bin(k)[3:]]  # after the leading 1: square, then times x if set
+
+    def power(x: float) -> float:
+        y = x
+        for b in bits:
+            y = y * y
+            if b:
+                y = y * x
+        return y
+    return power
+
+
+def power_fn(exponent: float) -> Callable[[float], float]:
+    """x -> x**exponent: exact-order multiplications for whole exponents, libm pow otherwise."""
+    if float(exponent).is_integer() and 1 <= exponent <= 64:
+        return _integer_power(int(exponent))
+    return lambda x: x**exponent
 
 
 def path_length(points: Sequence[Point], depot: Point | None = None) -> float:
@@ -15,14 +57,15 @@ def path_length(points: Sequence[Point], depot: Point | None = None) -> float:
     if not points:
         return 0.0
     seq = [depot, *points, depot] if depot is not None else [*points, points[0]]
-    return sum(math.dist(a, b) for a, b in itertools.pairwise(seq))
+    return sum(hyp(a[0] - b[0], a[1] - b[1]) for a, b in itertools.pairwise(seq))
 
 
 def plan_cost(lengths: Sequence[float], exponent: float, minmax: bool) -> float:
     """The objective: sum of length**exponent, or the longest length under min-max."""
     if minmax:
         return max(lengths, default=0.0)
-    return math.fsum(length**exponent for length in lengths)
+    pw = power_fn(exponent)
+    return math.fsum(pw(length) for length in lengths)
 
 
 @dataclass(frozen=True, slots=True)
@@ -95,7 +138,7 @@ def make_plan(
     depot: Point | None,
     minmax: bool,
 ) -> Plan:
-    """Build a Plan from UAV -> ordered sensor ids, with lengths recomputed by math.dist."""
+    """Build a Plan from UAV -> ordered sensor ids, with lengths recomputed from the coordinates."""
     paths = tuple(
         Path(uav, tuple(routes[uav]), path_length([sensors[s] for s in routes[uav]], depot))
         for uav in sorted(routes)

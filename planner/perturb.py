@@ -38,11 +38,11 @@ def _strings(tours: Tours, centre: int, size: int, rng: Generator) -> list[int]:
     return removed
 
 
-def _score(key: tuple[float, float], minmax: bool, exponent: float, k: int) -> float:
-    # A length-like scalar so one relative threshold suits both objectives.
+def _score(key: tuple[float, float], minmax: bool, k: int) -> float:
+    # The scalar the acceptance threshold applies to: a length under min-max, else the cost.
     if minmax:
         return key[0] + 1e-3 * key[1] / max(1, k)
-    return float(key[0] ** (1.0 / exponent)) if key[0] > 0 else 0.0
+    return key[0]
 
 
 def ruin_and_recreate(
@@ -62,7 +62,7 @@ def ruin_and_recreate(
     best = tours.snapshot()
     current = tours.snapshot()
     since_best: set[int] = set()
-    cur = _score(best_key, tours.minmax, tours.a, k)
+    cur = _score(best_key, tours.minmax, k)
     accepted = 0
     biggest = max(2, min(15, n // 4))
     for it in range(rounds):
@@ -91,8 +91,11 @@ def ruin_and_recreate(
         reoptimise(tours, set(tours.changed), seeds)
         changed = set(tours.changed)
         key = tours.key()
-        score = _score(key, tours.minmax, tours.a, k)
-        limit = cur * (1.0 + threshold * (1.0 - it / rounds))
+        score = _score(key, tours.minmax, k)
+        # One relative threshold on a length-like scale for both objectives: a cost sum D^a
+        # may grow by the a-th power of the factor (no a-th root: pow is libm's).
+        factor = 1.0 + threshold * (1.0 - it / rounds)
+        limit = cur * (factor if tours.minmax else tours.pw(factor))
         if score <= limit:
             cur = score
             accepted += 1

@@ -2,16 +2,17 @@
 
 Routes are Python lists of node indices. Sensor nodes are 0..n-1; with a depot every route also
 holds its own depot node (n + route index) that never leaves it. Every decision compares floats
-computed the same way in every process (IEEE elementwise arithmetic and math.hypot, no BLAS
-reductions) with a strict tolerance, so byte-identical inputs give byte-identical tours.
+computed from IEEE basic operations only (planner.model.hyp and power_fn: no libm, no BLAS
+reductions) with a strict tolerance, so byte-identical inputs give byte-identical tours on every
+platform.
 """
 
 from __future__ import annotations
 
-import math
 from collections.abc import Sequence
 
-from planner.model import plan_cost
+from planner.model import hyp as _hyp
+from planner.model import plan_cost, power_fn
 
 EPS = 1e-7  # metres: a move must shorten a path by more than this to count (no float cycling)
 REL = 1e-12  # relative tolerance on the cost sum D^a of the two paths a move touches
@@ -37,6 +38,7 @@ class TourState:
         self.routes = routes
         self.nbrs = neighbours
         self.a = exponent
+        self.pw = power_fn(exponent)  # x**a with the same bits everywhere (planner.model)
         self.minmax = minmax
         self.budget = budget
         self.route_of = [-1] * len(self.xs)
@@ -49,7 +51,7 @@ class TourState:
     # --- basic geometry -------------------------------------------------------------------
     def d(self, i: int, j: int) -> float:
         """Distance between nodes i and j."""
-        return math.hypot(self.xs[i] - self.xs[j], self.ys[i] - self.ys[j])
+        return _hyp(self.xs[i] - self.xs[j], self.ys[i] - self.ys[j])
 
     def route_length(self, route: Sequence[int]) -> float:
         """Closed length of a node sequence."""
@@ -58,7 +60,7 @@ class TourState:
             return 0.0
         # The same sum in the same order as sum(d(route[i - 1], route[i])) (0.0 + x == 0 + x for
         # x >= 0), without the method calls: reindex runs this after every ruin-and-recreate edit.
-        xs, ys, hyp = self.xs, self.ys, math.hypot
+        xs, ys, hyp = self.xs, self.ys, _hyp
         total = 0.0
         u = route[-1]
         for w in route:

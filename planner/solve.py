@@ -7,9 +7,9 @@ from collections.abc import Mapping, Sequence
 from dataclasses import replace
 
 import numpy as np
-from scipy.spatial import cKDTree
 
 from planner.construct import kmeans, maximin_seeds, subnet_path
+from planner.geometry import neighbour_lists
 from planner.model import Plan, Point, make_plan
 from planner.params import PlannerParams
 from planner.perturb import ruin_and_recreate
@@ -41,29 +41,6 @@ def check_inputs(sensors: Mapping[str, Point], uavs: Sequence[str]) -> tuple[lis
         if abs(x) > MAX_COORD or abs(y) > MAX_COORD:
             raise ValueError(f"Expected |coordinates| <= {MAX_COORD:g} for sensor {s!r}, got ({x}, {y})")
     return ids, ulist
-
-
-def neighbour_lists(xy: np.ndarray, k: int) -> list[list[int]]:
-    """The k nearest other sensors of every sensor, nearest first (ties by index)."""
-    n = len(xy)
-    if n < 2:
-        return [[] for _ in range(n)]
-    kk = min(n, k + 1)
-    _, idx = cKDTree(xy).query(xy, k=kk)
-    idx = np.asarray(idx, dtype=np.int64).reshape(n, kk)
-    # Distances recomputed with IEEE-exact operations: the tree's own may differ in the last
-    # bit between builds and platforms, and the order of neighbours steers the search.
-    dx = xy[idx, 0] - xy[:, 0:1]
-    dy = xy[idx, 1] - xy[:, 1:2]
-    dist = np.sqrt(dx * dx + dy * dy)
-    # A sensor is not its own neighbour: it sorts last and is cut (if many sensors share a
-    # point it may be missing, and then the farthest of the kk is cut instead).
-    dist[idx == np.arange(n)[:, None]] = np.inf
-    # Sort each row by (distance, index) so ties never depend on the tree's traversal order.
-    rows = np.repeat(np.arange(n), kk)
-    order = np.lexsort((idx.ravel(), dist.ravel(), rows))
-    ranked: list[list[int]] = idx.ravel()[order].reshape(n, kk)[:, : kk - 1].tolist()
-    return ranked
 
 
 def build_tours(
@@ -98,6 +75,8 @@ def build_tours(
                         best_at, best_cost = t, c
                 route.insert(best_at, dep)
             tours.reindex(r)
+    if not math.isfinite(tours.cost()):
+        raise OverflowError  # lengths**a beyond the float range (the callers say so in words)
     return tours
 
 
@@ -143,7 +122,10 @@ def tours_to_plan(
             at = next(t for t, v in enumerate(route) if v >= tours.n)
             route = route[at + 1:] + route[:at]
         out[uav] = [ids[v] for v in route]
-    return make_plan(out, sensors, params.exponent, params.depot, params.minmax)
+    result = make_plan(out, sensors, params.exponent, params.depot, params.minmax)
+    if not math.isfinite(result.cost):
+        raise OverflowError
+    return result
 
 
 def plan(

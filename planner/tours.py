@@ -8,6 +8,7 @@ from collections.abc import Iterable
 
 from planner.inter import InterSearch
 from planner.intra import IntraSearch
+from planner.model import hyp as _hyp
 from planner.routes import EPS
 
 
@@ -23,7 +24,7 @@ class Tours(IntraSearch, InterSearch):
             grow = 2.0 * self.d(route[0], j) if m == 1 else 0.0
             route.append(j)
         else:
-            xs, ys, hyp = self.xs, self.ys, math.hypot
+            xs, ys, hyp = self.xs, self.ys, _hyp
             jx, jy = xs[j], ys[j]
             best_at, best_cost = 0, math.inf
             u = route[-1]
@@ -50,7 +51,7 @@ class Tours(IntraSearch, InterSearch):
             length = 0.0
         else:
             i, k = route[at - 1], route[(at + 1) % m]
-            xs, ys, hyp = self.xs, self.ys, math.hypot
+            xs, ys, hyp = self.xs, self.ys, _hyp
             length = self.lengths[r] - (hyp(xs[i] - xs[j], ys[i] - ys[j])
                                         + hyp(xs[j] - xs[k], ys[j] - ys[k])
                                         - hyp(xs[i] - xs[k], ys[i] - ys[k]))
@@ -78,7 +79,7 @@ class Tours(IntraSearch, InterSearch):
 
     def best_insert(self, j: int) -> int:
         """Insert an unrouted sensor j where the objective grows least; returns its route."""
-        xs, ys, hyp, a, lengths = self.xs, self.ys, math.hypot, self.a, self.lengths
+        xs, ys, hyp, pw, lengths = self.xs, self.ys, _hyp, self.pw, self.lengths
         jx, jy = xs[j], ys[j]
         top = max(lengths, default=0.0)
         best_key = (math.inf, math.inf)
@@ -88,7 +89,7 @@ class Tours(IntraSearch, InterSearch):
         def consider(r: int, at: int, grow: float) -> None:
             nonlocal best_key, best_r, best_at
             new = lengths[r] + grow
-            k = (max(0.0, new - top), grow) if self.minmax else (new**a - lengths[r] ** a, grow)
+            k = (max(0.0, new - top), grow) if self.minmax else (pw(new) - pw(lengths[r]), grow)
             if k < best_key:
                 best_key, best_r, best_at = k, r, at
 
