@@ -13,7 +13,7 @@ $(STAMP): pyproject.toml
 	$(BIN)/python -m pip install --quiet --upgrade pip
 	$(BIN)/python -m pip install --quiet -e '.[test,bench]'
 	site=$$($(BIN)/python -c 'import sysconfig; print(sysconfig.get_paths()["purelib"])'); \
-	  $(BIN)/python -OO -m compileall -q -j 2 "$$site/numpy" "$$site/scipy" "$$site/msgpack" "$$site/zenoh" > /dev/null
+	  $(BIN)/python -OO -m compileall -q -j 2 "$$site/numpy" "$$site/scipy" "$$site/msgpack" "$$site/zenoh" "$$site/pymavlink" > /dev/null
 	touch $(STAMP)
 
 demo: $(STAMP)
