@@ -44,6 +44,24 @@ def to_enu(lat: float, lon: float, origin: Point) -> Point:
     return (east, north)
 
 
+def from_enu(east: float, north: float, origin: Point) -> Point:
+    """The (lat, lon) at height 0 whose `to_enu` is (east, north): the inverse, by Newton steps."""
+    lat, lon = origin
+    # the local radii of curvature (meridian, prime vertical) turn the residual metres into
+    # degrees; each step shrinks it by the tilt between the two tangent planes, so a field of
+    # tens of km converges to 0.1 um in 2-4 steps (not at the poles: a degree of longitude is 0 m)
+    for _ in range(20):
+        e, n = to_enu(lat, lon, origin)
+        de, dn = east - e, north - n
+        if abs(de) < 1e-7 and abs(dn) < 1e-7:
+            break
+        phi = math.radians(lat)
+        w = math.sqrt(1.0 - WGS84_E2 * math.sin(phi) ** 2)
+        lat += math.degrees(dn * w**3 / (WGS84_A * (1.0 - WGS84_E2)))
+        lon += math.degrees(de * w / (WGS84_A * math.cos(phi)))
+    return (lat, (lon + 180.0) % 360.0 - 180.0)  # back into [-180, 180) across the antimeridian
+
+
 def _number(text: object, what: str) -> float:
     try:
         v = float(text)  # type: ignore[arg-type]
