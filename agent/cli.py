@@ -18,10 +18,13 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from types import FrameType
-from typing import Any, NoReturn
+from typing import TYPE_CHECKING, Any, NoReturn
 
 from agent.config import PRESETS, AgentConfig, load_toml
 from shared_state.plan import ID_RE
+
+if TYPE_CHECKING:
+    from agent.mavlink import MavlinkVehicle
 
 CLOSE_DEADLINE_S = 0.6  # SIGTERM -> exit within 1 s even when close() hangs (field notes 1.7)
 M_ARENA_MAX = -8  # glibc mallopt parameter (malloc.h)
@@ -76,6 +79,15 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--tls-key", help="this UAV's private key (PEM)")
     p.add_argument("--tls-peers", help="UAV ids the ACL lets speak for themselves: "
                    "uav-0,uav-1 or uav-{0..15} (this UAV's id is always added)")
+    p.add_argument("--vehicle", choices=("sim", "mavlink"), default="sim",
+                   help="sim: simulated kinematics; mavlink: a real autopilot (--mavlink URL)")
+    p.add_argument("--mavlink", metavar="URL", help="MAVLink connection: udpin:HOST:PORT, "
+                   "udpout:HOST:PORT, tcp:HOST:PORT or a serial DEVICE[,BAUD]")
+    p.add_argument("--mavlink-origin", type=_point, metavar="LAT,LON",
+                   help="lat/lon of the local frame's origin (sensor files in metres only)")
+    p.add_argument("--mavlink-alt", type=float, help="flight altitude above home (m)")
+    p.add_argument("--mavlink-takeoff-alt", type=float,
+                   help="arm and take off to this height (m); default 0: already airborne")
     return p
 
 
@@ -169,10 +181,31 @@ def _check_cn(cert: Path, uav: str) -> None:
 
 def read_sensors(path: Path) -> dict[str, tuple[float, float]]:
     """Sensors from a file, with the planner's reader (CSV, GeoJSON, TSPLIB)."""
+    return read_field(path)[0]
+
+
+def read_field(path: Path) -> tuple[dict[str, tuple[float, float]], tuple[float, float] | None]:
+    """Sensors from a file and the (lat, lon) origin of its local frame (None: metres given)."""
     from planner.fileio import read_sensors as planner_read
 
-    sensors, _origin = planner_read(path)
-    return sensors
+    return planner_read(path)
+
+
+def mavlink_origin(args: argparse.Namespace,
+                   file_origin: tuple[float, float] | None) -> tuple[float, float]:
+    """The local frame's (lat, lon): the lat/lon sensor file's, or --mavlink-origin for metres."""
+    if file_origin is not None:
+        if args.mavlink_origin is not None:
+            raise ValueError("--mavlink-origin is for sensor files in metres; "
+                             f"{args.sensors.name} is in lat/lon and fixes the origin")
+        return file_origin
+    if args.mavlink_origin is None:
+        raise ValueError("--vehicle mavlink needs the frame's lat/lon: a sensors file with "
+                         "id,lat,lon (or GeoJSON), or --mavlink-origin LAT,LON")
+    lat, lon = args.mavlink_origin
+    if not (-90.0 < lat < 90.0 and -180.0 <= lon <= 180.0):
+        raise ValueError(f"Expected --mavlink-origin LAT in (-90, 90), LON in [-180, 180], got {lat},{lon}")
+    return (lat, lon)
 
 
 def config_from(args: argparse.Namespace) -> AgentConfig:
@@ -181,8 +214,14 @@ def config_from(args: argparse.Namespace) -> AgentConfig:
     if args.config is not None:
         cfg, _ = load_toml(args.config, cfg)
     flags = {"lease_ms": args.lease_ms, "time_scale": args.time_scale, "speed_mps": args.speed,
-             "fuel_s": args.fuel}
-    return cfg.with_values(**{k: v for k, v in flags.items() if v is not None})
+             "fuel_s": args.fuel, "mavlink_alt_m": args.mavlink_alt,
+             "mavlink_takeoff_alt_m": args.mavlink_takeoff_alt}
+    cfg = cfg.with_values(**{k: v for k, v in flags.items() if v is not None})
+    if args.vehicle == "mavlink":
+        # the runtime leaves at fuel <= fuel_reserve_s / fuel_s; a battery's fuel is already
+        # a fraction, so a "tank" of 1 with the battery reserve is the same rule
+        cfg = cfg.with_values(fuel_s=1.0, fuel_reserve_s=cfg.mavlink_battery_reserve)
+    return cfg
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -196,10 +235,24 @@ def main(argv: Sequence[str] | None = None) -> int:
     if not ID_RE.match(args.id) or not ID_RE.match(args.fleet):
         sys.stderr.write(f"uav-agent: error: bad --id or --fleet (must match {ID_RE.pattern})\n")
         return 2
+    origin: tuple[float, float] | None = None
     try:
         cfg = config_from(args)
         tls = tls_from(args)
-        sensors = read_sensors(args.sensors)
+        sensors, file_origin = read_field(args.sensors)
+        if args.vehicle == "mavlink":
+            if not args.mavlink:
+                raise ValueError("--vehicle mavlink needs --mavlink URL")
+            from agent.mavlink import check_url
+
+            check_url(args.mavlink)
+            origin = mavlink_origin(args, file_origin)
+        elif args.mavlink is not None:
+            raise ValueError("--mavlink needs --vehicle mavlink")
+    except ImportError as e:
+        sys.stderr.write(f"uav-agent: error: --vehicle mavlink needs pymavlink "
+                         f"(pip install 'uavfleet[mavlink]'): {e}\n")
+        return 2
     except (OSError, ValueError) as e:
         sys.stderr.write(f"uav-agent: error: {e}\n")
         return 2
@@ -214,7 +267,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     from agent.node import Node, initial_state
     from agent.planning import PaperPlanner
     from agent.runtime import Runtime, open_history
-    from agent.vehicle import SimVehicle
+    from agent.vehicle import SimVehicle, Vehicle
     from agent.zenoh_transport import (
         SessionError,
         SessionSpec,
@@ -237,11 +290,30 @@ def main(argv: Sequence[str] | None = None) -> int:
         sys.stderr.write(f"uav-agent: error: {e}\n")
         return 2
     start = args.start if args.start is not None else (0.0, 0.0)
-    vehicle = SimVehicle(cfg.speed_mps, cfg.time_scale, cfg.fuel_s, start)
+    vehicle: Vehicle
+    mavlink: MavlinkVehicle | None = None
+    if origin is not None:
+        from agent.mavlink import MavlinkError, connect
+
+        try:  # bounded by mavlink_connect_timeout_s: a heartbeat and a position fix
+            mavlink = connect(str(args.mavlink), origin, cfg)
+        except MavlinkError as e:
+            sys.stderr.write(f"uav-agent: error: {e}\n")
+            return 2
+        vehicle = mavlink
+        start = mavlink.position
+    else:
+        vehicle = SimVehicle(cfg.speed_mps, cfg.time_scale, cfg.fuel_s, start)
     node = Node(args.id, cfg, PaperPlanner(cfg.exponent), initial_state(sensors),
                 incarnation=int(time.time() * 1000), position=start)
     runtime = Runtime(node, args.fleet, cfg, vehicle, open_history(args.history),
                       sim_control=args.sim_control, service=not args.no_service)
+    if mavlink is not None:
+        mavlink.on_event = runtime.record
+        runtime.record("mavlink", {"event": "ready", "url": args.mavlink, "sysid":
+                                   mavlink.target_system, "type": mavlink.mav_type,
+                                   "mode": mavlink.mode_name(mavlink.mode), "origin": list(origin or ()),
+                                   "x": round(start[0], 3), "y": round(start[1], 3)})
 
     def on_signal(signum: int, frame: FrameType | None) -> None:
         runtime.stop.set()
@@ -274,8 +346,12 @@ def main(argv: Sequence[str] | None = None) -> int:
         runtime.run(transport)
     finally:
         c = runtime.counters
+        extra: dict[str, Any] = {}
+        if mavlink is not None:
+            mavlink.finish(runtime.left)  # RTL after a leave, else hold; then close the link
+            extra["mavlink"] = mavlink.counters.as_map()
         runtime.record("stop", {"left": runtime.left, "bad": c.bad, "sent": c.sent,
-                                "received": c.received, "sent_by_kind": c.by_kind})
+                                "received": c.received, "sent_by_kind": c.by_kind, **extra})
         _bounded_close(transport)
     logging.shutdown()
     sys.stderr.flush()

@@ -57,30 +57,62 @@ class AgentConfig:
     max_payload_bytes: int = 1 << 20
     # Planner exponent a of C = sum D_k^a (the paper's default 4).
     exponent: float = 4.0
+    # --vehicle mavlink (agent/mavlink.py, agent/README.md "Real autopilot"): flight altitude
+    # above home (m) of every position target: clear of trees and masts, under the usual 120 m
+    # ceiling; the planner's frame is 2-D, so one altitude for the whole field.
+    mavlink_alt_m: float = 30.0
+    # > 0: arm and take off to this height (m) when the first path starts; 0: the operator
+    # has the vehicle airborne (in GUIDED) before the agent flies it, the safe default.
+    mavlink_takeoff_alt_m: float = 0.0
+    # A target counts as reached within this horizontal distance (m): GPS noise (~1-2 m) plus
+    # ArduPilot's own waypoint radius (WPNAV_RADIUS 2 m), so a hovering copter is "there".
+    mavlink_accept_m: float = 3.0
+    # No autopilot HEARTBEAT (1 Hz) for this long -> link lost (logged, counted, position
+    # stale): three missed heartbeats, ArduPilot's own rule for a silent component.
+    mavlink_link_timeout_s: float = 3.0
+    # Start-up wait for the autopilot's HEARTBEAT and first position fix; then exit 2.
+    mavlink_connect_timeout_s: float = 30.0
+    # Rate (Hz) asked for GLOBAL_POSITION_INT and the battery: 10 Hz moves a 15 m/s vehicle
+    # 1.5 m between fixes, under the acceptance radius, at ~0.5 kB/s of telemetry.
+    mavlink_stream_hz: float = 10.0
+    # Leave the fleet (exception 1) at this battery fraction: a quarter is left to fly home
+    # and land, above ArduPilot's typical critical-battery failsafe.
+    mavlink_battery_reserve: float = 0.25
+    # After a leave: "RTL" (fly home and land, ArduPilot's RTL mode) or "hold" (hover).
+    mavlink_leave_mode: str = "RTL"
+    # MAVLink system id of the autopilot to fly; 0: the first autopilot heard.
+    mavlink_sysid: int = 0
 
     def __post_init__(self) -> None:
         ints = {"lease_ms": (100, 60_000), "keep_alive": (1, 100), "silent_visits": (1, 100),
-                "max_payload_bytes": (1024, 1 << 28)}
+                "max_payload_bytes": (1024, 1 << 28), "mavlink_sysid": (0, 255)}
+        if self.mavlink_leave_mode not in ("RTL", "hold"):
+            raise ValueError(f"Expected mavlink_leave_mode 'RTL' or 'hold', got {self.mavlink_leave_mode!r}")
         for name, (lo, hi) in ints.items():
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, int) or not lo <= v <= hi:
                 raise ValueError(f"Expected {name} an integer in [{lo}, {hi}], got {v!r}")
         for f in fields(self):
-            if f.name in ints:
+            if f.name in ints or f.name == "mavlink_leave_mode":
                 continue
             v = getattr(self, f.name)
             if isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v):
                 raise ValueError(f"Expected {f.name} a finite number, got {v!r}")
         positive = ("status_interval_s", "status_timeout_s", "query_timeout_s", "speed_mps",
-                    "time_scale", "step_s", "visit_radius_m", "anti_entropy_interval_s")
+                    "time_scale", "step_s", "visit_radius_m", "anti_entropy_interval_s",
+                    "mavlink_alt_m", "mavlink_accept_m", "mavlink_link_timeout_s",
+                    "mavlink_connect_timeout_s", "mavlink_stream_hz")
         for name in positive:
             if getattr(self, name) <= 0:
                 raise ValueError(f"Expected {name} > 0, got {getattr(self, name)}")
-        for name in ("settle_s", "rank_delay_s", "initial_settle_s", "fuel_reserve_s"):
+        for name in ("settle_s", "rank_delay_s", "initial_settle_s", "fuel_reserve_s",
+                     "mavlink_takeoff_alt_m"):
             if getattr(self, name) < 0:
                 raise ValueError(f"Expected {name} >= 0, got {getattr(self, name)}")
         if self.fuel_s <= self.fuel_reserve_s:
             raise ValueError(f"Expected fuel_s > fuel_reserve_s, got {self.fuel_s} <= {self.fuel_reserve_s}")
+        if not 0.0 <= self.mavlink_battery_reserve < 1.0:
+            raise ValueError(f"Expected mavlink_battery_reserve in [0, 1), got {self.mavlink_battery_reserve}")
         if not 1.0 <= self.exponent <= 64.0:
             raise ValueError(f"Expected exponent in [1, 64], got {self.exponent}")
 

@@ -1,0 +1,427 @@
+"""The vehicle as a real autopilot (ArduPilot, GUIDED mode) over MAVLink, in the plan's local frame."""
+
+from __future__ import annotations
+
+import logging
+import math
+import os
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any
+
+from agent.config import AgentConfig
+from planner.fileio import from_enu, to_enu
+
+# MAVLink 2 from the first message we send (ArduPilot and PX4 speak it; pymavlink picks the
+# wire version from this variable when the dialect is loaded, and would start with MAVLink 1)
+os.environ.setdefault("MAVLINK20", "1")
+from pymavlink import mavutil
+from pymavlink.dialects.v20 import ardupilotmega as mav
+
+log = logging.getLogger(__name__)
+Point = tuple[float, float]
+Record = Callable[[str, dict[str, Any]], None]
+
+OUR_COMPONENT = mav.MAV_COMP_ID_ONBOARD_COMPUTER  # 191: a companion computer
+HEARTBEAT_S = 1.0  # MAVLink's heartbeat rate; ArduPilot marks a silent component lost at 3 s
+RESEND_S = 1.0  # re-send the position target and pending mode/arm/takeoff commands this often
+MAX_PER_POLL = 1000  # messages read per poll: bounds one step even if a flood arrives
+# position only: ignore velocity, acceleration, yaw and yaw rate (POSITION_TARGET_TYPEMASK)
+POSITION_ONLY = (mav.POSITION_TARGET_TYPEMASK_VX_IGNORE | mav.POSITION_TARGET_TYPEMASK_VY_IGNORE
+                 | mav.POSITION_TARGET_TYPEMASK_VZ_IGNORE | mav.POSITION_TARGET_TYPEMASK_AX_IGNORE
+                 | mav.POSITION_TARGET_TYPEMASK_AY_IGNORE | mav.POSITION_TARGET_TYPEMASK_AZ_IGNORE
+                 | mav.POSITION_TARGET_TYPEMASK_YAW_IGNORE
+                 | mav.POSITION_TARGET_TYPEMASK_YAW_RATE_IGNORE)
+# heartbeats from these are not an autopilot we could fly (ground stations, companions, ...)
+NOT_AUTOPILOTS = frozenset({mav.MAV_TYPE_GCS, mav.MAV_TYPE_ONBOARD_CONTROLLER, mav.MAV_TYPE_GIMBAL,
+                            mav.MAV_TYPE_ADSB, mav.MAV_TYPE_CAMERA, mav.MAV_TYPE_ANTENNA_TRACKER})
+SCHEMES = ("udpin:", "udpout:", "udp:", "tcp:", "tcpin:")
+
+
+class MavlinkError(Exception):
+    """The autopilot cannot be used: no link, no heartbeat, no position, an unsupported type."""
+
+
+def check_url(url: str) -> str:
+    """`url` if it is a connection string we accept (pymavlink's), else a one-line ValueError."""
+    if url.startswith(SCHEMES):
+        host, _, port = url.split(":", 1)[1].rpartition(":")
+        if host and port.isdigit() and 0 <= int(port) <= 65535:
+            return url
+    elif url.startswith("/") or url.upper().startswith("COM"):
+        _, comma, baud = url.partition(",")
+        if not comma or (baud.isdigit() and int(baud) > 0):
+            return url
+    raise ValueError("Expected --mavlink udpin:HOST:PORT, udpout:HOST:PORT, tcp:HOST:PORT, "
+                     f"tcpin:HOST:PORT or a serial DEVICE[,BAUD], got {url!r}")
+
+
+def open_link(url: str) -> Any:
+    """A pymavlink connection for `url` (see check_url), as a companion computer (sysid 1)."""
+    check_url(url)
+    kw: dict[str, Any] = {"source_system": 1, "source_component": OUR_COMPONENT,
+                          "dialect": "ardupilotmega"}
+    device = url
+    if not url.startswith(SCHEMES):
+        device, _, baud = url.partition(",")
+        kw.update(baud=int(baud or 115200), autoreconnect=True)
+    elif url.startswith("tcp:"):
+        kw.update(autoreconnect=True, retries=1)  # a dropped TCP link is dialled again
+    try:
+        return mavutil.mavlink_connection(device, **kw)
+    except (OSError, ValueError) as e:
+        raise MavlinkError(f"cannot open MAVLink link {url!r}: {e}") from None
+    except ImportError as e:  # serial ports need pyserial
+        raise MavlinkError(f"cannot open MAVLink link {url!r}: {e} (pip install pyserial)") from None
+
+
+@dataclass
+class LinkCounters:
+    """What the vehicle counts about its link (logged at close, in the history)."""
+
+    received: int = 0  # messages from our autopilot
+    bad: int = 0  # malformed (bad CRC, unknown id) or out-of-range messages, dropped
+    ignored: int = 0  # well-formed messages we have no use for, or from other systems
+    link_lost: int = 0  # times the autopilot's heartbeat stopped for link_timeout_s
+    link_back: int = 0  # times it came back
+    denied: int = 0  # COMMAND_ACKs other than accepted / in progress
+
+    def as_map(self) -> dict[str, int]:
+        return dict(vars(self))
+
+
+@dataclass
+class MavlinkVehicle:
+    """`Vehicle` over a MAVLink connection: GUIDED position targets at a fixed altitude.
+
+    Single-threaded: the agent's loop calls `step` at 4 Hz, which reads every queued message
+    without blocking, sends our heartbeat at 1 Hz and (re)sends what is pending. Position
+    is the latest GLOBAL_POSITION_INT in the local ENU frame at `origin`; it goes stale, and
+    nothing arrives, while the link is lost, but nothing raises.
+    """
+
+    conn: Any  # a pymavlink mavfile
+    origin: Point  # (lat, lon) of the plan's local frame
+    cfg: AgentConfig
+    clock: Callable[[], float] = time.monotonic
+    on_event: Record | None = None  # history lines ("mavlink" events) for the harness
+    counters: LinkCounters = field(default_factory=LinkCounters)
+    target_system: int = 0  # 0 until an autopilot's heartbeat locked us onto it
+    target_component: int = 0
+    mav_type: int = -1
+    modes: dict[str, int] = field(default_factory=dict)  # mode name -> custom_mode
+    mode: int = -1  # the autopilot's custom_mode from its last heartbeat
+    armed: bool = False
+    lost: bool = False
+    guided_once: bool = False  # seen GUIDED since our first goto: from then on the pilot decides
+    overridden: bool = False  # left GUIDED after guided_once (a pilot or failsafe took over)
+    _pos: Point = (0.0, 0.0)
+    _latlon: tuple[int, int] | None = None  # degE7 of the latest fix
+    _rel_alt_m: float = 0.0
+    _battery: float | None = None
+    _target: Point | None = None
+    _target_ll: tuple[int, int] | None = None  # degE7 of what we command (the target, or hold)
+    _arrived: bool = False
+    _airborne: bool = False
+    _active: bool = False  # a goto was called: we fly, so we want GUIDED
+    _last_hb_rx: float | None = None
+    _last_hb_tx: float = -math.inf
+    _sent_target_at: float = -math.inf
+    _sent_cmd_at: float = -math.inf
+
+    def __post_init__(self) -> None:
+        self._airborne = self.cfg.mavlink_takeoff_alt_m == 0.0  # the operator's job then
+
+    # ---- the Vehicle protocol -------------------------------------------------------------
+
+    @property
+    def position(self) -> Point:
+        """The latest reported position (m, local frame); stale while the link is lost."""
+        return self._pos
+
+    @property
+    def fuel(self) -> float:
+        """battery_remaining / 100; 1.0 until the autopilot reports a percentage."""
+        return 1.0 if self._battery is None else self._battery
+
+    @property
+    def has_fix(self) -> bool:
+        return self._latlon is not None
+
+    def goto(self, target: Point | None) -> None:
+        """Fly to `target` (local m) at the configured altitude; None: hold where we are now."""
+        self._active = True
+        self._target, self._arrived = target, False
+        if target is not None:
+            lat, lon = from_enu(target[0], target[1], self.origin)
+            self._target_ll = (round(lat * 1e7), round(lon * 1e7))
+        else:
+            self._target_ll = self._latlon  # None without a fix: nothing to hold yet
+        self._sent_target_at = -math.inf  # send at once, not at the next resend
+        self._drive(self.clock())
+
+    def step(self, dt_s: float) -> bool:
+        """Read what arrived, send what is due; True once when within the acceptance radius."""
+        self.poll()
+        if self.lost or self._target is None or self._arrived or not self.has_fix:
+            return False
+        dx, dy = self._target[0] - self._pos[0], self._target[1] - self._pos[1]
+        if math.sqrt(dx * dx + dy * dy) <= self.cfg.mavlink_accept_m:
+            self._arrived = True
+            return True
+        return False
+
+    # ---- link -------------------------------------------------------------------------
+
+    def poll(self) -> float:
+        """Handle every queued message, our heartbeat, the link timeout, and pending commands."""
+        for _ in range(MAX_PER_POLL):
+            try:
+                msg = self.conn.recv_msg()
+            except (OSError, ValueError, mav.MAVError) as e:  # a dead serial port, a torn frame
+                self.counters.bad += 1
+                log.debug("MAVLink receive failed: %s", e)
+                break
+            if msg is None:
+                break
+            self.handle(msg, self.clock())
+        now = self.clock()
+        if now - self._last_hb_tx >= HEARTBEAT_S:
+            self._last_hb_tx = now
+            self._send(self.conn.mav.heartbeat_send, mav.MAV_TYPE_ONBOARD_CONTROLLER,
+                       mav.MAV_AUTOPILOT_INVALID, 0, 0, mav.MAV_STATE_ACTIVE)
+        if (not self.lost and self._last_hb_rx is not None
+                and now - self._last_hb_rx > self.cfg.mavlink_link_timeout_s):
+            self.lost = True
+            self.counters.link_lost += 1
+            log.warning("MAVLink link lost: no HEARTBEAT from %d/%d for %.1f s (position stale)",
+                        self.target_system, self.target_component, now - self._last_hb_rx)
+            self._event("link_lost", since_s=round(now - self._last_hb_rx, 3))
+        if not self.lost:
+            self._drive(now)
+        return now
+
+    def handle(self, msg: Any, now: float) -> None:
+        """Take one received message into the state; a malformed one is counted and dropped."""
+        try:
+            kind = msg.get_type()
+            if kind == "BAD_DATA" or kind.startswith("UNKNOWN"):
+                self.counters.bad += 1
+                return
+            src = (msg.get_srcSystem(), msg.get_srcComponent())
+            if kind == "HEARTBEAT" and self.target_system == 0:
+                self._lock_on(msg, src)
+            if src != (self.target_system, self.target_component) or self.target_system == 0:
+                self.counters.ignored += 1
+                return
+            self.counters.received += 1
+            handler = _HANDLERS.get(kind)
+            if handler is None:
+                self.counters.ignored += 1
+            elif not handler(self, msg, now):
+                self.counters.bad += 1
+                log.debug("dropped an out-of-range %s", kind)
+        except (AttributeError, TypeError, ValueError, KeyError, OverflowError) as e:
+            self.counters.bad += 1  # a message object without the fields its type promises
+            log.debug("dropped a malformed MAVLink message: %s", e)
+
+    def _lock_on(self, hb: Any, src: tuple[int, int]) -> None:
+        if hb.autopilot == mav.MAV_AUTOPILOT_INVALID or hb.type in NOT_AUTOPILOTS:
+            return
+        if self.cfg.mavlink_sysid not in (0, src[0]):
+            return
+        self.target_system, self.target_component = src
+        self.mav_type = int(hb.type)
+        self.conn.target_system, self.conn.target_component = src
+        self.conn.mav.srcSystem = src[0]  # a companion computer shares its vehicle's sysid
+        self.modes = (mavutil.mode_mapping_byname(self.mav_type) or {}
+                      if hb.autopilot == mav.MAV_AUTOPILOT_ARDUPILOTMEGA else {})
+        log.info("MAVLink: autopilot %d/%d, type %d, autopilot %d", *src, hb.type, hb.autopilot)
+        self._event("connected", sysid=src[0], compid=src[1], type=int(hb.type),
+                    autopilot=int(hb.autopilot))
+        self.request_streams()
+
+    def _on_heartbeat(self, hb: Any, now: float) -> bool:
+        mode, base = int(hb.custom_mode), int(hb.base_mode)
+        if mode < 0 or not 0 <= base <= 255:
+            return False
+        if self.lost:
+            self.lost = False
+            self.counters.link_back += 1
+            log.warning("MAVLink link back after %.1f s", now - (self._last_hb_rx or now))
+            self._event("link_back", after_s=round(now - (self._last_hb_rx or now), 3))
+            self.request_streams()  # the autopilot may have rebooted and forgotten them
+            self._sent_target_at = -math.inf
+        self._last_hb_rx = now
+        if mode != self.mode:
+            self._event("mode", mode=self.mode_name(mode))
+        self.mode, self.armed = mode, bool(base & mav.MAV_MODE_FLAG_SAFETY_ARMED)
+        guided = self.modes.get("GUIDED")
+        if self._active and mode == guided:
+            self.guided_once, self.overridden = True, False
+        elif self.guided_once and not self.overridden:
+            self.overridden = True
+            log.warning("MAVLink: the autopilot left GUIDED for %s: not taking it back",
+                        self.mode_name(mode))
+            self._event("overridden", mode=self.mode_name(mode))
+        return True
+
+    def _on_position(self, m: Any, now: float) -> bool:
+        lat, lon = int(m.lat), int(m.lon)
+        if not (abs(lat) <= 900_000_000 and abs(lon) <= 1_800_000_000):
+            return False
+        if lat == 0 and lon == 0:
+            return True  # ArduPilot's "no position yet": well-formed, nothing to use
+        self._latlon = (lat, lon)
+        self._rel_alt_m = int(m.relative_alt) / 1000.0
+        self._pos = to_enu(lat / 1e7, lon / 1e7, self.origin)
+        if self._active and self._target_ll is None:
+            self._target_ll = self._latlon  # a hold asked for before the first fix
+        return True
+
+    def _on_battery(self, m: Any, now: float) -> bool:
+        if m.get_type() == "BATTERY_STATUS" and int(m.id) != 0:
+            return True  # the first battery speaks for the vehicle
+        pct = int(m.battery_remaining)
+        if not -1 <= pct <= 100:
+            return False
+        if pct >= 0:
+            self._battery = pct / 100.0
+        return True
+
+    def _on_ack(self, m: Any, now: float) -> bool:
+        cmd, result = int(m.command), int(m.result)
+        if result not in (mav.MAV_RESULT_ACCEPTED, mav.MAV_RESULT_IN_PROGRESS):
+            self.counters.denied += 1
+            log.warning("MAVLink: command %d refused (result %d)", cmd, result)
+            self._event("denied", command=cmd, result=result)
+        return True
+
+    def _on_text(self, m: Any, now: float) -> bool:
+        log.info("autopilot: %s", str(m.text).rstrip("\x00")[:200])
+        return True
+
+    # ---- commands ---------------------------------------------------------------------
+
+    def request_streams(self) -> None:
+        """Ask for position and battery at mavlink_stream_hz (and the old stream request)."""
+        interval_us = 1e6 / self.cfg.mavlink_stream_hz
+        for msg_id in (mav.MAVLINK_MSG_ID_GLOBAL_POSITION_INT, mav.MAVLINK_MSG_ID_SYS_STATUS,
+                       mav.MAVLINK_MSG_ID_BATTERY_STATUS):
+            self._command(mav.MAV_CMD_SET_MESSAGE_INTERVAL, msg_id, interval_us)
+        rate = max(1, round(self.cfg.mavlink_stream_hz))
+        for stream in (mav.MAV_DATA_STREAM_POSITION, mav.MAV_DATA_STREAM_EXTENDED_STATUS):
+            # ArduPilot before 4.0 only knows REQUEST_DATA_STREAM
+            self._send(self.conn.mav.request_data_stream_send, self.target_system,
+                       self.target_component, stream, rate, 1)
+
+    def mode_name(self, mode: int) -> str:
+        return next((k for k, v in sorted(self.modes.items()) if v == mode), f"MODE({mode})")
+
+    def set_mode(self, name: str) -> bool:
+        """Ask for a mode by name (MAV_CMD_DO_SET_MODE); False if this vehicle has none such."""
+        number = self.modes.get(name)
+        if number is None:
+            return False
+        self._command(mav.MAV_CMD_DO_SET_MODE, mav.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, number)
+        return True
+
+    def _drive(self, now: float) -> None:
+        # what goto asked for, one step at a time: GUIDED, then (if configured) arm and take
+        # off, then the position target; each pending command is repeated every RESEND_S
+        if not self._active or self.target_system == 0 or self.lost:
+            return
+        guided = self.modes.get("GUIDED")
+        if self.mode != guided:
+            if not self.guided_once and now - self._sent_cmd_at >= RESEND_S:
+                self._sent_cmd_at = now
+                self.set_mode("GUIDED")
+            return
+        if not self._airborne:
+            if self._rel_alt_m >= 0.9 * self.cfg.mavlink_takeoff_alt_m and self.armed:
+                self._airborne = True
+                self._event("airborne", alt_m=round(self._rel_alt_m, 2))
+            elif now - self._sent_cmd_at >= RESEND_S:
+                self._sent_cmd_at = now
+                if not self.armed:
+                    self._command(mav.MAV_CMD_COMPONENT_ARM_DISARM, 1)
+                else:
+                    self._command(mav.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, math.nan, 0, 0,
+                                  self.cfg.mavlink_takeoff_alt_m)
+                return
+            else:
+                return
+        if self._target_ll is not None and now - self._sent_target_at >= RESEND_S:
+            self._sent_target_at = now
+            lat, lon = self._target_ll
+            self._send(self.conn.mav.set_position_target_global_int_send,
+                       int(now * 1000) & 0xFFFFFFFF, self.target_system, self.target_component,
+                       mav.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT, POSITION_ONLY, lat, lon,
+                       self.cfg.mavlink_alt_m, 0, 0, 0, 0, 0, 0, 0, 0)
+
+    def _command(self, command: int, *params: float) -> None:
+        p = [float(x) for x in params] + [0.0] * (7 - len(params))
+        self._send(self.conn.mav.command_long_send, self.target_system, self.target_component,
+                   command, 0, *p)
+
+    def _send(self, fn: Callable[..., None], *args: Any) -> None:
+        try:
+            fn(*args)
+        except OSError as e:  # a serial port unplugged, a TCP link down: the next poll retries
+            log.debug("MAVLink send failed: %s", e)
+
+    def _event(self, name: str, **fields: Any) -> None:
+        if self.on_event is not None:
+            self.on_event("mavlink", {"event": name, **fields})
+
+    # ---- start and end ----------------------------------------------------------------
+
+    def wait_ready(self, timeout_s: float) -> None:
+        """Block until an autopilot's heartbeat and a position fix arrive, or raise MavlinkError."""
+        deadline = self.clock() + timeout_s
+        while self.target_system == 0 or not self.has_fix:
+            if self.clock() >= deadline:
+                if self.target_system == 0:
+                    raise MavlinkError(f"no autopilot HEARTBEAT within {timeout_s:g} s")
+                raise MavlinkError(f"autopilot {self.target_system} sent no position fix "
+                                   f"(GLOBAL_POSITION_INT) within {timeout_s:g} s")
+            self.poll()
+            time.sleep(0.02)  # a bounded start-up wait, not a test
+        if not self.modes or "GUIDED" not in self.modes:
+            raise MavlinkError(f"autopilot {self.target_system} (MAV_TYPE {self.mav_type}) has no "
+                               "ArduPilot GUIDED mode: only ArduPilot Copter, Plane, Rover, Sub")
+
+    def finish(self, left: bool) -> None:
+        """At the agent's end: RTL after a leave (if configured), else hold; then close."""
+        if self.target_system != 0 and not self.lost and self.guided_once and not self.overridden:
+            if left and self.cfg.mavlink_leave_mode == "RTL" and self.set_mode("RTL"):
+                self._event("rtl")
+                log.info("MAVLink: left the fleet, RTL")
+            else:
+                self.goto(None)
+        try:
+            self.conn.close()
+        except OSError as e:
+            log.debug("MAVLink close failed: %s", e)
+
+
+_HANDLERS: dict[str, Callable[[MavlinkVehicle, Any, float], bool]] = {
+    "HEARTBEAT": MavlinkVehicle._on_heartbeat,
+    "GLOBAL_POSITION_INT": MavlinkVehicle._on_position,
+    "SYS_STATUS": MavlinkVehicle._on_battery,
+    "BATTERY_STATUS": MavlinkVehicle._on_battery,
+    "COMMAND_ACK": MavlinkVehicle._on_ack,
+    "STATUSTEXT": MavlinkVehicle._on_text,
+}
+
+
+def connect(url: str, origin: Point, cfg: AgentConfig, on_event: Record | None = None) -> MavlinkVehicle:
+    """Open `url`, wait (bounded by cfg.mavlink_connect_timeout_s) for the autopilot, return it."""
+    v = MavlinkVehicle(open_link(url), origin, cfg, on_event=on_event)
+    try:
+        v.wait_ready(cfg.mavlink_connect_timeout_s)
+    except MavlinkError as e:
+        v.conn.close()
+        raise MavlinkError(f"{url}: {e}") from None
+    return v

@@ -1,0 +1,256 @@
+"""A fake ArduCopter speaking real MAVLink over UDP: GUIDED targets, point-mass flight, a battery.
+
+For tests and demos of `uav-agent --vehicle mavlink` without SITL: `python -m
+agent.testing_autopilot --connect udpout:127.0.0.1:14550 --home 37.7,-121.8`. It answers
+DO_SET_MODE / SET_MODE, ARM, NAV_TAKEOFF and SET_MESSAGE_INTERVAL with COMMAND_ACK, flies
+toward each SET_POSITION_TARGET_GLOBAL_INT (in GUIDED, armed) at a fixed speed, flies home and
+lands in RTL, streams HEARTBEAT, GLOBAL_POSITION_INT, SYS_STATUS and BATTERY_STATUS, drains
+its battery, and writes what it did as JSON lines (`--log`): target, reached, mode, ...
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import signal
+import sys
+import time
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from types import FrameType
+from typing import IO, Any
+
+os.environ.setdefault("MAVLINK20", "1")
+from pymavlink import mavutil
+from pymavlink.dialects.v20 import ardupilotmega as mav
+
+from planner.fileio import from_enu, to_enu
+
+COPTER = mavutil.mode_mapping_byname(mav.MAV_TYPE_QUADROTOR)  # ArduCopter's mode numbers
+GUIDED, RTL = COPTER["GUIDED"], COPTER["RTL"]
+
+
+@dataclass
+class FakeCopter:
+    """The autopilot's state: position in ENU metres around home, mode, battery, target."""
+
+    home: tuple[float, float]  # (lat, lon)
+    speed_mps: float
+    climb_mps: float
+    x: float = 0.0
+    y: float = 0.0
+    alt_m: float = 0.0  # above home
+    mode: int = COPTER["LOITER"]
+    armed: bool = False
+    battery_pct: float = 100.0
+    drain_pct_s: float = 0.0
+    target: tuple[float, float] | None = None  # ENU m
+    target_alt_m: float | None = None
+    reached: bool = True
+    reach_m: float = 0.01  # "reached" is reported within this distance of the target
+    intervals_s: dict[int, float] = field(default_factory=dict)
+
+    def fly(self, dt_s: float) -> str | None:
+        """Advance `dt_s`; "reached" when the horizontal target was reached, "landed" at home."""
+        self.battery_pct = max(0.0, self.battery_pct - self.drain_pct_s * dt_s)
+        if not self.armed:
+            return None
+        if self.target_alt_m is not None:
+            dz = self.target_alt_m - self.alt_m
+            self.alt_m += max(-self.climb_mps * dt_s, min(self.climb_mps * dt_s, dz))
+        if self.mode == RTL:
+            self.target = (0.0, 0.0)
+        if self.target is None:
+            return None
+        dx, dy = self.target[0] - self.x, self.target[1] - self.y
+        d, reach = math.hypot(dx, dy), self.speed_mps * dt_s
+        if d > reach:
+            self.x, self.y = self.x + dx / d * reach, self.y + dy / d * reach
+            d -= reach
+            if self.mode != RTL and not self.reached and d <= self.reach_m:
+                self.reached = True
+                return "reached"
+            return None
+        self.x, self.y = self.target
+        if self.mode == RTL:
+            self.target_alt_m = 0.0
+            if self.alt_m <= 0.0:
+                self.armed, self.target = False, None
+                return "landed"
+            return None
+        if not self.reached:
+            self.reached = True
+            return "reached"
+        return None
+
+
+class Autopilot:
+    """The MAVLink side: one connection, the copter, a JSON-lines log."""
+
+    def __init__(self, url: str, copter: FakeCopter, sysid: int, log: IO[str] | None) -> None:
+        self.conn = mavutil.mavlink_connection(url, source_system=sysid, source_component=1,
+                                               dialect="ardupilotmega")
+        self.c = copter
+        self.log = log
+        self.sent: dict[int, float] = {}
+        self.companions: set[tuple[int, int]] = set()
+
+    def record(self, event: str, **fields: Any) -> None:
+        if self.log is not None:
+            lat, lon = from_enu(self.c.x, self.c.y, self.c.home)
+            line = {"t": round(time.time(), 4), "event": event, "lat": lat, "lon": lon,
+                    "alt": round(self.c.alt_m, 3), "battery": round(self.c.battery_pct, 2),
+                    **fields}
+            self.log.write(json.dumps(line, sort_keys=True) + "\n")
+            self.log.flush()
+
+    def ack(self, command: int, result: int) -> None:
+        self.conn.mav.command_ack_send(command, result)
+
+    def set_mode(self, mode: int) -> bool:
+        if mode not in COPTER.values():
+            return False
+        if mode != self.c.mode:
+            self.c.mode = mode
+            name = next(k for k, v in sorted(COPTER.items()) if v == mode)
+            self.record("mode", mode=name)
+        if mode != GUIDED:
+            self.c.target = None if mode != RTL else self.c.target
+        return True
+
+    def handle(self, m: Any) -> None:
+        kind = m.get_type()
+        c = self.c
+        if kind == "HEARTBEAT":
+            src = (m.get_srcSystem(), m.get_srcComponent())
+            if src not in self.companions:
+                self.companions.add(src)
+                self.record("companion", sysid=src[0], compid=src[1], type=int(m.type))
+        elif kind == "SET_MODE":
+            self.set_mode(int(m.custom_mode))
+        elif kind == "COMMAND_LONG":
+            cmd = int(m.command)
+            if cmd == mav.MAV_CMD_DO_SET_MODE:
+                ok = self.set_mode(int(m.param2))
+                self.ack(cmd, mav.MAV_RESULT_ACCEPTED if ok else mav.MAV_RESULT_DENIED)
+            elif cmd == mav.MAV_CMD_COMPONENT_ARM_DISARM:
+                c.armed = m.param1 > 0.5
+                self.record("armed" if c.armed else "disarmed")
+                self.ack(cmd, mav.MAV_RESULT_ACCEPTED)
+            elif cmd == mav.MAV_CMD_NAV_TAKEOFF:
+                ok = c.armed and c.mode == GUIDED and m.param7 > 0
+                if ok:
+                    c.target_alt_m = float(m.param7)
+                    self.record("takeoff", to=c.target_alt_m)
+                self.ack(cmd, mav.MAV_RESULT_ACCEPTED if ok else mav.MAV_RESULT_DENIED)
+            elif cmd == mav.MAV_CMD_SET_MESSAGE_INTERVAL:
+                if m.param2 > 0:
+                    c.intervals_s[int(m.param1)] = m.param2 / 1e6
+                self.ack(cmd, mav.MAV_RESULT_ACCEPTED)
+            else:
+                self.ack(cmd, mav.MAV_RESULT_UNSUPPORTED)
+        elif kind == "SET_POSITION_TARGET_GLOBAL_INT":
+            # ArduCopter takes position targets in GUIDED only, and only once flying
+            if c.mode != GUIDED or not c.armed:
+                self.record("target_refused", mode=c.mode, armed=c.armed)
+                return
+            x, y = to_enu(m.lat_int / 1e7, m.lon_int / 1e7, c.home)
+            if c.target is None or math.hypot(x - c.target[0], y - c.target[1]) > 1e-3:
+                c.reached = False
+                self.record("target", to_lat=m.lat_int / 1e7, to_lon=m.lon_int / 1e7,
+                            to_alt=float(m.alt))
+            c.target, c.target_alt_m = (x, y), float(m.alt)
+
+    def telemetry(self, now: float) -> None:
+        c = self.c
+        due = {mav.MAVLINK_MSG_ID_HEARTBEAT: 1.0,
+               mav.MAVLINK_MSG_ID_GLOBAL_POSITION_INT: c.intervals_s.get(33, 0.25),
+               mav.MAVLINK_MSG_ID_SYS_STATUS: c.intervals_s.get(1, 0.5),
+               mav.MAVLINK_MSG_ID_BATTERY_STATUS: c.intervals_s.get(147, 0.5)}
+        for msg_id, interval in due.items():
+            if now - self.sent.get(msg_id, -math.inf) < interval:
+                continue
+            self.sent[msg_id] = now
+            pct = round(c.battery_pct)
+            if msg_id == mav.MAVLINK_MSG_ID_HEARTBEAT:
+                base = mav.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | (
+                    mav.MAV_MODE_FLAG_SAFETY_ARMED if c.armed else 0)
+                self.conn.mav.heartbeat_send(mav.MAV_TYPE_QUADROTOR, mav.MAV_AUTOPILOT_ARDUPILOTMEGA,
+                                             base, c.mode, mav.MAV_STATE_ACTIVE)
+            elif msg_id == mav.MAVLINK_MSG_ID_GLOBAL_POSITION_INT:
+                lat, lon = from_enu(c.x, c.y, c.home)
+                alt_mm = round(c.alt_m * 1000)
+                self.conn.mav.global_position_int_send(
+                    int(now * 1000) & 0xFFFFFFFF, round(lat * 1e7), round(lon * 1e7), alt_mm,
+                    alt_mm, 0, 0, 0, 65535)
+            elif msg_id == mav.MAVLINK_MSG_ID_SYS_STATUS:
+                self.conn.mav.sys_status_send(0, 0, 0, 500, 12000, 1000, pct, 0, 0, 0, 0, 0, 0)
+            else:
+                self.conn.mav.battery_status_send(0, 0, 0, 2000, [3700] * 4 + [65535] * 6, 1000,
+                                                  -1, -1, pct)
+
+    def run(self, rate_hz: float, deadline: float, stop: list[bool]) -> None:
+        last = time.monotonic()
+        while not stop and time.monotonic() < deadline:
+            while (m := self.conn.recv_msg()) is not None:
+                if m.get_type() != "BAD_DATA":
+                    self.handle(m)
+            now = time.monotonic()
+            event = self.c.fly(now - last)
+            last = now
+            if event is not None:
+                self.record(event)
+            self.telemetry(now)
+            time.sleep(1.0 / rate_hz)  # the simulator's tick (a process, not a test)
+
+
+def _pair(text: str) -> tuple[float, float]:
+    a, b = (float(v) for v in text.split(","))
+    return (a, b)
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Run the fake autopilot until SIGTERM or --timeout."""
+    p = argparse.ArgumentParser(prog="testing_autopilot", description=__doc__)
+    p.add_argument("--connect", required=True, help="e.g. udpout:127.0.0.1:14550")
+    p.add_argument("--home", type=_pair, required=True, help="LAT,LON of home")
+    p.add_argument("--at", type=_pair, help="LAT,LON to start at (default home)")
+    p.add_argument("--alt", type=float, default=0.0, help="start altitude above home (m)")
+    p.add_argument("--mode", default="LOITER", choices=sorted(COPTER), help="start mode")
+    p.add_argument("--armed", action="store_true", help="start armed (airborne with --alt)")
+    p.add_argument("--speed", type=float, default=20.0, help="horizontal speed (m/s)")
+    p.add_argument("--climb", type=float, default=5.0, help="climb rate (m/s)")
+    p.add_argument("--reach", type=float, default=0.01,
+                   help="report a target reached within this distance (m)")
+    p.add_argument("--battery", type=float, default=100.0, help="start battery (%%)")
+    p.add_argument("--drain", type=float, default=0.0, help="battery drain (%%/s)")
+    p.add_argument("--sysid", type=int, default=1)
+    p.add_argument("--rate", type=float, default=50.0, help="simulation tick (Hz)")
+    p.add_argument("--log", type=Path, help="JSON-lines log of what it did")
+    p.add_argument("--timeout", type=float, default=120.0, help="exit after this long (s)")
+    args = p.parse_args(argv)
+    c = FakeCopter(args.home, args.speed, args.climb, mode=COPTER[args.mode], armed=args.armed,
+                   alt_m=args.alt, battery_pct=args.battery, drain_pct_s=args.drain,
+                   reach_m=args.reach)
+    if args.at is not None:
+        c.x, c.y = to_enu(args.at[0], args.at[1], args.home)
+    log = args.log.open("a", encoding="utf-8") if args.log else None
+    stop: list[bool] = []
+
+    def on_signal(signum: int, frame: FrameType | None) -> None:
+        stop.append(True)
+
+    signal.signal(signal.SIGTERM, on_signal)
+    signal.signal(signal.SIGINT, on_signal)
+    ap = Autopilot(args.connect, c, args.sysid, log)
+    ap.record("start", mode=args.mode)
+    ap.run(args.rate, time.monotonic() + args.timeout, stop)
+    ap.record("stop")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
