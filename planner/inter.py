@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import itertools
+import math
 from collections import deque
 from collections.abc import Iterable
 
@@ -31,7 +32,9 @@ class InterSearch(TourState):
         queue = deque(sorted(set(active)))
         queued = set(queue)
         moves = 0
-        xs, ys, hyp, n, pw = self.xs, self.ys, _hyp, self.n, self.pw
+        # Distances are spelled out inline as sqrt(ex * ex + ey * ey): planner.model.hyp's bits,
+        # without a Python call in the hottest loop of the planner.
+        xs, ys, hyp, n, pw, sqrt = self.xs, self.ys, _hyp, self.n, self.pw, math.sqrt
         route_of, pos, routes, lengths = self.route_of, self.pos, self.routes, self.lengths
         minmax = self.minmax
         evals = 0
@@ -66,7 +69,8 @@ class InterSearch(TourState):
                 dq = lengths[q]
                 pm = pos[m_]
                 mx, my = xs[m_], ys[m_]
-                djm = hyp(jx - mx, jy - my)
+                ex, ey = jx - mx, jy - my
+                djm = sqrt(ex * ex + ey * ey)
                 options: tuple[tuple[int, int, float, float], ...]
                 if mq == 1:
                     options = ((0, pm + 1, dp_out, 2.0 * djm),)
@@ -74,20 +78,26 @@ class InterSearch(TourState):
                     u = rq[(pm - 1) % mq]
                     w = rq[(pm + 1) % mq]
                     ux, uy, wx, wy = xs[u], ys[u], xs[w], ys[w]
-                    dum = hyp(ux - mx, uy - my)
-                    dmw = hyp(wx - mx, wy - my)
-                    duj = hyp(ux - jx, uy - jy)
-                    djw = hyp(wx - jx, wy - jy)
+                    ex, ey = ux - mx, uy - my
+                    dum = sqrt(ex * ex + ey * ey)
+                    ex, ey = wx - mx, wy - my
+                    dmw = sqrt(ex * ex + ey * ey)
+                    ex, ey = ux - jx, uy - jy
+                    duj = sqrt(ex * ex + ey * ey)
+                    ex, ey = wx - jx, wy - jy
+                    djw = sqrt(ex * ex + ey * ey)
                     # Relocate j next to m (eqs. 4-6): between pred(m)-m and m-succ(m).
                     reloc1 = (0, pm, dp_out, dq + duj + djm - dum)
                     reloc2 = (0, pm + 1, dp_out, dq + djm + djw - dmw)
                     if mp > 1 and m_ < n:
                         # Swap j and m in place.
+                        ex, ey = xs[ij] - mx, ys[ij] - my
                         if mp == 2:
-                            dp2 = 2.0 * hyp(xs[ij] - mx, ys[ij] - my)
+                            dp2 = 2.0 * sqrt(ex * ex + ey * ey)
                         else:
-                            dp2 = (dp - dij - djk + hyp(xs[ij] - mx, ys[ij] - my)
-                                   + hyp(xs[kj] - mx, ys[kj] - my))
+                            fx, fy = xs[kj] - mx, ys[kj] - my
+                            dp2 = (dp - dij - djk + sqrt(ex * ex + ey * ey)
+                                   + sqrt(fx * fx + fy * fy))
                         dq2 = 2.0 * duj if mq == 2 else dq - dum - dmw + duj + djw
                         options = (reloc1, reloc2, (1, pm, dp2, dq2))
                     else:

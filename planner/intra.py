@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from collections import deque
 
 from planner.model import hyp as _hyp
@@ -67,7 +68,7 @@ class IntraSearch(TourState):
     def _two_opt_at(self, route: list[int], pos: dict[int, int], a: int, cand: list[int]
                     ) -> list[int] | None:
         m = len(route)
-        xs, ys, hyp = self.xs, self.ys, _hyp
+        xs, ys, hyp, sqrt = self.xs, self.ys, _hyp, math.sqrt
         ax, ay = xs[a], ys[a]
         i = pos[a]
         evals = 0
@@ -77,7 +78,9 @@ class IntraSearch(TourState):
             dab = hyp(ax - bx, ay - by)
             for c in cand:
                 evals += 1
-                dac = hyp(ax - xs[c], ay - ys[c])
+                cx, cy = xs[c], ys[c]
+                fx, fy = ax - cx, ay - cy
+                dac = sqrt(fx * fx + fy * fy)  # _hyp inline, as below
                 if dac >= dab:
                     break
                 j = pos[c]
@@ -85,7 +88,8 @@ class IntraSearch(TourState):
                 if c == b or e == a:
                     continue
                 ex, ey = xs[e], ys[e]
-                delta = dac + hyp(bx - ex, by - ey) - dab - hyp(xs[c] - ex, ys[c] - ey)
+                fx, fy, gx, gy = bx - ex, by - ey, cx - ex, cy - ey
+                delta = dac + sqrt(fx * fx + fy * fy) - dab - sqrt(gx * gx + gy * gy)
                 if delta < -EPS:
                     if direction == 1:
                         self._reverse(route, pos, (i + 1) % m, j)
@@ -114,7 +118,7 @@ class IntraSearch(TourState):
     def _or_opt_at(self, route: list[int], pos: dict[int, int], a: int, r: int, k: int,
                    cands: dict[int, list[int]]) -> list[int] | None:
         """Move the stretch of 1-3 nodes starting at a (either way round) next to a near node."""
-        xs, ys, hyp, n = self.xs, self.ys, _hyp, self.n
+        xs, ys, hyp, n, sqrt = self.xs, self.ys, _hyp, self.n, math.sqrt
         m = len(route)
         if a >= n:
             return None
@@ -132,6 +136,7 @@ class IntraSearch(TourState):
                     - hyp(xs[p] - xs[q], ys[p] - ys[q]))
             if gain <= EPS:
                 continue
+            x0, y0, x1, y1 = xs[s0], ys[s0], xs[s1], ys[s1]
             best_cost, best_c, best_flip = gain - EPS, -1, False
             for end in (s0, s1) if seg_len > 1 else (s0,):
                 if end not in cands:
@@ -141,7 +146,8 @@ class IntraSearch(TourState):
                     evals += 1
                     if c in seg:
                         continue
-                    if hyp(xs[c] - ex0, ys[c] - ey0) >= gain:
+                    fx, fy = xs[c] - ex0, ys[c] - ey0
+                    if sqrt(fx * fx + fy * fy) >= gain:
                         break  # the gain criterion: a new edge must be shorter than the gain
                     pc = pos[c]
                     for c2 in (c, route[(pc - 1) % m]):
@@ -151,9 +157,13 @@ class IntraSearch(TourState):
                         if e in seg:
                             continue
                         cx, cy, ex, ey = xs[c2], ys[c2], xs[e], ys[e]
-                        base = hyp(cx - ex, cy - ey)
-                        fwd = hyp(cx - xs[s0], cy - ys[s0]) + hyp(xs[s1] - ex, ys[s1] - ey) - base
-                        rev = hyp(cx - xs[s1], cy - ys[s1]) + hyp(xs[s0] - ex, ys[s0] - ey) - base
+                        # _hyp inline: the hottest loop of Or-opt.
+                        fx, fy = cx - ex, cy - ey
+                        base = sqrt(fx * fx + fy * fy)
+                        fx, fy, gx, gy = cx - x0, cy - y0, x1 - ex, y1 - ey
+                        fwd = sqrt(fx * fx + fy * fy) + sqrt(gx * gx + gy * gy) - base
+                        fx, fy, gx, gy = cx - x1, cy - y1, x0 - ex, y0 - ey
+                        rev = sqrt(fx * fx + fy * fy) + sqrt(gx * gx + gy * gy) - base
                         if fwd < best_cost:
                             best_cost, best_c, best_flip = fwd, c2, False
                         if rev < best_cost:

@@ -9,6 +9,7 @@ platform.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 
 from planner.model import hyp as _hyp
@@ -60,11 +61,12 @@ class TourState:
             return 0.0
         # The same sum in the same order as sum(d(route[i - 1], route[i])) (0.0 + x == 0 + x for
         # x >= 0), without the method calls: reindex runs this after every ruin-and-recreate edit.
-        xs, ys, hyp = self.xs, self.ys, _hyp
+        xs, ys, sqrt = self.xs, self.ys, math.sqrt
         total = 0.0
         u = route[-1]
         for w in route:
-            total += hyp(xs[u] - xs[w], ys[u] - ys[w])
+            dx, dy = xs[u] - xs[w], ys[u] - ys[w]
+            total += sqrt(dx * dx + dy * dy)  # _hyp inline
             u = w
         return total
 

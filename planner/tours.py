@@ -79,7 +79,7 @@ class Tours(IntraSearch, InterSearch):
 
     def best_insert(self, j: int) -> int:
         """Insert an unrouted sensor j where the objective grows least; returns its route."""
-        xs, ys, hyp, pw, lengths = self.xs, self.ys, _hyp, self.pw, self.lengths
+        xs, ys, hyp, pw, lengths, sqrt = self.xs, self.ys, _hyp, self.pw, self.lengths, math.sqrt
         jx, jy = xs[j], ys[j]
         top = max(lengths, default=0.0)
         best_key = (math.inf, math.inf)
@@ -101,7 +101,10 @@ class Tours(IntraSearch, InterSearch):
             route = self.routes[r]
             u, w = route[at - 1], route[at % len(route)]
             ux, uy, wx, wy = xs[u], ys[u], xs[w], ys[w]
-            consider(r, at, hyp(ux - jx, uy - jy) + hyp(wx - jx, wy - jy) - hyp(ux - wx, uy - wy))
+            # _hyp inline: the hottest call of ruin-and-recreate.
+            ax, ay, bx, by, cx, cy = ux - jx, uy - jy, wx - jx, wy - jy, ux - wx, uy - wy
+            consider(r, at, sqrt(ax * ax + ay * ay) + sqrt(bx * bx + by * by)
+                     - sqrt(cx * cx + cy * cy))
 
         def edges_at(r: int, p: int) -> None:
             route = self.routes[r]
