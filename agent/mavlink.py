@@ -338,6 +338,7 @@ class MavlinkVehicle:
                 self._sent_cmd_at = now
                 self.set_mode("GUIDED")
             return
+        self.guided_once = True  # ours from now on, until a pilot or a failsafe switches away
         if not self._airborne:
             if self._rel_alt_m >= 0.9 * self.cfg.mavlink_takeoff_alt_m and self.armed:
                 self._airborne = True

@@ -2,12 +2,32 @@
 
 from __future__ import annotations
 
+import itertools
+import json
 import math
+import os
+import signal
+import socket
+import subprocess
+import sys
+import time
+from collections.abc import Callable, Iterator
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
 
+import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from agent.cli import main
+from agent.config import AgentConfig
+from agent.mavlink import MavlinkError, MavlinkVehicle, check_url, mav, mavutil, open_link
+from agent.testing import REPO, AgentProc, Fleet, Observer, _die_with_parent
 from planner.fileio import from_enu, to_enu
+from tests.conftest import wait_until
+
+COPTER = mavutil.mode_mapping_byname(mav.MAV_TYPE_QUADROTOR)
 
 lats = st.floats(-80.0, 80.0)
 lons = st.floats(-180.0, 180.0)
@@ -40,3 +60,497 @@ def test_from_enu_by_hand() -> None:
     lat, lon = from_enu(6378137.0 * math.sin(math.radians(1.0)), 0.0, (0.0, 0.0))
     assert abs(lat) < 1e-12 and abs(lon - 1.0) < 1e-12
     assert from_enu(0.0, 0.0, (45.0, 7.0)) == (45.0, 7.0)
+
+
+# ---- message handling: a real pymavlink autopilot end in this process, over UDP loopback ---
+
+
+def free_udp_port() -> int:
+    """A UDP port on 127.0.0.1 that was free a moment ago (bind port 0)."""
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+ORIGIN = (37.7, -121.8)
+
+
+class Clock:
+    """A clock the test moves (the vehicle's link timeout and resend periods read it)."""
+
+    def __init__(self) -> None:
+        self.t = 1000.0
+
+    def __call__(self) -> float:
+        return self.t
+
+
+@dataclass
+class Link:
+    """A MavlinkVehicle on udpin and an autopilot end (udpout) that the test drives by hand."""
+
+    vehicle: MavlinkVehicle
+    ap: Any  # the autopilot's pymavlink connection (sysid 1, compid 1)
+    port: int
+    clock: Clock
+    got: list[Any] = field(default_factory=list)  # what the autopilot end received
+
+    def send(self, fn: str, *args: Any) -> None:
+        getattr(self.ap.mav, fn + "_send")(*args)
+
+    def heartbeat(self, mode: int = COPTER["LOITER"], armed: bool = True,
+                  mav_type: int = mav.MAV_TYPE_QUADROTOR) -> None:
+        base = mav.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | (mav.MAV_MODE_FLAG_SAFETY_ARMED if armed else 0)
+        self.send("heartbeat", mav_type, mav.MAV_AUTOPILOT_ARDUPILOTMEGA, base, mode,
+                  mav.MAV_STATE_ACTIVE)
+
+    def position(self, lat: float, lon: float, rel_alt_m: float = 30.0) -> None:
+        self.send("global_position_int", 0, round(lat * 1e7), round(lon * 1e7), 0,
+                  round(rel_alt_m * 1000), 0, 0, 0, 65535)
+
+    def settle(self, until: Callable[[], bool], what: str) -> None:
+        """Poll the vehicle (and collect what it sent) until `until()` holds."""
+        def check() -> bool:
+            self.vehicle.poll()
+            while (m := self.ap.recv_msg()) is not None:
+                self.got.append(m)
+            return until()
+
+        wait_until(check, 5.0, what, poll_s=0.005)
+
+    def sent(self, kind: str) -> list[Any]:
+        return [m for m in self.got if m.get_type() == kind]
+
+    def commands(self, command: int) -> list[Any]:
+        return [m for m in self.sent("COMMAND_LONG") if m.command == command]
+
+
+@pytest.fixture
+def link() -> Iterator[Link]:
+    port = free_udp_port()
+    clock = Clock()
+    cfg = AgentConfig(mavlink_link_timeout_s=3.0)
+    vehicle = MavlinkVehicle(open_link(f"udpin:127.0.0.1:{port}"), ORIGIN, cfg, clock=clock)
+    ap = mavutil.mavlink_connection(f"udpout:127.0.0.1:{port}", source_system=1,
+                                    source_component=1, dialect="ardupilotmega")
+    try:
+        yield Link(vehicle, ap, port, clock)
+    finally:
+        ap.close()
+        vehicle.conn.close()
+
+
+def locked(link: Link, mode: int = COPTER["LOITER"], armed: bool = True) -> None:
+    """Heartbeat and a fix: the state the vehicle is in after `connect`."""
+    link.heartbeat(mode, armed)
+    link.position(*ORIGIN)
+    link.settle(lambda: link.vehicle.target_system == 1 and link.vehicle.has_fix, "lock-on")
+
+
+def test_locks_onto_the_autopilot_not_a_ground_station(link: Link) -> None:
+    gcs = mavutil.mavlink_connection(f"udpout:127.0.0.1:{link.port}", source_system=255,
+                                     source_component=190, dialect="ardupilotmega")
+    try:
+        gcs.mav.heartbeat_send(mav.MAV_TYPE_GCS, mav.MAV_AUTOPILOT_INVALID, 0, 0, 0)
+        link.settle(lambda: link.vehicle.counters.ignored >= 1, "the GCS heartbeat")
+        assert link.vehicle.target_system == 0
+    finally:
+        gcs.close()
+    link.clock.t += 1.0  # our next 1 Hz heartbeat is due (the first went to the GCS alone)
+    link.heartbeat()
+    link.settle(lambda: link.vehicle.target_system == 1 and bool(link.sent("HEARTBEAT"))
+                and bool(link.commands(mav.MAV_CMD_SET_MESSAGE_INTERVAL)), "lock-on")
+    v = link.vehicle
+    assert (v.target_system, v.target_component) == (1, 1)
+    assert v.modes["GUIDED"] == 4 and v.mode_name(v.mode) == "LOITER"
+    hb = link.sent("HEARTBEAT")[0]
+    # a companion computer: our vehicle's sysid, component 191, type ONBOARD_CONTROLLER
+    assert (hb.get_srcSystem(), hb.get_srcComponent()) == (1, mav.MAV_COMP_ID_ONBOARD_COMPUTER)
+    assert hb.type == mav.MAV_TYPE_ONBOARD_CONTROLLER
+    wanted = {int(m.param1): m.param2 for m in link.commands(mav.MAV_CMD_SET_MESSAGE_INTERVAL)}
+    assert wanted == {33: 1e5, 1: 1e5, 147: 1e5}  # 10 Hz each
+
+
+def test_position_and_battery_in_the_local_frame(link: Link) -> None:
+    locked(link)
+    v = link.vehicle
+    assert v.position == pytest.approx((0.0, 0.0), abs=0.01)
+    assert v.fuel == 1.0  # nothing reported yet
+    link.position(37.7009, -121.7990)
+    link.send("sys_status", 0, 0, 0, 0, 0, 0, -1, 0, 0, 0, 0, 0, 0)  # -1: unknown
+    link.settle(lambda: v.counters.received >= 4, "position and SYS_STATUS")
+    east, north = to_enu(37.7009, -121.7990, ORIGIN)
+    assert v.position == pytest.approx((east, north), abs=0.01)
+    assert 87 < east < 89 and 99 < north < 101  # 0.001 deg of lon ~ 88 m here, of lat ~ 111 m
+    assert v.fuel == 1.0
+    link.send("sys_status", 0, 0, 0, 0, 0, 0, 42, 0, 0, 0, 0, 0, 0)
+    link.settle(lambda: v.fuel == 0.42, "battery 42 %")
+    link.send("battery_status", 1, 0, 0, 0, [65535] * 10, 0, 0, 0, 5)  # a second battery
+    link.send("battery_status", 0, 0, 0, 0, [65535] * 10, 0, 0, 0, 30)
+    link.settle(lambda: v.fuel == 0.30, "battery 30 %")
+
+
+def test_malformed_and_foreign_messages_are_counted_and_dropped(link: Link) -> None:
+    locked(link)
+    v = link.vehicle
+    before = v.position
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as raw:
+        raw.sendto(b"\xfd\x09garbage that is no MAVLink frame", ("127.0.0.1", link.port))
+        frame = bytearray(v.conn.mav.heartbeat_encode(2, 3, 0, 0, 0).pack(link.ap.mav))
+        frame[-1] ^= 0xFF  # a bad CRC
+        raw.sendto(bytes(frame), ("127.0.0.1", link.port))
+    link.settle(lambda: v.counters.bad >= 2, "two undecodable frames counted")
+    link.position(95.0, 10.0)  # latitude out of range
+    link.send("sys_status", 0, 0, 0, 0, 0, 0, 120, 0, 0, 0, 0, 0, 0)  # 120 %
+    link.settle(lambda: v.counters.bad >= 4, "two out-of-range messages counted")
+    assert v.position == before and v.fuel == 1.0
+    other = mavutil.mavlink_connection(f"udpout:127.0.0.1:{link.port}", source_system=7,
+                                       source_component=1, dialect="ardupilotmega")
+    try:
+        ignored = v.counters.ignored
+        other.mav.global_position_int_send(0, 10, 10, 0, 0, 0, 0, 0, 0)
+        link.settle(lambda: v.counters.ignored > ignored, "another system's position ignored")
+    finally:
+        other.close()
+    assert v.position == before
+
+
+def test_goto_switches_to_guided_then_commands_the_target(link: Link) -> None:
+    locked(link, COPTER["LOITER"])
+    v = link.vehicle
+    v.goto((50.0, 20.0))
+    link.settle(lambda: bool(link.commands(mav.MAV_CMD_DO_SET_MODE)), "DO_SET_MODE")
+    cmd = link.commands(mav.MAV_CMD_DO_SET_MODE)[0]
+    assert (cmd.param1, cmd.param2) == (mav.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, COPTER["GUIDED"])
+    assert not link.sent("SET_POSITION_TARGET_GLOBAL_INT")  # not before GUIDED
+    link.heartbeat(COPTER["GUIDED"])
+    link.settle(lambda: bool(link.sent("SET_POSITION_TARGET_GLOBAL_INT")), "the position target")
+    t = link.sent("SET_POSITION_TARGET_GLOBAL_INT")[0]
+    assert t.coordinate_frame == mav.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT
+    assert t.alt == v.cfg.mavlink_alt_m and t.type_mask == 0b110111111000
+    assert to_enu(t.lat_int / 1e7, t.lon_int / 1e7, ORIGIN) == pytest.approx((50.0, 20.0), abs=0.02)
+    assert not v.step(0.25)  # still at the origin
+    lat, lon = from_enu(48.0, 20.5, ORIGIN)  # 2.06 m short: inside the 3 m acceptance radius
+    link.position(lat, lon)
+    arrived: list[bool] = []
+    link.settle(lambda: bool(arrived.append(v.step(0.25)) or any(arrived)), "arrival")
+    assert not v.step(0.25)  # arrival is reported once per target
+
+
+def test_goto_none_holds_where_the_vehicle_is(link: Link) -> None:
+    locked(link, COPTER["GUIDED"])
+    lat, lon = 37.7003, -121.7995
+    link.position(lat, lon)
+    link.settle(lambda: link.vehicle.position[1] > 30, "the new position")
+    link.vehicle.goto(None)
+    link.settle(lambda: bool(link.sent("SET_POSITION_TARGET_GLOBAL_INT")), "the hold target")
+    t = link.sent("SET_POSITION_TARGET_GLOBAL_INT")[-1]
+    assert (t.lat_int, t.lon_int) == (round(lat * 1e7), round(lon * 1e7))
+    assert not link.vehicle.step(0.25)  # holding is never an arrival
+
+
+def test_a_pilot_taking_over_is_not_overridden(link: Link) -> None:
+    locked(link, COPTER["GUIDED"])
+    v = link.vehicle
+    v.goto((10.0, 0.0))
+    link.settle(lambda: v.guided_once and bool(link.sent("SET_POSITION_TARGET_GLOBAL_INT")),
+                "flying in GUIDED")
+    link.heartbeat(COPTER["LOITER"])
+    link.settle(lambda: v.overridden, "the mode change seen")
+    n = len(link.got)
+    link.clock.t += 5.0  # past every resend period
+    link.heartbeat(COPTER["LOITER"])
+    link.settle(lambda: v.counters.received >= 4, "another heartbeat")
+    later = link.got[n:]
+    assert not [m for m in later if m.get_type() in ("COMMAND_LONG", "SET_POSITION_TARGET_GLOBAL_INT")]
+    link.heartbeat(COPTER["GUIDED"])  # the pilot hands it back
+    link.settle(lambda: not v.overridden, "GUIDED again")
+
+
+def test_takeoff_only_when_configured(link: Link) -> None:
+    v = link.vehicle
+    link.vehicle = v = replace_cfg(v, mavlink_takeoff_alt_m=12.0)
+    link.heartbeat(COPTER["GUIDED"], armed=False)
+    link.position(*ORIGIN, rel_alt_m=0.0)
+    link.settle(lambda: v.target_system == 1 and v.has_fix, "lock-on")
+    v.goto((10.0, 0.0))
+    link.settle(lambda: bool(link.commands(mav.MAV_CMD_COMPONENT_ARM_DISARM)), "ARM")
+    assert link.commands(mav.MAV_CMD_COMPONENT_ARM_DISARM)[0].param1 == 1.0
+    link.heartbeat(COPTER["GUIDED"], armed=True)
+    link.clock.t += 1.0
+    link.settle(lambda: bool(link.commands(mav.MAV_CMD_NAV_TAKEOFF)), "NAV_TAKEOFF")
+    assert link.commands(mav.MAV_CMD_NAV_TAKEOFF)[0].param7 == 12.0
+    assert not link.sent("SET_POSITION_TARGET_GLOBAL_INT")  # not while climbing
+    link.position(*ORIGIN, rel_alt_m=11.5)
+    link.settle(lambda: bool(link.sent("SET_POSITION_TARGET_GLOBAL_INT")), "the target, airborne")
+
+
+def replace_cfg(v: MavlinkVehicle, **values: Any) -> MavlinkVehicle:
+    """The same link with other config (a fresh vehicle, before it heard anything)."""
+    return MavlinkVehicle(v.conn, v.origin, v.cfg.with_values(**values), clock=v.clock)
+
+
+def test_lost_link_is_counted_and_survived(link: Link) -> None:
+    events: list[dict[str, Any]] = []
+    v = link.vehicle
+    v.on_event = lambda kind, fields: events.append(fields)
+    locked(link, COPTER["GUIDED"])
+    v.goto((0.0, 0.0))
+    link.clock.t += 3.5  # past mavlink_link_timeout_s without a heartbeat
+    assert not v.step(0.25)  # within the radius, but the position is stale: no arrival
+    assert v.lost and v.counters.link_lost == 1
+    assert v.position == pytest.approx((0.0, 0.0), abs=0.01)
+    v.step(0.25)
+    assert v.counters.link_lost == 1  # counted once per loss
+    link.heartbeat(COPTER["GUIDED"])
+    link.settle(lambda: not v.lost, "the link back")
+    assert v.counters.link_back == 1
+    assert [e["event"] for e in events if e["event"].startswith("link")] == ["link_lost", "link_back"]
+
+
+def test_wait_ready_fails_clearly_without_an_autopilot(link: Link) -> None:
+    v = link.vehicle
+    v.clock = time.monotonic
+    with pytest.raises(MavlinkError, match=r"no autopilot HEARTBEAT within 0\.2 s"):
+        v.wait_ready(0.2)
+    link.heartbeat()
+    with pytest.raises(MavlinkError, match="no position fix"):
+        v.wait_ready(0.3)
+
+
+@pytest.mark.parametrize("url", ["udpin:127.0.0.1:14550", "udpout:10.0.0.2:14550", "tcp:localhost:5760",
+                                 "tcpin:0.0.0.0:5760", "/dev/ttyACM0", "/dev/ttyACM0,57600", "COM3,115200"])
+def test_check_url_accepts_pymavlink_connection_strings(url: str) -> None:
+    assert check_url(url) == url
+
+
+@pytest.mark.parametrize("url", ["", "udpin:14550", "udp:host:port", "tcp:h:70000", "http://x",
+                                 "/dev/ttyACM0,fast", "ttyACM0", "file.tlog"])
+def test_check_url_refuses_the_rest(url: str) -> None:
+    with pytest.raises(ValueError, match="Expected --mavlink"):
+        check_url(url)
+
+
+# ---- real processes: one uav-agent --vehicle mavlink and the fake autopilot over UDP -------
+
+# a 40 m x 33 m rectangle of four sensors (lat/lon: the file fixes the local frame's origin)
+FIELD = "id,lat,lon\na,37.7000,-121.8000\nb,37.7000,-121.79955\nc,37.7003,-121.79955\nd,37.7003,-121.8000\n"
+
+
+@dataclass
+class Autopilot:
+    """The fake autopilot process (agent.testing_autopilot) and its JSON-lines log."""
+
+    proc: subprocess.Popen[bytes]
+    log: Path
+
+    def events(self, name: str | None = None) -> list[dict[str, Any]]:
+        out = []
+        if self.log.exists():
+            for line in self.log.read_text(encoding="utf-8").splitlines():
+                try:
+                    e = json.loads(line)
+                except json.JSONDecodeError:
+                    break  # a line being written
+                if name is None or e["event"] == name:
+                    out.append(e)
+        return out
+
+    def stop(self) -> None:
+        if self.proc.poll() is None:
+            self.proc.send_signal(signal.SIGTERM)
+            try:
+                self.proc.wait(3.0)
+            except subprocess.TimeoutExpired:
+                self.proc.kill()
+        self.proc.wait(5.0)
+
+
+class Autopilots:
+    """Spawns fake autopilots; every one is stopped and reaped at the end of the test."""
+
+    def __init__(self, workdir: Path) -> None:
+        self.workdir = workdir
+        self.all: list[Autopilot] = []
+
+    def spawn(self, port: int, *args: str) -> Autopilot:
+        log = self.workdir / f"autopilot{len(self.all)}.jsonl"
+        cmd = [sys.executable, "-m", "agent.testing_autopilot", "--connect",
+               f"udpout:127.0.0.1:{port}", "--log", str(log), "--timeout", "60", *args]
+        err = (self.workdir / f"autopilot{len(self.all)}.stderr").open("ab")
+        with err:
+            proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=err, cwd=str(REPO),
+                                    env={**os.environ, "PYTHONPATH": str(REPO)},
+                                    start_new_session=True, preexec_fn=_die_with_parent)
+        ap = Autopilot(proc, log)
+        self.all.append(ap)
+        return ap
+
+    def close(self) -> None:
+        for ap in self.all:
+            ap.stop()
+
+
+@dataclass
+class Flight:
+    """A field file, a UDP port, a fleet for the agent and the fake autopilots."""
+
+    fleet: Fleet
+    autopilots: Autopilots
+    port: int
+    sensors: dict[str, tuple[float, float]]
+    origin: tuple[float, float]
+    workdir: Path
+
+    def agent(self, *toml: str) -> AgentProc:
+        cfg = self.workdir / "agent.toml"
+        cfg.write_text("[agent]\nmavlink_connect_timeout_s = 20.0\n" + "".join(f"{t}\n" for t in toml))
+        return self.fleet.spawn(0, extra=("--vehicle", "mavlink", "--mavlink",
+                                          f"udpin:127.0.0.1:{self.port}", "--config", str(cfg)))
+
+    def autopilot(self, *args: str) -> Autopilot:
+        # home in the field's middle, airborne at 30 m, in GUIDED: what the operator hands over
+        return self.autopilots.spawn(self.port, "--home", "37.70015,-121.799775", "--alt", "30",
+                                     "--armed", "--mode", "GUIDED", "--speed", "40", "--reach",
+                                     "3.0", *args)
+
+    def sensor_at(self, event: dict[str, Any]) -> str | None:
+        """The sensor within 3.5 m of where an autopilot event happened, if one."""
+        x, y = to_enu(event["lat"], event["lon"], self.origin)
+        near = [s for s, (sx, sy) in sorted(self.sensors.items()) if math.hypot(sx - x, sy - y) <= 3.5]
+        return near[0] if near else None
+
+
+@pytest.fixture
+def flight(tmp_path: Path) -> Iterator[Flight]:
+    from planner.fileio import read_sensors
+
+    field_csv = tmp_path / "field.csv"
+    field_csv.write_text(FIELD, encoding="utf-8")
+    sensors, origin = read_sensors(field_csv)
+    assert origin is not None
+    fleet = Fleet(tmp_path / "fleet", field_csv, timeout_s=60.0)
+    aps = Autopilots(tmp_path)
+    try:
+        yield Flight(fleet, aps, free_udp_port(), sensors, origin, tmp_path)
+    finally:
+        fleet.close()
+        aps.close()
+
+
+def mavlink_events(a: AgentProc, name: str) -> list[dict[str, Any]]:
+    return [h for h in a.history_lines() if h["kind"] == "mavlink" and h["event"] == name]
+
+
+@pytest.mark.integration
+def test_the_agent_flies_its_planned_path_through_the_autopilot(flight: Flight) -> None:
+    ap = flight.autopilot()
+    agent = flight.agent()
+    sensors = sorted(flight.sensors)
+
+    def loop_done() -> bool:
+        assert agent.alive(), agent.stderr.read_text()
+        reached = [flight.sensor_at(e) for e in ap.events("reached")]
+        return len(reached) >= 5 and set(reached) == set(sensors)
+
+    wait_until(loop_done, 25.0, "the autopilot to reach every sensor and one more")
+    ready = mavlink_events(agent, "ready")
+    assert ready and ready[0]["mode"] == "GUIDED" and ready[0]["sysid"] == 1
+    with Observer(flight.fleet.name, flight.fleet.endpoints()) as obs:
+        wait_until(lambda: obs.status("uav-0") is not None, 5.0, "a status")
+        plan = obs.plans("uav-0")["uav-0"]
+        st = obs.status("uav-0")
+        assert st is not None and st.fuel == 1.0 and st.state == "active"
+    path = plan.paths[0].sensors
+    assert sorted(path) == sensors
+    # every arrival is the sensor after the previous one on the closed path, and each
+    # target the agent commanded is a sensor (within the 3 m acceptance radius)
+    reached = [flight.sensor_at(e) for e in ap.events("reached")]
+    for prev, nxt in itertools.pairwise(reached):
+        assert prev is not None and nxt == path[(path.index(prev) + 1) % len(path)], reached
+    targets = [to_enu(e["to_lat"], e["to_lon"], flight.origin) for e in ap.events("target")]
+    for x, y in targets:
+        assert min(math.hypot(x - sx, y - sy) for sx, sy in flight.sensors.values()) < 0.02
+    assert all(e["to_alt"] == 30.0 for e in ap.events("target"))
+    companions = ap.events("companion")
+    assert companions and companions[0]["type"] == mav.MAV_TYPE_ONBOARD_CONTROLLER
+
+
+@pytest.mark.integration
+def test_low_battery_leaves_the_fleet_and_returns_home(flight: Flight) -> None:
+    ap = flight.autopilot("--battery", "32", "--drain", "2.5")  # 25 % after ~3 s
+    agent = flight.agent()
+    wait_until(lambda: agent.proc.poll() is not None, 25.0, "the agent to leave and exit")
+    assert agent.proc.returncode == 0, agent.stderr.read_text()
+    kinds = [h["kind"] for h in agent.history_lines()]
+    assert "leave" in kinds and kinds[-1] == "stop"
+    stop = agent.history_lines()[-1]
+    assert stop["left"] is True and stop["mavlink"]["bad"] == 0
+    assert mavlink_events(agent, "rtl")
+    wait_until(lambda: any(e.get("mode") == "RTL" for e in ap.events("mode")), 5.0,
+               "the autopilot in RTL")
+    battery = next(e["battery"] for e in ap.events("mode") if e.get("mode") == "RTL")
+    assert 20.0 <= battery <= 26.0  # left at the 25 % reserve (2.5 %/s: a step is 0.6 %)
+
+
+@pytest.mark.integration
+def test_a_dead_autopilot_does_not_kill_the_agent(flight: Flight) -> None:
+    ap = flight.autopilot()
+    agent = flight.agent("mavlink_link_timeout_s = 1.0")
+    wait_until(lambda: len(ap.events("reached")) >= 1, 20.0, "the first waypoint")
+    ap.proc.kill()
+    ap.proc.wait(5.0)
+    killed = time.monotonic()
+    wait_until(lambda: bool(mavlink_events(agent, "link_lost")), 5.0, "the agent to see the link lost")
+    lost_after = time.monotonic() - killed
+    with Observer(flight.fleet.name, flight.fleet.endpoints()) as obs:
+        t0 = time.monotonic()
+        wait_until(lambda: obs.status_since("uav-0", t0) is not None, 5.0,
+                   "a status from the agent after the link was lost")
+    assert agent.alive()
+    # a new autopilot on the same port: the agent notices and commands it again
+    ap2 = flight.autopilot()
+    wait_until(lambda: bool(mavlink_events(agent, "link_back")), 10.0, "the link back")
+    wait_until(lambda: bool(ap2.events("target")), 5.0, "a target sent to the new autopilot")
+    assert agent.alive() and lost_after < 3.0
+    flight.fleet.terminate("uav-0")
+    stop = agent.history_lines()[-1]
+    assert stop["kind"] == "stop" and stop["mavlink"]["link_lost"] == 1
+    assert stop["mavlink"]["link_back"] == 1
+
+
+def test_bad_mavlink_flags_exit_2_with_one_line(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    geo = tmp_path / "geo.csv"
+    geo.write_text(FIELD, encoding="utf-8")
+    xy = tmp_path / "xy.csv"
+    xy.write_text("id,x,y\na,0,0\nb,10,0\n", encoding="utf-8")
+    base = ["--id", "uav-0", "--fleet", "f"]
+    cases = [
+        (["--sensors", str(geo), "--vehicle", "mavlink"], "needs --mavlink URL"),
+        (["--sensors", str(geo), "--mavlink", "udpin:127.0.0.1:9"], "needs --vehicle mavlink"),
+        (["--sensors", str(geo), "--vehicle", "mavlink", "--mavlink", "bogus"], "Expected --mavlink"),
+        (["--sensors", str(xy), "--vehicle", "mavlink", "--mavlink", "udpin:127.0.0.1:9"],
+         "needs the frame's lat/lon"),
+        (["--sensors", str(geo), "--vehicle", "mavlink", "--mavlink", "udpin:127.0.0.1:9",
+          "--mavlink-origin", "37.7,-121.8"], "fixes the origin"),
+        (["--sensors", str(geo), "--vehicle", "mavlink", "--mavlink", "udpin:127.0.0.1:9",
+          "--mavlink-alt", "-5"], "Expected mavlink_alt_m > 0"),
+    ]
+    for args, message in cases:
+        assert main([*base, *args]) == 2
+        err = capsys.readouterr().err
+        assert message in err and err.count("\n") == 1, err
+
+
+def test_no_autopilot_exits_2_after_the_connect_timeout(tmp_path: Path,
+                                                         capsys: pytest.CaptureFixture[str]) -> None:
+    xy = tmp_path / "xy.csv"
+    xy.write_text("id,x,y\na,0,0\nb,10,0\n", encoding="utf-8")
+    cfg = tmp_path / "agent.toml"
+    cfg.write_text("[agent]\nmavlink_connect_timeout_s = 0.3\n", encoding="utf-8")
+    port = free_udp_port()
+    assert main(["--id", "uav-0", "--fleet", "f", "--sensors", str(xy), "--config", str(cfg),
+                 "--vehicle", "mavlink", "--mavlink", f"udpin:127.0.0.1:{port}",
+                 "--mavlink-origin", "37.7,-121.8"]) == 2
+    err = capsys.readouterr().err
+    assert f"udpin:127.0.0.1:{port}: no autopilot HEARTBEAT within 0.3 s" in err
