@@ -123,9 +123,8 @@ def test_hull_order_is_the_ccw_hull(pts: list[tuple[int, int]]) -> None:
     if len(distinct) == 1:
         assert hull == [0]
         return
-    xs = xy[:, 0] - xy[:, 0].mean()
-    ys = xy[:, 1] - xy[:, 1].mean()
-    collinear = np.linalg.matrix_rank(np.stack([xs, ys])) < 2
+    (x0, y0), far = pts[0], max(pts, key=lambda p: (p[0] - pts[0][0]) ** 2 + (p[1] - pts[0][1]) ** 2)
+    collinear = all((far[0] - x0) * (y - y0) == (far[1] - y0) * (x - x0) for x, y in pts)  # exact ints
     if collinear:
         assert len(hull) == 2
         ends = sorted(tuple(xy[i]) for i in hull)
