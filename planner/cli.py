@@ -6,13 +6,14 @@ import argparse
 import math
 import sys
 from collections.abc import Sequence
+from dataclasses import replace
 from pathlib import Path as FilePath
 from typing import NoReturn
 
 from planner.adapt import adapt, params_of
 from planner.fileio import InputError, plan_json, read_plan, read_sensors
 from planner.model import Plan
-from planner.params import PlannerParams
+from planner.params import FAST, QUALITY, PlannerParams
 from planner.record import from_record, to_record
 from planner.solve import plan as make_plan
 from shared_state.plan import ID_RE
@@ -53,6 +54,29 @@ def _point(text: str) -> tuple[float, float]:
     return (x, y)
 
 
+# How hard the search works: FAST (no ruin-and-recreate, what the agents use), the defaults, or
+# QUALITY (6000 ruin-and-recreate rounds: 10-20 s at N = 1000).
+EFFORTS = {"fast": FAST, "default": PlannerParams(), "quality": QUALITY}
+_EFFORT_FIELDS = ("neighbours", "kmeans_iterations", "rounds", "max_evaluations", "perturbations")
+
+
+def _with_effort(params: PlannerParams, effort: str, budget: int | None) -> PlannerParams:
+    """`params` with the search effort of a preset, and a move budget if one is given."""
+    chosen = EFFORTS[effort]
+    params = replace(params, **{f: getattr(chosen, f) for f in _EFFORT_FIELDS})
+    if budget is not None:
+        if budget < 1:
+            raise InputError(f"Expected --budget >= 1, got {budget}")
+        params = replace(params, max_evaluations=budget)
+    return params
+
+
+def _search_flags(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--effort", choices=sorted(EFFORTS), default="default",
+                   help="fast | default | quality (6000 ruin-and-recreate rounds)")
+    p.add_argument("--budget", type=int, help="at most this many candidate moves evaluated")
+
+
 def _parser() -> argparse.ArgumentParser:
     ap = _Parser(prog="uav-plan", description="Plan or adapt closed UAV paths over a sensor field.")
     sub = ap.add_subparsers(dest="command", required=True, parser_class=_Parser)
@@ -64,12 +88,14 @@ def _parser() -> argparse.ArgumentParser:
     obj.add_argument("--minmax", action="store_true", help="minimise the longest path")
     p.add_argument("--depot", help="X,Y: every path starts and ends there")
     p.add_argument("--seed", type=int, default=0, help="seeds the initial sensor choice")
+    _search_flags(p)
     p.add_argument("--out", help="plan JSON file (default: stdout)")
     p.add_argument("--png", help="draw the plan to this PNG file")
     a = sub.add_parser("adapt", help="adapt a plan to new sensors and UAVs (paper 2.2)")
     a.add_argument("--plan", required=True, help="the previous plan JSON")
     a.add_argument("--sensors", required=True, help="the sensor field now")
     a.add_argument("--uavs", required=True, help="the UAVs now: a count or comma-separated ids")
+    _search_flags(a)
     a.add_argument("--out", help="plan JSON file (default: stdout)")
     a.add_argument("--png", help="draw before and after to this PNG file")
     return ap
@@ -94,8 +120,8 @@ def run(argv: Sequence[str] | None = None) -> int:
         uavs = _uavs(args.uavs)
         sensors, origin = read_sensors(args.sensors)
         depot = _point(args.depot) if args.depot else None
-        params = PlannerParams(exponent=args.exponent, minmax=args.minmax, depot=depot,
-                               seed=args.seed)
+        params = _with_effort(PlannerParams(exponent=args.exponent, minmax=args.minmax,
+                                            depot=depot, seed=args.seed), args.effort, args.budget)
         result = make_plan(sensors, uavs, params)
         record = to_record(result, origin=origin)
         line = _summary("plan", result)
@@ -105,10 +131,11 @@ def run(argv: Sequence[str] | None = None) -> int:
             outputs.append((FilePath(args.png), render_plan(result, sensors)))
     else:
         old = read_plan(args.plan)
+        previous = from_record(old)
+        params = _with_effort(params_of(previous), args.effort, args.budget)
         uavs = _uavs(args.uavs)
         sensors, origin = read_sensors(args.sensors, origin=old.origin)
-        previous = from_record(old)
-        adapted = adapt(previous, sensors, uavs, params_of(previous))
+        adapted = adapt(previous, sensors, uavs, params)
         result = adapted.plan
         record = to_record(result, epoch=old.epoch + 1, parent=old.digest,
                            origin=origin if origin is not None else old.origin)

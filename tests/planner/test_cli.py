@@ -174,6 +174,9 @@ def test_bad_sensor_files_exit_2_with_one_line(
         ["adapt", "--plan", "MISSING.json", "--sensors", str(FIELD124), "--uavs", "2"],
         ["nonsense"],
         ["plan", "--sensors", str(FIELD124), "--uavs", "2", "--png", "no/such/dir/p.png"],
+        ["plan", "--sensors", str(FIELD124), "--uavs", "2", "--effort", "heroic"],
+        ["plan", "--sensors", str(FIELD124), "--uavs", "2", "--budget", "0"],
+        ["plan", "--sensors", str(FIELD124), "--uavs", "2", "--budget", "many"],
     ],
 )
 def test_bad_arguments_exit_2_with_one_line(
@@ -185,6 +188,21 @@ def test_bad_arguments_exit_2_with_one_line(
     assert r.returncode == 2
     assert r.stderr.count("\n") == 1 and "Traceback" not in r.stderr, r.stderr
     assert not out.exists() and r.stdout == ""
+
+
+def test_effort_and_budget_bound_the_search(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    costs = {}
+    for flags in (["--effort", "fast"], ["--effort", "fast", "--budget", "50"], []):
+        out = tmp_path / "p.json"
+        r = in_process(capsys, "plan", "--sensors", str(FIELD124), "--uavs", "6", *flags,
+                       "--out", str(out))
+        assert r.returncode == 0, r.stderr
+        costs[" ".join(flags)] = json.loads(out.read_text())["cost"]
+    # A 50-move budget stops the search early; the default effort finds the cheapest plan.
+    assert costs["--effort fast --budget 50"] > costs["--effort fast"] > costs[""]
+    r = in_process(capsys, "adapt", "--plan", str(tmp_path / "p.json"), "--sensors", str(FIELD124),
+                   "--uavs", "5", "--effort", "fast")
+    assert r.returncode == 0 and "churn" in r.stderr, r.stderr
 
 
 @pytest.mark.parametrize(
