@@ -57,7 +57,7 @@ def check_url(url: str) -> str:
                      f"tcpin:HOST:PORT or a serial DEVICE[,BAUD], got {url!r}")
 
 
-def open_link(url: str) -> Any:
+def open_link(url: str, timeout_s: float = 1.0) -> Any:
     """A pymavlink connection for `url` (see check_url), as a companion computer (sysid 1)."""
     check_url(url)
     kw: dict[str, Any] = {"source_system": 1, "source_component": OUR_COMPONENT,
@@ -67,9 +67,14 @@ def open_link(url: str) -> Any:
         device, _, baud = url.partition(",")
         kw.update(baud=int(baud or 115200), autoreconnect=True)
     elif url.startswith("tcp:"):
-        kw.update(autoreconnect=True, retries=1)  # a dropped TCP link is dialled again
+        # dial once a second until timeout_s (SITL may still be starting); a dropped link is
+        # dialled again from recv, once per poll, so a reconnect never stalls the agent's loop
+        kw.update(autoreconnect=True, retries=max(1, math.ceil(timeout_s)))
     try:
-        return mavutil.mavlink_connection(device, **kw)
+        conn = mavutil.mavlink_connection(device, **kw)
+        if url.startswith("tcp:"):
+            conn.retries = 1
+        return conn
     except (OSError, ValueError) as e:
         raise MavlinkError(f"cannot open MAVLink link {url!r}: {e}") from None
     except ImportError as e:  # serial ports need pyserial
@@ -82,6 +87,7 @@ class LinkCounters:
 
     received: int = 0  # messages from our autopilot
     bad: int = 0  # malformed (bad CRC, unknown id) or out-of-range messages, dropped
+    errors: int = 0  # receive errors of the link itself (a closed TCP peer, a serial port)
     ignored: int = 0  # well-formed messages we have no use for, or from other systems
     link_lost: int = 0  # times the autopilot's heartbeat stopped for link_timeout_s
     link_back: int = 0  # times it came back
@@ -179,9 +185,13 @@ class MavlinkVehicle:
         for _ in range(MAX_PER_POLL):
             try:
                 msg = self.conn.recv_msg()
-            except (OSError, ValueError, mav.MAVError) as e:  # a dead serial port, a torn frame
-                self.counters.bad += 1
+            except OSError as e:  # a TCP peer gone, a serial port unplugged: the next poll retries
+                self.counters.errors += 1
                 log.debug("MAVLink receive failed: %s", e)
+                break
+            except (ValueError, mav.MAVError) as e:  # a frame the parser could not take
+                self.counters.bad += 1
+                log.debug("MAVLink parse failed: %s", e)
                 break
             if msg is None:
                 break
@@ -378,9 +388,10 @@ class MavlinkVehicle:
 
     # ---- start and end ----------------------------------------------------------------
 
-    def wait_ready(self, timeout_s: float) -> None:
-        """Block until an autopilot's heartbeat and a position fix arrive, or raise MavlinkError."""
-        deadline = self.clock() + timeout_s
+    def wait_ready(self, timeout_s: float, started: float | None = None) -> None:
+        """Block until an autopilot's heartbeat and a position fix arrive `timeout_s` after
+        `started` (default now, on self.clock), or raise MavlinkError."""
+        deadline = (self.clock() if started is None else started) + timeout_s
         while self.target_system == 0 or not self.has_fix:
             if self.clock() >= deadline:
                 if self.target_system == 0:
@@ -401,9 +412,13 @@ class MavlinkVehicle:
                 log.info("MAVLink: left the fleet, RTL")
             else:
                 self.goto(None)
+        self.close()
+
+    def close(self) -> None:
+        """Close the link (pymavlink's TCP close raises once a reconnect has failed)."""
         try:
             self.conn.close()
-        except OSError as e:
+        except (OSError, AttributeError) as e:
             log.debug("MAVLink close failed: %s", e)
 
 
@@ -419,10 +434,12 @@ _HANDLERS: dict[str, Callable[[MavlinkVehicle, Any, float], bool]] = {
 
 def connect(url: str, origin: Point, cfg: AgentConfig, on_event: Record | None = None) -> MavlinkVehicle:
     """Open `url`, wait (bounded by cfg.mavlink_connect_timeout_s) for the autopilot, return it."""
-    v = MavlinkVehicle(open_link(url), origin, cfg, on_event=on_event)
+    start = time.monotonic()  # one budget for a TCP dial and the wait
+    v = MavlinkVehicle(open_link(url, cfg.mavlink_connect_timeout_s), origin, cfg,
+                       on_event=on_event)
     try:
-        v.wait_ready(cfg.mavlink_connect_timeout_s)
+        v.wait_ready(cfg.mavlink_connect_timeout_s, started=start)
     except MavlinkError as e:
-        v.conn.close()
+        v.close()
         raise MavlinkError(f"{url}: {e}") from None
     return v

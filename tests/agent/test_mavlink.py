@@ -137,7 +137,7 @@ def link() -> Iterator[Link]:
         yield Link(vehicle, ap, port, clock)
     finally:
         ap.close()
-        vehicle.conn.close()
+        vehicle.close()
 
 
 def locked(link: Link, mode: int = COPTER["LOITER"], armed: bool = True) -> None:
@@ -554,3 +554,29 @@ def test_no_autopilot_exits_2_after_the_connect_timeout(tmp_path: Path,
                  "--mavlink-origin", "37.7,-121.8"]) == 2
     err = capsys.readouterr().err
     assert f"udpin:127.0.0.1:{port}: no autopilot HEARTBEAT within 0.3 s" in err
+
+
+def test_tcp_link_and_a_peer_that_goes_away(tmp_path: Path) -> None:
+    with socket.socket() as s:  # a TCP port that was free a moment ago
+        s.bind(("127.0.0.1", 0))
+        port = int(s.getsockname()[1])
+    with pytest.raises(MavlinkError, match="cannot open MAVLink link"):
+        open_link(f"tcp:127.0.0.1:{port}", timeout_s=0.1)  # nobody listens: one dial, no wait
+    server = mavutil.mavlink_connection(f"tcpin:127.0.0.1:{port}", source_system=1,
+                                        source_component=1, dialect="ardupilotmega")
+    v = MavlinkVehicle(open_link(f"tcp:127.0.0.1:{port}"), ORIGIN, AgentConfig())
+    try:
+        def hear() -> bool:
+            server.recv_msg()  # accepts the connection
+            server.mav.heartbeat_send(mav.MAV_TYPE_QUADROTOR, mav.MAV_AUTOPILOT_ARDUPILOTMEGA,
+                                      mav.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, 4, 4)
+            v.poll()
+            return v.target_system == 1
+
+        wait_until(hear, 5.0, "a heartbeat over TCP")
+        server.close()
+        for _ in range(3):
+            v.poll()  # the peer is gone: counted, retried, never raised
+        assert v.counters.errors >= 1
+    finally:
+        v.close()
