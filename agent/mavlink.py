@@ -245,8 +245,12 @@ class MavlinkVehicle:
         self.mav_type = int(hb.type)
         self.conn.target_system, self.conn.target_component = src
         self.conn.mav.srcSystem = src[0]  # a companion computer shares its vehicle's sysid
-        self.modes = (mavutil.mode_mapping_byname(self.mav_type) or {}
-                      if hb.autopilot == mav.MAV_AUTOPILOT_ARDUPILOTMEGA else {})
+        # ArduCopter and ArduRover hold a GUIDED position target; a plane circles it (at
+        # WP_LOITER_RAD, so never within the acceptance radius) and a sub takes depths
+        numbers = mavutil.mode_mapping_bynumber(self.mav_type)
+        flyable = (hb.autopilot == mav.MAV_AUTOPILOT_ARDUPILOTMEGA
+                   and numbers in (mavutil.mode_mapping_acm, mavutil.mode_mapping_rover))
+        self.modes = {name: n for n, name in numbers.items()} if flyable else {}
         log.info("MAVLink: autopilot %d/%d, type %d, autopilot %d", *src, hb.type, hb.autopilot)
         self._event("connected", sysid=src[0], compid=src[1], type=int(hb.type),
                     autopilot=int(hb.autopilot))
@@ -400,9 +404,9 @@ class MavlinkVehicle:
                                    f"(GLOBAL_POSITION_INT) within {timeout_s:g} s")
             self.poll()
             time.sleep(0.02)  # a bounded start-up wait, not a test
-        if not self.modes or "GUIDED" not in self.modes:
-            raise MavlinkError(f"autopilot {self.target_system} (MAV_TYPE {self.mav_type}) has no "
-                               "ArduPilot GUIDED mode: only ArduPilot Copter, Plane, Rover, Sub")
+        if "GUIDED" not in self.modes:
+            raise MavlinkError(f"autopilot {self.target_system} (MAV_TYPE {self.mav_type}) is not "
+                               "supported: only ArduCopter and ArduRover (GUIDED position targets)")
 
     def finish(self, left: bool) -> None:
         """At the agent's end: RTL after a leave (if configured), else hold; then close."""

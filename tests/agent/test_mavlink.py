@@ -318,6 +318,19 @@ def test_wait_ready_fails_clearly_without_an_autopilot(link: Link) -> None:
         v.wait_ready(0.3)
 
 
+@pytest.mark.parametrize(("mav_type", "autopilot"), [
+    (mav.MAV_TYPE_FIXED_WING, mav.MAV_AUTOPILOT_ARDUPILOTMEGA),  # ArduPlane circles a target
+    (mav.MAV_TYPE_SUBMARINE, mav.MAV_AUTOPILOT_ARDUPILOTMEGA),  # ArduSub takes depths
+    (mav.MAV_TYPE_QUADROTOR, mav.MAV_AUTOPILOT_PX4),  # PX4 has no GUIDED mode
+])
+def test_unsupported_autopilots_are_refused(link: Link, mav_type: int, autopilot: int) -> None:
+    link.send("heartbeat", mav_type, autopilot, mav.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, 0, 4)
+    link.position(*ORIGIN)
+    link.vehicle.clock = time.monotonic
+    with pytest.raises(MavlinkError, match="not supported: only ArduCopter and ArduRover"):
+        link.vehicle.wait_ready(5.0)
+
+
 @pytest.mark.parametrize("url", ["udpin:127.0.0.1:14550", "udpout:10.0.0.2:14550", "tcp:localhost:5760",
                                  "tcpin:0.0.0.0:5760", "/dev/ttyACM0", "/dev/ttyACM0,57600", "COM3,115200"])
 def test_check_url_accepts_pymavlink_connection_strings(url: str) -> None:
