@@ -22,10 +22,14 @@ from hypothesis import strategies as st
 
 from agent.cli import main
 from agent.config import AgentConfig
-from agent.mavlink import MavlinkError, MavlinkVehicle, check_url, mav, mavutil, open_link
+from agent.mavlink import MavlinkError, MavlinkVehicle, check_url, open_link
 from agent.testing import REPO, AgentProc, Fleet, Observer, _die_with_parent
 from planner.fileio import from_enu, to_enu
 from tests.conftest import wait_until
+
+os.environ.setdefault("MAVLINK20", "1")  # as agent.mavlink (imported above) already set it
+from pymavlink import mavutil
+from pymavlink.dialects.v20 import ardupilotmega as mav
 
 COPTER = mavutil.mode_mapping_byname(mav.MAV_TYPE_QUADROTOR)
 
@@ -232,8 +236,7 @@ def test_goto_switches_to_guided_then_commands_the_target(link: Link) -> None:
     assert not v.step(0.25)  # still at the origin
     lat, lon = from_enu(48.0, 20.5, ORIGIN)  # 2.06 m short: inside the 3 m acceptance radius
     link.position(lat, lon)
-    arrived: list[bool] = []
-    link.settle(lambda: bool(arrived.append(v.step(0.25)) or any(arrived)), "arrival")
+    link.settle(lambda: v.step(0.25), "arrival")
     assert not v.step(0.25)  # arrival is reported once per target
 
 
