@@ -135,6 +135,7 @@ class MavlinkVehicle:
     _last_hb_tx: float = -math.inf
     _sent_target_at: float = -math.inf
     _sent_cmd_at: float = -math.inf
+    _refused: set[int] = field(default_factory=set)  # commands refused since last accepted
 
     def __post_init__(self) -> None:
         self._airborne = self.cfg.mavlink_takeoff_alt_m == 0.0  # the operator's job then
@@ -306,8 +307,12 @@ class MavlinkVehicle:
 
     def _on_ack(self, m: Any, now: float) -> bool:
         cmd, result = int(m.command), int(m.result)
-        if result not in (mav.MAV_RESULT_ACCEPTED, mav.MAV_RESULT_IN_PROGRESS):
-            self.counters.denied += 1
+        if result in (mav.MAV_RESULT_ACCEPTED, mav.MAV_RESULT_IN_PROGRESS):
+            self._refused.discard(cmd)
+            return True
+        self.counters.denied += 1
+        if cmd not in self._refused:  # a mode change is retried each second: say it once
+            self._refused.add(cmd)
             log.warning("MAVLink: command %d refused (result %d)", cmd, result)
             self._event("denied", command=cmd, result=result)
         return True

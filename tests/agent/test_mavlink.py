@@ -596,3 +596,17 @@ def test_tcp_link_and_a_peer_that_goes_away(tmp_path: Path) -> None:
         assert v.counters.errors >= 1
     finally:
         v.close()
+
+
+def test_a_refused_mode_change_is_retried_and_reported_once(link: Link) -> None:
+    events: list[dict[str, Any]] = []
+    v = link.vehicle
+    v.on_event = lambda kind, fields: events.append(fields)
+    locked(link, COPTER["LOITER"])
+    v.goto((5.0, 5.0))
+    for n in range(1, 4):  # the autopilot refuses GUIDED (no GPS lock, say) three times
+        link.settle(lambda: len(link.commands(mav.MAV_CMD_DO_SET_MODE)) >= n, "DO_SET_MODE")  # noqa: B023
+        link.send("command_ack", mav.MAV_CMD_DO_SET_MODE, mav.MAV_RESULT_DENIED)
+        link.settle(lambda: v.counters.denied >= n, "the refusal")  # noqa: B023
+        link.clock.t += 1.0  # the retry is due
+    assert [e["event"] for e in events].count("denied") == 1
