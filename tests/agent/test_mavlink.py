@@ -610,3 +610,32 @@ def test_a_refused_mode_change_is_retried_and_reported_once(link: Link) -> None:
         link.settle(lambda: v.counters.denied >= n, "the refusal")  # noqa: B023
         link.clock.t += 1.0  # the retry is due
     assert [e["event"] for e in events].count("denied") == 1
+
+
+int32 = st.integers(-(2**31), 2**31 - 1)
+
+
+@settings(max_examples=200, deadline=None)
+@given(garbage=st.binary(max_size=300), lat=int32, lon=int32, rel_alt=int32,
+       pct=st.integers(-128, 127), mode=st.integers(0, 2**32 - 1), base=st.integers(0, 255))
+def test_no_input_breaks_the_vehicle(garbage: bytes, lat: int, lon: int, rel_alt: int, pct: int,
+                                     mode: int, base: int) -> None:
+    # the real parser of a real connection, fed what a broken or hostile link could carry:
+    # random bytes, then well-formed frames with any field values
+    conn = open_link(f"udpin:127.0.0.1:{free_udp_port()}")
+    try:
+        v = MavlinkVehicle(conn, ORIGIN, AgentConfig())
+        ap = mav.MAVLink(None, srcSystem=1, srcComponent=1)
+        frames = [garbage,
+                  ap.heartbeat_encode(2, 3, base, mode, 4).pack(ap),
+                  ap.global_position_int_encode(0, lat, lon, 0, rel_alt, 0, 0, 0, 0).pack(ap),
+                  ap.sys_status_encode(0, 0, 0, 0, 0, 0, pct, 0, 0, 0, 0, 0, 0).pack(ap),
+                  ap.battery_status_encode(0, 0, 0, 0, [0] * 10, 0, 0, 0, pct).pack(ap)]
+        for data in frames:
+            for m in conn.mav.parse_buffer(data) or []:
+                v.handle(m, 0.0)
+        x, y = v.position
+        assert math.isfinite(x) and math.isfinite(y) and 0.0 <= v.fuel <= 1.0
+        assert v.step(0.25) is False  # no target: never an arrival, never an exception
+    finally:
+        conn.close()
