@@ -1,4 +1,4 @@
-"""The vehicle as a real autopilot (ArduPilot, GUIDED mode) over MAVLink, in the plan's local frame."""
+"""The vehicle as a real ArduPilot autopilot (GUIDED mode) over MAVLink, in the plan's frame."""
 
 from __future__ import annotations
 
@@ -113,29 +113,31 @@ class MavlinkVehicle:
     clock: Callable[[], float] = time.monotonic
     on_event: Record | None = None  # history lines ("mavlink" events) for the harness
     counters: LinkCounters = field(default_factory=LinkCounters)
-    target_system: int = 0  # 0 until an autopilot's heartbeat locked us onto it
-    target_component: int = 0
-    mav_type: int = -1
-    modes: dict[str, int] = field(default_factory=dict)  # mode name -> custom_mode
-    mode: int = -1  # the autopilot's custom_mode from its last heartbeat
-    armed: bool = False
-    lost: bool = False
-    guided_once: bool = False  # seen GUIDED since our first goto: from then on the pilot decides
-    overridden: bool = False  # left GUIDED after guided_once (a pilot or failsafe took over)
-    _pos: Point = (0.0, 0.0)
-    _latlon: tuple[int, int] | None = None  # degE7 of the latest fix
-    _rel_alt_m: float = 0.0
-    _battery: float | None = None
-    _target: Point | None = None
-    _target_ll: tuple[int, int] | None = None  # degE7 of what we command (the target, or hold)
-    _arrived: bool = False
-    _airborne: bool = False
-    _active: bool = False  # a goto was called: we fly, so we want GUIDED
-    _last_hb_rx: float | None = None
-    _last_hb_tx: float = -math.inf
-    _sent_target_at: float = -math.inf
-    _sent_cmd_at: float = -math.inf
-    _refused: set[int] = field(default_factory=set)  # commands refused since last accepted
+    # what the autopilot told us (read by the CLI and the tests)
+    target_system: int = field(init=False, default=0)  # 0 until a heartbeat locked us on
+    target_component: int = field(init=False, default=0)
+    mav_type: int = field(init=False, default=-1)
+    modes: dict[str, int] = field(init=False, default_factory=dict)  # name -> custom_mode
+    mode: int = field(init=False, default=-1)  # custom_mode of the last heartbeat
+    armed: bool = field(init=False, default=False)
+    lost: bool = field(init=False, default=False)
+    # GUIDED seen since our first goto: from then on a switch away is the pilot's decision
+    guided_once: bool = field(init=False, default=False)
+    overridden: bool = field(init=False, default=False)  # left GUIDED after guided_once
+    _pos: Point = field(init=False, default=(0.0, 0.0))
+    _latlon: tuple[int, int] | None = field(init=False, default=None)  # degE7, latest fix
+    _rel_alt_m: float = field(init=False, default=0.0)
+    _battery: float | None = field(init=False, default=None)
+    _target: Point | None = field(init=False, default=None)
+    _target_ll: tuple[int, int] | None = field(init=False, default=None)  # degE7 commanded
+    _arrived: bool = field(init=False, default=False)
+    _airborne: bool = field(init=False, default=False)
+    _active: bool = field(init=False, default=False)  # goto was called: we want GUIDED
+    _last_hb_rx: float | None = field(init=False, default=None)
+    _last_hb_tx: float = field(init=False, default=-math.inf)
+    _sent_target_at: float = field(init=False, default=-math.inf)
+    _sent_cmd_at: float = field(init=False, default=-math.inf)
+    _refused: set[int] = field(init=False, default_factory=set)  # refused, not yet accepted
 
     def __post_init__(self) -> None:
         self._airborne = self.cfg.mavlink_takeoff_alt_m == 0.0  # the operator's job then
@@ -181,7 +183,7 @@ class MavlinkVehicle:
 
     # ---- link -------------------------------------------------------------------------
 
-    def poll(self) -> float:
+    def poll(self) -> None:
         """Handle every queued message, our heartbeat, the link timeout, and pending commands."""
         for _ in range(MAX_PER_POLL):
             try:
@@ -211,7 +213,6 @@ class MavlinkVehicle:
             self._event("link_lost", since_s=round(now - self._last_hb_rx, 3))
         if not self.lost:
             self._drive(now)
-        return now
 
     def handle(self, msg: Any, now: float) -> None:
         """Take one received message into the state; a malformed one is counted and dropped."""
@@ -441,7 +442,8 @@ _HANDLERS: dict[str, Callable[[MavlinkVehicle, Any, float], bool]] = {
 }
 
 
-def connect(url: str, origin: Point, cfg: AgentConfig, on_event: Record | None = None) -> MavlinkVehicle:
+def connect(url: str, origin: Point, cfg: AgentConfig,
+            on_event: Record | None = None) -> MavlinkVehicle:
     """Open `url`, wait (bounded by cfg.mavlink_connect_timeout_s) for the autopilot, return it."""
     start = time.monotonic()  # one budget for a TCP dial and the wait
     v = MavlinkVehicle(open_link(url, cfg.mavlink_connect_timeout_s), origin, cfg,
