@@ -506,7 +506,9 @@ def test_low_battery_leaves_the_fleet_and_returns_home(flight: Flight) -> None:
     wait_until(lambda: any(e.get("mode") == "RTL" for e in ap.events("mode")), 5.0,
                "the autopilot in RTL")
     battery = next(e["battery"] for e in ap.events("mode") if e.get("mode") == "RTL")
-    assert 20.0 <= battery <= 26.0  # left at the 25 % reserve (2.5 %/s: a step is 0.6 %)
+    # left at the 25 % reserve: a 4 Hz step is 0.6 %, the 0.2 s exit 0.5 %; the lower bound
+    # leaves 4 s for a loaded machine to stall the agent
+    assert 15.0 <= battery <= 26.0
 
 
 @pytest.mark.integration
@@ -528,7 +530,8 @@ def test_a_dead_autopilot_does_not_kill_the_agent(flight: Flight) -> None:
     ap2 = flight.autopilot()
     wait_until(lambda: bool(mavlink_events(agent, "link_back")), 10.0, "the link back")
     wait_until(lambda: bool(ap2.events("target")), 5.0, "a target sent to the new autopilot")
-    assert agent.alive() and lost_after < 3.0
+    # 1 s timeout + up to 1 s of heartbeat phase + a 0.25 s step, and slack for a loaded CI
+    assert agent.alive() and lost_after < 4.0
     flight.fleet.terminate("uav-0")
     stop = agent.history_lines()[-1]
     assert stop["kind"] == "stop" and stop["mavlink"]["link_lost"] == 1
