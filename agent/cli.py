@@ -310,10 +310,10 @@ def main(argv: Sequence[str] | None = None) -> int:
                       sim_control=args.sim_control, service=not args.no_service)
     if mavlink is not None:
         mavlink.on_event = runtime.record
-        runtime.record("mavlink", {"event": "ready", "url": args.mavlink, "sysid":
-                                   mavlink.target_system, "type": mavlink.mav_type,
-                                   "mode": mavlink.mode_name(mavlink.mode), "origin": list(origin or ()),
-                                   "x": round(start[0], 3), "y": round(start[1], 3)})
+        runtime.record("mavlink", {
+            "event": "ready", "url": args.mavlink, "sysid": mavlink.target_system,
+            "type": mavlink.mav_type, "mode": mavlink.mode_name(mavlink.mode),
+            "origin": list(mavlink.origin), "x": round(start[0], 3), "y": round(start[1], 3)})
 
     def on_signal(signum: int, frame: FrameType | None) -> None:
         runtime.stop.set()
