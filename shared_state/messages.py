@@ -231,9 +231,7 @@ class PlanMsg(Message):
         for p in check_len(pm["paths"], "paths", MAX_UAVS):
             _exact_keys(p, PATH_KEYS, "path")
         plan = plan_from_map(pm, max_paths=MAX_UAVS, max_sensors=MAX_SENSORS)
-        # Bounds plan_from_map leaves open (it only asks for finite numbers).
-        if plan.cost < 0 or any(p.length < 0 for p in plan.paths):
-            raise ValueError("Expected a plan cost and path lengths >= 0")
+        # Bounds plan_from_map leaves open (coordinates within the wire's range).
         if plan.depot is not None:
             check_coord(plan.depot[0], "depot x")
             check_coord(plan.depot[1], "depot y")

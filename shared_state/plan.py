@@ -117,6 +117,8 @@ def plan_from_map(m: Any, *, max_paths: int = 10_000, max_sensors: int = 1_000_0
     if not 1.0 <= exponent <= 64.0:
         raise PlanError(f"Expected exponent in [1, 64], got {exponent}")
     cost = _float(m, "cost")
+    if cost < 0:
+        raise PlanError(f"Expected a plan cost >= 0, got {cost}")
     parent = m.get("parent")
     if parent is not None and (not isinstance(parent, str) or not HEX_RE.match(parent)):
         raise PlanError(f"Expected parent null or a hex digest, got {parent!r}")
@@ -143,7 +145,10 @@ def plan_from_map(m: Any, *, max_paths: int = 10_000, max_sensors: int = 1_000_0
             if s in seen:
                 raise PlanError(f"Expected each sensor on one path, {s!r} is on two")
             seen.add(s)
-        paths.append(PathRecord(uav, tuple(sensors), _float(p, "length")))
+        length = _float(p, "length")
+        if length < 0:
+            raise PlanError(f"Expected path lengths >= 0, got {length} on path {uav}")
+        paths.append(PathRecord(uav, tuple(sensors), length))
     uavs = [p.uav for p in paths]
     if uavs != sorted(uavs) or len(set(uavs)) != len(uavs):
         raise PlanError("Expected paths sorted by uav, one per uav")

@@ -2,11 +2,12 @@
 
 from __future__ import annotations
 
+import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
 from shared_state.exceptions import Exceptions, exceptions
-from shared_state.plan import PathRecord, PlanRecord, newer, plan_from_map
+from shared_state.plan import PathRecord, PlanError, PlanRecord, newer, plan_from_map
 from tests.shared_state.strategies import RELAXED, plans
 
 
@@ -75,3 +76,16 @@ def test_without_a_plan_everything_has_entered() -> None:
     e = exceptions(None, {"b": (0, 0), "a": (1, 1)}, {"uav-1", "uav-0"})
     assert e == Exceptions((), ("uav-0", "uav-1"), (), ("a", "b"))
     assert not exceptions(None, {}, set())
+
+
+@pytest.mark.parametrize(("where", "match"), [("cost", "cost >= 0"), ("length", "lengths >= 0")])
+def test_plan_files_with_negative_cost_or_length_are_refused(where: str, match: str) -> None:
+    m = PlanRecord(epoch=0, exponent=4.0, paths=(PathRecord("u1", ("a", "b"), 2.0),),
+                   cost=16.0).to_map()
+    if where == "cost":
+        m["cost"] = -1.0
+    else:
+        m["paths"][0]["length"] = -2.0
+    m["digest"] = None
+    with pytest.raises(PlanError, match=match):
+        plan_from_map(m)
