@@ -25,7 +25,13 @@ Record = Callable[[str, dict[str, Any]], None]
 
 OUR_COMPONENT = mav.MAV_COMP_ID_ONBOARD_COMPUTER  # 191: a companion computer
 HEARTBEAT_S = 1.0  # MAVLink's heartbeat rate; ArduPilot marks a silent component lost at 3 s
-RESEND_S = 1.0  # re-send the position target and pending mode/arm/takeoff commands this often
+RESEND_S = 1.0  # repeat a pending mode/arm/takeoff command or an unconfirmed target this often
+# A position target is sent once and confirmed by the autopilot's POSITION_TARGET_GLOBAL_INT
+# echo (ArduCopter >= 3.6 streams it in GUIDED): re-sending a target makes ArduCopter start the
+# leg again from rest (S-curves; ArduPilot#17795, and its autotest sends targets once), so an
+# unconfirmed one (a lost packet, or firmware that does not echo) is repeated only this often.
+TARGET_SENDS = 3
+ECHO_TOLERANCE = 5  # degE7 (~0.5 m): ArduPilot echoes the target rounded through its own frame
 MAX_PER_POLL = 1000  # messages read per poll: bounds one step even if a flood arrives
 # position only: ignore velocity, acceleration, yaw and yaw rate (POSITION_TARGET_TYPEMASK)
 POSITION_ONLY = (mav.POSITION_TARGET_TYPEMASK_VX_IGNORE | mav.POSITION_TARGET_TYPEMASK_VY_IGNORE
@@ -92,6 +98,7 @@ class LinkCounters:
     link_lost: int = 0  # times the autopilot's heartbeat stopped for link_timeout_s
     link_back: int = 0  # times it came back
     denied: int = 0  # COMMAND_ACKs other than accepted / in progress
+    unconfirmed: int = 0  # targets sent TARGET_SENDS times without a POSITION_TARGET echo
 
     def as_map(self) -> dict[str, int]:
         return dict(vars(self))
@@ -136,6 +143,8 @@ class MavlinkVehicle:
     _last_hb_rx: float | None = field(init=False, default=None)
     _last_hb_tx: float = field(init=False, default=-math.inf)
     _sent_target_at: float = field(init=False, default=-math.inf)
+    _target_sends: int = field(init=False, default=0)  # of the current target
+    _confirmed: bool = field(init=False, default=False)  # the autopilot echoed it
     _sent_cmd_at: float = field(init=False, default=-math.inf)
     _refused: set[int] = field(init=False, default_factory=set)  # refused, not yet accepted
 
@@ -167,7 +176,7 @@ class MavlinkVehicle:
             self._target_ll = (round(lat * 1e7), round(lon * 1e7))
         else:
             self._target_ll = self._latlon  # None without a fix: nothing to hold yet
-        self._sent_target_at = -math.inf  # send at once, not at the next resend
+        self._resend_target()  # at once, not at the next step
         self._drive(self.clock())
 
     def step(self, dt_s: float) -> bool:
@@ -268,10 +277,12 @@ class MavlinkVehicle:
             log.warning("MAVLink link back after %.1f s", now - (self._last_hb_rx or now))
             self._event("link_back", after_s=round(now - (self._last_hb_rx or now), 3))
             self.request_streams()  # the autopilot may have rebooted and forgotten them
-            self._sent_target_at = -math.inf
+            self._resend_target()
         self._last_hb_rx = now
         if mode != self.mode:
             self._event("mode", mode=self.mode_name(mode))
+            if mode == self.modes.get("GUIDED"):
+                self._resend_target()  # entering GUIDED, ArduPilot targets where it is
         self.mode, self.armed = mode, bool(base & mav.MAV_MODE_FLAG_SAFETY_ARMED)
         guided = self.modes.get("GUIDED")
         if self._active and mode == guided:
@@ -295,6 +306,18 @@ class MavlinkVehicle:
         if self._active and self._target_ll is None:
             self._target_ll = self._latlon  # a hold asked for before the first fix
         return True
+
+    def _on_target(self, m: Any, now: float) -> bool:
+        lat, lon = int(m.lat_int), int(m.lon_int)
+        if not (abs(lat) <= 900_000_000 and abs(lon) <= 1_800_000_000):
+            return False
+        t = self._target_ll
+        if t is not None and abs(lat - t[0]) <= ECHO_TOLERANCE and abs(lon - t[1]) <= ECHO_TOLERANCE:
+            self._confirmed = True
+        return True
+
+    def _resend_target(self) -> None:
+        self._sent_target_at, self._target_sends, self._confirmed = -math.inf, 0, False
 
     def _on_battery(self, m: Any, now: float) -> bool:
         if m.get_type() == "BATTERY_STATUS" and int(m.id) != 0:
@@ -330,6 +353,9 @@ class MavlinkVehicle:
         for msg_id in (mav.MAVLINK_MSG_ID_GLOBAL_POSITION_INT, mav.MAVLINK_MSG_ID_SYS_STATUS,
                        mav.MAVLINK_MSG_ID_BATTERY_STATUS):
             self._command(mav.MAV_CMD_SET_MESSAGE_INTERVAL, msg_id, interval_us)
+        # the target echo only confirms a send: 2 Hz is enough
+        self._command(mav.MAV_CMD_SET_MESSAGE_INTERVAL,
+                      mav.MAVLINK_MSG_ID_POSITION_TARGET_GLOBAL_INT, 5e5)
         rate = max(1, round(self.cfg.mavlink_stream_hz))
         for stream in (mav.MAV_DATA_STREAM_POSITION, mav.MAV_DATA_STREAM_EXTENDED_STATUS):
             # ArduPilot before 4.0 only knows REQUEST_DATA_STREAM
@@ -349,7 +375,8 @@ class MavlinkVehicle:
 
     def _drive(self, now: float) -> None:
         # what goto asked for, one step at a time: GUIDED, then (if configured) arm and take
-        # off, then the position target; each pending command is repeated every RESEND_S
+        # off, then the position target; a pending command is repeated every RESEND_S, an
+        # unconfirmed target up to TARGET_SENDS times
         if not self._active or self.target_system == 0 or self.lost:
             return
         guided = self.modes.get("GUIDED")
@@ -363,18 +390,21 @@ class MavlinkVehicle:
             if self._rel_alt_m >= 0.9 * self.cfg.mavlink_takeoff_alt_m and self.armed:
                 self._airborne = True
                 self._event("airborne", alt_m=round(self._rel_alt_m, 2))
-            elif now - self._sent_cmd_at >= RESEND_S:
-                self._sent_cmd_at = now
-                if not self.armed:
-                    self._command(mav.MAV_CMD_COMPONENT_ARM_DISARM, 1)
-                else:
-                    self._command(mav.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, math.nan, 0, 0,
-                                  self.cfg.mavlink_takeoff_alt_m)
-                return
             else:
+                if now - self._sent_cmd_at >= RESEND_S:
+                    self._sent_cmd_at = now
+                    if not self.armed:
+                        self._command(mav.MAV_CMD_COMPONENT_ARM_DISARM, 1)
+                    else:
+                        self._command(mav.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, math.nan, 0, 0,
+                                      self.cfg.mavlink_takeoff_alt_m)
                 return
-        if self._target_ll is not None and now - self._sent_target_at >= RESEND_S:
+        if (self._target_ll is not None and not self._confirmed
+                and self._target_sends < TARGET_SENDS and now - self._sent_target_at >= RESEND_S):
             self._sent_target_at = now
+            self._target_sends += 1
+            if self._target_sends == TARGET_SENDS:
+                self.counters.unconfirmed += 1  # never echoed: old firmware, or a lossy link
             lat, lon = self._target_ll
             self._send(self.conn.mav.set_position_target_global_int_send,
                        int(now * 1000) & 0xFFFFFFFF, self.target_system, self.target_component,
@@ -438,6 +468,7 @@ _HANDLERS: dict[str, Callable[[MavlinkVehicle, Any, float], bool]] = {
     "SYS_STATUS": MavlinkVehicle._on_battery,
     "BATTERY_STATUS": MavlinkVehicle._on_battery,
     "COMMAND_ACK": MavlinkVehicle._on_ack,
+    "POSITION_TARGET_GLOBAL_INT": MavlinkVehicle._on_target,
     "STATUSTEXT": MavlinkVehicle._on_text,
 }
 

@@ -4,8 +4,9 @@ For tests and demos of `uav-agent --vehicle mavlink` without SITL: `python -m
 agent.testing_autopilot --connect udpout:127.0.0.1:14550 --home 37.7,-121.8`. It answers
 DO_SET_MODE / SET_MODE, ARM, NAV_TAKEOFF and SET_MESSAGE_INTERVAL with COMMAND_ACK, flies
 toward each SET_POSITION_TARGET_GLOBAL_INT (in GUIDED, armed) at a fixed speed, flies home and
-lands in RTL, streams HEARTBEAT, GLOBAL_POSITION_INT, SYS_STATUS and BATTERY_STATUS, drains
-its battery, and writes what it did as JSON lines (`--log`): target, reached, mode, ...
+lands in RTL, streams HEARTBEAT, GLOBAL_POSITION_INT, SYS_STATUS, BATTERY_STATUS and (in
+GUIDED) the POSITION_TARGET_GLOBAL_INT echo, drains its battery, and writes what it did as JSON
+lines (`--log`): target, target_again (a repeated one), reached, mode, ...
 """
 
 from __future__ import annotations
@@ -48,6 +49,7 @@ class FakeCopter:
     battery_pct: float = 100.0
     drain_pct_s: float = 0.0
     target: tuple[float, float] | None = None  # ENU m
+    target_int: tuple[int, int] | None = None  # degE7 as commanded, echoed back
     target_alt_m: float | None = None
     reached: bool = True
     reach_m: float = 0.01  # "reached" is reported within this distance of the target
@@ -117,8 +119,10 @@ class Autopilot:
             self.c.mode = mode
             name = next(k for k, v in sorted(COPTER.items()) if v == mode)
             self.record("mode", mode=name)
-        if mode != GUIDED:
-            self.c.target = None if mode != RTL else self.c.target
+            # as ArduCopter: entering GUIDED targets where it is; other modes drop the target
+            c = self.c
+            c.target, c.target_int, c.reached = ((c.x, c.y), None, True) if mode == GUIDED else (
+                None, None, True)
         return True
 
     def handle(self, m: Any) -> None:
@@ -158,18 +162,21 @@ class Autopilot:
                 self.record("target_refused", mode=c.mode, armed=c.armed)
                 return
             x, y = to_enu(m.lat_int / 1e7, m.lon_int / 1e7, c.home)
-            if c.target is None or math.hypot(x - c.target[0], y - c.target[1]) > 1e-3:
+            again = (m.lat_int, m.lon_int) == c.target_int  # ArduCopter restarts the leg
+            if not again:
                 c.reached = False
-                self.record("target", to_lat=m.lat_int / 1e7, to_lon=m.lon_int / 1e7,
-                            to_alt=float(m.alt))
+            self.record("target_again" if again else "target", to_lat=m.lat_int / 1e7,
+                        to_lon=m.lon_int / 1e7, to_alt=float(m.alt))
             c.target, c.target_alt_m = (x, y), float(m.alt)
+            c.target_int = (int(m.lat_int), int(m.lon_int))
 
     def telemetry(self, now: float) -> None:
         c = self.c
         due = {mav.MAVLINK_MSG_ID_HEARTBEAT: 1.0,
                mav.MAVLINK_MSG_ID_GLOBAL_POSITION_INT: c.intervals_s.get(33, 0.25),
                mav.MAVLINK_MSG_ID_SYS_STATUS: c.intervals_s.get(1, 0.5),
-               mav.MAVLINK_MSG_ID_BATTERY_STATUS: c.intervals_s.get(147, 0.5)}
+               mav.MAVLINK_MSG_ID_BATTERY_STATUS: c.intervals_s.get(147, 0.5),
+               mav.MAVLINK_MSG_ID_POSITION_TARGET_GLOBAL_INT: c.intervals_s.get(87, 1.0)}
         for msg_id, interval in due.items():
             if now - self.sent.get(msg_id, -math.inf) < interval:
                 continue
@@ -186,6 +193,12 @@ class Autopilot:
                 self.conn.mav.global_position_int_send(
                     int(now * 1000) & 0xFFFFFFFF, round(lat * 1e7), round(lon * 1e7), alt_mm,
                     alt_mm, 0, 0, 0, 65535)
+            elif msg_id == mav.MAVLINK_MSG_ID_POSITION_TARGET_GLOBAL_INT:
+                if c.mode == GUIDED and c.target_int is not None:  # ArduCopter's echo
+                    self.conn.mav.position_target_global_int_send(
+                        int(now * 1000) & 0xFFFFFFFF, mav.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT,
+                        0xFF8, c.target_int[0], c.target_int[1], c.target_alt_m or 0.0,
+                        0, 0, 0, 0, 0, 0, 0, 0)
             elif msg_id == mav.MAVLINK_MSG_ID_SYS_STATUS:
                 self.conn.mav.sys_status_send(0, 0, 0, 500, 12000, 1000, pct, 0, 0, 0, 0, 0, 0)
             else:

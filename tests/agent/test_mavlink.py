@@ -172,7 +172,7 @@ def test_locks_onto_the_autopilot_not_a_ground_station(link: Link) -> None:
     assert (hb.get_srcSystem(), hb.get_srcComponent()) == (1, mav.MAV_COMP_ID_ONBOARD_COMPUTER)
     assert hb.type == mav.MAV_TYPE_ONBOARD_CONTROLLER
     wanted = {int(m.param1): m.param2 for m in link.commands(mav.MAV_CMD_SET_MESSAGE_INTERVAL)}
-    assert wanted == {33: 1e5, 1: 1e5, 147: 1e5}  # 10 Hz each
+    assert wanted == {33: 1e5, 1: 1e5, 147: 1e5, 87: 5e5}  # 10 Hz each, the target echo 2 Hz
 
 
 def test_position_and_battery_in_the_local_frame(link: Link) -> None:
@@ -238,6 +238,40 @@ def test_goto_switches_to_guided_then_commands_the_target(link: Link) -> None:
     link.position(lat, lon)
     link.settle(lambda: v.step(0.25), "arrival")
     assert not v.step(0.25)  # arrival is reported once per target
+
+
+def test_a_target_is_sent_once_when_echoed_and_at_most_three_times_otherwise(link: Link) -> None:
+    link.vehicle = v = replace_cfg(link.vehicle, mavlink_link_timeout_s=1000.0)  # no heartbeats
+    locked(link, COPTER["GUIDED"])
+
+    def targets() -> list[Any]:
+        return link.sent("SET_POSITION_TARGET_GLOBAL_INT")
+
+    v.goto((30.0, 0.0))
+    link.settle(lambda: len(targets()) == 1, "the target")
+    t = targets()[0]
+    # the echo, off by one degE7 (ArduPilot rounds through its own frame)
+    link.send("position_target_global_int", 0, 6, 0xFF8, t.lat_int + 1, t.lon_int - 1, 30.0,
+              0, 0, 0, 0, 0, 0, 0, 0)
+    link.settle(lambda: v.counters.received >= 3, "the echo")
+    for _ in range(4):
+        link.clock.t += 1.0
+        v.poll()
+    link.settle(lambda: True, "anything still in flight")
+    assert len(targets()) == 1  # re-sending would restart ArduCopter's leg from rest
+    v.goto((0.0, 30.0))  # this one is never echoed (lost, or old firmware)
+    for n in range(1, 4):
+        link.settle(lambda: len(targets()) == 1 + n, f"send {n} of the next target")  # noqa: B023
+        link.clock.t += 1.0
+    for _ in range(3):
+        link.clock.t += 1.0
+        v.poll()
+    link.settle(lambda: True, "anything still in flight")
+    assert len(targets()) == 4 and v.counters.unconfirmed == 1
+    link.heartbeat(COPTER["LOITER"])  # the pilot takes it and hands it back: GUIDED starts
+    link.settle(lambda: v.overridden, "LOITER")  # from where it is, so the target goes again
+    link.heartbeat(COPTER["GUIDED"])
+    link.settle(lambda: len(targets()) == 5, "the target again after re-entering GUIDED")
 
 
 def test_goto_none_holds_where_the_vehicle_is(link: Link) -> None:
@@ -484,6 +518,7 @@ def test_the_agent_flies_its_planned_path_through_the_autopilot(flight: Flight) 
     reached = [flight.sensor_at(e) for e in ap.events("reached")]
     for prev, nxt in itertools.pairwise(reached):
         assert prev is not None and nxt == path[(path.index(prev) + 1) % len(path)], reached
+    assert not ap.events("target_again")  # each target sent once: the echo confirmed it
     targets = [to_enu(e["to_lat"], e["to_lon"], flight.origin) for e in ap.events("target")]
     for x, y in targets:
         assert min(math.hypot(x - sx, y - sy) for sx, sy in flight.sensors.values()) < 0.02
