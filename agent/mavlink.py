@@ -14,8 +14,11 @@ from agent.config import AgentConfig
 from planner.fileio import from_enu, to_enu
 
 # MAVLink 2 from the first message we send (ArduPilot and PX4 speak it; pymavlink picks the
-# wire version from this variable when the dialect is loaded, and would start with MAVLink 1)
+# wire version from this variable when the dialect is loaded, and would start with MAVLink 1),
+# and mavutil's default dialect at import: its own default, "all", costs 6.6 MB more resident
+# memory per agent than ardupilotmega, the one we use
 os.environ.setdefault("MAVLINK20", "1")
+os.environ.setdefault("MAVLINK_DIALECT", "ardupilotmega")
 from pymavlink import mavutil
 from pymavlink.dialects.v20 import ardupilotmega as mav
 
