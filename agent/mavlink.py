@@ -144,6 +144,8 @@ class MavlinkVehicle:
     _airborne: bool = field(init=False, default=False)
     _active: bool = field(init=False, default=False)  # goto was called: we want GUIDED
     _last_hb_rx: float | None = field(init=False, default=None)
+    _fix_rx: float | None = field(init=False, default=None)  # when the latest fix came
+    _fix_stale: bool = field(init=False, default=False)
     _last_hb_tx: float = field(init=False, default=-math.inf)
     _sent_target_at: float = field(init=False, default=-math.inf)
     _target_sends: int = field(init=False, default=0)  # of the current target
@@ -185,7 +187,8 @@ class MavlinkVehicle:
     def step(self, dt_s: float) -> bool:
         """Read what arrived, send what is due; True once when within the acceptance radius."""
         self.poll()
-        if self.lost or self._target is None or self._arrived or not self.has_fix:
+        if (self.lost or self._fix_stale or self._target is None or self._arrived
+                or not self.has_fix):
             return False
         dx, dy = self._target[0] - self._pos[0], self._target[1] - self._pos[1]
         if math.sqrt(dx * dx + dy * dy) <= self.cfg.mavlink_accept_m:
@@ -223,6 +226,15 @@ class MavlinkVehicle:
             log.warning("MAVLink link lost: no HEARTBEAT from %d/%d for %.1f s (position stale)",
                         self.target_system, self.target_component, now - self._last_hb_rx)
             self._event("link_lost", since_s=round(now - self._last_hb_rx, 3))
+        if (not self.lost and not self._fix_stale and self._fix_rx is not None
+                and now - self._fix_rx > self.cfg.mavlink_link_timeout_s):
+            # heartbeats but no positions: the streams were turned off (a GCS setting SRx_
+            # rates to 0, a reboot we did not see); ask again, and no arrivals meanwhile
+            self._fix_stale = True
+            log.warning("MAVLink: no GLOBAL_POSITION_INT for %.1f s: position stale, asking again",
+                        now - self._fix_rx)
+            self._event("fix_stale", since_s=round(now - self._fix_rx, 3))
+            self.request_streams()
         if not self.lost:
             self._drive(now)
 
@@ -303,7 +315,10 @@ class MavlinkVehicle:
             return False
         if lat == 0 and lon == 0:
             return True  # ArduPilot's "no position yet": well-formed, nothing to use
-        self._latlon = (lat, lon)
+        self._latlon, self._fix_rx = (lat, lon), now
+        if self._fix_stale:
+            self._fix_stale = False
+            self._event("fix_back")
         self._rel_alt_m = int(m.relative_alt) / 1000.0
         self._pos = to_enu(lat / 1e7, lon / 1e7, self.origin)
         if self._active and self._target_ll is None:

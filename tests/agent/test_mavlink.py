@@ -299,7 +299,8 @@ def test_a_pilot_taking_over_is_not_overridden(link: Link) -> None:
     link.heartbeat(COPTER["LOITER"])
     link.settle(lambda: v.counters.received >= 4, "another heartbeat")
     later = link.got[n:]
-    assert not [m for m in later if m.get_type() in ("COMMAND_LONG", "SET_POSITION_TARGET_GLOBAL_INT")]
+    assert not [m for m in later if m.get_type() == "SET_POSITION_TARGET_GLOBAL_INT"
+                or (m.get_type() == "COMMAND_LONG" and m.command == mav.MAV_CMD_DO_SET_MODE)]
     link.heartbeat(COPTER["GUIDED"])  # the pilot hands it back
     link.settle(lambda: not v.overridden, "GUIDED again")
 
@@ -677,3 +678,21 @@ def test_no_input_breaks_the_vehicle(garbage: bytes, lat: int, lon: int, rel_alt
         assert v.step(0.25) is False  # no target: never an arrival, never an exception
     finally:
         conn.close()
+
+
+def test_positions_that_stop_are_stale_and_asked_for_again(link: Link) -> None:
+    events: list[str] = []
+    v = link.vehicle
+    v.on_event = lambda kind, fields: events.append(fields["event"])
+    locked(link, COPTER["GUIDED"])
+    v.goto((0.0, 0.0))
+    asked = len(link.commands(mav.MAV_CMD_SET_MESSAGE_INTERVAL))
+    link.clock.t += 3.5  # heartbeats go on, positions do not
+    link.heartbeat(COPTER["GUIDED"])
+    link.settle(lambda: len(link.commands(mav.MAV_CMD_SET_MESSAGE_INTERVAL)) > asked,
+                "the streams asked for again")
+    assert not v.lost and not v.step(0.25)  # at the target, but the fix is old: no arrival
+    link.position(*ORIGIN)
+    link.settle(lambda: "fix_back" in events, "a fresh fix")
+    assert v.step(0.25)
+    assert events.count("fix_stale") == 1
