@@ -146,6 +146,7 @@ class MavlinkVehicle:
     _last_hb_rx: float | None = field(init=False, default=None)
     _fix_rx: float | None = field(init=False, default=None)  # when the latest fix came
     _fix_stale: bool = field(init=False, default=False)
+    _streams_at: float = field(init=False, default=-math.inf)  # when we last asked for them
     _last_hb_tx: float = field(init=False, default=-math.inf)
     _sent_target_at: float = field(init=False, default=-math.inf)
     _target_sends: int = field(init=False, default=0)  # of the current target
@@ -226,15 +227,18 @@ class MavlinkVehicle:
             log.warning("MAVLink link lost: no HEARTBEAT from %d/%d for %.1f s (position stale)",
                         self.target_system, self.target_component, now - self._last_hb_rx)
             self._event("link_lost", since_s=round(now - self._last_hb_rx, 3))
-        if (not self.lost and not self._fix_stale and self._fix_rx is not None
-                and now - self._fix_rx > self.cfg.mavlink_link_timeout_s):
+        timeout = self.cfg.mavlink_link_timeout_s
+        if not self.lost and self._fix_rx is not None and now - self._fix_rx > timeout:
             # heartbeats but no positions: the streams were turned off (a GCS setting SRx_
-            # rates to 0, a reboot we did not see); ask again, and no arrivals meanwhile
-            self._fix_stale = True
-            log.warning("MAVLink: no GLOBAL_POSITION_INT for %.1f s: position stale, asking again",
-                        now - self._fix_rx)
-            self._event("fix_stale", since_s=round(now - self._fix_rx, 3))
-            self.request_streams()
+            # rates to 0, a reboot we did not see); no arrivals meanwhile, and ask again
+            # (once per timeout: the request itself may be lost)
+            if not self._fix_stale:
+                self._fix_stale = True
+                log.warning("MAVLink: no GLOBAL_POSITION_INT for %.1f s: position stale",
+                            now - self._fix_rx)
+                self._event("fix_stale", since_s=round(now - self._fix_rx, 3))
+            if now - self._streams_at >= timeout:
+                self.request_streams()
         if not self.lost:
             self._drive(now)
 
@@ -367,6 +371,7 @@ class MavlinkVehicle:
 
     def request_streams(self) -> None:
         """Ask for position and battery at mavlink_stream_hz (and the old stream request)."""
+        self._streams_at = self.clock()
         interval_us = 1e6 / self.cfg.mavlink_stream_hz
         for msg_id in (mav.MAVLINK_MSG_ID_GLOBAL_POSITION_INT, mav.MAVLINK_MSG_ID_SYS_STATUS,
                        mav.MAVLINK_MSG_ID_BATTERY_STATUS):

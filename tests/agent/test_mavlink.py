@@ -692,6 +692,11 @@ def test_positions_that_stop_are_stale_and_asked_for_again(link: Link) -> None:
     link.settle(lambda: len(link.commands(mav.MAV_CMD_SET_MESSAGE_INTERVAL)) > asked,
                 "the streams asked for again")
     assert not v.lost and not v.step(0.25)  # at the target, but the fix is old: no arrival
+    asked = len(link.commands(mav.MAV_CMD_SET_MESSAGE_INTERVAL))
+    link.clock.t += 3.5  # the request may have been lost: asked again once per timeout
+    link.heartbeat(COPTER["GUIDED"])
+    link.settle(lambda: len(link.commands(mav.MAV_CMD_SET_MESSAGE_INTERVAL)) > asked,
+                "the streams asked for a second time")
     link.position(*ORIGIN)
     link.settle(lambda: "fix_back" in events, "a fresh fix")
     assert v.step(0.25)
