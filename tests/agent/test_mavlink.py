@@ -529,6 +529,26 @@ def test_the_agent_flies_its_planned_path_through_the_autopilot(flight: Flight) 
 
 
 @pytest.mark.integration
+def test_from_the_ground_the_agent_takes_off_when_configured(flight: Flight) -> None:
+    # on the ground, disarmed, in LOITER: GUIDED, arm, take off to 10 m, then the path at 30 m
+    ap = flight.autopilots.spawn(flight.port, "--home", "37.70015,-121.799775", "--mode",
+                                 "LOITER", "--speed", "40", "--climb", "10", "--reach", "3.0")
+    cfg = flight.workdir / "takeoff.toml"
+    cfg.write_text("[agent]\nmavlink_connect_timeout_s = 20.0\n", encoding="utf-8")
+    agent = flight.fleet.spawn(0, extra=("--vehicle", "mavlink", "--mavlink",
+                                         f"udpin:127.0.0.1:{flight.port}", "--config", str(cfg),
+                                         "--mavlink-takeoff-alt", "10"))
+    wait_until(lambda: bool(ap.events("reached")), 20.0, "the first sensor reached")
+    order = [e["event"] for e in ap.events() if e["event"] in ("mode", "armed", "takeoff", "target")]
+    assert order[:4] == ["mode", "armed", "takeoff", "target"], order
+    assert ap.events("mode")[0]["mode"] == "GUIDED" and ap.events("takeoff")[0]["to"] == 10.0
+    first = ap.events("target")[0]
+    assert first["alt"] >= 9.0 and first["to_alt"] == 30.0  # no target before 90 % of 10 m
+    assert flight.sensor_at(ap.events("reached")[0]) is not None
+    assert mavlink_events(agent, "airborne")
+
+
+@pytest.mark.integration
 def test_low_battery_leaves_the_fleet_and_returns_home(flight: Flight) -> None:
     ap = flight.autopilot("--battery", "32", "--drain", "2.5")  # 25 % after ~3 s
     agent = flight.agent()
