@@ -25,6 +25,7 @@ from agent.config import AgentConfig
 from agent.mavlink import MavlinkError, MavlinkVehicle, check_url, open_link
 from agent.testing import REPO, AgentProc, Fleet, Observer, _die_with_parent
 from planner.fileio import from_enu, to_enu
+from shared_state.plan import PlanRecord
 from tests.conftest import wait_until
 
 os.environ.setdefault("MAVLINK20", "1")  # as agent.mavlink (imported above) already set it
@@ -507,9 +508,17 @@ def test_the_agent_flies_its_planned_path_through_the_autopilot(flight: Flight) 
     wait_until(loop_done, 25.0, "the autopilot to reach every sensor and one more")
     ready = mavlink_events(agent, "ready")
     assert ready and ready[0]["mode"] == "GUIDED" and ready[0]["sysid"] == 1
+    plans: dict[str, PlanRecord] = {}
     with Observer(flight.fleet.name, flight.fleet.endpoints()) as obs:
         wait_until(lambda: obs.status("uav-0") is not None, 5.0, "a status")
-        plan = obs.plans("uav-0")["uav-0"]
+
+        def got_plan() -> bool:
+            # the first query of a fresh session can miss its reply (field notes): ask again
+            plans.update(obs.plans("uav-0"))
+            return "uav-0" in plans
+
+        wait_until(got_plan, 10.0, "the agent's plan")
+        plan = plans["uav-0"]
         st = obs.status("uav-0")
         assert st is not None and st.fuel == 1.0 and st.state == "active"
     path = plan.paths[0].sensors
