@@ -730,3 +730,53 @@ def test_positions_that_stop_are_stale_and_asked_for_again(link: Link) -> None:
     link.settle(lambda: "fix_back" in events, "a fresh fix")
     assert v.step(0.25)
     assert events.count("fix_stale") == 1
+
+
+@pytest.mark.parametrize(("left", "leave_mode", "expect"), [
+    (True, "RTL", "rtl"), (True, "hold", "hold"), (False, "RTL", "hold")])
+def test_finish_returns_home_after_a_leave_and_holds_otherwise(
+        link: Link, left: bool, leave_mode: str, expect: str) -> None:
+    link.vehicle = v = replace_cfg(link.vehicle, mavlink_leave_mode=leave_mode)
+    locked(link, COPTER["GUIDED"])
+    v.goto((20.0, 0.0))
+    link.settle(lambda: len(link.sent("SET_POSITION_TARGET_GLOBAL_INT")) == 1, "flying")
+    lat, lon = 37.70001, -121.79990
+    link.position(lat, lon)
+    link.settle(lambda: v.position[0] > 5.0, "the next fix")
+    v.finish(left)
+    link.settle(lambda: bool(link.commands(mav.MAV_CMD_DO_SET_MODE))
+                or len(link.sent("SET_POSITION_TARGET_GLOBAL_INT")) == 2, "the last command")
+    if expect == "rtl":
+        assert link.commands(mav.MAV_CMD_DO_SET_MODE)[0].param2 == COPTER["RTL"]
+    else:
+        hold = link.sent("SET_POSITION_TARGET_GLOBAL_INT")[-1]
+        assert (hold.lat_int, hold.lon_int) == (round(lat * 1e7), round(lon * 1e7))
+        assert not link.commands(mav.MAV_CMD_DO_SET_MODE)
+
+
+def test_finish_leaves_a_vehicle_the_pilot_took_alone(link: Link) -> None:
+    v = link.vehicle
+    locked(link, COPTER["GUIDED"])
+    v.goto((20.0, 0.0))
+    link.heartbeat(COPTER["LOITER"])
+    link.settle(lambda: v.overridden and bool(link.sent("SET_POSITION_TARGET_GLOBAL_INT")),
+                "the pilot's LOITER")
+    link.settle(lambda: True, "what was in flight")
+    n = len(link.got)
+    v.finish(left=True)
+    # a marker from another socket: on loopback a datagram is queued at the receiver when
+    # sendto returns, so anything finish() sent is read before the marker
+    marker = mavutil.mavlink_connection(f"udpout:{':'.join(map(str, link.ap.port.getsockname()))}",
+                                        source_system=99, dialect="ardupilotmega")
+    try:
+        marker.mav.heartbeat_send(mav.MAV_TYPE_GCS, mav.MAV_AUTOPILOT_INVALID, 0, 0, 0)
+
+        def marker_read() -> bool:
+            while (m := link.ap.recv_msg()) is not None:
+                link.got.append(m)
+            return any(m.get_srcSystem() == 99 for m in link.got[n:])
+
+        wait_until(marker_read, 5.0, "the marker")
+    finally:
+        marker.close()
+    assert [m.get_srcSystem() for m in link.got[n:]] == [99]  # finish() sent nothing
