@@ -35,19 +35,26 @@ def nearest(tree: cKDTree, data: FloatArray, queries: FloatArray, k: int) -> Int
     if q == 0 or k == 0:
         return out
     todo = np.arange(q)
-    fetch = min(n, k + 4)
+    fetch = min(n, k + 2 if k == 1 else k + 4)
     while len(todo):
         _, idx = tree.query(queries[todo], k=fetch)
         idx = np.asarray(idx, dtype=np.int64).reshape(len(todo), fetch)
         dist = norm(data[idx, 0] - queries[todo, 0:1], data[idx, 1] - queries[todo, 1:2])
-        rows = np.repeat(np.arange(len(todo)), fetch)
-        # Rows stay grouped (their key sorts first), so flat positions modulo fetch are columns.
-        order = np.lexsort((idx.ravel(), dist.ravel(), rows)).reshape(len(todo), fetch) % fetch
-        ranked = np.take_along_axis(idx, order, axis=1)
-        out[todo] = ranked[:, :k]
+        if k == 1:
+            # The nearest alone (K-means' hot path): the least distance, then the least index.
+            kth = dist.min(axis=1)
+            out[todo, 0] = np.where(dist == kth[:, None], idx, n).min(axis=1)
+        else:
+            # Each row by (distance, index): by index, then stably by distance (two row-wise
+            # sorts are several times quicker than one lexsort over all the rows).
+            by_index = np.argsort(idx, axis=1, kind="stable")
+            idx = np.take_along_axis(idx, by_index, axis=1)
+            dist = np.take_along_axis(dist, by_index, axis=1)
+            order = np.argsort(dist, axis=1, kind="stable")
+            out[todo] = np.take_along_axis(idx, order[:, :k], axis=1)
+            kth = np.take_along_axis(dist, order[:, k - 1:k], axis=1)[:, 0]
         if fetch >= n or fetch >= _GROW_LIMIT * (k + 4):
             break
-        kth = np.take_along_axis(dist, order[:, k - 1:k], axis=1)[:, 0]
         unsafe = kth >= dist.max(axis=1) * (1.0 - _MARGIN)
         todo = todo[unsafe]
         fetch = min(n, 2 * fetch)
