@@ -287,10 +287,10 @@ class Search:
         return [t for t, _ in routed], [le for _, le in routed]
 
     def begin(self, label: str, sets: Sequence[Sequence[int]], seed: int) -> StartState:
-        """Route a start's K point sets with LKH, descend, and set up its ILS state."""
+        """Route a start's K point sets (own order or LKH, the shorter), descend, set up its ILS."""
         sets = [list(s) for s in sets if s]
         sets += [[] for _ in range(self.k - len(sets))]
-        routed = [self.lkh(s) if s else ([], 0.0) for s in sets]
+        routed = [self.route(s) if s else ([], 0.0) for s in sets]  # its own order or LKH
         tours, lens = [t for t, _ in routed], [le for _, le in routed]
         start_longest = max(lens)
         self.descent(tours, lens, max_tests=400)
