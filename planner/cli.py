@@ -60,10 +60,13 @@ EFFORTS = {"fast": FAST, "default": PlannerParams(), "quality": QUALITY}
 _EFFORT_FIELDS = ("neighbours", "kmeans_iterations", "rounds", "max_evaluations", "perturbations")
 
 
-def _with_effort(params: PlannerParams, effort: str, budget: int | None) -> PlannerParams:
-    """`params` with the search effort of a preset, and a move budget if one is given."""
+def _with_effort(params: PlannerParams, effort: str, budget: int | None,
+                 starts: int = 1) -> PlannerParams:
+    """`params` with the search effort of a preset, a move budget and a number of starts."""
     chosen = EFFORTS[effort]
-    params = replace(params, **{f: getattr(chosen, f) for f in _EFFORT_FIELDS})
+    if starts < 1:
+        raise InputError(f"Expected --starts >= 1, got {starts}")
+    params = replace(params, starts=starts, **{f: getattr(chosen, f) for f in _EFFORT_FIELDS})
     if budget is not None:
         if budget < 1:
             raise InputError(f"Expected --budget >= 1, got {budget}")
@@ -89,6 +92,8 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--depot", help="X,Y: every path starts and ends there")
     p.add_argument("--seed", type=int, default=0, help="seeds the initial sensor choice")
     _search_flags(p)
+    p.add_argument("--starts", type=int, default=1,
+                   help="independent starts from seeds S, S+1, ...; the best plan wins")
     p.add_argument("--out", help="plan JSON file (default: stdout)")
     p.add_argument("--png", help="draw the plan to this PNG file")
     a = sub.add_parser("adapt", help="adapt a plan to new sensors and UAVs (paper 2.2)")
@@ -121,7 +126,8 @@ def run(argv: Sequence[str] | None = None) -> int:
         sensors, origin = read_sensors(args.sensors)
         depot = _point(args.depot) if args.depot else None
         params = _with_effort(PlannerParams(exponent=args.exponent, minmax=args.minmax,
-                                            depot=depot, seed=args.seed), args.effort, args.budget)
+                                            depot=depot, seed=args.seed), args.effort, args.budget,
+                              args.starts)
         result = make_plan(sensors, uavs, params)
         record = to_record(result, origin=origin)
         line = _summary("plan", result)

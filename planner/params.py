@@ -23,6 +23,9 @@ class PlannerParams:
     # 0.3-2.5 s on fields of 50-100 sensors (min-max with a depot is the slowest), ~0.2 s at
     # N = 1000, a few per cent of the time at N = 10000.
     perturbations: int = -1
+    # Independent starts: the whole search from seeds seed .. seed + starts - 1, the best plan
+    # kept (ties: the lowest seed). Each start has its own move budget; time grows linearly.
+    starts: int = 1
 
     def __post_init__(self) -> None:
         if isinstance(self.exponent, bool) or not isinstance(self.exponent, int | float):
@@ -39,7 +42,7 @@ class PlannerParams:
                 raise ValueError(f"Expected depot None or two finite numbers, got {self.depot!r}")
             object.__setattr__(self, "depot", (float(self.depot[0]), float(self.depot[1])))
         for name in ("seed", "neighbours", "kmeans_iterations", "seed_swaps", "max_evaluations",
-                     "rounds", "perturbations"):
+                     "rounds", "perturbations", "starts"):
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, int):
                 raise ValueError(f"Expected an integer for {name}, got {v!r}")
@@ -50,6 +53,8 @@ class PlannerParams:
         for name in ("kmeans_iterations", "seed_swaps", "max_evaluations", "rounds"):
             if getattr(self, name) < 0:
                 raise ValueError(f"Expected {name} >= 0, got {getattr(self, name)}")
+        if self.starts < 1:
+            raise ValueError(f"Expected starts >= 1, got {self.starts}")
         if self.perturbations < -1:
             raise ValueError(f"Expected perturbations >= -1, got {self.perturbations}")
 

@@ -149,8 +149,29 @@ def overflow(params: PlannerParams) -> ValueError:
 
 def _plan(sensors: Mapping[str, Point], uavs: Sequence[str], params: PlannerParams) -> Plan:
     ids, ulist = check_inputs(sensors, uavs)
-    n, k = len(ids), len(ulist)
+    n = len(ids)
     xy = np.array([sensors[s] for s in ids], dtype=np.float64).reshape(n, 2)
+    best = tours_to_plan(_search(xy, len(ulist), params), ids, ulist, sensors, params)
+    for start in range(1, params.starts):
+        tours = _search(xy, len(ulist), replace(params, seed=params.seed + start))
+        candidate = tours_to_plan(tours, ids, ulist, sensors, params)
+        # Compared on the lengths the plan states (recomputed from coordinates, so equal
+        # plans compare equal); strict, so on a tie the lower seed stays.
+        if _rank(candidate) < _rank(best):
+            best = candidate
+    return best
+
+
+def _rank(p: Plan) -> tuple[float, float]:
+    """Lower is better: (cost, 0), or (longest, total) under min-max."""
+    if p.minmax:
+        return (max(p.lengths, default=0.0), math.fsum(p.lengths))
+    return (p.cost, 0.0)
+
+
+def _search(xy: np.ndarray, k: int, params: PlannerParams) -> Tours:
+    """One start: seeds, K-means, hulls and insertion, local search, ruin and recreate."""
+    n = len(xy)
     routes: list[list[int]] = [[] for _ in range(k)]
     if n:
         ke = min(k, n)
@@ -171,4 +192,4 @@ def _plan(sensors: Mapping[str, Point], uavs: Sequence[str], params: PlannerPara
             tours, rounds, params.seed,
             lambda t, routes, active: improve(t, routes, active, quick),
         )
-    return tours_to_plan(tours, ids, ulist, sensors, params)
+    return tours

@@ -177,6 +177,7 @@ def test_bad_sensor_files_exit_2_with_one_line(
         ["plan", "--sensors", str(FIELD124), "--uavs", "2", "--effort", "heroic"],
         ["plan", "--sensors", str(FIELD124), "--uavs", "2", "--budget", "0"],
         ["plan", "--sensors", str(FIELD124), "--uavs", "2", "--budget", "many"],
+        ["plan", "--sensors", str(FIELD124), "--uavs", "2", "--starts", "0"],
     ],
 )
 def test_bad_arguments_exit_2_with_one_line(

@@ -152,6 +152,24 @@ def test_search_never_worsens_the_construction(
     assert searched.cost <= built.cost * (1 + 1e-9) + 1e-9
 
 
+@settings(max_examples=15, deadline=None)
+@given(sensors=fields(min_size=2, max_size=25), k=st.integers(min_value=1, max_value=4),
+       minmax=st.booleans())
+def test_starts_keep_the_best_of_their_seeds(
+    sensors: dict[str, tuple[float, float]], k: int, minmax: bool
+) -> None:
+    one = [plan(sensors, uav_ids(k), PlannerParams(minmax=minmax, seed=s, perturbations=10))
+           for s in (3, 4, 5)]
+    best = plan(sensors, uav_ids(k), PlannerParams(minmax=minmax, seed=3, starts=3,
+                                                  perturbations=10))
+    check_valid(best, sensors, uav_ids(k))
+    # It is one of the three single starts, the lowest seed among equally good ones.
+    def key(p: Plan) -> tuple[float, float]:
+        return (max(p.lengths), sum(p.lengths)) if minmax else (p.cost, 0.0)
+    least = min(key(p) for p in one)
+    assert best == next(p for p in one if key(p) == least)
+
+
 def test_field124_matches_the_papers_subnet_sizes(
     field124: dict[str, tuple[float, float]], plan16: Plan
 ) -> None:
