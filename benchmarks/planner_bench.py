@@ -579,7 +579,10 @@ def nodepot_section(
                 row["cut"] = {**cut.to_map(EXPONENTS), "wall_s": cut_s}
                 row["kmeans_elkai"] = {**km.to_map(EXPONENTS), "wall_s": km_s}
                 row["better_baseline_longest"] = better
-            for label, kwargs in configs:
+            # Small fields also with 8 starts (PlannerParams.starts): where one start misses
+            # the best known min-max value, the best of eight seeds reaches it (at 8x the time).
+            extra = [("minmax8", {"minmax": True, "starts": 8})] if len(pts) <= 100 else []
+            for label, kwargs in configs + extra:
                 s = solve(pts, uav_ids(k), **kwargs)
                 m = measure(pts, s)
                 m["longest_over_better_baseline"] = m["longest"] / better if better else None

@@ -64,15 +64,25 @@ def targets(r: Json) -> list[Json]:
                     add(f"depot {c['instance']} m=10 wall time ({b['perturbations']} R&R rounds)", b["wall_s"], 30.0, "s")
     nodepot = r.get("nodepot")
     if nodepot and nodepot["cases"]:
-        for a in ("4", "minmax"):
+        for a in ("4", "minmax", "minmax8"):
             vals = [
                 c["planner"][a]["longest_over_better_baseline"] for c in nodepot["cases"]
                 if a in c["planner"] and c["planner"][a]["longest_over_better_baseline"] is not None
             ]
             if vals:
-                add(f"no depot ({'a=' + a if a != 'minmax' else 'minmax'}) worst longest / better baseline",
-                    max(vals), 0.95)
+                add(f"no depot ({label_name(a)}) worst longest / better baseline", max(vals), 0.95)
     return rows
+
+
+def label_name(label: str) -> str:
+    """A no-depot planner configuration as the tables name it."""
+    if label == "minmax8":
+        return "minmax, 8 starts"
+    return label if label.startswith("minmax") else f"a={label}"
+
+
+def _is_exponent(label: str) -> bool:
+    return not label.startswith("minmax")
 
 
 def _item_key(v: Any, i: int) -> str:
@@ -216,20 +226,23 @@ def render_markdown(doc: Json) -> str:
             ])
     if "nodepot" in r:
         nd = r["nodepot"]
-        labels = sorted({lab for c in nd["cases"] for lab in c["planner"]}, key=lambda x: (x == "minmax", x))
+        labels = sorted({lab for c in nd["cases"] for lab in c["planner"]},
+                        key=lambda x: (not _is_exponent(x), float(x) if _is_exponent(x) else 0.0, x))
         out += ["### No depot (the paper's problem): longest path, planner / better baseline", ""]
-        out += _table(["instance", "K", "cut tour", "K-means+LKH", *[f"a={lab}" if lab != "minmax" else "minmax" for lab in labels]], [
+        out += _table(["instance", "K", "cut tour", "K-means+LKH", *[label_name(lab) for lab in labels]], [
             [c["instance"], c["k"], c.get("cut", {}).get("longest"), c.get("kmeans_elkai", {}).get("longest"),
              *[c["planner"][lab]["longest_over_better_baseline"] if lab in c["planner"] else None for lab in labels]]
             for c in nd["cases"]
         ])
         with_base = [c for c in nd["cases"] if "cut" in c]
         if with_base:
-            out.append("Longest <= 0.95 of the better baseline on: " + ", ".join(
-                f"{sum(c['planner'][lab]['longest_over_better_baseline'] <= 0.95 for c in with_base)}"
-                f"/{len(with_base)} ({'a=' + lab if lab != 'minmax' else 'minmax'})" for lab in labels) + ".")
+            def met(lab: str) -> str:
+                have = [c for c in with_base if lab in c["planner"]]
+                ok = sum(c["planner"][lab]["longest_over_better_baseline"] <= 0.95 for c in have)
+                return f"{ok}/{len(have)} ({label_name(lab)})"
+            out.append("Longest <= 0.95 of the better baseline on: " + ", ".join(map(met, labels)) + ".")
             out.append("")
-        exps = [lab for lab in labels if lab != "minmax"]
+        exps = [lab for lab in labels if _is_exponent(lab)]
         out += ["Total length and C, planner (at that a) / better baseline (at that a):", ""]
         out += _table(["instance", "K", *[f"total a={a}" for a in exps], *[f"C a={a}" for a in exps]], [
             [c["instance"], c["k"],
