@@ -99,7 +99,7 @@ class PathFollower:
         if not self.points:
             self.index = -1
             return None
-        d = [(p[0] - at[0]) ** 2 + (p[1] - at[1]) ** 2 for p in self.points]
+        d = [math.hypot(p[0] - at[0], p[1] - at[1]) for p in self.points]  # no underflow of squares
         self.index = min(range(len(d)), key=lambda i: (d[i], i))
         return self.sensors[self.index]
 
