@@ -224,7 +224,8 @@ class Search:
             return np.zeros(n)
         if n == 3:
             a = np.asarray(t)
-            return 2 * self.dist[np.roll(a, 1), np.roll(a, -1)]
+            removed: NDArray[np.float64] = 2 * self.dist[np.roll(a, 1), np.roll(a, -1)]
+            return removed
         a = np.asarray(t)
         p, q = np.roll(a, 1), np.roll(a, -1)
         out: NDArray[np.float64] = len_t - self.dist[p, a] - self.dist[a, q] + self.dist[p, q]
@@ -505,8 +506,9 @@ def provenance(argv: Sequence[str]) -> Json:
 
     return {"command": " ".join(["python", "benchmarks/nodepot_reference.py", *argv]),
             "date": datetime.now(UTC).isoformat(timespec="seconds"), "commit": git("rev-parse", "--short", "HEAD"),
-            "dirty": bool(git("status", "--porcelain", "--", "planner", "benchmarks/baselines.py",
-                              "benchmarks/planner_bench.py", "benchmarks/nodepot_reference.py")),
+            # uncommitted changes in the code the numbers depend on (empty for a clean run)
+            "dirty": git("status", "--porcelain", "--", "planner", "benchmarks/baselines.py",
+                         "benchmarks/planner_bench.py", "benchmarks/nodepot_reference.py").splitlines(),
             "python": platform.python_version(), "cpus": os.cpu_count(),
             "load_avg_at_start": list(os.getloadavg())}
 
