@@ -26,6 +26,9 @@ class PlannerParams:
     # Independent starts: the whole search from seeds seed .. seed + starts - 1, the best plan
     # kept (ties: the lowest seed). Each start has its own move budget; time grows linearly.
     starts: int = 1
+    # Ruin-and-recreate acceptance: the relative worsening a round may bring at first, falling
+    # to 0; -1 means auto: 0.02 under min-max (wide plateaus), 0.01 on sum D^a (smooth).
+    acceptance: float = -1.0
 
     def __post_init__(self) -> None:
         if isinstance(self.exponent, bool) or not isinstance(self.exponent, int | float):
@@ -53,10 +56,21 @@ class PlannerParams:
         for name in ("kmeans_iterations", "seed_swaps", "max_evaluations", "rounds"):
             if getattr(self, name) < 0:
                 raise ValueError(f"Expected {name} >= 0, got {getattr(self, name)}")
+        if isinstance(self.acceptance, bool) or not isinstance(self.acceptance, int | float):
+            raise ValueError(f"Expected a number for acceptance, got {self.acceptance!r}")
+        if not (self.acceptance == -1 or 0.0 <= self.acceptance <= 1.0):
+            raise ValueError(f"Expected acceptance -1 (auto) or in [0, 1], got {self.acceptance}")
+        object.__setattr__(self, "acceptance", float(self.acceptance))
         if self.starts < 1:
             raise ValueError(f"Expected starts >= 1, got {self.starts}")
         if self.perturbations < -1:
             raise ValueError(f"Expected perturbations >= -1, got {self.perturbations}")
+
+    def acceptance_threshold(self) -> float:
+        """The ruin-and-recreate acceptance threshold at the first round."""
+        if self.acceptance >= 0:
+            return self.acceptance
+        return 0.02 if self.minmax else 0.01
 
     def perturbation_rounds(self, n: int) -> int:
         """The number of ruin-and-recreate rounds for a field of n sensors."""

@@ -12,8 +12,6 @@ from numpy.random import PCG64, Generator
 
 from planner.tours import Tours
 
-MINMAX_THRESHOLD = 0.02  # the acceptance threshold at the start, on the longest path
-POWER_THRESHOLD = 0.01  # ... on the length scale of sum D^a (its a-th root)
 STRINGS = 0.8  # share of rounds that ruin strings of consecutive sensors instead of a disc
 
 
@@ -52,19 +50,17 @@ def ruin_and_recreate(
     rounds: int,
     seed: int,
     reoptimise: Callable[[Tours, set[int], set[int]], object],
-    threshold: float | None = None,
+    threshold: float = 0.01,
 ) -> int:
     """Run up to `rounds` ruin-and-recreate steps; leaves `tours` at the best found; returns accepts.
 
-    `threshold` is the relative worsening a round may bring at the start (falling linearly to
-    0); by default 2 % under min-max, whose longest path sits on wide plateaus, and 1 % on
-    sum D^a, a smooth objective (measured: benchmarks/RESULTS.md, "acceptance threshold").
+    `threshold` is the relative worsening a round may bring at the start, falling linearly to 0
+    (PlannerParams.acceptance_threshold: 2 % under min-max, 1 % on sum D^a; measured in
+    benchmarks/RESULTS.md, planner notes, "Acceptance threshold").
     """
     n = tours.n
     if n < 4 or rounds <= 0:
         return 0
-    if threshold is None:
-        threshold = MINMAX_THRESHOLD if tours.minmax else POWER_THRESHOLD
     rng = Generator(PCG64([seed, n, len(tours.routes)]))
     k = len(tours.routes)
     best_key = tours.key()

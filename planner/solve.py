@@ -191,5 +191,6 @@ def _search(xy: np.ndarray, k: int, params: PlannerParams) -> Tours:
         ruin_and_recreate(
             tours, rounds, params.seed,
             lambda t, routes, active: improve(t, routes, active, quick),
+            params.acceptance_threshold(),
         )
     return tours

@@ -74,8 +74,17 @@ def test_minmax_cost_is_the_longest_path(square4: dict[str, tuple[float, float]]
         ({"seed": -1}, "seed >= 0"),
         ({"depot": (math.nan, 0.0)}, "depot"),
         ({"max_evaluations": -1}, "max_evaluations >= 0"),
+        ({"starts": 0}, "starts >= 1"),
+        ({"acceptance": 1.5}, "acceptance"),
+        ({"acceptance": "high"}, "acceptance"),
     ],
 )
+def test_acceptance_defaults_to_the_objectives_threshold() -> None:
+    assert PlannerParams().acceptance_threshold() == 0.01
+    assert PlannerParams(minmax=True).acceptance_threshold() == 0.02
+    assert PlannerParams(minmax=True, acceptance=0).acceptance_threshold() == 0.0
+
+
 def test_params_are_validated(bad: dict[str, object], message: str) -> None:
     with pytest.raises(ValueError, match=message):
         PlannerParams(**bad)  # type: ignore[arg-type]
