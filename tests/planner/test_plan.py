@@ -66,6 +66,12 @@ def test_minmax_cost_is_the_longest_path(square4: dict[str, tuple[float, float]]
     assert p.cost == max(p.lengths)
 
 
+def test_acceptance_defaults_to_the_objectives_threshold() -> None:
+    assert PlannerParams().acceptance_threshold() == 0.01
+    assert PlannerParams(minmax=True).acceptance_threshold() == 0.02
+    assert PlannerParams(minmax=True, acceptance=0).acceptance_threshold() == 0.0
+
+
 @pytest.mark.parametrize(
     ("bad", "message"),
     [
@@ -79,12 +85,6 @@ def test_minmax_cost_is_the_longest_path(square4: dict[str, tuple[float, float]]
         ({"acceptance": "high"}, "acceptance"),
     ],
 )
-def test_acceptance_defaults_to_the_objectives_threshold() -> None:
-    assert PlannerParams().acceptance_threshold() == 0.01
-    assert PlannerParams(minmax=True).acceptance_threshold() == 0.02
-    assert PlannerParams(minmax=True, acceptance=0).acceptance_threshold() == 0.0
-
-
 def test_params_are_validated(bad: dict[str, object], message: str) -> None:
     with pytest.raises(ValueError, match=message):
         PlannerParams(**bad)  # type: ignore[arg-type]
