@@ -11,6 +11,7 @@ so paths far from the change stay exactly as they were (the paper's figures 4-6)
 
 from __future__ import annotations
 
+import math
 from collections.abc import Mapping, Sequence
 
 import numpy as np
@@ -112,6 +113,14 @@ def _adapt(
             for t in range(m):
                 if alive[t] and not (alive[(t + 1) % m] and alive[t - 1]):
                     seeds.add(index[p.sensors[t]])
+    # A sensor that kept its id but moved shows as a whole path whose length no longer matches
+    # the plan's: that path is re-optimised, and balanced from all of its sensors.
+    stated = {p.uav: p.length for p in previous.paths}
+    for r, u in enumerate(ulist):
+        if (u in old_uavs and r not in touched and routes[r]
+                and not math.isclose(tours.lengths[r], stated[u], rel_tol=1e-9, abs_tol=1e-6)):
+            touched.add(r)
+            seeds.update(tours.routes[r])
 
     # Exceptions 1 and 4: orphans and new sensors go to the nearest path, cheapest position.
     incoming = sorted(orphans + fresh, key=lambda s: index[s])

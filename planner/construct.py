@@ -2,15 +2,17 @@
 
 from __future__ import annotations
 
+import math
+
 __all__ = ["hull_order", "insertion_path", "kmeans", "maximin_seeds", "subnet_path"]
 
 import numpy as np
-from numpy.random import PCG64, Generator
 from numpy.typing import NDArray
 from scipy.spatial import cKDTree
 
 from planner.geometry import hull_order, nearest
 from planner.geometry import norm as _norm
+from planner.rng import Stream
 
 FloatArray = NDArray[np.float64]
 IntArray = NDArray[np.int64]
@@ -23,8 +25,7 @@ def maximin_seeds(xy: FloatArray, k: int, seed: int, max_swaps: int = 0) -> IntA
     n = len(xy)
     if not 1 <= k <= n:
         raise ValueError(f"Expected 1 <= k <= {n}, got {k}")
-    rng = Generator(PCG64(seed))
-    chosen = np.sort(rng.choice(n, size=k, replace=False)).astype(np.int64)
+    chosen = np.array(Stream(seed).sample(n, k), dtype=np.int64)
     if k == 1:
         return chosen
     # d[i, c]: distance from every sensor to seed c, kept up to date one column per swap.
@@ -58,7 +59,8 @@ def _nearest_centre(xy: FloatArray, centres: FloatArray) -> IntArray:
     if len(xy) * k <= 250_000:
         dx = xy[:, 0:1] - centres[None, :, 0]
         dy = xy[:, 1:2] - centres[None, :, 1]
-        first: IntArray = np.argmin(dx * dx + dy * dy, axis=1).astype(np.int64)
+        # Rooted like nearest()'s, so both branches break the same ties (lowest index).
+        first: IntArray = np.argmin(_norm(dx, dy), axis=1).astype(np.int64)
         return first
     # Large K: a KD-tree proposes, exact distances decide (ties to the lowest centre index).
     out: IntArray = nearest(cKDTree(centres), centres, xy, 1)[:, 0]
@@ -84,8 +86,15 @@ def kmeans(xy: FloatArray, seeds: IntArray, iterations: int) -> IntArray:
         if np.array_equal(new, labels):
             break
         labels = new
-        for dim in range(2):
-            centres[:, dim] = np.bincount(labels, weights=xy[:, dim], minlength=k) / counts
+        # Centroids as correctly rounded sums (math.fsum): no summation order to depend on.
+        members = np.argsort(labels, kind="stable")
+        ends = np.cumsum(counts).tolist()
+        xs, ys = xy[members, 0].tolist(), xy[members, 1].tolist()
+        start = 0
+        for cl, end in enumerate(ends):
+            centres[cl, 0] = math.fsum(xs[start:end]) / counts[cl]
+            centres[cl, 1] = math.fsum(ys[start:end]) / counts[cl]
+            start = end
     return labels
 
 

@@ -3,6 +3,8 @@ the same tie-breaks on every platform (see planner.model on why only basic IEEE 
 
 from __future__ import annotations
 
+from fractions import Fraction
+
 import numpy as np
 from numpy.typing import NDArray
 from scipy.spatial import cKDTree
@@ -11,7 +13,7 @@ FloatArray = NDArray[np.float64]
 IntArray = NDArray[np.int64]
 
 _MARGIN = 1e-9  # relative: a KD-tree's own distances are within a few ulps of the exact ones
-_GROW_LIMIT = 8  # fetch at most this many times k + 4 points before trusting the tree's ties
+_GROW_LIMIT = 8  # fetch at most this many times k + 4 points, then rank the row by brute force
 
 
 def norm(dx: FloatArray | float, dy: FloatArray | float) -> FloatArray:
@@ -26,8 +28,8 @@ def nearest(tree: cKDTree, data: FloatArray, queries: FloatArray, k: int) -> Int
 
     A KD-tree proposes candidates; exact distances rank them. A row whose k-th distance comes
     within a rounding margin of the farthest candidate might have a tied point the tree left
-    out, so it is asked again with twice the candidates (up to 8 (k + 4): only dozens of
-    coincident points at one spot leave a tie to the tree).
+    out, so it is asked again with twice the candidates, up to 8 (k + 4); a row still in doubt
+    then (dozens of points at one distance) is ranked against every point.
     """
     n, q = len(data), len(queries)
     k = min(k, n)
@@ -53,11 +55,26 @@ def nearest(tree: cKDTree, data: FloatArray, queries: FloatArray, k: int) -> Int
             order = np.argsort(dist, axis=1, kind="stable")
             out[todo] = np.take_along_axis(idx, order[:, :k], axis=1)
             kth = np.take_along_axis(dist, order[:, k - 1:k], axis=1)[:, 0]
-        if fetch >= n or fetch >= _GROW_LIMIT * (k + 4):
+        if fetch >= n:
+            break  # every point was a candidate: exact
+        todo = todo[kth >= dist.max(axis=1) * (1.0 - _MARGIN)]
+        if fetch >= _GROW_LIMIT * (k + 4):
+            # Dozens of points tie at one distance: rank these rows against every point.
+            for row in todo.tolist():
+                out[row] = _brute_nearest(data, queries[row], k)
             break
-        unsafe = kth >= dist.max(axis=1) * (1.0 - _MARGIN)
-        todo = todo[unsafe]
         fetch = min(n, 2 * fetch)
+    return out
+
+
+def _brute_nearest(data: FloatArray, point: FloatArray, k: int) -> IntArray:
+    """The k points of `data` nearest `point` by (exact distance, index), in O(n)."""
+    d = norm(data[:, 0] - point[0], data[:, 1] - point[1])
+    kth = np.partition(d, k - 1)[k - 1]
+    below = np.flatnonzero(d < kth)
+    below = below[np.lexsort((below, d[below]))]
+    tied = np.flatnonzero(d == kth)[: k - len(below)]  # ascending index
+    out: IntArray = np.concatenate([below, tied]).astype(np.int64)
     return out
 
 
@@ -76,6 +93,30 @@ def neighbour_lists(xy: FloatArray, k: int) -> list[list[int]]:
     return ranked
 
 
+_CCW_BOUND = 3.3306690738754716e-16  # Shewchuk's ccwerrboundA, (3 + 16 eps) eps with eps = 2**-53
+
+
+def orientation(ox: float, oy: float, ax: float, ay: float, bx: float, by: float) -> int:
+    """The exact sign of the turn o -> a -> b: 1 left (counter-clockwise), -1 right, 0 collinear.
+
+    Shewchuk's floating-point filter decides it when the rounded determinant is far enough
+    from zero; otherwise exact rational arithmetic does (floats are exact dyadic rationals).
+    A rounded sign could disagree with itself between the lower and upper hull chains and put
+    a nearly collinear point on both.
+    """
+    left = (ax - ox) * (by - oy)
+    right = (ay - oy) * (bx - ox)
+    det = left - right
+    # The filter's bound holds for products that did not underflow; zeros and tiny products
+    # (axis-aligned or coincident points, subnormal ranges) go to the exact branch.
+    filtered = left != 0.0 and right != 0.0 and abs(left) + abs(right) > 1e-280
+    if filtered and ((left > 0.0) != (right > 0.0) or abs(det) >= _CCW_BOUND * abs(left + right)):
+        return 1 if det > 0.0 else -1
+    fox, foy, fax, fay = Fraction(ox), Fraction(oy), Fraction(ax), Fraction(ay)
+    exact = (fax - fox) * (Fraction(by) - foy) - (fay - foy) * (Fraction(bx) - fox)
+    return 1 if exact > 0 else -1 if exact < 0 else 0
+
+
 def hull_order(xy: FloatArray) -> list[int]:
     """Local indices of the convex hull, counter-clockwise from the lowest (x, y) point; the two
     extremes if all are collinear, one index if all coincide.
@@ -92,13 +133,13 @@ def hull_order(xy: FloatArray) -> list[int]:
     xs = [float(v) for v in xy[:, 0]]
     ys = [float(v) for v in xy[:, 1]]
 
-    def turn(o: int, a: int, b: int) -> float:
-        return (xs[a] - xs[o]) * (ys[b] - ys[o]) - (ys[a] - ys[o]) * (xs[b] - xs[o])
+    def turn(o: int, a: int, b: int) -> int:
+        return orientation(xs[o], ys[o], xs[a], ys[a], xs[b], ys[b])
 
     def chain(points: list[int]) -> list[int]:
         out: list[int] = []
         for p in points:
-            while len(out) >= 2 and turn(out[-2], out[-1], p) <= 0.0:
+            while len(out) >= 2 and turn(out[-2], out[-1], p) <= 0:
                 out.pop()
             if out and xs[out[-1]] == xs[p] and ys[out[-1]] == ys[p]:
                 continue  # a duplicate of the last hull point

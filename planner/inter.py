@@ -37,6 +37,9 @@ class InterSearch(TourState):
         xs, ys, hyp, n, pw, sqrt = self.xs, self.ys, _hyp, self.n, self.pw, math.sqrt
         route_of, pos, routes, lengths = self.route_of, self.pos, self.routes, self.lengths
         minmax = self.minmax
+        # A depot path with no sensors is in no sensor's neighbour list: its depot node is
+        # offered to every sensor, or an idle UAV would stay idle (a depot on a sensor, say).
+        spare = [n + r for r, route in enumerate(routes) if n + r < len(xs) and len(route) == 1]
         evals = 0
         while queue and self.budget > evals:
             j = queue.popleft()
@@ -59,7 +62,7 @@ class InterSearch(TourState):
             found = False
             bkind = bm = bat = 0
             bdp = bdq = 0.0
-            for m_ in self.nbrs[j]:
+            for m_ in (self.nbrs[j] + spare) if spare else self.nbrs[j]:
                 q = route_of[m_]
                 if q == p or q < 0:
                     continue
@@ -122,7 +125,7 @@ class InterSearch(TourState):
                 continue
             m_ = bm
             q = route_of[m_]
-            wake = [j, ij, kj, m_, *self.nbrs[j][:4], *self.nbrs[m_][:4]]
+            wake = [j, ij, kj, m_, *self.nbrs[j][:4], *(self.nbrs[m_][:4] if m_ < n else ())]
             if bkind == 0:
                 del rp[pos[j]]
                 routes[q].insert(bat, j)

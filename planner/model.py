@@ -57,7 +57,9 @@ def path_length(points: Sequence[Point], depot: Point | None = None) -> float:
     if not points:
         return 0.0
     seq = [depot, *points, depot] if depot is not None else [*points, points[0]]
-    return sum(hyp(a[0] - b[0], a[1] - b[1]) for a, b in itertools.pairwise(seq))
+    # fsum: correctly rounded, so the stated length is the same for every rotation and
+    # direction of the cycle and on every Python (3.12's sum() compensates, 3.11's does not).
+    return math.fsum(hyp(a[0] - b[0], a[1] - b[1]) for a, b in itertools.pairwise(seq))
 
 
 def plan_cost(lengths: Sequence[float], exponent: float, minmax: bool) -> float:

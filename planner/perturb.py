@@ -8,14 +8,13 @@ from __future__ import annotations
 
 from collections.abc import Callable
 
-from numpy.random import PCG64, Generator
-
+from planner.rng import Stream
 from planner.tours import Tours
 
 STRINGS = 0.8  # share of rounds that ruin strings of consecutive sensors instead of a disc
 
 
-def _strings(tours: Tours, centre: int, size: int, rng: Generator) -> list[int]:
+def _strings(tours: Tours, centre: int, size: int, rng: Stream) -> list[int]:
     """Up to three strings of consecutive sensors, on the paths nearest `centre` (SISR-like)."""
     removed: list[int] = []
     seen: set[int] = set()
@@ -26,8 +25,8 @@ def _strings(tours: Tours, centre: int, size: int, rng: Generator) -> list[int]:
             routes.append(r)
             route = tours.routes[r]
             m = len(route)
-            length = min(m, max(1, size // 2 + int(rng.integers(0, size // 2 + 1))))
-            start = tours.pos[v] - int(rng.integers(0, length))
+            length = min(m, max(1, size // 2 + rng.below(size // 2 + 1)))
+            start = tours.pos[v] - rng.below(length)
             for t in range(length):
                 u = route[(start + t) % m]
                 if u < tours.n and u not in seen:
@@ -61,7 +60,7 @@ def ruin_and_recreate(
     n = tours.n
     if n < 4 or rounds <= 0:
         return 0
-    rng = Generator(PCG64([seed, n, len(tours.routes)]))
+    rng = Stream([seed, n, len(tours.routes)])
     k = len(tours.routes)
     best_key = tours.key()
     best = tours.snapshot()
@@ -77,10 +76,10 @@ def ruin_and_recreate(
         if tours.minmax and rng.random() < 0.5:
             longest = max(range(k), key=lambda r: (tours.lengths[r], -r))
             members = tours.sensors_of(longest)
-            centre = members[int(rng.integers(len(members)))] if members else int(rng.integers(n))
+            centre = members[rng.below(len(members))] if members else rng.below(n)
         else:
-            centre = int(rng.integers(n))
-        size = int(rng.integers(2, biggest + 1))
+            centre = rng.below(n)
+        size = rng.between(2, biggest + 1)
         if rng.random() < STRINGS:
             removed = _strings(tours, centre, size, rng)
         else:

@@ -59,8 +59,8 @@ class TourState:
         m = len(route)
         if m < 2:
             return 0.0
-        # The same sum in the same order as sum(d(route[i - 1], route[i])) (0.0 + x == 0 + x for
-        # x >= 0), without the method calls: reindex runs this after every ruin-and-recreate edit.
+        # An explicit loop, not sum(): Python 3.12's sum() of floats compensates, 3.11's does
+        # not, and every move decision reads these lengths.
         xs, ys, sqrt = self.xs, self.ys, math.sqrt
         total = 0.0
         u = route[-1]
