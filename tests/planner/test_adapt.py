@@ -5,9 +5,9 @@ from __future__ import annotations
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from planner import Plan, PlannerParams, adapt, plan
+from planner import FAST, Plan, PlannerParams, adapt, plan
 from planner.adapt import ORDER
-from tests.planner.strategies import check_valid, fields, uav_ids
+from tests.planner.strategies import check_valid, crossings, fields, uav_ids
 
 
 def test_no_change_returns_the_same_paths(
@@ -118,3 +118,15 @@ def test_adapt_without_a_change_keeps_every_path(
     p = plan(sensors, uav_ids(k), params)
     r = adapt(p, sensors, uav_ids(k), params)
     assert r.plan.paths == p.paths and r.churn == 0 and r.applied == ()
+
+
+def test_a_sensor_that_moved_is_replanned_from(field124: dict[str, tuple[float, float]]) -> None:
+    # Found by review: same id, new coordinates; the old path kept its order and crossed itself.
+    uavs = [f"u{i}" for i in range(4)]
+    before = plan(field124, uavs, FAST)
+    moved = dict(field124)
+    moved[before.paths[0].sensors[3]] = (9900.0, 9900.0)
+    after = adapt(before, moved, uavs, FAST).plan
+    check_valid(after, moved, uavs)
+    for p in after.paths:
+        assert crossings([moved[s] for s in p.sensors]) == 0, p.uav

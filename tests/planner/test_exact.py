@@ -24,8 +24,9 @@ from scipy.spatial import ConvexHull, cKDTree
 
 from planner import FAST, PlannerParams, adapt, plan, to_record
 from planner.fileio import plan_json
-from planner.geometry import hull_order, nearest, neighbour_lists
+from planner.geometry import hull_order, nearest, neighbour_lists, orientation
 from planner.model import hyp, power_fn
+from planner.rng import Stream
 from tests.conftest import FIELD124
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -62,7 +63,7 @@ def test_a_fractional_exponent_falls_back_to_pow() -> None:
 
 # The decision modules may not call a function whose last bit depends on the platform.
 DECISION_MODULES = ["adapt", "construct", "geometry", "inter", "intra", "model", "perturb",
-                    "routes", "solve", "tours"]
+                    "rng", "routes", "solve", "tours"]
 BANNED = {("math", "hypot"), ("math", "dist"), ("math", "pow"), ("math", "exp"),
           ("math", "log"), ("np", "hypot"), ("np", "power"), ("np", "exp"), ("np", "log")}
 
@@ -73,10 +74,33 @@ def test_decision_code_uses_no_libm_functions(module: str) -> None:
     for node in ast.walk(tree):
         if isinstance(node, ast.Attribute) and isinstance(node.value, ast.Name):
             assert (node.value.id, node.attr) not in BANNED, f"{module}: {node.value.id}.{node.attr}"
+        if isinstance(node, ast.Call) and isinstance(node.func, ast.Name):
+            # sum() of floats compensates from Python 3.12 on: a loop or math.fsum instead.
+            assert node.func.id != "sum", f"{module}.py line {node.lineno}: sum()"
         if isinstance(node, ast.BinOp) and isinstance(node.op, ast.Pow):
             # Only power_fn's documented fallback for a fractional exponent may use **.
             where = f"{module}.py line {node.lineno}"
             assert module == "model" and isinstance(node.right, ast.Name), where
+
+
+@settings(max_examples=100, deadline=None)
+@given(st.integers(0, 2**32), st.integers(1, 60), st.data())
+def test_stream_draws_are_in_range_and_reproducible(seed: int, n: int, data: st.DataObject) -> None:
+    a, b = Stream([seed, n]), Stream([seed, n])
+    k = data.draw(st.integers(0, n))
+    sample = a.sample(n, k)
+    assert sample == sorted(set(sample)) and len(sample) == k and all(0 <= v < n for v in sample)
+    perm = a.permutation(n)
+    assert sorted(perm) == list(range(n))
+    assert all(0 <= a.below(n) < n for _ in range(20)) and 0.0 <= a.random() < 1.0
+    assert b.sample(n, k) == sample and b.permutation(n) == perm  # a function of the seed alone
+
+
+def test_stream_words_are_pcg64s() -> None:
+    # The raw words are PCG64's, which NumPy keeps stable; the mapping is ours.
+    assert Stream(0).word() == int(PCG64(0).random_raw())
+    with pytest.raises(ValueError, match="n >= 1"):
+        Stream(0).below(0)
 
 
 # --- exact nearest neighbours and hulls --------------------------------------------------------
@@ -100,6 +124,15 @@ def test_nearest_breaks_ties_by_index_like_a_brute_force(pts: list[tuple[int, in
     data = np.array(pts, dtype=np.float64) * 0.1
     got = nearest(cKDTree(data), data, data, k)
     assert got.tolist() == brute_nearest(data, data, k)
+
+
+def test_nearest_ranks_many_coincident_points_by_index() -> None:
+    # 200 sensors at one spot and 40 around it: more ties than the tree is ever asked for.
+    rng = Generator(PCG64(3))
+    data = np.vstack([np.zeros((200, 2)), rng.random((40, 2))])
+    data = data[rng.permutation(len(data))]
+    got = nearest(cKDTree(data), data, data, 13)
+    assert got.tolist() == brute_nearest(data, data, 13)
 
 
 @settings(max_examples=100, deadline=None)
@@ -136,6 +169,38 @@ def test_hull_order_is_the_ccw_hull(pts: list[tuple[int, int]]) -> None:
     for t in range(m):
         (ax, ay), (bx, by), (cx, cy) = (xy[hull[t]], xy[hull[(t + 1) % m]], xy[hull[(t + 2) % m]])
         assert (bx - ax) * (cy - ay) - (by - ay) * (cx - ax) > 0  # strictly left: counter-clockwise
+
+
+@settings(max_examples=200, deadline=None)
+@given(st.lists(st.floats(0.0, 5000.0), min_size=3, max_size=30, unique=True),
+       st.floats(-3.0, 3.0), st.floats(-1e4, 1e4))
+def test_hull_of_a_nearly_collinear_road_has_no_repeats(
+    xs: list[float], slope: float, offset: float
+) -> None:
+    # Points on a float line y = slope x + offset: every orientation is within rounding of 0.
+    xy = np.array([(x, slope * x + offset) for x in xs])
+    hull = hull_order(xy)
+    assert len(set(hull)) == len(hull)
+    m = len(hull)
+    for t in range(m if m > 2 else 0):
+        p, q, r = (xy[hull[t]], xy[hull[(t + 1) % m]], xy[hull[(t + 2) % m]])
+        assert orientation(*p, *q, *r) == 1
+
+
+@settings(max_examples=300, deadline=None)
+@given(st.tuples(*[st.floats(-1e6, 1e6)] * 6))
+def test_orientation_is_the_exact_sign(c: tuple[float, ...]) -> None:
+    ox, oy, ax, ay, bx, by = (Fraction(v) for v in c)
+    exact = (ax - ox) * (by - oy) - (ay - oy) * (bx - ox)
+    assert orientation(*c) == (exact > 0) - (exact < 0)
+
+
+def test_a_road_field_plans_every_sensor_once() -> None:
+    # Found by review: four sensors on y = 0.1 x + 7.7 made a hull with one sensor twice.
+    road = {f"r{j}": (100.0 * j * j + 1.5, 0.1 * (100.0 * j * j + 1.5) + 7.7) for j in range(4)}
+    for params in (PlannerParams(), FAST):
+        p = plan(road, ["u"], params)
+        assert sorted(s for x in p.paths for s in x.sensors) == sorted(road)
 
 
 # --- golden plans ------------------------------------------------------------------------------
