@@ -21,7 +21,10 @@ def demo_scenario(netns: str = "off") -> Scenario:
     """The embedded default: field124, 16 UAVs, the paper's exceptions one after another."""
     return Scenario(
         name="demo", uavs=16, field="field124", time_scale=40.0, speed_mps=25.0,
-        converge_timeout_s=25.0, recovery_s=8.0, netns=netns, faults=(
+        # Recovery ends as soon as one covering plan has held and every sensor was visited;
+        # 30 s is only the limit. A dead sensor is reported after two silent visits, up to two
+        # laps of its path (~10 s each at this scale), so a fixed 8 s failed on some plans.
+        converge_timeout_s=25.0, recovery_s=30.0, netns=netns, faults=(
             Fault(0.5, "leave", "uav-10"),  # exception 1, the paper's figures 4-6
             Fault(4.0, "join", "uav-16"),  # exception 2
             Fault(7.5, "sensors_die", args={"sensors": ["s042"]}),  # exception 3
