@@ -174,7 +174,7 @@ def test_starts_keep_the_best_of_their_seeds(
     check_valid(best, sensors, uav_ids(k))
     # It is one of the three single starts, the lowest seed among equally good ones.
     def key(p: Plan) -> tuple[float, float]:
-        return (max(p.lengths), sum(p.lengths)) if minmax else (p.cost, 0.0)
+        return (max(p.lengths), math.fsum(p.lengths)) if minmax else (p.cost, 0.0)  # as plan()
     least = min(key(p) for p in one)
     assert best == next(p for p in one if key(p) == least)
 
