@@ -70,6 +70,13 @@ def plan_cost(lengths: Sequence[float], exponent: float, minmax: bool) -> float:
     return math.fsum(pw(length) for length in lengths)
 
 
+def objective_key(lengths: Sequence[float], exponent: float, minmax: bool) -> tuple[float, float]:
+    """The objective as a sortable key, lower is better: (sum D^a, 0), or (longest, total)."""
+    if minmax:
+        return (max(lengths, default=0.0), math.fsum(lengths))
+    return (plan_cost(lengths, exponent, minmax=False), 0.0)
+
+
 @dataclass(frozen=True, slots=True)
 class Path:
     """One UAV's closed path: its sensors in flying order; the last links back to the first."""

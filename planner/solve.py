@@ -10,7 +10,7 @@ import numpy as np
 
 from planner.construct import kmeans, maximin_seeds, subnet_path
 from planner.geometry import neighbour_lists
-from planner.model import Plan, Point, make_plan
+from planner.model import Plan, Point, make_plan, objective_key
 from planner.params import PlannerParams
 from planner.perturb import ruin_and_recreate
 from planner.tours import Tours
@@ -157,16 +157,10 @@ def _plan(sensors: Mapping[str, Point], uavs: Sequence[str], params: PlannerPara
         candidate = tours_to_plan(tours, ids, ulist, sensors, params)
         # Compared on the lengths the plan states (recomputed from coordinates, so equal
         # plans compare equal); strict, so on a tie the lower seed stays.
-        if _rank(candidate) < _rank(best):
+        if (objective_key(candidate.lengths, params.exponent, params.minmax)
+                < objective_key(best.lengths, params.exponent, params.minmax)):
             best = candidate
     return best
-
-
-def _rank(p: Plan) -> tuple[float, float]:
-    """Lower is better: (cost, 0), or (longest, total) under min-max."""
-    if p.minmax:
-        return (max(p.lengths, default=0.0), math.fsum(p.lengths))
-    return (p.cost, 0.0)
 
 
 def _search(xy: np.ndarray, k: int, params: PlannerParams) -> Tours:

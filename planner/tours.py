@@ -9,6 +9,7 @@ from collections.abc import Iterable
 from planner.inter import InterSearch
 from planner.intra import IntraSearch
 from planner.model import hyp as _hyp
+from planner.model import objective_key
 from planner.routes import EPS
 
 
@@ -73,9 +74,7 @@ class Tours(IntraSearch, InterSearch):
 
     def key(self) -> tuple[float, float]:
         """The objective, lower is better: (cost, 0), or (longest, total) under min-max."""
-        if self.minmax:
-            return (max(self.lengths, default=0.0), math.fsum(self.lengths))
-        return (self.cost(), 0.0)
+        return objective_key(self.lengths, self.a, self.minmax)
 
     def best_insert(self, j: int) -> int:
         """Insert an unrouted sensor j where the objective grows least; returns its route."""
