@@ -17,7 +17,7 @@ from collections.abc import Mapping, Sequence
 import numpy as np
 from scipy.spatial import cKDTree
 
-from planner.construct import kmeans, maximin_seeds, subnet_path
+from planner.construct import split_subnet
 from planner.geometry import nearest
 from planner.model import AdaptResult, Plan, Point
 from planner.params import PlannerParams
@@ -38,19 +38,6 @@ def params_of(previous: Plan) -> PlannerParams:
 def _churn(previous: Plan, new: Plan) -> tuple[str, ...]:
     before, after = previous.assignment(), new.assignment()
     return tuple(sorted(s for s in after if s in before and before[s] != after[s]))
-
-
-def _split(xy: np.ndarray, members: list[int], seed: int) -> tuple[list[int], list[int]]:
-    """Exception 2: two subnets of `members` (2-means, hull, insertion); the larger one first."""
-    sub = xy[members]
-    labels = kmeans(sub, maximin_seeds(sub, 2, seed), 60)
-    parts = []
-    for c in (0, 1):
-        local = np.flatnonzero(labels == c)
-        order = subnet_path(sub[local])
-        parts.append([members[int(local[t])] for t in order])
-    parts.sort(key=lambda p: (-len(p), min(p)))
-    return parts[0], parts[1]
 
 
 def adapt(
@@ -146,18 +133,9 @@ def _adapt(
         members = tours.sensors_of(r_long)
         if len(members) < 2:
             continue
-        stay, go = _split(xy, members, params.seed)
+        stay, go = split_subnet(xy, members, params.seed)
         for r, part in ((r_long, stay), (r_new, go)):
-            for v in tours.sensors_of(r):
-                tours.remove(v)
-            for v in part:
-                tours.routes[r].append(v)
-            if params.depot is not None:
-                # The depot goes back where it adds least to the new path.
-                tours.routes[r].remove(n + r)
-                tours.reindex(r)
-                tours.insert_cheapest(n + r, r)
-            tours.reindex(r)
+            tours.set_sensors(r, part)
             touched.add(r)
             seeds.update(tours.routes[r])
 

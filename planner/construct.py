@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import math
 
-__all__ = ["hull_order", "insertion_path", "kmeans", "maximin_seeds", "subnet_path"]
+__all__ = ["hull_order", "insertion_path", "kmeans", "maximin_seeds", "split_subnet", "subnet_path"]
 
 import numpy as np
 from numpy.typing import NDArray
@@ -190,3 +190,17 @@ def insertion_path(xy: FloatArray, start: list[int]) -> list[int]:
 def subnet_path(xy: FloatArray) -> list[int]:
     """A closed path through a subnet: its convex hull, then cheapest insertion (paper 2.1)."""
     return insertion_path(xy, hull_order(xy))
+
+
+def split_subnet(xy: FloatArray, members: list[int], seed: int) -> tuple[list[int], list[int]]:
+    """Two closed paths through `members` (2-means, hull, insertion); the larger one first
+    (paper 2.2, exception 2: a new UAV splits the longest path)."""
+    sub = xy[members]
+    labels = kmeans(sub, maximin_seeds(sub, 2, seed), 60)
+    parts = []
+    for c in (0, 1):
+        local = np.flatnonzero(labels == c)
+        order = subnet_path(sub[local])
+        parts.append([members[int(local[t])] for t in order])
+    parts.sort(key=lambda p: (-len(p), min(p)))
+    return parts[0], parts[1]

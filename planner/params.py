@@ -21,7 +21,8 @@ class PlannerParams:
     rounds: int = 8  # alternations of inter-path balancing and intra-path 2-opt / Or-opt
     # Ruin-and-recreate rounds after local search; -1 means auto: clamp(400000 // N, 100, 1000),
     # 0.3-2.5 s on fields of 50-100 sensors (min-max with a depot is the slowest), ~0.2 s at
-    # N = 1000, a few per cent of the time at N = 10000.
+    # N = 1000, a few per cent of the time at N = 10000; no-depot min-max gets up to 2500
+    # (perturbation_rounds).
     perturbations: int = -1
     # Independent starts: the whole search from seeds seed .. seed + starts - 1, the best plan
     # kept (ties: the lowest seed). Each start has its own move budget; time grows linearly.
@@ -76,7 +77,13 @@ class PlannerParams:
         """The number of ruin-and-recreate rounds for a field of n sensors."""
         if self.perturbations >= 0:
             return self.perturbations
-        return min(1000, max(100, 400_000 // max(n, 1)))
+        n = max(n, 1)
+        if self.minmax and self.depot is None:
+            # No-depot min-max fields of ~1000 sensors need more rounds to land reliably
+            # (benchmarks/RESULTS.md, planner notes, "Min-max budget"): 1000 up to N = 400,
+            # 2500 at N = 1000, then falling as 1/N (250 at N = 10000).
+            return max(100, min(2500, max(1000, 5 * n // 2), 2_500_000 // n))
+        return min(1000, max(100, 400_000 // n))
 
 
 FAST = PlannerParams(neighbours=8, kmeans_iterations=20, rounds=3, max_evaluations=2_000_000,

@@ -8,10 +8,15 @@ from __future__ import annotations
 
 from collections.abc import Callable
 
+import numpy as np
+
+from planner.construct import split_subnet
 from planner.rng import Stream
 from planner.tours import Tours
 
 STRINGS = 0.8  # share of rounds that ruin strings of consecutive sensors instead of a disc
+RETIRE = 0.1  # share of rounds that retire the shortest path and split the longest one ...
+LOPSIDED = 0.5  # ... while the shortest path is under this share of the longest
 
 
 def _strings(tours: Tours, centre: int, size: int, rng: Stream) -> list[int]:
@@ -35,6 +40,59 @@ def _strings(tours: Tours, centre: int, size: int, rng: Stream) -> list[int]:
         if len(routes) == 3:
             break
     return removed
+
+
+def _retire(tours: Tours, rng: Stream) -> tuple[list[int], set[int]] | None:
+    """Empty the shortest path, give its UAV half of the longest (2-means, hull, insertion),
+    and return the emptied path's sensors for reinsertion, with the sensors to re-optimise.
+
+    Relocations only reach nearby paths, so a UAV left with a small, remote cluster (K-means
+    seeds favour outliers) keeps it for good; this move frees the UAV where it is needed.
+    """
+    k = len(tours.routes)
+    order = sorted(range(k), key=lambda r: (tours.lengths[r], r))
+    short, long_ = order[0], order[-1]
+    members = tours.sensors_of(long_)
+    if short == long_ or len(members) < 2:
+        return None
+    removed = tours.sensors_of(short)
+    seeds = set(removed) | set(members)
+    for v in removed:
+        tours.remove(v)
+    xy = np.array([(tours.xs[v], tours.ys[v]) for v in members], dtype=np.float64)
+    local = list(range(len(members)))
+    stay, go = split_subnet(xy, local, rng.below(1 << 31))
+    tours.set_sensors(long_, [members[t] for t in stay])
+    tours.set_sensors(short, [members[t] for t in go])
+    return removed, seeds
+
+
+def _ruin_near(
+    tours: Tours, rng: Stream, biggest: int, reoptimise: Callable[[Tours, set[int], set[int]], object],
+) -> None:
+    """Remove a disc or strings of 2..biggest sensors (near the longest path half the time under
+    min-max), reinsert them greedily in random order, re-optimise what changed."""
+    n, k = tours.n, len(tours.routes)
+    if tours.minmax and rng.random() < 0.5:
+        longest = max(range(k), key=lambda r: (tours.lengths[r], -r))
+        members = tours.sensors_of(longest)
+        centre = members[rng.below(len(members))] if members else rng.below(n)
+    else:
+        centre = rng.below(n)
+    size = rng.between(2, biggest + 1)
+    if rng.random() < STRINGS:
+        removed = _strings(tours, centre, size, rng)
+    else:
+        removed = [centre, *tours.nbrs[centre][: size - 1]]
+    seeds = set(removed)
+    for v in removed:
+        route = tours.routes[tours.route_of[v]]
+        at = tours.pos[v]
+        seeds.update((route[at - 1], route[(at + 1) % len(route)]))
+        tours.remove(v)
+    for t in rng.permutation(len(removed)):
+        tours.best_insert(removed[int(t)])
+    reoptimise(tours, set(tours.changed), seeds)
 
 
 def _score(key: tuple[float, float], minmax: bool, k: int) -> float:
@@ -73,26 +131,16 @@ def ruin_and_recreate(
         if tours.budget <= 0:
             break
         tours.changed.clear()
-        if tours.minmax and rng.random() < 0.5:
-            longest = max(range(k), key=lambda r: (tours.lengths[r], -r))
-            members = tours.sensors_of(longest)
-            centre = members[rng.below(len(members))] if members else rng.below(n)
+        lengths = tours.lengths
+        lopsided = k > 1 and min(lengths) < LOPSIDED * max(lengths)
+        retired = _retire(tours, rng) if lopsided and rng.random() < RETIRE else None
+        if retired is not None:
+            removed, seeds = retired
+            for t in rng.permutation(len(removed)):
+                tours.best_insert(removed[int(t)])
+            reoptimise(tours, set(tours.changed), seeds)
         else:
-            centre = rng.below(n)
-        size = rng.between(2, biggest + 1)
-        if rng.random() < STRINGS:
-            removed = _strings(tours, centre, size, rng)
-        else:
-            removed = [centre, *tours.nbrs[centre][: size - 1]]
-        seeds = set(removed)
-        for v in removed:
-            route = tours.routes[tours.route_of[v]]
-            at = tours.pos[v]
-            seeds.update((route[at - 1], route[(at + 1) % len(route)]))
-            tours.remove(v)
-        for t in rng.permutation(len(removed)):
-            tours.best_insert(removed[int(t)])
-        reoptimise(tours, set(tours.changed), seeds)
+            _ruin_near(tours, rng, biggest, reoptimise)
         changed = set(tours.changed)
         key = tours.key()
         score = _score(key, tours.minmax, k)

@@ -43,6 +43,21 @@ class Tours(IntraSearch, InterSearch):
             grow = best_cost
         self.reindex(r, self.lengths[r] + grow)
 
+    def set_sensors(self, r: int, order: list[int]) -> None:
+        """Make route r fly `order` (sensors not on r are taken off theirs); its depot, if any,
+        goes back where it adds least."""
+        for v in self.sensors_of(r):
+            self.remove(v)
+        for v in order:
+            if self.route_of[v] >= 0:
+                self.remove(v)
+        route = self.routes[r]
+        depot = [v for v in route if v >= self.n]
+        route[:] = list(order)
+        self.reindex(r)
+        for v in depot:
+            self.insert_cheapest(v, r)
+
     def remove(self, j: int) -> None:
         """Take sensor j off its route."""
         r = self.route_of[j]

@@ -6,7 +6,11 @@ import math
 from collections.abc import Sequence
 
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
+from planner import perturb
+from planner.rng import Stream
 from planner.tours import Tours
 
 
@@ -76,3 +80,52 @@ def test_ruin_and_recreate_support_round_trips() -> None:
     r = t.best_insert(1)
     t.restore(snap, {0, 1, r})
     assert t.routes == snap and t.route_of[1] == 0
+
+
+def test_retire_gives_the_idle_uav_half_of_the_longest_path() -> None:
+    # Route 1 holds two sensors beside the 4 x 4 grid of route 0: the shortest path by far.
+    grid = [(float(x), float(y)) for x in range(4) for y in range(4)]
+    t = make([*grid, (5.0, 0.0), (5.0, 1.0)], [list(range(16)), [16, 17]], minmax=True)
+    before = max(t.lengths)
+    out = perturb._retire(t, Stream(0))
+    assert out is not None
+    removed, seeds = out
+    assert removed == [16, 17] and seeds == set(range(18))
+    # The grid is split between both UAVs; the two neighbours wait to be reinserted.
+    assert t.sensors_of(0) and t.sensors_of(1)
+    assert sorted(t.sensors_of(0) + t.sensors_of(1)) == list(range(16))
+    for v in removed:
+        t.best_insert(v)
+    assert max(t.lengths) < before
+    for r in (0, 1):
+        assert t.lengths[r] == pytest.approx(t.route_length(t.routes[r]))
+
+
+def test_retire_needs_a_path_to_split() -> None:
+    t = make([(0.0, 0.0), (9.0, 0.0)], [[0], [1]], minmax=True)
+    assert perturb._retire(t, Stream(0)) is None
+
+
+points = st.lists(st.tuples(st.integers(0, 100), st.integers(0, 100)), min_size=4, max_size=30,
+                  unique=True)
+
+
+@settings(max_examples=40, deadline=None)
+@given(pts=points, k=st.integers(2, 4), depot=st.booleans(), minmax=st.booleans(),
+       seed=st.integers(0, 3))
+def test_ruin_and_recreate_keeps_every_sensor_once_and_never_ends_worse(
+    pts: list[tuple[int, int]], k: int, depot: bool, minmax: bool, seed: int,
+) -> None:
+    # Lopsided on purpose (route 0 holds all but k - 1 sensors), so retire moves are drawn.
+    n = len(pts)
+    routes = [list(range(n - k + 1)), *[[v] for v in range(n - k + 1, n)]]
+    t = make([(float(x), float(y)) for x, y in pts], routes, depot=depot, minmax=minmax)
+    start = t.key()
+    perturb.ruin_and_recreate(t, 30, seed, lambda tours, rs, seeds: None)
+    assert t.key() <= start
+    sensors = sorted(v for route in t.routes for v in route if v < n)
+    assert sensors == list(range(n))
+    for r in range(k):
+        assert all(t.route_of[v] == r and t.routes[r][t.pos[v]] == v for v in t.routes[r])
+        assert t.lengths[r] == pytest.approx(t.route_length(t.routes[r]), abs=1e-9)
+        assert not depot or [v for v in t.routes[r] if v >= n] == [n + r]
