@@ -1,0 +1,527 @@
+"""Certified lower bounds for the no-depot min-max K = 2, 3 cases: is longest <= 0.95 x baseline feasible?
+
+The problem is `nodepot_reference.py`'s: K closed paths that together visit every point once
+(unrounded Euclidean; a one-point path has length 0, a two-point path a, b has length 2 d(a, b),
+otherwise the cycle), minimise the longest. For a cap T (the case's `target_longest`) this tries to
+prove that no solution has every path <= T, with two exact relaxations:
+
+* lp: the set-covering LP over "columns" (point sets whose closed path is <= T). K paths of length
+  <= T cover every point with K columns, so the LP optimum must be <= K. Column generation (HiGHS
+  LP, an orienteering local search as the pricing heuristic) gives duals pi >= 0; CP-SAT then
+  proves an upper bound U on max over columns of pi(column) (an orienteering problem with the
+  prizes rounded up and the distances rounded down, so U is an upper bound of the exact problem).
+  LP duality: every cover needs >= sum(pi) / U columns, so sum(pi) > K x U proves T infeasible.
+  The certificate is the integer prize vector and the integer U: an exact comparison.
+* mip: the K-path model itself in CP-SAT (one optional-node circuit per path, an exactly-one
+  assignment, symmetry broken by node 0 in path 0 and, for K = 3, the lowest node outside path 0
+  in path 1; a one-point path is a separate assignment literal), the longest path minimised with
+  the cap T; its proven objective bound (distances rounded down) is a lower bound on the optimum.
+  It is exact on small instances and weak on the real ones (its LP relaxation splits every point).
+
+Both prune pairs i, j with 2 d(i, j) > T (no closed path <= T holds both). The proven lower bound of
+a case is T (strictly: every solution is longer) when either method proves T infeasible, else the
+mip bound. JSON: one row per case with the bound, the target, bound / target, the certificate and
+the methods' stats, the best known upper bound (from nodepot_best_known.json) and provenance.
+
+usage: python benchmarks/nodepot_bound.py [--cases eil51/2,...] [--seconds S]
+           [--out benchmarks/results/nodepot_bound.json] [--workers W]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import platform
+import subprocess
+import sys
+import time
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from datetime import UTC, datetime
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+from ortools.sat.python import cp_model
+from scipy.optimize import linprog
+
+BENCH = Path(__file__).resolve().parent
+REPO = BENCH.parent
+DEFAULT_OUT = BENCH / "results" / "nodepot_bound.json"
+BEST_KNOWN = BENCH / "results" / "nodepot_best_known.json"
+CASES = ("eil51/2", "eil51/3", "berlin52/2", "berlin52/3", "eil76/2", "rat99/2")
+DIST_SCALE = 1e5  # the longest distance in CP-SAT integer units (rounded down: a relaxation)
+PRIZE_SCALE = 10**4  # one unit of LP dual in CP-SAT integer prize units (small numbers help CP-SAT)
+EPS = 1e-7  # a column must beat reduced cost 0 by this much to enter the LP
+
+Json = dict[str, Any]
+Matrix = NDArray[np.float64]
+
+
+def distances(xy: NDArray[np.float64]) -> Matrix:
+    """Euclidean distance matrix of points given as an (n, 2) array."""
+    diff = xy[:, None, :] - xy[None, :, :]
+    out: Matrix = np.sqrt((diff**2).sum(-1))
+    return out
+
+
+def path_length(dist: Matrix, tour: Sequence[int]) -> float:
+    """The model's closed path length: 0 for <= 1 point, 2 d(a, b) for two, else the cycle."""
+    if len(tour) < 2:
+        return 0.0
+    return math.fsum(float(dist[tour[i - 1], tour[i]]) for i in range(len(tour)))
+
+
+@dataclass(frozen=True)
+class Scaled:
+    """Integer CP-SAT data of a cap T: distances rounded down, the cap rounded up (a relaxation)."""
+
+    w: NDArray[np.int64]
+    cap: int
+    scale: float
+    allowed: NDArray[np.bool_]  # pairs that may share a path: 2 d(i, j) <= T
+
+    @staticmethod
+    def of(dist: Matrix, cap: float) -> Scaled:
+        """Scale so the longest distance is DIST_SCALE units; every real length <= T stays <= cap."""
+        if cap < 0:
+            raise ValueError(f"Expected a cap >= 0, got {cap}")
+        top = float(dist.max()) if dist.size else 0.0
+        scale = DIST_SCALE / top if top > 0 else 1.0
+        # the 1e-12 margins absorb float rounding of d x scale and T x scale (both stay relaxations)
+        w = np.floor(dist * scale * (1 - 1e-12)).astype(np.int64)
+        allowed = 2 * dist <= cap * (1 + 1e-12)
+        np.fill_diagonal(allowed, True)
+        return Scaled(w=w, cap=math.floor(cap * scale * (1 + 1e-12)), scale=scale, allowed=allowed)
+
+
+def _circuit(
+    m: cp_model.CpModel, sc: Scaled, present: Sequence[cp_model.IntVar], tag: str
+) -> tuple[dict[tuple[int, int], cp_model.IntVar], cp_model.LinearExpr]:
+    """An optional-node circuit over the allowed arcs; returns the arc literals and the scaled length."""
+    n = len(present)
+    arcs: list[tuple[int, int, Any]] = []
+    lits: dict[tuple[int, int], cp_model.IntVar] = {}
+    for i in range(n):
+        arcs.append((i, i, present[i].Not()))
+        for j in range(n):
+            if i != j and sc.allowed[i, j]:
+                lit = m.new_bool_var(f"{tag}a{i}_{j}")
+                arcs.append((i, j, lit))
+                lits[i, j] = lit
+    m.add_circuit(arcs)
+    for i in range(n):
+        for j in range(i + 1, n):
+            if not sc.allowed[i, j]:
+                m.add_bool_or([present[i].Not(), present[j].Not()])
+    length = cp_model.LinearExpr.weighted_sum(list(lits.values()), [int(sc.w[a]) for a in lits])
+    return lits, length
+
+
+# ---------------------------------------------------------------- the exact K-path model
+
+
+@dataclass(frozen=True)
+class MipResult:
+    """CP-SAT on the K-path model with the cap: status, proven bound (real units), best found."""
+
+    status: str
+    lower_bound: float
+    best_longest: float | None
+    paths: list[list[int]] | None
+    seconds: float
+    branches: int
+
+
+def mip_bound(dist: Matrix, k: int, cap: float, seconds: float, workers: int = 1) -> MipResult:
+    """Minimise the longest path subject to every path <= cap; the bound is <= every solution's longest
+    (INFEASIBLE: every solution is longer than cap, reported as lower_bound = cap)."""
+    if k < 1:
+        raise ValueError(f"Expected k >= 1, got {k}")
+    n = len(dist)
+    sc = Scaled.of(dist, cap)
+    m = cp_model.CpModel()
+    y = [[m.new_bool_var(f"y{i}_{q}") for q in range(k)] for i in range(n)]  # i on cycle q (>= 2 points)
+    z = [[m.new_bool_var(f"z{i}_{q}") for q in range(k)] for i in range(n)]  # path q is i alone
+    longest = m.new_int_var(0, sc.cap, "longest")
+    arcs: list[dict[tuple[int, int], cp_model.IntVar]] = []
+    for q in range(k):
+        lits, length = _circuit(m, sc, [y[i][q] for i in range(n)], f"p{q}")
+        arcs.append(lits)
+        m.add(longest >= length)
+        alone = [z[i][q] for i in range(n)]
+        m.add_at_most_one(alone)
+        for i in range(n):
+            for j in range(n):
+                m.add_implication(alone[i], y[j][q].Not())
+    member = [[m.new_bool_var(f"m{i}_{q}") for q in range(k)] for i in range(n)]
+    for i in range(n):
+        m.add_exactly_one([*y[i], *z[i]])
+        for q in range(k):
+            m.add(member[i][q] == y[i][q] + z[i][q])
+    # symmetry: paths are interchangeable, so label them by their lowest point
+    if n:
+        m.add(member[0][0] == 1)
+    for q in range(1, k):
+        for j in range(n):
+            # path q may hold j only if path q-1 holds a point below j
+            m.add(member[j][q] <= sum(member[i][q - 1] for i in range(j)))
+    m.minimize(longest)
+    solver = cp_model.CpSolver()
+    solver.parameters.max_time_in_seconds = seconds
+    solver.parameters.num_workers = workers
+    began = time.perf_counter()
+    status = solver.solve(m)
+    took = time.perf_counter() - began
+    name = solver.status_name(status)
+    if status == cp_model.INFEASIBLE:
+        return MipResult(name, cap, None, None, took, solver.num_branches)
+    bound = solver.best_objective_bound / sc.scale
+    if status not in (cp_model.OPTIMAL, cp_model.FEASIBLE):
+        return MipResult(name, min(bound, cap), None, None, took, solver.num_branches)
+    paths = [_cycle(solver, arcs[q], [y[i][q] for i in range(n)], [z[i][q] for i in range(n)]) for q in range(k)]
+    best = max(path_length(dist, p) for p in paths)
+    return MipResult(name, min(bound, cap), best, paths, took, solver.num_branches)
+
+
+def _cycle(
+    solver: cp_model.CpSolver, arcs: dict[tuple[int, int], cp_model.IntVar],
+    on: Sequence[cp_model.IntVar], alone: Sequence[cp_model.IntVar],
+) -> list[int]:
+    """The points of one path in cycle order from a CP-SAT solution."""
+    single = [i for i, v in enumerate(alone) if solver.boolean_value(v)]
+    if single:
+        return single
+    succ = {i: j for (i, j), lit in arcs.items() if solver.boolean_value(lit)}
+    members = [i for i, v in enumerate(on) if solver.boolean_value(v)]
+    if not members:
+        return []
+    tour = [members[0]]
+    while succ[tour[-1]] != tour[0]:
+        tour.append(succ[tour[-1]])
+    return tour
+
+
+# ---------------------------------------------------------------- the set-covering LP
+
+
+def two_opt(dist: Matrix, tour: list[int]) -> list[int]:
+    """2-opt descent of a closed tour (first improvement, vectorised over the second edge)."""
+    t = list(tour)
+    m = len(t)
+    if m < 4:
+        return t
+    improved = True
+    while improved:
+        improved = False
+        for i in range(m - 2):
+            a, b = t[i], t[i + 1]
+            js = np.arange(i + 2, m if i > 0 else m - 1)
+            if not len(js):
+                continue
+            c = np.asarray(t)[js]
+            d = np.asarray(t)[(js + 1) % m]
+            gain = dist[a, b] + dist[c, d] - dist[a, c] - dist[b, d]
+            best = int(gain.argmax())
+            if gain[best] > 1e-10:
+                j = int(js[best])
+                t[i + 1 : j + 1] = t[i + 1 : j + 1][::-1]
+                improved = True
+    return t
+
+
+@dataclass
+class Orienteering:
+    """Pricing heuristic: closed paths <= cap with a large prize sum (insertion, drops, 2-opt)."""
+
+    dist: Matrix
+    cap: float
+    rng: np.random.Generator
+
+    def grow(self, tour: list[int], prize: NDArray[np.float64]) -> list[int]:
+        """Insert positive-prize points by prize per added length while the path stays <= cap."""
+        d = self.dist
+        t = list(tour)
+        length = path_length(d, t)
+        while True:
+            out = np.setdiff1d(np.nonzero(prize > 0)[0], t)
+            if not len(out):
+                return t
+            if len(t) == 1:
+                cost = 2 * d[t[0], out]
+                pos = np.zeros(len(out), dtype=np.intp)
+            else:
+                a = np.asarray(t)
+                b = np.roll(a, -1)
+                extra = d[a][:, out] + d[b][:, out] - d[a, b][:, None]  # (edges, candidates)
+                if len(t) == 2:
+                    extra = extra - d[a, b][:, None]  # a two-point path counts its edge twice
+                pos = extra.argmin(axis=0)
+                cost = extra[pos, np.arange(len(out))]
+            ok = length + cost <= self.cap
+            if not ok.any():
+                better = two_opt(d, t)
+                if path_length(d, better) < length - 1e-9:
+                    t, length = better, path_length(d, better)
+                    continue
+                return t
+            score = np.where(ok, prize[out] / np.maximum(cost, 1e-9), -np.inf)
+            c = int(score.argmax())
+            t.insert(int(pos[c]) + 1, int(out[c]))
+            length = path_length(d, t)
+
+    def search(self, start: list[int], prize: NDArray[np.float64], rounds: int) -> list[list[int]]:
+        """Grow `start`, then drop a few low-value points and regrow; every path found (<= cap)."""
+        found = []
+        t = self.grow(start, prize)
+        found.append(t)
+        best = (float(prize[t].sum()), t)
+        for _ in range(rounds):
+            cur = list(best[1])
+            if len(cur) <= 2:
+                break
+            drop = int(self.rng.integers(1, max(2, len(cur) // 6) + 1))
+            for _ in range(drop):
+                # drop by a noisy prize per saved length, so the rounds explore different paths
+                m = len(cur)
+                saves = [self.dist[cur[i - 1], cur[i]] + self.dist[cur[i], cur[(i + 1) % m]]
+                         - self.dist[cur[i - 1], cur[(i + 1) % m]] for i in range(m)]
+                value = prize[cur] / np.maximum(np.asarray(saves), 1e-9) * self.rng.uniform(0.5, 1.5, m)
+                cur.pop(int(value.argmin()))
+            t = self.grow(two_opt(self.dist, cur), prize)
+            found.append(t)
+            if float(prize[t].sum()) > best[0] + 1e-12:
+                best = (float(prize[t].sum()), t)
+        return found
+
+
+@dataclass
+class Pricer:
+    """CP-SAT orienteering: is there a closed path <= cap (scaled, relaxed) with prize sum >= a threshold?"""
+
+    dist: Matrix
+    cap: float
+    workers: int = 1
+    sc: Scaled = field(init=False)
+    model: cp_model.CpModel = field(init=False)
+    on: list[cp_model.IntVar] = field(init=False)
+    arcs: dict[tuple[int, int], cp_model.IntVar] = field(init=False)
+
+    def __post_init__(self) -> None:
+        n = len(self.dist)
+        self.sc = Scaled.of(self.dist, self.cap)
+        self.model = cp_model.CpModel()
+        self.on = [self.model.new_bool_var(f"y{i}") for i in range(n)]
+        self.arcs, length = _circuit(self.model, self.sc, self.on, "")
+        self.model.add(length <= self.sc.cap)
+
+    def find(self, prize: Sequence[int], threshold: int, seconds: float) -> tuple[str, list[int] | None]:
+        """INFEASIBLE (no path of >= 2 points has prize sum >= threshold), FEASIBLE with one, or UNKNOWN."""
+        m = self.model.clone()
+        on = [m.get_bool_var_from_proto_index(v.index) for v in self.on]
+        m.add(cp_model.LinearExpr.weighted_sum(on, [int(p) for p in prize]) >= threshold)
+        for v, p in zip(on, prize, strict=True):
+            if p <= 0:
+                # a zero-prize point can be shortcut (triangle inequality on the real distances):
+                # the best column without it is no longer, so leaving it out keeps a relaxation
+                m.add(v == 0)
+        solver = cp_model.CpSolver()
+        solver.parameters.max_time_in_seconds = max(0.1, seconds)
+        solver.parameters.num_workers = self.workers
+        status = solver.solve(m)
+        if status not in (cp_model.OPTIMAL, cp_model.FEASIBLE):
+            return solver.status_name(status), None
+        succ = {i: j for (i, j), lit in self.arcs.items() if solver.boolean_value(m.get_bool_var_from_proto_index(lit.index))}
+        members = [i for i, v in enumerate(on) if solver.boolean_value(v)]
+        tour = [members[0]]
+        while succ[tour[-1]] != tour[0]:
+            tour.append(succ[tour[-1]])
+        return "FEASIBLE", tour
+
+
+@dataclass(frozen=True)
+class LpResult:
+    """Column generation and its certificate: every column's prize sum <= upper < sum(prize) / K."""
+
+    proven: bool
+    lp_value: float  # the restricted LP's last optimum (a number, not a proof)
+    prize: list[int]  # the certificate: integer prizes (the LP duals rounded up) ...
+    upper: int  # ... and the proven upper bound on any column's prize sum
+    status: str  # the last exact pricing call
+    iterations: int
+    columns: int
+    exact_calls: int
+    seconds: float
+    exact_seconds: float
+
+
+def lp_bound(dist: Matrix, k: int, cap: float, seconds: float, workers: int = 1, seed: int = 0) -> LpResult:
+    """Column generation for the set-covering LP of closed paths <= cap, certified by CP-SAT pricing.
+
+    With integer prizes p >= 0 and every column's prize sum <= U, k columns cover prize <= k U; so
+    sum(p) > k U means no k paths <= cap visit every point."""
+    began = time.perf_counter()
+    stop = began + seconds
+    n = len(dist)
+    rng = np.random.default_rng(seed)
+    heur = Orienteering(dist, cap, rng)
+    cols: list[list[int]] = [[i] for i in range(n)]  # a one-point path always fits
+    seen = {frozenset(c) for c in cols}
+    pricer = Pricer(dist, cap, workers)
+    iterations, calls, lp_value, exact_s = 0, 0, float(n), 0.0
+    status, prize, upper = "none", [PRIZE_SCALE] * n, PRIZE_SCALE * n
+
+    def add(tour: list[int]) -> bool:
+        key = frozenset(tour)
+        if key in seen or path_length(dist, tour) > cap:
+            return False
+        seen.add(key)
+        cols.append(tour)
+        return True
+
+    while time.perf_counter() < stop:
+        iterations += 1
+        a = np.zeros((n, len(cols)))
+        for c, col in enumerate(cols):
+            a[col, c] = 1.0
+        res = linprog(np.ones(len(cols)), A_ub=-a, b_ub=-np.ones(n), bounds=(0, None), method="highs")
+        if res.status != 0:
+            raise RuntimeError(f"Expected an optimal restricted LP, got {res.message}")
+        lp_value = float(res.fun)
+        pi = np.maximum(-np.asarray(res.ineqlin.marginals, dtype=np.float64), 0.0)
+        basis = [cols[c] for c in np.nonzero(res.x > 1e-9)[0]]
+        starts = [*basis, *([int(i)] for i in rng.choice(n, size=min(n, 4), replace=False))]
+        added = sum(add(t) for s in starts for t in heur.search(s, pi, rounds=6) if float(pi[t].sum()) > 1 + EPS)
+        if added:
+            continue
+        # exact pricing on prizes rounded up: a column > sum / k, a column > 1 (LP not optimal), or a proof
+        p = [math.ceil(x * PRIZE_SCALE) for x in pi]
+        target = (sum(p) - 1) // k  # sum(p) > k x target
+        threshold = max(target + 1, PRIZE_SCALE + math.ceil(PRIZE_SCALE * EPS))
+        t0 = time.perf_counter()
+        status, tour = pricer.find(p, threshold, stop - t0)
+        exact_s += time.perf_counter() - t0
+        calls += 1
+        if tour is not None:
+            if not add(tour):
+                break  # a rounding artefact (already a column, or over the real cap): no progress possible
+            continue
+        if status == "INFEASIBLE" and threshold == target + 1 and max(p) <= target:
+            prize, upper = p, target  # proven: every column (one-point ones too) has prize sum <= target
+        break
+    return LpResult(proven=sum(prize) > k * upper, lp_value=lp_value, prize=prize, upper=upper, status=status,
+                    iterations=iterations, columns=len(cols), exact_calls=calls,
+                    seconds=time.perf_counter() - began, exact_seconds=exact_s)
+
+
+# ---------------------------------------------------------------- cases, files and the command line
+
+
+def parse_case(text: str) -> tuple[str, int]:
+    """'eil51/2' -> ('eil51', 2)."""
+    name, sep, k = text.partition("/")
+    if not sep or not name or not k.isdigit() or int(k) < 1:
+        raise argparse.ArgumentTypeError(f"Expected NAME/K with K >= 1, got {text!r}")
+    return name, int(k)
+
+
+def bound_case(dist: Matrix, k: int, cap: float, seconds: float, workers: int = 1, mip_share: float = 0.2) -> Json:
+    """Both methods on one cap: is every solution longer than `cap`? The proven lower bound and stats."""
+    if seconds <= 0:
+        raise ValueError(f"Expected seconds > 0, got {seconds}")
+    mip = mip_bound(dist, k, cap, seconds * mip_share, workers)
+    lp = lp_bound(dist, k, cap, seconds * (1 - mip_share), workers)
+    proven = lp.proven or mip.status == "INFEASIBLE"
+    found_below = mip.best_longest is not None and mip.best_longest <= cap
+    return {
+        "cap": cap, "proven_infeasible": proven, "target_feasible": found_below,
+        "lower_bound": cap if proven else mip.lower_bound,
+        "lower_bound_strict": proven,  # True: every solution is longer than lower_bound
+        "mip": {"status": mip.status, "lower_bound": mip.lower_bound, "best_longest": mip.best_longest,
+                "paths": mip.paths if found_below else None, "branches": mip.branches, "seconds": mip.seconds},
+        "lp": {"proven": lp.proven, "lp_value": lp.lp_value, "certificate_prize": lp.prize if lp.proven else None,
+               "certificate_upper": lp.upper if lp.proven else None,
+               "certified_columns": sum(lp.prize) / lp.upper if lp.proven else None,
+               "last_pricing_status": lp.status, "iterations": lp.iterations, "columns": lp.columns,
+               "exact_pricing_calls": lp.exact_calls, "exact_pricing_seconds": lp.exact_seconds,
+               "seconds": lp.seconds},
+    }
+
+
+def run_case(name: str, k: int, seconds: float, known: Json, workers: int = 1) -> Json:
+    """One real case at its 0.95 target: the proven bound next to the best known solution."""
+    import nodepot_reference as nr  # the instance exactly as the reference search reads it
+
+    began = time.perf_counter()
+    points = nr.nodepot_points(name)
+    ids = sorted(points)
+    dist = distances(np.array([points[s] for s in ids], dtype=np.float64))
+    target = float(known["target_longest"])
+    row = bound_case(dist, k, target, seconds, workers)
+    mip = row["mip"]
+    if mip["paths"] is not None:
+        mip["paths"] = [[ids[i] for i in p] for p in mip["paths"]]
+    return {"instance": name, "k": k, "n": len(ids), "target_longest": target,
+            "better_baseline_longest": known["better_baseline_longest"],
+            "best_known_longest": known["best_longest"], "reference_lower_bound": known["lower_bound"],
+            **row, "bound_over_target": row["lower_bound"] / target, "seconds": time.perf_counter() - began}
+
+
+def provenance(argv: Sequence[str]) -> Json:
+    """Command, date, commit and machine of a run."""
+
+    def git(*args: str) -> str:
+        proc = subprocess.run(["git", *args], cwd=REPO, capture_output=True, text=True, timeout=30, check=False)
+        return proc.stdout.strip()
+
+    from importlib.metadata import version
+
+    return {"command": " ".join(["python", "benchmarks/nodepot_bound.py", *argv]),
+            "date": datetime.now(UTC).isoformat(timespec="seconds"), "commit": git("rev-parse", "--short", "HEAD"),
+            "dirty": git("status", "--porcelain", "--", "benchmarks/nodepot_bound.py").splitlines(),
+            "python": platform.python_version(), "ortools": version("ortools"), "scipy": version("scipy"),
+            "cpus": os.cpu_count(), "load_avg_at_start": list(os.getloadavg())}
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Parse flags, bound every case, write the JSON and print a table."""
+    args_list = list(sys.argv[1:] if argv is None else argv)
+    ap = argparse.ArgumentParser(description=(__doc__ or "").splitlines()[0])
+    ap.add_argument("--cases", default=",".join(CASES), help="comma-separated NAME/K")
+    ap.add_argument("--seconds", type=float, default=300.0, help="time per case (both methods)")
+    ap.add_argument("--workers", type=int, default=1, help="CP-SAT workers")
+    ap.add_argument("--out", type=Path, default=DEFAULT_OUT)
+    ap.add_argument("--best-known", type=Path, default=BEST_KNOWN)
+    args = ap.parse_args(args_list)
+    if args.seconds <= 0:
+        ap.error(f"Expected --seconds > 0, got {args.seconds}")
+    cases = [parse_case(c) for c in args.cases.split(",") if c]
+    known = {(r["instance"], int(r["k"])): r for r in json.loads(args.best_known.read_text())["cases"]}
+    for case in cases:
+        if case not in known:
+            ap.error(f"Expected a case of {args.best_known.name}, got {case[0]}/{case[1]}")
+    doc: Json = {"bench": "nodepot_bound", **provenance(args_list), "seconds_per_case": args.seconds, "cases": []}
+    began = time.perf_counter()
+    for name, k in cases:
+        row = run_case(name, k, args.seconds, known[name, k], args.workers)
+        doc["cases"].append(row)
+        print(f"{name} K={k}: target {row['target_longest']:.3f} bound {row['lower_bound']:.3f} "
+              f"proven {row['proven_infeasible']} lp {row['lp']['lp_value']:.4f}; {row['seconds']:.0f} s",
+              file=sys.stderr, flush=True)
+    doc["wall_s"] = time.perf_counter() - began
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    args.out.write_text(json.dumps(doc, indent=1) + "\n")
+    print("| case | target | proven bound | bound / target | infeasible proven | LP value | best known |")
+    print("|---|---|---|---|---|---|---|")
+    for row in doc["cases"]:
+        print(f"| {row['instance']} K={row['k']} | {row['target_longest']:.3f} | {row['lower_bound']:.3f} | "
+              f"{row['bound_over_target']:.4f} | {'yes' if row['proven_infeasible'] else 'no'} | "
+              f"{row['lp']['lp_value']:.4f} | {row['best_known_longest']:.3f} |")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,124 @@
+"""The no-depot bound never exceeds the brute-force min-max optimum, is exact on tiny cases, and its LP
+certificate survives an independent check by enumerating every column."""
+
+from __future__ import annotations
+
+import itertools
+import math
+from functools import cache
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+pytest.importorskip("ortools")
+import nodepot_bound as nb  # after the skip: CP-SAT is a [bench] extra
+
+Matrix = nb.Matrix
+
+
+def dist_of(xy: list[tuple[float, float]]) -> Matrix:
+    return nb.distances(np.array(xy, dtype=np.float64).reshape(len(xy), 2))
+
+
+def closed(dist: Matrix, members: tuple[int, ...]) -> float:
+    """The model's path length of a point set by trying every order (0, 2 d or the best cycle)."""
+    if len(members) < 2:
+        return 0.0
+    first, rest = members[0], members[1:]
+    return min(nb.path_length(dist, [first, *p]) for p in itertools.permutations(rest))
+
+
+def brute_force(dist: Matrix, k: int) -> float:
+    """The min-max optimum over every assignment of the points to k paths."""
+    n = len(dist)
+    length = cache(lambda s: closed(dist, s))
+    best = math.inf
+    for labels in itertools.product(range(k), repeat=n):
+        paths = [tuple(i for i in range(n) if labels[i] == q) for q in range(k)]
+        best = min(best, max(length(p) for p in paths))
+    return best
+
+
+def columns(dist: Matrix, cap: float) -> list[tuple[int, ...]]:
+    """Every point set whose closed path is <= cap."""
+    n = len(dist)
+    return [s for r in range(1, n + 1) for s in itertools.combinations(range(n), r) if closed(dist, s) <= cap]
+
+
+SQUARE = [(0.0, 0.0), (100.0, 0.0), (100.0, 100.0), (0.0, 100.0)]
+# two tight pairs far apart: the K = 2 optimum is two two-point paths, 2 x 1 each
+PAIRS = [(0.0, 0.0), (1.0, 0.0), (50.0, 0.0), (51.0, 0.0)]
+# an outlier: with K = 2 it is a one-point path (length 0) and the square is the other path
+OUTLIER = [*SQUARE, (1000.0, 1000.0)]
+RANDOM7 = [(float(x), float(y)) for x, y in np.random.default_rng(7).uniform(0, 100, size=(7, 2))]
+
+
+@pytest.mark.parametrize(("xy", "k", "optimum"), [
+    (SQUARE, 2, 200.0), (SQUARE, 3, 200.0), (PAIRS, 2, 2.0), (OUTLIER, 2, 400.0), (OUTLIER, 3, 200.0),
+])
+def test_brute_force_of_the_fixtures(xy: list[tuple[float, float]], k: int, optimum: float) -> None:
+    assert brute_force(dist_of(xy), k) == pytest.approx(optimum)
+
+
+@pytest.mark.parametrize(("xy", "k"), [(SQUARE, 2), (SQUARE, 3), (PAIRS, 2), (OUTLIER, 2), (OUTLIER, 3),
+                                       (RANDOM7, 2), (RANDOM7, 3)])
+def test_mip_is_exact_on_tiny_cases(xy: list[tuple[float, float]], k: int) -> None:
+    dist = dist_of(xy)
+    opt = brute_force(dist, k)
+    cap = float(dist.sum()) + 1.0  # no cap in effect
+    got = nb.mip_bound(dist, k, cap, seconds=10.0)
+    assert got.status == "OPTIMAL"
+    assert got.best_longest == pytest.approx(opt)
+    # distances are rounded down to 1e-5 of the longest one: the bound is at most n such units below
+    assert opt - len(xy) * float(dist.max()) / nb.DIST_SCALE <= got.lower_bound <= opt + 1e-9
+    assert got.paths is not None
+    assert sorted(i for p in got.paths for i in p) == list(range(len(xy)))
+
+
+@pytest.mark.parametrize(("xy", "k"), [(SQUARE, 2), (PAIRS, 2), (OUTLIER, 2), (OUTLIER, 3), (RANDOM7, 3)])
+def test_a_cap_just_below_the_optimum_is_proven_infeasible_and_at_it_not(xy: list[tuple[float, float]], k: int) -> None:
+    dist = dist_of(xy)
+    opt = brute_force(dist, k)
+    below = nb.bound_case(dist, k, opt * (1 - 1e-3) - 1e-9, seconds=5.0)
+    assert below["proven_infeasible"] and below["lower_bound_strict"]
+    at = nb.bound_case(dist, k, opt * (1 + 1e-9) + 1e-9, seconds=5.0)
+    assert not at["proven_infeasible"]
+    assert not at["lp"]["proven"]
+    assert at["lower_bound"] <= opt * (1 + 1e-9) + 1e-9
+
+
+@pytest.mark.parametrize(("xy", "k", "cap"), [(SQUARE, 2, 199.0), (SQUARE, 1, 399.0), (RANDOM7, 2, 150.0)])
+def test_an_lp_certificate_holds_against_every_column(xy: list[tuple[float, float]], k: int, cap: float) -> None:
+    dist = dist_of(xy)
+    got = nb.lp_bound(dist, k, cap, seconds=5.0)
+    if xy is not RANDOM7:
+        assert got.proven  # the square: only singletons fit under 199; no cycle of all four under 399
+    if got.proven:
+        assert sum(got.prize) > k * got.upper
+        assert all(p >= 0 for p in got.prize)
+        for col in columns(dist, cap):  # the certificate's claim, checked without CP-SAT
+            assert sum(got.prize[i] for i in col) <= got.upper
+        assert brute_force(dist, k) > cap
+
+
+def test_the_scaled_data_is_a_relaxation() -> None:
+    dist = dist_of(RANDOM7)
+    sc = nb.Scaled.of(dist, 123.456)
+    assert (sc.w <= dist * sc.scale).all()
+    assert sc.cap >= 123.456 * sc.scale - 1
+    assert sc.cap <= 123.456 * sc.scale * (1 + 1e-9)
+    with pytest.raises(ValueError, match="Expected a cap >= 0"):
+        nb.Scaled.of(dist, -1.0)
+
+
+@settings(max_examples=12, deadline=None)
+@given(st.lists(st.tuples(st.integers(0, 60), st.integers(0, 60)), min_size=4, max_size=6, unique=True),
+       st.integers(2, 3))
+def test_the_bound_never_exceeds_the_optimum(raw: list[tuple[int, int]], k: int) -> None:
+    dist = dist_of([(float(x), float(y)) for x, y in raw])
+    opt = brute_force(dist, k)
+    row = nb.bound_case(dist, k, opt * (1 + 1e-9) + 1e-9, seconds=2.0)
+    assert not row["proven_infeasible"]
+    assert row["lower_bound"] <= opt * (1 + 1e-9) + 1e-9
