@@ -550,7 +550,7 @@ def depot_section(
 
 def nodepot_section(
     instances: Sequence[tuple[str, Sequence[int]]], exponents: Sequence[float], runs: int,
-    baselines: bool,
+    baselines: bool, budget: int = 0,
 ) -> Json:
     """The paper's problem (no depot) against K-means+elkai and one elkai tour cut into K paths."""
     out: Json = {"cases": [], "baselines": baselines}
@@ -579,9 +579,12 @@ def nodepot_section(
                 row["cut"] = {**cut.to_map(EXPONENTS), "wall_s": cut_s}
                 row["kmeans_elkai"] = {**km.to_map(EXPONENTS), "wall_s": km_s}
                 row["better_baseline_longest"] = better
-            # Small fields also with 8 starts (PlannerParams.starts): where one start misses
-            # the best known min-max value, the best of eight seeds reaches it (at 8x the time).
-            extra = [("minmax8", {"minmax": True, "starts": 8})] if len(pts) <= 100 else []
+            # Min-max also with `budget` R&R rounds (6000: `--effort quality`), and small fields
+            # with 8 starts (PlannerParams.starts): where one start misses the best known min-max
+            # value, more rounds or the best of eight seeds reach it (at 3-8x the time).
+            extra = [("minmaxq", {"minmax": True, "perturbations": budget})] if budget else []
+            if len(pts) <= 100:
+                extra.append(("minmax8", {"minmax": True, "starts": 8}))
             for label, kwargs in configs + extra:
                 s = solve(pts, uav_ids(k), **kwargs)
                 m = measure(pts, s)
@@ -636,7 +639,9 @@ class Preset:
     lkh_runs: int
     ortools_long_s: tuple[float, float] | None  # extra OR-Tools runs at a fixed time (small, large)
     speed_repeats: int = 3  # best of this many runs per size up to N = 2000
-    depot_budget: int = 0  # ruin-and-recreate rounds for a second run of the large depot cases
+    # Ruin-and-recreate rounds for a second run of the large depot cases and a min-max column of
+    # the no-depot cases (`--effort quality`: QUALITY.perturbations); 0 skips both.
+    depot_budget: int = 0
 
 
 PRESETS: dict[str, Preset] = {
@@ -674,7 +679,9 @@ def run(
         "depot": lambda: depot_section(
             preset.depot_small, preset.depot_ms, preset.depot_large, ortools, long_s, preset.depot_budget
         ),
-        "nodepot": lambda: nodepot_section(preset.nodepot, preset.exponents, preset.lkh_runs, baselines),
+        "nodepot": lambda: nodepot_section(
+            preset.nodepot, preset.exponents, preset.lkh_runs, baselines, preset.depot_budget
+        ),
     }
     for name in sections:
         start = time.perf_counter()

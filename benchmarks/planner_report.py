@@ -64,7 +64,7 @@ def targets(r: Json) -> list[Json]:
                     add(f"depot {c['instance']} m=10 wall time ({b['perturbations']} R&R rounds)", b["wall_s"], 30.0, "s")
     nodepot = r.get("nodepot")
     if nodepot and nodepot["cases"]:
-        for a in ("4", "minmax", "minmax8"):
+        for a in ("4", "minmax", "minmaxq", "minmax8"):
             vals = [
                 c["planner"][a]["longest_over_better_baseline"] for c in nodepot["cases"]
                 if a in c["planner"] and c["planner"][a]["longest_over_better_baseline"] is not None
@@ -78,6 +78,8 @@ def label_name(label: str) -> str:
     """A no-depot planner configuration as the tables name it."""
     if label == "minmax8":
         return "minmax, 8 starts"
+    if label == "minmaxq":
+        return "minmax, quality"
     return label if label.startswith("minmax") else f"a={label}"
 
 
