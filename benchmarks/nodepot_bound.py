@@ -46,7 +46,9 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 from ortools.sat.python import cp_model
-from scipy.optimize import linprog
+from scipy.optimize import Bounds, LinearConstraint, linprog, milp
+from scipy.sparse import coo_matrix, csr_matrix
+from scipy.sparse.csgraph import maximum_flow
 
 BENCH = Path(__file__).resolve().parent
 REPO = BENCH.parent
@@ -342,6 +344,223 @@ class Pricer:
         return "FEASIBLE", tour
 
 
+# ---------------------------------------------------------------- exact pricing by branch and cut (HiGHS)
+
+
+@dataclass
+class GsecPricer:
+    """Orienteering by HiGHS: an LP with generalized subtour cuts (separated by max-flow), then MIPs
+    with the cuts of their integer subtours. Same contract as `Pricer.find`."""
+
+    dist: Matrix
+    cap: float
+    flow_scale: float = 1e6  # scipy's max-flow takes integer capacities
+    stats: dict[str, float] = field(default_factory=lambda: {"lp_solves": 0, "mip_solves": 0, "cuts": 0})
+    # generalized subtour cuts do not depend on the prizes: every call starts from the earlier ones
+    pool: dict[tuple[frozenset[int], int, int], None] = field(default_factory=dict)
+
+    def find(self, prize: Sequence[int], threshold: int, seconds: float) -> tuple[str, list[int] | None]:
+        """INFEASIBLE (no closed path <= cap of >= 2 points has prize sum >= threshold), FEASIBLE with one,
+        or UNKNOWN at the time limit."""
+        began = time.perf_counter()
+        d = self.dist
+        p = np.asarray(prize, dtype=np.int64)
+        # a zero-prize point can be shortcut (triangle inequality): leaving it out keeps a relaxation
+        nodes = [int(i) for i in np.nonzero(p > 0)[0]]
+        pairs = [(i, j) for a, i in enumerate(nodes) for j in nodes[a + 1 :] if 2 * d[i, j] <= self.cap]
+        for i, j in pairs:  # two-point paths (length 2 d) by enumeration; the model below has >= 3 points
+            if p[i] + p[j] >= threshold:
+                return "FEASIBLE", [i, j]
+        nv, ne = len(nodes), len(pairs)
+        if nv < 3 or ne < 3:
+            return "INFEASIBLE", None
+        col = {v: ne + a for a, v in enumerate(nodes)}  # variables: x_e (edges), then y_v (points)
+        rows: list[int] = []
+        cols: list[int] = []
+        vals: list[float] = []
+        lo: list[float] = []
+        hi: list[float] = []
+
+        def row(entries: Sequence[tuple[int, float]], low: float, high: float) -> None:
+            r = len(lo)
+            for c, v in entries:
+                rows.append(r)
+                cols.append(c)
+                vals.append(v)
+            lo.append(low)
+            hi.append(high)
+
+        incident: dict[int, list[int]] = {v: [] for v in nodes}
+        for e, (i, j) in enumerate(pairs):
+            incident[i].append(e)
+            incident[j].append(e)
+        for v in nodes:  # degree 2 on the cycle, 0 off it
+            row([*((e, 1.0) for e in incident[v]), (col[v], -2.0)], 0.0, 0.0)
+        # the length cap, relaxed by 1e-9 so float rounding cannot cut off a real column
+        row([(e, float(d[i, j])) for e, (i, j) in enumerate(pairs)], -np.inf, self.cap * (1 + 1e-9))
+        row([(col[v], 1.0) for v in nodes], 3.0, np.inf)
+        for e, (i, j) in enumerate(pairs):
+            row([(e, 1.0), (col[i], -1.0)], -np.inf, 0.0)
+            row([(e, 1.0), (col[j], -1.0)], -np.inf, 0.0)
+        nvar = ne + nv
+        gain = np.zeros(nvar)
+        gain[ne:] = p[nodes].astype(np.float64)
+
+        def matrix() -> LinearConstraint:
+            a = coo_matrix((vals, (rows, cols)), shape=(len(lo), nvar)).tocsr()
+            return LinearConstraint(a, np.asarray(lo), np.asarray(hi))
+
+        def gsec(side: frozenset[int], a: int, b: int, new: bool = True) -> None:
+            """x(delta(S)) >= 2 (y_a + y_b - 1) for a in S, b outside: a closed path holding both crosses S twice."""
+            crossing = [(e, 1.0) for e, (i, j) in enumerate(pairs) if (i in side) != (j in side)]
+            row([*crossing, (col[a], -2.0), (col[b], -2.0)], -2.0, np.inf)
+            if new:
+                self.pool[side, a, b] = None
+                self.stats["cuts"] += 1
+
+        for side, a, b in list(self.pool):
+            if a in col and b in col:
+                gsec(side, a, b, new=False)
+
+        # 1. the LP relaxation with cuts separated from fractional points
+        history: list[float] = []
+        while True:
+            if time.perf_counter() - began > seconds:
+                return "UNKNOWN", None
+            res = milp(-gain, constraints=matrix(), bounds=Bounds(0, 1), integrality=np.zeros(nvar))
+            self.stats["lp_solves"] += 1
+            if res.status == 2:
+                return "INFEASIBLE", None
+            if res.x is None:
+                return "UNKNOWN", None
+            if -float(res.fun) < threshold - 0.5:  # prize sums are integers: none reaches threshold
+                return "INFEASIBLE", None
+            found = self._separate(pairs, nodes, res.x[:ne], res.x[ne:])
+            history.append(-float(res.fun))
+            if len(history) > 6 and history[-6] - history[-1] < 1e-3 * history[-1]:
+                found = []  # tailing off: the MIPs below finish the job
+            if not found:
+                break
+            for cut_side, a, b in found:
+                gsec(frozenset(cut_side), a, b)
+        # 2. MIPs (find a column reaching threshold) with the cuts of their integer subtours
+        row([(col[v], float(p[v])) for v in nodes], float(threshold), np.inf)
+        while True:
+            left = seconds - (time.perf_counter() - began)
+            if left <= 0:
+                return "UNKNOWN", None
+            res = milp(np.zeros(nvar), constraints=matrix(), bounds=Bounds(0, 1), integrality=np.ones(nvar),
+                       options={"time_limit": left})
+            self.stats["mip_solves"] += 1
+            if res.status == 2:
+                return "INFEASIBLE", None
+            if res.x is None:
+                return "UNKNOWN", None
+            chosen = [e for e in range(ne) if res.x[e] > 0.5]
+            comps = _components(nodes, [pairs[e] for e in chosen])
+            if len(comps) == 1:
+                return "FEASIBLE", _order([pairs[e] for e in chosen])
+            for s in comps:
+                side = frozenset(s)
+                for other in comps:
+                    if other is not s:
+                        for a in s:
+                            gsec(side, a, other[0])
+
+    def _separate(self, pairs: list[tuple[int, int]], nodes: list[int], x: NDArray[np.float64],
+                  y: NDArray[np.float64]) -> list[tuple[set[int], int, int]]:
+        """Violated x(delta(S)) >= 2 (y_a + y_b - 1) by min cuts from the three points of largest y."""
+        pos = {v: a for a, v in enumerate(nodes)}
+        nv = len(nodes)
+        cap_ij: dict[tuple[int, int], int] = {}
+        for (i, j), xe in zip(pairs, x, strict=True):
+            if xe > 1e-9:
+                c = int(xe * self.flow_scale)
+                cap_ij[pos[i], pos[j]] = c
+                cap_ij[pos[j], pos[i]] = c
+        if cap_ij:
+            keys = list(cap_ij)
+            graph = csr_matrix(([cap_ij[k] for k in keys], ([k[0] for k in keys], [k[1] for k in keys])),
+                               shape=(nv, nv), dtype=np.int32)
+        else:
+            graph = csr_matrix((nv, nv), dtype=np.int32)
+        out: list[tuple[set[int], int, int]] = []
+        seen: set[frozenset[int]] = set()
+        roots = [int(r) for r in np.argsort(-y, kind="stable")[:3] if y[r] > 1e-6]
+        for r in roots:
+            for t in range(nv):
+                if t == r or y[r] + y[t] - 1 <= 1e-6:
+                    continue
+                flow = maximum_flow(graph, r, t)
+                value = flow.flow_value / self.flow_scale
+                if value >= 2 * (y[r] + y[t] - 1) - 1e-4:
+                    continue
+                residual = graph - flow.flow
+                side = _reach(residual, r)
+                key = frozenset(side)
+                if key in seen:
+                    continue
+                seen.add(key)
+                inside = [a for a in range(nv) if a in side]
+                outside = [a for a in range(nv) if a not in side]
+                a = max(inside, key=lambda v: y[v])  # the strongest pair across this cut
+                b = max(outside, key=lambda v: y[v])
+                crossing = sum(xe for (i, j), xe in zip(pairs, x, strict=True) if (pos[i] in side) != (pos[j] in side))
+                if crossing < 2 * (y[a] + y[b] - 1) - 1e-4:  # violated in floats, not only after rounding
+                    out.append(({nodes[v] for v in side}, nodes[a], nodes[b]))
+        return out
+
+
+def _reach(residual: Any, source: int) -> set[int]:
+    """Points reachable from `source` along arcs of positive residual capacity."""
+    res = residual.tocsr()
+    seen = {source}
+    todo = [source]
+    while todo:
+        u = todo.pop()
+        start, end = res.indptr[u], res.indptr[u + 1]
+        for v, c in zip(res.indices[start:end], res.data[start:end], strict=True):
+            if c > 0 and int(v) not in seen:
+                seen.add(int(v))
+                todo.append(int(v))
+    return seen
+
+
+def _components(nodes: Sequence[int], edges: Sequence[tuple[int, int]]) -> list[list[int]]:
+    """Connected components of the chosen edges (isolated points are not on any path)."""
+    parent = {v: v for v in nodes}
+
+    def root(v: int) -> int:
+        while parent[v] != v:
+            parent[v] = parent[parent[v]]
+            v = parent[v]
+        return v
+
+    for i, j in edges:
+        parent[root(i)] = root(j)
+    groups: dict[int, list[int]] = {}
+    for v in sorted({v for e in edges for v in e}):
+        groups.setdefault(root(v), []).append(v)
+    return list(groups.values())
+
+
+def _order(edges: Sequence[tuple[int, int]]) -> list[int]:
+    """The cycle order of a set of edges forming one cycle."""
+    nbr: dict[int, list[int]] = {}
+    for i, j in edges:
+        nbr.setdefault(i, []).append(j)
+        nbr.setdefault(j, []).append(i)
+    start = min(nbr)
+    tour, prev = [start], -1
+    while True:
+        cur = tour[-1]
+        nxt = next(v for v in nbr[cur] if v != prev) if prev != -1 else nbr[cur][0]
+        if nxt == start:
+            return tour
+        prev = cur
+        tour.append(nxt)
+
+
 @dataclass(frozen=True)
 class LpResult:
     """Column generation and its certificate: every column's prize sum <= upper < sum(prize) / K."""
@@ -356,9 +575,12 @@ class LpResult:
     exact_calls: int
     seconds: float
     exact_seconds: float
+    pricing: str = "highs"
+    pricing_stats: dict[str, float] = field(default_factory=dict)
 
 
-def lp_bound(dist: Matrix, k: int, cap: float, seconds: float, workers: int = 1, seed: int = 0) -> LpResult:
+def lp_bound(dist: Matrix, k: int, cap: float, seconds: float, workers: int = 1, seed: int = 0,
+             pricing: str = "highs") -> LpResult:
     """Column generation for the set-covering LP of closed paths <= cap, certified by CP-SAT pricing.
 
     With integer prizes p >= 0 and every column's prize sum <= U, k columns cover prize <= k U; so
@@ -370,7 +592,9 @@ def lp_bound(dist: Matrix, k: int, cap: float, seconds: float, workers: int = 1,
     heur = Orienteering(dist, cap, rng)
     cols: list[list[int]] = [[i] for i in range(n)]  # a one-point path always fits
     seen = {frozenset(c) for c in cols}
-    pricer = Pricer(dist, cap, workers)
+    if pricing not in ("highs", "cpsat"):
+        raise ValueError(f"Expected pricing 'highs' or 'cpsat', got {pricing!r}")
+    pricer: Pricer | GsecPricer = GsecPricer(dist, cap) if pricing == "highs" else Pricer(dist, cap, workers)
     iterations, calls, lp_value, exact_s = 0, 0, float(n), 0.0
     status, prize, upper = "none", [PRIZE_SCALE] * n, PRIZE_SCALE * n
 
@@ -414,7 +638,8 @@ def lp_bound(dist: Matrix, k: int, cap: float, seconds: float, workers: int = 1,
         break
     return LpResult(proven=sum(prize) > k * upper, lp_value=lp_value, prize=prize, upper=upper, status=status,
                     iterations=iterations, columns=len(cols), exact_calls=calls,
-                    seconds=time.perf_counter() - began, exact_seconds=exact_s)
+                    seconds=time.perf_counter() - began, exact_seconds=exact_s, pricing=pricing,
+                    pricing_stats=dict(pricer.stats) if isinstance(pricer, GsecPricer) else {})
 
 
 # ---------------------------------------------------------------- cases, files and the command line
@@ -447,12 +672,15 @@ def bound_case(dist: Matrix, k: int, cap: float, seconds: float, workers: int = 
                "certified_columns": sum(lp.prize) / lp.upper if lp.proven else None,
                "last_pricing_status": lp.status, "iterations": lp.iterations, "columns": lp.columns,
                "exact_pricing_calls": lp.exact_calls, "exact_pricing_seconds": lp.exact_seconds,
+               "pricing": lp.pricing, "pricing_stats": lp.pricing_stats,
                "seconds": lp.seconds},
     }
 
 
-def run_case(name: str, k: int, seconds: float, known: Json, workers: int = 1) -> Json:
-    """One real case at its 0.95 target: the proven bound next to the best known solution."""
+def run_case(name: str, k: int, seconds: float, known: Json, workers: int = 1, first_share: float = 0.4,
+             steps: int = 3, mip_share: float = 0.05) -> Json:
+    """One real case: the 0.95 target first; if it is not proven infeasible, bisect between the
+    reference's Held-Karp bound and the target for the largest cap this method proves infeasible."""
     import nodepot_reference as nr  # the instance exactly as the reference search reads it
 
     began = time.perf_counter()
@@ -460,14 +688,24 @@ def run_case(name: str, k: int, seconds: float, known: Json, workers: int = 1) -
     ids = sorted(points)
     dist = distances(np.array([points[s] for s in ids], dtype=np.float64))
     target = float(known["target_longest"])
-    row = bound_case(dist, k, target, seconds, workers)
-    mip = row["mip"]
-    if mip["paths"] is not None:
-        mip["paths"] = [[ids[i] for i in p] for p in mip["paths"]]
+    attempts = [bound_case(dist, k, target, seconds * first_share, workers, mip_share)]
+    low, high = float(known["lower_bound"]), target  # the bisection's ends, not claims
+    while not attempts[0]["proven_infeasible"] and len(attempts) <= steps:
+        cap = (low + high) / 2
+        attempts.append(bound_case(dist, k, cap, seconds * (1 - first_share) / steps, workers, mip_share))
+        low, high = (cap, high) if attempts[-1]["proven_infeasible"] else (low, cap)
+    for row in attempts:
+        if row["mip"]["paths"] is not None:
+            row["mip"]["paths"] = [[ids[i] for i in p] for p in row["mip"]["paths"]]
+    proven = [row["cap"] for row in attempts if row["proven_infeasible"]]
+    bound = max([*proven, *(row["lower_bound"] for row in attempts)])
     return {"instance": name, "k": k, "n": len(ids), "target_longest": target,
             "better_baseline_longest": known["better_baseline_longest"],
             "best_known_longest": known["best_longest"], "reference_lower_bound": known["lower_bound"],
-            **row, "bound_over_target": row["lower_bound"] / target, "seconds": time.perf_counter() - began}
+            "proven_infeasible": attempts[0]["proven_infeasible"],
+            "target_feasible": any(row["target_feasible"] for row in attempts[:1]),
+            "lower_bound": bound, "lower_bound_strict": bool(proven) and bound == max(proven),
+            "bound_over_target": bound / target, "attempts": attempts, "seconds": time.perf_counter() - began}
 
 
 def provenance(argv: Sequence[str]) -> Json:
@@ -509,17 +747,18 @@ def main(argv: Sequence[str] | None = None) -> int:
         row = run_case(name, k, args.seconds, known[name, k], args.workers)
         doc["cases"].append(row)
         print(f"{name} K={k}: target {row['target_longest']:.3f} bound {row['lower_bound']:.3f} "
-              f"proven {row['proven_infeasible']} lp {row['lp']['lp_value']:.4f}; {row['seconds']:.0f} s",
+              f"proven {row['proven_infeasible']} caps {[(round(a['cap'], 3), a['proven_infeasible']) for a in row['attempts']]}; "
+              f"{row['seconds']:.0f} s",
               file=sys.stderr, flush=True)
     doc["wall_s"] = time.perf_counter() - began
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text(json.dumps(doc, indent=1) + "\n")
-    print("| case | target | proven bound | bound / target | infeasible proven | LP value | best known |")
+    print("| case | target | proven bound | bound / target | target proven infeasible | LP value at target | best known |")
     print("|---|---|---|---|---|---|---|")
     for row in doc["cases"]:
         print(f"| {row['instance']} K={row['k']} | {row['target_longest']:.3f} | {row['lower_bound']:.3f} | "
               f"{row['bound_over_target']:.4f} | {'yes' if row['proven_infeasible'] else 'no'} | "
-              f"{row['lp']['lp_value']:.4f} | {row['best_known_longest']:.3f} |")
+              f"{row['attempts'][0]['lp']['lp_value']:.4f} | {row['best_known_longest']:.3f} |")
     return 0
 
 

@@ -122,3 +122,24 @@ def test_the_bound_never_exceeds_the_optimum(raw: list[tuple[int, int]], k: int)
     row = nb.bound_case(dist, k, opt * (1 + 1e-9) + 1e-9, seconds=2.0)
     assert not row["proven_infeasible"]
     assert row["lower_bound"] <= opt * (1 + 1e-9) + 1e-9
+
+
+@settings(max_examples=10, deadline=None)
+@given(st.lists(st.tuples(st.integers(0, 40), st.integers(0, 40)), min_size=4, max_size=7, unique=True),
+       st.lists(st.integers(0, 9), min_size=7, max_size=7), st.floats(20.0, 120.0), st.sampled_from(["highs", "cpsat"]))
+def test_pricing_finds_the_best_column_and_proves_nothing_beats_it(
+    raw: list[tuple[int, int]], prizes: list[int], cap: float, pricing: str
+) -> None:
+    dist = dist_of([(float(x), float(y)) for x, y in raw])
+    prize = prizes[: len(raw)]
+    # the pricers answer for columns with >= 2 points of positive prize (the LP handles one-point ones)
+    multi = [c for c in columns(dist, cap) if sum(prize[i] > 0 for i in c) >= 2]
+    best = max((sum(prize[i] for i in c) for c in multi), default=0)
+    pricer = nb.GsecPricer(dist, cap) if pricing == "highs" else nb.Pricer(dist, cap)
+    status, tour = pricer.find(prize, best + 1, 10.0)
+    assert status == "INFEASIBLE"  # the law the certificate rests on: no column beats the best one
+    if best > 0:
+        status, tour = pricer.find(prize, best, 10.0)
+        assert status == "FEASIBLE" and tour is not None
+        assert sum(prize[i] for i in tour) >= best
+        assert nb.path_length(dist, tour) <= cap * (1 + 1e-6)
