@@ -1,4 +1,5 @@
-"""Search inside one closed path: 2-opt and Or-opt with neighbour lists and don't-look bits."""
+"""Search inside one closed path: 2-opt, Or-opt and segment 3-opt with neighbour lists and
+don't-look bits."""
 
 from __future__ import annotations
 
@@ -54,6 +55,8 @@ class IntraSearch(TourState):
             woken = self._two_opt_at(route, pos, a, cands[a])
             if woken is None:
                 woken = self._or_opt_at(route, pos, a, r, k, cands)
+            if woken is None:
+                woken = self._three_opt_at(route, pos, a, r, k, cands)
             if woken is None:
                 continue
             changed = True
@@ -193,3 +196,111 @@ class IntraSearch(TourState):
         self.budget -= evals
         return None
 
+
+    def _three_opt_at(self, route: list[int], pos: dict[int, int], a: int, r: int, k: int,
+                      cands: dict[int, list[int]]) -> list[int] | None:
+        """A pure 3-opt move that cuts (a, succ a): with the route read as a [b..c] [d..e] f..,
+        reconnect as [d..e] [b..c], [d..e] [c..b], [e..d] [b..c] or [c..b] [e..d] (segments of
+        any length, so it reaches what Or-opt's strings of 1-3 cannot); first improvement, each
+        new edge shorter than the gain so far (the Lin-Kernighan criterion)."""
+        m = len(route)
+        if m < 6:
+            return None
+        xs, ys, sqrt = self.xs, self.ys, math.sqrt
+
+        def dist(u: int, v: int) -> float:
+            ex, ey = xs[u] - xs[v], ys[u] - ys[v]
+            return sqrt(ex * ex + ey * ey)  # _hyp inline
+
+        def near(v: int) -> list[int]:
+            if v not in cands:
+                cands[v] = self._candidates(r, v, k)
+            return cands[v]
+
+        pb = (pos[a] + 1) % m
+        b = route[pb]
+        dab = dist(a, b)
+        evals = 0
+        move: tuple[int, int, int, int] | None = None  # case, rel(c), rel(e), and one more node
+        for x in near(a):
+            dax = dist(a, x)
+            if dax >= dab:
+                break
+            g1 = dab - dax
+            rx = (pos[x] - pb) % m
+            if not 1 <= rx <= m - 2:
+                continue
+            # x as d (cases 1, 2): c = pred(x); e anywhere from d to pred(a).
+            c = route[(pos[x] - 1) % m]
+            gain2 = g1 + dist(c, x)
+            for case, y, other in ((1, b, c), (2, c, b)):
+                for e in near(y):
+                    evals += 1
+                    dye = dist(y, e)
+                    if dye >= gain2:
+                        break
+                    re = (pos[e] - pb) % m
+                    if not rx <= re <= m - 2:
+                        continue
+                    f = route[(pos[e] + 1) % m]
+                    if gain2 - dye + dist(e, f) - dist(other, f) > EPS:
+                        move = (case, rx - 1, re, f)
+                        break
+                if move:
+                    break
+            if move:
+                break
+            # x as c (case 4): d = succ(x); e from d to pred(a); new edges (b, e) and (d, f).
+            if rx <= m - 3:
+                d = route[(pos[x] + 1) % m]
+                gain2 = g1 + dist(x, d)
+                for e in near(b):
+                    evals += 1
+                    dbe = dist(b, e)
+                    if dbe >= gain2:
+                        break
+                    re = (pos[e] - pb) % m
+                    if not rx + 1 <= re <= m - 2:
+                        continue
+                    f = route[(pos[e] + 1) % m]
+                    if gain2 - dbe + dist(e, f) - dist(d, f) > EPS:
+                        move = (4, rx, re, f)
+                        break
+                if move:
+                    break
+            # x as e (case 3): f = succ(x); d between succ(b) and e; new edges (d, b) and (c, f).
+            f = route[(pos[x] + 1) % m]
+            gain2 = g1 + dist(x, f)
+            for d in near(b):
+                evals += 1
+                ddb = dist(d, b)
+                if ddb >= gain2:
+                    break
+                rd = (pos[d] - pb) % m
+                if not 1 <= rd <= rx:
+                    continue
+                c = route[(pos[d] - 1) % m]
+                if gain2 - ddb + dist(c, d) - dist(c, f) > EPS:
+                    move = (3, rd - 1, rx, f)
+                    break
+            if move:
+                break
+        self.budget -= evals
+        if move is None:
+            return None
+        case, rc, re, f = move
+        rot = route[pb:] + route[:pb]  # b first, a last
+        s1, s2, s3 = rot[:rc + 1], rot[rc + 1:re + 1], rot[re + 1:]
+        if case == 1:
+            new = s2 + s1
+        elif case == 2:
+            new = s2 + s1[::-1]
+        elif case == 3:
+            new = s2[::-1] + s1
+        else:
+            new = s1[::-1] + s2[::-1]
+        woken = [a, b, s1[-1], s2[0], s2[-1], f]
+        route[:] = new + s3
+        pos.clear()
+        pos.update((v, t) for t, v in enumerate(route))
+        return woken

@@ -43,6 +43,41 @@ def test_or_opt_moves_a_stray_sensor_home() -> None:
     assert {route[i - 1], route[(i + 1) % 6]} == {0, 1}
 
 
+def test_three_opt_improves_a_route_that_two_opt_and_or_opt_leave() -> None:
+    # Found by random search: a 2-opt and Or-opt local optimum (neither finds a move here: Or-opt
+    # prunes the relocation of sensor 2 by its gain criterion, the 3-opt's second edge finds it).
+    pts = [(17, 6), (10, 10), (16, 12), (18, 15), (3, 4), (20, 14), (16, 17), (18, 16), (17, 0)]
+    route = [8, 0, 5, 3, 7, 6, 2, 1, 4]
+    t = make(pts, [list(route)])
+    pos = {v: i for i, v in enumerate(route)}
+    for a in route:
+        assert t._two_opt_at(t.routes[0], pos, a, t._candidates(0, a, 8)) is None
+        assert t._or_opt_at(t.routes[0], pos, a, 0, 8, {}) is None
+    before = t.lengths[0]
+    assert t.optimise_route(0, 8)
+    assert t.lengths[0] < before - 0.09
+    assert sorted(t.routes[0]) == list(range(9))
+
+
+@settings(max_examples=60, deadline=None)
+@given(pts=st.lists(st.tuples(st.integers(0, 50), st.integers(0, 50)), min_size=6, max_size=16,
+                    unique=True), data=st.data())
+def test_three_opt_moves_shorten_the_route_by_what_they_claim(
+    pts: list[tuple[int, int]], data: st.DataObject,
+) -> None:
+    n = len(pts)
+    route = data.draw(st.permutations(list(range(n))))
+    t = make([(float(x), float(y)) for x, y in pts], [list(route)])
+    pos = {v: i for i, v in enumerate(t.routes[0])}
+    for a in list(t.routes[0]):
+        before = t.route_length(t.routes[0])
+        woken = t._three_opt_at(t.routes[0], pos, a, 0, 4, {})
+        assert sorted(t.routes[0]) == list(range(n))
+        assert all(t.routes[0][i] == v for v, i in pos.items())
+        after = t.route_length(t.routes[0])
+        assert after < before if woken is not None else after == before
+
+
 def test_balance_relocates_from_the_long_path_to_the_short_one() -> None:
     # Route 0 holds three sensors of a tight group at x = 0 and one at x = 9 next to route 1.
     pts = [(0, 0), (0, 1), (1, 0), (9, 0), (10, 0), (10, 1)]
