@@ -230,44 +230,32 @@ class IntraSearch(TourState):
             rx = (pos[x] - pb) % m
             if not 1 <= rx <= m - 2:
                 continue
-            # x as d (cases 1, 2): c = pred(x); e anywhere from d to pred(a).
+            # x as d (cases 1, 2: c = pred(x)) or as c (case 4: d = succ(x)); then e from the
+            # first node after the cut to pred(a), f = succ(e): the new edge at y is (y, e), the
+            # closing one (other, f). Each: case, y, other, first rel(e), rel(c), gain so far.
             c = route[(pos[x] - 1) % m]
             gain2 = g1 + dist(c, x)
-            for case, y, other in ((1, b, c), (2, c, b)):
+            options = [(1, b, c, rx, rx - 1, gain2), (2, c, b, rx, rx - 1, gain2)]
+            if rx <= m - 3:
+                d = route[(pos[x] + 1) % m]
+                options.append((4, b, d, rx + 1, rx, g1 + dist(x, d)))
+            for case, y, other, lo, rc, gain2 in options:
                 for e in near(y):
                     evals += 1
                     dye = dist(y, e)
                     if dye >= gain2:
                         break
                     re = (pos[e] - pb) % m
-                    if not rx <= re <= m - 2:
+                    if not lo <= re <= m - 2:
                         continue
                     f = route[(pos[e] + 1) % m]
                     if gain2 - dye + dist(e, f) - dist(other, f) > EPS:
-                        move = (case, rx - 1, re, f)
+                        move = (case, rc, re, f)
                         break
                 if move:
                     break
             if move:
                 break
-            # x as c (case 4): d = succ(x); e from d to pred(a); new edges (b, e) and (d, f).
-            if rx <= m - 3:
-                d = route[(pos[x] + 1) % m]
-                gain2 = g1 + dist(x, d)
-                for e in near(b):
-                    evals += 1
-                    dbe = dist(b, e)
-                    if dbe >= gain2:
-                        break
-                    re = (pos[e] - pb) % m
-                    if not rx + 1 <= re <= m - 2:
-                        continue
-                    f = route[(pos[e] + 1) % m]
-                    if gain2 - dbe + dist(e, f) - dist(d, f) > EPS:
-                        move = (4, rx, re, f)
-                        break
-                if move:
-                    break
             # x as e (case 3): f = succ(x); d between succ(b) and e; new edges (d, b) and (c, f).
             f = route[(pos[x] + 1) % m]
             gain2 = g1 + dist(x, f)
