@@ -43,6 +43,7 @@ class IntraSearch(TourState):
         if not order:
             return False
         cands: dict[int, list[int]] = {}
+        cdist: dict[int, list[float]] = {}  # distances to cands, for the 3-opt's gain tests
         pos = {v: i for i, v in enumerate(route)}
         queue = deque(order)
         queued = set(order)
@@ -56,7 +57,7 @@ class IntraSearch(TourState):
             if woken is None:
                 woken = self._or_opt_at(route, pos, a, r, k, cands)
             if woken is None:
-                woken = self._three_opt_at(route, pos, a, r, k, cands)
+                woken = self._three_opt_at(route, pos, a, r, k, cands, cdist)
             if woken is None:
                 continue
             changed = True
@@ -197,8 +198,25 @@ class IntraSearch(TourState):
         return None
 
 
+    def _near(self, r: int, v: int, k: int, cands: dict[int, list[int]],
+              cdist: dict[int, list[float]]) -> tuple[list[int], list[float]]:
+        """v's candidates on route r and their distances to v (cached for one optimise_route)."""
+        ds = cdist.get(v)
+        if ds is None:
+            if v not in cands:
+                cands[v] = self._candidates(r, v, k)
+            xs, ys, sqrt = self.xs, self.ys, math.sqrt
+            vx, vy = xs[v], ys[v]
+            ds = []
+            for c in cands[v]:
+                ex, ey = xs[c] - vx, ys[c] - vy
+                ds.append(sqrt(ex * ex + ey * ey))  # _hyp inline
+            cdist[v] = ds
+        return cands[v], ds
+
     def _three_opt_at(self, route: list[int], pos: dict[int, int], a: int, r: int, k: int,
-                      cands: dict[int, list[int]]) -> list[int] | None:
+                      cands: dict[int, list[int]], cdist: dict[int, list[float]]
+                      ) -> list[int] | None:
         """A pure 3-opt move that cuts (a, succ a): with the route read as a [b..c] [d..e] f..,
         reconnect as [d..e] [b..c], [d..e] [c..b], [e..d] [b..c] or [c..b] [e..d] (segments of
         any length, so it reaches what Or-opt's strings of 1-3 cannot); first improvement, each
@@ -207,23 +225,16 @@ class IntraSearch(TourState):
         if m < 6:
             return None
         xs, ys, sqrt = self.xs, self.ys, math.sqrt
-
-        def dist(u: int, v: int) -> float:
-            ex, ey = xs[u] - xs[v], ys[u] - ys[v]
-            return sqrt(ex * ex + ey * ey)  # _hyp inline
-
-        def near(v: int) -> list[int]:
-            if v not in cands:
-                cands[v] = self._candidates(r, v, k)
-            return cands[v]
-
         pb = (pos[a] + 1) % m
         b = route[pb]
-        dab = dist(a, b)
+        ex, ey = xs[a] - xs[b], ys[a] - ys[b]
+        dab = sqrt(ex * ex + ey * ey)  # _hyp inline, as below
+        near_a, dist_a = self._near(r, a, k, cands, cdist)
+        if not dist_a or dist_a[0] >= dab:
+            return None  # a's nearest candidate is no closer than b: no first edge gains
         evals = 0
         move: tuple[int, int, int, int] | None = None  # case, rel(c), rel(e), and one more node
-        for x in near(a):
-            dax = dist(a, x)
+        for x, dax in zip(near_a, dist_a, strict=True):
             if dax >= dab:
                 break
             g1 = dab - dax
@@ -234,22 +245,27 @@ class IntraSearch(TourState):
             # first node after the cut to pred(a), f = succ(e): the new edge at y is (y, e), the
             # closing one (other, f). Each: case, y, other, first rel(e), rel(c), gain so far.
             c = route[(pos[x] - 1) % m]
-            gain2 = g1 + dist(c, x)
+            ex, ey = xs[c] - xs[x], ys[c] - ys[x]
+            gain2 = g1 + sqrt(ex * ex + ey * ey)
             options = [(1, b, c, rx, rx - 1, gain2), (2, c, b, rx, rx - 1, gain2)]
             if rx <= m - 3:
                 d = route[(pos[x] + 1) % m]
-                options.append((4, b, d, rx + 1, rx, g1 + dist(x, d)))
+                ex, ey = xs[d] - xs[x], ys[d] - ys[x]
+                options.append((4, b, d, rx + 1, rx, g1 + sqrt(ex * ex + ey * ey)))
             for case, y, other, lo, rc, gain2 in options:
-                for e in near(y):
+                near_y, dist_y = self._near(r, y, k, cands, cdist)
+                ox, oy = xs[other], ys[other]
+                for e, dye in zip(near_y, dist_y, strict=True):
                     evals += 1
-                    dye = dist(y, e)
                     if dye >= gain2:
                         break
                     re = (pos[e] - pb) % m
                     if not lo <= re <= m - 2:
                         continue
                     f = route[(pos[e] + 1) % m]
-                    if gain2 - dye + dist(e, f) - dist(other, f) > EPS:
+                    fx, fy = xs[f], ys[f]
+                    ex, ey, gx, gy = xs[e] - fx, ys[e] - fy, ox - fx, oy - fy
+                    if gain2 - dye + sqrt(ex * ex + ey * ey) - sqrt(gx * gx + gy * gy) > EPS:
                         move = (case, rc, re, f)
                         break
                 if move:
@@ -258,17 +274,21 @@ class IntraSearch(TourState):
                 break
             # x as e (case 3): f = succ(x); d between succ(b) and e; new edges (d, b) and (c, f).
             f = route[(pos[x] + 1) % m]
-            gain2 = g1 + dist(x, f)
-            for d in near(b):
+            fx, fy = xs[f], ys[f]
+            ex, ey = xs[x] - fx, ys[x] - fy
+            gain2 = g1 + sqrt(ex * ex + ey * ey)
+            near_b, dist_b = self._near(r, b, k, cands, cdist)
+            for d, ddb in zip(near_b, dist_b, strict=True):
                 evals += 1
-                ddb = dist(d, b)
                 if ddb >= gain2:
                     break
                 rd = (pos[d] - pb) % m
                 if not 1 <= rd <= rx:
                     continue
                 c = route[(pos[d] - 1) % m]
-                if gain2 - ddb + dist(c, d) - dist(c, f) > EPS:
+                cx, cy = xs[c], ys[c]
+                ex, ey, gx, gy = cx - xs[d], cy - ys[d], cx - fx, cy - fy
+                if gain2 - ddb + sqrt(ex * ex + ey * ey) - sqrt(gx * gx + gy * gy) > EPS:
                     move = (3, rd - 1, rx, f)
                     break
             if move:

@@ -71,7 +71,7 @@ def test_three_opt_moves_shorten_the_route_by_what_they_claim(
     pos = {v: i for i, v in enumerate(t.routes[0])}
     for a in list(t.routes[0]):
         before = t.route_length(t.routes[0])
-        woken = t._three_opt_at(t.routes[0], pos, a, 0, 4, {})
+        woken = t._three_opt_at(t.routes[0], pos, a, 0, 4, {}, {})
         assert sorted(t.routes[0]) == list(range(n))
         assert all(t.routes[0][i] == v for v, i in pos.items())
         after = t.route_length(t.routes[0])
