@@ -580,13 +580,15 @@ class LpResult:
 
 
 def lp_bound(dist: Matrix, k: int, cap: float, seconds: float, workers: int = 1, seed: int = 0,
-             pricing: str = "highs") -> LpResult:
+             pricing: str = "highs", heuristic_share: float = 0.5) -> LpResult:
     """Column generation for the set-covering LP of closed paths <= cap, certified by CP-SAT pricing.
 
     With integer prizes p >= 0 and every column's prize sum <= U, k columns cover prize <= k U; so
     sum(p) > k U means no k paths <= cap visit every point."""
     began = time.perf_counter()
     stop = began + seconds
+    # past this the heuristic stops: on 99 points its columns alone can fill the budget
+    heuristic_until = began + seconds * heuristic_share
     n = len(dist)
     rng = np.random.default_rng(seed)
     heur = Orienteering(dist, cap, rng)
@@ -618,9 +620,10 @@ def lp_bound(dist: Matrix, k: int, cap: float, seconds: float, workers: int = 1,
         pi = np.maximum(-np.asarray(res.ineqlin.marginals, dtype=np.float64), 0.0)
         basis = [cols[c] for c in np.nonzero(res.x > 1e-9)[0]]
         starts = [*basis, *([int(i)] for i in rng.choice(n, size=min(n, 4), replace=False))]
-        added = sum(add(t) for s in starts for t in heur.search(s, pi, rounds=6) if float(pi[t].sum()) > 1 + EPS)
-        if added:
-            continue
+        if time.perf_counter() < heuristic_until:
+            added = sum(add(t) for s in starts for t in heur.search(s, pi, rounds=6) if float(pi[t].sum()) > 1 + EPS)
+            if added:
+                continue
         # exact pricing on prizes rounded up: a column > sum / k, a column > 1 (LP not optimal), or a proof
         p = [math.ceil(x * PRIZE_SCALE) for x in pi]
         target = (sum(p) - 1) // k  # sum(p) > k x target
