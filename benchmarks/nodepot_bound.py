@@ -32,14 +32,10 @@ from __future__ import annotations
 import argparse
 import json
 import math
-import os
-import platform
-import subprocess
 import sys
 import time
 from collections.abc import Sequence
 from dataclasses import dataclass, field
-from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any
 
@@ -712,19 +708,13 @@ def run_case(name: str, k: int, seconds: float, known: Json, workers: int = 1, f
 
 
 def provenance(argv: Sequence[str]) -> Json:
-    """Command, date, commit and machine of a run."""
-
-    def git(*args: str) -> str:
-        proc = subprocess.run(["git", *args], cwd=REPO, capture_output=True, text=True, timeout=30, check=False)
-        return proc.stdout.strip()
-
+    """Command, date, commit and machine of a run (nodepot_reference's, plus the solvers' versions)."""
     from importlib.metadata import version
 
-    return {"command": " ".join(["python", "benchmarks/nodepot_bound.py", *argv]),
-            "date": datetime.now(UTC).isoformat(timespec="seconds"), "commit": git("rev-parse", "--short", "HEAD"),
-            "dirty": git("status", "--porcelain", "--", "benchmarks/nodepot_bound.py").splitlines(),
-            "python": platform.python_version(), "ortools": version("ortools"), "scipy": version("scipy"),
-            "cpus": os.cpu_count(), "load_avg_at_start": list(os.getloadavg())}
+    import nodepot_reference as nr
+
+    return {**nr.provenance(argv, "benchmarks/nodepot_bound.py", ("benchmarks/nodepot_bound.py",)),
+            "ortools": version("ortools"), "scipy": version("scipy")}
 
 
 def main(argv: Sequence[str] | None = None) -> int:

@@ -497,18 +497,21 @@ def check_file(doc: Json) -> None:
             raise ValueError(f"{row['instance']}/{row['k']}: longest {ev.longest} vs {row['best_longest']}")
 
 
-def provenance(argv: Sequence[str]) -> Json:
-    """Command, date, commit and machine of a run."""
+WATCHED = ("planner", "benchmarks/baselines.py", "benchmarks/planner_bench.py", "benchmarks/nodepot_reference.py")
+
+
+def provenance(argv: Sequence[str], script: str = "benchmarks/nodepot_reference.py",
+               watched: Sequence[str] = WATCHED) -> Json:
+    """Command, date, commit and machine of a run of `script` (also for nodepot_bound.py)."""
 
     def git(*args: str) -> str:
         proc = subprocess.run(["git", *args], cwd=REPO, capture_output=True, text=True, timeout=30, check=False)
         return proc.stdout.strip()
 
-    return {"command": " ".join(["python", "benchmarks/nodepot_reference.py", *argv]),
+    return {"command": " ".join(["python", script, *argv]),
             "date": datetime.now(UTC).isoformat(timespec="seconds"), "commit": git("rev-parse", "--short", "HEAD"),
             # uncommitted changes in the code the numbers depend on (empty for a clean run)
-            "dirty": git("status", "--porcelain", "--", "planner", "benchmarks/baselines.py",
-                         "benchmarks/planner_bench.py", "benchmarks/nodepot_reference.py").splitlines(),
+            "dirty": git("status", "--porcelain", "--", *watched).splitlines(),
             "python": platform.python_version(), "cpus": os.cpu_count(),
             "load_avg_at_start": list(os.getloadavg())}
 
