@@ -197,7 +197,6 @@ class IntraSearch(TourState):
         self.budget -= evals
         return None
 
-
     def _near(self, r: int, v: int, k: int, cands: dict[int, list[int]],
               cdist: dict[int, list[float]]) -> tuple[list[int], list[float]]:
         """v's candidates on route r and their distances to v (cached for one optimise_route)."""

@@ -18,7 +18,7 @@ class PlannerParams:
     kmeans_iterations: int = 60  # Lloyd rounds; K-means settles in well under this on fields
     seed_swaps: int = 0  # maximin replacement steps; 0 means 4 K (it stops when it stops growing)
     max_evaluations: int = 20_000_000  # move budget: candidate moves evaluated in one call
-    rounds: int = 8  # alternations of inter-path balancing and intra-path 2-opt / Or-opt
+    rounds: int = 8  # alternations of inter-path balancing and intra-path search
     # Ruin-and-recreate rounds after local search; -1 means auto: clamp(400000 // N, 100, 1000),
     # 0.3-2.5 s on fields of 50-100 sensors (min-max with a depot is the slowest), ~0.2 s at
     # N = 1000, a few per cent of the time at N = 10000; no-depot min-max gets up to 2500
@@ -80,7 +80,7 @@ class PlannerParams:
         n = max(n, 1)
         if self.minmax and self.depot is None:
             # No-depot min-max fields of ~1000 sensors need more rounds to land reliably
-            # (benchmarks/RESULTS.md, planner notes, "Min-max budget"): 1000 up to N = 400,
+            # (benchmarks/RESULTS.md, Planner, "Not met", item 1): 1000 up to N = 400,
             # 2500 at N = 1000, then falling as 1/N (250 at N = 10000).
             return max(100, min(2500, max(1000, 5 * n // 2), 2_500_000 // n))
         return min(1000, max(100, 400_000 // n))

@@ -67,11 +67,9 @@ def _retire(tours: Tours, rng: Stream) -> tuple[list[int], set[int]] | None:
     return removed, seeds
 
 
-def _ruin_near(
-    tours: Tours, rng: Stream, biggest: int, reoptimise: Callable[[Tours, set[int], set[int]], object],
-) -> None:
+def _ruin_near(tours: Tours, rng: Stream, biggest: int) -> tuple[list[int], set[int]]:
     """Remove a disc or strings of 2..biggest sensors (near the longest path half the time under
-    min-max), reinsert them greedily in random order, re-optimise what changed."""
+    min-max); return them for reinsertion, with the sensors to re-optimise."""
     n, k = tours.n, len(tours.routes)
     if tours.minmax and rng.random() < 0.5:
         longest = max(range(k), key=lambda r: (tours.lengths[r], -r))
@@ -90,9 +88,7 @@ def _ruin_near(
         at = tours.pos[v]
         seeds.update((route[at - 1], route[(at + 1) % len(route)]))
         tours.remove(v)
-    for t in rng.permutation(len(removed)):
-        tours.best_insert(removed[int(t)])
-    reoptimise(tours, set(tours.changed), seeds)
+    return removed, seeds
 
 
 def _score(key: tuple[float, float], minmax: bool, k: int) -> float:
@@ -134,13 +130,10 @@ def ruin_and_recreate(
         lengths = tours.lengths
         lopsided = k > 1 and min(lengths) < LOPSIDED * max(lengths)
         retired = _retire(tours, rng) if lopsided and rng.random() < RETIRE else None
-        if retired is not None:
-            removed, seeds = retired
-            for t in rng.permutation(len(removed)):
-                tours.best_insert(removed[int(t)])
-            reoptimise(tours, set(tours.changed), seeds)
-        else:
-            _ruin_near(tours, rng, biggest, reoptimise)
+        removed, seeds = retired if retired is not None else _ruin_near(tours, rng, biggest)
+        for t in rng.permutation(len(removed)):
+            tours.best_insert(removed[int(t)])
+        reoptimise(tours, set(tours.changed), seeds)
         changed = set(tours.changed)
         key = tours.key()
         score = _score(key, tours.minmax, k)
