@@ -61,12 +61,14 @@ _EFFORT_FIELDS = ("neighbours", "kmeans_iterations", "rounds", "max_evaluations"
 
 
 def _with_effort(params: PlannerParams, effort: str, budget: int | None,
-                 starts: int = 1) -> PlannerParams:
+                 starts: int | None = None) -> PlannerParams:
     """`params` with the search effort of a preset, a move budget and a number of starts."""
     chosen = EFFORTS[effort]
-    if starts < 1:
-        raise InputError(f"Expected --starts >= 1, got {starts}")
-    params = replace(params, starts=starts, **{f: getattr(chosen, f) for f in _EFFORT_FIELDS})
+    if starts is not None:
+        if starts < 1:
+            raise InputError(f"Expected --starts >= 1, got {starts}")
+        params = replace(params, starts=starts)
+    params = replace(params, **{f: getattr(chosen, f) for f in _EFFORT_FIELDS})
     if budget is not None:
         if budget < 1:
             raise InputError(f"Expected --budget >= 1, got {budget}")
@@ -92,8 +94,10 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--depot", help="X,Y: every path starts and ends there")
     p.add_argument("--seed", type=int, default=0, help="seeds the initial sensor choice")
     _search_flags(p)
-    p.add_argument("--starts", type=int, default=1,
-                   help="independent starts from seeds S, S+1, ...; the best plan wins")
+    p.add_argument("--starts", type=int,
+                   help="independent starts from seeds S, S+1, ..., each with the whole budget; "
+                        "the best plan wins (default: auto, up to 4 starts sharing one start's "
+                        "rounds on small fields)")
     p.add_argument("--out", help="plan JSON file (default: stdout)")
     p.add_argument("--png", help="draw the plan to this PNG file")
     a = sub.add_parser("adapt", help="adapt a plan to new sensors and UAVs (paper 2.2)")

@@ -5,6 +5,9 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+MAX_SPLIT = 4  # auto starts share one start's rounds among at most this many starts ...
+SPLIT_ROUNDS_PER_SENSOR = 3  # ... while each keeps at least this many rounds per sensor
+
 
 @dataclass(frozen=True, slots=True)
 class PlannerParams:
@@ -26,7 +29,9 @@ class PlannerParams:
     perturbations: int = -1
     # Independent starts: the whole search from seeds seed .. seed + starts - 1, the best plan
     # kept (ties: the lowest seed). Each start has its own move budget; time grows linearly.
-    starts: int = 1
+    # -1 means auto: one start's ruin-and-recreate rounds shared by up to 4 starts while each
+    # still gets SPLIT_ROUNDS_PER_SENSOR x N rounds (small fields; search_starts).
+    starts: int = -1
     # Ruin-and-recreate acceptance: the relative worsening a round may bring at first, falling
     # to 0; -1 means auto: 0.02 under min-max (wide plateaus), 0.01 on sum D^a (smooth).
     acceptance: float = -1.0
@@ -62,8 +67,8 @@ class PlannerParams:
         if not (self.acceptance == -1 or 0.0 <= self.acceptance <= 1.0):
             raise ValueError(f"Expected acceptance -1 (auto) or in [0, 1], got {self.acceptance}")
         object.__setattr__(self, "acceptance", float(self.acceptance))
-        if self.starts < 1:
-            raise ValueError(f"Expected starts >= 1, got {self.starts}")
+        if not (self.starts == -1 or self.starts >= 1):
+            raise ValueError(f"Expected starts -1 (auto) or >= 1, got {self.starts}")
         if self.perturbations < -1:
             raise ValueError(f"Expected perturbations >= -1, got {self.perturbations}")
 
@@ -84,6 +89,20 @@ class PlannerParams:
             # 2500 at N = 1000, then falling as 1/N (250 at N = 10000).
             return max(100, min(2500, max(1000, 5 * n // 2), 2_500_000 // n))
         return min(1000, max(100, 400_000 // n))
+
+    def search_starts(self, n: int) -> tuple[int, int]:
+        """(starts, ruin-and-recreate rounds per start) for a field of n sensors.
+
+        On small fields one start's search settles into one basin long before its rounds run
+        out (eil76 K = 3, no depot, min-max: 1.000-1.013 of the best known over six seeds),
+        so auto shares those rounds among up to MAX_SPLIT starts from seeds seed, seed + 1, ...
+        (1.000 on all six in the same time; benchmarks/RESULTS.md, Planner, "Not met").
+        """
+        rounds = self.perturbation_rounds(n)
+        if self.starts >= 1:
+            return self.starts, rounds
+        split = max(1, min(MAX_SPLIT, rounds // (SPLIT_ROUNDS_PER_SENSOR * max(n, 1))))
+        return split, rounds // split
 
 
 FAST = PlannerParams(neighbours=8, kmeans_iterations=20, rounds=3, max_evaluations=2_000_000,

@@ -151,9 +151,10 @@ def _plan(sensors: Mapping[str, Point], uavs: Sequence[str], params: PlannerPara
     ids, ulist = check_inputs(sensors, uavs)
     n = len(ids)
     xy = np.array([sensors[s] for s in ids], dtype=np.float64).reshape(n, 2)
-    best = tours_to_plan(_search(xy, len(ulist), params), ids, ulist, sensors, params)
-    for start in range(1, params.starts):
-        tours = _search(xy, len(ulist), replace(params, seed=params.seed + start))
+    starts, rounds = params.search_starts(n)
+    best = tours_to_plan(_search(xy, len(ulist), params, rounds), ids, ulist, sensors, params)
+    for start in range(1, starts):
+        tours = _search(xy, len(ulist), replace(params, seed=params.seed + start), rounds)
         candidate = tours_to_plan(tours, ids, ulist, sensors, params)
         # Compared on the lengths the plan states (recomputed from coordinates, so equal
         # plans compare equal); strict, so on a tie the lower seed stays.
@@ -163,7 +164,7 @@ def _plan(sensors: Mapping[str, Point], uavs: Sequence[str], params: PlannerPara
     return best
 
 
-def _search(xy: np.ndarray, k: int, params: PlannerParams) -> Tours:
+def _search(xy: np.ndarray, k: int, params: PlannerParams, rounds: int) -> Tours:
     """One start: seeds, K-means, hulls and insertion, local search, ruin and recreate."""
     n = len(xy)
     routes: list[list[int]] = [[] for _ in range(k)]
@@ -179,7 +180,6 @@ def _search(xy: np.ndarray, k: int, params: PlannerParams) -> Tours:
             routes[r] = [int(members[t]) for t in local]
     tours = build_tours(xy, routes, params)
     improve(tours, set(range(k)), None, params)
-    rounds = params.perturbation_rounds(n)
     if rounds:
         quick = replace(params, rounds=2)
         ruin_and_recreate(

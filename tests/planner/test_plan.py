@@ -80,7 +80,7 @@ def test_acceptance_defaults_to_the_objectives_threshold() -> None:
         ({"seed": -1}, "seed >= 0"),
         ({"depot": (math.nan, 0.0)}, "depot"),
         ({"max_evaluations": -1}, "max_evaluations >= 0"),
-        ({"starts": 0}, "starts >= 1"),
+        ({"starts": 0}, "starts -1 \\(auto\\) or >= 1"),
         ({"acceptance": 1.5}, "acceptance"),
         ({"acceptance": "high"}, "acceptance"),
     ],
@@ -167,7 +167,8 @@ def test_search_never_worsens_the_construction(
 def test_starts_keep_the_best_of_their_seeds(
     sensors: dict[str, tuple[float, float]], k: int, minmax: bool
 ) -> None:
-    one = [plan(sensors, uav_ids(k), PlannerParams(minmax=minmax, seed=s, perturbations=10))
+    one = [plan(sensors, uav_ids(k), PlannerParams(minmax=minmax, seed=s, perturbations=10,
+                                                   starts=1))
            for s in (3, 4, 5)]
     best = plan(sensors, uav_ids(k), PlannerParams(minmax=minmax, seed=3, starts=3,
                                                   perturbations=10))
@@ -177,6 +178,20 @@ def test_starts_keep_the_best_of_their_seeds(
         return (max(p.lengths), math.fsum(p.lengths)) if minmax else (p.cost, 0.0)  # as plan()
     least = min(key(p) for p in one)
     assert best == next(p for p in one if key(p) == least)
+
+
+def test_auto_starts_share_one_starts_rounds_on_small_fields(
+    field124: dict[str, tuple[float, float]],
+) -> None:
+    auto = PlannerParams(minmax=True)
+    assert auto.search_starts(76) == (4, 250)  # 1000 rounds, at least 3 per sensor each
+    assert auto.search_starts(400) == (1, 1000)
+    assert auto.search_starts(10_000) == (1, 250)
+    assert PlannerParams(minmax=True, starts=2).search_starts(76) == (2, 1000)  # explicit: whole
+    assert PlannerParams(perturbations=0).search_starts(76) == (1, 0)  # FAST: nothing to share
+    # N = 124, sum D^4: 1000 rounds shared by two starts, the same plan as asking for them.
+    shared = plan(field124, uav_ids(10), PlannerParams())
+    assert shared == plan(field124, uav_ids(10), PlannerParams(starts=2, perturbations=500))
 
 
 def test_field124_matches_the_papers_subnet_sizes(
