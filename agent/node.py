@@ -39,8 +39,8 @@ from agent.events import (
 )
 from agent.planning import Planner
 from shared_state.exceptions import Exceptions, exceptions
+from shared_state.links import MAX_READINGS
 from shared_state.merge import apply, apply_all, merge, ops_records
-from shared_state.messages import MAX_READINGS
 from shared_state.model import (
     FleetState,
     Hlc,

@@ -30,21 +30,16 @@ from agent.transport import (
 )
 from agent.vehicle import PathFollower, Vehicle
 from shared_state import wire
-from shared_state.messages import (
+from shared_state.links import (
     Beacon,
     DataAck,
     DataMsg,
     FieldQuery,
     FieldReply,
-    Gossip,
-    Message,
     OpsCommand,
-    PlanMsg,
     SimControl,
-    StateQuery,
-    StateReply,
-    Status,
 )
+from shared_state.messages import Gossip, Message, PlanMsg, StateQuery, StateReply, Status
 from shared_state.model import FleetState
 from shared_state.sync import VersionVector
 

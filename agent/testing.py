@@ -20,7 +20,8 @@ from typing import Any
 from agent.cli import parse_peers
 from agent.zenoh_transport import SessionSpec, TlsSpec, open_session
 from shared_state import wire
-from shared_state.messages import Message, OpsCommand, PlanMsg, SimControl, StateReply, Status
+from shared_state.links import OpsCommand, SimControl
+from shared_state.messages import Message, PlanMsg, StateReply, Status
 from shared_state.plan import PlanRecord
 
 REPO = Path(__file__).resolve().parent.parent

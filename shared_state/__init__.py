@@ -2,24 +2,19 @@
 
 from shared_state.canonical import canonical_bytes, digest, plan_digest
 from shared_state.exceptions import Exceptions, exceptions
-from shared_state.merge import apply, apply_all, merge, merge_all, ops_records
-from shared_state.messages import (
+from shared_state.links import (
     Beacon,
     DataAck,
     DataMsg,
     FieldQuery,
     FieldReply,
-    Gossip,
-    Message,
     OpsCommand,
-    PlanMsg,
     Reading,
     SensorSpec,
     SimControl,
-    StateQuery,
-    StateReply,
-    Status,
 )
+from shared_state.merge import apply, apply_all, merge, merge_all, ops_records
+from shared_state.messages import Gossip, Message, PlanMsg, StateQuery, StateReply, Status
 from shared_state.model import (
     FleetState,
     Hlc,

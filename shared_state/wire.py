@@ -7,7 +7,22 @@ from typing import Any, TypeVar, overload
 import msgpack
 
 from shared_state.canonical import canonical_bytes
-from shared_state.messages import KINDS, Message
+from shared_state.links import (
+    Beacon,
+    DataAck,
+    DataMsg,
+    FieldQuery,
+    FieldReply,
+    OpsCommand,
+    SimControl,
+)
+from shared_state.messages import Gossip, Message, PlanMsg, StateQuery, StateReply, Status
+
+# The kinds the decoder accepts, by their "k": every message of messages.py and links.py.
+MESSAGE_TYPES: tuple[type[Message], ...] = (
+    Status, Gossip, PlanMsg, StateQuery, StateReply, OpsCommand, FieldQuery, FieldReply,
+    Beacon, DataMsg, DataAck, SimControl)
+KINDS: dict[str, type[Message]] = {t.KIND: t for t in MESSAGE_TYPES}
 
 WIRE_VERSION = 1  # append-only: new kinds or versions are added, never changed in place
 VERSIONS = frozenset({1})  # versions this decoder understands; others raise DecodeError

@@ -22,7 +22,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from shared_state.messages import Beacon, FieldQuery, FieldReply, Reading
+from shared_state.links import Beacon, FieldQuery, FieldReply, Reading
 from shared_state.wire import DecodeError, decode, encode
 from sim_harness import zconf
 from sim_harness.proc import JsonLines, command_queue, ready

@@ -16,7 +16,7 @@ import queue
 from pathlib import Path
 from typing import Any
 
-from shared_state.messages import DataAck, DataMsg
+from shared_state.links import DataAck, DataMsg
 from shared_state.wire import DecodeError, decode, encode
 from sim_harness import zconf
 from sim_harness.proc import JsonLines, command_queue, read_jsonl, ready

@@ -20,7 +20,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from shared_state.messages import Gossip, OpsCommand, PlanMsg, SimControl, StateReply, Status
+from shared_state.links import OpsCommand, SimControl
+from shared_state.messages import Gossip, PlanMsg, StateReply, Status
 from shared_state.wire import DecodeError, decode, encode
 from sim_harness import zconf
 from sim_harness.proc import JsonLines, command_queue, ready

@@ -13,7 +13,8 @@ import pytest
 
 from agent.testing import REPO, Fleet
 from shared_state import wire
-from shared_state.messages import OpsCommand, PlanMsg, SensorSpec, SimControl
+from shared_state.links import OpsCommand, SensorSpec, SimControl
+from shared_state.messages import PlanMsg
 from tests.agent.conftest import converged, observe
 from tests.conftest import FIELD124, wait_until
 

@@ -11,7 +11,7 @@ from agent.config import FAST
 from agent.node import REPLAN, Node, initial_state
 from agent.planning import PaperPlanner
 from shared_state.exceptions import exceptions
-from shared_state.messages import MAX_READINGS, DataMsg, Reading
+from shared_state.links import MAX_READINGS, DataMsg, Reading
 from shared_state.model import present_sensors
 from tests.agent.sim import Cluster
 

@@ -12,7 +12,7 @@ import zenoh
 
 from agent.testing import Fleet, Observer
 from shared_state import wire
-from shared_state.messages import Beacon, DataAck, DataMsg, FieldQuery, FieldReply, Reading
+from shared_state.links import Beacon, DataAck, DataMsg, FieldQuery, FieldReply, Reading
 from tests.conftest import wait_until
 
 pytestmark = pytest.mark.integration

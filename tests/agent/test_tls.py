@@ -19,7 +19,8 @@ from agent.pki import make_ca, make_cert, make_fleet
 from agent.testing import Fleet, Observer
 from agent.zenoh_transport import SessionSpec, TlsSpec, acl_config, make_config, open_session
 from shared_state import wire
-from shared_state.messages import OpsCommand, PlanMsg, Status
+from shared_state.links import OpsCommand
+from shared_state.messages import PlanMsg, Status
 from tests.agent.conftest import converged
 from tests.conftest import FIELD124, wait_until
 

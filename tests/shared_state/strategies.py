@@ -5,23 +5,18 @@ from __future__ import annotations
 from hypothesis import HealthCheck, settings
 from hypothesis import strategies as st
 
-from shared_state.messages import (
+from shared_state.links import (
     Beacon,
     DataAck,
     DataMsg,
     FieldQuery,
     FieldReply,
-    Gossip,
-    Message,
     OpsCommand,
-    PlanMsg,
     Reading,
     SensorSpec,
     SimControl,
-    StateQuery,
-    StateReply,
-    Status,
 )
+from shared_state.messages import Gossip, Message, PlanMsg, StateQuery, StateReply, Status
 from shared_state.model import FleetState, Hlc, SensorRecord, UavRecord
 from shared_state.plan import PathRecord, PlanRecord
 from shared_state.sync import version_vector

@@ -14,11 +14,11 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
-from shared_state.messages import KINDS, Gossip, Message, PlanMsg, StateQuery, StateReply
+from shared_state.messages import Gossip, Message, PlanMsg, StateQuery, StateReply
 from shared_state.model import FleetState, Hlc, SensorRecord, UavRecord
 from shared_state.plan import PathRecord, PlanRecord
 from shared_state.sync import state_digest, version_vector
-from shared_state.wire import DecodeError, decode, decode_any, encode
+from shared_state.wire import KINDS, DecodeError, decode, decode_any, encode
 from tests.shared_state.strategies import RELAXED
 from tests.shared_state.test_wire import golden_messages
 

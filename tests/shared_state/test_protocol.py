@@ -8,10 +8,11 @@ import subprocess
 import sys
 
 from shared_state.canonical import canonical_bytes
-from shared_state.messages import KINDS, MAX_LIVE, MAX_READINGS, DataAck
+from shared_state.links import MAX_READINGS, DataAck
+from shared_state.messages import MAX_LIVE
 from shared_state.model import MAX_SENSORS, MAX_UAVS, FleetState
 from shared_state.sync import state_digest
-from shared_state.wire import VERSIONS, WIRE_VERSION, decode, encode
+from shared_state.wire import KINDS, VERSIONS, WIRE_VERSION, decode, encode
 from tests.conftest import REPO
 from tests.shared_state.test_wire import golden_messages
 

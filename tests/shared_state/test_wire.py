@@ -13,28 +13,22 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from shared_state.canonical import plan_digest
-from shared_state.messages import (
-    KINDS,
+from shared_state.links import (
     Beacon,
     DataAck,
     DataMsg,
     FieldQuery,
     FieldReply,
-    Gossip,
-    Message,
     OpsCommand,
-    PlanMsg,
     Reading,
     SensorSpec,
     SimControl,
-    StateQuery,
-    StateReply,
-    Status,
 )
+from shared_state.messages import Gossip, Message, PlanMsg, StateQuery, StateReply, Status
 from shared_state.model import FleetState, Hlc, SensorRecord, UavRecord
 from shared_state.plan import PathRecord, PlanRecord
 from shared_state.sync import state_digest, version_vector
-from shared_state.wire import DecodeError, decode, decode_any, encode
+from shared_state.wire import KINDS, DecodeError, decode, decode_any, encode
 from tests.shared_state.strategies import RELAXED, messages, messages_by_kind
 
 GOLDEN = Path(__file__).resolve().parent.parent / "data" / "wire_golden.json"

@@ -7,7 +7,7 @@ from pathlib import Path
 
 import pytest
 
-from shared_state.messages import DataAck, DataMsg, FieldQuery, FieldReply
+from shared_state.links import DataAck, DataMsg, FieldQuery, FieldReply
 from shared_state.wire import decode, encode
 from sim_harness import zconf
 from sim_harness.checkers import check_nothing_lost
