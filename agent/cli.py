@@ -264,9 +264,10 @@ def main(argv: Sequence[str] | None = None) -> int:
         # zenoh's ~20 threads would each get a glibc malloc arena (up to 8 per core), each
         # keeping its own freed pages resident; two arenas serve an agent's few allocations
         libc.mallopt(M_ARENA_MAX, 2)
+    from agent.bookkeeping import open_history
     from agent.node import Node, initial_state
     from agent.planning import PaperPlanner
-    from agent.runtime import Runtime, open_history
+    from agent.runtime import Runtime
     from agent.vehicle import SimVehicle, Vehicle
     from agent.zenoh_transport import (
         SessionError,

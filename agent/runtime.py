@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import heapq
 import itertools
 import json
 import logging
@@ -11,12 +10,12 @@ import threading
 import time
 from collections import deque
 from collections.abc import Callable
-from dataclasses import dataclass, field
-from pathlib import Path
 from typing import IO, Any
 
 from agent import events as ev
+from agent.bookkeeping import Counters, Timers
 from agent.config import AgentConfig
+from agent.inbound import Decoder
 from agent.node import Node
 from agent.transport import (
     FaultFilter,
@@ -30,66 +29,13 @@ from agent.transport import (
 )
 from agent.vehicle import PathFollower, Vehicle
 from shared_state import wire
-from shared_state.links import (
-    Beacon,
-    DataAck,
-    DataMsg,
-    FieldQuery,
-    FieldReply,
-    OpsCommand,
-    SimControl,
-)
+from shared_state.links import DataMsg, FieldQuery, SimControl
 from shared_state.messages import Gossip, Message, PlanMsg, StateQuery, StateReply, Status
 from shared_state.model import FleetState
 from shared_state.sync import VersionVector
 
 log = logging.getLogger(__name__)
 TRIM, TRIM_AFTER_S = "_trim", 1.0  # a runtime timer (not the node's): malloc_trim after adopting
-
-
-@dataclass
-class Timers:
-    """Named one-shot timers on a heap; setting a name again replaces its earlier time."""
-
-    heap: list[tuple[float, int, str]] = field(default_factory=list)
-    due: dict[str, float] = field(default_factory=dict)
-    seq: itertools.count[int] = field(default_factory=itertools.count)
-
-    def set(self, name: str, at_s: float) -> None:
-        """Fire `name` at `at_s` (replacing its earlier time)."""
-        self.due[name] = at_s
-        heapq.heappush(self.heap, (at_s, next(self.seq), name))
-
-    def next_at(self) -> float | None:
-        """The time of the next live timer, if any."""
-        while self.heap and self.due.get(self.heap[0][2]) != self.heap[0][0]:
-            heapq.heappop(self.heap)  # superseded
-        return self.heap[0][0] if self.heap else None
-
-    def pop_due(self, now_s: float) -> list[str]:
-        """The names of the timers due at `now_s`, in time order (removed)."""
-        out = []
-        while (at := self.next_at()) is not None and at <= now_s:
-            _, _, name = heapq.heappop(self.heap)
-            del self.due[name]
-            out.append(name)
-        return out
-
-
-@dataclass
-class Counters:
-    """What the agent counts for its status and for the benchmarks."""
-
-    bad: int = 0  # payloads dropped by the decoder (or spoofed keys)
-    unsent: int = 0  # our own messages over a wire cap, not sent
-    sent: int = 0  # puts and queries sent
-    received: int = 0  # samples, queries and replies received
-    errors: int = 0  # events whose handling raised (logged with a traceback)
-    by_kind: dict[str, int] = field(default_factory=dict)
-
-    def count_sent(self, kind: str) -> None:
-        self.sent += 1
-        self.by_kind[kind] = self.by_kind.get(kind, 0) + 1
 
 
 class Runtime:
@@ -114,6 +60,7 @@ class Runtime:
         self._plan_prefix = self.prefix + "plan/"  # _priority runs on every inbound item
         self.timers = Timers()
         self.counters = Counters()
+        self.decoder = Decoder(self.counters, cfg.max_payload_bytes)
         self.follower = PathFollower()
         self.queries: dict[int, tuple[str, str, bool]] = {}  # tag -> (kind, target, answered)
         self.tags = itertools.count(1)
@@ -255,18 +202,7 @@ class Runtime:
             log.exception("error handling %s", type(event).__name__)
             self.record("error", {"event": type(event).__name__})
 
-    # ---- inbound: decode everything, count and drop what fails ---------------------------
-
-    def _decode(self, data: bytes | None, kind: type[Any]) -> Any:
-        if data is None or len(data) > self.cfg.max_payload_bytes:
-            self.counters.bad += 1
-            return None
-        try:
-            return wire.decode(data, kind)
-        except wire.DecodeError as e:
-            self.counters.bad += 1
-            log.debug("dropped a bad %s payload: %s", kind.KIND, e)
-            return None
+    # ---- inbound: the decoder makes events of payloads, counts and drops what fails -------
 
     def receive(self, item: Inbound) -> None:
         """Handle one queued item (through the fault filter under --sim-control)."""
@@ -290,40 +226,17 @@ class Runtime:
             return
         if not isinstance(item, SampleIn) or (ident == self.me and kind != "sim"):
             return
-        if kind == "status":
-            st = self._decode(item.payload, Status)
-            if st is not None and self._owned(st.uav, ident):
-                self.dispatch(ev.StatusReceived(st.uav, st.state, st.plan, st.state_digest))
-        elif kind == "gossip":
-            g = self._decode(item.payload, Gossip)
-            if g is not None and self._owned(g.sender, ident):
-                self.dispatch(ev.StateReceived(g.state, g.sender))
-        elif kind == "plan":
-            pm = self._decode(item.payload, PlanMsg)
-            if pm is not None and self._owned(pm.proposer, ident):
-                self.dispatch(ev.PlanReceived(pm.plan, pm.proposer))
-        elif kind == "ops":
-            op = self._decode(item.payload, OpsCommand)
-            if op is not None:
-                self.dispatch(_ops_event(op))
-        elif kind == "field":
-            b = self._decode(item.payload, Beacon)
-            if b is not None and self._owned(b.sensor, ident):
-                self.dispatch(ev.BeaconReceived(b.sensor, b.x, b.y))
-        elif kind == "sim" and self.filter is not None:
-            sc = self._decode(item.payload, SimControl)
+        if kind != "sim":
+            event = self.decoder.sample_event(kind, ident, item.payload)
+            if event is not None:
+                self.dispatch(event)
+        elif self.filter is not None:  # fault injection configures this runtime, not the node
+            sc = self.decoder.decode(item.payload, SimControl)
             if sc is not None:
                 self.filter.set_filter(FaultFilter(sc.seed, sc.loss, sc.delay_ms / 1000.0,
                                                    frozenset(sc.blocked)))
                 self.record("sim_control", {"loss": sc.loss, "delay_ms": sc.delay_ms,
                                             "blocked": list(sc.blocked)})
-
-    def _owned(self, claimed: str, key_id: str) -> bool:
-        # a message about X must come on X's key: spoofed ids are counted as bad
-        if claimed != key_id:
-            self.counters.bad += 1
-            return False
-        return True
 
     def _query_in(self, kind: str, q: QueryIn) -> None:
         if kind == "plan":
@@ -331,7 +244,7 @@ class Runtime:
         elif kind == "state":
             vv: VersionVector | None = None
             if q.payload:
-                sq = self._decode(q.payload, StateQuery)
+                sq = self.decoder.decode(q.payload, StateQuery)
                 vv = sq.vv if sq is not None else None
             self.dispatch(ev.QueryReceived("state", q.handle, vv))
         else:
@@ -348,22 +261,9 @@ class Runtime:
                 self.dispatch(ev.FieldSilent(target))
             return
         self.queries[r.tag] = (kind, target, True)
-        if kind == "plan":
-            pm = self._decode(r.payload, PlanMsg)
-            if pm is not None:
-                self.dispatch(ev.PlanReceived(pm.plan, pm.proposer))
-        elif kind == "state":
-            sr = self._decode(r.payload, StateReply)
-            if sr is not None:
-                self.dispatch(ev.StateReceived(sr.state, sr.sender, sr.digest))
-        elif kind == "field":
-            fr = self._decode(r.payload, FieldReply)
-            if fr is not None and fr.sensor == target:
-                self.dispatch(ev.FieldReplied(target, fr.readings))
-        elif kind == "data":
-            ack = self._decode(r.payload, DataAck)
-            if ack is not None and ack.sensor == target:
-                self.dispatch(ev.DataAcked(target, ack.upto))
+        event = self.decoder.reply_event(kind, target, r.payload)
+        if event is not None:
+            self.dispatch(event)
 
     # ---- effects -----------------------------------------------------------------------
 
@@ -488,19 +388,3 @@ class Runtime:
         line = {**fields, "t": round(self.clock(), 6), "uav": self.me, "kind": kind}
         self.history.write(json.dumps(line, sort_keys=True) + "\n")
         self.history.flush()
-
-
-def _ops_event(op: OpsCommand) -> ev.OpsReceived:
-    if op.action == "add_sensors":
-        return ev.OpsReceived(add=tuple((s.id, s.x, s.y) for s in op.sensors))
-    if op.action == "remove_sensors":
-        return ev.OpsReceived(remove=op.ids)
-    return ev.OpsReceived(home=(op.uav,) if op.uav else ())
-
-
-def open_history(path: Path | None) -> IO[str] | None:
-    """The JSON-lines history file (appended), or None."""
-    if path is None:
-        return None
-    path.parent.mkdir(parents=True, exist_ok=True)
-    return path.open("a", encoding="utf-8")

@@ -9,8 +9,8 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
+from agent.bookkeeping import Timers
 from agent.config import DEFAULT, FAST, AgentConfig, load_toml
-from agent.runtime import Timers
 from agent.vehicle import PathFollower, SimVehicle
 
 
