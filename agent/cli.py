@@ -243,7 +243,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         if args.vehicle == "mavlink":
             if not args.mavlink:
                 raise ValueError("--vehicle mavlink needs --mavlink URL")
-            from agent.mavlink import check_url
+            from agent.autopilot_link import check_url
 
             check_url(args.mavlink)
             origin = mavlink_origin(args, file_origin)
@@ -294,7 +294,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     vehicle: Vehicle
     mavlink: MavlinkVehicle | None = None
     if origin is not None:
-        from agent.mavlink import MavlinkError, connect
+        from agent.autopilot_link import MavlinkError
+        from agent.mavlink import connect
 
         try:  # bounded by mavlink_connect_timeout_s: a heartbeat and a position fix
             mavlink = connect(str(args.mavlink), origin, cfg)

@@ -24,7 +24,7 @@ from pathlib import Path
 from types import FrameType
 from typing import IO, Any
 
-os.environ.setdefault("MAVLINK20", "1")  # as agent.mavlink
+os.environ.setdefault("MAVLINK20", "1")  # as agent.autopilot_link
 os.environ.setdefault("MAVLINK_DIALECT", "ardupilotmega")
 from pymavlink import mavutil
 from pymavlink.dialects.v20 import ardupilotmega as mav

@@ -20,15 +20,16 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from agent.autopilot_link import MavlinkError, check_url, open_link
 from agent.cli import main
 from agent.config import AgentConfig
-from agent.mavlink import MavlinkError, MavlinkVehicle, check_url, open_link
+from agent.mavlink import MavlinkVehicle
 from agent.testing import REPO, AgentProc, Fleet, Observer, _die_with_parent
 from planner.fileio import from_enu, to_enu
 from shared_state.plan import PlanRecord
 from tests.conftest import wait_until
 
-os.environ.setdefault("MAVLINK20", "1")  # as agent.mavlink (imported above) already set it
+os.environ.setdefault("MAVLINK20", "1")  # as agent.autopilot_link (imported above) already set it
 from pymavlink import mavutil
 from pymavlink.dialects.v20 import ardupilotmega as mav
 
