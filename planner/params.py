@@ -6,7 +6,7 @@ import math
 from dataclasses import dataclass
 
 MAX_SPLIT = 4  # auto starts share one start's rounds among at most this many starts ...
-SPLIT_ROUNDS_PER_SENSOR = 3  # ... while each keeps at least this many rounds per sensor
+SPLIT_ROUNDS_PER_SENSOR = 4  # ... while each keeps at least this many rounds per sensor
 
 
 @dataclass(frozen=True, slots=True)
@@ -94,9 +94,11 @@ class PlannerParams:
         """(starts, ruin-and-recreate rounds per start) for a field of n sensors.
 
         On small fields one start's search settles into one basin long before its rounds run
-        out (eil76 K = 3, no depot, min-max: 1.000-1.013 of the best known over six seeds),
-        so auto shares those rounds among up to MAX_SPLIT starts from seeds seed, seed + 1, ...
-        (1.000 on all six in the same time; benchmarks/RESULTS.md, Planner, "Not met").
+        out, so auto shares those rounds among up to MAX_SPLIT starts from seeds seed, seed + 1,
+        ..., each keeping SPLIT_ROUNDS_PER_SENSOR rounds per sensor. On six K = 2-3 no-depot
+        min-max cases over seeds 0-5, the best known value was reached in 15 of 36 runs with one
+        start and 23 of 36 with the rounds shared, in the same time (4 rounds per sensor did
+        better than 3, 5 or 8; benchmarks/RESULTS.md, Planner, "Not met").
         """
         rounds = self.perturbation_rounds(n)
         if self.starts >= 1:

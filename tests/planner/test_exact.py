@@ -241,7 +241,7 @@ def _cases() -> dict[str, str]:
                           perturbations=100)
     out["uniform 600 K=8 depot min-max"] = plan_json(to_record(
         plan(_uniform(600, 7), [f"u{i}" for i in range(8)], depot)))
-    # 49 sensors, 600 rounds: auto shares them among 4 starts (seeds 0-3, 150 rounds each).
+    # 49 sensors, 600 rounds: auto shares them among 3 starts (seeds 0-2, 200 rounds each).
     out["uniform 49 K=3 min-max, auto starts"] = plan_json(to_record(
         plan(_uniform(49, 3), ["u0", "u1", "u2"], PlannerParams(minmax=True, perturbations=600))))
     out["uniform 3000 K=30 FAST"] = plan_json(to_record(

@@ -156,8 +156,9 @@ def test_small_paths_never_cross_themselves(sensors: dict[str, tuple[float, floa
 def test_search_never_worsens_the_construction(
     sensors: dict[str, tuple[float, float]], k: int, a: float
 ) -> None:
-    built = plan(sensors, uav_ids(k), PlannerParams(exponent=a, max_evaluations=0))
-    searched = plan(sensors, uav_ids(k), PlannerParams(exponent=a, perturbations=20))
+    # One start each: auto starts would make `built` the best of several seeds' constructions.
+    built = plan(sensors, uav_ids(k), PlannerParams(exponent=a, max_evaluations=0, starts=1))
+    searched = plan(sensors, uav_ids(k), PlannerParams(exponent=a, perturbations=20, starts=1))
     assert searched.cost <= built.cost * (1 + 1e-9) + 1e-9
 
 
@@ -184,7 +185,8 @@ def test_auto_starts_share_one_starts_rounds_on_small_fields(
     field124: dict[str, tuple[float, float]],
 ) -> None:
     auto = PlannerParams(minmax=True)
-    assert auto.search_starts(76) == (4, 250)  # 1000 rounds, at least 3 per sensor each
+    assert auto.search_starts(76) == (3, 333)  # 1000 rounds, at least 4 per sensor each
+    assert auto.search_starts(51) == (4, 250)
     assert auto.search_starts(400) == (1, 1000)
     assert auto.search_starts(10_000) == (1, 250)
     assert PlannerParams(minmax=True, starts=2).search_starts(76) == (2, 1000)  # explicit: whole
