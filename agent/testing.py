@@ -28,15 +28,17 @@ REPO = Path(__file__).resolve().parent.parent
 PR_SET_PDEATHSIG = 1
 
 
-def free_port() -> int:
-    """A TCP port on 127.0.0.1 that was free a moment ago (bind port 0: never a fixed port)."""
+def free_port(host: str = "127.0.0.1") -> int:
+    """A TCP port on `host` that was free a moment ago (bind port 0: never a fixed port)."""
     with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
+        s.bind((host, 0))
         return int(s.getsockname()[1])
 
 
-def _die_with_parent() -> None:  # pragma: no cover - runs in the child between fork and exec
-    # the kernel kills the agent if the test process dies (no orphans, even on a crash)
+def die_with_parent() -> None:  # pragma: no cover - runs in the child between fork and exec
+    """Have the kernel kill this process when its parent dies (a `preexec_fn` for Popen)."""
+    # the kernel kills the child if the test process or the harness dies, even by SIGKILL:
+    # no orphans, even on a crash
     libc = ctypes.CDLL("libc.so.6", use_errno=True)
     libc.prctl(PR_SET_PDEATHSIG, signal.SIGKILL)
 
@@ -139,7 +141,7 @@ class Fleet:
         with err.open("ab") as fh:
             proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=fh, env=full_env,
                                     cwd=str(REPO), start_new_session=True,
-                                    preexec_fn=_die_with_parent)
+                                    preexec_fn=die_with_parent)
         a = AgentProc(uav, index, port, proc, hist, err, scheme)
         self.agents[uav] = a
         return a

@@ -15,7 +15,7 @@ import shutil
 import subprocess
 from collections.abc import Sequence
 
-from sim_harness.spawn import free_port
+from agent.testing import free_port
 
 _PROBED: list[bool] = []
 

@@ -1,14 +1,12 @@
-"""Child processes of a run: free ports, a ready handshake, signals, and reaping on every exit."""
+"""Child processes of a run: a ready handshake, signals, and reaping on every exit."""
 
 from __future__ import annotations
 
 import contextlib
-import ctypes
 import json
 import os
 import select
 import signal
-import socket
 import subprocess
 import sys
 import threading
@@ -18,20 +16,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import IO, Any
 
-PR_SET_PDEATHSIG = 1
-
-
-def _die_with_parent() -> None:  # runs in the child between fork and exec
-    # The kernel kills the child if the harness dies, even by SIGKILL: no orphans, ever.
-    libc = ctypes.CDLL("libc.so.6", use_errno=True)
-    libc.prctl(PR_SET_PDEATHSIG, signal.SIGKILL)
-
-
-def free_port(host: str = "127.0.0.1") -> int:
-    """A port the kernel just gave out (bind port 0); never a fixed one."""
-    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
-        s.bind((host, 0))
-        return int(s.getsockname()[1])
+from agent.testing import die_with_parent
 
 
 @dataclass
@@ -137,7 +122,7 @@ class Children:
                 cmd, stdin=subprocess.PIPE if pipe else subprocess.DEVNULL,
                 stdout=subprocess.PIPE if pipe else log, stderr=log,
                 env={**os.environ, **(env or {})}, start_new_session=True,
-                preexec_fn=_die_with_parent)
+                preexec_fn=die_with_parent)
         child = Child(name, popen, log_path)
         self.all[name] = child
         return child

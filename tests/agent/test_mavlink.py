@@ -24,7 +24,7 @@ from agent.autopilot_link import MavlinkError, check_url, open_link
 from agent.cli import main
 from agent.config import AgentConfig
 from agent.mavlink import MavlinkVehicle
-from agent.testing import REPO, AgentProc, Fleet, Observer, _die_with_parent
+from agent.testing import REPO, AgentProc, Fleet, Observer, die_with_parent
 from planner.fileio import from_enu, to_enu
 from shared_state.plan import PlanRecord
 from tests.conftest import wait_until
@@ -434,7 +434,7 @@ class Autopilots:
         with err:
             proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=err, cwd=str(REPO),
                                     env={**os.environ, "PYTHONPATH": str(REPO)},
-                                    start_new_session=True, preexec_fn=_die_with_parent)
+                                    start_new_session=True, preexec_fn=die_with_parent)
         ap = Autopilot(proc, log)
         self.all.append(ap)
         return ap
