@@ -21,22 +21,27 @@ def pure_modules() -> list[Path]:
     return [p for p in files if p.relative_to(ROOT).as_posix() not in SHELL]
 
 
+def imported_modules(node: ast.AST) -> list[str]:
+    """The absolute modules an import statement names ([] for any other node)."""
+    if isinstance(node, ast.Import):
+        return [a.name for a in node.names]
+    if isinstance(node, ast.ImportFrom) and node.level == 0 and node.module:
+        return [node.module]
+    return []
+
+
 def violations(path: Path) -> list[str]:
     tree = ast.parse(path.read_text(), filename=str(path))
     found = []
     for node in ast.walk(tree):
-        names: list[str] = []
-        if isinstance(node, ast.Import):
-            names = [a.name for a in node.names]
-        elif isinstance(node, ast.ImportFrom) and node.level == 0 and node.module:
-            names = [node.module]
-        for name in names:
+        line = node.lineno if isinstance(node, ast.stmt | ast.expr) else 0
+        for name in imported_modules(node):
             if name.split(".")[0] in FORBIDDEN_MODULES:
-                found.append(f"{path.name}:{node.lineno} imports {name}")
+                found.append(f"{path.name}:{line} imports {name}")
         if name_of_call(node) in FORBIDDEN_CALLS:
-            found.append(f"{path.name}:{node.lineno} calls {name_of_call(node)}()")
+            found.append(f"{path.name}:{line} calls {name_of_call(node)}()")
         if isinstance(node, ast.Attribute) and node.attr == "random" and _is_np(node.value):
-            found.append(f"{path.name}:{node.lineno} uses numpy's global RNG (np.random)")
+            found.append(f"{path.name}:{line} uses numpy's global RNG (np.random)")
     return found
 
 
@@ -63,13 +68,7 @@ def test_only_a_few_agent_modules_touch_zenoh() -> None:
     users = sorted(
         p.relative_to(ROOT).as_posix()
         for p in (ROOT / "agent").rglob("*.py")
-        if any(
-            isinstance(n, ast.Import | ast.ImportFrom)
-            and any(
-                (a.name if isinstance(n, ast.Import) else (n.module or "")).split(".")[0] == "zenoh"
-                for a in (n.names if isinstance(n, ast.Import) else [n])  # type: ignore[attr-defined]
-            )
-            for n in ast.walk(ast.parse(p.read_text()))
-        )
+        if any(name.split(".")[0] == "zenoh"
+               for n in ast.walk(ast.parse(p.read_text())) for name in imported_modules(n))
     )
     assert len(users) <= 3, f"zenoh should stay behind the transport seam, imported by: {users}"

@@ -13,6 +13,8 @@ from hypothesis import strategies as st
 
 from tests.conftest import SHARED
 
+Points = dict[str, tuple[float, float]]
+
 REFERENCE = SHARED / "bench" / "mtsp_reference"
 TSPLIB = SHARED / "bench" / "tsplib"
 
@@ -34,7 +36,7 @@ def _tsp(name: str) -> dict[str, tuple[float, float]]:
     return points
 
 
-def test_closed_length_of_the_hand_fixtures(square4, line3, one_point) -> None:
+def test_closed_length_of_the_hand_fixtures(square4: Points, line3: Points, one_point: Points) -> None:
     assert bl.closed_length(list(square4.values()), None) == pytest.approx(400.0)
     assert bl.closed_length(list(line3.values()), None) == pytest.approx(40.0)
     assert bl.closed_length(list(one_point.values()), None) == 0.0
@@ -43,7 +45,7 @@ def test_closed_length_of_the_hand_fixtures(square4, line3, one_point) -> None:
     assert bl.closed_length([], (3.0, 4.0)) == 0.0
 
 
-def test_evaluate_measures_and_costs(square4) -> None:
+def test_evaluate_measures_and_costs(square4: Points) -> None:
     ev = bl.evaluate(square4, [["a", "b"], ["c", "d"], []])
     assert ev.lengths == pytest.approx((200.0, 200.0, 0.0))
     assert (ev.longest, ev.shortest, ev.total) == pytest.approx((200.0, 0.0, 400.0))
@@ -60,7 +62,7 @@ def test_evaluate_measures_and_costs(square4) -> None:
         ([], "k >= 1"),
     ],
 )
-def test_evaluate_rejects_bad_solutions(square4, paths, message) -> None:
+def test_evaluate_rejects_bad_solutions(square4: Points, paths: list[list[str]], message: str) -> None:
     with pytest.raises(ValueError, match=message):
         bl.evaluate(square4, paths)
 
@@ -107,7 +109,7 @@ def test_cut_tour_is_a_cover_in_tour_order_and_optimal(xy: list[tuple[float, flo
         assert got <= _brute_force_cut(points, tour, k) * (1 + 1e-6) + 1e-6
 
 
-def test_cut_tour_with_one_path_is_the_tour(square4) -> None:
+def test_cut_tour_with_one_path_is_the_tour(square4: Points) -> None:
     assert bl.cut_tour(square4, ["a", "b", "c", "d"], 1) == [["a", "b", "c", "d"]]
     assert bl.cut_tour(square4, ["a", "b"], 3) == [["a"], ["b"], []]
 
@@ -123,7 +125,7 @@ def test_kmeans_elkai_covers_every_sensor() -> None:
     assert bl.closed_length([points[s] for s in tour], None) <= 428.88 * 1.01
 
 
-def test_ortools_minmax_depot_on_a_square(square4) -> None:
+def test_ortools_minmax_depot_on_a_square(square4: Points) -> None:
     pytest.importorskip("ortools")
     routes = bl.ortools_minmax_depot(square4, (50.0, 50.0), 2, time_limit_s=0.5)
     assert routes is not None
@@ -135,7 +137,9 @@ def test_ortools_minmax_depot_on_a_square(square4) -> None:
 @settings(max_examples=60, deadline=None)
 @given(xy=st.lists(st.tuples(coords, coords), min_size=1, max_size=12), shift=st.integers(0, 11),
        depot=st.none() | st.tuples(coords, coords))
-def test_a_closed_length_ignores_rotation_and_direction(xy, shift, depot) -> None:
+def test_a_closed_length_ignores_rotation_and_direction(
+    xy: list[tuple[float, float]], shift: int, depot: tuple[float, float] | None
+) -> None:
     # Without a depot a closed path has no start; with one, reversing still gives the same loop.
     rotated = xy[shift % len(xy):] + xy[:shift % len(xy)]
     base = bl.closed_length(xy, depot)

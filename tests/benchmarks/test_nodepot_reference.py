@@ -15,7 +15,7 @@ from tests.conftest import REPO
 RESULT = REPO / "benchmarks" / "results" / "nodepot_best_known.json"
 
 
-def test_held_karp_and_the_lower_bound_on_a_square(square4) -> None:
+def test_held_karp_and_the_lower_bound_on_a_square(square4: dict[str, tuple[float, float]]) -> None:
     xy = np.array([square4[s] for s in sorted(square4)])
     dist = np.sqrt(((xy[:, None, :] - xy[None, :, :]) ** 2).sum(-1))
     # the perimeter is the optimal tour and a 1-tree of it: Held-Karp is exact here
@@ -26,7 +26,7 @@ def test_held_karp_and_the_lower_bound_on_a_square(square4) -> None:
     assert bound["lower_bound"] == pytest.approx(100.0)
 
 
-def test_search_finds_the_optimum_of_a_square(square4) -> None:
+def test_search_finds_the_optimum_of_a_square(square4: dict[str, tuple[float, float]]) -> None:
     pytest.importorskip("elkai")
     planned = [["a", "b", "c", "d"], []]
     found = nr.search_case(square4, 2, 0.2, planned)
