@@ -29,8 +29,9 @@ class PlannerParams:
     perturbations: int = -1
     # Independent starts: the whole search from seeds seed .. seed + starts - 1, the best plan
     # kept (ties: the lowest seed). Each start has its own move budget; time grows linearly.
-    # -1 means auto: one start's ruin-and-recreate rounds shared by up to 4 starts while each
-    # still gets SPLIT_ROUNDS_PER_SENSOR x N rounds (small fields; search_starts).
+    # -1 means auto: one start's ruin-and-recreate rounds and move budget shared by up to 4
+    # starts while each still gets SPLIT_ROUNDS_PER_SENSOR x N rounds (small fields;
+    # search_starts).
     starts: int = -1
     # Ruin-and-recreate acceptance: the relative worsening a round may bring at first, falling
     # to 0; -1 means auto: 0.02 under min-max (wide plateaus), 0.01 on sum D^a (smooth).
@@ -90,22 +91,22 @@ class PlannerParams:
             return max(100, min(2500, max(1000, 5 * n // 2), 2_500_000 // n))
         return min(1000, max(100, 400_000 // n))
 
-    def search_starts(self, n: int) -> tuple[int, int]:
-        """(starts, ruin-and-recreate rounds per start) for a field of n sensors.
+    def search_starts(self, n: int) -> tuple[int, int, int]:
+        """(starts, ruin-and-recreate rounds per start, move budget per start) for n sensors.
 
         On small fields one start's search settles into one basin long before its rounds run
-        out, so auto shares those rounds among up to MAX_SPLIT starts from seeds seed, seed + 1,
-        ..., each keeping SPLIT_ROUNDS_PER_SENSOR rounds per sensor. On six K = 2-3 no-depot
-        min-max cases over seeds 0-5, the best known value was reached in 15 of 36 runs with one
-        start and 23 of 36 with the rounds shared, in the same time (4 rounds per sensor did
-        better than 3, 5 or 8; benchmarks/RESULTS.md, Planner, "Not met").
+        out, so auto shares those rounds, and the move budget, among up to MAX_SPLIT starts
+        from seeds seed, seed + 1, ..., each keeping SPLIT_ROUNDS_PER_SENSOR rounds per sensor.
+        On six K = 2-3 no-depot min-max cases over seeds 0-5, the best known value was reached
+        in 15 of 36 runs with one start and 23 of 36 with the rounds shared, in the same time
+        (4 rounds per sensor did better than 3, 5 or 8; benchmarks/RESULTS.md, Planner, "Not
+        met"). Explicit starts each get the whole budget.
         """
         rounds = self.perturbation_rounds(n)
         if self.starts >= 1:
-            return self.starts, rounds
+            return self.starts, rounds, self.max_evaluations
         split = max(1, min(MAX_SPLIT, rounds // (SPLIT_ROUNDS_PER_SENSOR * max(n, 1))))
-        return split, rounds // split
-
+        return split, rounds // split, self.max_evaluations // split
 
 FAST = PlannerParams(neighbours=8, kmeans_iterations=20, rounds=3, max_evaluations=2_000_000,
                      perturbations=0)

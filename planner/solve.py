@@ -151,10 +151,11 @@ def _plan(sensors: Mapping[str, Point], uavs: Sequence[str], params: PlannerPara
     ids, ulist = check_inputs(sensors, uavs)
     n = len(ids)
     xy = np.array([sensors[s] for s in ids], dtype=np.float64).reshape(n, 2)
-    starts, rounds = params.search_starts(n)
-    best = tours_to_plan(_search(xy, len(ulist), params, rounds), ids, ulist, sensors, params)
+    starts, rounds, evaluations = params.search_starts(n)
+    each = replace(params, max_evaluations=evaluations)
+    best = tours_to_plan(_search(xy, len(ulist), each, rounds), ids, ulist, sensors, params)
     for start in range(1, starts):
-        tours = _search(xy, len(ulist), replace(params, seed=params.seed + start), rounds)
+        tours = _search(xy, len(ulist), replace(each, seed=params.seed + start), rounds)
         candidate = tours_to_plan(tours, ids, ulist, sensors, params)
         # Compared on the lengths the plan states (recomputed from coordinates, so equal
         # plans compare equal); strict, so on a tie the lower seed stays.

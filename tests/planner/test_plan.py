@@ -185,15 +185,19 @@ def test_auto_starts_share_one_starts_rounds_on_small_fields(
     field124: dict[str, tuple[float, float]],
 ) -> None:
     auto = PlannerParams(minmax=True)
-    assert auto.search_starts(76) == (3, 333)  # 1000 rounds, at least 4 per sensor each
-    assert auto.search_starts(51) == (4, 250)
-    assert auto.search_starts(400) == (1, 1000)
-    assert auto.search_starts(10_000) == (1, 250)
-    assert PlannerParams(minmax=True, starts=2).search_starts(76) == (2, 1000)  # explicit: whole
-    assert PlannerParams(perturbations=0).search_starts(76) == (1, 0)  # FAST: nothing to share
-    # N = 124, sum D^4: 1000 rounds shared by two starts, the same plan as asking for them.
+    budget = auto.max_evaluations
+    assert auto.search_starts(76) == (3, 333, budget // 3)  # 1000 rounds, >= 4 per sensor each
+    assert auto.search_starts(51) == (4, 250, budget // 4)
+    assert auto.search_starts(400) == (1, 1000, budget)
+    assert auto.search_starts(10_000) == (1, 250, budget)
+    explicit = PlannerParams(minmax=True, starts=2)
+    assert explicit.search_starts(76) == (2, 1000, budget)  # each start gets the whole budget
+    assert PlannerParams(perturbations=0).search_starts(76) == (1, 0, budget)  # FAST: no split
+    # N = 124, sum D^4: 1000 rounds and the move budget shared by two starts, the same plan as
+    # asking for two starts with half of each.
     shared = plan(field124, uav_ids(10), PlannerParams())
-    assert shared == plan(field124, uav_ids(10), PlannerParams(starts=2, perturbations=500))
+    halves = PlannerParams(starts=2, perturbations=500, max_evaluations=budget // 2)
+    assert shared == plan(field124, uav_ids(10), halves)
 
 
 def test_field124_matches_the_papers_subnet_sizes(
