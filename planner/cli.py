@@ -79,7 +79,8 @@ def _with_effort(params: PlannerParams, effort: str, budget: int | None,
 def _search_flags(p: argparse.ArgumentParser) -> None:
     p.add_argument("--effort", choices=sorted(EFFORTS), default="default",
                    help="fast | default | quality (6000 ruin-and-recreate rounds)")
-    p.add_argument("--budget", type=int, help="at most this many candidate moves evaluated")
+    p.add_argument("--budget", type=int,
+                   help="at most this many candidate moves evaluated (per start with --starts)")
 
 
 def _parser() -> argparse.ArgumentParser:
