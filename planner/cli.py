@@ -76,11 +76,11 @@ def _with_effort(params: PlannerParams, effort: str, budget: int | None,
     return params
 
 
-def _search_flags(p: argparse.ArgumentParser) -> None:
+def _search_flags(p: argparse.ArgumentParser, starts: bool) -> None:
     p.add_argument("--effort", choices=sorted(EFFORTS), default="default",
                    help="fast | default | quality (6000 ruin-and-recreate rounds)")
-    p.add_argument("--budget", type=int,
-                   help="at most this many candidate moves evaluated (per start with --starts)")
+    per = " (per start with --starts)" if starts else ""
+    p.add_argument("--budget", type=int, help=f"at most this many candidate moves evaluated{per}")
 
 
 def _parser() -> argparse.ArgumentParser:
@@ -94,7 +94,7 @@ def _parser() -> argparse.ArgumentParser:
     obj.add_argument("--minmax", action="store_true", help="minimise the longest path")
     p.add_argument("--depot", help="X,Y: every path starts and ends there")
     p.add_argument("--seed", type=int, default=0, help="seeds the initial sensor choice")
-    _search_flags(p)
+    _search_flags(p, starts=True)
     p.add_argument("--starts", type=int,
                    help="independent starts from seeds S, S+1, ..., each with the whole budget; "
                         "the best plan wins (default: auto, up to 4 starts sharing one start's "
@@ -105,7 +105,7 @@ def _parser() -> argparse.ArgumentParser:
     a.add_argument("--plan", required=True, help="the previous plan JSON")
     a.add_argument("--sensors", required=True, help="the sensor field now")
     a.add_argument("--uavs", required=True, help="the UAVs now: a count or comma-separated ids")
-    _search_flags(a)
+    _search_flags(a, starts=False)
     a.add_argument("--out", help="plan JSON file (default: stdout)")
     a.add_argument("--png", help="draw before and after to this PNG file")
     return ap

@@ -20,7 +20,9 @@ class PlannerParams:
     neighbours: int = 12  # KD-tree neighbours per sensor that every move tests (paper 2.1)
     kmeans_iterations: int = 60  # Lloyd rounds; K-means settles in well under this on fields
     seed_swaps: int = 0  # maximin replacement steps; 0 means 4 K (it stops when it stops growing)
-    max_evaluations: int = 20_000_000  # move budget: candidate moves evaluated in one call
+    # Move budget: candidate moves evaluated in one call (per start when starts >= 1; the auto
+    # starts share it).
+    max_evaluations: int = 20_000_000
     rounds: int = 8  # alternations of inter-path balancing and intra-path search
     # Ruin-and-recreate rounds after local search; -1 means auto: clamp(400000 // N, 100, 1000),
     # 0.3-2.5 s on fields of 50-100 sensors (min-max with a depot is the slowest), ~0.2 s at
@@ -28,7 +30,8 @@ class PlannerParams:
     # (perturbation_rounds).
     perturbations: int = -1
     # Independent starts: the whole search from seeds seed .. seed + starts - 1, the best plan
-    # kept (ties: the lowest seed). Each start has its own move budget; time grows linearly.
+    # kept (ties: the lowest seed). S >= 1: each start has its own move budget and rounds, so
+    # time grows linearly.
     # -1 means auto: one start's ruin-and-recreate rounds and move budget shared by up to 4
     # starts while each still gets SPLIT_ROUNDS_PER_SENSOR x N rounds (small fields;
     # search_starts).

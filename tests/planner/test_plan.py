@@ -198,6 +198,12 @@ def test_auto_starts_share_one_starts_rounds_on_small_fields(
     shared = plan(field124, uav_ids(10), PlannerParams())
     halves = PlannerParams(starts=2, perturbations=500, max_evaluations=budget // 2)
     assert shared == plan(field124, uav_ids(10), halves)
+    # A budget that binds is shared too: the two starts get half of it each, not all of it.
+    tight = plan(field124, uav_ids(10), PlannerParams(max_evaluations=200_000))
+    assert tight == plan(field124, uav_ids(10),
+                         PlannerParams(starts=2, perturbations=500, max_evaluations=100_000))
+    assert tight != plan(field124, uav_ids(10),
+                         PlannerParams(starts=2, perturbations=500, max_evaluations=200_000))
 
 
 def test_field124_matches_the_papers_subnet_sizes(
