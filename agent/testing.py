@@ -2,11 +2,9 @@
 
 from __future__ import annotations
 
-import ctypes
 import json
 import os
 import signal
-import socket
 import subprocess
 import sys
 import threading
@@ -18,6 +16,7 @@ from pathlib import Path
 from typing import Any
 
 from agent.cli import parse_peers
+from agent.procs import die_with_parent, free_port
 from agent.zenoh_transport import SessionSpec, TlsSpec, open_session
 from shared_state import wire
 from shared_state.links import OpsCommand, SimControl
@@ -25,23 +24,6 @@ from shared_state.messages import Message, PlanMsg, StateReply, Status
 from shared_state.plan import PlanRecord
 
 REPO = Path(__file__).resolve().parent.parent
-PR_SET_PDEATHSIG = 1
-
-
-def free_port(host: str = "127.0.0.1") -> int:
-    """A TCP port on `host` that was free a moment ago (bind port 0: never a fixed port)."""
-    with socket.socket() as s:
-        s.bind((host, 0))
-        return int(s.getsockname()[1])
-
-
-def die_with_parent() -> None:  # pragma: no cover - runs in the child between fork and exec
-    """Have the kernel kill this process when its parent dies (a `preexec_fn` for Popen)."""
-    # the kernel kills the child if the test process or the harness dies, even by SIGKILL:
-    # no orphans, even on a crash
-    libc = ctypes.CDLL("libc.so.6", use_errno=True)
-    libc.prctl(PR_SET_PDEATHSIG, signal.SIGKILL)
-
 
 @dataclass
 class AgentProc:

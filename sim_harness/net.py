@@ -15,7 +15,7 @@ import shutil
 import subprocess
 from collections.abc import Sequence
 
-from agent.testing import free_port
+from agent.procs import free_port
 
 _PROBED: list[bool] = []
 

@@ -16,7 +16,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import IO, Any
 
-from agent.testing import die_with_parent
+from agent.procs import die_with_parent
 
 
 @dataclass

@@ -24,7 +24,8 @@ from agent.autopilot_link import MavlinkError, check_url, open_link
 from agent.cli import main
 from agent.config import AgentConfig
 from agent.mavlink import MavlinkVehicle
-from agent.testing import REPO, AgentProc, Fleet, Observer, die_with_parent
+from agent.procs import die_with_parent
+from agent.testing import REPO, AgentProc, Fleet, Observer
 from planner.fileio import from_enu, to_enu
 from shared_state.plan import PlanRecord
 from tests.conftest import wait_until

@@ -119,7 +119,7 @@ def test_store_and_forward_lost_and_new_sensors(tmp_path: Path) -> None:
 
 
 def test_field_connect_services_the_field_over_a_second_session(tmp_path: Path) -> None:
-    from agent.testing import free_port
+    from agent.procs import free_port
     from agent.zenoh_transport import SessionSpec, open_session
 
     csv = tmp_path / "square.csv"

@@ -9,7 +9,7 @@ from typing import Any
 
 import pytest
 
-from agent.testing import free_port
+from agent.procs import free_port
 from agent.transport import (
     FaultFilter,
     FilteredTransport,

@@ -7,7 +7,7 @@ from pathlib import Path
 
 import pytest
 
-from agent.testing import free_port
+from agent.procs import free_port
 from shared_state.links import DataAck, DataMsg, FieldQuery, FieldReply
 from shared_state.wire import decode, encode
 from sim_harness import zconf
