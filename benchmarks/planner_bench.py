@@ -641,7 +641,7 @@ class Preset:
     speed_repeats: int = 3  # best of this many runs per size up to N = 2000
     # Ruin-and-recreate rounds for a second run of the large depot cases and a min-max column of
     # the no-depot cases (`--effort quality`: QUALITY.perturbations); 0 skips both.
-    depot_budget: int = 0
+    quality_rounds: int = 0
 
 
 PRESETS: dict[str, Preset] = {
@@ -649,13 +649,13 @@ PRESETS: dict[str, Preset] = {
         paper_ks=(1, 10, 16), speed_ns=(125, 250, 500, 1000, 2000, 5000, 10000), speed_cap_s=120.0,
         adapt=(1000, 16, 10, 5), depot_small=SMALL, depot_ms=(2, 3, 5, 7), depot_large=LARGE,
         nodepot=tuple((n, (2, 3, 5, 7, 10)) for n in SMALL) + tuple((n, (10,)) for n in LARGE),
-        exponents=EXPONENTS, lkh_runs=1, ortools_long_s=(2.0, 30.0), depot_budget=6000,
+        exponents=EXPONENTS, lkh_runs=1, ortools_long_s=(2.0, 30.0), quality_rounds=6000,
     ),
     "quick": Preset(
         paper_ks=(1, 10, 16), speed_ns=(125, 250, 500, 1000, 2000), speed_cap_s=10.0,
         adapt=(1000, 16, 10, 3), depot_small=("eil51", "rat99"), depot_ms=(2, 5), depot_large=("pr1002",),
         nodepot=(("eil51", (3, 7)), ("berlin52", (5,)), ("pr1002", (10,))), exponents=(4.0,), lkh_runs=1,
-        ortools_long_s=None, depot_budget=2000,
+        ortools_long_s=None, quality_rounds=2000,
     ),
     "smoke": Preset(
         paper_ks=(10, 16), speed_ns=(125, 250), speed_cap_s=5.0,
@@ -677,10 +677,10 @@ def run(
         "speed": lambda: speed_section(preset.speed_ns, preset.speed_cap_s, preset.speed_repeats),
         "adapt": lambda: adapt_section(*preset.adapt),
         "depot": lambda: depot_section(
-            preset.depot_small, preset.depot_ms, preset.depot_large, ortools, long_s, preset.depot_budget
+            preset.depot_small, preset.depot_ms, preset.depot_large, ortools, long_s, preset.quality_rounds
         ),
         "nodepot": lambda: nodepot_section(
-            preset.nodepot, preset.exponents, preset.lkh_runs, baselines, preset.depot_budget
+            preset.nodepot, preset.exponents, preset.lkh_runs, baselines, preset.quality_rounds
         ),
     }
     for name in sections:
