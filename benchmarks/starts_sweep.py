@@ -26,7 +26,7 @@ from pathlib import Path
 from typing import Any
 
 import nodepot_reference as nr
-import numpy as np
+import planner_bench as pb
 
 import planner.params as pp
 from planner import PlannerParams, plan
@@ -53,13 +53,9 @@ def rounds_per_sensor(value: int | None) -> Iterator[None]:
         pp.SPLIT_ROUNDS_PER_SENSOR = old
 
 
-def uavs(k: int) -> list[str]:
-    return [f"u{i}" for i in range(k)]
-
-
 def objective(points: dict[str, tuple[float, float]], k: int, params: PlannerParams) -> float:
     """The plan's objective: its longest path under min-max, else its cost C."""
-    p = plan(points, uavs(k), params)
+    p = plan(points, pb.uav_ids(k), params)
     return max(p.lengths) if params.minmax else p.cost
 
 
@@ -103,10 +99,6 @@ def versus_one_start(cases: Sequence[tuple[str, dict[str, tuple[float, float]], 
             "best": min(ratios), "cases": rows}
 
 
-def uniform(n: int, rng: np.random.Generator) -> dict[str, tuple[float, float]]:
-    return {str(i): (float(x), float(y)) for i, (x, y) in enumerate(rng.random((n, 2)) * 1000.0)}
-
-
 def main(argv: Sequence[str] | None = None) -> int:
     """Run the chosen sweeps and write one JSON file."""
     args_list = list(sys.argv[1:] if argv is None else argv)
@@ -126,9 +118,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         doc["k5to10"] = versus_one_start(cases, 4)
         print(f"  k5to10: mean {doc['k5to10']['mean']:.4f}", file=sys.stderr)
     if "mixed" in only:
-        rng = np.random.default_rng(5)
         fields = [(n, nr.nodepot_points(n)) for n in SMALL]
-        fields += [(f"uniform{n}", uniform(n, rng)) for n in (124, 150, 200, 300)]
+        fields += [(f"uniform{n}", pb.uniform_field(n)) for n in (124, 150, 200, 300)]
         cases = [(name, pts, k, mm) for name, pts in fields for k in (3, 10) for mm in (False, True)]
         doc["mixed"] = versus_one_start(cases, 3)
         print(f"  mixed: mean {doc['mixed']['mean']:.4f}", file=sys.stderr)
