@@ -7,9 +7,12 @@ prove that no solution has every path <= T, with two exact relaxations:
 
 * lp: the set-covering LP over "columns" (point sets whose closed path is <= T). K paths of length
   <= T cover every point with K columns, so the LP optimum must be <= K. Column generation (HiGHS
-  LP, an orienteering local search as the pricing heuristic) gives duals pi >= 0; CP-SAT then
-  proves an upper bound U on max over columns of pi(column) (an orienteering problem with the
-  prizes rounded up and the distances rounded down, so U is an upper bound of the exact problem).
+  LP, an orienteering local search as the pricing heuristic) gives duals pi >= 0; an exact pricer
+  then proves an upper bound U on max over columns of pi(column), an orienteering problem with the
+  prizes rounded up to integers. The default pricer is SCIP branch and cut with subtour cuts
+  separated at every node (benchmarks/op_scip.py; real distances, the cap relaxed by 1e-9);
+  `--pricing highs` (HiGHS LPs and MIPs with subtour cuts) and `--pricing cpsat` (distances rounded
+  down) are the slower alternatives. Each exact column found also seeds the local search.
   LP duality: every cover needs >= sum(pi) / U columns, so sum(pi) > K x U proves T infeasible.
   The certificate is the integer prize vector and the integer U: an exact comparison.
 * mip: the K-path model itself in CP-SAT (one optional-node circuit per path, an exactly-one
@@ -23,8 +26,8 @@ a case is T (strictly: every solution is longer) when either method proves T inf
 mip bound. JSON: one row per case with the bound, the target, bound / target, the certificate and
 the methods' stats, the best known upper bound (from nodepot_best_known.json) and provenance.
 
-usage: python benchmarks/nodepot_bound.py [--cases eil51/2,...] [--seconds S]
-           [--out benchmarks/results/nodepot_bound.json] [--workers W]
+usage: python benchmarks/nodepot_bound.py [--cases eil51/2,...] [--seconds S] [--first-share F]
+           [--pricing scip|highs|cpsat] [--jobs J] [--out benchmarks/results/nodepot_bound.json] [--workers W]
 """
 
 from __future__ import annotations
@@ -35,12 +38,14 @@ import math
 import sys
 import time
 from collections.abc import Sequence
+from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
+from op_scip import ScipPricer
 from ortools.sat.python import cp_model
 from scipy.optimize import Bounds, LinearConstraint, linprog, milp
 from scipy.sparse import coo_matrix, csr_matrix
@@ -571,12 +576,12 @@ class LpResult:
     exact_calls: int
     seconds: float
     exact_seconds: float
-    pricing: str = "highs"
+    pricing: str = "scip"
     pricing_stats: dict[str, float] = field(default_factory=dict)
 
 
 def lp_bound(dist: Matrix, k: int, cap: float, seconds: float, workers: int = 1, seed: int = 0,
-             pricing: str = "highs", heuristic_share: float = 0.5) -> LpResult:
+             pricing: str = "scip", heuristic_share: float = 0.5) -> LpResult:
     """Column generation for the set-covering LP of closed paths <= cap, certified by CP-SAT pricing.
 
     With integer prizes p >= 0 and every column's prize sum <= U, k columns cover prize <= k U; so
@@ -590,9 +595,15 @@ def lp_bound(dist: Matrix, k: int, cap: float, seconds: float, workers: int = 1,
     heur = Orienteering(dist, cap, rng)
     cols: list[list[int]] = [[i] for i in range(n)]  # a one-point path always fits
     seen = {frozenset(c) for c in cols}
-    if pricing not in ("highs", "cpsat"):
-        raise ValueError(f"Expected pricing 'highs' or 'cpsat', got {pricing!r}")
-    pricer: Pricer | GsecPricer = GsecPricer(dist, cap) if pricing == "highs" else Pricer(dist, cap, workers)
+    if pricing not in ("highs", "cpsat", "scip"):
+        raise ValueError(f"Expected pricing 'highs', 'cpsat' or 'scip', got {pricing!r}")
+    pricer: Pricer | GsecPricer | ScipPricer
+    if pricing == "scip":
+        pricer = ScipPricer(dist, cap)
+    elif pricing == "highs":
+        pricer = GsecPricer(dist, cap)
+    else:
+        pricer = Pricer(dist, cap, workers)
     iterations, calls, lp_value, exact_s = 0, 0, float(n), 0.0
     status, prize, upper = "none", [PRIZE_SCALE] * n, PRIZE_SCALE * n
 
@@ -631,6 +642,10 @@ def lp_bound(dist: Matrix, k: int, cap: float, seconds: float, workers: int = 1,
         if tour is not None:
             if not add(tour):
                 break  # a rounding artefact (already a column, or over the real cap): no progress possible
+            # the exact column's neighbours are cheap: the next exact call starts from a better LP
+            for t in heur.search(tour, pi, rounds=6):
+                if float(pi[t].sum()) > 1 + EPS:
+                    add(t)
             continue
         if status == "INFEASIBLE" and threshold == target + 1 and max(p) <= target:
             prize, upper = p, target  # proven: every column (one-point ones too) has prize sum <= target
@@ -638,7 +653,7 @@ def lp_bound(dist: Matrix, k: int, cap: float, seconds: float, workers: int = 1,
     return LpResult(proven=sum(prize) > k * upper, lp_value=lp_value, prize=prize, upper=upper, status=status,
                     iterations=iterations, columns=len(cols), exact_calls=calls,
                     seconds=time.perf_counter() - began, exact_seconds=exact_s, pricing=pricing,
-                    pricing_stats=dict(pricer.stats) if isinstance(pricer, GsecPricer) else {})
+                    pricing_stats=dict(pricer.stats) if isinstance(pricer, GsecPricer | ScipPricer) else {})
 
 
 # ---------------------------------------------------------------- cases, files and the command line
@@ -652,12 +667,13 @@ def parse_case(text: str) -> tuple[str, int]:
     return name, int(k)
 
 
-def bound_case(dist: Matrix, k: int, cap: float, seconds: float, workers: int = 1, mip_share: float = 0.2) -> Json:
+def bound_case(dist: Matrix, k: int, cap: float, seconds: float, workers: int = 1, mip_share: float = 0.2,
+               pricing: str = "scip") -> Json:
     """Both methods on one cap: is every solution longer than `cap`? The proven lower bound and stats."""
     if seconds <= 0:
         raise ValueError(f"Expected seconds > 0, got {seconds}")
     mip = mip_bound(dist, k, cap, seconds * mip_share, workers)
-    lp = lp_bound(dist, k, cap, seconds * (1 - mip_share), workers)
+    lp = lp_bound(dist, k, cap, seconds * (1 - mip_share), workers, pricing=pricing)
     proven = lp.proven or mip.status == "INFEASIBLE"
     found_below = mip.best_longest is not None and mip.best_longest <= cap
     return {
@@ -677,7 +693,7 @@ def bound_case(dist: Matrix, k: int, cap: float, seconds: float, workers: int = 
 
 
 def run_case(name: str, k: int, seconds: float, known: Json, workers: int = 1, first_share: float = 0.4,
-             steps: int = 3, mip_share: float = 0.05) -> Json:
+             steps: int = 3, mip_share: float = 0.05, pricing: str = "scip") -> Json:
     """One real case: the 0.95 target first; if it is not proven infeasible, bisect between the
     reference's Held-Karp bound and the target for the largest cap this method proves infeasible."""
     import nodepot_reference as nr  # the instance exactly as the reference search reads it
@@ -687,11 +703,11 @@ def run_case(name: str, k: int, seconds: float, known: Json, workers: int = 1, f
     ids = sorted(points)
     dist = distances(np.array([points[s] for s in ids], dtype=np.float64))
     target = float(known["target_longest"])
-    attempts = [bound_case(dist, k, target, seconds * first_share, workers, mip_share)]
+    attempts = [bound_case(dist, k, target, seconds * first_share, workers, mip_share, pricing)]
     low, high = float(known["lower_bound"]), target  # the bisection's ends, not claims
     while not attempts[0]["proven_infeasible"] and len(attempts) <= steps:
         cap = (low + high) / 2
-        attempts.append(bound_case(dist, k, cap, seconds * (1 - first_share) / steps, workers, mip_share))
+        attempts.append(bound_case(dist, k, cap, seconds * (1 - first_share) / steps, workers, mip_share, pricing))
         low, high = (cap, high) if attempts[-1]["proven_infeasible"] else (low, cap)
     for row in attempts:
         if row["mip"]["paths"] is not None:
@@ -714,7 +730,7 @@ def provenance(argv: Sequence[str]) -> Json:
     import nodepot_reference as nr
 
     return {**nr.provenance(argv, "benchmarks/nodepot_bound.py", ("benchmarks/nodepot_bound.py",)),
-            "ortools": version("ortools"), "scipy": version("scipy")}
+            "ortools": version("ortools"), "scipy": version("scipy"), "pyscipopt": version("pyscipopt")}
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -724,11 +740,20 @@ def main(argv: Sequence[str] | None = None) -> int:
     ap.add_argument("--cases", default=",".join(CASES), help="comma-separated NAME/K")
     ap.add_argument("--seconds", type=float, default=300.0, help="time per case (both methods)")
     ap.add_argument("--workers", type=int, default=1, help="CP-SAT workers")
+    ap.add_argument("--first-share", type=float, default=0.4,
+                    help="share of a case's time for the target itself (the rest bisects below it if unproven)")
+    ap.add_argument("--pricing", choices=("scip", "highs", "cpsat"), default="scip",
+                    help="the exact orienteering pricing: SCIP or HiGHS branch and cut, or CP-SAT")
+    ap.add_argument("--jobs", type=int, default=1, help="cases run at once, one process each")
     ap.add_argument("--out", type=Path, default=DEFAULT_OUT)
     ap.add_argument("--best-known", type=Path, default=BEST_KNOWN)
     args = ap.parse_args(args_list)
     if args.seconds <= 0:
         ap.error(f"Expected --seconds > 0, got {args.seconds}")
+    if not 0 < args.first_share <= 1:
+        ap.error(f"Expected 0 < --first-share <= 1, got {args.first_share}")
+    if args.jobs < 1:
+        ap.error(f"Expected --jobs >= 1, got {args.jobs}")
     cases = [parse_case(c) for c in args.cases.split(",") if c]
     known = {(r["instance"], int(r["k"])): r for r in json.loads(args.best_known.read_text())["cases"]}
     for case in cases:
@@ -736,8 +761,12 @@ def main(argv: Sequence[str] | None = None) -> int:
             ap.error(f"Expected a case of {args.best_known.name}, got {case[0]}/{case[1]}")
     doc: Json = {"bench": "nodepot_bound", **provenance(args_list), "seconds_per_case": args.seconds, "cases": []}
     began = time.perf_counter()
-    for name, k in cases:
-        row = run_case(name, k, args.seconds, known[name, k], args.workers)
+    with ProcessPoolExecutor(max_workers=args.jobs) as pool:
+        runs = [pool.submit(run_case, name, k, args.seconds, known[name, k], args.workers, args.first_share,
+                            pricing=args.pricing) for name, k in cases]
+        rows = [run.result() for run in runs]  # in the order of --cases, whatever finishes first
+    for row in rows:
+        name, k = row["instance"], row["k"]
         doc["cases"].append(row)
         print(f"{name} K={k}: target {row['target_longest']:.3f} bound {row['lower_bound']:.3f} "
               f"proven {row['proven_infeasible']} caps {[(round(a['cap'], 3), a['proven_infeasible']) for a in row['attempts']]}; "

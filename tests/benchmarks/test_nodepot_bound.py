@@ -14,6 +14,7 @@ from hypothesis import strategies as st
 
 pytest.importorskip("ortools")
 import nodepot_bound as nb  # after the skip: CP-SAT is a [bench] extra
+import op_scip
 
 Matrix = nb.Matrix
 
@@ -45,6 +46,12 @@ def columns(dist: Matrix, cap: float) -> list[tuple[int, ...]]:
     """Every point set whose closed path is <= cap."""
     n = len(dist)
     return [s for r in range(1, n + 1) for s in itertools.combinations(range(n), r) if closed(dist, s) <= cap]
+
+
+def make_pricer(pricing: str, dist: Matrix, cap: float) -> nb.Pricer | nb.GsecPricer | op_scip.ScipPricer:
+    if pricing == "scip":
+        return op_scip.ScipPricer(dist, cap)
+    return nb.GsecPricer(dist, cap) if pricing == "highs" else nb.Pricer(dist, cap)
 
 
 SQUARE = [(0.0, 0.0), (100.0, 0.0), (100.0, 100.0), (0.0, 100.0)]
@@ -126,7 +133,7 @@ def test_the_bound_never_exceeds_the_optimum(raw: list[tuple[int, int]], k: int)
 
 @settings(max_examples=10, deadline=None)
 @given(st.lists(st.tuples(st.integers(0, 40), st.integers(0, 40)), min_size=4, max_size=7, unique=True),
-       st.lists(st.integers(0, 9), min_size=7, max_size=7), st.floats(20.0, 120.0), st.sampled_from(["highs", "cpsat"]))
+       st.lists(st.integers(0, 9), min_size=7, max_size=7), st.floats(20.0, 120.0), st.sampled_from(["highs", "cpsat", "scip"]))
 def test_pricing_finds_the_best_column_and_proves_nothing_beats_it(
     raw: list[tuple[int, int]], prizes: list[int], cap: float, pricing: str
 ) -> None:
@@ -135,7 +142,7 @@ def test_pricing_finds_the_best_column_and_proves_nothing_beats_it(
     # the pricers answer for columns with >= 2 points of positive prize (the LP handles one-point ones)
     multi = [c for c in columns(dist, cap) if sum(prize[i] > 0 for i in c) >= 2]
     best = max((sum(prize[i] for i in c) for c in multi), default=0)
-    pricer = nb.GsecPricer(dist, cap) if pricing == "highs" else nb.Pricer(dist, cap)
+    pricer = make_pricer(pricing, dist, cap)
     status, tour = pricer.find(prize, best + 1, 10.0)
     assert status == "INFEASIBLE"  # the law the certificate rests on: no column beats the best one
     if best > 0:
@@ -143,3 +150,29 @@ def test_pricing_finds_the_best_column_and_proves_nothing_beats_it(
         assert status == "FEASIBLE" and tour is not None
         assert sum(prize[i] for i in tour) >= best
         assert nb.path_length(dist, tour) <= cap * (1 + 1e-6)
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_scip_and_highs_pricing_agree_where_fractional_cuts_matter(seed: int) -> None:
+    # 18 points: large enough that SCIP's LP points are fractional and the handler's max-flow
+    # separation (not only its integer-subtour check) has to cut them off
+    rng = np.random.default_rng(seed)
+    dist = dist_of([(float(x), float(y)) for x, y in rng.uniform(0, 100, size=(18, 2))])
+    prize = [int(v) for v in rng.integers(1, 50, size=18)]
+    cap = 220.0
+    scip = op_scip.ScipPricer(dist, cap)
+    best = 0  # the most prize a closed path <= cap holds, by bisection on the SCIP pricer
+    high = sum(prize) + 1
+    while high - best > 1:
+        mid = (best + high) // 2
+        status, tour = scip.find(prize, mid, 30.0)
+        assert status in ("FEASIBLE", "INFEASIBLE")
+        if status == "FEASIBLE":
+            assert tour is not None and nb.path_length(dist, tour) <= cap * (1 + 1e-9)
+            best = max(mid, sum(prize[i] for i in tour))
+        else:
+            high = mid
+    assert scip.stats["fractional_cuts"] > 0
+    highs = nb.GsecPricer(dist, cap)
+    assert highs.find(prize, best, 30.0)[0] == "FEASIBLE"
+    assert highs.find(prize, best + 1, 30.0)[0] == "INFEASIBLE"

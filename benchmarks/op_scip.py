@@ -1,0 +1,245 @@
+"""Exact orienteering by branch and cut in SCIP: is there a closed path <= cap with prize sum >= a threshold?
+
+The pricing problem of nodepot_bound.py's set-covering LP. Variables: y_v (point v is on the path) and
+x_e (edge e is on the path) for the edges that fit (2 d(i, j) <= cap). Constraints: degree 2 y_v,
+sum d_e x_e <= cap, x_e <= y_i, y_i + y_j <= 1 for points that cannot share a path, at least 3
+points, and the generalized subtour cuts x(delta(S)) >= 2 (y_a + y_b - 1) for a in S, b outside,
+separated by max-flow at every node of SCIP's search (a constraint handler), not only at integer
+points. Points of prize 0 are left out: by the triangle inequality a path without them is no longer.
+Two-point paths (length 2 d) are enumerated apart, as in the HiGHS pricer.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+from pyscipopt import Conshdlr, Model, quicksum
+from pyscipopt.scip import PY_SCIP_RESULT as SCIP_RESULT
+from scipy.sparse import csr_matrix
+from scipy.sparse.csgraph import connected_components, maximum_flow
+
+Matrix = NDArray[np.float64]
+FLOW_SCALE = 1e6  # scipy's max-flow takes integer capacities
+VIOLATION = 1e-4  # a cut enters when the point violates it by this much
+
+
+class _Gsec(Conshdlr):
+    """Generalized subtour cuts, separated from fractional and integer points."""
+
+    def __init__(self, edges: list[tuple[int, int]], x: list[Any], y: list[Any]) -> None:
+        self.edges, self.x, self.y = edges, x, y
+        self.n = len(y)
+        self.cuts = {"fractional": 0, "integral": 0}
+
+    def _values(self, sol: Any) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        xs = np.array([self.model.getSolVal(sol, v) for v in self.x])
+        ys = np.array([self.model.getSolVal(sol, v) for v in self.y])
+        return xs, ys
+
+    def _graph(self, xs: NDArray[np.float64]) -> csr_matrix:
+        keep = xs > 1e-9
+        e = np.asarray(self.edges, dtype=np.intp)[keep]
+        c = np.floor(xs[keep] * FLOW_SCALE).astype(np.int32)
+        rows = np.concatenate([e[:, 0], e[:, 1]]) if len(e) else np.zeros(0, np.intp)
+        cols = np.concatenate([e[:, 1], e[:, 0]]) if len(e) else np.zeros(0, np.intp)
+        return csr_matrix((np.concatenate([c, c]), (rows, cols)), shape=(self.n, self.n), dtype=np.int32)
+
+    def _violated(self, xs: NDArray[np.float64], ys: NDArray[np.float64], integral: bool) -> list[tuple[frozenset[int], int, int]]:
+        """(S, a, b) with x(delta(S)) < 2 (y_a + y_b - 1) - VIOLATION."""
+        g = self._graph(xs)
+        out: list[tuple[frozenset[int], int, int]] = []
+        if integral:
+            on = [v for v in range(self.n) if ys[v] > 0.5]
+            _, label = connected_components(g, directed=False)
+            comps: dict[int, list[int]] = {}
+            for v in on:
+                comps.setdefault(int(label[v]), []).append(v)
+            if len(comps) > 1:
+                groups = list(comps.values())
+                for s in groups:
+                    side = frozenset(s)
+                    b = next(v for other in groups if other is not s for v in other)
+                    for a in s:
+                        out.append((side, a, b))
+            return out
+        seen: set[frozenset[int]] = set()
+        roots = [int(r) for r in np.argsort(-ys, kind="stable")[:4] if ys[r] > 0.5 + 1e-6]
+        for r in roots:
+            for t in range(self.n):
+                if t == r or ys[r] + ys[t] - 1 <= VIOLATION / 2:
+                    continue
+                flow = maximum_flow(g, r, t)
+                if flow.flow_value / FLOW_SCALE >= 2 * (ys[r] + ys[t] - 1) - VIOLATION:
+                    continue
+                residual = (g - flow.flow).tocsr()
+                key = frozenset(_reach(residual, r))
+                if key in seen:
+                    continue
+                seen.add(key)
+                inside = max(key, key=lambda v: ys[v])
+                outside = max((v for v in range(self.n) if v not in key), key=lambda v: ys[v])
+                out.append((key, inside, outside))
+        return out
+
+    def _add(self, found: list[tuple[frozenset[int], int, int]], integral: bool) -> None:
+        """The cuts as global LP rows, also kept in SCIP's cut pool for the rest of the search."""
+        self.cuts["integral" if integral else "fractional"] += len(found)
+        for side, a, b in found:
+            row = self.model.createEmptyRowUnspec(name="gsec", lhs=-2.0, rhs=None, local=False, removable=True)
+            self.model.cacheRowExtensions(row)
+            for e, (i, j) in enumerate(self.edges):
+                if (i in side) != (j in side):
+                    self.model.addVarToRow(row, self.x[e], 1.0)
+            self.model.addVarToRow(row, self.y[a], -2.0)
+            self.model.addVarToRow(row, self.y[b], -2.0)
+            self.model.flushRowExtensions(row)
+            self.model.addCut(row, forcecut=True)
+            self.model.addPoolCut(row)
+            self.model.releaseRow(row)
+
+    def _integral(self, ys: NDArray[np.float64], xs: NDArray[np.float64]) -> bool:
+        return bool(np.all(np.abs(ys - np.round(ys)) < 1e-6) and np.all(np.abs(xs - np.round(xs)) < 1e-6))
+
+    def conscheck(self, constraints: Any, solution: Any, checkintegrality: Any, checklprows: Any,
+                  printreason: Any, completely: Any) -> dict[str, Any]:
+        xs, ys = self._values(solution)
+        if self._violated(xs, ys, True):
+            return {"result": SCIP_RESULT.INFEASIBLE}
+        return {"result": SCIP_RESULT.FEASIBLE}
+
+    def consenfolp(self, constraints: Any, nusefulconss: Any, solinfeasible: Any) -> dict[str, Any]:
+        xs, ys = self._values(None)
+        integral = self._integral(ys, xs)
+        found = self._violated(xs, ys, integral)
+        if not found:
+            return {"result": SCIP_RESULT.FEASIBLE}
+        self._add(found, integral)
+        return {"result": SCIP_RESULT.SEPARATED}
+
+    def consenfops(self, constraints: Any, nusefulconss: Any, solinfeasible: Any, objinfeasible: Any) -> dict[str, Any]:
+        xs, ys = self._values(None)
+        if self._violated(xs, ys, True):
+            return {"result": SCIP_RESULT.SOLVELP}
+        return {"result": SCIP_RESULT.FEASIBLE}
+
+    def conssepalp(self, constraints: Any, nusefulconss: Any) -> dict[str, Any]:
+        xs, ys = self._values(None)
+        integral = self._integral(ys, xs)
+        found = self._violated(xs, ys, integral)
+        if not found:
+            return {"result": SCIP_RESULT.DIDNOTFIND}
+        self._add(found, integral)
+        return {"result": SCIP_RESULT.SEPARATED}
+
+    def conslock(self, constraint: Any, locktype: Any, nlockspos: int, nlocksneg: int) -> None:
+        for v in self.x:  # the cuts bound crossing edges from below: every x may not be rounded down
+            self.model.addVarLocks(v, nlockspos + nlocksneg, nlockspos + nlocksneg)
+        for v in self.y:
+            self.model.addVarLocks(v, nlockspos + nlocksneg, nlockspos + nlocksneg)
+
+
+def _reach(residual: csr_matrix, source: int) -> set[int]:
+    """Points reachable from `source` along arcs of positive residual capacity."""
+    seen = {source}
+    todo = [source]
+    while todo:
+        u = todo.pop()
+        start, end = residual.indptr[u], residual.indptr[u + 1]
+        for v, c in zip(residual.indices[start:end], residual.data[start:end], strict=True):
+            if c > 0 and int(v) not in seen:
+                seen.add(int(v))
+                todo.append(int(v))
+    return seen
+
+
+def _order(edges: Sequence[tuple[int, int]]) -> list[int]:
+    """The cycle order of a set of edges forming one cycle."""
+    nbr: dict[int, list[int]] = {}
+    for i, j in edges:
+        nbr.setdefault(i, []).append(j)
+        nbr.setdefault(j, []).append(i)
+    start = min(nbr)
+    tour, prev = [start], -1
+    while True:
+        cur = tour[-1]
+        nxt = nbr[cur][0] if prev == -1 else next(v for v in nbr[cur] if v != prev)
+        if nxt == start:
+            return tour
+        prev = cur
+        tour.append(nxt)
+
+
+@dataclass
+class ScipPricer:
+    """Same contract as nodepot_bound's pricers: find(prize, threshold, seconds)."""
+
+    dist: Matrix
+    cap: float
+    stats: dict[str, float] = field(
+        default_factory=lambda: {"mip_solves": 0, "fractional_cuts": 0, "integral_cuts": 0, "nodes": 0})
+
+    def find(self, prize: Sequence[int], threshold: int, seconds: float) -> tuple[str, list[int] | None]:
+        """INFEASIBLE (no closed path <= cap of >= 2 points has prize sum >= threshold), FEASIBLE with one,
+        or UNKNOWN at the time limit."""
+        began = time.perf_counter()
+        d = self.dist
+        p = np.asarray(prize, dtype=np.int64)
+        nodes = [int(i) for i in np.nonzero(p > 0)[0]]
+        nv = len(nodes)
+        local = d[np.ix_(nodes, nodes)]
+        fits = 2 * local <= self.cap
+        pairs = [(a, b) for a in range(nv) for b in range(a + 1, nv) if fits[a, b]]
+        for a, b in pairs:
+            if p[nodes[a]] + p[nodes[b]] >= threshold:
+                return "FEASIBLE", [nodes[a], nodes[b]]
+        if nv < 3 or len(pairs) < 3:
+            return "INFEASIBLE", None
+        m = Model()
+        m.hideOutput()
+        m.setParam("limits/time", max(0.1, seconds - (time.perf_counter() - began)))
+        m.setParam("limits/solutions", 1)  # one column reaching the threshold is all the LP needs
+        m.setParam("randomization/randomseedshift", 0)
+        m.setIntParam("parallel/maxnthreads", 1)
+        y = [m.addVar(vtype="B", name=f"y{a}", obj=float(p[nodes[a]])) for a in range(nv)]
+        x = [m.addVar(vtype="B", name=f"x{a}_{b}") for a, b in pairs]
+        inc: list[list[Any]] = [[] for _ in range(nv)]
+        for e, (a, b) in enumerate(pairs):
+            inc[a].append(x[e])
+            inc[b].append(x[e])
+            m.addCons(x[e] <= y[a])
+            m.addCons(x[e] <= y[b])
+        for a in range(nv):
+            m.addCons(quicksum(inc[a]) == 2 * y[a])
+            for b in range(a + 1, nv):
+                if not fits[a, b]:
+                    m.addCons(y[a] + y[b] <= 1)
+        m.addCons(quicksum(float(local[a, b]) * x[e] for e, (a, b) in enumerate(pairs)) <= self.cap * (1 + 1e-9))
+        m.addCons(quicksum(y) >= 3)
+        m.setMaximize()
+        m.setObjlimit(threshold - 0.5)  # prize sums are integers: only a column reaching threshold counts
+        handler = _Gsec(pairs, x, y)
+        m.includeConshdlr(handler, "gsec", "generalized subtour cuts", sepapriority=1000000, enfopriority=-1,
+                          chckpriority=-1, sepafreq=1, needscons=True)
+        cons = m.createCons(handler, "gsec", modifiable=False)
+        m.addPyCons(cons)
+        m.optimize()
+        self.stats["mip_solves"] += 1
+        self.stats["fractional_cuts"] += handler.cuts["fractional"]
+        self.stats["integral_cuts"] += handler.cuts["integral"]
+        self.stats["nodes"] += m.getNNodes()
+        status = m.getStatus()
+        if m.getNSols() > 0:
+            sol = m.getBestSol()
+            if m.getSolObjVal(sol) >= threshold - 0.5:
+                chosen = [pairs[e] for e in range(len(pairs)) if m.getSolVal(sol, x[e]) > 0.5]
+                return "FEASIBLE", [nodes[v] for v in _order(chosen)]
+        if status in ("infeasible", "inforunbd"):
+            return "INFEASIBLE", None
+        if status == "optimal":  # optimal below the limit cannot happen with the limit set; be safe
+            return "INFEASIBLE", None
+        return "UNKNOWN", None
