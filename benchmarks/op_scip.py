@@ -26,6 +26,7 @@ from scipy.sparse.csgraph import connected_components, maximum_flow
 Matrix = NDArray[np.float64]
 FLOW_SCALE = 1e6  # scipy's max-flow takes integer capacities
 VIOLATION = 1e-4  # a cut enters when the point violates it by this much
+_VERBOSE = False  # SCIP's log on stdout, for a look at one solve
 
 
 class _Gsec(Conshdlr):
@@ -200,7 +201,7 @@ class ScipPricer:
         if nv < 3 or len(pairs) < 3:
             return "INFEASIBLE", None
         m = Model()
-        m.hideOutput()
+        m.hideOutput(not _VERBOSE)
         m.setParam("limits/time", max(0.1, seconds - (time.perf_counter() - began)))
         m.setParam("limits/solutions", 1)  # one column reaching the threshold is all the LP needs
         m.setParam("randomization/randomseedshift", 0)

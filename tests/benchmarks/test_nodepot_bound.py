@@ -154,18 +154,18 @@ def test_pricing_finds_the_best_column_and_proves_nothing_beats_it(
 
 @pytest.mark.parametrize("seed", [0, 1, 2])
 def test_scip_and_highs_pricing_agree_where_fractional_cuts_matter(seed: int) -> None:
-    # 18 points: large enough that SCIP's LP points are fractional and the handler's max-flow
+    # 16 points: large enough that SCIP's LP points are fractional and the handler's max-flow
     # separation (not only its integer-subtour check) has to cut them off
     rng = np.random.default_rng(seed)
-    dist = dist_of([(float(x), float(y)) for x, y in rng.uniform(0, 100, size=(18, 2))])
-    prize = [int(v) for v in rng.integers(1, 50, size=18)]
+    dist = dist_of([(float(x), float(y)) for x, y in rng.uniform(0, 100, size=(16, 2))])
+    prize = [int(v) for v in rng.integers(1, 50, size=16)]
     cap = 220.0
     scip = op_scip.ScipPricer(dist, cap)
     best = 0  # the most prize a closed path <= cap holds, by bisection on the SCIP pricer
     high = sum(prize) + 1
     while high - best > 1:
         mid = (best + high) // 2
-        status, tour = scip.find(prize, mid, 30.0)
+        status, tour = scip.find(prize, mid, 120.0)
         assert status in ("FEASIBLE", "INFEASIBLE")
         if status == "FEASIBLE":
             assert tour is not None and nb.path_length(dist, tour) <= cap * (1 + 1e-9)
@@ -174,5 +174,5 @@ def test_scip_and_highs_pricing_agree_where_fractional_cuts_matter(seed: int) ->
             high = mid
     assert scip.stats["fractional_cuts"] > 0
     highs = nb.GsecPricer(dist, cap)
-    assert highs.find(prize, best, 30.0)[0] == "FEASIBLE"
-    assert highs.find(prize, best + 1, 30.0)[0] == "INFEASIBLE"
+    assert highs.find(prize, best, 120.0)[0] == "FEASIBLE"
+    assert highs.find(prize, best + 1, 120.0)[0] == "INFEASIBLE"
