@@ -22,7 +22,9 @@ os.environ.setdefault("MAVLINK_DIALECT", "ardupilotmega")
 from pymavlink import mavutil
 from pymavlink.dialects.v20 import ardupilotmega as mav
 
-log = logging.getLogger(__name__)
+# one logger for every MAVLink line: "link lost" is logged by agent/mavlink.py and "link back" here,
+# and an operator filtering on agent.mavlink should see both
+log = logging.getLogger("agent.mavlink")
 Point = tuple[float, float]
 Record = Callable[[str, dict[str, Any]], None]
 
