@@ -45,7 +45,7 @@ from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
-from op_scip import ScipPricer
+from op_scip import ScipPricer, cycle_order, reach
 from ortools.sat.python import cp_model
 from scipy.optimize import Bounds, LinearConstraint, linprog, milp
 from scipy.sparse import coo_matrix, csr_matrix
@@ -460,7 +460,7 @@ class GsecPricer:
             chosen = [e for e in range(ne) if res.x[e] > 0.5]
             comps = _components(nodes, [pairs[e] for e in chosen])
             if len(comps) == 1:
-                return "FEASIBLE", _order([pairs[e] for e in chosen])
+                return "FEASIBLE", cycle_order([pairs[e] for e in chosen])
             for s in comps:
                 side = frozenset(s)
                 for other in comps:
@@ -497,7 +497,7 @@ class GsecPricer:
                 if value >= 2 * (y[r] + y[t] - 1) - 1e-4:
                     continue
                 residual = graph - flow.flow
-                side = _reach(residual, r)
+                side = reach(residual, r)
                 key = frozenset(side)
                 if key in seen:
                     continue
@@ -510,21 +510,6 @@ class GsecPricer:
                 if crossing < 2 * (y[a] + y[b] - 1) - 1e-4:  # violated in floats, not only after rounding
                     out.append(({nodes[v] for v in side}, nodes[a], nodes[b]))
         return out
-
-
-def _reach(residual: Any, source: int) -> set[int]:
-    """Points reachable from `source` along arcs of positive residual capacity."""
-    res = residual.tocsr()
-    seen = {source}
-    todo = [source]
-    while todo:
-        u = todo.pop()
-        start, end = res.indptr[u], res.indptr[u + 1]
-        for v, c in zip(res.indices[start:end], res.data[start:end], strict=True):
-            if c > 0 and int(v) not in seen:
-                seen.add(int(v))
-                todo.append(int(v))
-    return seen
 
 
 def _components(nodes: Sequence[int], edges: Sequence[tuple[int, int]]) -> list[list[int]]:
@@ -543,23 +528,6 @@ def _components(nodes: Sequence[int], edges: Sequence[tuple[int, int]]) -> list[
     for v in sorted({v for e in edges for v in e}):
         groups.setdefault(root(v), []).append(v)
     return list(groups.values())
-
-
-def _order(edges: Sequence[tuple[int, int]]) -> list[int]:
-    """The cycle order of a set of edges forming one cycle."""
-    nbr: dict[int, list[int]] = {}
-    for i, j in edges:
-        nbr.setdefault(i, []).append(j)
-        nbr.setdefault(j, []).append(i)
-    start = min(nbr)
-    tour, prev = [start], -1
-    while True:
-        cur = tour[-1]
-        nxt = next(v for v in nbr[cur] if v != prev) if prev != -1 else nbr[cur][0]
-        if nxt == start:
-            return tour
-        prev = cur
-        tour.append(nxt)
 
 
 @dataclass(frozen=True)

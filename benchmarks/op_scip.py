@@ -77,8 +77,7 @@ class _Gsec(Conshdlr):
                 flow = maximum_flow(g, r, t)
                 if flow.flow_value / FLOW_SCALE >= 2 * (ys[r] + ys[t] - 1) - VIOLATION:
                     continue
-                residual = (g - flow.flow).tocsr()
-                key = frozenset(_reach(residual, r))
+                key = frozenset(reach(g - flow.flow, r))
                 if key in seen:
                     continue
                 seen.add(key)
@@ -113,14 +112,18 @@ class _Gsec(Conshdlr):
             return {"result": SCIP_RESULT.INFEASIBLE}
         return {"result": SCIP_RESULT.FEASIBLE}
 
-    def consenfolp(self, constraints: Any, nusefulconss: Any, solinfeasible: Any) -> dict[str, Any]:
+    def _separate_lp(self, nothing: Any) -> dict[str, Any]:
+        """Cut off the current LP point if it violates a cut, else report `nothing`."""
         xs, ys = self._values(None)
         integral = self._integral(ys, xs)
         found = self._violated(xs, ys, integral)
         if not found:
-            return {"result": SCIP_RESULT.FEASIBLE}
+            return {"result": nothing}
         self._add(found, integral)
         return {"result": SCIP_RESULT.SEPARATED}
+
+    def consenfolp(self, constraints: Any, nusefulconss: Any, solinfeasible: Any) -> dict[str, Any]:
+        return self._separate_lp(SCIP_RESULT.FEASIBLE)
 
     def consenfops(self, constraints: Any, nusefulconss: Any, solinfeasible: Any, objinfeasible: Any) -> dict[str, Any]:
         xs, ys = self._values(None)
@@ -129,13 +132,7 @@ class _Gsec(Conshdlr):
         return {"result": SCIP_RESULT.FEASIBLE}
 
     def conssepalp(self, constraints: Any, nusefulconss: Any) -> dict[str, Any]:
-        xs, ys = self._values(None)
-        integral = self._integral(ys, xs)
-        found = self._violated(xs, ys, integral)
-        if not found:
-            return {"result": SCIP_RESULT.DIDNOTFIND}
-        self._add(found, integral)
-        return {"result": SCIP_RESULT.SEPARATED}
+        return self._separate_lp(SCIP_RESULT.DIDNOTFIND)
 
     def conslock(self, constraint: Any, locktype: Any, nlockspos: int, nlocksneg: int) -> None:
         for v in self.x:  # the cuts bound crossing edges from below: every x may not be rounded down
@@ -144,8 +141,9 @@ class _Gsec(Conshdlr):
             self.model.addVarLocks(v, nlockspos + nlocksneg, nlockspos + nlocksneg)
 
 
-def _reach(residual: csr_matrix, source: int) -> set[int]:
-    """Points reachable from `source` along arcs of positive residual capacity."""
+def reach(residual: Any, source: int) -> set[int]:
+    """Points reachable from `source` along arcs of positive residual capacity (a sparse matrix)."""
+    residual = residual.tocsr()
     seen = {source}
     todo = [source]
     while todo:
@@ -158,7 +156,7 @@ def _reach(residual: csr_matrix, source: int) -> set[int]:
     return seen
 
 
-def _order(edges: Sequence[tuple[int, int]]) -> list[int]:
+def cycle_order(edges: Sequence[tuple[int, int]]) -> list[int]:
     """The cycle order of a set of edges forming one cycle."""
     nbr: dict[int, list[int]] = {}
     for i, j in edges:
@@ -238,7 +236,7 @@ class ScipPricer:
             sol = m.getBestSol()
             if m.getSolObjVal(sol) >= threshold - 0.5:
                 chosen = [pairs[e] for e in range(len(pairs)) if m.getSolVal(sol, x[e]) > 0.5]
-                return "FEASIBLE", [nodes[v] for v in _order(chosen)]
+                return "FEASIBLE", [nodes[v] for v in cycle_order(chosen)]
         if status in ("infeasible", "inforunbd"):
             return "INFEASIBLE", None
         if status == "optimal":  # optimal below the limit cannot happen with the limit set; be safe
