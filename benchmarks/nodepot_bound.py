@@ -38,7 +38,7 @@ import math
 import sys
 import time
 from collections.abc import Sequence
-from concurrent.futures import ProcessPoolExecutor
+from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -730,16 +730,17 @@ def main(argv: Sequence[str] | None = None) -> int:
     doc: Json = {"bench": "nodepot_bound", **provenance(args_list), "seconds_per_case": args.seconds, "cases": []}
     began = time.perf_counter()
     with ProcessPoolExecutor(max_workers=args.jobs) as pool:
-        runs = [pool.submit(run_case, name, k, args.seconds, known[name, k], args.workers, args.first_share,
-                            pricing=args.pricing) for name, k in cases]
-        rows = [run.result() for run in runs]  # in the order of --cases, whatever finishes first
-    for row in rows:
-        name, k = row["instance"], row["k"]
-        doc["cases"].append(row)
-        print(f"{name} K={k}: target {row['target_longest']:.3f} bound {row['lower_bound']:.3f} "
-              f"proven {row['proven_infeasible']} caps {[(round(a['cap'], 3), a['proven_infeasible']) for a in row['attempts']]}; "
-              f"{row['seconds']:.0f} s",
-              file=sys.stderr, flush=True)
+        runs = {pool.submit(run_case, name, k, args.seconds, known[name, k], args.workers, args.first_share,
+                            pricing=args.pricing): (name, k) for name, k in cases}
+        done: dict[tuple[str, int], Json] = {}
+        for run in as_completed(runs):  # a line per case as it ends; the JSON keeps the order of --cases
+            row = run.result()
+            done[runs[run]] = row
+            print(f"{row['instance']} K={row['k']}: target {row['target_longest']:.3f} "
+                  f"bound {row['lower_bound']:.3f} proven {row['proven_infeasible']} "
+                  f"caps {[(round(a['cap'], 3), a['proven_infeasible']) for a in row['attempts']]}; "
+                  f"{row['seconds']:.0f} s", file=sys.stderr, flush=True)
+    doc["cases"] = [done[case] for case in cases]
     doc["wall_s"] = time.perf_counter() - began
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text(json.dumps(doc, indent=1) + "\n")
