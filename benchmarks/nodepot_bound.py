@@ -58,6 +58,13 @@ BEST_KNOWN = BENCH / "results" / "nodepot_best_known.json"
 CASES = ("eil51/2", "eil51/3", "berlin52/2", "berlin52/3", "eil76/2", "rat99/2")
 DIST_SCALE = 1e5  # the longest distance in CP-SAT integer units (rounded down: a relaxation)
 PRIZE_SCALE = 10**4  # one unit of LP dual in CP-SAT integer prize units (small numbers help CP-SAT)
+# ... and for the MIP pricers: rounding every dual up by 1e-4 adds up to ~0.004 to a 40-point column,
+# more than eil76 K=2's LP margin over 2 (3e-5), so their prizes are finer (integers stay exact in floats)
+FINE_PRIZE_SCALE = 10**8
+CAP_SLACK = 1e-6  # SCIP's feasibility tolerance: a priced column may exceed the cap by this share
+# the certificate's U stays this share below sum(p) / K: a pricer that misses a column by less than
+# that (floating-point MIP, tolerances ~1e-7) cannot turn a feasible cap into a "proof"
+SAFETY = 1e-6
 EPS = 1e-7  # a column must beat reduced cost 0 by this much to enter the LP
 
 Json = dict[str, Any]
@@ -572,12 +579,14 @@ def lp_bound(dist: Matrix, k: int, cap: float, seconds: float, workers: int = 1,
         pricer = GsecPricer(dist, cap)
     else:
         pricer = Pricer(dist, cap, workers)
+    scale = PRIZE_SCALE if pricing == "cpsat" else FINE_PRIZE_SCALE
     iterations, calls, lp_value, exact_s = 0, 0, float(n), 0.0
-    status, prize, upper = "none", [PRIZE_SCALE] * n, PRIZE_SCALE * n
+    status, prize, upper = "none", [scale] * n, scale * n
 
     def add(tour: list[int]) -> bool:
+        # a column up to CAP_SLACK over the cap keeps the LP a relaxation (more columns, lower optimum)
         key = frozenset(tour)
-        if key in seen or path_length(dist, tour) > cap:
+        if key in seen or path_length(dist, tour) > cap * (1 + CAP_SLACK):
             return False
         seen.add(key)
         cols.append(tour)
@@ -600,9 +609,9 @@ def lp_bound(dist: Matrix, k: int, cap: float, seconds: float, workers: int = 1,
             if added:
                 continue
         # exact pricing on prizes rounded up: a column > sum / k, a column > 1 (LP not optimal), or a proof
-        p = [math.ceil(x * PRIZE_SCALE) for x in pi]
-        target = (sum(p) - 1) // k  # sum(p) > k x target
-        threshold = max(target + 1, PRIZE_SCALE + math.ceil(PRIZE_SCALE * EPS))
+        p = [math.ceil(x * scale) for x in pi]
+        target = min((sum(p) - 1) // k, math.floor(sum(p) / k * (1 - SAFETY)))  # sum(p) > k x target
+        threshold = max(target + 1, scale + math.ceil(scale * EPS))
         t0 = time.perf_counter()
         status, tour = pricer.find(p, threshold, stop - t0)
         exact_s += time.perf_counter() - t0
