@@ -13,7 +13,8 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 pytest.importorskip("ortools")
-import nodepot_bound as nb  # after the skip: CP-SAT is a [bench] extra
+pytest.importorskip("pyscipopt")
+import nodepot_bound as nb  # after the skips: CP-SAT and SCIP are [bench] extras
 import op_scip
 
 Matrix = nb.Matrix
