@@ -14,7 +14,9 @@ prove that no solution has every path <= T, with two exact relaxations:
   `--pricing highs` (HiGHS LPs and MIPs with subtour cuts) and `--pricing cpsat` (distances rounded
   down) are the slower alternatives. Each exact column found also seeds the local search.
   LP duality: every cover needs >= sum(pi) / U columns, so sum(pi) > K x U proves T infeasible.
-  The certificate is the integer prize vector and the integer U: an exact comparison.
+  The certificate is the integer prize vector and the integer U: an exact comparison. The claim
+  that no column beats U is the pricer's: exact arithmetic for CP-SAT, a floating-point MIP proof
+  for SCIP and HiGHS, which is why U is kept a share SAFETY below sum(p) / K.
 * mip: the K-path model itself in CP-SAT (one optional-node circuit per path, an exactly-one
   assignment, symmetry broken by node 0 in path 0 and, for K = 3, the lowest node outside path 0
   in path 1; a one-point path is a separate assignment literal), the longest path minimised with
@@ -557,7 +559,7 @@ class LpResult:
 
 def lp_bound(dist: Matrix, k: int, cap: float, seconds: float, workers: int = 1, seed: int = 0,
              pricing: str = "scip", heuristic_share: float = 0.5) -> LpResult:
-    """Column generation for the set-covering LP of closed paths <= cap, certified by CP-SAT pricing.
+    """Column generation for the set-covering LP of closed paths <= cap, certified by exact pricing.
 
     With integer prizes p >= 0 and every column's prize sum <= U, k columns cover prize <= k U; so
     sum(p) > k U means no k paths <= cap visit every point."""
