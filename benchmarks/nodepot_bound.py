@@ -47,7 +47,7 @@ from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
-from op_scip import ScipPricer, cycle_order, reach
+from op_scip import ScipPricer, cycle_order, pricing_points, reach
 from ortools.sat.python import cp_model
 from scipy.optimize import Bounds, LinearConstraint, linprog, milp
 from scipy.sparse import coo_matrix, csr_matrix
@@ -375,12 +375,9 @@ class GsecPricer:
         began = time.perf_counter()
         d = self.dist
         p = np.asarray(prize, dtype=np.int64)
-        # a zero-prize point can be shortcut (triangle inequality): leaving it out keeps a relaxation
-        nodes = [int(i) for i in np.nonzero(p > 0)[0]]
-        pairs = [(i, j) for a, i in enumerate(nodes) for j in nodes[a + 1 :] if 2 * d[i, j] <= self.cap]
-        for i, j in pairs:  # two-point paths (length 2 d) by enumeration; the model below has >= 3 points
-            if p[i] + p[j] >= threshold:
-                return "FEASIBLE", [i, j]
+        nodes, pairs, two = pricing_points(d, self.cap, p, threshold)
+        if two is not None:
+            return "FEASIBLE", two
         nv, ne = len(nodes), len(pairs)
         if nv < 3 or ne < 3:
             return "INFEASIBLE", None

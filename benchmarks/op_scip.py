@@ -141,6 +141,18 @@ class _Gsec(Conshdlr):
             self.model.addVarLocks(v, nlockspos + nlocksneg, nlockspos + nlocksneg)
 
 
+def pricing_points(dist: Matrix, cap: float, prize: NDArray[np.int64],
+                   threshold: int) -> tuple[list[int], list[tuple[int, int]], list[int] | None]:
+    """What both MIP pricers start from: the points of positive prize (a zero-prize point can be
+    shortcut, by the triangle inequality, so leaving it out keeps a relaxation), the pairs of them
+    that fit on one closed path (2 d <= cap), and a two-point path reaching `threshold` if there is
+    one (two-point paths, of length 2 d, are enumerated: the models hold >= 3 points)."""
+    nodes = [int(i) for i in np.nonzero(prize > 0)[0]]
+    pairs = [(i, j) for a, i in enumerate(nodes) for j in nodes[a + 1 :] if 2 * dist[i, j] <= cap]
+    two = next(([i, j] for i, j in pairs if prize[i] + prize[j] >= threshold), None)
+    return nodes, pairs, two
+
+
 def reach(residual: Any, source: int) -> set[int]:
     """Points reachable from `source` along arcs of positive residual capacity (a sparse matrix)."""
     residual = residual.tocsr()
@@ -186,18 +198,17 @@ class ScipPricer:
         """INFEASIBLE (no closed path <= cap of >= 2 points has prize sum >= threshold), FEASIBLE with one,
         or UNKNOWN at the time limit."""
         began = time.perf_counter()
-        d = self.dist
         p = np.asarray(prize, dtype=np.int64)
-        nodes = [int(i) for i in np.nonzero(p > 0)[0]]
+        nodes, fitting, two = pricing_points(self.dist, self.cap, p, threshold)
+        if two is not None:
+            return "FEASIBLE", two
         nv = len(nodes)
-        local = d[np.ix_(nodes, nodes)]
-        fits = 2 * local <= self.cap
-        pairs = [(a, b) for a in range(nv) for b in range(a + 1, nv) if fits[a, b]]
-        for a, b in pairs:
-            if p[nodes[a]] + p[nodes[b]] >= threshold:
-                return "FEASIBLE", [nodes[a], nodes[b]]
-        if nv < 3 or len(pairs) < 3:
+        if nv < 3 or len(fitting) < 3:
             return "INFEASIBLE", None
+        pos = {g: v for v, g in enumerate(nodes)}
+        pairs = [(pos[i], pos[j]) for i, j in fitting]  # in this model's point numbers
+        local = self.dist[np.ix_(nodes, nodes)]
+        fits = 2 * local <= self.cap
         m = Model()
         m.hideOutput(not _VERBOSE)
         m.setParam("limits/time", max(0.1, seconds - (time.perf_counter() - began)))
