@@ -169,7 +169,7 @@ def test_scip_and_highs_pricing_agree_where_fractional_cuts_matter(seed: int) ->
         status, tour = scip.find(prize, mid, 120.0)
         assert status in ("FEASIBLE", "INFEASIBLE")
         if status == "FEASIBLE":
-            assert tour is not None and nb.path_length(dist, tour) <= cap * (1 + 1e-9)
+            assert tour is not None and nb.path_length(dist, tour) <= cap * (1 + nb.CAP_SLACK)
             best = max(mid, sum(prize[i] for i in tour))
         else:
             high = mid
