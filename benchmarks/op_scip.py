@@ -250,6 +250,6 @@ class ScipPricer:
                 return "FEASIBLE", [nodes[v] for v in cycle_order(chosen)]
         if status in ("infeasible", "inforunbd"):
             return "INFEASIBLE", None
-        if status == "optimal":  # optimal below the limit cannot happen with the limit set; be safe
+        if status == "optimal":  # solved, and no solution at or above the limit: none reaches the threshold
             return "INFEASIBLE", None
         return "UNKNOWN", None
