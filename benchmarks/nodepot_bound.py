@@ -681,7 +681,7 @@ def run_case(name: str, k: int, seconds: float, known: Json, workers: int = 1, f
     target = float(known["target_longest"])
     attempts = [bound_case(dist, k, target, seconds * first_share, workers, mip_share, pricing)]
     low, high = float(known["lower_bound"]), target  # the bisection's ends, not claims
-    while not attempts[0]["proven_infeasible"] and len(attempts) <= steps:
+    while not attempts[0]["proven_infeasible"] and len(attempts) <= steps and first_share < 1:
         cap = (low + high) / 2
         attempts.append(bound_case(dist, k, cap, seconds * (1 - first_share) / steps, workers, mip_share, pricing))
         low, high = (cap, high) if attempts[-1]["proven_infeasible"] else (low, cap)
@@ -717,7 +717,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     ap.add_argument("--seconds", type=float, default=300.0, help="time per case (both methods)")
     ap.add_argument("--workers", type=int, default=1, help="CP-SAT workers")
     ap.add_argument("--first-share", type=float, default=0.4,
-                    help="share of a case's time for the target itself (the rest bisects below it if unproven)")
+                    help="share of a case's time for the target itself (the rest bisects below it if unproven; "
+                         "1: the target only)")
     ap.add_argument("--pricing", choices=("scip", "highs", "cpsat"), default="scip",
                     help="the exact orienteering pricing: SCIP or HiGHS branch and cut, or CP-SAT")
     ap.add_argument("--jobs", type=int, default=1, help="cases run at once, one process each")

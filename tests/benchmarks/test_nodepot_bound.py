@@ -4,6 +4,7 @@ certificate survives an independent check by enumerating every column."""
 from __future__ import annotations
 
 import itertools
+import json
 import math
 from functools import cache
 
@@ -177,3 +178,11 @@ def test_scip_and_highs_pricing_agree_where_fractional_cuts_matter(seed: int) ->
     highs = nb.GsecPricer(dist, cap)
     assert highs.find(prize, best, 120.0)[0] == "FEASIBLE"
     assert highs.find(prize, best + 1, 120.0)[0] == "INFEASIBLE"
+
+
+def test_a_first_share_of_one_runs_the_target_only() -> None:
+    # --first-share 1 leaves no time to bisect: one attempt, not a crash on a zero time budget
+    known = {(r["instance"], int(r["k"])): r for r in json.loads(nb.BEST_KNOWN.read_text())["cases"]}
+    row = nb.run_case("eil51", 2, 2.0, known["eil51", 2], first_share=1.0)
+    assert len(row["attempts"]) == 1
+    assert row["attempts"][0]["cap"] == row["target_longest"]
