@@ -591,6 +591,10 @@ def lp_bound(dist: Matrix, k: int, cap: float, seconds: float, workers: int = 1,
         cols.append(tour)
         return True
 
+    def grow(start: list[int], pi: NDArray[np.float64]) -> int:
+        """The local search's paths from `start` that price out (prize sum > 1) become columns."""
+        return sum(add(t) for t in heur.search(start, pi, rounds=6) if float(pi[t].sum()) > 1 + EPS)
+
     while time.perf_counter() < stop:
         iterations += 1
         a = np.zeros((n, len(cols)))
@@ -603,10 +607,8 @@ def lp_bound(dist: Matrix, k: int, cap: float, seconds: float, workers: int = 1,
         pi = np.maximum(-np.asarray(res.ineqlin.marginals, dtype=np.float64), 0.0)
         basis = [cols[c] for c in np.nonzero(res.x > 1e-9)[0]]
         starts = [*basis, *([int(i)] for i in rng.choice(n, size=min(n, 4), replace=False))]
-        if time.perf_counter() < heuristic_until:
-            added = sum(add(t) for s in starts for t in heur.search(s, pi, rounds=6) if float(pi[t].sum()) > 1 + EPS)
-            if added:
-                continue
+        if time.perf_counter() < heuristic_until and sum(grow(s, pi) for s in starts) > 0:
+            continue
         # exact pricing on prizes rounded up: a column > sum / k, a column > 1 (LP not optimal), or a proof
         p = [math.ceil(x * scale) for x in pi]
         target = min((sum(p) - 1) // k, math.floor(sum(p) / k * (1 - SAFETY)))  # sum(p) > k x target
@@ -619,9 +621,7 @@ def lp_bound(dist: Matrix, k: int, cap: float, seconds: float, workers: int = 1,
             if not add(tour):
                 break  # a rounding artefact (already a column, or over the real cap): no progress possible
             # the exact column's neighbours are cheap: the next exact call starts from a better LP
-            for t in heur.search(tour, pi, rounds=6):
-                if float(pi[t].sum()) > 1 + EPS:
-                    add(t)
+            grow(tour, pi)
             continue
         if status == "INFEASIBLE" and threshold == target + 1 and max(p) <= target:
             prize, upper = p, target  # proven: every column (one-point ones too) has prize sum <= target
