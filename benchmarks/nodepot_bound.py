@@ -47,7 +47,7 @@ from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
-from op_scip import ScipPricer, cycle_order, pricing_points, reach
+from op_scip import NO_RULES, Rules, ScipPricer, cycle_order, pricing_points, reach
 from ortools.sat.python import cp_model
 from scipy.optimize import Bounds, LinearConstraint, linprog, milp
 from scipy.sparse import coo_matrix, csr_matrix
@@ -552,14 +552,19 @@ class LpResult:
     exact_seconds: float
     pricing: str = "scip"
     pricing_stats: dict[str, float] = field(default_factory=dict)
+    ended: str = "time"  # why column generation stopped: proven, converged, time, no-progress
+    cols: list[list[int]] = field(default_factory=list, repr=False)  # every column (all <= the cap)
+    x: list[float] = field(default_factory=list, repr=False)  # the last restricted LP's solution
 
 
 def lp_bound(dist: Matrix, k: int, cap: float, seconds: float, workers: int = 1, seed: int = 0,
-             pricing: str = "scip", heuristic_share: float = 0.5) -> LpResult:
+             pricing: str = "scip", heuristic_share: float = 0.5, rules: Rules = NO_RULES,
+             pool: Sequence[list[int]] = ()) -> LpResult:
     """Column generation for the set-covering LP of closed paths <= cap, certified by exact pricing.
 
     With integer prizes p >= 0 and every column's prize sum <= U, k columns cover prize <= k U; so
-    sum(p) > k U means no k paths <= cap visit every point."""
+    sum(p) > k U means no k paths <= cap visit every point. Under branching `rules` only legal columns
+    count (the bound is then on the solutions that obey them); `pool` holds columns to start from."""
     began = time.perf_counter()
     stop = began + seconds
     # past this the heuristic stops: on 99 points its columns alone can fill the budget
@@ -567,10 +572,16 @@ def lp_bound(dist: Matrix, k: int, cap: float, seconds: float, workers: int = 1,
     n = len(dist)
     rng = np.random.default_rng(seed)
     heur = Orienteering(dist, cap, rng)
-    cols: list[list[int]] = [[i] for i in range(n)]  # a one-point path always fits
+    # a one-point path always fits; a point whose group holds more has a slack of cost n + 1 instead,
+    # so every LP is feasible (an extra column only lowers the optimum: the LP stays a relaxation)
+    singles = [i for i in range(n) if len(rules.group(i)) == 1]
+    grouped = [i for i in range(n) if len(rules.group(i)) > 1]
+    cols: list[list[int]] = [[i] for i in singles]
     seen = {frozenset(c) for c in cols}
     if pricing not in ("highs", "cpsat", "scip"):
         raise ValueError(f"Expected pricing 'highs', 'cpsat' or 'scip', got {pricing!r}")
+    if rules != NO_RULES and pricing != "scip":
+        raise ValueError(f"Expected pricing 'scip' with branching rules, got {pricing!r}")
     pricer: Pricer | GsecPricer | ScipPricer
     if pricing == "scip":
         pricer = ScipPricer(dist, cap)
@@ -580,12 +591,12 @@ def lp_bound(dist: Matrix, k: int, cap: float, seconds: float, workers: int = 1,
         pricer = Pricer(dist, cap, workers)
     scale = PRIZE_SCALE if pricing == "cpsat" else FINE_PRIZE_SCALE
     iterations, calls, lp_value, exact_s = 0, 0, float(n), 0.0
-    status, prize, upper = "none", [scale] * n, scale * n
+    status, prize, upper, ended, xs = "none", [scale] * n, scale * n, "time", [1.0] * n
 
     def add(tour: list[int]) -> bool:
         # a column up to CAP_SLACK over the cap keeps the LP a relaxation (more columns, lower optimum)
         key = frozenset(tour)
-        if key in seen or path_length(dist, tour) > cap * (1 + CAP_SLACK):
+        if key in seen or not tour or not rules.legal(tour) or path_length(dist, tour) > cap * (1 + CAP_SLACK):
             return False
         seen.add(key)
         cols.append(tour)
@@ -593,43 +604,58 @@ def lp_bound(dist: Matrix, k: int, cap: float, seconds: float, workers: int = 1,
 
     def grow(start: list[int], pi: NDArray[np.float64]) -> int:
         """The local search's paths from `start` that price out (prize sum > 1) become columns."""
-        return sum(add(t) for t in heur.search(start, pi, rounds=6) if float(pi[t].sum()) > 1 + EPS)
+        found = (rules.repair(t) for t in heur.search(start, pi, rounds=6))
+        return sum(add(t) for t in found if float(pi[t].sum()) > 1 + EPS)
 
+    for col in pool:
+        add(list(col))
+    for g in {rules.group(i) for i in grouped}:
+        add(two_opt(dist, sorted(g)))  # the group alone, if its path fits
+    slack = np.zeros((n, len(grouped)))
+    slack[grouped, np.arange(len(grouped))] = 1.0
     while time.perf_counter() < stop:
         iterations += 1
         a = np.zeros((n, len(cols)))
         for c, col in enumerate(cols):
             a[col, c] = 1.0
-        res = linprog(np.ones(len(cols)), A_ub=-a, b_ub=-np.ones(n), bounds=(0, None), method="highs")
+        cost = np.concatenate([np.ones(len(cols)), np.full(len(grouped), n + 1.0)])
+        res = linprog(cost, A_ub=-np.hstack([a, slack]), b_ub=-np.ones(n), bounds=(0, None), method="highs")
         if res.status != 0:
             raise RuntimeError(f"Expected an optimal restricted LP, got {res.message}")
-        lp_value = float(res.fun)
+        lp_value, xs = float(res.fun), [float(v) for v in res.x[: len(cols)]]
         pi = np.maximum(-np.asarray(res.ineqlin.marginals, dtype=np.float64), 0.0)
-        basis = [cols[c] for c in np.nonzero(res.x > 1e-9)[0]]
+        basis = [cols[c] for c in np.nonzero(res.x[: len(cols)] > 1e-9)[0]]
         starts = [*basis, *([int(i)] for i in rng.choice(n, size=min(n, 4), replace=False))]
         if time.perf_counter() < heuristic_until and sum(grow(s, pi) for s in starts) > 0:
             continue
         # exact pricing on prizes rounded up: a column > sum / k, a column > 1 (LP not optimal), or a proof
         p = [math.ceil(x * scale) for x in pi]
         target = min((sum(p) - 1) // k, math.floor(sum(p) / k * (1 - SAFETY)))  # sum(p) > k x target
-        threshold = max(target + 1, scale + math.ceil(scale * EPS))
+        # rounding up adds < 1 per point: a column with p-sum >= scale (1 + EPS) + n has pi-sum > 1 + EPS,
+        # so it is new (the LP is optimal: its columns have pi-sum <= 1); below that, the pricer kept
+        # returning basic columns whose rounding excess alone passed the threshold, and CG stopped early
+        threshold = max(target + 1, scale + math.ceil(scale * EPS) + n)
         t0 = time.perf_counter()
-        status, tour = pricer.find(p, threshold, stop - t0)
+        status, tour = pricer.find(p, threshold, stop - t0, rules) if isinstance(pricer, ScipPricer) else \
+            pricer.find(p, threshold, stop - t0)
         exact_s += time.perf_counter() - t0
         calls += 1
         if tour is not None:
             if not add(tour):
-                break  # a rounding artefact (already a column, or over the real cap): no progress possible
+                ended = "no-progress"  # already a column, or over the real cap: a tolerance artefact
+                break
             # the exact column's neighbours are cheap: the next exact call starts from a better LP
             grow(tour, pi)
             continue
-        if status == "INFEASIBLE" and threshold == target + 1 and max(p) <= target:
-            prize, upper = p, target  # proven: every column (one-point ones too) has prize sum <= target
+        if status == "INFEASIBLE" and threshold == target + 1 and max((p[i] for i in singles), default=0) <= target:
+            prize, upper = p, target  # proven: every legal column (one-point ones too) has prize sum <= target
+        ended = {"INFEASIBLE": "proven" if sum(prize) > k * upper else "converged"}.get(status, "time")
         break
     return LpResult(proven=sum(prize) > k * upper, lp_value=lp_value, prize=prize, upper=upper, status=status,
                     iterations=iterations, columns=len(cols), exact_calls=calls,
                     seconds=time.perf_counter() - began, exact_seconds=exact_s, pricing=pricing,
-                    pricing_stats=dict(pricer.stats) if isinstance(pricer, GsecPricer | ScipPricer) else {})
+                    pricing_stats=dict(pricer.stats) if isinstance(pricer, GsecPricer | ScipPricer) else {},
+                    ended=ended, cols=cols, x=xs)
 
 
 # ---------------------------------------------------------------- cases, files and the command line

@@ -11,6 +11,7 @@ Two-point paths (length 2 d) are enumerated apart, as in the HiGHS pricer.
 
 from __future__ import annotations
 
+import itertools
 import time
 from collections.abc import Sequence
 from dataclasses import dataclass, field
@@ -185,6 +186,48 @@ def cycle_order(edges: Sequence[tuple[int, int]]) -> list[int]:
         tour.append(nxt)
 
 
+@dataclass(frozen=True)
+class Rules:
+    """Branching decisions on pairs of points (Ryan-Foster): `groups` must share a path (every group's
+    points are all on a column or none is), `apart` pairs must not. A column that obeys both is legal."""
+
+    groups: tuple[frozenset[int], ...] = ()
+    apart: frozenset[tuple[int, int]] = frozenset()
+
+    def together(self, i: int, j: int) -> Rules:
+        """These rules with i and j on one path (their groups merged)."""
+        gi, gj = self.group(i), self.group(j)
+        rest = tuple(g for g in self.groups if g not in (gi, gj))
+        return Rules(tuple(sorted((*rest, gi | gj), key=min)), self.apart)
+
+    def separate(self, i: int, j: int) -> Rules:
+        """These rules with i and j on different paths."""
+        return Rules(self.groups, self.apart | {(min(i, j), max(i, j))})
+
+    def group(self, i: int) -> frozenset[int]:
+        return next((g for g in self.groups if i in g), frozenset((i,)))
+
+    def legal(self, column: Sequence[int]) -> bool:
+        s = set(column)
+        return (all(g <= s for g in self.groups if s & g)
+                and not any(i in s and j in s for i, j in self.apart))
+
+    def repair(self, column: Sequence[int]) -> list[int]:
+        """The column without the points that break a rule (the path stays <= its length: the
+        triangle inequality): partly held groups go, and of two points kept apart the later one."""
+        s = set(column)
+        for g in self.groups:
+            if s & g and not g <= s:
+                s -= g
+        for i, j in sorted(self.apart):
+            if i in s and j in s:
+                s -= self.group(j)
+        return [v for v in column if v in s]
+
+
+NO_RULES = Rules()
+
+
 @dataclass
 class ScipPricer:
     """Same contract as nodepot_bound's pricers: find(prize, threshold, seconds)."""
@@ -193,13 +236,19 @@ class ScipPricer:
     cap: float
     stats: dict[str, float] = field(
         default_factory=lambda: {"mip_solves": 0, "fractional_cuts": 0, "integral_cuts": 0, "nodes": 0})
+    last_status: str = ""  # SCIP's status of the last solve
 
-    def find(self, prize: Sequence[int], threshold: int, seconds: float) -> tuple[str, list[int] | None]:
-        """INFEASIBLE (no closed path <= cap of >= 2 points has prize sum >= threshold), FEASIBLE with one,
-        or UNKNOWN at the time limit."""
+    def find(self, prize: Sequence[int], threshold: int, seconds: float,
+             rules: Rules = NO_RULES) -> tuple[str, list[int] | None]:
+        """INFEASIBLE (no legal closed path <= cap of >= 2 points has prize sum >= threshold), FEASIBLE
+        with one, or UNKNOWN at the time limit."""
         began = time.perf_counter()
         p = np.asarray(prize, dtype=np.int64)
-        nodes, fitting, two = pricing_points(self.dist, self.cap, p, threshold)
+        # a point of prize 0 in a group of positive prize stays: leaving it out would break the group
+        held = np.array([int(p[list(rules.group(i))].sum()) for i in range(len(p))], dtype=np.int64)
+        nodes, fitting, _ = pricing_points(self.dist, self.cap, held, threshold)
+        fitting = [(i, j) for i, j in fitting if (i, j) not in rules.apart]
+        two = next(([i, j] for i, j in fitting if p[i] + p[j] >= threshold and rules.legal([i, j])), None)
         if two is not None:
             return "FEASIBLE", two
         nv = len(nodes)
@@ -226,8 +275,12 @@ class ScipPricer:
         for a in range(nv):
             m.addCons(quicksum(inc[a]) == 2 * y[a])
             for b in range(a + 1, nv):
-                if not fits[a, b]:
+                if not fits[a, b] or (nodes[a], nodes[b]) in rules.apart:
                     m.addCons(y[a] + y[b] <= 1)
+        for g in rules.groups:
+            members = sorted(pos[v] for v in g if v in pos)
+            for a, b in itertools.pairwise(members):
+                m.addCons(y[a] == y[b])
         m.addCons(quicksum(float(local[a, b]) * x[e] for e, (a, b) in enumerate(pairs)) <= self.cap * (1 + 1e-9))
         m.addCons(quicksum(y) >= 3)
         m.setMaximize()
@@ -237,17 +290,35 @@ class ScipPricer:
                           chckpriority=-1, sepafreq=1, needscons=True)
         cons = m.createCons(handler, "gsec", modifiable=False)
         m.addPyCons(cons)
+
+        def column() -> list[int] | None:
+            """A stored solution's path whose exact integer prize sum reaches the threshold: SCIP's own
+            objective may pass it by a binary's tolerance (1e-6 x a prize of 1e8 is 100 units)."""
+            for sol in m.getSols():
+                chosen = [pairs[e] for e in range(len(pairs)) if m.getSolVal(sol, x[e]) > 0.5]
+                tour = [nodes[v] for v in cycle_order(chosen)] if chosen else []
+                if int(p[tour].sum()) >= threshold:
+                    return tour
+            return None
+
         m.optimize()
+        found = column()
+        while found is None and m.getStatus() == "sollimit":  # a near miss used up the solution limit
+            m.setParam("limits/solutions", m.getNSolsFound() + 1)
+            m.setParam("limits/time", max(0.1, seconds - (time.perf_counter() - began)))
+            m.optimize()  # SCIP resumes the interrupted search
+            found = column()
         self.stats["mip_solves"] += 1
         self.stats["fractional_cuts"] += handler.cuts["fractional"]
         self.stats["integral_cuts"] += handler.cuts["integral"]
         self.stats["nodes"] += m.getNNodes()
         status = m.getStatus()
-        if m.getNSols() > 0:
-            sol = m.getBestSol()
-            if m.getSolObjVal(sol) >= threshold - 0.5:
-                chosen = [pairs[e] for e in range(len(pairs)) if m.getSolVal(sol, x[e]) > 0.5]
-                return "FEASIBLE", [nodes[v] for v in cycle_order(chosen)]
+        self.last_status = status
+        if found is not None:
+            return "FEASIBLE", found
+        if any(m.getSolObjVal(sol) >= threshold - 0.5 for sol in m.getSols()):
+            # SCIP holds a near miss at the limit: its search may have pruned a real column as no better
+            return "UNKNOWN", None
         if status in ("infeasible", "inforunbd"):
             return "INFEASIBLE", None
         if status == "optimal":  # solved, and no solution at or above the limit: none reaches the threshold
