@@ -1,0 +1,271 @@
+"""Branch and price for the no-depot min-max cases the root LP cannot settle: is longest <= T feasible?
+
+nodepot_bound.py's set-covering LP proves "no K closed paths each <= T cover every point" when its
+optimum is above K. Where the LP optimum is <= K (eil51 K=3 at its target: 2.998) the LP alone
+cannot decide, so this searches the tree of Ryan-Foster branchings: a node fixes pairs of points to
+share a path (their groups merge) or to be on different paths; its columns must obey every rule
+(op_scip.Rules), its exact pricer too. A node closes when its LP is certified above K (the same
+integer certificate as at the root, for the legal columns); it branches on the pair whose LP
+togetherness is the most fractional; an integral LP solution of <= K columns is a solution with
+every path <= T (the target is feasible). Every partition into K paths obeys the rules of exactly
+one leaf, so "every leaf closed" proves T infeasible. The integer master over every column found
+(HiGHS) is tried after the root: K columns that cover every point also settle it.
+
+JSON (written after every case): per case the verdict (infeasible / feasible / open), the nodes, each
+closed leaf's rules and certificate, the open nodes left at the time limit, a cover if one was found,
+and provenance.
+
+usage: python benchmarks/nodepot_bp.py [--cases eil51/3,...] [--seconds S] [--jobs J]
+           [--out benchmarks/results/nodepot_bp.json]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from collections.abc import Sequence
+from concurrent.futures import ProcessPoolExecutor, as_completed
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from nodepot_bound import (
+    BEST_KNOWN,
+    CAP_SLACK,
+    LpResult,
+    distances,
+    lp_bound,
+    parse_case,
+    path_length,
+)
+from op_scip import Rules
+from scipy.optimize import Bounds, LinearConstraint, milp
+
+BENCH = Path(__file__).resolve().parent
+DEFAULT_OUT = BENCH / "results" / "nodepot_bp.json"
+CASES = ("eil51/3", "eil76/2", "berlin52/3")
+FRACTIONAL = 1e-6  # a pair's LP togetherness this far from an integer is fractional
+
+Json = dict[str, Any]
+
+
+@dataclass
+class TreeResult:
+    """The search's verdict: infeasible (every leaf closed), feasible (a cover found), or open."""
+
+    verdict: str
+    nodes: int
+    closed: list[Json]
+    open_rules: list[Rules]
+    cover: list[list[int]] | None
+    root: LpResult | None
+    columns: int
+    seconds: float
+    max_depth: int = 0
+    notes: list[str] = field(default_factory=list)
+
+
+def togetherness(n: int, cols: Sequence[list[int]], x: Sequence[float]) -> np.ndarray:
+    """f[i, j] = the LP weight of the columns that hold both i and j."""
+    a = np.zeros((n, len(cols)))
+    for c, col in enumerate(cols):
+        a[col, c] = 1.0
+    out: np.ndarray = (a * np.asarray(x)) @ a.T
+    return out
+
+
+def branch_pair(n: int, cols: Sequence[list[int]], x: Sequence[float], rules: Rules) -> tuple[int, int] | None:
+    """The free pair (not grouped, not apart) whose togetherness is the most fractional, else the free
+    pair that shares the most LP weight (a covering LP can be fractional with integral pairs), else None
+    (every pair is decided: the node's LP is its integer problem)."""
+    f = togetherness(n, cols, x)
+    free = np.ones((n, n), dtype=bool)
+    for g in rules.groups:
+        idx = np.array(sorted(g))
+        free[np.ix_(idx, idx)] = False
+    for i, j in rules.apart:  # joining i's group to j's would put an apart pair on one path
+        gi, gj = np.array(sorted(rules.group(i))), np.array(sorted(rules.group(j)))
+        free[np.ix_(gi, gj)] = free[np.ix_(gj, gi)] = False
+    free &= np.triu(free, 1)
+    if not free.any():
+        return None
+    frac = np.where(free, np.abs(f - np.round(f)), -1.0)
+    i, j = (int(v) for v in np.unravel_index(int(frac.argmax()), frac.shape))
+    if frac[i, j] > FRACTIONAL:
+        return i, j
+    weight = np.where(free, f, -1.0)
+    i, j = (int(v) for v in np.unravel_index(int(weight.argmax()), weight.shape))
+    return i, j
+
+
+def integer_cover(n: int, cols: Sequence[list[int]], k: int, seconds: float) -> list[list[int]] | None:
+    """At most k of `cols` that together hold every point (HiGHS MIP), or None (none, or the time ran out)."""
+    if not cols or seconds <= 0:
+        return None
+    a = np.zeros((n, len(cols)))
+    for c, col in enumerate(cols):
+        a[col, c] = 1.0
+    res = milp(np.ones(len(cols)), constraints=[LinearConstraint(a, lb=1), LinearConstraint(np.ones((1, len(cols))), ub=k)],
+               bounds=Bounds(0, 1), integrality=np.ones(len(cols)), options={"time_limit": seconds})
+    if res.x is None or res.status not in (0, 1):
+        return None
+    chosen = [cols[int(c)] for c in np.nonzero(res.x > 0.5)[0]]
+    return chosen if len(chosen) <= k and a[:, res.x > 0.5].sum(axis=1).min() >= 1 else None
+
+
+def partition(cover: Sequence[list[int]]) -> list[list[int]]:
+    """A cover made a partition: each point stays on its first path (a shorter path, by the triangle
+    inequality)."""
+    seen: set[int] = set()
+    out = []
+    for col in cover:
+        out.append([v for v in col if v not in seen])
+        seen.update(col)
+    return out
+
+
+def rules_json(rules: Rules) -> Json:
+    return {"together": [sorted(g) for g in rules.groups], "apart": sorted([list(p) for p in rules.apart])}
+
+
+def branch_and_price(dist: np.ndarray, k: int, cap: float, seconds: float, seed: int = 0,
+                     master_seconds: float = 60.0) -> TreeResult:
+    """Depth first over Ryan-Foster branchings (together first), every node's LP to a certificate or
+    to convergence; the time limit leaves the nodes not yet closed open."""
+    began = time.perf_counter()
+    stop = began + seconds
+    n = len(dist)
+    pool: list[list[int]] = []
+    seen: set[frozenset[int]] = set()
+    stack: list[tuple[Rules, int]] = [(Rules(), 0)]
+    closed: list[Json] = []
+    root: LpResult | None = None
+    nodes, depth = 0, 0
+    notes: list[str] = []
+
+    def done(verdict: str, cover: list[list[int]] | None = None) -> TreeResult:
+        return TreeResult(verdict, nodes, closed, [r for r, _ in stack], cover, root, len(pool),
+                          time.perf_counter() - began, depth, notes)
+
+    while stack:
+        left = stop - time.perf_counter()
+        if left <= 0:
+            return done("open")
+        rules, level = stack.pop()
+        nodes += 1
+        depth = max(depth, level)
+        lp = lp_bound(dist, k, cap, left, seed=seed + nodes, rules=rules, pool=pool)
+        for col in lp.cols:
+            if frozenset(col) not in seen:
+                seen.add(frozenset(col))
+                pool.append(col)
+        root = root or lp
+        if lp.proven:
+            closed.append({**rules_json(rules), "depth": level, "lp_value": lp.lp_value,
+                           "certified_columns": sum(lp.prize) / lp.upper, "prize": lp.prize, "upper": lp.upper,
+                           "seconds": lp.seconds})
+            continue
+        if lp.ended != "converged":
+            stack.append((rules, level))  # out of time (or a tolerance stall): the node stays open
+            notes.append(f"node at depth {level} ended {lp.ended} at LP {lp.lp_value:.6f}")
+            return done("open")
+        chosen = [c for c, v in enumerate(lp.x) if v > FRACTIONAL]
+        if all(abs(lp.x[c] - 1) <= FRACTIONAL for c in chosen) and len(chosen) <= k:
+            return done("feasible", partition([lp.cols[c] for c in chosen]))
+        if nodes == 1:
+            cover = integer_cover(n, pool, k, min(master_seconds, stop - time.perf_counter()))
+            if cover is not None:
+                return done("feasible", partition(cover))
+        pair = branch_pair(n, lp.cols, lp.x, rules)
+        if pair is None:
+            notes.append(f"node at depth {level}: every pair decided and LP {lp.lp_value:.6f} <= {k}")
+            stack.append((rules, level))
+            return done("open")
+        stack.append((rules.separate(*pair), level + 1))
+        stack.append((rules.together(*pair), level + 1))
+    return done("infeasible")
+
+
+def run_case(name: str, k: int, seconds: float, known: Json) -> Json:
+    """The case's 0.95 target through the tree; a cover found is checked against the cap here."""
+    import nodepot_reference as nr
+
+    points = nr.nodepot_points(name)
+    ids = sorted(points)
+    dist = distances(np.array([points[s] for s in ids], dtype=np.float64))
+    cap = float(known["target_longest"])
+    tree = branch_and_price(dist, k, cap, seconds)
+    cover = None
+    if tree.cover is not None:
+        lengths = [path_length(dist, p) for p in tree.cover]
+        if max(lengths) > cap * (1 + CAP_SLACK) or sorted(v for p in tree.cover for v in p) != list(range(len(ids))):
+            raise RuntimeError(f"Expected a cover of every point with paths <= {cap}, got lengths {lengths}")
+        cover = {"paths": [[ids[v] for v in p] for p in tree.cover], "lengths": lengths, "longest": max(lengths)}
+    return {"instance": name, "k": k, "n": len(ids), "target_longest": cap,
+            "better_baseline_longest": known["better_baseline_longest"], "best_known_longest": known["best_longest"],
+            "verdict": tree.verdict, "nodes": tree.nodes, "closed_leaves": len(tree.closed),
+            "open_nodes": len(tree.open_rules), "max_depth": tree.max_depth, "columns": tree.columns,
+            "root_lp_value": tree.root.lp_value if tree.root else None,
+            "root_ended": tree.root.ended if tree.root else None, "cover": cover, "notes": tree.notes,
+            "leaves": tree.closed, "open": [rules_json(r) for r in tree.open_rules], "seconds": tree.seconds}
+
+
+def provenance(argv: Sequence[str]) -> Json:
+    """Command, date, commit and machine of a run, and the solvers' versions."""
+    from importlib.metadata import version
+
+    import nodepot_reference as nr
+
+    watched = ("benchmarks/nodepot_bp.py", "benchmarks/nodepot_bound.py", "benchmarks/op_scip.py")
+    return {**nr.provenance(argv, "benchmarks/nodepot_bp.py", watched),
+            "scipy": version("scipy"), "pyscipopt": version("pyscipopt")}
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Parse flags, search every case, write the JSON after each and print a table."""
+    args_list = list(sys.argv[1:] if argv is None else argv)
+    ap = argparse.ArgumentParser(description=(__doc__ or "").splitlines()[0])
+    ap.add_argument("--cases", default=",".join(CASES), help="comma-separated NAME/K")
+    ap.add_argument("--seconds", type=float, default=1800.0, help="time per case")
+    ap.add_argument("--jobs", type=int, default=1, help="cases run at once, one process each")
+    ap.add_argument("--out", type=Path, default=DEFAULT_OUT)
+    ap.add_argument("--best-known", type=Path, default=BEST_KNOWN)
+    args = ap.parse_args(args_list)
+    if args.seconds <= 0:
+        ap.error(f"Expected --seconds > 0, got {args.seconds}")
+    if args.jobs < 1:
+        ap.error(f"Expected --jobs >= 1, got {args.jobs}")
+    cases = [parse_case(c) for c in args.cases.split(",") if c]
+    known = {(r["instance"], int(r["k"])): r for r in json.loads(args.best_known.read_text())["cases"]}
+    for case in cases:
+        if case not in known:
+            ap.error(f"Expected a case of {args.best_known.name}, got {case[0]}/{case[1]}")
+    doc: Json = {"bench": "nodepot_bp", **provenance(args_list), "seconds_per_case": args.seconds, "cases": []}
+    began = time.perf_counter()
+    done: dict[tuple[str, int], Json] = {}
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    with ProcessPoolExecutor(max_workers=args.jobs) as pool:
+        runs = {pool.submit(run_case, name, k, args.seconds, known[name, k]): (name, k) for name, k in cases}
+        for run in as_completed(runs):
+            row = run.result()
+            done[runs[run]] = row
+            print(f"{row['instance']} K={row['k']}: {row['verdict']} after {row['nodes']} nodes "
+                  f"({row['closed_leaves']} closed, {row['open_nodes']} open), root LP {row['root_lp_value']}; "
+                  f"{row['seconds']:.0f} s", file=sys.stderr, flush=True)
+            doc["cases"] = [done[c] for c in cases if c in done]  # a crash later keeps the cases done
+            doc["wall_s"] = time.perf_counter() - began
+            args.out.write_text(json.dumps(doc, indent=1) + "\n")
+    print("| case | target | verdict | nodes | closed leaves | open | root LP | best known |")
+    print("|---|---|---|---|---|---|---|---|")
+    for row in doc["cases"]:
+        print(f"| {row['instance']} K={row['k']} | {row['target_longest']:.3f} | {row['verdict']} | {row['nodes']} | "
+              f"{row['closed_leaves']} | {row['open_nodes']} | {row['root_lp_value']:.4f} | "
+              f"{row['best_known_longest']:.3f} |")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,212 @@
+"""Branch and price decides tiny cases as brute force does, every closed leaf's certificate survives
+enumeration of the leaf's legal columns, and the branching rules, the pricer under them and the LP
+under them obey their laws."""
+
+from __future__ import annotations
+
+import itertools
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+from scipy.optimize import linprog
+
+pytest.importorskip("ortools")
+pytest.importorskip("pyscipopt")
+import nodepot_bound as nb  # after the skips: CP-SAT and SCIP are [bench] extras
+import nodepot_bp as bp
+from op_scip import Rules, ScipPricer
+
+from tests.benchmarks.test_nodepot_bound import (
+    OUTLIER,
+    PAIRS,
+    RANDOM7,
+    SQUARE,
+    brute_force,
+    closed,
+    columns,
+    dist_of,
+)
+
+RANDOM8 = [(float(x), float(y)) for x, y in np.random.default_rng(3).uniform(0, 100, size=(8, 2))]
+# at its K = 3 optimum the root LP solution is fractional: the tree branches (3 nodes, one closed)
+BRANCHING9 = [(float(x), float(y)) for x, y in np.random.default_rng(17).integers(0, 100, size=(9, 2))]
+
+
+@st.composite
+def rules_on(draw: st.DrawFn, n: int) -> Rules:
+    """Rules from a random sequence of together / apart decisions on free pairs."""
+    rules = Rules()
+    for _ in range(draw(st.integers(0, 4))):
+        i, j = draw(st.tuples(st.integers(0, n - 1), st.integers(0, n - 1)))
+        if i == j or j in rules.group(i) or (min(i, j), max(i, j)) in rules.apart:
+            continue
+        if any((min(a, b), max(a, b)) in rules.apart for a in rules.group(i) for b in rules.group(j)):
+            continue  # merging would put an apart pair in one group: such a node has no legal cover
+        rules = rules.together(i, j) if draw(st.booleans()) else rules.separate(i, j)
+    return rules
+
+
+def leaf_rules(leaf: dict[str, list[list[int]]]) -> Rules:
+    return Rules(tuple(frozenset(g) for g in leaf["together"]), frozenset((a, b) for a, b in leaf["apart"]))
+
+
+@settings(max_examples=60, deadline=None)
+@given(st.data())
+def test_repair_leaves_a_legal_subsequence(data: st.DataObject) -> None:
+    n = 8
+    rules = data.draw(rules_on(n))
+    col = data.draw(st.permutations(range(n)).map(lambda p: p[: data.draw(st.integers(0, n))]))
+    fixed = rules.repair(col)
+    assert rules.legal(fixed)
+    assert fixed == [v for v in col if v in set(fixed)]  # a subsequence: the path is no longer
+    if rules.legal(col):
+        assert fixed == list(col)
+
+
+@settings(max_examples=10, deadline=None)
+@given(st.lists(st.tuples(st.integers(0, 40), st.integers(0, 40)), min_size=5, max_size=7, unique=True),
+       st.lists(st.integers(0, 9), min_size=7, max_size=7), st.floats(40.0, 140.0), st.data())
+def test_scip_pricing_under_rules_finds_the_best_legal_column(
+    raw: list[tuple[int, int]], prizes: list[int], cap: float, data: st.DataObject
+) -> None:
+    n = len(raw)
+    dist = dist_of([(float(x), float(y)) for x, y in raw])
+    prize = prizes[:n]
+    rules = data.draw(rules_on(n))
+    held = [sum(prize[v] for v in rules.group(i)) for i in range(n)]
+    # the pricer's domain: legal columns of >= 2 points, each in a group of positive prize
+    multi = [c for c in columns(dist, cap) if len(c) >= 2 and rules.legal(c) and all(held[i] > 0 for i in c)]
+    best = max((sum(prize[i] for i in c) for c in multi), default=0)
+    pricer = ScipPricer(dist, cap)
+    assert pricer.find(prize, best + 1, 10.0, rules)[0] == "INFEASIBLE"
+    if best > 0:
+        status, tour = pricer.find(prize, best, 10.0, rules)
+        assert status == "FEASIBLE" and tour is not None
+        assert rules.legal(tour) and sum(prize[i] for i in tour) >= best
+        assert nb.path_length(dist, tour) <= cap * (1 + nb.CAP_SLACK)
+
+
+def enumerated_lp(dist: nb.Matrix, cap: float, rules: Rules) -> float:
+    """The covering LP over every legal column, with lp_bound's slack (cost n + 1) for grouped points."""
+    n = len(dist)
+    cols = [c for c in columns(dist, cap) if rules.legal(c)]
+    grouped = [i for i in range(n) if len(rules.group(i)) > 1]
+    a = np.zeros((n, len(cols) + len(grouped)))
+    for c, col in enumerate(cols):
+        a[list(col), c] = 1.0
+    for s, i in enumerate(grouped):
+        a[i, len(cols) + s] = 1.0
+    cost = np.concatenate([np.ones(len(cols)), np.full(len(grouped), n + 1.0)])
+    return float(linprog(cost, A_ub=-a, b_ub=-np.ones(n), bounds=(0, None), method="highs").fun)
+
+
+@pytest.mark.parametrize(("xy", "k", "cap", "decisions"), [
+    (RANDOM7, 2, 150.0, ()), (RANDOM7, 3, 120.0, ()), (RANDOM8, 2, 200.0, ()),
+    (RANDOM7, 2, 150.0, (("together", 0, 3), ("apart", 1, 2))),
+    (RANDOM8, 3, 160.0, (("apart", 0, 1), ("together", 2, 5), ("together", 5, 6))),
+])
+def test_column_generation_reaches_the_enumerated_lp(
+    xy: list[tuple[float, float]], k: int, cap: float, decisions: tuple[tuple[str, int, int], ...]
+) -> None:
+    # run to the end, not stopped by a rounding artefact: the exact pricer proves no column is left
+    dist = dist_of(xy)
+    rules = Rules()
+    for kind, i, j in decisions:
+        rules = rules.together(i, j) if kind == "together" else rules.separate(i, j)
+    got = nb.lp_bound(dist, k, cap, seconds=30.0, rules=rules)
+    assert got.ended in ("converged", "proven")
+    assert all(rules.legal(c) and nb.path_length(dist, c) <= cap * (1 + nb.CAP_SLACK) for c in got.cols)
+    want = enumerated_lp(dist, cap, rules)
+    if got.ended == "converged":
+        assert got.lp_value == pytest.approx(want, abs=1e-6)
+    else:
+        assert want > k  # the certificate's claim, against the enumerated LP
+
+
+def check_cover(dist: nb.Matrix, cover: list[list[int]], k: int, cap: float) -> None:
+    assert len(cover) <= k
+    assert sorted(v for p in cover for v in p) == list(range(len(dist)))
+    assert max(closed(dist, tuple(p)) for p in cover) <= cap * (1 + nb.CAP_SLACK)
+
+
+def check_leaves(dist: nb.Matrix, tree: bp.TreeResult, k: int, cap: float) -> None:
+    """Every closed leaf's certificate against an enumeration of that leaf's legal columns."""
+    every = columns(dist, cap)
+    for leaf in tree.closed:
+        rules = leaf_rules(leaf)
+        prize, upper = leaf["prize"], leaf["upper"]
+        assert sum(prize) > k * upper and min(prize) >= 0
+        for col in every:
+            if rules.legal(col):
+                assert sum(prize[i] for i in col) <= upper
+
+
+@pytest.mark.parametrize(("xy", "k"), [(SQUARE, 2), (PAIRS, 2), (OUTLIER, 3), (RANDOM7, 2), (RANDOM7, 3),
+                                       (RANDOM8, 2), (RANDOM8, 3)])
+def test_branch_and_price_decides_tiny_cases(xy: list[tuple[float, float]], k: int) -> None:
+    dist = dist_of(xy)
+    opt = brute_force(dist, k)
+    below = bp.branch_and_price(dist, k, opt * (1 - 1e-3) - 1e-9, seconds=60.0)
+    assert below.verdict == "infeasible" and below.cover is None and below.closed
+    check_leaves(dist, below, k, opt * (1 - 1e-3) - 1e-9)
+    # no integer master: the tree itself has to branch its way to an integral LP solution
+    at = bp.branch_and_price(dist, k, opt * (1 + 1e-9) + 1e-9, seconds=60.0, master_seconds=0.0)
+    assert at.verdict == "feasible" and at.cover is not None
+    check_cover(dist, at.cover, k, opt * (1 + 1e-9) + 1e-9)
+    check_leaves(dist, at, k, opt * (1 + 1e-9) + 1e-9)
+
+
+def test_branch_and_price_branches_to_an_optimum_the_root_lp_leaves_fractional() -> None:
+    dist = dist_of(BRANCHING9)
+    cap = brute_force(dist, 3) * (1 + 1e-9)
+    tree = bp.branch_and_price(dist, 3, cap, seconds=60.0, master_seconds=0.0)
+    assert tree.nodes > 1 and tree.max_depth >= 1 and tree.closed  # it did branch, and closed a leaf
+    assert tree.verdict == "feasible" and tree.cover is not None
+    check_cover(dist, tree.cover, 3, cap)
+    check_leaves(dist, tree, 3, cap)  # the closed leaf's certificate, under its rules
+
+
+def test_the_integer_master_finds_a_cover_among_the_columns() -> None:
+    dist = dist_of(RANDOM8)
+    opt = brute_force(dist, 2)
+    cols = [list(c) for c in columns(dist, opt * (1 + 1e-9))]
+    cover = bp.integer_cover(len(dist), cols, 2, 10.0)
+    assert cover is not None
+    check_cover(dist, bp.partition(cover), 2, opt * (1 + 1e-9))
+    assert bp.integer_cover(len(dist), [list(c) for c in columns(dist, opt * 0.999)], 2, 10.0) is None
+
+
+@settings(max_examples=30, deadline=None)
+@given(st.data())
+def test_the_branching_pair_is_free(data: st.DataObject) -> None:
+    n = 6
+    rules = data.draw(rules_on(n))
+    cols = [sorted(set(data.draw(st.lists(st.integers(0, n - 1), min_size=1, max_size=n)))) for _ in range(4)]
+    x = data.draw(st.lists(st.floats(0.0, 1.0), min_size=4, max_size=4))
+    pair = bp.branch_pair(n, cols, x, rules)
+    # free: not in one group, and no apart pair between their groups (merging them would break it)
+    free = [(i, j) for i, j in itertools.combinations(range(n), 2)
+            if j not in rules.group(i)
+            and not any((min(a, b), max(a, b)) in rules.apart for a in rules.group(i) for b in rules.group(j))]
+    assert (pair is None) == (not free)
+    if pair is not None:
+        assert pair in free
+
+
+def test_the_command_writes_a_row_per_case_and_refuses_bad_flags(tmp_path: Path) -> None:
+    out = tmp_path / "bp.json"
+    assert bp.main(["--cases", "eil51/2", "--seconds", "2", "--out", str(out)]) == 0
+    doc = json.loads(out.read_text())
+    (row,) = doc["cases"]
+    assert (row["instance"], row["k"]) == ("eil51", 2)
+    assert row["verdict"] in ("open", "infeasible")  # 2 s: the root LP may not finish, and eil51 K=2 is infeasible
+    assert row["verdict"] != "infeasible" or row["closed_leaves"] >= 1
+    assert doc["command"].startswith("python benchmarks/nodepot_bp.py")
+    for bad in (["--seconds", "0"], ["--jobs", "0"], ["--cases", "nowhere/2"]):
+        with pytest.raises(SystemExit) as exc:
+            bp.main([*bad, "--out", str(out)])
+        assert exc.value.code == 2
