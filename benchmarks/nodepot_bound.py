@@ -552,19 +552,21 @@ class LpResult:
     exact_seconds: float
     pricing: str = "scip"
     pricing_stats: dict[str, float] = field(default_factory=dict)
-    ended: str = "time"  # why column generation stopped: proven, converged, time, no-progress
+    ended: str = "time"  # why column generation stopped: proven, converged, stalled, time, no-progress
     cols: list[list[int]] = field(default_factory=list, repr=False)  # every column (all <= the cap)
-    x: list[float] = field(default_factory=list, repr=False)  # the last restricted LP's solution
+    x: list[float] = field(default_factory=list, repr=False)  # the last restricted LP's solution, per column
 
 
 def lp_bound(dist: Matrix, k: int, cap: float, seconds: float, workers: int = 1, seed: int = 0,
              pricing: str = "scip", heuristic_share: float = 0.5, rules: Rules = NO_RULES,
-             pool: Sequence[list[int]] = ()) -> LpResult:
+             pool: Sequence[list[int]] = (), stall_after: int | None = None) -> LpResult:
     """Column generation for the set-covering LP of closed paths <= cap, certified by exact pricing.
 
     With integer prizes p >= 0 and every column's prize sum <= U, k columns cover prize <= k U; so
     sum(p) > k U means no k paths <= cap visit every point. Under branching `rules` only legal columns
-    count (the bound is then on the solutions that obey them); `pool` holds columns to start from."""
+    count (the bound is then on the solutions that obey them); `pool` holds columns to start from.
+    `stall_after` ends it ("stalled") after that many exact columns: branch and price may branch on
+    an LP that is still tailing off."""
     began = time.perf_counter()
     stop = began + seconds
     # past this the heuristic stops: on 99 points its columns alone can fill the budget
@@ -591,7 +593,9 @@ def lp_bound(dist: Matrix, k: int, cap: float, seconds: float, workers: int = 1,
         pricer = Pricer(dist, cap, workers)
     scale = PRIZE_SCALE if pricing == "cpsat" else FINE_PRIZE_SCALE
     iterations, calls, lp_value, exact_s = 0, 0, float(n), 0.0
-    status, prize, upper, ended, xs = "none", [scale] * n, scale * n, "time", [1.0] * n
+    xs: list[float]
+    status, prize, upper, ended, xs = "none", [scale] * n, scale * n, "time", []
+    found = 0  # exact columns
 
     def add(tour: list[int]) -> bool:
         # a column up to CAP_SLACK over the cap keeps the LP a relaxation (more columns, lower optimum)
@@ -644,6 +648,10 @@ def lp_bound(dist: Matrix, k: int, cap: float, seconds: float, workers: int = 1,
             if not add(tour):
                 ended = "no-progress"  # already a column, or over the real cap: a tolerance artefact
                 break
+            found += 1
+            if stall_after is not None and found >= stall_after:
+                ended = "stalled"
+                break
             # the exact column's neighbours are cheap: the next exact call starts from a better LP
             grow(tour, pi)
             continue
@@ -655,7 +663,7 @@ def lp_bound(dist: Matrix, k: int, cap: float, seconds: float, workers: int = 1,
                     iterations=iterations, columns=len(cols), exact_calls=calls,
                     seconds=time.perf_counter() - began, exact_seconds=exact_s, pricing=pricing,
                     pricing_stats=dict(pricer.stats) if isinstance(pricer, GsecPricer | ScipPricer) else {},
-                    ended=ended, cols=cols, x=xs)
+                    ended=ended, cols=cols, x=xs + [0.0] * (len(cols) - len(xs)))
 
 
 # ---------------------------------------------------------------- cases, files and the command line

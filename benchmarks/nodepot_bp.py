@@ -15,7 +15,7 @@ JSON (written after every case): per case the verdict (infeasible / feasible / o
 closed leaf's rules and certificate, the open nodes left at the time limit, a cover if one was found,
 and provenance.
 
-usage: python benchmarks/nodepot_bp.py [--cases eil51/3,...] [--seconds S] [--jobs J]
+usage: python benchmarks/nodepot_bp.py [--cases eil51/3,...] [--seconds S] [--jobs J] [--stall-after N]
            [--out benchmarks/results/nodepot_bp.json]
 """
 
@@ -132,9 +132,11 @@ def rules_json(rules: Rules) -> Json:
 
 
 def branch_and_price(dist: np.ndarray, k: int, cap: float, seconds: float, seed: int = 0,
-                     master_seconds: float = 60.0) -> TreeResult:
+                     master_seconds: float = 60.0, stall_after: int | None = None) -> TreeResult:
     """Depth first over Ryan-Foster branchings (together first), every node's LP to a certificate or
-    to convergence; the time limit leaves the nodes not yet closed open."""
+    to convergence (or, with `stall_after`, to that many exact columns: branching on an LP still
+    tailing off is as sound, only the order of work changes); the time limit leaves the nodes not
+    yet closed open."""
     began = time.perf_counter()
     stop = began + seconds
     n = len(dist)
@@ -157,7 +159,7 @@ def branch_and_price(dist: np.ndarray, k: int, cap: float, seconds: float, seed:
         rules, level = stack.pop()
         nodes += 1
         depth = max(depth, level)
-        lp = lp_bound(dist, k, cap, left, seed=seed + nodes, rules=rules, pool=pool)
+        lp = lp_bound(dist, k, cap, left, seed=seed + nodes, rules=rules, pool=pool, stall_after=stall_after)
         for col in lp.cols:
             if frozenset(col) not in seen:
                 seen.add(frozenset(col))
@@ -168,7 +170,7 @@ def branch_and_price(dist: np.ndarray, k: int, cap: float, seconds: float, seed:
                            "certified_columns": sum(lp.prize) / lp.upper, "prize": lp.prize, "upper": lp.upper,
                            "seconds": lp.seconds})
             continue
-        if lp.ended != "converged":
+        if lp.ended not in ("converged", "stalled"):
             stack.append((rules, level))  # out of time (or a tolerance stall): the node stays open
             notes.append(f"node at depth {level} ended {lp.ended} at LP {lp.lp_value:.6f}")
             return done("open")
@@ -189,7 +191,7 @@ def branch_and_price(dist: np.ndarray, k: int, cap: float, seconds: float, seed:
     return done("infeasible")
 
 
-def run_case(name: str, k: int, seconds: float, known: Json) -> Json:
+def run_case(name: str, k: int, seconds: float, known: Json, stall_after: int | None = None) -> Json:
     """The case's 0.95 target through the tree; a cover found is checked against the cap here."""
     import nodepot_reference as nr
 
@@ -197,7 +199,7 @@ def run_case(name: str, k: int, seconds: float, known: Json) -> Json:
     ids = sorted(points)
     dist = distances(np.array([points[s] for s in ids], dtype=np.float64))
     cap = float(known["target_longest"])
-    tree = branch_and_price(dist, k, cap, seconds)
+    tree = branch_and_price(dist, k, cap, seconds, stall_after=stall_after)
     cover = None
     if tree.cover is not None:
         lengths = [path_length(dist, p) for p in tree.cover]
@@ -231,6 +233,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     ap.add_argument("--cases", default=",".join(CASES), help="comma-separated NAME/K")
     ap.add_argument("--seconds", type=float, default=1800.0, help="time per case")
     ap.add_argument("--jobs", type=int, default=1, help="cases run at once, one process each")
+    ap.add_argument("--stall-after", type=int, default=None,
+                    help="branch after this many exact columns at a node (default: at convergence)")
     ap.add_argument("--out", type=Path, default=DEFAULT_OUT)
     ap.add_argument("--best-known", type=Path, default=BEST_KNOWN)
     args = ap.parse_args(args_list)
@@ -238,6 +242,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         ap.error(f"Expected --seconds > 0, got {args.seconds}")
     if args.jobs < 1:
         ap.error(f"Expected --jobs >= 1, got {args.jobs}")
+    if args.stall_after is not None and args.stall_after < 1:
+        ap.error(f"Expected --stall-after >= 1, got {args.stall_after}")
     cases = [parse_case(c) for c in args.cases.split(",") if c]
     known = {(r["instance"], int(r["k"])): r for r in json.loads(args.best_known.read_text())["cases"]}
     for case in cases:
@@ -248,7 +254,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     done: dict[tuple[str, int], Json] = {}
     args.out.parent.mkdir(parents=True, exist_ok=True)
     with ProcessPoolExecutor(max_workers=args.jobs) as pool:
-        runs = {pool.submit(run_case, name, k, args.seconds, known[name, k]): (name, k) for name, k in cases}
+        runs = {pool.submit(run_case, name, k, args.seconds, known[name, k], args.stall_after): (name, k)
+                for name, k in cases}
         for run in as_completed(runs):
             row = run.result()
             done[runs[run]] = row

@@ -145,16 +145,19 @@ def check_leaves(dist: nb.Matrix, tree: bp.TreeResult, k: int, cap: float) -> No
                 assert sum(prize[i] for i in col) <= upper
 
 
+@pytest.mark.parametrize("stall_after", [None, 1])
 @pytest.mark.parametrize(("xy", "k"), [(SQUARE, 2), (PAIRS, 2), (OUTLIER, 3), (RANDOM7, 2), (RANDOM7, 3),
-                                       (RANDOM8, 2), (RANDOM8, 3)])
-def test_branch_and_price_decides_tiny_cases(xy: list[tuple[float, float]], k: int) -> None:
+                                       (RANDOM8, 2), (RANDOM8, 3), (BRANCHING9, 3)])
+def test_branch_and_price_decides_tiny_cases(xy: list[tuple[float, float]], k: int, stall_after: int | None) -> None:
+    # stall_after 1: every node branches after its first exact column, converged or not
     dist = dist_of(xy)
     opt = brute_force(dist, k)
-    below = bp.branch_and_price(dist, k, opt * (1 - 1e-3) - 1e-9, seconds=60.0)
+    below = bp.branch_and_price(dist, k, opt * (1 - 1e-3) - 1e-9, seconds=60.0, stall_after=stall_after)
     assert below.verdict == "infeasible" and below.cover is None and below.closed
     check_leaves(dist, below, k, opt * (1 - 1e-3) - 1e-9)
     # no integer master: the tree itself has to branch its way to an integral LP solution
-    at = bp.branch_and_price(dist, k, opt * (1 + 1e-9) + 1e-9, seconds=60.0, master_seconds=0.0)
+    at = bp.branch_and_price(dist, k, opt * (1 + 1e-9) + 1e-9, seconds=60.0, master_seconds=0.0,
+                             stall_after=stall_after)
     assert at.verdict == "feasible" and at.cover is not None
     check_cover(dist, at.cover, k, opt * (1 + 1e-9) + 1e-9)
     check_leaves(dist, at, k, opt * (1 + 1e-9) + 1e-9)
