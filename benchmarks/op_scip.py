@@ -4,9 +4,13 @@ The pricing problem of nodepot_bound.py's set-covering LP. Variables: y_v (point
 x_e (edge e is on the path) for the edges that fit (2 d(i, j) <= cap). Constraints: degree 2 y_v,
 sum d_e x_e <= cap, x_e <= y_i, y_i + y_j <= 1 for points that cannot share a path, at least 3
 points, and the generalized subtour cuts x(delta(S)) >= 2 (y_a + y_b - 1) for a in S, b outside,
-separated by max-flow at every node of SCIP's search (a constraint handler), not only at integer
-points. Points of prize 0 are left out: by the triangle inequality a path without them is no longer.
-Two-point paths (length 2 d) are enumerated apart, as in the HiGHS pricer.
+separated at every node of SCIP's search (a constraint handler), not only at integer points: a
+Gomory-Hu cut tree of the LP point's support holds every pair's minimum cut, so its edges find every
+violated cut; the MAX_CUTS most violated enter (`benchmarks/pricing_bench.py`: 0.87 of the time of
+the previous max-flow from four roots on eil51 K=3's pricing calls). Points of prize 0 are left out:
+by the triangle inequality a path without them is no longer. Two-point paths (length 2 d) are
+enumerated apart, as in the HiGHS pricer. Branching rules (`Rules`) add y_i = y_j for points that
+must share a path and y_i + y_j <= 1 for points that must not.
 """
 
 from __future__ import annotations
@@ -27,14 +31,16 @@ from scipy.sparse.csgraph import connected_components, maximum_flow
 Matrix = NDArray[np.float64]
 FLOW_SCALE = 1e6  # scipy's max-flow takes integer capacities
 VIOLATION = 1e-4  # a cut enters when the point violates it by this much
+MAX_CUTS = 10  # the most violated cuts a separation round adds
 _VERBOSE = False  # SCIP's log on stdout, for a look at one solve
 
 
 class _Gsec(Conshdlr):
     """Generalized subtour cuts, separated from fractional and integer points."""
 
-    def __init__(self, edges: list[tuple[int, int]], x: list[Any], y: list[Any]) -> None:
+    def __init__(self, edges: list[tuple[int, int]], x: list[Any], y: list[Any], separation: str = "tree") -> None:
         self.edges, self.x, self.y = edges, x, y
+        self.separation = separation
         self.n = len(y)
         self.cuts = {"fractional": 0, "integral": 0}
 
@@ -69,6 +75,12 @@ class _Gsec(Conshdlr):
                     for a in s:
                         out.append((side, a, b))
             return out
+        return self._tree_cuts(g, ys) if self.separation == "tree" else self._root_cuts(g, ys)
+
+    def _root_cuts(self, g: csr_matrix, ys: NDArray[np.float64]) -> list[tuple[frozenset[int], int, int]]:
+        """The previous separation, kept as the benchmark's baseline: max-flow from the four points
+        of largest y (> 0.5) to every point they could violate a cut with; every violated cut."""
+        out: list[tuple[frozenset[int], int, int]] = []
         seen: set[frozenset[int]] = set()
         roots = [int(r) for r in np.argsort(-ys, kind="stable")[:4] if ys[r] > 0.5 + 1e-6]
         for r in roots:
@@ -86,6 +98,28 @@ class _Gsec(Conshdlr):
                 outside = max((v for v in range(self.n) if v not in key), key=lambda v: ys[v])
                 out.append((key, inside, outside))
         return out
+
+    def _tree_cuts(self, g: csr_matrix, ys: NDArray[np.float64]) -> list[tuple[frozenset[int], int, int]]:
+        """Every violated cut family, from a Gomory-Hu tree of the support (Gusfield: one max-flow per
+        point with y > 0). The min cut of any pair a, b is the lightest tree edge on their path; if
+        any cut violates the inequality of a, b, that edge's cut does, with the largest y on each of
+        its sides. So checking the tree's edges separates exactly (points with y = 0 have no x and
+        sit on either side)."""
+        on = np.nonzero(ys > 1e-9)[0]
+        m = len(on)
+        if m < 2:
+            return []
+        weight, sides = cut_tree(g[on][:, on].tocsr())
+        out: list[tuple[float, frozenset[int], int, int]] = []
+        for v in range(1, m):
+            inside = max(sides[v], key=lambda u: ys[on[u]])
+            outside = max((u for u in range(m) if u not in sides[v]), key=lambda u: ys[on[u]])
+            slack = 2 * (ys[on[inside]] + ys[on[outside]] - 1) - weight[v] / FLOW_SCALE
+            if slack <= VIOLATION:
+                continue
+            out.append((slack, frozenset(int(on[u]) for u in sides[v]), int(on[inside]), int(on[outside])))
+        out.sort(key=lambda c: -c[0])
+        return [(side, a, b) for _, side, a, b in out[:MAX_CUTS]]
 
     def _add(self, found: list[tuple[frozenset[int], int, int]], integral: bool) -> None:
         """The cuts as global LP rows, also kept in SCIP's cut pool for the rest of the search."""
@@ -140,6 +174,38 @@ class _Gsec(Conshdlr):
             self.model.addVarLocks(v, nlockspos + nlocksneg, nlockspos + nlocksneg)
         for v in self.y:
             self.model.addVarLocks(v, nlockspos + nlocksneg, nlockspos + nlocksneg)
+
+
+def cut_tree(g: csr_matrix) -> tuple[list[float], list[frozenset[int]]]:
+    """A Gomory-Hu cut tree of an undirected graph (symmetric integer capacities; Gusfield's
+    algorithm, one max-flow per point but the first). Tree edge v (v >= 1, to its parent) has the
+    weight weight[v] and cuts off sides[v]: that side's cut has capacity weight[v], and for any two
+    points the lightest edge on their tree path is a minimum cut between them (weights in the
+    capacities' units)."""
+    m = g.shape[0]
+    parent, weight = [0] * m, [0.0] * m
+    for s in range(1, m):
+        t = parent[s]
+        flow = maximum_flow(g, s, t)
+        side = reach(g - flow.flow, s)
+        value = float(flow.flow_value)
+        weight[s] = value
+        for i in range(m):
+            if i != s and i in side and parent[i] == t:
+                parent[i] = s
+        if parent[t] in side:  # Gusfield's swap keeps the tree a cut tree
+            parent[s], parent[t] = parent[t], s
+            weight[s], weight[t] = weight[t], value
+    children: list[list[int]] = [[] for _ in range(m)]
+    for v in range(1, m):
+        children[parent[v]].append(v)
+    sides: list[frozenset[int]] = [frozenset()] * m
+    order = [0]
+    for v in order:  # parents before children, then subtrees bottom up
+        order.extend(children[v])
+    for v in reversed(order):
+        sides[v] = frozenset({v}.union(*(sides[c] for c in children[v])))
+    return weight, sides
 
 
 def pricing_points(dist: Matrix, cap: float, prize: NDArray[np.int64],
@@ -237,6 +303,7 @@ class ScipPricer:
     stats: dict[str, float] = field(
         default_factory=lambda: {"mip_solves": 0, "fractional_cuts": 0, "integral_cuts": 0, "nodes": 0})
     last_status: str = ""  # SCIP's status of the last solve
+    separation: str = "tree"  # fractional subtour cuts: "tree" (Gomory-Hu, the most violated) or "roots"
 
     def find(self, prize: Sequence[int], threshold: int, seconds: float,
              rules: Rules = NO_RULES) -> tuple[str, list[int] | None]:
@@ -285,7 +352,7 @@ class ScipPricer:
         m.addCons(quicksum(y) >= 3)
         m.setMaximize()
         m.setObjlimit(threshold - 0.5)  # prize sums are integers: only a column reaching threshold counts
-        handler = _Gsec(pairs, x, y)
+        handler = _Gsec(pairs, x, y, self.separation)
         m.includeConshdlr(handler, "gsec", "generalized subtour cuts", sepapriority=1000000, enfopriority=-1,
                           chckpriority=-1, sepafreq=1, needscons=True)
         cons = m.createCons(handler, "gsec", modifiable=False)

@@ -186,3 +186,27 @@ def test_a_first_share_of_one_runs_the_target_only() -> None:
     row = nb.run_case("eil51", 2, 2.0, known["eil51", 2], first_share=1.0)
     assert len(row["attempts"]) == 1
     assert row["attempts"][0]["cap"] == row["target_longest"]
+
+
+@settings(max_examples=60, deadline=None)
+@given(st.integers(2, 8).flatmap(lambda n: st.tuples(
+    st.just(n), st.lists(st.integers(0, 9), min_size=n * (n - 1) // 2, max_size=n * (n - 1) // 2))))
+def test_the_cut_tree_holds_every_pairs_minimum_cut(graph: tuple[int, list[int]]) -> None:
+    # the law the subtour separation rests on: for every pair the lightest tree edge between them is
+    # a minimum cut, and every tree edge's side has exactly that edge's weight as its cut capacity
+    from scipy.sparse import csr_matrix
+    from scipy.sparse.csgraph import maximum_flow
+
+    n, caps = graph
+    w = np.zeros((n, n), dtype=np.int32)
+    w[np.triu_indices(n, 1)] = caps
+    w = w + w.T
+    g = csr_matrix(w)
+    weight, sides = op_scip.cut_tree(g)
+    for v in range(1, n):
+        side = np.isin(np.arange(n), sorted(sides[v]))
+        assert 0 < side.sum() < n
+        assert weight[v] == w[np.ix_(side, ~side)].sum()
+    for u, v in itertools.combinations(range(n), 2):
+        between = [weight[e] for e in range(1, n) if (u in sides[e]) != (v in sides[e])]
+        assert min(between) == maximum_flow(g, u, v).flow_value
