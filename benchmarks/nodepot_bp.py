@@ -148,7 +148,16 @@ def branch_and_price(dist: np.ndarray, k: int, cap: float, seconds: float, seed:
     nodes, depth = 0, 0
     notes: list[str] = []
 
+    master_tried = False
+
     def done(verdict: str, cover: list[list[int]] | None = None) -> TreeResult:
+        if verdict == "open" and not master_tried:
+            # out of time before the root's master: one more look (past the budget, by master_seconds)
+            found = integer_cover(n, pool, k, master_seconds)
+            if found is not None:
+                verdict, cover = "feasible", partition(found)
+            notes.append(f"integer master over {len(pool)} columns after the time limit: "
+                         f"{'a cover' if found is not None else 'no cover of <= K columns found'}")
         return TreeResult(verdict, nodes, closed, [r for r, _ in stack], cover, root, len(pool),
                           time.perf_counter() - began, depth, notes)
 
@@ -178,6 +187,7 @@ def branch_and_price(dist: np.ndarray, k: int, cap: float, seconds: float, seed:
         if all(abs(lp.x[c] - 1) <= FRACTIONAL for c in chosen) and len(chosen) <= k:
             return done("feasible", partition([lp.cols[c] for c in chosen]))
         if nodes == 1:
+            master_tried = True
             cover = integer_cover(n, pool, k, min(master_seconds, stop - time.perf_counter()))
             if cover is not None:
                 return done("feasible", partition(cover))
@@ -211,7 +221,11 @@ def run_case(name: str, k: int, seconds: float, known: Json, stall_after: int | 
             "verdict": tree.verdict, "nodes": tree.nodes, "closed_leaves": len(tree.closed),
             "open_nodes": len(tree.open_rules), "max_depth": tree.max_depth, "columns": tree.columns,
             "root_lp_value": tree.root.lp_value if tree.root else None,
-            "root_ended": tree.root.ended if tree.root else None, "cover": cover, "notes": tree.notes,
+            "root_ended": tree.root.ended if tree.root else None,
+            "root_exact_calls": tree.root.exact_calls if tree.root else None,
+            "root_exact_seconds": tree.root.exact_seconds if tree.root else None,
+            "root_iterations": tree.root.iterations if tree.root else None,
+            "cover": cover, "notes": tree.notes,
             "leaves": tree.closed, "open": [rules_json(r) for r in tree.open_rules], "seconds": tree.seconds}
 
 

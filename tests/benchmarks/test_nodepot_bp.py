@@ -34,6 +34,8 @@ from tests.benchmarks.test_nodepot_bound import (
 RANDOM8 = [(float(x), float(y)) for x, y in np.random.default_rng(3).uniform(0, 100, size=(8, 2))]
 # at its K = 3 optimum the root LP solution is fractional: the tree branches (3 nodes, one closed)
 BRANCHING9 = [(float(x), float(y)) for x, y in np.random.default_rng(17).integers(0, 100, size=(9, 2))]
+# 0.5 % below its K = 3 optimum the root LP is exactly 3: only the tree proves the cap infeasible
+GAP9 = [(float(x), float(y)) for x, y in np.random.default_rng(1116).integers(0, 100, size=(9, 2))]
 
 
 @st.composite
@@ -173,6 +175,17 @@ def test_branch_and_price_branches_to_an_optimum_the_root_lp_leaves_fractional()
     check_leaves(dist, tree, 3, cap)  # the closed leaf's certificate, under its rules
 
 
+@pytest.mark.parametrize("stall_after", [None, 1])
+def test_branch_and_price_proves_a_cap_the_root_lp_cannot(stall_after: int | None) -> None:
+    dist = dist_of(GAP9)
+    cap = brute_force(dist, 3) * 0.995
+    root = nb.lp_bound(dist, 3, cap, seconds=30.0)
+    assert root.ended == "converged" and not root.proven and root.lp_value <= 3 + 1e-9
+    tree = bp.branch_and_price(dist, 3, cap, seconds=60.0, stall_after=stall_after)
+    assert tree.verdict == "infeasible" and tree.nodes > 1 and len(tree.closed) > 1
+    check_leaves(dist, tree, 3, cap)
+
+
 def test_the_integer_master_finds_a_cover_among_the_columns() -> None:
     dist = dist_of(RANDOM8)
     opt = brute_force(dist, 2)
@@ -209,7 +222,7 @@ def test_the_command_writes_a_row_per_case_and_refuses_bad_flags(tmp_path: Path)
     assert row["verdict"] in ("open", "infeasible")  # 2 s: the root LP may not finish, and eil51 K=2 is infeasible
     assert row["verdict"] != "infeasible" or row["closed_leaves"] >= 1
     assert doc["command"].startswith("python benchmarks/nodepot_bp.py")
-    for bad in (["--seconds", "0"], ["--jobs", "0"], ["--cases", "nowhere/2"]):
+    for bad in (["--seconds", "0"], ["--jobs", "0"], ["--stall-after", "0"], ["--cases", "nowhere/2"]):
         with pytest.raises(SystemExit) as exc:
             bp.main([*bad, "--out", str(out)])
         assert exc.value.code == 2
