@@ -16,7 +16,8 @@ prove that no solution has every path <= T, with two exact relaxations:
   LP duality: every cover needs >= sum(pi) / U columns, so sum(pi) > K x U proves T infeasible.
   The certificate is the integer prize vector and the integer U: an exact comparison. The claim
   that no column beats U is the pricer's: exact arithmetic for CP-SAT, a floating-point MIP proof
-  for SCIP and HiGHS, which is why U is kept a share SAFETY below sum(p) / K.
+  for SCIP and HiGHS, which is why U is kept a share SAFETY below sum(p) / K. With branching rules
+  (op_scip.Rules, from nodepot_bp.py's branch and price) only the columns that obey them count.
 * mip: the K-path model itself in CP-SAT (one optional-node circuit per path, an exactly-one
   assignment, symmetry broken by node 0 in path 0 and, for K = 3, the lowest node outside path 0
   in path 1; a one-point path is a separate assignment literal), the longest path minimised with

@@ -189,6 +189,8 @@ def branch_and_price(dist: np.ndarray, k: int, cap: float, seconds: float, seed:
         if nodes == 1:
             master_tried = True
             cover = integer_cover(n, pool, k, min(master_seconds, stop - time.perf_counter()))
+            notes.append(f"integer master over {len(pool)} columns after the root: "
+                         f"{'a cover' if cover is not None else 'no cover of <= K columns found'}")
             if cover is not None:
                 return done("feasible", partition(cover))
         pair = branch_pair(n, lp.cols, lp.x, rules)
