@@ -40,9 +40,10 @@ import json
 import math
 import sys
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import dataclass, field
+from functools import partial
 from pathlib import Path
 from typing import Any
 
@@ -734,6 +735,25 @@ def run_case(name: str, k: int, seconds: float, known: Json, workers: int = 1, f
             "bound_over_target": bound / target, "attempts": attempts, "seconds": time.perf_counter() - began}
 
 
+def run_cases(cases: Sequence[tuple[str, int]], task: Callable[[tuple[str, int]], tuple[Any, ...]], jobs: int,
+              doc: Json, out: Path, line: Callable[[Json], str]) -> None:
+    """Every case's `task` (a function and its arguments), `jobs` at a time, one process each. As each
+    case ends: its `line` on stderr, and the JSON at `out` rewritten with the cases done so far, in
+    the order of `cases` (a crash later keeps them)."""
+    began = time.perf_counter()
+    done: dict[tuple[str, int], Json] = {}
+    out.parent.mkdir(parents=True, exist_ok=True)
+    with ProcessPoolExecutor(max_workers=jobs) as pool:
+        runs = {pool.submit(*task(case)): case for case in cases}
+        for run in as_completed(runs):
+            row = run.result()
+            done[runs[run]] = row
+            print(line(row), file=sys.stderr, flush=True)
+            doc["cases"] = [done[c] for c in cases if c in done]
+            doc["wall_s"] = time.perf_counter() - began
+            out.write_text(json.dumps(doc, indent=1) + "\n")
+
+
 def provenance(argv: Sequence[str]) -> Json:
     """Command, date, commit and machine of a run (nodepot_reference's, plus the solvers' versions)."""
     from importlib.metadata import version
@@ -772,22 +792,13 @@ def main(argv: Sequence[str] | None = None) -> int:
         if case not in known:
             ap.error(f"Expected a case of {args.best_known.name}, got {case[0]}/{case[1]}")
     doc: Json = {"bench": "nodepot_bound", **provenance(args_list), "seconds_per_case": args.seconds, "cases": []}
-    began = time.perf_counter()
-    with ProcessPoolExecutor(max_workers=args.jobs) as pool:
-        runs = {pool.submit(run_case, name, k, args.seconds, known[name, k], args.workers, args.first_share,
-                            pricing=args.pricing): (name, k) for name, k in cases}
-        done: dict[tuple[str, int], Json] = {}
-        for run in as_completed(runs):  # a line per case as it ends; the JSON keeps the order of --cases
-            row = run.result()
-            done[runs[run]] = row
-            print(f"{row['instance']} K={row['k']}: target {row['target_longest']:.3f} "
-                  f"bound {row['lower_bound']:.3f} proven {row['proven_infeasible']} "
-                  f"caps {[(round(a['cap'], 3), a['proven_infeasible']) for a in row['attempts']]}; "
-                  f"{row['seconds']:.0f} s", file=sys.stderr, flush=True)
-    doc["cases"] = [done[case] for case in cases]
-    doc["wall_s"] = time.perf_counter() - began
-    args.out.parent.mkdir(parents=True, exist_ok=True)
-    args.out.write_text(json.dumps(doc, indent=1) + "\n")
+    task = partial(run_case, pricing=args.pricing)  # a partial of a module function pickles for the pool
+    run_cases(cases, lambda c: (task, *c, args.seconds, known[c], args.workers, args.first_share), args.jobs, doc,
+              args.out,
+              lambda row: (f"{row['instance']} K={row['k']}: target {row['target_longest']:.3f} "
+                           f"bound {row['lower_bound']:.3f} proven {row['proven_infeasible']} "
+                           f"caps {[(round(a['cap'], 3), a['proven_infeasible']) for a in row['attempts']]}; "
+                           f"{row['seconds']:.0f} s"))
     print("| case | target | proven bound | bound / target | target proven infeasible | LP value at target | best known |")
     print("|---|---|---|---|---|---|---|")
     for row in doc["cases"]:

@@ -26,7 +26,6 @@ import json
 import sys
 import time
 from collections.abc import Sequence
-from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -40,6 +39,7 @@ from nodepot_bound import (
     lp_bound,
     parse_case,
     path_length,
+    run_cases,
 )
 from op_scip import Rules
 from scipy.optimize import Bounds, LinearConstraint, milp
@@ -266,21 +266,10 @@ def main(argv: Sequence[str] | None = None) -> int:
         if case not in known:
             ap.error(f"Expected a case of {args.best_known.name}, got {case[0]}/{case[1]}")
     doc: Json = {"bench": "nodepot_bp", **provenance(args_list), "seconds_per_case": args.seconds, "cases": []}
-    began = time.perf_counter()
-    done: dict[tuple[str, int], Json] = {}
-    args.out.parent.mkdir(parents=True, exist_ok=True)
-    with ProcessPoolExecutor(max_workers=args.jobs) as pool:
-        runs = {pool.submit(run_case, name, k, args.seconds, known[name, k], args.stall_after): (name, k)
-                for name, k in cases}
-        for run in as_completed(runs):
-            row = run.result()
-            done[runs[run]] = row
-            print(f"{row['instance']} K={row['k']}: {row['verdict']} after {row['nodes']} nodes "
-                  f"({row['closed_leaves']} closed, {row['open_nodes']} open), root LP {row['root_lp_value']}; "
-                  f"{row['seconds']:.0f} s", file=sys.stderr, flush=True)
-            doc["cases"] = [done[c] for c in cases if c in done]  # a crash later keeps the cases done
-            doc["wall_s"] = time.perf_counter() - began
-            args.out.write_text(json.dumps(doc, indent=1) + "\n")
+    run_cases(cases, lambda c: (run_case, *c, args.seconds, known[c], args.stall_after), args.jobs, doc, args.out,
+              lambda row: (f"{row['instance']} K={row['k']}: {row['verdict']} after {row['nodes']} nodes "
+                           f"({row['closed_leaves']} closed, {row['open_nodes']} open), root LP "
+                           f"{row['root_lp_value']}; {row['seconds']:.0f} s"))
     print("| case | target | verdict | nodes | closed leaves | open | root LP | best known |")
     print("|---|---|---|---|---|---|---|---|")
     for row in doc["cases"]:

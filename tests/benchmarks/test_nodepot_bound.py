@@ -7,6 +7,7 @@ import itertools
 import json
 import math
 from functools import cache
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -210,3 +211,16 @@ def test_the_cut_tree_holds_every_pairs_minimum_cut(graph: tuple[int, list[int]]
     for u, v in itertools.combinations(range(n), 2):
         between = [weight[e] for e in range(1, n) if (u in sides[e]) != (v in sides[e])]
         assert min(between) == maximum_flow(g, u, v).flow_value
+
+
+def test_the_command_writes_every_case_in_order_and_refuses_bad_flags(tmp_path: Path) -> None:
+    out = tmp_path / "bound.json"
+    assert nb.main(["--cases", "eil51/3,eil51/2", "--seconds", "1", "--first-share", "1", "--jobs", "2",
+                    "--out", str(out)]) == 0
+    doc = json.loads(out.read_text())
+    assert [(r["instance"], r["k"]) for r in doc["cases"]] == [("eil51", 3), ("eil51", 2)]
+    assert all(len(r["attempts"]) == 1 for r in doc["cases"]) and doc["wall_s"] > 0
+    for bad in (["--seconds", "0"], ["--jobs", "0"], ["--first-share", "0"], ["--cases", "nowhere/2"]):
+        with pytest.raises(SystemExit) as exc:
+            nb.main([*bad, "--out", str(out)])
+        assert exc.value.code == 2
