@@ -610,8 +610,8 @@ def lp_bound(dist: Matrix, k: int, cap: float, seconds: float, workers: int = 1,
 
     def grow(start: list[int], pi: NDArray[np.float64]) -> int:
         """The local search's paths from `start` that price out (prize sum > 1) become columns."""
-        found = (rules.repair(t) for t in heur.search(start, pi, rounds=6))
-        return sum(add(t) for t in found if float(pi[t].sum()) > 1 + EPS)
+        paths = (rules.repair(t) for t in heur.search(start, pi, rounds=6))
+        return sum(add(t) for t in paths if float(pi[t].sum()) > 1 + EPS)
 
     for col in pool:
         add(list(col))

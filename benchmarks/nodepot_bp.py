@@ -184,7 +184,9 @@ def branch_and_price(dist: np.ndarray, k: int, cap: float, seconds: float, seed:
             notes.append(f"node at depth {level} ended {lp.ended} at LP {lp.lp_value:.6f}")
             return done("open")
         chosen = [c for c, v in enumerate(lp.x) if v > FRACTIONAL]
-        if all(abs(lp.x[c] - 1) <= FRACTIONAL for c in chosen) and len(chosen) <= k:
+        covered = {v for c in chosen for v in lp.cols[c]}
+        # an integral LP solution of <= K real columns (no slack) that holds every point is a solution
+        if all(abs(lp.x[c] - 1) <= FRACTIONAL for c in chosen) and len(chosen) <= k and len(covered) == n:
             return done("feasible", partition([lp.cols[c] for c in chosen]))
         if nodes == 1:
             master_tried = True

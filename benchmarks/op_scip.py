@@ -6,7 +6,7 @@ sum d_e x_e <= cap, x_e <= y_i, y_i + y_j <= 1 for points that cannot share a pa
 points, and the generalized subtour cuts x(delta(S)) >= 2 (y_a + y_b - 1) for a in S, b outside,
 separated at every node of SCIP's search (a constraint handler), not only at integer points: a
 Gomory-Hu cut tree of the LP point's support holds every pair's minimum cut, so its edges find every
-violated cut; the MAX_CUTS most violated enter (`benchmarks/pricing_bench.py`: 0.87 of the time of
+violated cut; the MAX_CUTS most violated enter (`benchmarks/pricing_bench.py`: 0.85 of the time of
 the previous max-flow from four roots on eil51 K=3's pricing calls). Points of prize 0 are left out:
 by the triangle inequality a path without them is no longer. Two-point paths (length 2 d) are
 enumerated apart, as in the HiGHS pricer. Branching rules (`Rules`) add y_i = y_j for points that
@@ -100,11 +100,11 @@ class _Gsec(Conshdlr):
         return out
 
     def _tree_cuts(self, g: csr_matrix, ys: NDArray[np.float64]) -> list[tuple[frozenset[int], int, int]]:
-        """Every violated cut family, from a Gomory-Hu tree of the support (Gusfield: one max-flow per
-        point with y > 0). The min cut of any pair a, b is the lightest tree edge on their path; if
+        """The MAX_CUTS most violated cuts, from a Gomory-Hu tree of the support (Gusfield: one max-flow
+        per point with y > 0). The min cut of any pair a, b is the lightest tree edge on their path; if
         any cut violates the inequality of a, b, that edge's cut does, with the largest y on each of
-        its sides. So checking the tree's edges separates exactly (points with y = 0 have no x and
-        sit on either side)."""
+        its sides. So the tree's edges find a violated cut whenever there is one (points with y = 0
+        have no x and sit on either side)."""
         on = np.nonzero(ys > 1e-9)[0]
         m = len(on)
         if m < 2:
@@ -304,6 +304,10 @@ class ScipPricer:
         default_factory=lambda: {"mip_solves": 0, "fractional_cuts": 0, "integral_cuts": 0, "nodes": 0})
     last_status: str = ""  # SCIP's status of the last solve
     separation: str = "tree"  # fractional subtour cuts: "tree" (Gomory-Hu, the most violated) or "roots"
+
+    def __post_init__(self) -> None:
+        if self.separation not in ("tree", "roots"):
+            raise ValueError(f"Expected separation 'tree' or 'roots', got {self.separation!r}")
 
     def find(self, prize: Sequence[int], threshold: int, seconds: float,
              rules: Rules = NO_RULES) -> tuple[str, list[int] | None]:
