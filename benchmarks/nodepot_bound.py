@@ -559,6 +559,14 @@ class LpResult:
     x: list[float] = field(default_factory=list, repr=False)  # the last restricted LP's solution, per column
 
 
+def incidence(n: int, cols: Sequence[Sequence[int]]) -> Matrix:
+    """The n x len(cols) 0/1 matrix of which column holds which point."""
+    a = np.zeros((n, len(cols)))
+    for c, col in enumerate(cols):
+        a[list(col), c] = 1.0
+    return a
+
+
 def lp_bound(dist: Matrix, k: int, cap: float, seconds: float, workers: int = 1, seed: int = 0,
              pricing: str = "scip", heuristic_share: float = 0.5, rules: Rules = NO_RULES,
              pool: Sequence[list[int]] = (), stall_after: int | None = None) -> LpResult:
@@ -621,9 +629,7 @@ def lp_bound(dist: Matrix, k: int, cap: float, seconds: float, workers: int = 1,
     slack[grouped, np.arange(len(grouped))] = 1.0
     while time.perf_counter() < stop:
         iterations += 1
-        a = np.zeros((n, len(cols)))
-        for c, col in enumerate(cols):
-            a[col, c] = 1.0
+        a = incidence(n, cols)
         cost = np.concatenate([np.ones(len(cols)), np.full(len(grouped), n + 1.0)])
         res = linprog(cost, A_ub=-np.hstack([a, slack]), b_ub=-np.ones(n), bounds=(0, None), method="highs")
         if res.status != 0:

@@ -36,6 +36,7 @@ from nodepot_bound import (
     CAP_SLACK,
     LpResult,
     distances,
+    incidence,
     lp_bound,
     parse_case,
     path_length,
@@ -70,9 +71,7 @@ class TreeResult:
 
 def togetherness(n: int, cols: Sequence[list[int]], x: Sequence[float]) -> np.ndarray:
     """f[i, j] = the LP weight of the columns that hold both i and j."""
-    a = np.zeros((n, len(cols)))
-    for c, col in enumerate(cols):
-        a[col, c] = 1.0
+    a = incidence(n, cols)
     out: np.ndarray = (a * np.asarray(x)) @ a.T
     return out
 
@@ -105,9 +104,7 @@ def integer_cover(n: int, cols: Sequence[list[int]], k: int, seconds: float) -> 
     """At most k of `cols` that together hold every point (HiGHS MIP), or None (none, or the time ran out)."""
     if not cols or seconds <= 0:
         return None
-    a = np.zeros((n, len(cols)))
-    for c, col in enumerate(cols):
-        a[col, c] = 1.0
+    a = incidence(n, cols)
     res = milp(np.ones(len(cols)), constraints=[LinearConstraint(a, lb=1), LinearConstraint(np.ones((1, len(cols))), ub=k)],
                bounds=Bounds(0, 1), integrality=np.ones(len(cols)), options={"time_limit": seconds})
     if res.x is None or res.status not in (0, 1):
@@ -150,14 +147,20 @@ def branch_and_price(dist: np.ndarray, k: int, cap: float, seconds: float, seed:
 
     master_tried = False
 
+    def master(budget: float, when: str) -> list[list[int]] | None:
+        """The integer master over every column so far, noted in the JSON whatever it finds."""
+        nonlocal master_tried
+        master_tried = True
+        found = integer_cover(n, pool, k, budget)
+        notes.append(f"integer master over {len(pool)} columns {when}: "
+                     f"{'a cover' if found is not None else 'no cover of <= K columns found'}")
+        return partition(found) if found is not None else None
+
     def done(verdict: str, cover: list[list[int]] | None = None) -> TreeResult:
         if verdict == "open" and not master_tried:
             # out of time before the root's master: one more look (past the budget, by master_seconds)
-            found = integer_cover(n, pool, k, master_seconds)
-            if found is not None:
-                verdict, cover = "feasible", partition(found)
-            notes.append(f"integer master over {len(pool)} columns after the time limit: "
-                         f"{'a cover' if found is not None else 'no cover of <= K columns found'}")
+            cover = master(master_seconds, "after the time limit")
+            verdict = "feasible" if cover is not None else verdict
         return TreeResult(verdict, nodes, closed, [r for r, _ in stack], cover, root, len(pool),
                           time.perf_counter() - began, depth, notes)
 
@@ -189,12 +192,9 @@ def branch_and_price(dist: np.ndarray, k: int, cap: float, seconds: float, seed:
         if all(abs(lp.x[c] - 1) <= FRACTIONAL for c in chosen) and len(chosen) <= k and len(covered) == n:
             return done("feasible", partition([lp.cols[c] for c in chosen]))
         if nodes == 1:
-            master_tried = True
-            cover = integer_cover(n, pool, k, min(master_seconds, stop - time.perf_counter()))
-            notes.append(f"integer master over {len(pool)} columns after the root: "
-                         f"{'a cover' if cover is not None else 'no cover of <= K columns found'}")
+            cover = master(min(master_seconds, stop - time.perf_counter()), "after the root")
             if cover is not None:
-                return done("feasible", partition(cover))
+                return done("feasible", cover)
         pair = branch_pair(n, lp.cols, lp.x, rules)
         if pair is None:
             notes.append(f"node at depth {level}: every pair decided and LP {lp.lp_value:.6f} <= {k}")

@@ -109,10 +109,11 @@ def main(argv: Sequence[str] | None = None) -> int:
         ap.error(f"Expected calls of {name}/{k}, got {stored['case']} in {args.calls}")
     import nodepot_reference as nr
 
+    where = args.calls.resolve()
+    calls_name = str(where.relative_to(nb.REPO) if where.is_relative_to(nb.REPO) else args.calls)
     watched = ("benchmarks/op_scip.py", "benchmarks/pricing_bench.py")
     doc: Json = {"bench": "pricing_bench", **nr.provenance(args_list, "benchmarks/pricing_bench.py", watched),
-                 "case": stored["case"], "calls_file": str(args.calls.relative_to(nb.REPO) if args.calls.is_absolute()
-                                                           and args.calls.is_relative_to(nb.REPO) else args.calls)}
+                 "case": stored["case"], "calls_file": calls_name}
     rows = time_calls(dist, cap, stored["calls"], args.limit)
     totals = {s: sum(r[s]["seconds"] for r in rows) for s in SEPARATIONS}
     doc.update({"rows": rows, "total_seconds": totals, "tree_over_roots": totals["tree"] / totals["roots"]})
