@@ -16,7 +16,7 @@ closed leaf's rules and certificate, the open nodes left at the time limit, a co
 and provenance.
 
 usage: python benchmarks/nodepot_bp.py [--cases eil51/3,...] [--seconds S] [--jobs J] [--stall-after N]
-           [--out benchmarks/results/nodepot_bp.json]
+           [--strong C] [--out benchmarks/results/nodepot_bp.json]
 """
 
 from __future__ import annotations
@@ -43,7 +43,7 @@ from nodepot_bound import (
     run_cases,
 )
 from op_scip import Rules
-from scipy.optimize import Bounds, LinearConstraint, milp
+from scipy.optimize import Bounds, LinearConstraint, linprog, milp
 
 BENCH = Path(__file__).resolve().parent
 DEFAULT_OUT = BENCH / "results" / "nodepot_bp.json"
@@ -67,6 +67,7 @@ class TreeResult:
     seconds: float
     max_depth: int = 0
     notes: list[str] = field(default_factory=list)
+    branching_seconds: float = 0.0  # in strong branching's restricted LPs
 
 
 def togetherness(n: int, cols: Sequence[list[int]], x: Sequence[float]) -> np.ndarray:
@@ -76,11 +77,8 @@ def togetherness(n: int, cols: Sequence[list[int]], x: Sequence[float]) -> np.nd
     return out
 
 
-def branch_pair(n: int, cols: Sequence[list[int]], x: Sequence[float], rules: Rules) -> tuple[int, int] | None:
-    """The free pair (not grouped, not apart) whose togetherness is the most fractional, else the free
-    pair that shares the most LP weight (a covering LP can be fractional with integral pairs), else None
-    (every pair is decided: the node's LP is its integer problem)."""
-    f = togetherness(n, cols, x)
+def free_pairs(n: int, rules: Rules) -> np.ndarray:
+    """free[i, j] (i < j): the pair is not yet decided, neither grouped nor kept apart by `rules`."""
     free = np.ones((n, n), dtype=bool)
     for g in rules.groups:
         idx = np.array(sorted(g))
@@ -88,7 +86,16 @@ def branch_pair(n: int, cols: Sequence[list[int]], x: Sequence[float], rules: Ru
     for i, j in rules.apart:  # joining i's group to j's would put an apart pair on one path
         gi, gj = np.array(sorted(rules.group(i))), np.array(sorted(rules.group(j)))
         free[np.ix_(gi, gj)] = free[np.ix_(gj, gi)] = False
-    free &= np.triu(free, 1)
+    out: np.ndarray = free & np.triu(free, 1)
+    return out
+
+
+def branch_pair(n: int, cols: Sequence[list[int]], x: Sequence[float], rules: Rules) -> tuple[int, int] | None:
+    """The free pair (not grouped, not apart) whose togetherness is the most fractional, else the free
+    pair that shares the most LP weight (a covering LP can be fractional with integral pairs), else None
+    (every pair is decided: the node's LP is its integer problem)."""
+    f = togetherness(n, cols, x)
+    free = free_pairs(n, rules)
     if not free.any():
         return None
     frac = np.where(free, np.abs(f - np.round(f)), -1.0)
@@ -98,6 +105,58 @@ def branch_pair(n: int, cols: Sequence[list[int]], x: Sequence[float], rules: Ru
     weight = np.where(free, f, -1.0)
     i, j = (int(v) for v in np.unravel_index(int(weight.argmax()), weight.shape))
     return i, j
+
+
+def legal_mask(a: np.ndarray, rules: Rules) -> np.ndarray:
+    """Which columns of the points x columns 0/1 incidence `a` obey `rules`."""
+    ok = np.ones(a.shape[1], dtype=bool)
+    for g in rules.groups:
+        rows = a[sorted(g)]
+        ok &= rows.min(axis=0) == rows.max(axis=0)
+    for i, j in rules.apart:
+        ok &= (a[i] == 0) | (a[j] == 0)
+    return ok
+
+
+def restricted_value(a: np.ndarray, rules: Rules) -> float:
+    """The covering LP's optimum over the columns of `a` (legal under `rules`), with lp_bound's slack of
+    cost n + 1 for every grouped point: a guess at a node's LP, not a bound (its pricing is not done)."""
+    n = a.shape[0]
+    grouped = [i for i in range(n) if len(rules.group(i)) > 1]
+    slack = np.zeros((n, len(grouped)))
+    slack[grouped, np.arange(len(grouped))] = 1.0
+    cost = np.concatenate([np.ones(a.shape[1]), np.full(len(grouped), n + 1.0)])
+    res = linprog(cost, A_ub=-np.hstack([a, slack]), b_ub=-np.ones(n), bounds=(0, None), method="highs")
+    if res.status != 0:
+        raise RuntimeError(f"Expected an optimal restricted LP, got {res.message}")
+    return float(res.fun)
+
+
+def strong_pair(n: int, cols: Sequence[list[int]], x: Sequence[float], rules: Rules, pool: Sequence[list[int]],
+                candidates: int) -> tuple[tuple[int, int] | None, list[Json]]:
+    """Strong branching on the restricted master: of the `candidates` free pairs whose togetherness is
+    nearest 1/2, the one whose two children's LPs over the pool (no pricing) rise the most (the product
+    of the rises); branch_pair's choice when no pair is fractional. Also returns each candidate's guesses."""
+    f = togetherness(n, cols, x)
+    free = free_pairs(n, rules)
+    frac = np.where(free, np.abs(f - np.round(f)), -1.0)
+    order = np.argsort(-frac, axis=None)[:candidates]
+    pairs = [(int(i), int(j)) for i, j in zip(*np.unravel_index(order, frac.shape), strict=True)
+             if frac[i, j] > FRACTIONAL]
+    if len(pairs) < 2:
+        return branch_pair(n, cols, x, rules), []
+    a = incidence(n, pool)
+    a = a[:, legal_mask(a, rules)]
+    base = restricted_value(a, rules)
+    scored: list[Json] = []
+    for i, j in pairs:
+        both = (a[i] > 0) & (a[j] > 0)
+        together = restricted_value(a[:, (a[i] == a[j])], rules.together(i, j))
+        apart = restricted_value(a[:, ~both], rules.separate(i, j))
+        score = max(together - base, 1e-6) * max(apart - base, 1e-6)
+        scored.append({"pair": [i, j], "together": together, "apart": apart, "score": score})
+    best = max(scored, key=lambda s: s["score"])
+    return (best["pair"][0], best["pair"][1]), scored
 
 
 def integer_cover(n: int, cols: Sequence[list[int]], k: int, seconds: float) -> list[list[int]] | None:
@@ -129,11 +188,12 @@ def rules_json(rules: Rules) -> Json:
 
 
 def branch_and_price(dist: np.ndarray, k: int, cap: float, seconds: float, seed: int = 0,
-                     master_seconds: float = 60.0, stall_after: int | None = None) -> TreeResult:
+                     master_seconds: float = 60.0, stall_after: int | None = None, strong: int = 0) -> TreeResult:
     """Depth first over Ryan-Foster branchings (together first), every node's LP to a certificate or
     to convergence (or, with `stall_after`, to that many exact columns: branching on an LP still
     tailing off is as sound, only the order of work changes); the time limit leaves the nodes not
-    yet closed open."""
+    yet closed open. With `strong` > 0 the pair is chosen by strong branching over that many
+    candidates (strong_pair), and the child whose guessed LP is lower is searched first."""
     began = time.perf_counter()
     stop = began + seconds
     n = len(dist)
@@ -146,6 +206,7 @@ def branch_and_price(dist: np.ndarray, k: int, cap: float, seconds: float, seed:
     notes: list[str] = []
 
     master_tried = False
+    branching_s = 0.0
 
     def master(budget: float, when: str) -> list[list[int]] | None:
         """The integer master over every column so far, noted in the JSON whatever it finds."""
@@ -162,7 +223,7 @@ def branch_and_price(dist: np.ndarray, k: int, cap: float, seconds: float, seed:
             cover = master(master_seconds, "after the time limit")
             verdict = "feasible" if cover is not None else verdict
         return TreeResult(verdict, nodes, closed, [r for r, _ in stack], cover, root, len(pool),
-                          time.perf_counter() - began, depth, notes)
+                          time.perf_counter() - began, depth, notes, branching_s)
 
     while stack:
         left = stop - time.perf_counter()
@@ -195,17 +256,27 @@ def branch_and_price(dist: np.ndarray, k: int, cap: float, seconds: float, seed:
             cover = master(min(master_seconds, stop - time.perf_counter()), "after the root")
             if cover is not None:
                 return done("feasible", cover)
-        pair = branch_pair(n, lp.cols, lp.x, rules)
+        scored: list[Json] = []
+        if strong > 0:
+            t0 = time.perf_counter()
+            pair, scored = strong_pair(n, lp.cols, lp.x, rules, pool, strong)
+            branching_s += time.perf_counter() - t0
+        else:
+            pair = branch_pair(n, lp.cols, lp.x, rules)
         if pair is None:
             notes.append(f"node at depth {level}: every pair decided and LP {lp.lp_value:.6f} <= {k}")
             stack.append((rules, level))
             return done("open")
-        stack.append((rules.separate(*pair), level + 1))
-        stack.append((rules.together(*pair), level + 1))
+        children = [(rules.separate(*pair), level + 1), (rules.together(*pair), level + 1)]
+        best = next((c for c in scored if tuple(c["pair"]) == pair), None)
+        if best is not None and best["apart"] < best["together"]:
+            children.reverse()  # the child that looks more likely to hold a solution goes first
+        stack.extend(children)
     return done("infeasible")
 
 
-def run_case(name: str, k: int, seconds: float, known: Json, stall_after: int | None = None) -> Json:
+def run_case(name: str, k: int, seconds: float, known: Json, stall_after: int | None = None,
+             strong: int = 0) -> Json:
     """The case's 0.95 target through the tree; a cover found is checked against the cap here."""
     import nodepot_reference as nr
 
@@ -213,7 +284,7 @@ def run_case(name: str, k: int, seconds: float, known: Json, stall_after: int | 
     ids = sorted(points)
     dist = distances(np.array([points[s] for s in ids], dtype=np.float64))
     cap = float(known["target_longest"])
-    tree = branch_and_price(dist, k, cap, seconds, stall_after=stall_after)
+    tree = branch_and_price(dist, k, cap, seconds, stall_after=stall_after, strong=strong)
     cover = None
     if tree.cover is not None:
         lengths = [path_length(dist, p) for p in tree.cover]
@@ -229,7 +300,7 @@ def run_case(name: str, k: int, seconds: float, known: Json, stall_after: int | 
             "root_exact_calls": tree.root.exact_calls if tree.root else None,
             "root_exact_seconds": tree.root.exact_seconds if tree.root else None,
             "root_iterations": tree.root.iterations if tree.root else None,
-            "cover": cover, "notes": tree.notes,
+            "branching_seconds": tree.branching_seconds, "cover": cover, "notes": tree.notes,
             "leaves": tree.closed, "open": [rules_json(r) for r in tree.open_rules], "seconds": tree.seconds}
 
 
@@ -253,6 +324,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     ap.add_argument("--jobs", type=int, default=1, help="cases run at once, one process each")
     ap.add_argument("--stall-after", type=int, default=None,
                     help="branch after this many exact columns at a node (default: at convergence)")
+    ap.add_argument("--strong", type=int, default=0,
+                    help="strong branching over this many candidate pairs (default 0: the most fractional pair)")
     ap.add_argument("--out", type=Path, default=DEFAULT_OUT)
     ap.add_argument("--best-known", type=Path, default=BEST_KNOWN)
     args = ap.parse_args(args_list)
@@ -262,13 +335,16 @@ def main(argv: Sequence[str] | None = None) -> int:
         ap.error(f"Expected --jobs >= 1, got {args.jobs}")
     if args.stall_after is not None and args.stall_after < 1:
         ap.error(f"Expected --stall-after >= 1, got {args.stall_after}")
+    if args.strong < 0:
+        ap.error(f"Expected --strong >= 0, got {args.strong}")
     cases = [parse_case(c) for c in args.cases.split(",") if c]
     known = {(r["instance"], int(r["k"])): r for r in json.loads(args.best_known.read_text())["cases"]}
     for case in cases:
         if case not in known:
             ap.error(f"Expected a case of {args.best_known.name}, got {case[0]}/{case[1]}")
-    doc: Json = {"bench": "nodepot_bp", **provenance(args_list), "seconds_per_case": args.seconds, "cases": []}
-    run_cases(cases, lambda c: (run_case, *c, args.seconds, known[c], args.stall_after), args.jobs, doc, args.out,
+    doc: Json = {"bench": "nodepot_bp", **provenance(args_list), "seconds_per_case": args.seconds,
+                 "stall_after": args.stall_after, "strong": args.strong, "cases": []}
+    run_cases(cases, lambda c: (run_case, *c, args.seconds, known[c], args.stall_after, args.strong), args.jobs, doc, args.out,
               lambda row: (f"{row['instance']} K={row['k']}: {row['verdict']} after {row['nodes']} nodes "
                            f"({row['closed_leaves']} closed, {row['open_nodes']} open), root LP "
                            f"{row['root_lp_value']}; {row['seconds']:.0f} s"))

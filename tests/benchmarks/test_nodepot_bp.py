@@ -147,19 +147,22 @@ def check_leaves(dist: nb.Matrix, tree: bp.TreeResult, k: int, cap: float) -> No
                 assert sum(prize[i] for i in col) <= upper
 
 
-@pytest.mark.parametrize("stall_after", [None, 1])
+@pytest.mark.parametrize(("stall_after", "strong"), [(None, 0), (1, 0), (1, 4)])
 @pytest.mark.parametrize(("xy", "k"), [(SQUARE, 2), (PAIRS, 2), (OUTLIER, 3), (RANDOM7, 2), (RANDOM7, 3),
                                        (RANDOM8, 2), (RANDOM8, 3), (BRANCHING9, 3)])
-def test_branch_and_price_decides_tiny_cases(xy: list[tuple[float, float]], k: int, stall_after: int | None) -> None:
-    # stall_after 1: every node branches after its first exact column, converged or not
+def test_branch_and_price_decides_tiny_cases(xy: list[tuple[float, float]], k: int, stall_after: int | None,
+                                             strong: int) -> None:
+    # stall_after 1: every node branches after its first exact column, converged or not; strong 4: the
+    # pair is chosen by strong branching (a different tree, the same verdicts)
     dist = dist_of(xy)
     opt = brute_force(dist, k)
-    below = bp.branch_and_price(dist, k, opt * (1 - 1e-3) - 1e-9, seconds=60.0, stall_after=stall_after)
+    below = bp.branch_and_price(dist, k, opt * (1 - 1e-3) - 1e-9, seconds=60.0, stall_after=stall_after,
+                                strong=strong)
     assert below.verdict == "infeasible" and below.cover is None and below.closed
     check_leaves(dist, below, k, opt * (1 - 1e-3) - 1e-9)
     # no integer master: the tree itself has to branch its way to an integral LP solution
     at = bp.branch_and_price(dist, k, opt * (1 + 1e-9) + 1e-9, seconds=60.0, master_seconds=0.0,
-                             stall_after=stall_after)
+                             stall_after=stall_after, strong=strong)
     assert at.verdict == "feasible" and at.cover is not None
     check_cover(dist, at.cover, k, opt * (1 + 1e-9) + 1e-9)
     check_leaves(dist, at, k, opt * (1 + 1e-9) + 1e-9)
@@ -175,13 +178,13 @@ def test_branch_and_price_branches_to_an_optimum_the_root_lp_leaves_fractional()
     check_leaves(dist, tree, 3, cap)  # the closed leaf's certificate, under its rules
 
 
-@pytest.mark.parametrize("stall_after", [None, 1])
-def test_branch_and_price_proves_a_cap_the_root_lp_cannot(stall_after: int | None) -> None:
+@pytest.mark.parametrize(("stall_after", "strong"), [(None, 0), (1, 0), (1, 4)])
+def test_branch_and_price_proves_a_cap_the_root_lp_cannot(stall_after: int | None, strong: int) -> None:
     dist = dist_of(GAP9)
     cap = brute_force(dist, 3) * 0.995
     root = nb.lp_bound(dist, 3, cap, seconds=30.0)
     assert root.ended == "converged" and not root.proven and root.lp_value <= 3 + 1e-9
-    tree = bp.branch_and_price(dist, 3, cap, seconds=60.0, stall_after=stall_after)
+    tree = bp.branch_and_price(dist, 3, cap, seconds=60.0, stall_after=stall_after, strong=strong)
     assert tree.verdict == "infeasible" and tree.nodes > 1 and len(tree.closed) > 1
     check_leaves(dist, tree, 3, cap)
 
@@ -213,6 +216,54 @@ def test_the_branching_pair_is_free(data: st.DataObject) -> None:
         assert pair in free
 
 
+@settings(max_examples=60, deadline=None)
+@given(st.data())
+def test_the_legal_mask_is_rules_legal_per_column(data: st.DataObject) -> None:
+    n = 7
+    rules = data.draw(rules_on(n))
+    cols = [sorted(set(data.draw(st.lists(st.integers(0, n - 1), min_size=1, max_size=n)))) for _ in range(6)]
+    mask = bp.legal_mask(nb.incidence(n, cols), rules)
+    assert mask.tolist() == [rules.legal(c) for c in cols]
+
+
+@pytest.mark.parametrize(("xy", "cap", "decisions"), [
+    (RANDOM7, 150.0, ()), (RANDOM8, 160.0, (("apart", 0, 1), ("together", 2, 5))),
+])
+def test_the_restricted_value_over_every_legal_column_is_the_nodes_lp(
+    xy: list[tuple[float, float]], cap: float, decisions: tuple[tuple[str, int, int], ...]
+) -> None:
+    dist = dist_of(xy)
+    rules = Rules()
+    for kind, i, j in decisions:
+        rules = rules.together(i, j) if kind == "together" else rules.separate(i, j)
+    every = [list(c) for c in columns(dist, cap)]
+    a = nb.incidence(len(dist), every)
+    got = bp.restricted_value(a[:, bp.legal_mask(a, rules)], rules)
+    assert got == pytest.approx(enumerated_lp(dist, cap, rules), abs=1e-9)
+
+
+@settings(max_examples=20, deadline=None)
+@given(st.data())
+def test_the_strong_branching_pair_is_free_and_scored_on_both_children(data: st.DataObject) -> None:
+    n = 6
+    dist = dist_of(RANDOM7[:n])
+    rules = data.draw(rules_on(n))
+    pool = [list(c) for c in columns(dist, 150.0)]
+    cols = [c for c in pool if rules.legal(c)]
+    x = data.draw(st.lists(st.floats(0.0, 1.0), min_size=len(cols), max_size=len(cols)))
+    pair, scored = bp.strong_pair(n, cols, x, rules, pool, candidates=4)
+    assert (pair is None) == (not bp.free_pairs(n, rules).any())
+    if pair is not None:
+        assert bp.free_pairs(n, rules)[min(pair), max(pair)]
+    for row in scored:  # each guess is the LP over the pool's columns legal in that child
+        i, j = row["pair"]
+        for child, value in ((rules.together(i, j), row["together"]), (rules.separate(i, j), row["apart"])):
+            a = nb.incidence(n, [c for c in pool if child.legal(c)])
+            assert value == pytest.approx(bp.restricted_value(a, child), abs=1e-9)
+    if scored:
+        assert pair is not None and list(pair) == max(scored, key=lambda r: r["score"])["pair"]
+
+
 def test_the_command_writes_a_row_per_case_and_refuses_bad_flags(tmp_path: Path) -> None:
     out = tmp_path / "bp.json"
     assert bp.main(["--cases", "eil51/2", "--seconds", "2", "--out", str(out)]) == 0
@@ -222,7 +273,8 @@ def test_the_command_writes_a_row_per_case_and_refuses_bad_flags(tmp_path: Path)
     assert row["verdict"] in ("open", "infeasible")  # 2 s: the root LP may not finish, and eil51 K=2 is infeasible
     assert row["verdict"] != "infeasible" or row["closed_leaves"] >= 1
     assert doc["command"].startswith("python benchmarks/nodepot_bp.py")
-    for bad in (["--seconds", "0"], ["--jobs", "0"], ["--stall-after", "0"], ["--cases", "nowhere/2"]):
+    for bad in (["--seconds", "0"], ["--jobs", "0"], ["--stall-after", "0"], ["--strong", "-1"],
+                ["--cases", "nowhere/2"]):
         with pytest.raises(SystemExit) as exc:
             bp.main([*bad, "--out", str(out)])
         assert exc.value.code == 2
