@@ -30,6 +30,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+import nodepot_reference as nr
 import numpy as np
 from nodepot_bound import (
     BEST_KNOWN,
@@ -43,7 +44,7 @@ from nodepot_bound import (
     run_cases,
 )
 from op_scip import Rules
-from scipy.optimize import Bounds, LinearConstraint, linprog, milp
+from scipy.optimize import linprog
 
 BENCH = Path(__file__).resolve().parent
 DEFAULT_OUT = BENCH / "results" / "nodepot_bp.json"
@@ -159,30 +160,6 @@ def strong_pair(n: int, cols: Sequence[list[int]], x: Sequence[float], rules: Ru
     return (best["pair"][0], best["pair"][1]), scored
 
 
-def integer_cover(n: int, cols: Sequence[list[int]], k: int, seconds: float) -> list[list[int]] | None:
-    """At most k of `cols` that together hold every point (HiGHS MIP), or None (none, or the time ran out)."""
-    if not cols or seconds <= 0:
-        return None
-    a = incidence(n, cols)
-    res = milp(np.ones(len(cols)), constraints=[LinearConstraint(a, lb=1), LinearConstraint(np.ones((1, len(cols))), ub=k)],
-               bounds=Bounds(0, 1), integrality=np.ones(len(cols)), options={"time_limit": seconds})
-    if res.x is None or res.status not in (0, 1):
-        return None
-    chosen = [cols[int(c)] for c in np.nonzero(res.x > 0.5)[0]]
-    return chosen if len(chosen) <= k and a[:, res.x > 0.5].sum(axis=1).min() >= 1 else None
-
-
-def partition(cover: Sequence[list[int]]) -> list[list[int]]:
-    """A cover made a partition: each point stays on its first path (a shorter path, by the triangle
-    inequality)."""
-    seen: set[int] = set()
-    out = []
-    for col in cover:
-        out.append([v for v in col if v not in seen])
-        seen.update(col)
-    return out
-
-
 def rules_json(rules: Rules) -> Json:
     return {"together": [sorted(g) for g in rules.groups], "apart": sorted([list(p) for p in rules.apart])}
 
@@ -212,10 +189,10 @@ def branch_and_price(dist: np.ndarray, k: int, cap: float, seconds: float, seed:
         """The integer master over every column so far, noted in the JSON whatever it finds."""
         nonlocal master_tried
         master_tried = True
-        found = integer_cover(n, pool, k, budget)
+        found = nr.integer_cover(n, pool, k, budget)
         notes.append(f"integer master over {len(pool)} columns {when}: "
                      f"{'a cover' if found is not None else 'no cover of <= K columns found'}")
-        return partition(found) if found is not None else None
+        return nr.partition(found) if found is not None else None
 
     def done(verdict: str, cover: list[list[int]] | None = None) -> TreeResult:
         if verdict == "open" and not master_tried:
@@ -251,7 +228,7 @@ def branch_and_price(dist: np.ndarray, k: int, cap: float, seconds: float, seed:
         covered = {v for c in chosen for v in lp.cols[c]}
         # an integral LP solution of <= K real columns (no slack) that holds every point is a solution
         if all(abs(lp.x[c] - 1) <= FRACTIONAL for c in chosen) and len(chosen) <= k and len(covered) == n:
-            return done("feasible", partition([lp.cols[c] for c in chosen]))
+            return done("feasible", nr.partition([lp.cols[c] for c in chosen]))
         if nodes == 1:
             cover = master(min(master_seconds, stop - time.perf_counter()), "after the root")
             if cover is not None:
@@ -278,8 +255,6 @@ def branch_and_price(dist: np.ndarray, k: int, cap: float, seconds: float, seed:
 def run_case(name: str, k: int, seconds: float, known: Json, stall_after: int | None = None,
              strong: int = 0) -> Json:
     """The case's 0.95 target through the tree; a cover found is checked against the cap here."""
-    import nodepot_reference as nr
-
     points = nr.nodepot_points(name)
     ids = sorted(points)
     dist = distances(np.array([points[s] for s in ids], dtype=np.float64))
@@ -307,8 +282,6 @@ def run_case(name: str, k: int, seconds: float, known: Json, stall_after: int | 
 def provenance(argv: Sequence[str]) -> Json:
     """Command, date, commit and machine of a run, and the solvers' versions."""
     from importlib.metadata import version
-
-    import nodepot_reference as nr
 
     watched = ("benchmarks/nodepot_bp.py", "benchmarks/nodepot_bound.py", "benchmarks/op_scip.py")
     return {**nr.provenance(argv, "benchmarks/nodepot_bp.py", watched),

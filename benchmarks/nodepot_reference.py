@@ -17,7 +17,11 @@ apart from how many iterations the time budget allows. Half the budget is shared
 the other half by the best three.
 
 usage: python benchmarks/nodepot_reference.py [--cases eil51/2,eil76/3,...] [--seconds S]
-           [--out benchmarks/results/nodepot_best_known.json] [--start OLD.json ...]
+           [--out benchmarks/results/nodepot_best_known.json] [--start OLD.json ...] [--recombine-share F]
+
+Recombination (--recombine-share F > 0, that share of the time): set covering (HiGHS MIP) over every
+closed path the search routed with LKH, each shorter than the best's longest: K that hold every point
+are a better solution (ILS + set partitioning, as in Subramanian et al.'s ILS-SP for vehicle routing).
 """
 
 from __future__ import annotations
@@ -41,6 +45,7 @@ import baselines as bl
 import numpy as np
 import planner_bench as pb
 from numpy.typing import NDArray
+from scipy.optimize import Bounds, LinearConstraint, milp
 from scipy.sparse.csgraph import minimum_spanning_tree
 
 BENCH = Path(__file__).resolve().parent
@@ -346,22 +351,88 @@ def starts(
     return out
 
 
+def integer_cover(n: int, cols: Sequence[Sequence[int]], k: int, seconds: float) -> list[list[int]] | None:
+    """At most k of `cols` that together hold all n points (HiGHS MIP), or None (none, or out of time)."""
+    if not cols or seconds <= 0:
+        return None
+    a = np.zeros((n, len(cols)))
+    for c, col in enumerate(cols):
+        a[list(col), c] = 1.0
+    res = milp(np.ones(len(cols)), constraints=[LinearConstraint(a, lb=1), LinearConstraint(np.ones((1, len(cols))), ub=k)],
+               bounds=Bounds(0, 1), integrality=np.ones(len(cols)), options={"time_limit": seconds})
+    if res.x is None or res.status not in (0, 1):
+        return None
+    chosen = [list(cols[int(c)]) for c in np.nonzero(res.x > 0.5)[0]]
+    return chosen if len(chosen) <= k and a[:, res.x > 0.5].sum(axis=1).min() >= 1 else None
+
+
+def partition(cover: Sequence[Sequence[int]]) -> list[list[int]]:
+    """A cover made a partition: each point stays on its first path, in that path's order (so the path
+    is no longer, by the triangle inequality)."""
+    seen: set[int] = set()
+    out = []
+    for col in cover:
+        out.append([v for v in col if v not in seen])
+        seen.update(col)
+    return out
+
+
+def recombine(search: Search, best: tuple[list[list[int]], list[float]], seconds: float) -> tuple[
+        tuple[list[list[int]], list[float]], list[Json]]:
+    """Set covering over every closed path the search has routed (its LKH cache): K of them, each
+    shorter than the best's longest, that hold every point make a better solution (a cover made a
+    partition, re-routed and descended). Repeats until the MIP finds none or the time is up."""
+    stop = time.perf_counter() + seconds
+    n, log = len(search.ids), []
+    tours, lens = [list(t) for t in best[0]], list(best[1])
+    while (left := stop - time.perf_counter()) > 0:
+        cap = max(lens) * (1 - 1e-9)
+        cols = [t for t, le in search.cache.values() if le <= cap and len(t) >= 2]
+        cols += [t for t, le in zip(tours, lens, strict=True) if le <= cap and len(t) >= 2]
+        t0 = time.perf_counter()
+        found = integer_cover(n, cols, search.k, left)
+        entry: Json = {"columns": len(cols), "cap": cap, "seconds": time.perf_counter() - t0}
+        log.append(entry)
+        if found is None:
+            entry["found"] = None
+            break
+        sets = partition(found)
+        sets += [[] for _ in range(search.k - len(sets))]
+        routed = [search.route(t) if t else ([], 0.0) for t in sets]
+        new_tours, new_lens = [t for t, _ in routed], [le for _, le in routed]
+        search.descent(new_tours, new_lens, max_tests=400)
+        entry["found"] = max(new_lens)
+        if key_of(new_lens) >= key_of(lens):
+            break  # cannot happen (every path is <= cap < the old longest), but never loop on it
+        tours, lens = new_tours, new_lens
+    return (tours, lens), log
+
+
 def search_case(
     points: dict[str, bl.Point], k: int, seconds: float, planned: Sequence[Sequence[str]],
-    extra: Sequence[tuple[str, list[list[str]]]] = (),
+    extra: Sequence[tuple[str, list[list[str]]]] = (), recombine_share: float = 0.0,
 ) -> Json:
-    """The best min-max solution the search finds in about `seconds` (re-measured), with a log."""
+    """The best min-max solution the search finds in about `seconds` (re-measured), with a log. With
+    `recombine_share` > 0 that share of the time goes to `recombine` on the race's best solution."""
     began = time.perf_counter()
     search = Search(points, k)
     todo = starts(search, planned, extra)
     states = [search.begin(label, sets, i) for i, (label, sets) in enumerate(todo)]
     # Race: every start gets an equal share of the first half, the best few share the rest.
-    first = began + seconds / 2
+    race = seconds * (1 - recombine_share)
+    first = began + race / 2
     for i, st in enumerate(states):
         search.advance(st, (first - time.perf_counter()) / (len(states) - i))
     finalists = sorted(states, key=lambda s: (key_of(s.best[1]), s.label))[:RACE_FINALISTS]
     for i, st in enumerate(finalists):
-        search.advance(st, (began + seconds - time.perf_counter()) / (len(finalists) - i))
+        search.advance(st, (began + race - time.perf_counter()) / (len(finalists) - i))
+    pool_log: list[Json] = []
+    if recombine_share > 0:
+        leader = min(states, key=lambda s: (key_of(s.best[1]), s.label))
+        pooled = StartState("recombined", leader.rng, leader.best, leader.best, max(leader.best[1]))
+        pooled.best, pool_log = recombine(search, leader.best, began + seconds - time.perf_counter())
+        pooled.seconds = began + seconds - time.perf_counter()
+        states.append(pooled)
     log = []
     best: tuple[Key, int, list[list[str]], bl.Evaluation] | None = None
     for index, st in enumerate(states):
@@ -376,7 +447,7 @@ def search_case(
     _, index, paths, ev = best
     label = states[index].label
     return {"best_longest": ev.longest, "lengths": list(ev.lengths), "paths": paths, "found_from": label,
-            "starts": log, "search_seconds": time.perf_counter() - began}
+            "starts": log, "recombine": pool_log, "search_seconds": time.perf_counter() - began}
 
 
 # ---------------------------------------------------------------- the bound and the baselines
@@ -448,7 +519,7 @@ def baselines(points: dict[str, bl.Point], k: int, runs: int) -> Json:
 
 def run_case(
     name: str, k: int, seconds: float, extra: Sequence[tuple[str, list[list[str]]]] = (),
-    hk_iterations: int = 3000,
+    hk_iterations: int = 3000, recombine_share: float = 0.0,
 ) -> Json:
     """One case: baselines, the planner's min-max plan, the search's best and the lower bound."""
     began = time.perf_counter()
@@ -456,7 +527,7 @@ def run_case(
     base = baselines(points, k, pb.PRESETS["full"].lkh_runs)
     plan_paths = pb.solve(points, pb.uav_ids(k), minmax=True).paths
     planned = bl.evaluate(points, plan_paths).longest
-    found = search_case(points, k, seconds, plan_paths, extra)
+    found = search_case(points, k, seconds, plan_paths, extra, recombine_share)
     bound = lower_bound(points, k, hk_iterations)
     better = base["better_baseline_longest"]
     row: Json = {"instance": name, "k": k, "n": len(points), **found, **bound, **base,
@@ -525,7 +596,11 @@ def main(argv: Sequence[str] | None = None) -> int:
     ap.add_argument("--out", type=Path, default=DEFAULT_OUT)
     ap.add_argument("--start", type=Path, action="append", default=[], help="extra start solutions (JSON)")
     ap.add_argument("--hk-iterations", type=int, default=3000)
+    ap.add_argument("--recombine-share", type=float, default=0.0,
+                    help="share of the time for set covering over the routed paths (default 0: none)")
     args = ap.parse_args(args_list)
+    if not 0 <= args.recombine_share < 1:
+        ap.error(f"Expected 0 <= --recombine-share < 1, got {args.recombine_share}")
     cases = [parse_case(c) for c in args.cases.split(",") if c]
     if args.seconds <= 0:
         ap.error(f"Expected --seconds > 0, got {args.seconds}")
@@ -534,7 +609,7 @@ def main(argv: Sequence[str] | None = None) -> int:
                  "cases": []}
     began = time.perf_counter()
     for name, k in cases:
-        row = run_case(name, k, args.seconds, extra.get((name, k), ()), args.hk_iterations)
+        row = run_case(name, k, args.seconds, extra.get((name, k), ()), args.hk_iterations, args.recombine_share)
         doc["cases"].append(row)
         r = row["ratios"]
         print(f"{name} K={k}: baseline {row['better_baseline_longest']:.3f} best {row['best_longest']:.3f} "

@@ -18,6 +18,7 @@ pytest.importorskip("ortools")
 pytest.importorskip("pyscipopt")
 import nodepot_bound as nb  # after the skips: CP-SAT and SCIP are [bench] extras
 import nodepot_bp as bp
+import nodepot_reference as nr
 from op_scip import Rules, ScipPricer
 
 from tests.benchmarks.test_nodepot_bound import (
@@ -193,10 +194,10 @@ def test_the_integer_master_finds_a_cover_among_the_columns() -> None:
     dist = dist_of(RANDOM8)
     opt = brute_force(dist, 2)
     cols = [list(c) for c in columns(dist, opt * (1 + 1e-9))]
-    cover = bp.integer_cover(len(dist), cols, 2, 10.0)
+    cover = nr.integer_cover(len(dist), cols, 2, 10.0)
     assert cover is not None
-    check_cover(dist, bp.partition(cover), 2, opt * (1 + 1e-9))
-    assert bp.integer_cover(len(dist), [list(c) for c in columns(dist, opt * 0.999)], 2, 10.0) is None
+    check_cover(dist, nr.partition(cover), 2, opt * (1 + 1e-9))
+    assert nr.integer_cover(len(dist), [list(c) for c in columns(dist, opt * 0.999)], 2, 10.0) is None
 
 
 @settings(max_examples=30, deadline=None)

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import math
+from pathlib import Path
 
 import baselines as bl
 import nodepot_reference as nr
@@ -50,6 +51,46 @@ def test_a_short_run_is_valid_and_no_worse_than_the_planner() -> None:
     # the better baseline is the one planner_bench.py reports for eil51 K=3 (K-means + LKH)
     assert row["better_baseline_longest"] == min(row["cut_longest"], row["kmeans_elkai_longest"])
     assert row["ratios"]["best_over_baseline"] == row["best_longest"] / row["better_baseline_longest"]
+
+
+def test_recombination_covers_with_routed_paths_the_search_never_combined() -> None:
+    pytest.importorskip("elkai")
+    # two far clusters of four: the optimum is one path per cluster (a 10 x 10 square each, 40)
+    pts = {f"a{i}": (10.0 * (i % 2), 10.0 * (i // 2)) for i in range(4)}
+    pts |= {f"b{i}": (500 + 10.0 * (i % 2), 10.0 * (i // 2)) for i in range(4)}
+    search = nr.Search(pts, 2)
+    a, b = [search.ids.index(f"a{i}") for i in range(4)], [search.ids.index(f"b{i}") for i in range(4)]
+    search.lkh(a)
+    search.lkh(b)  # routed once each, never together in a solution
+    mixed = ([a[:2] + b[:2], a[2:] + b[2:]], [0.0, 0.0])
+    mixed = (mixed[0], [search.length(t) for t in mixed[0]])
+    (tours, lens), log = nr.recombine(search, mixed, seconds=30.0)
+    assert sorted(v for t in tours for v in t) == list(range(8))
+    assert max(lens) == pytest.approx(40.0) and log[0]["found"] == pytest.approx(40.0)
+    assert log[-1]["found"] is None  # nothing routed is shorter than 40: the loop ends on a failed cover
+
+
+def test_a_search_with_recombination_is_valid(square4: dict[str, tuple[float, float]]) -> None:
+    pytest.importorskip("elkai")
+    found = nr.search_case(square4, 2, 0.4, [["a", "b", "c", "d"], []], recombine_share=0.5)
+    assert found["best_longest"] == pytest.approx(200.0)
+    assert bl.evaluate(square4, found["paths"]).lengths == pytest.approx(found["lengths"])
+    assert "recombined" in {s["start"] for s in found["starts"]} and found["recombine"]
+
+
+def test_the_command_refuses_a_recombine_share_out_of_range(tmp_path: Path) -> None:
+    for bad in ("1", "-0.1"):
+        with pytest.raises(SystemExit) as exc:
+            nr.main(["--recombine-share", bad, "--out", str(tmp_path / "x.json")])
+        assert exc.value.code == 2
+
+
+def test_integer_cover_and_partition() -> None:
+    cols = [[0, 1, 2], [2, 3], [3, 4], [0, 4]]
+    cover = nr.integer_cover(5, cols, 2, 10.0)
+    assert cover is not None and len(cover) == 2 and {v for c in cover for v in c} == set(range(5))
+    assert nr.integer_cover(5, cols[1:], 1, 10.0) is None
+    assert nr.partition([[0, 1, 2], [2, 3, 1, 4]]) == [[0, 1, 2], [3, 4]]  # first path keeps, order kept
 
 
 def test_check_file_rejects_a_wrong_stated_length() -> None:
