@@ -65,6 +65,8 @@ PRIZE_SCALE = 10**4  # one unit of LP dual in CP-SAT integer prize units (small 
 # ... and for the MIP pricers: rounding every dual up by 1e-4 adds up to ~0.004 to a 40-point column,
 # more than eil76 K=2's LP margin over 2 (3e-5), so their prizes are finer (integers stay exact in floats)
 FINE_PRIZE_SCALE = 10**8
+SR_VIOLATION = 1e-3  # a subset-row cut enters the LP when the solution exceeds its right-hand side by this
+SR_MAX = 400  # subset-row cuts in one LP at most (each is a variable and three rows in the pricing MIP)
 CAP_SLACK = 1e-6  # SCIP's feasibility tolerance: a priced column may exceed the cap by this share
 # the certificate's U stays this share below sum(p) / K: a pricer that misses a column by less than
 # that (floating-point MIP, tolerances ~1e-7) cannot turn a feasible cap into a "proof"
@@ -557,6 +559,41 @@ class LpResult:
     ended: str = "time"  # why column generation stopped: proven, converged, stalled, time, no-progress
     cols: list[list[int]] = field(default_factory=list, repr=False)  # every column (all <= the cap)
     x: list[float] = field(default_factory=list, repr=False)  # the last restricted LP's solution, per column
+    cuts: list[tuple[int, int, int]] = field(default_factory=list)  # subset-row cuts in the LP at the end
+    cut_prize: list[int] = field(default_factory=list)  # the certificate's integer cut duals q, per cut
+
+
+def sr_rows(a: Matrix, cuts: Sequence[tuple[int, int, int]]) -> Matrix:
+    """rows[s, c] = 1 where column c holds at least two points of cut s's triple."""
+    if not cuts:
+        return np.zeros((0, a.shape[1]))
+    t = np.asarray(cuts)
+    out: Matrix = ((a[t[:, 0]] + a[t[:, 1]] + a[t[:, 2]]) >= 2).astype(np.float64)
+    return out
+
+
+def separate_sr(a: Matrix, x: NDArray[np.float64], cuts: Sequence[tuple[int, int, int]],
+                limit: int) -> list[tuple[int, int, int]]:
+    """The `limit` most violated subset-row cuts (by more than SR_VIOLATION) over every triple of
+    points, not already in `cuts`, at the LP solution x (columns of `a`)."""
+    n = a.shape[0]
+    sup = np.nonzero(x > 1e-9)[0]
+    if len(sup) == 0 or n < 3:
+        return []
+    held, xs = a[:, sup] > 0.5, x[sup]
+    have = set(cuts)
+    found: list[tuple[float, tuple[int, int, int]]] = []
+    for i in range(n - 2):  # the triples (i, j, m) for every j < m above i: n^2 x support at a time
+        j, m = np.triu_indices(n - i - 1, 1)
+        j, m = j + i + 1, m + i + 1
+        two = (held[i] & (held[j] | held[m])) | (held[j] & held[m])
+        lhs = two @ xs
+        for e in np.nonzero(lhs > 1 + SR_VIOLATION)[0]:
+            t = (i, int(j[e]), int(m[e]))
+            if t not in have:
+                found.append((float(lhs[e]), t))
+    found.sort(key=lambda f: (-f[0], f[1]))
+    return [t for _, t in found[:limit]]
 
 
 def incidence(n: int, cols: Sequence[Sequence[int]]) -> Matrix:
@@ -569,14 +606,21 @@ def incidence(n: int, cols: Sequence[Sequence[int]]) -> Matrix:
 
 def lp_bound(dist: Matrix, k: int, cap: float, seconds: float, workers: int = 1, seed: int = 0,
              pricing: str = "scip", heuristic_share: float = 0.5, rules: Rules = NO_RULES,
-             pool: Sequence[list[int]] = (), stall_after: int | None = None) -> LpResult:
+             pool: Sequence[list[int]] = (), stall_after: int | None = None, sr_cuts: int = 0,
+             cut_pool: Sequence[tuple[int, int, int]] = ()) -> LpResult:
     """Column generation for the set-covering LP of closed paths <= cap, certified by exact pricing.
 
     With integer prizes p >= 0 and every column's prize sum <= U, k columns cover prize <= k U; so
     sum(p) > k U means no k paths <= cap visit every point. Under branching `rules` only legal columns
     count (the bound is then on the solutions that obey them); `pool` holds columns to start from.
     `stall_after` ends it ("stalled") after that many exact columns: branch and price may branch on
-    an LP that is still tailing off."""
+    an LP that is still tailing off.
+
+    Subset-row cuts (`sr_cuts` > 0: up to that many per round, before each exact pricing call, at
+    most SR_MAX; `cut_pool` to start with): for a triple S of points, sum over columns of [|S ∩ c| >= 2] x_c <= 1 holds for
+    every partition (only one path can hold two of S's three points). With their integer duals q >= 0
+    a column's value is p(c) - q([|S ∩ c| >= 2]); K paths of a partition are worth at least
+    sum(p) - sum(q), so every value <= U with sum(p) - sum(q) > K U is again a proof."""
     began = time.perf_counter()
     stop = began + seconds
     # past this the heuristic stops: on 99 points its columns alone can fill the budget
@@ -605,6 +649,8 @@ def lp_bound(dist: Matrix, k: int, cap: float, seconds: float, workers: int = 1,
     iterations, calls, lp_value, exact_s = 0, 0, float(n), 0.0
     xs: list[float]
     status, prize, upper, ended, xs = "none", [scale] * n, scale * n, "time", []
+    cut_prize: list[int] = []  # the certificate's cut duals (with proven_cuts, the cuts they belong to)
+    proven_cuts: list[tuple[int, int, int]] = []
     found = 0  # exact columns
 
     def add(tour: list[int]) -> bool:
@@ -619,7 +665,17 @@ def lp_bound(dist: Matrix, k: int, cap: float, seconds: float, workers: int = 1,
     def grow(start: list[int], pi: NDArray[np.float64]) -> int:
         """The local search's paths from `start` that price out (prize sum > 1) become columns."""
         paths = (rules.repair(t) for t in heur.search(start, pi, rounds=6))
-        return sum(add(t) for t in paths if float(pi[t].sum()) > 1 + EPS)
+        return sum(add(t) for t in paths if reduced(t, pi) > 1 + EPS)
+
+    cuts: list[tuple[int, int, int]] = list(dict.fromkeys(cut_pool))
+    sigma = np.zeros(len(cuts))
+    q: list[int] = []
+
+    def reduced(tour: Sequence[int], pi: NDArray[np.float64]) -> float:
+        """The column's LP value under the duals: pi(c) less the duals of the cuts it holds two of."""
+        s = set(tour)
+        return float(pi[list(tour)].sum()) - sum(sig for t, sig in zip(cuts, sigma, strict=True)
+                                                   if sig > 0 and sum(v in s for v in t) >= 2)
 
     for col in pool:
         add(list(col))
@@ -631,25 +687,43 @@ def lp_bound(dist: Matrix, k: int, cap: float, seconds: float, workers: int = 1,
         iterations += 1
         a = incidence(n, cols)
         cost = np.concatenate([np.ones(len(cols)), np.full(len(grouped), n + 1.0)])
-        res = linprog(cost, A_ub=-np.hstack([a, slack]), b_ub=-np.ones(n), bounds=(0, None), method="highs")
+        rows = sr_rows(a, cuts)
+        a_ub = np.vstack([-np.hstack([a, slack]), np.hstack([rows, np.zeros((len(cuts), len(grouped)))])])
+        res = linprog(cost, A_ub=a_ub, b_ub=np.concatenate([-np.ones(n), np.ones(len(cuts))]), bounds=(0, None),
+                      method="highs")
         if res.status != 0:
             raise RuntimeError(f"Expected an optimal restricted LP, got {res.message}")
         lp_value, xs = float(res.fun), [float(v) for v in res.x[: len(cols)]]
-        pi = np.maximum(-np.asarray(res.ineqlin.marginals, dtype=np.float64), 0.0)
+        duals = np.maximum(-np.asarray(res.ineqlin.marginals, dtype=np.float64), 0.0)
+        pi, sigma = duals[:n], duals[n:]
         basis = [cols[c] for c in np.nonzero(res.x[: len(cols)] > 1e-9)[0]]
         starts = [*basis, *([int(i)] for i in rng.choice(n, size=min(n, 4), replace=False))]
         if time.perf_counter() < heuristic_until and sum(grow(s, pi) for s in starts) > 0:
             continue
+        if sr_cuts > 0 and len(cuts) < SR_MAX:
+            # before each exact call: the LP tails off for hours on eil51 K=3, so the cuts go in as soon
+            # as the heuristic runs dry, not at convergence (any LP with valid cuts is as sound)
+            found_cuts = separate_sr(a, np.asarray(xs), cuts, min(sr_cuts, SR_MAX - len(cuts)))
+            if found_cuts:
+                cuts += found_cuts
+                sigma = np.zeros(len(cuts))
+                continue
         # exact pricing on prizes rounded up: a column > sum / k, a column > 1 (LP not optimal), or a proof
         p = [math.ceil(x * scale) for x in pi]
-        target = min((sum(p) - 1) // k, math.floor(sum(p) / k * (1 - SAFETY)))  # sum(p) > k x target
-        # rounding up adds < 1 per point: a column with p-sum >= scale (1 + EPS) + n has pi-sum > 1 + EPS,
-        # so it is new (the LP is optimal: its columns have pi-sum <= 1); below that, the pricer kept
-        # returning basic columns whose rounding excess alone passed the threshold, and CG stopped early
-        threshold = max(target + 1, scale + math.ceil(scale * EPS) + n)
+        q = [math.floor(x * scale) for x in sigma]  # rounding a cut's dual down only raises column values
+        net = sum(p) - sum(q)
+        target = min((net - 1) // k, math.floor(net / k * (1 - SAFETY)))  # net > k x target
+        # rounding adds < 1 per point and per cut: a column of value >= scale (1 + EPS) + n + cuts has
+        # an LP value > 1 + EPS, so it is new (the LP is optimal: its columns have value <= 1); below
+        # that, the pricer kept returning basic columns whose rounding excess alone passed the
+        # threshold, and CG stopped early
+        threshold = max(target + 1, scale + math.ceil(scale * EPS) + n + len(cuts))
         t0 = time.perf_counter()
-        status, tour = pricer.find(p, threshold, stop - t0, rules) if isinstance(pricer, ScipPricer) else \
-            pricer.find(p, threshold, stop - t0)
+        penalties = list(zip(cuts, q, strict=True))
+        if penalties and not isinstance(pricer, ScipPricer):
+            raise ValueError(f"Expected pricing 'scip' with subset-row cuts, got {pricing!r}")
+        status, tour = pricer.find(p, threshold, stop - t0, rules, penalties) if isinstance(pricer, ScipPricer) \
+            else pricer.find(p, threshold, stop - t0)
         exact_s += time.perf_counter() - t0
         calls += 1
         if tour is not None:
@@ -664,10 +738,13 @@ def lp_bound(dist: Matrix, k: int, cap: float, seconds: float, workers: int = 1,
             grow(tour, pi)
             continue
         if status == "INFEASIBLE" and threshold == target + 1 and max((p[i] for i in singles), default=0) <= target:
-            prize, upper = p, target  # proven: every legal column (one-point ones too) has prize sum <= target
-        ended = {"INFEASIBLE": "proven" if sum(prize) > k * upper else "converged"}.get(status, "time")
+            # proven: every legal column (one-point ones too: no cut holds two of one point) is <= target
+            prize, upper, cut_prize, proven_cuts = p, target, q, list(cuts)
+        ended = {"INFEASIBLE": "proven" if sum(prize) - sum(cut_prize) > k * upper else "converged"}.get(status, "time")
         break
-    return LpResult(proven=sum(prize) > k * upper, lp_value=lp_value, prize=prize, upper=upper, status=status,
+    return LpResult(proven=sum(prize) - sum(cut_prize) > k * upper, lp_value=lp_value, prize=prize, upper=upper,
+                    status=status, cuts=proven_cuts if sum(prize) - sum(cut_prize) > k * upper else list(cuts),
+                    cut_prize=cut_prize,
                     iterations=iterations, columns=len(cols), exact_calls=calls,
                     seconds=time.perf_counter() - began, exact_seconds=exact_s, pricing=pricing,
                     pricing_stats=dict(pricer.stats) if isinstance(pricer, GsecPricer | ScipPricer) else {},

@@ -16,7 +16,7 @@ closed leaf's rules and certificate, the open nodes left at the time limit, a co
 and provenance.
 
 usage: python benchmarks/nodepot_bp.py [--cases eil51/3,...] [--seconds S] [--jobs J] [--stall-after N]
-           [--strong C] [--out benchmarks/results/nodepot_bp.json]
+           [--strong C] [--sr-cuts M] [--out benchmarks/results/nodepot_bp.json]
 """
 
 from __future__ import annotations
@@ -165,16 +165,20 @@ def rules_json(rules: Rules) -> Json:
 
 
 def branch_and_price(dist: np.ndarray, k: int, cap: float, seconds: float, seed: int = 0,
-                     master_seconds: float = 60.0, stall_after: int | None = None, strong: int = 0) -> TreeResult:
+                     master_seconds: float = 60.0, stall_after: int | None = None, strong: int = 0,
+                     sr_cuts: int = 0) -> TreeResult:
     """Depth first over Ryan-Foster branchings (together first), every node's LP to a certificate or
     to convergence (or, with `stall_after`, to that many exact columns: branching on an LP still
     tailing off is as sound, only the order of work changes); the time limit leaves the nodes not
     yet closed open. With `strong` > 0 the pair is chosen by strong branching over that many
-    candidates (strong_pair), and the child whose guessed LP is lower is searched first."""
+    candidates (strong_pair), and the child whose guessed LP is lower is searched first. With `sr_cuts`
+    > 0 every node's LP separates subset-row cuts (lp_bound); they hold for every partition, so every
+    node starts from all the cuts found so far."""
     began = time.perf_counter()
     stop = began + seconds
     n = len(dist)
     pool: list[list[int]] = []
+    cut_pool: list[tuple[int, int, int]] = []
     seen: set[frozenset[int]] = set()
     stack: list[tuple[Rules, int]] = [(Rules(), 0)]
     closed: list[Json] = []
@@ -209,7 +213,9 @@ def branch_and_price(dist: np.ndarray, k: int, cap: float, seconds: float, seed:
         rules, level = stack.pop()
         nodes += 1
         depth = max(depth, level)
-        lp = lp_bound(dist, k, cap, left, seed=seed + nodes, rules=rules, pool=pool, stall_after=stall_after)
+        lp = lp_bound(dist, k, cap, left, seed=seed + nodes, rules=rules, pool=pool, stall_after=stall_after,
+                      sr_cuts=sr_cuts, cut_pool=cut_pool)
+        cut_pool[:] = list(dict.fromkeys([*cut_pool, *lp.cuts]))
         for col in lp.cols:
             if frozenset(col) not in seen:
                 seen.add(frozenset(col))
@@ -217,7 +223,8 @@ def branch_and_price(dist: np.ndarray, k: int, cap: float, seconds: float, seed:
         root = root or lp
         if lp.proven:
             closed.append({**rules_json(rules), "depth": level, "lp_value": lp.lp_value,
-                           "certified_columns": sum(lp.prize) / lp.upper, "prize": lp.prize, "upper": lp.upper,
+                           "certified_columns": (sum(lp.prize) - sum(lp.cut_prize)) / lp.upper, "prize": lp.prize,
+                           "upper": lp.upper, "cuts": [list(t) for t in lp.cuts], "cut_prize": lp.cut_prize,
                            "seconds": lp.seconds})
             continue
         if lp.ended not in ("converged", "stalled"):
@@ -253,13 +260,13 @@ def branch_and_price(dist: np.ndarray, k: int, cap: float, seconds: float, seed:
 
 
 def run_case(name: str, k: int, seconds: float, known: Json, stall_after: int | None = None,
-             strong: int = 0) -> Json:
+             strong: int = 0, sr_cuts: int = 0) -> Json:
     """The case's 0.95 target through the tree; a cover found is checked against the cap here."""
     points = nr.nodepot_points(name)
     ids = sorted(points)
     dist = distances(np.array([points[s] for s in ids], dtype=np.float64))
     cap = float(known["target_longest"])
-    tree = branch_and_price(dist, k, cap, seconds, stall_after=stall_after, strong=strong)
+    tree = branch_and_price(dist, k, cap, seconds, stall_after=stall_after, strong=strong, sr_cuts=sr_cuts)
     cover = None
     if tree.cover is not None:
         lengths = [path_length(dist, p) for p in tree.cover]
@@ -275,6 +282,7 @@ def run_case(name: str, k: int, seconds: float, known: Json, stall_after: int | 
             "root_exact_calls": tree.root.exact_calls if tree.root else None,
             "root_exact_seconds": tree.root.exact_seconds if tree.root else None,
             "root_iterations": tree.root.iterations if tree.root else None,
+            "root_cuts": len(tree.root.cuts) if tree.root else None,
             "branching_seconds": tree.branching_seconds, "cover": cover, "notes": tree.notes,
             "leaves": tree.closed, "open": [rules_json(r) for r in tree.open_rules], "seconds": tree.seconds}
 
@@ -299,6 +307,8 @@ def main(argv: Sequence[str] | None = None) -> int:
                     help="branch after this many exact columns at a node (default: at convergence)")
     ap.add_argument("--strong", type=int, default=0,
                     help="strong branching over this many candidate pairs (default 0: the most fractional pair)")
+    ap.add_argument("--sr-cuts", type=int, default=0,
+                    help="subset-row cuts per round in every node's LP (default 0: none)")
     ap.add_argument("--out", type=Path, default=DEFAULT_OUT)
     ap.add_argument("--best-known", type=Path, default=BEST_KNOWN)
     args = ap.parse_args(args_list)
@@ -310,14 +320,16 @@ def main(argv: Sequence[str] | None = None) -> int:
         ap.error(f"Expected --stall-after >= 1, got {args.stall_after}")
     if args.strong < 0:
         ap.error(f"Expected --strong >= 0, got {args.strong}")
+    if args.sr_cuts < 0:
+        ap.error(f"Expected --sr-cuts >= 0, got {args.sr_cuts}")
     cases = [parse_case(c) for c in args.cases.split(",") if c]
     known = {(r["instance"], int(r["k"])): r for r in json.loads(args.best_known.read_text())["cases"]}
     for case in cases:
         if case not in known:
             ap.error(f"Expected a case of {args.best_known.name}, got {case[0]}/{case[1]}")
     doc: Json = {"bench": "nodepot_bp", **provenance(args_list), "seconds_per_case": args.seconds,
-                 "stall_after": args.stall_after, "strong": args.strong, "cases": []}
-    run_cases(cases, lambda c: (run_case, *c, args.seconds, known[c], args.stall_after, args.strong), args.jobs, doc, args.out,
+                 "stall_after": args.stall_after, "strong": args.strong, "sr_cuts": args.sr_cuts, "cases": []}
+    run_cases(cases, lambda c: (run_case, *c, args.seconds, known[c], args.stall_after, args.strong, args.sr_cuts), args.jobs, doc, args.out,
               lambda row: (f"{row['instance']} K={row['k']}: {row['verdict']} after {row['nodes']} nodes "
                            f"({row['closed_leaves']} closed, {row['open_nodes']} open), root LP "
                            f"{row['root_lp_value']}; {row['seconds']:.0f} s"))

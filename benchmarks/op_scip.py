@@ -294,6 +294,15 @@ class Rules:
 NO_RULES = Rules()
 
 
+Penalty = tuple[tuple[int, int, int], int]  # a subset-row cut's triple of points and its integer dual
+
+
+def penalty_sum(tour: Sequence[int], penalties: Sequence[Penalty]) -> int:
+    """The penalties of the subset-row cuts (S, q) of which `tour` holds at least two points."""
+    s = set(tour)
+    return sum(q for triple, q in penalties if sum(v in s for v in triple) >= 2)
+
+
 @dataclass
 class ScipPricer:
     """Same contract as nodepot_bound's pricers: find(prize, threshold, seconds)."""
@@ -310,16 +319,23 @@ class ScipPricer:
             raise ValueError(f"Expected separation 'tree' or 'roots', got {self.separation!r}")
 
     def find(self, prize: Sequence[int], threshold: int, seconds: float,
-             rules: Rules = NO_RULES) -> tuple[str, list[int] | None]:
-        """INFEASIBLE (no legal closed path <= cap of >= 2 points has prize sum >= threshold), FEASIBLE
-        with one, or UNKNOWN at the time limit."""
+             rules: Rules = NO_RULES, penalties: Sequence[Penalty] = ()) -> tuple[str, list[int] | None]:
+        """INFEASIBLE (no legal closed path <= cap of >= 2 points has value >= threshold), FEASIBLE
+        with one, or UNKNOWN at the time limit. A path's value is its prize sum less the penalty q of
+        every subset-row cut (triple S, q) of which it holds two or three points (penalty_sum)."""
         began = time.perf_counter()
         p = np.asarray(prize, dtype=np.int64)
+        penalties = [(s, q) for s, q in penalties if q > 0]
+
+        def value(tour: Sequence[int]) -> int:
+            return int(p[list(tour)].sum()) - penalty_sum(tour, penalties)
+
         # a point of prize 0 in a group of positive prize stays: leaving it out would break the group
         held = np.array([int(p[list(rules.group(i))].sum()) for i in range(len(p))], dtype=np.int64)
         nodes, fitting, _ = pricing_points(self.dist, self.cap, held, threshold)
         fitting = [(i, j) for i, j in fitting if (i, j) not in rules.apart]
-        two = next(([i, j] for i, j in fitting if p[i] + p[j] >= threshold and rules.legal([i, j])), None)
+        # penalties only lower a path's value: pruning on prize sums alone stays exact
+        two = next(([i, j] for i, j in fitting if value([i, j]) >= threshold and rules.legal([i, j])), None)
         if two is not None:
             return "FEASIBLE", two
         nv = len(nodes)
@@ -354,6 +370,13 @@ class ScipPricer:
                 m.addCons(y[a] == y[b])
         m.addCons(quicksum(float(local[a, b]) * x[e] for e, (a, b) in enumerate(pairs)) <= self.cap * (1 + 1e-9))
         m.addCons(quicksum(y) >= 3)
+        for e, (triple, q) in enumerate(penalties):  # w_S >= y_a + y_b - 1 for each pair of S: w_S = [|S ∩ path| >= 2]
+            held_here = [pos[v] for v in triple if v in pos]
+            if len(held_here) < 2:
+                continue
+            w = m.addVar(vtype="C", lb=0.0, ub=1.0, name=f"w{e}", obj=-float(q))
+            for a, b in itertools.combinations(held_here, 2):
+                m.addCons(w >= y[a] + y[b] - 1)
         m.setMaximize()
         m.setObjlimit(threshold - 0.5)  # prize sums are integers: only a column reaching threshold counts
         handler = _Gsec(pairs, x, y, self.separation)
@@ -368,7 +391,7 @@ class ScipPricer:
             for sol in m.getSols():
                 chosen = [pairs[e] for e in range(len(pairs)) if m.getSolVal(sol, x[e]) > 0.5]
                 tour = [nodes[v] for v in cycle_order(chosen)] if chosen else []
-                if int(p[tour].sum()) >= threshold:
+                if value(tour) >= threshold:
                     return tour
             return None
 

@@ -51,9 +51,10 @@ def capture(dist: nb.Matrix, k: int, cap: float, seconds: float) -> list[Json]:
     find = op_scip.ScipPricer.find
 
     def recording(self: op_scip.ScipPricer, prize: Sequence[int], threshold: int, seconds: float,
-                  rules: op_scip.Rules = op_scip.NO_RULES) -> tuple[str, list[int] | None]:
+                  rules: op_scip.Rules = op_scip.NO_RULES,
+                  penalties: Sequence[op_scip.Penalty] = ()) -> tuple[str, list[int] | None]:
         calls.append({"prize": [int(v) for v in prize], "threshold": int(threshold)})
-        return find(self, prize, threshold, seconds, rules)
+        return find(self, prize, threshold, seconds, rules, penalties)
 
     op_scip.ScipPricer.find = recording  # type: ignore[method-assign]
     try:

@@ -93,6 +93,98 @@ def test_scip_pricing_under_rules_finds_the_best_legal_column(
         assert nb.path_length(dist, tour) <= cap * (1 + nb.CAP_SLACK)
 
 
+@settings(max_examples=10, deadline=None)
+@given(st.lists(st.tuples(st.integers(0, 40), st.integers(0, 40)), min_size=5, max_size=7, unique=True),
+       st.lists(st.integers(0, 9), min_size=7, max_size=7), st.floats(40.0, 140.0), st.data())
+def test_scip_pricing_with_subset_row_penalties_finds_the_best_column(
+    raw: list[tuple[int, int]], prizes: list[int], cap: float, data: st.DataObject
+) -> None:
+    n = len(raw)
+    dist = dist_of([(float(x), float(y)) for x, y in raw])
+    prize = prizes[:n]
+    rules = data.draw(rules_on(n))
+    triples = data.draw(st.lists(st.sampled_from(list(itertools.combinations(range(n), 3))), max_size=4, unique=True))
+    penalties = [(t, data.draw(st.integers(0, 6))) for t in triples]
+    held = [sum(prize[v] for v in rules.group(i)) for i in range(n)]
+    multi = [c for c in columns(dist, cap) if len(c) >= 2 and rules.legal(c) and all(held[i] > 0 for i in c)]
+
+    def value(c: tuple[int, ...] | list[int]) -> int:
+        return sum(prize[i] for i in c) - sum(q for t, q in penalties if len(set(t) & set(c)) >= 2)
+
+    best = max((value(c) for c in multi), default=0)
+    pricer = ScipPricer(dist, cap)
+    assert pricer.find(prize, best + 1, 10.0, rules, penalties)[0] == "INFEASIBLE"
+    if best > 0:
+        status, tour = pricer.find(prize, best, 10.0, rules, penalties)
+        assert status == "FEASIBLE" and tour is not None
+        assert rules.legal(tour) and value(tour) >= best
+        assert nb.path_length(dist, tour) <= cap * (1 + nb.CAP_SLACK)
+
+
+def test_subset_row_separation_is_every_violated_triple() -> None:
+    rng = np.random.default_rng(5)
+    n = 7
+    cols = [sorted(rng.choice(n, size=int(rng.integers(1, n + 1)), replace=False).tolist()) for _ in range(9)]
+    x = rng.uniform(0, 0.8, size=len(cols))
+    a = nb.incidence(n, cols)
+    want = sorted((-sum(x[c] for c, col in enumerate(cols) if len(set(t) & set(col)) >= 2), t)
+                  for t in itertools.combinations(range(n), 3)
+                  if sum(x[c] for c, col in enumerate(cols) if len(set(t) & set(col)) >= 2) > 1 + nb.SR_VIOLATION)
+    assert want  # the draw has violated triples
+    assert nb.separate_sr(a, x, [], 1000) == [t for _, t in want]
+    assert nb.separate_sr(a, x, [want[0][1]], 2) == [t for _, t in want[1:3]]  # known cuts are skipped
+    assert nb.sr_rows(a, [t for _, t in want]).tolist() == [
+        [float(len(set(t) & set(col)) >= 2) for col in cols] for _, t in want]
+
+
+def sr_enumerated_lp(dist: nb.Matrix, cap: float, rules: Rules, cuts: list[tuple[int, int, int]]) -> float:
+    """enumerated_lp with the subset-row rows of `cuts` (<= 1 each) added."""
+    n = len(dist)
+    cols = [c for c in columns(dist, cap) if rules.legal(c)]
+    grouped = [i for i in range(n) if len(rules.group(i)) > 1]
+    a = nb.incidence(n, cols)
+    slack = np.zeros((n, len(grouped)))
+    slack[grouped, np.arange(len(grouped))] = 1.0
+    rows = np.hstack([nb.sr_rows(a, cuts), np.zeros((len(cuts), len(grouped)))])
+    cost = np.concatenate([np.ones(len(cols)), np.full(len(grouped), n + 1.0)])
+    res = linprog(cost, A_ub=np.vstack([-np.hstack([a, slack]), rows]),
+                  b_ub=np.concatenate([-np.ones(n), np.ones(len(cuts))]), bounds=(0, None), method="highs")
+    return float(res.fun)
+
+
+@pytest.mark.parametrize(("xy", "k", "factor"), [(GAP9, 3, 0.995), (BRANCHING9, 3, 0.999), (RANDOM8, 2, 0.999),
+                                                 (RANDOM8, 3, 1.02), (RANDOM7, 3, 1.05), (BRANCHING9, 3, 1.01)])
+def test_subset_row_cuts_keep_the_lp_exact_and_the_certificate_true(
+    xy: list[tuple[float, float]], k: int, factor: float
+) -> None:
+    # GAP9 0.5 % below its optimum: the LP without cuts is exactly 3; the cuts prove it at the root
+    dist = dist_of(xy)
+    opt = brute_force(dist, k)
+    cap = opt * factor
+    got = nb.lp_bound(dist, k, cap, seconds=60.0, sr_cuts=10)
+    assert got.ended in ("converged", "proven")
+    if got.proven:
+        assert factor < 1  # a certificate only where the cap is really infeasible
+        check_certificate(dist, cap, Rules(), k, got.prize, got.upper, got.cuts, got.cut_prize)
+    else:
+        assert factor >= 1 and got.lp_value <= k + 1e-9
+        assert got.lp_value == pytest.approx(sr_enumerated_lp(dist, cap, Rules(), got.cuts), abs=1e-6)
+        assert got.lp_value >= enumerated_lp(dist, cap, Rules()) - 1e-9  # cuts only raise the LP
+    if (xy, factor) == (GAP9, 0.995):
+        assert got.proven and got.cuts
+
+
+def check_certificate(dist: nb.Matrix, cap: float, rules: Rules, k: int, prize: list[int], upper: int,
+                      cuts: list[tuple[int, int, int]] | list[list[int]], cut_prize: list[int]) -> None:
+    """sum(p) - sum(q) > K U, and every legal column's value p(c) - q(cuts holding two of c) <= U."""
+    assert len(cuts) == len(cut_prize) and min(cut_prize, default=0) >= 0 and min(prize) >= 0
+    assert sum(prize) - sum(cut_prize) > k * upper
+    for col in columns(dist, cap):
+        if rules.legal(col):
+            held = sum(q for t, q in zip(cuts, cut_prize, strict=True) if len(set(t) & set(col)) >= 2)
+            assert sum(prize[i] for i in col) - held <= upper
+
+
 def enumerated_lp(dist: nb.Matrix, cap: float, rules: Rules) -> float:
     """The covering LP over every legal column, with lp_bound's slack (cost n + 1) for grouped points."""
     n = len(dist)
@@ -138,32 +230,27 @@ def check_cover(dist: nb.Matrix, cover: list[list[int]], k: int, cap: float) -> 
 
 def check_leaves(dist: nb.Matrix, tree: bp.TreeResult, k: int, cap: float) -> None:
     """Every closed leaf's certificate against an enumeration of that leaf's legal columns."""
-    every = columns(dist, cap)
     for leaf in tree.closed:
-        rules = leaf_rules(leaf)
-        prize, upper = leaf["prize"], leaf["upper"]
-        assert sum(prize) > k * upper and min(prize) >= 0
-        for col in every:
-            if rules.legal(col):
-                assert sum(prize[i] for i in col) <= upper
+        check_certificate(dist, cap, leaf_rules(leaf), k, leaf["prize"], leaf["upper"], leaf["cuts"],
+                          leaf["cut_prize"])
 
 
-@pytest.mark.parametrize(("stall_after", "strong"), [(None, 0), (1, 0), (1, 4)])
+@pytest.mark.parametrize(("stall_after", "strong", "sr_cuts"), [(None, 0, 0), (1, 0, 0), (1, 4, 0), (None, 0, 10)])
 @pytest.mark.parametrize(("xy", "k"), [(SQUARE, 2), (PAIRS, 2), (OUTLIER, 3), (RANDOM7, 2), (RANDOM7, 3),
                                        (RANDOM8, 2), (RANDOM8, 3), (BRANCHING9, 3)])
 def test_branch_and_price_decides_tiny_cases(xy: list[tuple[float, float]], k: int, stall_after: int | None,
-                                             strong: int) -> None:
+                                             strong: int, sr_cuts: int) -> None:
     # stall_after 1: every node branches after its first exact column, converged or not; strong 4: the
     # pair is chosen by strong branching (a different tree, the same verdicts)
     dist = dist_of(xy)
     opt = brute_force(dist, k)
     below = bp.branch_and_price(dist, k, opt * (1 - 1e-3) - 1e-9, seconds=60.0, stall_after=stall_after,
-                                strong=strong)
+                                strong=strong, sr_cuts=sr_cuts)
     assert below.verdict == "infeasible" and below.cover is None and below.closed
     check_leaves(dist, below, k, opt * (1 - 1e-3) - 1e-9)
     # no integer master: the tree itself has to branch its way to an integral LP solution
     at = bp.branch_and_price(dist, k, opt * (1 + 1e-9) + 1e-9, seconds=60.0, master_seconds=0.0,
-                             stall_after=stall_after, strong=strong)
+                             stall_after=stall_after, strong=strong, sr_cuts=sr_cuts)
     assert at.verdict == "feasible" and at.cover is not None
     check_cover(dist, at.cover, k, opt * (1 + 1e-9) + 1e-9)
     check_leaves(dist, at, k, opt * (1 + 1e-9) + 1e-9)
@@ -274,7 +361,7 @@ def test_the_command_writes_a_row_per_case_and_refuses_bad_flags(tmp_path: Path)
     assert row["verdict"] in ("open", "infeasible")  # 2 s: the root LP may not finish, and eil51 K=2 is infeasible
     assert row["verdict"] != "infeasible" or row["closed_leaves"] >= 1
     assert doc["command"].startswith("python benchmarks/nodepot_bp.py")
-    for bad in (["--seconds", "0"], ["--jobs", "0"], ["--stall-after", "0"], ["--strong", "-1"],
+    for bad in (["--seconds", "0"], ["--jobs", "0"], ["--stall-after", "0"], ["--strong", "-1"], ["--sr-cuts", "-1"],
                 ["--cases", "nowhere/2"]):
         with pytest.raises(SystemExit) as exc:
             bp.main([*bad, "--out", str(out)])
