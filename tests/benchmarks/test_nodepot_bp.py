@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import itertools
 import json
+from collections.abc import Sequence
 from pathlib import Path
 
 import numpy as np
@@ -53,6 +54,12 @@ def rules_on(draw: st.DrawFn, n: int) -> Rules:
     return rules
 
 
+def point_sets(n: int, count: int) -> st.SearchStrategy[list[list[int]]]:
+    """`count` non-empty sorted sets of points 0..n-1 (columns, not necessarily short enough)."""
+    one = st.lists(st.integers(0, n - 1), min_size=1, max_size=n).map(lambda v: sorted(set(v)))
+    return st.lists(one, min_size=count, max_size=count)
+
+
 def leaf_rules(leaf: dict[str, list[list[int]]]) -> Rules:
     return Rules(tuple(frozenset(g) for g in leaf["together"]), frozenset((a, b) for a, b in leaf["apart"]))
 
@@ -70,33 +77,10 @@ def test_repair_leaves_a_legal_subsequence(data: st.DataObject) -> None:
         assert fixed == list(col)
 
 
-@settings(max_examples=10, deadline=None)
+@settings(max_examples=20, deadline=None)
 @given(st.lists(st.tuples(st.integers(0, 40), st.integers(0, 40)), min_size=5, max_size=7, unique=True),
        st.lists(st.integers(0, 9), min_size=7, max_size=7), st.floats(40.0, 140.0), st.data())
-def test_scip_pricing_under_rules_finds_the_best_legal_column(
-    raw: list[tuple[int, int]], prizes: list[int], cap: float, data: st.DataObject
-) -> None:
-    n = len(raw)
-    dist = dist_of([(float(x), float(y)) for x, y in raw])
-    prize = prizes[:n]
-    rules = data.draw(rules_on(n))
-    held = [sum(prize[v] for v in rules.group(i)) for i in range(n)]
-    # the pricer's domain: legal columns of >= 2 points, each in a group of positive prize
-    multi = [c for c in columns(dist, cap) if len(c) >= 2 and rules.legal(c) and all(held[i] > 0 for i in c)]
-    best = max((sum(prize[i] for i in c) for c in multi), default=0)
-    pricer = ScipPricer(dist, cap)
-    assert pricer.find(prize, best + 1, 10.0, rules)[0] == "INFEASIBLE"
-    if best > 0:
-        status, tour = pricer.find(prize, best, 10.0, rules)
-        assert status == "FEASIBLE" and tour is not None
-        assert rules.legal(tour) and sum(prize[i] for i in tour) >= best
-        assert nb.path_length(dist, tour) <= cap * (1 + nb.CAP_SLACK)
-
-
-@settings(max_examples=10, deadline=None)
-@given(st.lists(st.tuples(st.integers(0, 40), st.integers(0, 40)), min_size=5, max_size=7, unique=True),
-       st.lists(st.integers(0, 9), min_size=7, max_size=7), st.floats(40.0, 140.0), st.data())
-def test_scip_pricing_with_subset_row_penalties_finds_the_best_column(
+def test_scip_pricing_under_rules_and_cut_penalties_finds_the_best_legal_column(
     raw: list[tuple[int, int]], prizes: list[int], cap: float, data: st.DataObject
 ) -> None:
     n = len(raw)
@@ -104,8 +88,9 @@ def test_scip_pricing_with_subset_row_penalties_finds_the_best_column(
     prize = prizes[:n]
     rules = data.draw(rules_on(n))
     triples = data.draw(st.lists(st.sampled_from(list(itertools.combinations(range(n), 3))), max_size=4, unique=True))
-    penalties = [(t, data.draw(st.integers(0, 6))) for t in triples]
+    penalties = [(t, data.draw(st.integers(0, 6))) for t in triples]  # none at all, too
     held = [sum(prize[v] for v in rules.group(i)) for i in range(n)]
+    # the pricer's domain: legal columns of >= 2 points, each in a group of positive prize
     multi = [c for c in columns(dist, cap) if len(c) >= 2 and rules.legal(c) and all(held[i] > 0 for i in c)]
 
     def value(c: tuple[int, ...] | list[int]) -> int:
@@ -137,21 +122,6 @@ def test_subset_row_separation_is_every_violated_triple() -> None:
         [float(len(set(t) & set(col)) >= 2) for col in cols] for _, t in want]
 
 
-def sr_enumerated_lp(dist: nb.Matrix, cap: float, rules: Rules, cuts: list[tuple[int, int, int]]) -> float:
-    """enumerated_lp with the subset-row rows of `cuts` (<= 1 each) added."""
-    n = len(dist)
-    cols = [c for c in columns(dist, cap) if rules.legal(c)]
-    grouped = [i for i in range(n) if len(rules.group(i)) > 1]
-    a = nb.incidence(n, cols)
-    slack = np.zeros((n, len(grouped)))
-    slack[grouped, np.arange(len(grouped))] = 1.0
-    rows = np.hstack([nb.sr_rows(a, cuts), np.zeros((len(cuts), len(grouped)))])
-    cost = np.concatenate([np.ones(len(cols)), np.full(len(grouped), n + 1.0)])
-    res = linprog(cost, A_ub=np.vstack([-np.hstack([a, slack]), rows]),
-                  b_ub=np.concatenate([-np.ones(n), np.ones(len(cuts))]), bounds=(0, None), method="highs")
-    return float(res.fun)
-
-
 @pytest.mark.parametrize(("xy", "k", "factor"), [(GAP9, 3, 0.995), (BRANCHING9, 3, 0.999), (RANDOM8, 2, 0.999),
                                                  (RANDOM8, 3, 1.02), (RANDOM7, 3, 1.05), (BRANCHING9, 3, 1.01)])
 def test_subset_row_cuts_keep_the_lp_exact_and_the_certificate_true(
@@ -168,7 +138,7 @@ def test_subset_row_cuts_keep_the_lp_exact_and_the_certificate_true(
         check_certificate(dist, cap, Rules(), k, got.prize, got.upper, got.cuts, got.cut_prize)
     else:
         assert factor >= 1 and got.lp_value <= k + 1e-9
-        assert got.lp_value == pytest.approx(sr_enumerated_lp(dist, cap, Rules(), got.cuts), abs=1e-6)
+        assert got.lp_value == pytest.approx(enumerated_lp(dist, cap, Rules(), got.cuts), abs=1e-6)
         assert got.lp_value >= enumerated_lp(dist, cap, Rules()) - 1e-9  # cuts only raise the LP
     if (xy, factor) == (GAP9, 0.995):
         assert got.proven and got.cuts
@@ -185,18 +155,20 @@ def check_certificate(dist: nb.Matrix, cap: float, rules: Rules, k: int, prize: 
             assert sum(prize[i] for i in col) - held <= upper
 
 
-def enumerated_lp(dist: nb.Matrix, cap: float, rules: Rules) -> float:
-    """The covering LP over every legal column, with lp_bound's slack (cost n + 1) for grouped points."""
+def enumerated_lp(dist: nb.Matrix, cap: float, rules: Rules, cuts: Sequence[tuple[int, int, int]] = ()) -> float:
+    """The covering LP over every legal column, with lp_bound's slack (cost n + 1) for grouped points
+    and a row <= 1 for each subset-row cut."""
     n = len(dist)
     cols = [c for c in columns(dist, cap) if rules.legal(c)]
     grouped = [i for i in range(n) if len(rules.group(i)) > 1]
-    a = np.zeros((n, len(cols) + len(grouped)))
-    for c, col in enumerate(cols):
-        a[list(col), c] = 1.0
-    for s, i in enumerate(grouped):
-        a[i, len(cols) + s] = 1.0
+    a = nb.incidence(n, cols)
+    slack = np.zeros((n, len(grouped)))
+    slack[grouped, np.arange(len(grouped))] = 1.0
+    rows = np.hstack([nb.sr_rows(a, cuts), np.zeros((len(cuts), len(grouped)))])
     cost = np.concatenate([np.ones(len(cols)), np.full(len(grouped), n + 1.0)])
-    return float(linprog(cost, A_ub=-a, b_ub=-np.ones(n), bounds=(0, None), method="highs").fun)
+    res = linprog(cost, A_ub=np.vstack([-np.hstack([a, slack]), rows]),
+                  b_ub=np.concatenate([-np.ones(n), np.ones(len(cuts))]), bounds=(0, None), method="highs")
+    return float(res.fun)
 
 
 @pytest.mark.parametrize(("xy", "k", "cap", "decisions"), [
@@ -292,7 +264,7 @@ def test_the_integer_master_finds_a_cover_among_the_columns() -> None:
 def test_the_branching_pair_is_free(data: st.DataObject) -> None:
     n = 6
     rules = data.draw(rules_on(n))
-    cols = [sorted(set(data.draw(st.lists(st.integers(0, n - 1), min_size=1, max_size=n)))) for _ in range(4)]
+    cols = data.draw(point_sets(n, 4))
     x = data.draw(st.lists(st.floats(0.0, 1.0), min_size=4, max_size=4))
     pair = bp.branch_pair(n, cols, x, rules)
     # free: not in one group, and no apart pair between their groups (merging them would break it)
@@ -309,7 +281,7 @@ def test_the_branching_pair_is_free(data: st.DataObject) -> None:
 def test_the_legal_mask_is_rules_legal_per_column(data: st.DataObject) -> None:
     n = 7
     rules = data.draw(rules_on(n))
-    cols = [sorted(set(data.draw(st.lists(st.integers(0, n - 1), min_size=1, max_size=n)))) for _ in range(6)]
+    cols = data.draw(point_sets(n, 6))
     mask = bp.legal_mask(nb.incidence(n, cols), rules)
     assert mask.tolist() == [rules.legal(c) for c in cols]
 
