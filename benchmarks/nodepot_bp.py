@@ -16,7 +16,7 @@ closed leaf's rules and certificate, the open nodes left at the time limit, a co
 and provenance.
 
 usage: python benchmarks/nodepot_bp.py [--cases eil51/3,...] [--seconds S] [--jobs J] [--stall-after N]
-           [--strong C] [--sr-cuts M] [--out benchmarks/results/nodepot_bp.json]
+           [--strong C] [--sr-cuts M] [--state DIR] [--out benchmarks/results/nodepot_bp.json]
 """
 
 from __future__ import annotations
@@ -69,6 +69,8 @@ class TreeResult:
     max_depth: int = 0
     notes: list[str] = field(default_factory=list)
     branching_seconds: float = 0.0  # in strong branching's restricted LPs
+    pool: list[list[int]] = field(default_factory=list, repr=False)  # every column found (and given)
+    cuts: list[tuple[int, int, int]] = field(default_factory=list, repr=False)  # every subset-row cut
 
 
 def togetherness(n: int, cols: Sequence[list[int]], x: Sequence[float]) -> np.ndarray:
@@ -166,20 +168,25 @@ def rules_json(rules: Rules) -> Json:
 
 def branch_and_price(dist: np.ndarray, k: int, cap: float, seconds: float, seed: int = 0,
                      master_seconds: float = 60.0, stall_after: int | None = None, strong: int = 0,
-                     sr_cuts: int = 0) -> TreeResult:
+                     sr_cuts: int = 0, start_columns: Sequence[list[int]] = (),
+                     start_cuts: Sequence[tuple[int, int, int]] = ()) -> TreeResult:
     """Depth first over Ryan-Foster branchings (together first), every node's LP to a certificate or
     to convergence (or, with `stall_after`, to that many exact columns: branching on an LP still
     tailing off is as sound, only the order of work changes); the time limit leaves the nodes not
     yet closed open. With `strong` > 0 the pair is chosen by strong branching over that many
     candidates (strong_pair), and the child whose guessed LP is lower is searched first. With `sr_cuts`
     > 0 every node's LP separates subset-row cuts (lp_bound); they hold for every partition, so every
-    node starts from all the cuts found so far."""
+    node starts from all the cuts found so far. `start_columns` and `start_cuts` (an earlier run's)
+    seed the pool: lp_bound keeps only the columns that fit the cap and the node's rules, and any
+    triple is a valid cut."""
     began = time.perf_counter()
     stop = began + seconds
     n = len(dist)
-    pool: list[list[int]] = []
-    cut_pool: list[tuple[int, int, int]] = []
-    seen: set[frozenset[int]] = set()
+    # the integer master and strong branching read the pool directly: only columns that fit the cap
+    pool = [list(c) for c in dict.fromkeys(tuple(c) for c in start_columns)
+            if path_length(dist, list(c)) <= cap * (1 + CAP_SLACK)]
+    cut_pool: list[tuple[int, int, int]] = list(dict.fromkeys(start_cuts))
+    seen: set[frozenset[int]] = {frozenset(c) for c in pool}
     stack: list[tuple[Rules, int]] = [(Rules(), 0)]
     closed: list[Json] = []
     root: LpResult | None = None
@@ -204,7 +211,7 @@ def branch_and_price(dist: np.ndarray, k: int, cap: float, seconds: float, seed:
             cover = master(master_seconds, "after the time limit")
             verdict = "feasible" if cover is not None else verdict
         return TreeResult(verdict, nodes, closed, [r for r, _ in stack], cover, root, len(pool),
-                          time.perf_counter() - began, depth, notes, branching_s)
+                          time.perf_counter() - began, depth, notes, branching_s, pool, cut_pool)
 
     while stack:
         left = stop - time.perf_counter()
@@ -259,14 +266,37 @@ def branch_and_price(dist: np.ndarray, k: int, cap: float, seconds: float, seed:
     return done("infeasible")
 
 
+def state_file(state: Path, name: str, k: int) -> Path:
+    return state / f"{name}-{k}.json"
+
+
+def load_state(path: Path, name: str, k: int, cap: float) -> tuple[list[list[int]], list[tuple[int, int, int]]]:
+    """An earlier run's columns and cuts for this case and cap (none if there is no file)."""
+    if not path.exists():
+        return [], []
+    doc = json.loads(path.read_text())
+    if (doc["instance"], doc["k"], doc["target_longest"]) != (name, k, cap):
+        raise ValueError(f"Expected a state of {name}/{k} at {cap}, got {doc['instance']}/{doc['k']} at "
+                         f"{doc['target_longest']} in {path}")
+    return [list(c) for c in doc["columns"]], [(a, b, c) for a, b, c in doc["cuts"]]
+
+
 def run_case(name: str, k: int, seconds: float, known: Json, stall_after: int | None = None,
-             strong: int = 0, sr_cuts: int = 0) -> Json:
-    """The case's 0.95 target through the tree; a cover found is checked against the cap here."""
+             strong: int = 0, sr_cuts: int = 0, state: Path | None = None) -> Json:
+    """The case's 0.95 target through the tree; a cover found is checked against the cap here. With a
+    `state` directory the tree starts from that case's stored columns and cuts and stores its own."""
     points = nr.nodepot_points(name)
     ids = sorted(points)
     dist = distances(np.array([points[s] for s in ids], dtype=np.float64))
     cap = float(known["target_longest"])
-    tree = branch_and_price(dist, k, cap, seconds, stall_after=stall_after, strong=strong, sr_cuts=sr_cuts)
+    columns, cuts = load_state(state_file(state, name, k), name, k, cap) if state else ([], [])
+    tree = branch_and_price(dist, k, cap, seconds, stall_after=stall_after, strong=strong, sr_cuts=sr_cuts,
+                            start_columns=columns, start_cuts=cuts)
+    if state:
+        state.mkdir(parents=True, exist_ok=True)  # point indices are into the sorted ids, as `dist`
+        state_file(state, name, k).write_text(json.dumps(
+            {"instance": name, "k": k, "target_longest": cap, "columns": tree.pool,
+             "cuts": [list(t) for t in tree.cuts]}, separators=(",", ":")) + "\n")
     cover = None
     if tree.cover is not None:
         lengths = [path_length(dist, p) for p in tree.cover]
@@ -283,6 +313,7 @@ def run_case(name: str, k: int, seconds: float, known: Json, stall_after: int | 
             "root_exact_seconds": tree.root.exact_seconds if tree.root else None,
             "root_iterations": tree.root.iterations if tree.root else None,
             "root_cuts": len(tree.root.cuts) if tree.root else None,
+            "started_from": {"columns": len(columns), "cuts": len(cuts)},
             "branching_seconds": tree.branching_seconds, "cover": cover, "notes": tree.notes,
             "leaves": tree.closed, "open": [rules_json(r) for r in tree.open_rules], "seconds": tree.seconds}
 
@@ -309,6 +340,8 @@ def main(argv: Sequence[str] | None = None) -> int:
                     help="strong branching over this many candidate pairs (default 0: the most fractional pair)")
     ap.add_argument("--sr-cuts", type=int, default=0,
                     help="subset-row cuts per round in every node's LP (default 0: none)")
+    ap.add_argument("--state", type=Path, default=None,
+                    help="directory of per-case columns and cuts: read at the start, written at the end")
     ap.add_argument("--out", type=Path, default=DEFAULT_OUT)
     ap.add_argument("--best-known", type=Path, default=BEST_KNOWN)
     args = ap.parse_args(args_list)
@@ -329,7 +362,8 @@ def main(argv: Sequence[str] | None = None) -> int:
             ap.error(f"Expected a case of {args.best_known.name}, got {case[0]}/{case[1]}")
     doc: Json = {"bench": "nodepot_bp", **provenance(args_list), "seconds_per_case": args.seconds,
                  "stall_after": args.stall_after, "strong": args.strong, "sr_cuts": args.sr_cuts, "cases": []}
-    run_cases(cases, lambda c: (run_case, *c, args.seconds, known[c], args.stall_after, args.strong, args.sr_cuts), args.jobs, doc, args.out,
+    run_cases(cases, lambda c: (run_case, *c, args.seconds, known[c], args.stall_after, args.strong, args.sr_cuts,
+                                      args.state), args.jobs, doc, args.out,
               lambda row: (f"{row['instance']} K={row['k']}: {row['verdict']} after {row['nodes']} nodes "
                            f"({row['closed_leaves']} closed, {row['open_nodes']} open), root LP "
                            f"{row['root_lp_value']}; {row['seconds']:.0f} s"))

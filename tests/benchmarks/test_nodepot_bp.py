@@ -324,6 +324,23 @@ def test_the_strong_branching_pair_is_free_and_scored_on_both_children(data: st.
         assert pair is not None and list(pair) == max(scored, key=lambda r: r["score"])["pair"]
 
 
+def test_a_run_resumes_from_the_state_an_earlier_run_stored(tmp_path: Path) -> None:
+    out, state = tmp_path / "bp.json", tmp_path / "state"
+    args = ["--cases", "eil51/3", "--seconds", "3", "--sr-cuts", "5", "--state", str(state), "--out", str(out)]
+    assert bp.main(args) == 0
+    first = json.loads(out.read_text())["cases"][0]
+    stored = json.loads((state / "eil51-3.json").read_text())
+    assert first["started_from"] == {"columns": 0, "cuts": 0} and len(stored["columns"]) == first["columns"]
+    assert bp.main(args) == 0
+    second = json.loads(out.read_text())["cases"][0]
+    assert second["started_from"] == {"columns": len(stored["columns"]), "cuts": len(stored["cuts"])}
+    assert second["columns"] >= first["columns"]  # the second run starts from every column of the first
+    stored["target_longest"] += 1.0
+    (state / "eil51-3.json").write_text(json.dumps(stored))
+    with pytest.raises(ValueError, match="Expected a state of eil51/3"):
+        bp.load_state(state / "eil51-3.json", "eil51", 3, stored["target_longest"] - 1.0)
+
+
 def test_the_command_writes_a_row_per_case_and_refuses_bad_flags(tmp_path: Path) -> None:
     out = tmp_path / "bp.json"
     assert bp.main(["--cases", "eil51/2", "--seconds", "2", "--out", str(out)]) == 0
