@@ -617,10 +617,11 @@ def lp_bound(dist: Matrix, k: int, cap: float, seconds: float, workers: int = 1,
     an LP that is still tailing off.
 
     Subset-row cuts (`sr_cuts` > 0: up to that many per round, before each exact pricing call, at
-    most SR_MAX; `cut_pool` to start with): for a triple S of points, sum over columns of [|S ∩ c| >= 2] x_c <= 1 holds for
-    every partition (only one path can hold two of S's three points). With their integer duals q >= 0
-    a column's value is p(c) - q([|S ∩ c| >= 2]); K paths of a partition are worth at least
-    sum(p) - sum(q), so every value <= U with sum(p) - sum(q) > K U is again a proof."""
+    most SR_MAX; `cut_pool` to start with): for a triple S of points, the sum over columns of
+    [|S ∩ c| >= 2] x_c is <= 1 for every partition (only one path can hold two of S's three points).
+    With their integer duals q >= 0 a column's value is p(c) - q([|S ∩ c| >= 2]); the paths of a
+    partition are worth at least sum(p) - sum(q) together, so every value <= U with
+    sum(p) - sum(q) > K U is again a proof."""
     began = time.perf_counter()
     stop = began + seconds
     # past this the heuristic stops: on 99 points its columns alone can fill the budget

@@ -11,6 +11,11 @@ every path <= T (the target is feasible). Every partition into K paths obeys the
 one leaf, so "every leaf closed" proves T infeasible. The integer master over every column found
 (HiGHS) is tried after the root: K columns that cover every point also settle it.
 
+Options: --sr-cuts M puts subset-row cuts in every node's LP (lp_bound; their duals are penalties in
+the pricer and terms of the certificate); --strong C chooses the pair by strong branching over C
+candidates (restricted LPs over the column pool); --state DIR starts each case from the columns and
+cuts an earlier run stored there, and stores its own at the end.
+
 JSON (written after every case): per case the verdict (infeasible / feasible / open), the nodes, each
 closed leaf's rules and certificate, the open nodes left at the time limit, a cover if one was found,
 and provenance.
