@@ -596,6 +596,22 @@ def separate_sr(a: Matrix, x: NDArray[np.float64], cuts: Sequence[tuple[int, int
     return [t for _, t in found[:limit]]
 
 
+def covering_lp(a: Matrix, grouped: Sequence[int], cuts: Sequence[tuple[int, int, int]] = ()) -> Any:
+    """The restricted covering LP over the columns of `a` (points x columns): min the columns' sum plus
+    n + 1 per unit of a grouped point's slack, every point covered, every subset-row cut's row <= 1.
+    The HiGHS result: x (columns, then slacks) and the rows' marginals (points, then cuts)."""
+    n = a.shape[0]
+    slack = np.zeros((n, len(grouped)))
+    slack[list(grouped), np.arange(len(grouped))] = 1.0
+    cost = np.concatenate([np.ones(a.shape[1]), np.full(len(grouped), n + 1.0)])
+    a_ub = np.vstack([-np.hstack([a, slack]), np.hstack([sr_rows(a, cuts), np.zeros((len(cuts), len(grouped)))])])
+    res = linprog(cost, A_ub=a_ub, b_ub=np.concatenate([-np.ones(n), np.ones(len(cuts))]), bounds=(0, None),
+                  method="highs")
+    if res.status != 0:
+        raise RuntimeError(f"Expected an optimal restricted LP, got {res.message}")
+    return res
+
+
 def incidence(n: int, cols: Sequence[Sequence[int]]) -> Matrix:
     """The n x len(cols) 0/1 matrix of which column holds which point."""
     a = np.zeros((n, len(cols)))
@@ -682,18 +698,10 @@ def lp_bound(dist: Matrix, k: int, cap: float, seconds: float, workers: int = 1,
         add(list(col))
     for g in {rules.group(i) for i in grouped}:
         add(two_opt(dist, sorted(g)))  # the group alone, if its path fits
-    slack = np.zeros((n, len(grouped)))
-    slack[grouped, np.arange(len(grouped))] = 1.0
     while time.perf_counter() < stop:
         iterations += 1
         a = incidence(n, cols)
-        cost = np.concatenate([np.ones(len(cols)), np.full(len(grouped), n + 1.0)])
-        rows = sr_rows(a, cuts)
-        a_ub = np.vstack([-np.hstack([a, slack]), np.hstack([rows, np.zeros((len(cuts), len(grouped)))])])
-        res = linprog(cost, A_ub=a_ub, b_ub=np.concatenate([-np.ones(n), np.ones(len(cuts))]), bounds=(0, None),
-                      method="highs")
-        if res.status != 0:
-            raise RuntimeError(f"Expected an optimal restricted LP, got {res.message}")
+        res = covering_lp(a, grouped, cuts)
         lp_value, xs = float(res.fun), [float(v) for v in res.x[: len(cols)]]
         duals = np.maximum(-np.asarray(res.ineqlin.marginals, dtype=np.float64), 0.0)
         pi, sigma = duals[:n], duals[n:]

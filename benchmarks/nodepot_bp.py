@@ -41,6 +41,7 @@ from nodepot_bound import (
     BEST_KNOWN,
     CAP_SLACK,
     LpResult,
+    covering_lp,
     distances,
     incidence,
     lp_bound,
@@ -49,7 +50,6 @@ from nodepot_bound import (
     run_cases,
 )
 from op_scip import Rules
-from scipy.optimize import linprog
 
 BENCH = Path(__file__).resolve().parent
 DEFAULT_OUT = BENCH / "results" / "nodepot_bp.json"
@@ -129,15 +129,7 @@ def legal_mask(a: np.ndarray, rules: Rules) -> np.ndarray:
 def restricted_value(a: np.ndarray, rules: Rules) -> float:
     """The covering LP's optimum over the columns of `a` (legal under `rules`), with lp_bound's slack of
     cost n + 1 for every grouped point: a guess at a node's LP, not a bound (its pricing is not done)."""
-    n = a.shape[0]
-    grouped = [i for i in range(n) if len(rules.group(i)) > 1]
-    slack = np.zeros((n, len(grouped)))
-    slack[grouped, np.arange(len(grouped))] = 1.0
-    cost = np.concatenate([np.ones(a.shape[1]), np.full(len(grouped), n + 1.0)])
-    res = linprog(cost, A_ub=-np.hstack([a, slack]), b_ub=-np.ones(n), bounds=(0, None), method="highs")
-    if res.status != 0:
-        raise RuntimeError(f"Expected an optimal restricted LP, got {res.message}")
-    return float(res.fun)
+    return float(covering_lp(a, [i for i in range(a.shape[0]) if len(rules.group(i)) > 1]).fun)
 
 
 def strong_pair(n: int, cols: Sequence[list[int]], x: Sequence[float], rules: Rules, pool: Sequence[list[int]],
