@@ -62,9 +62,8 @@ def test_recombination_covers_with_routed_paths_the_search_never_combined() -> N
     a, b = [search.ids.index(f"a{i}") for i in range(4)], [search.ids.index(f"b{i}") for i in range(4)]
     search.lkh(a)
     search.lkh(b)  # routed once each, never together in a solution
-    mixed = ([a[:2] + b[:2], a[2:] + b[2:]], [0.0, 0.0])
-    mixed = (mixed[0], [search.length(t) for t in mixed[0]])
-    (tours, lens), log = nr.recombine(search, mixed, seconds=30.0)
+    mixed = [a[:2] + b[:2], a[2:] + b[2:]]  # each path spans both clusters
+    (tours, lens), log = nr.recombine(search, (mixed, [search.length(t) for t in mixed]), seconds=30.0)
     assert sorted(v for t in tours for v in t) == list(range(8))
     assert max(lens) == pytest.approx(40.0) and log[0]["found"] == pytest.approx(40.0)
     assert log[-1]["found"] is None  # nothing routed is shorter than 40: the loop ends on a failed cover
