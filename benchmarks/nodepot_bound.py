@@ -559,7 +559,7 @@ class LpResult:
     ended: str = "time"  # why column generation stopped: proven, converged, stalled, time, no-progress
     cols: list[list[int]] = field(default_factory=list, repr=False)  # every column (all <= the cap)
     x: list[float] = field(default_factory=list, repr=False)  # the last restricted LP's solution, per column
-    cuts: list[tuple[int, int, int]] = field(default_factory=list)  # subset-row cuts in the LP at the end
+    cuts: list[tuple[int, int, int]] = field(default_factory=list)  # subset-row cuts in the LP at the end (cut_pool's too)
     cut_prize: list[int] = field(default_factory=list)  # the certificate's integer cut duals q, per cut
 
 
@@ -666,8 +666,7 @@ def lp_bound(dist: Matrix, k: int, cap: float, seconds: float, workers: int = 1,
     iterations, calls, lp_value, exact_s = 0, 0, float(n), 0.0
     xs: list[float]
     status, prize, upper, ended, xs = "none", [scale] * n, scale * n, "time", []
-    cut_prize: list[int] = []  # the certificate's cut duals (with proven_cuts, the cuts they belong to)
-    proven_cuts: list[tuple[int, int, int]] = []
+    cut_prize: list[int] = []  # the certificate's cut duals, one per cut (a proof ends the loop at once)
     found = 0  # exact columns
 
     def add(tour: list[int]) -> bool:
@@ -748,12 +747,11 @@ def lp_bound(dist: Matrix, k: int, cap: float, seconds: float, workers: int = 1,
             continue
         if status == "INFEASIBLE" and threshold == target + 1 and max((p[i] for i in singles), default=0) <= target:
             # proven: every legal column (one-point ones too: no cut holds two of one point) is <= target
-            prize, upper, cut_prize, proven_cuts = p, target, q, list(cuts)
+            prize, upper, cut_prize = p, target, q
         ended = {"INFEASIBLE": "proven" if sum(prize) - sum(cut_prize) > k * upper else "converged"}.get(status, "time")
         break
     return LpResult(proven=sum(prize) - sum(cut_prize) > k * upper, lp_value=lp_value, prize=prize, upper=upper,
-                    status=status, cuts=proven_cuts if sum(prize) - sum(cut_prize) > k * upper else list(cuts),
-                    cut_prize=cut_prize,
+                    status=status, cuts=list(cuts), cut_prize=cut_prize,
                     iterations=iterations, columns=len(cols), exact_calls=calls,
                     seconds=time.perf_counter() - began, exact_seconds=exact_s, pricing=pricing,
                     pricing_stats=dict(pricer.stats) if isinstance(pricer, GsecPricer | ScipPricer) else {},

@@ -219,7 +219,7 @@ def branch_and_price(dist: np.ndarray, k: int, cap: float, seconds: float, seed:
         depth = max(depth, level)
         lp = lp_bound(dist, k, cap, left, seed=seed + nodes, rules=rules, pool=pool, stall_after=stall_after,
                       sr_cuts=sr_cuts, cut_pool=cut_pool)
-        cut_pool[:] = list(dict.fromkeys([*cut_pool, *lp.cuts]))
+        cut_pool[:] = lp.cuts  # the node's LP started from the pool: its cuts hold every one
         for col in lp.cols:
             if frozenset(col) not in seen:
                 seen.add(frozenset(col))
