@@ -67,6 +67,7 @@ PRIZE_SCALE = 10**4  # one unit of LP dual in CP-SAT integer prize units (small 
 FINE_PRIZE_SCALE = 10**8
 SR_VIOLATION = 1e-3  # a subset-row cut enters the LP when the solution exceeds its right-hand side by this
 SR_MAX = 400  # subset-row cuts in one LP at most (each is a variable and three rows in the pricing MIP)
+DUAL_ZERO = 1e-12  # a cut's dual at most this is 0: the cut may leave the LP to make room
 CAP_SLACK = 1e-6  # SCIP's feasibility tolerance: a priced column may exceed the cap by this share
 # the certificate's U stays this share below sum(p) / K: a pricer that misses a column by less than
 # that (floating-point MIP, tolerances ~1e-7) cannot turn a feasible cap into a "proof"
@@ -251,66 +252,95 @@ def two_opt(dist: Matrix, tour: list[int]) -> list[int]:
 
 @dataclass
 class Orienteering:
-    """Pricing heuristic: closed paths <= cap with a large prize sum (insertion, drops, 2-opt)."""
+    """Pricing heuristic: closed paths <= cap with a large value (insertion, drops, 2-opt).
+
+    A path's value is its prize sum less, with subset-row cuts (`cuts`: cuts x points, 1 on each
+    cut's triple; `sigma` their duals), the dual of every cut it holds two or three points of: the
+    column's LP value. Without the cuts in the search the paths it grows are rich in prize and
+    poor in value (with 400 cuts on berlin52 K=3 none of them priced out while the exact pricer
+    still found columns worth 1.15)."""
 
     dist: Matrix
     cap: float
     rng: np.random.Generator
 
-    def grow(self, tour: list[int], prize: NDArray[np.float64]) -> list[int]:
-        """Insert positive-prize points by prize per added length while the path stays <= cap."""
+    def value(self, tour: Sequence[int], prize: NDArray[np.float64], cuts: Matrix | None = None,
+              sigma: NDArray[np.float64] | None = None) -> float:
+        held = float(prize[list(tour)].sum())
+        if cuts is None or sigma is None or not len(sigma) or not tour:
+            return held
+        return held - float(sigma @ (cuts[:, list(tour)].sum(axis=1) >= 2))
+
+    def grow(self, tour: list[int], prize: NDArray[np.float64], cuts: Matrix | None = None,
+             sigma: NDArray[np.float64] | None = None) -> list[int]:
+        """Insert points of positive value by value per added length while the path stays <= cap (a
+        point's value: its prize less the duals of the cuts of which the path holds one point)."""
         d = self.dist
         t = list(tour)
         length = path_length(d, t)
+        penalised = cuts is not None and sigma is not None and len(sigma) > 0
         while True:
             out = np.setdiff1d(np.nonzero(prize > 0)[0], t)
             if not len(out):
                 return t
+            gain = prize[out]
+            if penalised and t:
+                assert cuts is not None and sigma is not None
+                one = cuts[:, t].sum(axis=1) == 1  # adding a second point of these cuts costs their dual
+                gain = gain - sigma[one] @ cuts[one][:, out]
             if len(t) == 1:
                 cost = 2 * d[t[0], out]
                 pos = np.zeros(len(out), dtype=np.intp)
             else:
                 a = np.asarray(t)
                 b = np.roll(a, -1)
-                extra = d[a][:, out] + d[b][:, out] - d[a, b][:, None]  # (edges, candidates)
-                if len(t) == 2:
-                    extra = extra - d[a, b][:, None]  # a two-point path counts its edge twice
+                # (edges, candidates); a two-point path's length 2 d(a, b) holds the edge twice, so
+                # its delta to the triangle is the same d(a, v) + d(v, b) - d(a, b)
+                extra = d[a][:, out] + d[b][:, out] - d[a, b][:, None]
                 pos = extra.argmin(axis=0)
                 cost = extra[pos, np.arange(len(out))]
-            ok = length + cost <= self.cap
+            ok = (length + cost <= self.cap) & (gain > 0)
             if not ok.any():
                 better = two_opt(d, t)
                 if path_length(d, better) < length - 1e-9:
                     t, length = better, path_length(d, better)
                     continue
                 return t
-            score = np.where(ok, prize[out] / np.maximum(cost, 1e-9), -np.inf)
+            score = np.where(ok, gain / np.maximum(cost, 1e-9), -np.inf)
             c = int(score.argmax())
             t.insert(int(pos[c]) + 1, int(out[c]))
             length = path_length(d, t)
 
-    def search(self, start: list[int], prize: NDArray[np.float64], rounds: int) -> list[list[int]]:
+    def search(self, start: list[int], prize: NDArray[np.float64], rounds: int, cuts: Matrix | None = None,
+               sigma: NDArray[np.float64] | None = None) -> list[list[int]]:
         """Grow `start`, then drop a few low-value points and regrow; every path found (<= cap)."""
         found = []
-        t = self.grow(start, prize)
+        t = self.grow(start, prize, cuts, sigma)
         found.append(t)
-        best = (float(prize[t].sum()), t)
+        best = (self.value(t, prize, cuts, sigma), t)
+        penalised = cuts is not None and sigma is not None and len(sigma) > 0
         for _ in range(rounds):
             cur = list(best[1])
             if len(cur) <= 2:
                 break
             drop = int(self.rng.integers(1, max(2, len(cur) // 6) + 1))
             for _ in range(drop):
-                # drop by a noisy prize per saved length, so the rounds explore different paths
+                # drop by a noisy value per saved length, so the rounds explore different paths
                 m = len(cur)
                 saves = [self.dist[cur[i - 1], cur[i]] + self.dist[cur[i], cur[(i + 1) % m]]
                          - self.dist[cur[i - 1], cur[(i + 1) % m]] for i in range(m)]
-                value = prize[cur] / np.maximum(np.asarray(saves), 1e-9) * self.rng.uniform(0.5, 1.5, m)
+                worth = prize[cur]
+                if penalised:
+                    assert cuts is not None and sigma is not None
+                    two = cuts[:, cur].sum(axis=1) == 2  # dropping one of two points of these cuts saves their dual
+                    worth = worth - sigma[two] @ cuts[two][:, cur]
+                value = worth / np.maximum(np.asarray(saves), 1e-9) * self.rng.uniform(0.5, 1.5, m)
                 cur.pop(int(value.argmin()))
-            t = self.grow(two_opt(self.dist, cur), prize)
+            t = self.grow(two_opt(self.dist, cur), prize, cuts, sigma)
             found.append(t)
-            if float(prize[t].sum()) > best[0] + 1e-12:
-                best = (float(prize[t].sum()), t)
+            v = self.value(t, prize, cuts, sigma)
+            if v > best[0] + 1e-12:
+                best = (v, t)
         return found
 
 
@@ -561,6 +591,7 @@ class LpResult:
     x: list[float] = field(default_factory=list, repr=False)  # the last restricted LP's solution, per column
     cuts: list[tuple[int, int, int]] = field(default_factory=list)  # subset-row cuts in the LP at the end (cut_pool's too)
     cut_prize: list[int] = field(default_factory=list)  # the certificate's integer cut duals q, per cut
+    cuts_dropped: int = 0  # cuts of dual 0 that left the LP to make room for violated ones
 
 
 def sr_rows(a: Matrix, cuts: Sequence[tuple[int, int, int]]) -> Matrix:
@@ -633,7 +664,8 @@ def lp_bound(dist: Matrix, k: int, cap: float, seconds: float, workers: int = 1,
     an LP that is still tailing off.
 
     Subset-row cuts (`sr_cuts` > 0: up to that many per round, before each exact pricing call, at
-    most SR_MAX; `cut_pool` to start with): for a triple S of points, the sum over columns of
+    most SR_MAX in the LP at once, the cuts of dual 0 leaving to make room; `cut_pool` to start
+    with): for a triple S of points, the sum over columns of
     [|S ∩ c| >= 2] x_c is <= 1 for every partition (only one path can hold two of S's three points).
     With their integer duals q >= 0 a column's value is p(c) - q([|S ∩ c| >= 2]); the paths of a
     partition are worth at least sum(p) - sum(q) together, so every value <= U with
@@ -679,13 +711,17 @@ def lp_bound(dist: Matrix, k: int, cap: float, seconds: float, workers: int = 1,
         return True
 
     def grow(start: list[int], pi: NDArray[np.float64]) -> int:
-        """The local search's paths from `start` that price out (prize sum > 1) become columns."""
-        paths = (rules.repair(t) for t in heur.search(start, pi, rounds=6))
+        """The local search's paths from `start` that price out (value > 1) become columns."""
+        live = np.nonzero(sigma > 0)[0]
+        triples = np.zeros((len(live), n))
+        triples[np.arange(len(live))[:, None], np.asarray(cuts, dtype=np.intp).reshape(-1, 3)[live]] = 1.0
+        paths = (rules.repair(t) for t in heur.search(start, pi, rounds=6, cuts=triples, sigma=sigma[live]))
         return sum(add(t) for t in paths if reduced(t, pi) > 1 + EPS)
 
     cuts: list[tuple[int, int, int]] = list(dict.fromkeys(cut_pool))
     sigma = np.zeros(len(cuts))
     q: list[int] = []
+    dropped = 0
 
     def reduced(tour: Sequence[int], pi: NDArray[np.float64]) -> float:
         """The column's LP value under the duals: pi(c) less the duals of the cuts it holds two of."""
@@ -708,10 +744,16 @@ def lp_bound(dist: Matrix, k: int, cap: float, seconds: float, workers: int = 1,
         starts = [*basis, *([int(i)] for i in rng.choice(n, size=min(n, 4), replace=False))]
         if time.perf_counter() < heuristic_until and sum(grow(s, pi) for s in starts) > 0:
             continue
-        if sr_cuts > 0 and len(cuts) < SR_MAX:
+        if sr_cuts > 0:
             # before each exact call: the LP tails off for hours on eil51 K=3, so the cuts go in as soon
             # as the heuristic runs dry, not at convergence (any LP with valid cuts is as sound)
-            found_cuts = separate_sr(a, np.asarray(xs), cuts, min(sr_cuts, SR_MAX - len(cuts)))
+            found_cuts = separate_sr(a, np.asarray(xs), cuts, sr_cuts)
+            if len(cuts) + len(found_cuts) > SR_MAX:
+                # room for them: the cuts of dual 0 leave (without them the LP's optimum stays optimal)
+                kept = [t for t, sig in zip(cuts, sigma, strict=True) if sig > DUAL_ZERO]
+                dropped += len(cuts) - len(kept)
+                cuts = kept
+                found_cuts = found_cuts[: max(0, SR_MAX - len(cuts))]
             if found_cuts:
                 cuts += found_cuts
                 sigma = np.zeros(len(cuts))
@@ -751,7 +793,7 @@ def lp_bound(dist: Matrix, k: int, cap: float, seconds: float, workers: int = 1,
         ended = {"INFEASIBLE": "proven" if sum(prize) - sum(cut_prize) > k * upper else "converged"}.get(status, "time")
         break
     return LpResult(proven=sum(prize) - sum(cut_prize) > k * upper, lp_value=lp_value, prize=prize, upper=upper,
-                    status=status, cuts=list(cuts), cut_prize=cut_prize,
+                    status=status, cuts=list(cuts), cut_prize=cut_prize, cuts_dropped=dropped,
                     iterations=iterations, columns=len(cols), exact_calls=calls,
                     seconds=time.perf_counter() - began, exact_seconds=exact_s, pricing=pricing,
                     pricing_stats=dict(pricer.stats) if isinstance(pricer, GsecPricer | ScipPricer) else {},

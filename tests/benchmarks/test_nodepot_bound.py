@@ -155,6 +155,37 @@ def test_pricing_finds_the_best_column_and_proves_nothing_beats_it(
         assert nb.path_length(dist, tour) <= cap * (1 + 1e-6)
 
 
+@settings(max_examples=40, deadline=None)
+@given(st.integers(5, 12).flatmap(lambda n: st.tuples(
+    st.lists(st.tuples(st.integers(0, 50), st.integers(0, 50)), min_size=n, max_size=n, unique=True),
+    st.lists(st.floats(0.0, 1.0), min_size=n, max_size=n),
+    st.lists(st.lists(st.integers(0, n - 1), min_size=3, max_size=3, unique=True), max_size=6),
+    st.floats(0.0, 1.0), st.floats(30.0, 150.0), st.integers(0, n - 1), st.integers(0, 3))))
+def test_the_heuristic_grows_paths_that_fit_and_never_lose_value_to_the_cuts(
+    case: tuple[list[tuple[int, int]], list[float], list[list[int]], float, float, int, int]
+) -> None:
+    raw, prizes, triples, dual, cap, start, seed = case
+    dist = dist_of([(float(x), float(y)) for x, y in raw])
+    prize = np.asarray(prizes)
+    cuts = np.zeros((len(triples), len(raw)))
+    for row, t in enumerate(triples):
+        cuts[row, t] = 1.0
+    sigma = np.full(len(triples), dual)
+
+    def value(tour: list[int]) -> float:  # the column's LP value, straight from the definition
+        return float(prize[tour].sum()) - sum(dual for t in triples if len(set(t) & set(tour)) >= 2)
+
+    heur = nb.Orienteering(dist, cap, np.random.default_rng(seed))
+    grown = heur.grow([start], prize, cuts, sigma)
+    assert start in grown and len(set(grown)) == len(grown)
+    assert nb.path_length(dist, grown) <= cap + 1e-9
+    # every insertion gains: the grown path is worth at least its start, cuts and all
+    assert heur.value(grown, prize, cuts, sigma) == pytest.approx(value(grown))
+    assert value(grown) >= value([start]) - 1e-12
+    for tour in heur.search([start], prize, rounds=4, cuts=cuts, sigma=sigma):
+        assert nb.path_length(dist, tour) <= cap + 1e-9 and len(set(tour)) == len(tour)
+
+
 @pytest.mark.parametrize("seed", [0, 1, 2])
 def test_scip_and_highs_pricing_agree_where_fractional_cuts_matter(seed: int) -> None:
     # 16 points: large enough that SCIP's LP points are fractional and the handler's max-flow

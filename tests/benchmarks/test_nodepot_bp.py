@@ -144,6 +144,22 @@ def test_subset_row_cuts_keep_the_lp_exact_and_the_certificate_true(
         assert got.proven and got.cuts
 
 
+def test_cuts_of_dual_zero_make_room_and_the_lp_stays_exact(monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.setattr(nb, "SR_MAX", 2)  # two cuts at once: the later ones need the room
+    dropped = 0
+    for xy, k, factor in [(GAP9, 3, 0.995), (BRANCHING9, 3, 0.999), (RANDOM8, 3, 1.02)]:
+        dist = dist_of(xy)
+        cap = brute_force(dist, k) * factor
+        got = nb.lp_bound(dist, k, cap, seconds=60.0, sr_cuts=10)
+        assert got.ended in ("converged", "proven") and len(got.cuts) <= 2
+        if got.proven:
+            check_certificate(dist, cap, Rules(), k, got.prize, got.upper, got.cuts, got.cut_prize)
+        else:
+            assert got.lp_value == pytest.approx(enumerated_lp(dist, cap, Rules(), got.cuts), abs=1e-6)
+        dropped += got.cuts_dropped
+    assert dropped > 0  # the cap was reached and cuts left
+
+
 def check_certificate(dist: nb.Matrix, cap: float, rules: Rules, k: int, prize: list[int], upper: int,
                       cuts: list[tuple[int, int, int]] | list[list[int]], cut_prize: list[int]) -> None:
     """sum(p) - sum(q) > K U, and every legal column's value p(c) - q(cuts holding two of c) <= U."""
