@@ -21,7 +21,8 @@ closed leaf's rules and certificate, the open nodes left at the time limit, a co
 and provenance.
 
 usage: python benchmarks/nodepot_bp.py [--cases eil51/3,...] [--seconds S] [--jobs J] [--stall-after N]
-           [--strong C] [--sr-cuts M] [--state DIR] [--out benchmarks/results/nodepot_bp.json]
+           [--strong C] [--sr-cuts M] [--state DIR] [--heuristic-share F]
+           [--out benchmarks/results/nodepot_bp.json]
 """
 
 from __future__ import annotations
@@ -166,7 +167,7 @@ def rules_json(rules: Rules) -> Json:
 def branch_and_price(dist: np.ndarray, k: int, cap: float, seconds: float, seed: int = 0,
                      master_seconds: float = 60.0, stall_after: int | None = None, strong: int = 0,
                      sr_cuts: int = 0, start_columns: Sequence[list[int]] = (),
-                     start_cuts: Sequence[tuple[int, int, int]] = ()) -> TreeResult:
+                     start_cuts: Sequence[tuple[int, int, int]] = (), heuristic_share: float = 0.5) -> TreeResult:
     """Depth first over Ryan-Foster branchings (together first), every node's LP to a certificate or
     to convergence (or, with `stall_after`, to that many exact columns: branching on an LP still
     tailing off is as sound, only the order of work changes); the time limit leaves the nodes not
@@ -175,7 +176,8 @@ def branch_and_price(dist: np.ndarray, k: int, cap: float, seconds: float, seed:
     > 0 every node's LP separates subset-row cuts (lp_bound); they hold for every partition, so every
     node starts from all the cuts found so far. `start_columns` and `start_cuts` (an earlier run's)
     seed the pool: lp_bound keeps only the columns that fit the cap and the node's rules, and any
-    triple is a valid cut."""
+    triple is a valid cut. `heuristic_share` is lp_bound's: the share of a node's time the pricing
+    heuristic may run."""
     began = time.perf_counter()
     stop = began + seconds
     n = len(dist)
@@ -218,7 +220,7 @@ def branch_and_price(dist: np.ndarray, k: int, cap: float, seconds: float, seed:
         nodes += 1
         depth = max(depth, level)
         lp = lp_bound(dist, k, cap, left, seed=seed + nodes, rules=rules, pool=pool, stall_after=stall_after,
-                      sr_cuts=sr_cuts, cut_pool=cut_pool)
+                      sr_cuts=sr_cuts, cut_pool=cut_pool, heuristic_share=heuristic_share)
         cut_pool[:] = lp.cuts  # the node's LP started from the pool: its cuts hold every one
         for col in lp.cols:
             if frozenset(col) not in seen:
@@ -279,7 +281,7 @@ def load_state(path: Path, name: str, k: int, cap: float) -> tuple[list[list[int
 
 
 def run_case(name: str, k: int, seconds: float, known: Json, stall_after: int | None = None,
-             strong: int = 0, sr_cuts: int = 0, state: Path | None = None) -> Json:
+             strong: int = 0, sr_cuts: int = 0, state: Path | None = None, heuristic_share: float = 0.5) -> Json:
     """The case's 0.95 target through the tree; a cover found is checked against the cap here. With a
     `state` directory the tree starts from that case's stored columns and cuts and stores its own."""
     points = nr.nodepot_points(name)
@@ -288,7 +290,7 @@ def run_case(name: str, k: int, seconds: float, known: Json, stall_after: int | 
     cap = float(known["target_longest"])
     columns, cuts = load_state(state_file(state, name, k), name, k, cap) if state else ([], [])
     tree = branch_and_price(dist, k, cap, seconds, stall_after=stall_after, strong=strong, sr_cuts=sr_cuts,
-                            start_columns=columns, start_cuts=cuts)
+                            start_columns=columns, start_cuts=cuts, heuristic_share=heuristic_share)
     if state:
         state.mkdir(parents=True, exist_ok=True)  # point indices are into the sorted ids, as `dist`
         state_file(state, name, k).write_text(json.dumps(
@@ -339,6 +341,8 @@ def main(argv: Sequence[str] | None = None) -> int:
                     help="subset-row cuts per round in every node's LP (default 0: none)")
     ap.add_argument("--state", type=Path, default=None,
                     help="directory of per-case columns and cuts: read at the start, written at the end")
+    ap.add_argument("--heuristic-share", type=float, default=0.5,
+                    help="share of each node's time the pricing heuristic may run (default 0.5)")
     ap.add_argument("--out", type=Path, default=DEFAULT_OUT)
     ap.add_argument("--best-known", type=Path, default=BEST_KNOWN)
     args = ap.parse_args(args_list)
@@ -352,15 +356,18 @@ def main(argv: Sequence[str] | None = None) -> int:
         ap.error(f"Expected --strong >= 0, got {args.strong}")
     if args.sr_cuts < 0:
         ap.error(f"Expected --sr-cuts >= 0, got {args.sr_cuts}")
+    if not 0 <= args.heuristic_share <= 1:
+        ap.error(f"Expected --heuristic-share in [0, 1], got {args.heuristic_share}")
     cases = [parse_case(c) for c in args.cases.split(",") if c]
     known = {(r["instance"], int(r["k"])): r for r in json.loads(args.best_known.read_text())["cases"]}
     for case in cases:
         if case not in known:
             ap.error(f"Expected a case of {args.best_known.name}, got {case[0]}/{case[1]}")
     doc: Json = {"bench": "nodepot_bp", **provenance(args_list), "seconds_per_case": args.seconds,
-                 "stall_after": args.stall_after, "strong": args.strong, "sr_cuts": args.sr_cuts, "cases": []}
+                 "stall_after": args.stall_after, "strong": args.strong, "sr_cuts": args.sr_cuts,
+                 "heuristic_share": args.heuristic_share, "cases": []}
     run_cases(cases, lambda c: (run_case, *c, args.seconds, known[c], args.stall_after, args.strong, args.sr_cuts,
-                                      args.state), args.jobs, doc, args.out,
+                                      args.state, args.heuristic_share), args.jobs, doc, args.out,
               lambda row: (f"{row['instance']} K={row['k']}: {row['verdict']} after {row['nodes']} nodes "
                            f"({row['closed_leaves']} closed, {row['open_nodes']} open), root LP "
                            f"{row['root_lp_value']}; {row['seconds']:.0f} s"))
