@@ -266,6 +266,7 @@ class Orienteering:
 
     def value(self, tour: Sequence[int], prize: NDArray[np.float64], cuts: Matrix | None = None,
               sigma: NDArray[np.float64] | None = None) -> float:
+        """The path's prize sum less the duals of the cuts it holds two or three points of."""
         held = float(prize[list(tour)].sum())
         if cuts is None or sigma is None or not len(sigma) or not tour:
             return held
@@ -750,9 +751,9 @@ def lp_bound(dist: Matrix, k: int, cap: float, seconds: float, workers: int = 1,
             found_cuts = separate_sr(a, np.asarray(xs), cuts, sr_cuts)
             if len(cuts) + len(found_cuts) > SR_MAX:
                 # room for them: the cuts of dual 0 leave (without them the LP's optimum stays optimal)
-                kept = [t for t, sig in zip(cuts, sigma, strict=True) if sig > DUAL_ZERO]
-                dropped += len(cuts) - len(kept)
-                cuts = kept
+                keep = sigma > DUAL_ZERO
+                dropped += int((~keep).sum())
+                cuts, sigma = [t for t, kept in zip(cuts, keep, strict=True) if kept], sigma[keep]
                 found_cuts = found_cuts[: max(0, SR_MAX - len(cuts))]
             if found_cuts:
                 cuts += found_cuts

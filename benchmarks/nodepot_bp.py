@@ -14,7 +14,9 @@ one leaf, so "every leaf closed" proves T infeasible. The integer master over ev
 Options: --sr-cuts M puts subset-row cuts in every node's LP (lp_bound; their duals are penalties in
 the pricer and terms of the certificate); --strong C chooses the pair by strong branching over C
 candidates (restricted LPs over the column pool); --state DIR starts each case from the columns and
-cuts an earlier run stored there, and stores its own at the end.
+cuts an earlier run stored there, and stores its own at the end; --heuristic-share F lets the pricing
+heuristic run for that share of a node's time (0.5 by default; 1 for a long run from a state, where
+the heuristic, which counts the cuts' duals, still finds most columns).
 
 JSON (written after every case): per case the verdict (infeasible / feasible / open), the nodes, each
 closed leaf's rules and certificate, the open nodes left at the time limit, a cover if one was found,

@@ -158,6 +158,13 @@ def test_cuts_of_dual_zero_make_room_and_the_lp_stays_exact(monkeypatch: pytest.
             assert got.lp_value == pytest.approx(enumerated_lp(dist, cap, Rules(), got.cuts), abs=1e-6)
         dropped += got.cuts_dropped
     assert dropped > 0  # the cap was reached and cuts left
+    # a pool of more cuts than the cap (an earlier run's, under a larger cap) is no trouble either
+    dist = dist_of(GAP9)
+    cap = brute_force(dist, 3) * 1.01
+    pool = list(itertools.combinations(range(5), 3))
+    got = nb.lp_bound(dist, 3, cap, seconds=60.0, sr_cuts=10, cut_pool=pool)
+    assert got.ended == "converged"
+    assert got.lp_value == pytest.approx(enumerated_lp(dist, cap, Rules(), got.cuts), abs=1e-6)
 
 
 def check_certificate(dist: nb.Matrix, cap: float, rules: Rules, k: int, prize: list[int], upper: int,
