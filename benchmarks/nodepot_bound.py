@@ -717,18 +717,12 @@ def lp_bound(dist: Matrix, k: int, cap: float, seconds: float, workers: int = 1,
         triples = np.zeros((len(live), n))
         triples[np.arange(len(live))[:, None], np.asarray(cuts, dtype=np.intp).reshape(-1, 3)[live]] = 1.0
         paths = (rules.repair(t) for t in heur.search(start, pi, rounds=6, cuts=triples, sigma=sigma[live]))
-        return sum(add(t) for t in paths if reduced(t, pi) > 1 + EPS)
+        return sum(add(t) for t in paths if heur.value(t, pi, triples, sigma[live]) > 1 + EPS)
 
     cuts: list[tuple[int, int, int]] = list(dict.fromkeys(cut_pool))
     sigma = np.zeros(len(cuts))
     q: list[int] = []
     dropped = 0
-
-    def reduced(tour: Sequence[int], pi: NDArray[np.float64]) -> float:
-        """The column's LP value under the duals: pi(c) less the duals of the cuts it holds two of."""
-        s = set(tour)
-        return float(pi[list(tour)].sum()) - sum(sig for t, sig in zip(cuts, sigma, strict=True)
-                                                   if sig > 0 and sum(v in s for v in t) >= 2)
 
     for col in pool:
         add(list(col))
