@@ -713,11 +713,8 @@ def lp_bound(dist: Matrix, k: int, cap: float, seconds: float, workers: int = 1,
 
     def grow(start: list[int], pi: NDArray[np.float64]) -> int:
         """The local search's paths from `start` that price out (value > 1) become columns."""
-        live = np.nonzero(sigma > 0)[0]
-        triples = np.zeros((len(live), n))
-        triples[np.arange(len(live))[:, None], np.asarray(cuts, dtype=np.intp).reshape(-1, 3)[live]] = 1.0
-        paths = (rules.repair(t) for t in heur.search(start, pi, rounds=6, cuts=triples, sigma=sigma[live]))
-        return sum(add(t) for t in paths if heur.value(t, pi, triples, sigma[live]) > 1 + EPS)
+        paths = (rules.repair(t) for t in heur.search(start, pi, rounds=6, cuts=triples, sigma=live_sigma))
+        return sum(add(t) for t in paths if heur.value(t, pi, triples, live_sigma) > 1 + EPS)
 
     cuts: list[tuple[int, int, int]] = list(dict.fromkeys(cut_pool))
     sigma = np.zeros(len(cuts))
@@ -735,6 +732,11 @@ def lp_bound(dist: Matrix, k: int, cap: float, seconds: float, workers: int = 1,
         lp_value, xs = float(res.fun), [float(v) for v in res.x[: len(cols)]]
         duals = np.maximum(-np.asarray(res.ineqlin.marginals, dtype=np.float64), 0.0)
         pi, sigma = duals[:n], duals[n:]
+        # the cuts of positive dual as a matrix (cuts x points) for the heuristic, once per LP
+        live = np.nonzero(sigma > 0)[0]
+        triples = np.zeros((len(live), n))
+        triples[np.arange(len(live))[:, None], np.asarray(cuts, dtype=np.intp).reshape(-1, 3)[live]] = 1.0
+        live_sigma = sigma[live]
         basis = [cols[c] for c in np.nonzero(res.x[: len(cols)] > 1e-9)[0]]
         starts = [*basis, *([int(i)] for i in rng.choice(n, size=min(n, 4), replace=False))]
         if time.perf_counter() < heuristic_until and sum(grow(s, pi) for s in starts) > 0:
