@@ -312,11 +312,19 @@ class ScipPricer:
     stats: dict[str, float] = field(
         default_factory=lambda: {"mip_solves": 0, "fractional_cuts": 0, "integral_cuts": 0, "nodes": 0})
     last_status: str = ""  # SCIP's status of the last solve
+    last_bound: float = float("inf")  # SCIP's dual bound at the end of the last solve (prize units)
     separation: str = "tree"  # fractional subtour cuts: "tree" (Gomory-Hu, the most violated) or "roots"
+    # how w_S = [the path holds >= 2 of S] is bounded from below: "pairs" (w >= y_a + y_b - 1 for each
+    # pair of S), "hull" (also 2 w >= y_a + y_b + y_c - 1: with the pairs, the convex hull of w over
+    # binary y, so at y = 1/2 on all three w >= 1/4 where the pairs allow 0) or "edges" (also w >= x_ab:
+    # a path on edge ab holds a and b)
+    penalty_rows: str = "hull"
 
     def __post_init__(self) -> None:
         if self.separation not in ("tree", "roots"):
             raise ValueError(f"Expected separation 'tree' or 'roots', got {self.separation!r}")
+        if self.penalty_rows not in ("pairs", "hull", "edges"):
+            raise ValueError(f"Expected penalty_rows 'pairs', 'hull' or 'edges', got {self.penalty_rows!r}")
 
     def find(self, prize: Sequence[int], threshold: int, seconds: float,
              rules: Rules = NO_RULES, penalties: Sequence[Penalty] = ()) -> tuple[str, list[int] | None]:
@@ -370,13 +378,18 @@ class ScipPricer:
                 m.addCons(y[a] == y[b])
         m.addCons(quicksum(float(local[a, b]) * x[e] for e, (a, b) in enumerate(pairs)) <= self.cap * (1 + 1e-9))
         m.addCons(quicksum(y) >= 3)
-        for e, (triple, q) in enumerate(penalties):  # w_S >= y_a + y_b - 1 for each pair of S: w_S = [|S ∩ path| >= 2]
+        edge_of = {(min(a, b), max(a, b)): e for e, (a, b) in enumerate(pairs)}
+        for e, (triple, q) in enumerate(penalties):  # w_S = [|S ∩ path| >= 2], bounded below (penalty_rows)
             held_here = [pos[v] for v in triple if v in pos]
             if len(held_here) < 2:
                 continue
             w = m.addVar(vtype="C", lb=0.0, ub=1.0, name=f"w{e}", obj=-float(q))
             for a, b in itertools.combinations(held_here, 2):
                 m.addCons(w >= y[a] + y[b] - 1)
+                if self.penalty_rows == "edges" and (min(a, b), max(a, b)) in edge_of:
+                    m.addCons(w >= x[edge_of[min(a, b), max(a, b)]])
+            if len(held_here) == 3 and self.penalty_rows != "pairs":
+                m.addCons(2 * w >= quicksum(y[a] for a in held_here) - 1)
         m.setMaximize()
         m.setObjlimit(threshold - 0.5)  # prize sums are integers: only a column reaching threshold counts
         handler = _Gsec(pairs, x, y, self.separation)
@@ -408,6 +421,7 @@ class ScipPricer:
         self.stats["nodes"] += m.getNNodes()
         status = m.getStatus()
         self.last_status = status
+        self.last_bound = m.getDualbound()
         if found is not None:
             return "FEASIBLE", found
         if any(m.getSolObjVal(sol) >= threshold - 0.5 for sol in m.getSols()):
