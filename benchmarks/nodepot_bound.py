@@ -66,7 +66,7 @@ PRIZE_SCALE = 10**4  # one unit of LP dual in CP-SAT integer prize units (small 
 # more than eil76 K=2's LP margin over 2 (3e-5), so their prizes are finer (integers stay exact in floats)
 FINE_PRIZE_SCALE = 10**8
 SR_VIOLATION = 1e-3  # a subset-row cut enters the LP when the solution exceeds its right-hand side by this
-SR_MAX = 400  # subset-row cuts in one LP at most (each is a variable and three rows in the pricing MIP)
+SR_MAX = 400  # subset-row cuts in one LP at most by default (each is a variable and four rows in the pricing MIP)
 DUAL_ZERO = 1e-12  # a cut's dual at most this is 0: the cut may leave the LP to make room
 CAP_SLACK = 1e-6  # SCIP's feasibility tolerance: a priced column may exceed the cap by this share
 # the certificate's U stays this share below sum(p) / K: a pricer that misses a column by less than
@@ -644,6 +644,18 @@ def covering_lp(a: Matrix, grouped: Sequence[int], cuts: Sequence[tuple[int, int
     return res
 
 
+def strongest_cuts(n: int, cols: Sequence[Sequence[int]], cuts: Sequence[tuple[int, int, int]],
+                   m: int) -> list[tuple[int, int, int]]:
+    """The `m` cuts of largest dual in the covering LP over `cols` with every cut (ties in the given
+    order). Each cut is a variable and rows in the pricing MIP, so a few strong cuts can keep most of
+    the LP's rise at a fraction of the pricing time (eil51 K=3: 40 of 340 cuts)."""
+    if m >= len(cuts):
+        return list(cuts)
+    res = covering_lp(incidence(n, cols), [], cuts)
+    sigma = np.maximum(-np.asarray(res.ineqlin.marginals, dtype=np.float64), 0.0)[n:]
+    return [cuts[i] for i in np.argsort(-sigma, kind="stable")[:m]]
+
+
 def incidence(n: int, cols: Sequence[Sequence[int]]) -> Matrix:
     """The n x len(cols) 0/1 matrix of which column holds which point."""
     a = np.zeros((n, len(cols)))
@@ -655,7 +667,7 @@ def incidence(n: int, cols: Sequence[Sequence[int]]) -> Matrix:
 def lp_bound(dist: Matrix, k: int, cap: float, seconds: float, workers: int = 1, seed: int = 0,
              pricing: str = "scip", heuristic_share: float = 0.5, rules: Rules = NO_RULES,
              pool: Sequence[list[int]] = (), stall_after: int | None = None, sr_cuts: int = 0,
-             cut_pool: Sequence[tuple[int, int, int]] = ()) -> LpResult:
+             cut_pool: Sequence[tuple[int, int, int]] = (), sr_max: int = SR_MAX) -> LpResult:
     """Column generation for the set-covering LP of closed paths <= cap, certified by exact pricing.
 
     With integer prizes p >= 0 and every column's prize sum <= U, k columns cover prize <= k U; so
@@ -665,7 +677,7 @@ def lp_bound(dist: Matrix, k: int, cap: float, seconds: float, workers: int = 1,
     an LP that is still tailing off.
 
     Subset-row cuts (`sr_cuts` > 0: up to that many per round, before each exact pricing call, at
-    most SR_MAX in the LP at once, the cuts of dual 0 leaving to make room; `cut_pool` to start
+    most `sr_max` in the LP at once, the cuts of dual 0 leaving to make room; `cut_pool` to start
     with): for a triple S of points, the sum over columns of
     [|S ∩ c| >= 2] x_c is <= 1 for every partition (only one path can hold two of S's three points).
     With their integer duals q >= 0 a column's value is p(c) - q([|S ∩ c| >= 2]); the paths of a
@@ -745,12 +757,12 @@ def lp_bound(dist: Matrix, k: int, cap: float, seconds: float, workers: int = 1,
             # before each exact call: the LP tails off for hours on eil51 K=3, so the cuts go in as soon
             # as the heuristic runs dry, not at convergence (any LP with valid cuts is as sound)
             found_cuts = separate_sr(a, np.asarray(xs), cuts, sr_cuts)
-            if len(cuts) + len(found_cuts) > SR_MAX:
+            if len(cuts) + len(found_cuts) > sr_max:
                 # room for them: the cuts of dual 0 leave (without them the LP's optimum stays optimal)
                 keep = sigma > DUAL_ZERO
                 dropped += int((~keep).sum())
                 cuts, sigma = [t for t, kept in zip(cuts, keep, strict=True) if kept], sigma[keep]
-                found_cuts = found_cuts[: max(0, SR_MAX - len(cuts))]
+                found_cuts = found_cuts[: max(0, sr_max - len(cuts))]
             if found_cuts:
                 cuts += found_cuts
                 sigma = np.zeros(len(cuts))

@@ -16,14 +16,17 @@ the pricer and terms of the certificate); --strong C chooses the pair by strong 
 candidates (restricted LPs over the column pool); --state DIR starts each case from the columns and
 cuts an earlier run stored there, and stores its own at the end; --heuristic-share F lets the pricing
 heuristic run for that share of a node's time (0.5 by default; 1 for a long run from a state, where
-the heuristic, which counts the cuts' duals, still finds most columns).
+the heuristic, which counts the cuts' duals, still finds most columns); --sr-max N holds at most N
+cuts in one LP (400 by default) and --state-cuts M starts from only the M stored cuts of largest dual.
+Each cut is a variable and four rows of the pricing MIP: eil51 K=3 was proven at the root with 40 cuts
+after 1400 s exact calls with 340 had not converged.
 
 JSON (written after every case): per case the verdict (infeasible / feasible / open), the nodes, each
 closed leaf's rules and certificate, the open nodes left at the time limit, a cover if one was found,
 and provenance.
 
 usage: python benchmarks/nodepot_bp.py [--cases eil51/3,...] [--seconds S] [--jobs J] [--stall-after N]
-           [--strong C] [--sr-cuts M] [--state DIR] [--heuristic-share F]
+           [--strong C] [--sr-cuts M] [--sr-max N] [--state DIR] [--state-cuts M] [--heuristic-share F]
            [--out benchmarks/results/nodepot_bp.json]
 """
 
@@ -43,6 +46,7 @@ import numpy as np
 from nodepot_bound import (
     BEST_KNOWN,
     CAP_SLACK,
+    SR_MAX,
     LpResult,
     covering_lp,
     distances,
@@ -51,6 +55,7 @@ from nodepot_bound import (
     parse_case,
     path_length,
     run_cases,
+    strongest_cuts,
 )
 from op_scip import Rules
 
@@ -169,7 +174,8 @@ def rules_json(rules: Rules) -> Json:
 def branch_and_price(dist: np.ndarray, k: int, cap: float, seconds: float, seed: int = 0,
                      master_seconds: float = 60.0, stall_after: int | None = None, strong: int = 0,
                      sr_cuts: int = 0, start_columns: Sequence[list[int]] = (),
-                     start_cuts: Sequence[tuple[int, int, int]] = (), heuristic_share: float = 0.5) -> TreeResult:
+                     start_cuts: Sequence[tuple[int, int, int]] = (), heuristic_share: float = 0.5,
+                     sr_max: int = SR_MAX) -> TreeResult:
     """Depth first over Ryan-Foster branchings (together first), every node's LP to a certificate or
     to convergence (or, with `stall_after`, to that many exact columns: branching on an LP still
     tailing off is as sound, only the order of work changes); the time limit leaves the nodes not
@@ -178,8 +184,8 @@ def branch_and_price(dist: np.ndarray, k: int, cap: float, seconds: float, seed:
     > 0 every node's LP separates subset-row cuts (lp_bound); they hold for every partition, so every
     node starts from all the cuts found so far. `start_columns` and `start_cuts` (an earlier run's)
     seed the pool: lp_bound keeps only the columns that fit the cap and the node's rules, and any
-    triple is a valid cut. `heuristic_share` is lp_bound's: the share of a node's time the pricing
-    heuristic may run."""
+    triple is a valid cut. `heuristic_share` and `sr_max` are lp_bound's: the share of a node's time
+    the pricing heuristic may run, and the most cuts in one LP."""
     began = time.perf_counter()
     stop = began + seconds
     n = len(dist)
@@ -222,7 +228,7 @@ def branch_and_price(dist: np.ndarray, k: int, cap: float, seconds: float, seed:
         nodes += 1
         depth = max(depth, level)
         lp = lp_bound(dist, k, cap, left, seed=seed + nodes, rules=rules, pool=pool, stall_after=stall_after,
-                      sr_cuts=sr_cuts, cut_pool=cut_pool, heuristic_share=heuristic_share)
+                      sr_cuts=sr_cuts, cut_pool=cut_pool, heuristic_share=heuristic_share, sr_max=sr_max)
         cut_pool[:] = lp.cuts  # the node's LP started from the pool: its cuts hold every one
         for col in lp.cols:
             if frozenset(col) not in seen:
@@ -283,16 +289,21 @@ def load_state(path: Path, name: str, k: int, cap: float) -> tuple[list[list[int
 
 
 def run_case(name: str, k: int, seconds: float, known: Json, stall_after: int | None = None,
-             strong: int = 0, sr_cuts: int = 0, state: Path | None = None, heuristic_share: float = 0.5) -> Json:
+             strong: int = 0, sr_cuts: int = 0, state: Path | None = None, heuristic_share: float = 0.5,
+             sr_max: int = SR_MAX, state_cuts: int | None = None) -> Json:
     """The case's 0.95 target through the tree; a cover found is checked against the cap here. With a
-    `state` directory the tree starts from that case's stored columns and cuts and stores its own."""
+    `state` directory the tree starts from that case's stored columns and cuts (only the `state_cuts`
+    of largest dual, if given) and stores its own."""
     points = nr.nodepot_points(name)
     ids = sorted(points)
     dist = distances(np.array([points[s] for s in ids], dtype=np.float64))
     cap = float(known["target_longest"])
     columns, cuts = load_state(state_file(state, name, k), name, k, cap) if state else ([], [])
+    stored_cuts = len(cuts)
+    if state_cuts is not None:
+        cuts = strongest_cuts(len(ids), columns, cuts, state_cuts)
     tree = branch_and_price(dist, k, cap, seconds, stall_after=stall_after, strong=strong, sr_cuts=sr_cuts,
-                            start_columns=columns, start_cuts=cuts, heuristic_share=heuristic_share)
+                            start_columns=columns, start_cuts=cuts, heuristic_share=heuristic_share, sr_max=sr_max)
     if state:
         state.mkdir(parents=True, exist_ok=True)  # point indices are into the sorted ids, as `dist`
         state_file(state, name, k).write_text(json.dumps(
@@ -314,7 +325,7 @@ def run_case(name: str, k: int, seconds: float, known: Json, stall_after: int | 
             "root_exact_seconds": tree.root.exact_seconds if tree.root else None,
             "root_iterations": tree.root.iterations if tree.root else None,
             "root_cuts": len(tree.root.cuts) if tree.root else None,
-            "started_from": {"columns": len(columns), "cuts": len(cuts)},
+            "started_from": {"columns": len(columns), "cuts": len(cuts), "stored_cuts": stored_cuts},
             "branching_seconds": tree.branching_seconds, "cover": cover, "notes": tree.notes,
             "leaves": tree.closed, "open": [rules_json(r) for r in tree.open_rules], "seconds": tree.seconds}
 
@@ -343,6 +354,10 @@ def main(argv: Sequence[str] | None = None) -> int:
                     help="subset-row cuts per round in every node's LP (default 0: none)")
     ap.add_argument("--state", type=Path, default=None,
                     help="directory of per-case columns and cuts: read at the start, written at the end")
+    ap.add_argument("--sr-max", type=int, default=SR_MAX,
+                    help=f"subset-row cuts in one LP at most (default {SR_MAX})")
+    ap.add_argument("--state-cuts", type=int, default=None,
+                    help="start from only this many of the state's cuts, those of largest dual (default: all)")
     ap.add_argument("--heuristic-share", type=float, default=0.5,
                     help="share of each node's time the pricing heuristic may run (default 0.5)")
     ap.add_argument("--out", type=Path, default=DEFAULT_OUT)
@@ -358,6 +373,11 @@ def main(argv: Sequence[str] | None = None) -> int:
         ap.error(f"Expected --strong >= 0, got {args.strong}")
     if args.sr_cuts < 0:
         ap.error(f"Expected --sr-cuts >= 0, got {args.sr_cuts}")
+    if args.sr_max < 1:
+        ap.error(f"Expected --sr-max >= 1, got {args.sr_max}")
+    if args.state_cuts is not None and (args.state_cuts < 0 or args.state is None):
+        ap.error(f"Expected --state-cuts >= 0 with --state, got {args.state_cuts}"
+                 f"{'' if args.state is not None else ' without --state'}")
     if not 0 <= args.heuristic_share <= 1:
         ap.error(f"Expected --heuristic-share in [0, 1], got {args.heuristic_share}")
     cases = [parse_case(c) for c in args.cases.split(",") if c]
@@ -367,9 +387,11 @@ def main(argv: Sequence[str] | None = None) -> int:
             ap.error(f"Expected a case of {args.best_known.name}, got {case[0]}/{case[1]}")
     doc: Json = {"bench": "nodepot_bp", **provenance(args_list), "seconds_per_case": args.seconds,
                  "stall_after": args.stall_after, "strong": args.strong, "sr_cuts": args.sr_cuts,
-                 "heuristic_share": args.heuristic_share, "cases": []}
+                 "heuristic_share": args.heuristic_share, "sr_max": args.sr_max, "state_cuts": args.state_cuts,
+                 "cases": []}
     run_cases(cases, lambda c: (run_case, *c, args.seconds, known[c], args.stall_after, args.strong, args.sr_cuts,
-                                      args.state, args.heuristic_share), args.jobs, doc, args.out,
+                                      args.state, args.heuristic_share, args.sr_max, args.state_cuts),
+              args.jobs, doc, args.out,
               lambda row: (f"{row['instance']} K={row['k']}: {row['verdict']} after {row['nodes']} nodes "
                            f"({row['closed_leaves']} closed, {row['open_nodes']} open), root LP "
                            f"{row['root_lp_value']}; {row['seconds']:.0f} s"))

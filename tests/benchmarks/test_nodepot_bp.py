@@ -97,13 +97,21 @@ def test_scip_pricing_under_rules_and_cut_penalties_finds_the_best_legal_column(
         return sum(prize[i] for i in c) - sum(q for t, q in penalties if len(set(t) & set(c)) >= 2)
 
     best = max((value(c) for c in multi), default=0)
-    pricer = ScipPricer(dist, cap)
+    pricer = ScipPricer(dist, cap, penalty_rows=data.draw(st.sampled_from(["pairs", "hull", "edges"])))
     assert pricer.find(prize, best + 1, 10.0, rules, penalties)[0] == "INFEASIBLE"
     if best > 0:
         status, tour = pricer.find(prize, best, 10.0, rules, penalties)
         assert status == "FEASIBLE" and tour is not None
         assert rules.legal(tour) and value(tour) >= best
         assert nb.path_length(dist, tour) <= cap * (1 + nb.CAP_SLACK)
+
+
+def test_the_scip_pricer_refuses_an_unknown_option() -> None:
+    dist = dist_of([(0.0, 0.0), (1.0, 0.0), (0.0, 1.0)])
+    with pytest.raises(ValueError, match="penalty_rows 'pairs', 'hull' or 'edges', got 'all'"):
+        ScipPricer(dist, 10.0, penalty_rows="all")
+    with pytest.raises(ValueError, match="separation 'tree' or 'roots', got 'flow'"):
+        ScipPricer(dist, 10.0, separation="flow")
 
 
 def test_subset_row_separation_is_every_violated_triple() -> None:
@@ -144,13 +152,12 @@ def test_subset_row_cuts_keep_the_lp_exact_and_the_certificate_true(
         assert got.proven and got.cuts
 
 
-def test_cuts_of_dual_zero_make_room_and_the_lp_stays_exact(monkeypatch: pytest.MonkeyPatch) -> None:
-    monkeypatch.setattr(nb, "SR_MAX", 2)  # two cuts at once: the later ones need the room
+def test_cuts_of_dual_zero_make_room_and_the_lp_stays_exact() -> None:
     dropped = 0
     for xy, k, factor in [(GAP9, 3, 0.995), (BRANCHING9, 3, 0.999), (RANDOM8, 3, 1.02)]:
         dist = dist_of(xy)
         cap = brute_force(dist, k) * factor
-        got = nb.lp_bound(dist, k, cap, seconds=60.0, sr_cuts=10)
+        got = nb.lp_bound(dist, k, cap, seconds=60.0, sr_cuts=10, sr_max=2)  # the later cuts need the room
         assert got.ended in ("converged", "proven") and len(got.cuts) <= 2
         if got.proven:
             check_certificate(dist, cap, Rules(), k, got.prize, got.upper, got.cuts, got.cut_prize)
@@ -162,9 +169,27 @@ def test_cuts_of_dual_zero_make_room_and_the_lp_stays_exact(monkeypatch: pytest.
     dist = dist_of(GAP9)
     cap = brute_force(dist, 3) * 1.01
     pool = list(itertools.combinations(range(5), 3))
-    got = nb.lp_bound(dist, 3, cap, seconds=60.0, sr_cuts=10, cut_pool=pool)
+    got = nb.lp_bound(dist, 3, cap, seconds=60.0, sr_cuts=10, cut_pool=pool, sr_max=2)
     assert got.ended == "converged"
     assert got.lp_value == pytest.approx(enumerated_lp(dist, cap, Rules(), got.cuts), abs=1e-6)
+
+
+def test_the_strongest_cuts_are_those_of_largest_dual_and_keep_the_lp() -> None:
+    dist = dist_of(GAP9)
+    cap = brute_force(dist, 3) * 1.01
+    got = nb.lp_bound(dist, 3, cap, seconds=60.0, sr_cuts=10, cut_pool=list(itertools.combinations(range(6), 3)))
+    a = nb.incidence(len(dist), got.cols)
+    res = nb.covering_lp(a, [], got.cuts)
+    sigma = np.maximum(-np.asarray(res.ineqlin.marginals), 0.0)[len(dist):]
+    positive = int((sigma > 1e-12).sum())
+    assert 0 < positive < len(got.cuts)  # some cuts bind, some do not
+    strongest = nb.strongest_cuts(len(dist), got.cols, got.cuts, positive)
+    assert len(strongest) == positive and set(strongest) <= set(got.cuts)
+    assert min(sigma[got.cuts.index(t)] for t in strongest) >= max(
+        sigma[i] for i, t in enumerate(got.cuts) if t not in strongest)
+    # without the cuts of dual 0 the restricted LP keeps its optimum
+    assert nb.covering_lp(a, [], strongest).fun == pytest.approx(res.fun, abs=1e-9)
+    assert nb.strongest_cuts(len(dist), got.cols, got.cuts, len(got.cuts)) == got.cuts
 
 
 def check_certificate(dist: nb.Matrix, cap: float, rules: Rules, k: int, prize: list[int], upper: int,
@@ -353,11 +378,18 @@ def test_a_run_resumes_from_the_state_an_earlier_run_stored(tmp_path: Path) -> N
     assert bp.main(args) == 0
     first = json.loads(out.read_text())["cases"][0]
     stored = json.loads((state / "eil51-3.json").read_text())
-    assert first["started_from"] == {"columns": 0, "cuts": 0} and len(stored["columns"]) == first["columns"]
+    assert first["started_from"] == {"columns": 0, "cuts": 0, "stored_cuts": 0}
+    assert len(stored["columns"]) == first["columns"]
     assert bp.main(args) == 0
     second = json.loads(out.read_text())["cases"][0]
-    assert second["started_from"] == {"columns": len(stored["columns"]), "cuts": len(stored["cuts"])}
+    assert second["started_from"] == {"columns": len(stored["columns"]), "cuts": len(stored["cuts"]),
+                                      "stored_cuts": len(stored["cuts"])}
     assert second["columns"] >= first["columns"]  # the second run starts from every column of the first
+    stored = json.loads((state / "eil51-3.json").read_text())
+    assert bp.main([*args, "--state-cuts", "1"]) == 0  # only the strongest stored cut
+    third = json.loads(out.read_text())["cases"][0]
+    assert third["started_from"] == {"columns": len(stored["columns"]), "cuts": min(1, len(stored["cuts"])),
+                                     "stored_cuts": len(stored["cuts"])}
     stored["target_longest"] += 1.0
     (state / "eil51-3.json").write_text(json.dumps(stored))
     with pytest.raises(ValueError, match="Expected a state of eil51/3"):
@@ -374,7 +406,7 @@ def test_the_command_writes_a_row_per_case_and_refuses_bad_flags(tmp_path: Path)
     assert row["verdict"] != "infeasible" or row["closed_leaves"] >= 1
     assert doc["command"].startswith("python benchmarks/nodepot_bp.py")
     for bad in (["--seconds", "0"], ["--jobs", "0"], ["--stall-after", "0"], ["--strong", "-1"], ["--sr-cuts", "-1"],
-                ["--heuristic-share", "2"], ["--cases", "nowhere/2"]):
+                ["--heuristic-share", "2"], ["--cases", "nowhere/2"], ["--sr-max", "0"], ["--state-cuts", "3"]):
         with pytest.raises(SystemExit) as exc:
             bp.main([*bad, "--out", str(out)])
         assert exc.value.code == 2
