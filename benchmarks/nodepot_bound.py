@@ -70,8 +70,10 @@ SR_MAX = 400  # subset-row cuts in one LP at most by default (each is a variable
 DUAL_ZERO = 1e-12  # a cut's dual at most this is 0: the cut may leave the LP to make room
 CAP_SLACK = 1e-6  # SCIP's feasibility tolerance: a priced column may exceed the cap by this share
 # the certificate's U stays this share below sum(p) / K: a pricer that misses a column by less than
-# that (floating-point MIP, tolerances ~1e-7) cannot turn a feasible cap into a "proof"
-SAFETY = 1e-6
+# that (floating-point MIP, tolerances ~1e-7 per variable, summed over a path's ~20 points) cannot
+# turn a feasible cap into a "proof". A proof at the target has exactly this margin: at 1e-6 it was
+# 100 prize units of 1e8, too near SCIP's tolerances
+SAFETY = 1e-5
 EPS = 1e-7  # a column must beat reduced cost 0 by this much to enter the LP
 
 Json = dict[str, Any]
