@@ -319,6 +319,7 @@ class ScipPricer:
     # binary y, so at y = 1/2 on all three w >= 1/4 where the pairs allow 0) or "edges" (also w >= x_ab:
     # a path on edge ab holds a and b)
     penalty_rows: str = "hull"
+    settings: dict[str, float] = field(default_factory=dict)  # SCIP parameters, e.g. tighter numerics/*
 
     def __post_init__(self) -> None:
         if self.separation not in ("tree", "roots"):
@@ -359,6 +360,8 @@ class ScipPricer:
         m.setParam("limits/solutions", 1)  # one column reaching the threshold is all the LP needs
         m.setParam("randomization/randomseedshift", 0)
         m.setIntParam("parallel/maxnthreads", 1)
+        for name, setting in self.settings.items():
+            m.setParam(name, setting)
         y = [m.addVar(vtype="B", name=f"y{a}", obj=float(p[nodes[a]])) for a in range(nv)]
         x = [m.addVar(vtype="B", name=f"x{a}_{b}") for a, b in pairs]
         inc: list[list[Any]] = [[] for _ in range(nv)]

@@ -20,6 +20,7 @@ pytest.importorskip("pyscipopt")
 import nodepot_bound as nb  # after the skips: CP-SAT and SCIP are [bench] extras
 import nodepot_bp as bp
 import nodepot_reference as nr
+import nodepot_verify as nv
 from op_scip import Rules, ScipPricer
 
 from tests.benchmarks.test_nodepot_bound import (
@@ -58,10 +59,6 @@ def point_sets(n: int, count: int) -> st.SearchStrategy[list[list[int]]]:
     """`count` non-empty sorted sets of points 0..n-1 (columns, not necessarily short enough)."""
     one = st.lists(st.integers(0, n - 1), min_size=1, max_size=n).map(lambda v: sorted(set(v)))
     return st.lists(one, min_size=count, max_size=count)
-
-
-def leaf_rules(leaf: dict[str, list[list[int]]]) -> Rules:
-    return Rules(tuple(frozenset(g) for g in leaf["together"]), frozenset((a, b) for a, b in leaf["apart"]))
 
 
 @settings(max_examples=60, deadline=None)
@@ -251,7 +248,7 @@ def check_cover(dist: nb.Matrix, cover: list[list[int]], k: int, cap: float) -> 
 def check_leaves(dist: nb.Matrix, tree: bp.TreeResult, k: int, cap: float) -> None:
     """Every closed leaf's certificate against an enumeration of that leaf's legal columns."""
     for leaf in tree.closed:
-        check_certificate(dist, cap, leaf_rules(leaf), k, leaf["prize"], leaf["upper"], leaf["cuts"],
+        check_certificate(dist, cap, nv.leaf_rules(leaf), k, leaf["prize"], leaf["upper"], leaf["cuts"],
                           leaf["cut_prize"])
 
 
@@ -295,6 +292,36 @@ def test_branch_and_price_proves_a_cap_the_root_lp_cannot(stall_after: int | Non
     tree = bp.branch_and_price(dist, 3, cap, seconds=60.0, stall_after=stall_after, strong=strong)
     assert tree.verdict == "infeasible" and tree.nodes > 1 and len(tree.closed) > 1
     check_leaves(dist, tree, 3, cap)
+
+
+def test_the_stricter_second_solve_confirms_true_leaves_and_refuses_forged_ones() -> None:
+    dist = dist_of(GAP9)
+    cap = brute_force(dist, 3) * 0.995
+    tree = bp.branch_and_price(dist, 3, cap, seconds=60.0, sr_cuts=10)
+    assert tree.verdict == "infeasible" and tree.closed
+    for leaf in tree.closed:
+        assert nv.verify_leaf(dist, 3, cap, leaf, 30.0)["verdict"] == "verified"
+
+    # forged: every point worth 10 and U one below the largest legal path's worth, so that the
+    # arithmetic holds (K = 1) and the second solve finds the path
+    most = max(len(c) for c in columns(dist, cap))
+    forged_leaf = {"depth": 0, "together": [], "apart": [], "prize": [10] * len(dist), "cuts": [], "cut_prize": []}
+    forged = nv.verify_leaf(dist, 1, cap, {**forged_leaf, "upper": 10 * most - 1}, 30.0)
+    assert (forged["verdict"], forged["status"]) == ("refused", "FEASIBLE") and len(forged["path"]) == most
+    low = nv.verify_leaf(dist, 1, cap, {**forged_leaf, "upper": 9}, 30.0)
+    assert (low["verdict"], low["status"]) == ("refused", "a one-point column beats U")
+    leaf = tree.closed[0]
+    too_high = nv.verify_leaf(dist, 3, cap, {**leaf, "upper": sum(leaf["prize"])}, 30.0)
+    assert (too_high["verdict"], too_high["status"]) == ("refused", "bad arithmetic")
+
+
+def test_the_verify_command_refuses_bad_input(tmp_path: Path) -> None:
+    out = tmp_path / "v.json"
+    for bad in (["--seconds", "0"], ["--bp", str(tmp_path / "missing.json")]):
+        with pytest.raises(SystemExit) as exc:
+            nv.main([*bad, "--out", str(out)])
+        assert exc.value.code == 2
+    assert not out.exists()
 
 
 def test_the_integer_master_finds_a_cover_among_the_columns() -> None:

@@ -1,0 +1,112 @@
+"""Re-check the certificates of nodepot_bp.py's closed leaves with a second, stricter SCIP solve.
+
+A leaf's certificate is integer prizes p, subset-row cut duals q and a bound U with
+sum(p) - sum(q) > K U, and the claim that no legal closed path <= T is worth more than U (its prize
+sum less q of every cut it holds two points of). The arithmetic is exact; the claim is SCIP's, a
+floating-point proof. This re-runs that claim independently of the run that made it: a fresh model
+with the other linearisation of the cut penalties ("pairs": w >= y_a + y_b - 1 only, where the run
+used the convex hull) and numerics a hundred times tighter than SCIP's defaults (feasibility 1e-8,
+dual feasibility 1e-9), asking for a path worth U + 1. INFEASIBLE confirms the leaf; FEASIBLE
+(a path the run missed) or UNKNOWN (the time limit) does not. Also checked: the sum, and that no
+one-point column beats U (the pricer only answers for paths of two or more points).
+
+JSON: per leaf its rules, the arithmetic margin, the status and the solve's time and nodes.
+
+usage: python benchmarks/nodepot_verify.py [--bp benchmarks/results/nodepot_bp_sr40.json]
+           [--seconds S] [--out benchmarks/results/nodepot_verify.json]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import nodepot_reference as nr
+import numpy as np
+from nodepot_bound import distances
+from op_scip import Rules, ScipPricer
+
+BENCH = Path(__file__).resolve().parent
+DEFAULT_BP = BENCH / "results" / "nodepot_bp_sr40.json"
+DEFAULT_OUT = BENCH / "results" / "nodepot_verify.json"
+STRICT = {"numerics/feastol": 1e-8, "numerics/dualfeastol": 1e-9}
+
+Json = dict[str, Any]
+
+
+def leaf_rules(leaf: Json) -> Rules:
+    """The Rules of a leaf as nodepot_bp.rules_json wrote them."""
+    return Rules(tuple(sorted((frozenset(g) for g in leaf["together"]), key=min)),
+                 frozenset((min(i, j), max(i, j)) for i, j in leaf["apart"]))
+
+
+def verify_leaf(dist: np.ndarray, k: int, cap: float, leaf: Json, seconds: float) -> Json:
+    """One leaf's certificate re-checked: 'verified', or why not."""
+    prize, upper, cut_prize = list(leaf["prize"]), int(leaf["upper"]), list(leaf["cut_prize"])
+    cuts = [(int(a), int(b), int(c)) for a, b, c in leaf["cuts"]]
+    rules = leaf_rules(leaf)
+    margin = sum(prize) - sum(cut_prize) - k * upper
+    row: Json = {"depth": leaf["depth"], "together": leaf["together"], "apart": leaf["apart"],
+                 "upper": upper, "margin_units": margin, "margin_share": margin / max(1, k * upper)}
+    singles = [prize[i] for i in range(len(prize)) if len(rules.group(i)) == 1]
+    if margin <= 0 or len(cuts) != len(cut_prize) or min(cut_prize, default=0) < 0:
+        return {**row, "status": "bad arithmetic", "verdict": "refused"}
+    if max(singles, default=0) > upper:
+        return {**row, "status": "a one-point column beats U", "verdict": "refused"}
+    pricer = ScipPricer(dist, cap, penalty_rows="pairs", settings=dict(STRICT))
+    began = time.perf_counter()
+    status, tour = pricer.find(prize, upper + 1, seconds, rules, list(zip(cuts, cut_prize, strict=True)))
+    row.update(status=status, seconds=time.perf_counter() - began, nodes=pricer.stats["nodes"],
+               scip_status=pricer.last_status, path=tour)
+    return {**row, "verdict": "verified" if status == "INFEASIBLE" else "refused"}
+
+
+def verify(doc: Json, seconds: float) -> list[Json]:
+    """Every closed leaf of every case in a nodepot_bp JSON."""
+    out: list[Json] = []
+    for case in doc["cases"]:
+        points = nr.nodepot_points(case["instance"])
+        ids = sorted(points)
+        dist = distances(np.array([points[s] for s in ids], dtype=np.float64))
+        leaves = [verify_leaf(dist, int(case["k"]), float(case["target_longest"]), leaf, seconds)
+                  for leaf in case["leaves"]]
+        out.append({"instance": case["instance"], "k": case["k"], "target_longest": case["target_longest"],
+                    "run_verdict": case["verdict"], "leaves": leaves,
+                    "all_verified": bool(leaves) and all(v["verdict"] == "verified" for v in leaves)})
+    return out
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Parse flags, re-check every leaf, write the JSON and print one line per case."""
+    args_list = list(sys.argv[1:] if argv is None else argv)
+    ap = argparse.ArgumentParser(description=(__doc__ or "").splitlines()[0])
+    ap.add_argument("--bp", type=Path, default=DEFAULT_BP, help="a nodepot_bp.py JSON")
+    ap.add_argument("--seconds", type=float, default=3600.0, help="time per leaf")
+    ap.add_argument("--out", type=Path, default=DEFAULT_OUT)
+    args = ap.parse_args(args_list)
+    if args.seconds <= 0:
+        ap.error(f"Expected --seconds > 0, got {args.seconds}")
+    try:
+        doc = json.loads(args.bp.read_text())
+        cases = doc["cases"]
+    except (OSError, ValueError, KeyError) as exc:
+        ap.error(f"Expected a nodepot_bp JSON at {args.bp}: {exc}")
+    result = {"bench": "nodepot_verify", **nr.provenance(args_list, "benchmarks/nodepot_verify.py",
+                                                          ("benchmarks/nodepot_verify.py", "benchmarks/op_scip.py")),
+              "source": str(args.bp), "source_commit": doc.get("commit"), "settings": STRICT,
+              "seconds_per_leaf": args.seconds, "cases": verify({**doc, "cases": cases}, args.seconds)}
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    args.out.write_text(json.dumps(result, indent=1) + "\n")
+    for case in result["cases"]:
+        done = sum(v["verdict"] == "verified" for v in case["leaves"])
+        print(f"{case['instance']} K={case['k']}: {done} of {len(case['leaves'])} leaves verified")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
