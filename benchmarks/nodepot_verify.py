@@ -13,7 +13,7 @@ one-point column beats U (the pricer only answers for paths of two or more point
 JSON: per leaf its rules, the arithmetic margin, the status and the solve's time and nodes.
 
 usage: python benchmarks/nodepot_verify.py [--bp benchmarks/results/nodepot_bp_sr40.json]
-           [--seconds S] [--out benchmarks/results/nodepot_verify.json]
+           [--cases eil51/3,...] [--seconds S] [--out benchmarks/results/nodepot_verify.json]
 """
 
 from __future__ import annotations
@@ -28,7 +28,7 @@ from typing import Any
 
 import nodepot_reference as nr
 import numpy as np
-from nodepot_bound import distances
+from nodepot_bound import distances, parse_case
 from op_scip import Rules, ScipPricer
 
 BENCH = Path(__file__).resolve().parent
@@ -66,10 +66,12 @@ def verify_leaf(dist: np.ndarray, k: int, cap: float, leaf: Json, seconds: float
     return {**row, "verdict": "verified" if status == "INFEASIBLE" else "refused"}
 
 
-def verify(doc: Json, seconds: float) -> list[Json]:
-    """Every closed leaf of every case in a nodepot_bp JSON."""
+def verify(doc: Json, seconds: float, only: Sequence[tuple[str, int]] = ()) -> list[Json]:
+    """Every closed leaf of every case in a nodepot_bp JSON (of the cases in `only`, if given)."""
     out: list[Json] = []
     for case in doc["cases"]:
+        if only and (case["instance"], int(case["k"])) not in only:
+            continue
         points = nr.nodepot_points(case["instance"])
         ids = sorted(points)
         dist = distances(np.array([points[s] for s in ids], dtype=np.float64))
@@ -86,6 +88,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     args_list = list(sys.argv[1:] if argv is None else argv)
     ap = argparse.ArgumentParser(description=(__doc__ or "").splitlines()[0])
     ap.add_argument("--bp", type=Path, default=DEFAULT_BP, help="a nodepot_bp.py JSON")
+    ap.add_argument("--cases", default="", help="comma-separated NAME/K (default: every case in the JSON)")
     ap.add_argument("--seconds", type=float, default=3600.0, help="time per leaf")
     ap.add_argument("--out", type=Path, default=DEFAULT_OUT)
     args = ap.parse_args(args_list)
@@ -96,10 +99,15 @@ def main(argv: Sequence[str] | None = None) -> int:
         cases = doc["cases"]
     except (OSError, ValueError, KeyError) as exc:
         ap.error(f"Expected a nodepot_bp JSON at {args.bp}: {exc}")
+    only = [parse_case(c) for c in args.cases.split(",") if c]
+    present = {(c["instance"], int(c["k"])) for c in cases}
+    for case in only:
+        if case not in present:
+            ap.error(f"Expected a case of {args.bp.name}, got {case[0]}/{case[1]}")
     result = {"bench": "nodepot_verify", **nr.provenance(args_list, "benchmarks/nodepot_verify.py",
                                                           ("benchmarks/nodepot_verify.py", "benchmarks/op_scip.py")),
               "source": str(args.bp), "source_commit": doc.get("commit"), "settings": STRICT,
-              "seconds_per_leaf": args.seconds, "cases": verify({**doc, "cases": cases}, args.seconds)}
+              "seconds_per_leaf": args.seconds, "cases": verify({**doc, "cases": cases}, args.seconds, only)}
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text(json.dumps(result, indent=1) + "\n")
     for case in result["cases"]:

@@ -317,7 +317,7 @@ def test_the_stricter_second_solve_confirms_true_leaves_and_refuses_forged_ones(
 
 def test_the_verify_command_refuses_bad_input(tmp_path: Path) -> None:
     out = tmp_path / "v.json"
-    for bad in (["--seconds", "0"], ["--bp", str(tmp_path / "missing.json")]):
+    for bad in (["--seconds", "0"], ["--bp", str(tmp_path / "missing.json")], ["--cases", "nowhere/2"]):
         with pytest.raises(SystemExit) as exc:
             nv.main([*bad, "--out", str(out)])
         assert exc.value.code == 2
