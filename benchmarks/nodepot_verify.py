@@ -1,5 +1,7 @@
 """Re-check the certificates of nodepot_bp.py's closed leaves with a second, stricter SCIP solve.
 
+(Also those of nodepot_bound.py's proven LP attempts: one per cap, no cuts, no branching rules.)
+
 A leaf's certificate is integer prizes p, subset-row cut duals q and a bound U with
 sum(p) - sum(q) > K U, and the claim that no legal closed path <= T is worth more than U (its prize
 sum less q of every cut it holds two points of). The arithmetic is exact; the claim is SCIP's, a
@@ -10,7 +12,7 @@ dual feasibility 1e-9), asking for a path worth U + 1. INFEASIBLE confirms the l
 (a path the run missed) or UNKNOWN (the time limit) does not. Also checked: the sum, and that no
 one-point column beats U (the pricer only answers for paths of two or more points).
 
-JSON: per leaf its rules, the arithmetic margin, the status and the solve's time and nodes.
+JSON: per leaf its cap, rules, the arithmetic margin, the status and the solve's time and nodes.
 
 usage: python benchmarks/nodepot_verify.py [--bp benchmarks/results/nodepot_bp_sr40.json]
            [--cases eil51/3,...] [--seconds S] [--out benchmarks/results/nodepot_verify.json]
@@ -66,8 +68,19 @@ def verify_leaf(dist: np.ndarray, k: int, cap: float, leaf: Json, seconds: float
     return {**row, "verdict": "verified" if status == "INFEASIBLE" else "refused"}
 
 
+def certificates(case: Json, bench: str) -> list[tuple[float, Json]]:
+    """A case's certificates as (cap, leaf): nodepot_bp's closed leaves (at the target), or
+    nodepot_bound's proven LP attempts (one per cap it proved: no cuts, no rules)."""
+    if bench == "nodepot_bp":
+        return [(float(case["target_longest"]), leaf) for leaf in case["leaves"]]
+    return [(float(a["cap"]), {"depth": 0, "together": [], "apart": [], "prize": a["lp"]["certificate_prize"],
+                               "upper": a["lp"]["certificate_upper"], "cuts": [], "cut_prize": []})
+            for a in case["attempts"] if a.get("lp") and a["lp"].get("proven")]
+
+
 def verify(doc: Json, seconds: float, only: Sequence[tuple[str, int]] = ()) -> list[Json]:
-    """Every closed leaf of every case in a nodepot_bp JSON (of the cases in `only`, if given)."""
+    """Every certificate of every case in a nodepot_bp or nodepot_bound JSON (of the cases in
+    `only`, if given)."""
     out: list[Json] = []
     for case in doc["cases"]:
         if only and (case["instance"], int(case["k"])) not in only:
@@ -75,10 +88,10 @@ def verify(doc: Json, seconds: float, only: Sequence[tuple[str, int]] = ()) -> l
         points = nr.nodepot_points(case["instance"])
         ids = sorted(points)
         dist = distances(np.array([points[s] for s in ids], dtype=np.float64))
-        leaves = [verify_leaf(dist, int(case["k"]), float(case["target_longest"]), leaf, seconds)
-                  for leaf in case["leaves"]]
+        leaves = [{"cap": cap, **verify_leaf(dist, int(case["k"]), cap, leaf, seconds)}
+                  for cap, leaf in certificates(case, doc["bench"])]
         out.append({"instance": case["instance"], "k": case["k"], "target_longest": case["target_longest"],
-                    "run_verdict": case["verdict"], "leaves": leaves,
+                    "leaves": leaves,
                     "all_verified": bool(leaves) and all(v["verdict"] == "verified" for v in leaves)})
     return out
 
@@ -87,7 +100,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     """Parse flags, re-check every leaf, write the JSON and print one line per case."""
     args_list = list(sys.argv[1:] if argv is None else argv)
     ap = argparse.ArgumentParser(description=(__doc__ or "").splitlines()[0])
-    ap.add_argument("--bp", type=Path, default=DEFAULT_BP, help="a nodepot_bp.py JSON")
+    ap.add_argument("--bp", type=Path, default=DEFAULT_BP, help="a nodepot_bp.py or nodepot_bound.py JSON")
     ap.add_argument("--cases", default="", help="comma-separated NAME/K (default: every case in the JSON)")
     ap.add_argument("--seconds", type=float, default=3600.0, help="time per leaf")
     ap.add_argument("--out", type=Path, default=DEFAULT_OUT)
@@ -97,8 +110,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     try:
         doc = json.loads(args.bp.read_text())
         cases = doc["cases"]
+        if doc["bench"] not in ("nodepot_bp", "nodepot_bound"):
+            raise ValueError(f"bench {doc['bench']!r}")
     except (OSError, ValueError, KeyError) as exc:
-        ap.error(f"Expected a nodepot_bp JSON at {args.bp}: {exc}")
+        ap.error(f"Expected a nodepot_bp or nodepot_bound JSON at {args.bp}: {exc}")
     only = [parse_case(c) for c in args.cases.split(",") if c]
     present = {(c["instance"], int(c["k"])) for c in cases}
     for case in only:
@@ -112,7 +127,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     args.out.write_text(json.dumps(result, indent=1) + "\n")
     for case in result["cases"]:
         done = sum(v["verdict"] == "verified" for v in case["leaves"])
-        print(f"{case['instance']} K={case['k']}: {done} of {len(case['leaves'])} leaves verified")
+        print(f"{case['instance']} K={case['k']}: {done} of {len(case['leaves'])} certificates verified")
     return 0
 
 

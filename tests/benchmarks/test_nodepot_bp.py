@@ -315,6 +315,16 @@ def test_the_stricter_second_solve_confirms_true_leaves_and_refuses_forged_ones(
     assert (too_high["verdict"], too_high["status"]) == ("refused", "bad arithmetic")
 
 
+def test_the_certificates_of_both_jsons_are_read_at_their_caps() -> None:
+    leaf = {"depth": 1, "together": [[0, 1]], "apart": [], "prize": [1, 2], "upper": 1, "cuts": [], "cut_prize": []}
+    assert nv.certificates({"target_longest": 9.0, "leaves": [leaf]}, "nodepot_bp") == [(9.0, leaf)]
+    proven = {"cap": 7.0, "lp": {"proven": True, "certificate_prize": [3, 4], "certificate_upper": 3}}
+    unproven = {"cap": 8.0, "lp": {"proven": False, "certificate_prize": None, "certificate_upper": None}}
+    (cap, got), = nv.certificates({"target_longest": 8.0, "attempts": [unproven, proven, {"cap": 6.0, "lp": None}]},
+                                  "nodepot_bound")
+    assert cap == 7.0 and (got["prize"], got["upper"], got["cuts"], got["together"]) == ([3, 4], 3, [], [])
+
+
 def test_the_verify_command_refuses_bad_input(tmp_path: Path) -> None:
     out = tmp_path / "v.json"
     for bad in (["--seconds", "0"], ["--bp", str(tmp_path / "missing.json")], ["--cases", "nowhere/2"]):
