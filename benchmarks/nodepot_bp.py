@@ -18,8 +18,8 @@ cuts an earlier run stored there, and stores its own at the end; --heuristic-sha
 heuristic run for that share of a node's time (0.5 by default; 1 for a long run from a state, where
 the heuristic, which counts the cuts' duals, still finds most columns); --sr-max N holds at most N
 cuts in one LP (400 by default) and --state-cuts M starts from only the M stored cuts of largest dual.
-Each cut is a variable and four rows of the pricing MIP: eil51 K=3 was proven at the root with 40 cuts
-after 1400 s exact calls with 340 had not converged.
+Each cut is a variable and four rows of the pricing MIP: eil51 K=3 and berlin52 K=3 were proven at the
+root with 40 cuts, where with 340-400 an exact call took up to 1400 s and the LP never converged.
 
 JSON (written after every case): per case the verdict (infeasible / feasible / open), the nodes, each
 closed leaf's rules and certificate, the open nodes left at the time limit, a cover if one was found,

@@ -317,7 +317,7 @@ class ScipPricer:
     # how w_S = [the path holds >= 2 of S] is bounded from below: "pairs" (w >= y_a + y_b - 1 for each
     # pair of S), "hull" (also 2 w >= y_a + y_b + y_c - 1: with the pairs, the convex hull of w over
     # binary y, so at y = 1/2 on all three w >= 1/4 where the pairs allow 0) or "edges" (also w >= x_ab:
-    # a path on edge ab holds a and b)
+    # a path on edge ab holds a and b; exact too, not yet timed against "hull")
     penalty_rows: str = "hull"
     settings: dict[str, float] = field(default_factory=dict)  # SCIP parameters, e.g. tighter numerics/*
 
