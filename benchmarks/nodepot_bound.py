@@ -87,6 +87,16 @@ def distances(xy: NDArray[np.float64]) -> Matrix:
     return out
 
 
+def instance_distances(name: str) -> tuple[list[str], Matrix]:
+    """A real instance's point ids, sorted (every state, certificate and cover indexes points so),
+    and their distance matrix."""
+    import nodepot_reference as nr  # the instance exactly as the reference search reads it
+
+    points = nr.nodepot_points(name)
+    ids = sorted(points)
+    return ids, distances(np.array([points[s] for s in ids], dtype=np.float64))
+
+
 def path_length(dist: Matrix, tour: Sequence[int]) -> float:
     """The model's closed path length: 0 for <= 1 point, 2 d(a, b) for two, else the cycle."""
     if len(tour) < 2:
@@ -851,12 +861,8 @@ def run_case(name: str, k: int, seconds: float, known: Json, workers: int = 1, f
              steps: int = 3, mip_share: float = 0.05, pricing: str = "scip") -> Json:
     """One real case: the 0.95 target first; if it is not proven infeasible, bisect between the
     reference's Held-Karp bound and the target for the largest cap this method proves infeasible."""
-    import nodepot_reference as nr  # the instance exactly as the reference search reads it
-
     began = time.perf_counter()
-    points = nr.nodepot_points(name)
-    ids = sorted(points)
-    dist = distances(np.array([points[s] for s in ids], dtype=np.float64))
+    ids, dist = instance_distances(name)
     target = float(known["target_longest"])
     attempts = [bound_case(dist, k, target, seconds * first_share, workers, mip_share, pricing)]
     low, high = float(known["lower_bound"]), target  # the bisection's ends, not claims

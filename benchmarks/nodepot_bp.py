@@ -49,8 +49,8 @@ from nodepot_bound import (
     SR_MAX,
     LpResult,
     covering_lp,
-    distances,
     incidence,
+    instance_distances,
     lp_bound,
     parse_case,
     path_length,
@@ -294,9 +294,7 @@ def run_case(name: str, k: int, seconds: float, known: Json, stall_after: int | 
     """The case's 0.95 target through the tree; a cover found is checked against the cap here. With a
     `state` directory the tree starts from that case's stored columns and cuts (only the `state_cuts`
     of largest dual, if given) and stores its own."""
-    points = nr.nodepot_points(name)
-    ids = sorted(points)
-    dist = distances(np.array([points[s] for s in ids], dtype=np.float64))
+    ids, dist = instance_distances(name)
     cap = float(known["target_longest"])
     columns, cuts = load_state(state_file(state, name, k), name, k, cap) if state else ([], [])
     stored_cuts = len(cuts)

@@ -30,7 +30,7 @@ from typing import Any
 
 import nodepot_reference as nr
 import numpy as np
-from nodepot_bound import distances, parse_case
+from nodepot_bound import instance_distances, parse_case
 from op_scip import Rules, ScipPricer
 
 BENCH = Path(__file__).resolve().parent
@@ -85,9 +85,7 @@ def verify(doc: Json, seconds: float, only: Sequence[tuple[str, int]] = ()) -> l
     for case in doc["cases"]:
         if only and (case["instance"], int(case["k"])) not in only:
             continue
-        points = nr.nodepot_points(case["instance"])
-        ids = sorted(points)
-        dist = distances(np.array([points[s] for s in ids], dtype=np.float64))
+        _, dist = instance_distances(case["instance"])
         leaves = [{"cap": cap, **verify_leaf(dist, int(case["k"]), cap, leaf, seconds)}
                   for cap, leaf in certificates(case, doc["bench"])]
         out.append({"instance": case["instance"], "k": case["k"], "target_longest": case["target_longest"],

@@ -22,7 +22,6 @@ from pathlib import Path
 from typing import Any
 
 import nodepot_bound as nb
-import numpy as np
 import op_scip
 
 BENCH = Path(__file__).resolve().parent
@@ -35,13 +34,10 @@ Json = dict[str, Any]
 
 def case_data(name: str, k: int) -> tuple[nb.Matrix, float]:
     """The distance matrix and the 0.95 target of a case, as nodepot_bound reads them."""
-    import nodepot_reference as nr
-
     known = {(r["instance"], int(r["k"])): r for r in json.loads(nb.BEST_KNOWN.read_text())["cases"]}
     if (name, k) not in known:
         raise ValueError(f"Expected a case of {nb.BEST_KNOWN.name}, got {name}/{k}")
-    points = nr.nodepot_points(name)
-    dist = nb.distances(np.array([points[s] for s in sorted(points)], dtype=np.float64))
+    _, dist = nb.instance_distances(name)
     return dist, float(known[name, k]["target_longest"])
 
 
