@@ -171,6 +171,12 @@ def rules_json(rules: Rules) -> Json:
     return {"together": [sorted(g) for g in rules.groups], "apart": sorted([list(p) for p in rules.apart])}
 
 
+def json_rules(doc: Json) -> Rules:
+    """The Rules that rules_json wrote (a leaf's "together" and "apart")."""
+    return Rules(tuple(sorted((frozenset(g) for g in doc["together"]), key=min)),
+                 frozenset((min(i, j), max(i, j)) for i, j in doc["apart"]))
+
+
 def branch_and_price(dist: np.ndarray, k: int, cap: float, seconds: float, seed: int = 0,
                      master_seconds: float = 60.0, stall_after: int | None = None, strong: int = 0,
                      sr_cuts: int = 0, start_columns: Sequence[list[int]] = (),

@@ -12,7 +12,9 @@ dual feasibility 1e-9), asking for a path worth U + 1. INFEASIBLE confirms the l
 (a path the run missed) or UNKNOWN (the time limit) does not. Also checked: the sum, and that no
 one-point column beats U (the pricer only answers for paths of two or more points).
 
-JSON: per leaf its cap, rules, the arithmetic margin, the status and the solve's time and nodes.
+JSON: per leaf its cap, rules, the arithmetic margin, the status and the solve's time, nodes and
+final dual bound (how far off a re-check that ran out of time was; -1e20, SCIP's minus infinity,
+once proven).
 
 usage: python benchmarks/nodepot_verify.py [--bp benchmarks/results/nodepot_bp_sr40.json]
            [--cases eil51/3,...] [--seconds S] [--out benchmarks/results/nodepot_verify.json]
@@ -31,7 +33,8 @@ from typing import Any
 import nodepot_reference as nr
 import numpy as np
 from nodepot_bound import instance_distances, parse_case
-from op_scip import Rules, ScipPricer
+from nodepot_bp import json_rules
+from op_scip import ScipPricer
 
 BENCH = Path(__file__).resolve().parent
 DEFAULT_BP = BENCH / "results" / "nodepot_bp_sr40.json"
@@ -41,17 +44,11 @@ STRICT = {"numerics/feastol": 1e-8, "numerics/dualfeastol": 1e-9}
 Json = dict[str, Any]
 
 
-def leaf_rules(leaf: Json) -> Rules:
-    """The Rules of a leaf as nodepot_bp.rules_json wrote them."""
-    return Rules(tuple(sorted((frozenset(g) for g in leaf["together"]), key=min)),
-                 frozenset((min(i, j), max(i, j)) for i, j in leaf["apart"]))
-
-
 def verify_leaf(dist: np.ndarray, k: int, cap: float, leaf: Json, seconds: float) -> Json:
     """One leaf's certificate re-checked: 'verified', or why not."""
     prize, upper, cut_prize = list(leaf["prize"]), int(leaf["upper"]), list(leaf["cut_prize"])
     cuts = [(int(a), int(b), int(c)) for a, b, c in leaf["cuts"]]
-    rules = leaf_rules(leaf)
+    rules = json_rules(leaf)
     margin = sum(prize) - sum(cut_prize) - k * upper
     row: Json = {"depth": leaf["depth"], "together": leaf["together"], "apart": leaf["apart"],
                  "upper": upper, "margin_units": margin, "margin_share": margin / max(1, k * upper)}
@@ -64,7 +61,7 @@ def verify_leaf(dist: np.ndarray, k: int, cap: float, leaf: Json, seconds: float
     began = time.perf_counter()
     status, tour = pricer.find(prize, upper + 1, seconds, rules, list(zip(cuts, cut_prize, strict=True)))
     row.update(status=status, seconds=time.perf_counter() - began, nodes=pricer.stats["nodes"],
-               scip_status=pricer.last_status, path=tour)
+               scip_status=pricer.last_status, scip_bound=pricer.last_bound, path=tour)
     return {**row, "verdict": "verified" if status == "INFEASIBLE" else "refused"}
 
 
@@ -120,7 +117,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     result = {"bench": "nodepot_verify", **nr.provenance(args_list, "benchmarks/nodepot_verify.py",
                                                           ("benchmarks/nodepot_verify.py", "benchmarks/op_scip.py")),
               "source": str(args.bp), "source_commit": doc.get("commit"), "settings": STRICT,
-              "seconds_per_leaf": args.seconds, "cases": verify({**doc, "cases": cases}, args.seconds, only)}
+              "seconds_per_leaf": args.seconds, "cases": verify(doc, args.seconds, only)}
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text(json.dumps(result, indent=1) + "\n")
     for case in result["cases"]:

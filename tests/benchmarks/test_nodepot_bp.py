@@ -248,7 +248,7 @@ def check_cover(dist: nb.Matrix, cover: list[list[int]], k: int, cap: float) -> 
 def check_leaves(dist: nb.Matrix, tree: bp.TreeResult, k: int, cap: float) -> None:
     """Every closed leaf's certificate against an enumeration of that leaf's legal columns."""
     for leaf in tree.closed:
-        check_certificate(dist, cap, nv.leaf_rules(leaf), k, leaf["prize"], leaf["upper"], leaf["cuts"],
+        check_certificate(dist, cap, bp.json_rules(leaf), k, leaf["prize"], leaf["upper"], leaf["cuts"],
                           leaf["cut_prize"])
 
 
