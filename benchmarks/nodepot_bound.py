@@ -37,6 +37,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import logging
 import math
 import sys
 import time
@@ -49,12 +50,13 @@ from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
-from op_scip import NO_RULES, Rules, ScipPricer, cycle_order, pricing_points, reach
+from op_scip import NO_RULES, Rules, ScipPricer, cycle_order, penalty_sum, pricing_points, reach
 from ortools.sat.python import cp_model
 from scipy.optimize import Bounds, LinearConstraint, linprog, milp
 from scipy.sparse import coo_matrix, csr_matrix
 from scipy.sparse.csgraph import maximum_flow
 
+LOG = logging.getLogger("nodepot")  # progress of a long run: one line per exact call and cut round (--log)
 BENCH = Path(__file__).resolve().parent
 REPO = BENCH.parent
 DEFAULT_OUT = BENCH / "results" / "nodepot_bound.json"
@@ -75,6 +77,8 @@ CAP_SLACK = 1e-6  # SCIP's feasibility tolerance: a priced column may exceed the
 # 100 prize units of 1e8, too near SCIP's tolerances
 SAFETY = 1e-5
 EPS = 1e-7  # a column must beat reduced cost 0 by this much to enter the LP
+CENTER_STEPS = 100  # damped Newton steps at most for dual_center (20 to 30 on eil76 K=2's 11,800 columns)
+CENTER_STARTS = 60  # the heuristic at the center grows from the columns worth most there
 
 Json = dict[str, Any]
 Matrix = NDArray[np.float64]
@@ -605,6 +609,7 @@ class LpResult:
     cuts: list[tuple[int, int, int]] = field(default_factory=list)  # subset-row cuts in the LP at the end (cut_pool's too)
     cut_prize: list[int] = field(default_factory=list)  # the certificate's integer cut duals q, per cut
     cuts_dropped: int = 0  # cuts of dual 0 that left the LP to make room for violated ones
+    centered: int = 0  # exact pricing calls at the duals' center (lp_bound's `center`), of exact_calls
 
 
 def sr_rows(a: Matrix, cuts: Sequence[tuple[int, int, int]]) -> Matrix:
@@ -668,6 +673,59 @@ def strongest_cuts(n: int, cols: Sequence[Sequence[int]], cuts: Sequence[tuple[i
     return [cuts[i] for i in np.argsort(-sigma, kind="stable")[:m]]
 
 
+def dual_center(a: Matrix, grouped: Sequence[int], cuts: Sequence[tuple[int, int, int]],
+                u_lp: NDArray[np.float64], need: float) -> NDArray[np.float64]:
+    """The analytic center of the duals u = (pi, sigma) > 0 under which every column of `a` is worth
+    less than 1 (a grouped point's slack: less than n + 1) and the net sum(pi) - sum(sigma) exceeds
+    `need`: the maximiser of the sum of the logs of those slacks, by damped Newton from `u_lp` (the
+    LP's duals, whose net must exceed `need`) pulled a little inside.
+
+    Any duals make a certificate (lp_bound's docstring): the LP's own are a vertex fitted to the
+    columns known. On eil76 K=2 (11,778 columns, 100 cuts, LP 2.0271) the heuristic found none worth
+    more than 1.0025 there while the exact pricer kept finding columns above the threshold 1.0135. At
+    the center of net 2.01 every known column keeps a slack (mean value 0.926); there the heuristic
+    found 231 columns worth up to 1.049 in 13 rounds of recentring, then none above 1, and the exact
+    pricer's first column was worth 1.0076 against the center's threshold 1.005."""
+    n = a.shape[0]
+    values = np.vstack([a, -sr_rows(a, cuts)]).T  # a column's value is values @ u
+    slack = np.zeros((len(grouped), len(u_lp)))
+    slack[np.arange(len(grouped)), list(grouped)] = 1.0
+    rows = np.vstack([values, slack])
+    rhs = np.concatenate([np.ones(len(values)), np.full(len(grouped), n + 1.0)])
+    net = np.concatenate([np.ones(n), -np.ones(len(cuts))])
+    z = float(net @ u_lp)
+    if not z > need:
+        raise ValueError(f"Expected LP duals of net above {need}, got {z}")
+    # the LP's duals meet their rows with equality: shrink them, then lift every dual off 0 (the
+    # points' by at most shrink / 2 on a column's value, the cuts' by at most shrink / 2 on the net)
+    shrink = min(1e-3, (z - need) / (2 * z))
+    u = np.maximum(u_lp, 0.0) * (1 - shrink)
+    u[:n] += shrink / (2 * n)
+    u[n:] += shrink / (2 * max(1, len(cuts)))
+
+    def barrier(v: NDArray[np.float64]) -> float:
+        gaps = np.concatenate([rhs - rows @ v, v, [net @ v - need]])
+        return float(np.log(gaps).sum()) if (gaps > 0).all() else -math.inf
+
+    f = barrier(u)
+    if f == -math.inf:
+        raise ValueError(f"Expected LP duals under which no column is worth more than 1, got {float((rows @ u_lp).max())}")
+    for _ in range(CENTER_STEPS):
+        gaps, over = rhs - rows @ u, net @ u - need
+        grad = -rows.T @ (1 / gaps) + 1 / u + net / over
+        hess = (rows.T / gaps**2) @ rows + np.diag(1 / u**2) + np.outer(net, net) / over**2
+        step = np.linalg.solve(hess, grad)
+        decrement = float(grad @ step)
+        if decrement < 1e-9:
+            break
+        t = 1.0
+        while barrier(u + t * step) < f + 0.25 * t * decrement and t > 1e-12:
+            t /= 2
+        u, f = u + t * step, barrier(u + t * step)
+    center: NDArray[np.float64] = u
+    return center
+
+
 def incidence(n: int, cols: Sequence[Sequence[int]]) -> Matrix:
     """The n x len(cols) 0/1 matrix of which column holds which point."""
     a = np.zeros((n, len(cols)))
@@ -679,7 +737,7 @@ def incidence(n: int, cols: Sequence[Sequence[int]]) -> Matrix:
 def lp_bound(dist: Matrix, k: int, cap: float, seconds: float, workers: int = 1, seed: int = 0,
              pricing: str = "scip", heuristic_share: float = 0.5, rules: Rules = NO_RULES,
              pool: Sequence[list[int]] = (), stall_after: int | None = None, sr_cuts: int = 0,
-             cut_pool: Sequence[tuple[int, int, int]] = (), sr_max: int = SR_MAX) -> LpResult:
+             cut_pool: Sequence[tuple[int, int, int]] = (), sr_max: int = SR_MAX, center: float = 0.0) -> LpResult:
     """Column generation for the set-covering LP of closed paths <= cap, certified by exact pricing.
 
     With integer prizes p >= 0 and every column's prize sum <= U, k columns cover prize <= k U; so
@@ -694,7 +752,12 @@ def lp_bound(dist: Matrix, k: int, cap: float, seconds: float, workers: int = 1,
     [|S ∩ c| >= 2] x_c is <= 1 for every partition (only one path can hold two of S's three points).
     With their integer duals q >= 0 a column's value is p(c) - q([|S ∩ c| >= 2]); the paths of a
     partition are worth at least sum(p) - sum(q) together, so every value <= U with
-    sum(p) - sum(q) > K U is again a proof."""
+    sum(p) - sum(q) > K U is again a proof.
+
+    The proof holds for any duals, not only the LP's. With `center` = F in (0, 1], once the heuristic
+    runs dry at the LP's duals the exact pricer runs at dual_center's duals of net K + F (LP - K)
+    instead, after the heuristic has run dry there too (its columns worth > 1 at the center enter the
+    LP; an exact column found there does too). The LP's optimum must exceed K for that."""
     began = time.perf_counter()
     stop = began + seconds
     # past this the heuristic stops: on 99 points its columns alone can fill the budget
@@ -708,6 +771,8 @@ def lp_bound(dist: Matrix, k: int, cap: float, seconds: float, workers: int = 1,
     grouped = [i for i in range(n) if len(rules.group(i)) > 1]
     cols: list[list[int]] = [[i] for i in singles]
     seen = {frozenset(c) for c in cols}
+    if not 0 <= center <= 1:
+        raise ValueError(f"Expected center in [0, 1], got {center}")
     if pricing not in ("highs", "cpsat", "scip"):
         raise ValueError(f"Expected pricing 'highs', 'cpsat' or 'scip', got {pricing!r}")
     if rules != NO_RULES and pricing != "scip":
@@ -735,12 +800,34 @@ def lp_bound(dist: Matrix, k: int, cap: float, seconds: float, workers: int = 1,
         cols.append(tour)
         return True
 
-    def grow(start: list[int], pi: NDArray[np.float64]) -> int:
-        """The local search's paths from `start` that price out (value > 1) become columns."""
-        paths = (rules.repair(t) for t in heur.search(start, pi, rounds=6, cuts=triples, sigma=live_sigma))
-        return sum(add(t) for t in paths if heur.value(t, pi, triples, live_sigma) > 1 + EPS)
+    def live(sig: NDArray[np.float64]) -> tuple[Matrix, NDArray[np.float64]]:
+        """The cuts of positive dual as a matrix (cuts x points) for the heuristic, and their duals."""
+        on = np.nonzero(sig > 0)[0]
+        held = np.zeros((len(on), n))
+        held[np.arange(len(on))[:, None], np.asarray(cuts, dtype=np.intp).reshape(-1, 3)[on]] = 1.0
+        return held, sig[on]
+
+    def grow(start: list[int], pi: NDArray[np.float64], sig: NDArray[np.float64]) -> int:
+        """The local search's paths from `start` worth more than 1 at duals (pi, sig) become columns."""
+        held, on = live(sig)
+        paths = (rules.repair(t) for t in heur.search(start, pi, rounds=6, cuts=held, sigma=on))
+        return sum(add(t) for t in paths if heur.value(t, pi, held, on) > 1 + EPS)
+
+    def priced(pi: NDArray[np.float64], sig: NDArray[np.float64]) -> tuple[list[int], list[int], int, int]:
+        """Integer duals (prizes rounded up, cut duals down: both only raise column values), the target
+        (net > k x target) and the exact pricer's threshold."""
+        p = [math.ceil(x * scale) for x in pi]
+        q = [math.floor(x * scale) for x in sig]
+        net = sum(p) - sum(q)
+        target = min((net - 1) // k, math.floor(net / k * (1 - SAFETY)))
+        # rounding adds < 1 per point and per cut: a column of value >= scale (1 + EPS) + n + cuts has
+        # an LP value > 1 + EPS, so it is new (the LP is optimal: its columns have value <= 1); below
+        # that, the pricer kept returning basic columns whose rounding excess alone passed the
+        # threshold, and CG stopped early
+        return p, q, target, max(target + 1, scale + math.ceil(scale * EPS) + n + len(cuts))
 
     cuts: list[tuple[int, int, int]] = list(dict.fromkeys(cut_pool))
+    centered = 0  # exact calls at the duals' center
     sigma = np.zeros(len(cuts))
     q: list[int] = []
     dropped = 0
@@ -756,14 +843,9 @@ def lp_bound(dist: Matrix, k: int, cap: float, seconds: float, workers: int = 1,
         lp_value, xs = float(res.fun), [float(v) for v in res.x[: len(cols)]]
         duals = np.maximum(-np.asarray(res.ineqlin.marginals, dtype=np.float64), 0.0)
         pi, sigma = duals[:n], duals[n:]
-        # the cuts of positive dual as a matrix (cuts x points) for the heuristic, once per LP
-        live = np.nonzero(sigma > 0)[0]
-        triples = np.zeros((len(live), n))
-        triples[np.arange(len(live))[:, None], np.asarray(cuts, dtype=np.intp).reshape(-1, 3)[live]] = 1.0
-        live_sigma = sigma[live]
         basis = [cols[c] for c in np.nonzero(res.x[: len(cols)] > 1e-9)[0]]
         starts = [*basis, *([int(i)] for i in rng.choice(n, size=min(n, 4), replace=False))]
-        if time.perf_counter() < heuristic_until and sum(grow(s, pi) for s in starts) > 0:
+        if time.perf_counter() < heuristic_until and sum(grow(s, pi, sigma) for s in starts) > 0:
             continue
         if sr_cuts > 0:
             # before each exact call: the LP tails off for hours on eil51 K=3, so the cuts go in as soon
@@ -776,19 +858,26 @@ def lp_bound(dist: Matrix, k: int, cap: float, seconds: float, workers: int = 1,
                 cuts, sigma = [t for t, kept in zip(cuts, keep, strict=True) if kept], sigma[keep]
                 found_cuts = found_cuts[: max(0, sr_max - len(cuts))]
             if found_cuts:
+                LOG.info("LP %.6f: %d cuts enter (%d in the LP)", lp_value, len(found_cuts), len(cuts) + len(found_cuts))
                 cuts += found_cuts
                 sigma = np.zeros(len(cuts))
                 continue
         # exact pricing on prizes rounded up: a column > sum / k, a column > 1 (LP not optimal), or a proof
-        p = [math.ceil(x * scale) for x in pi]
-        q = [math.floor(x * scale) for x in sigma]  # rounding a cut's dual down only raises column values
-        net = sum(p) - sum(q)
-        target = min((net - 1) // k, math.floor(net / k * (1 - SAFETY)))  # net > k x target
-        # rounding adds < 1 per point and per cut: a column of value >= scale (1 + EPS) + n + cuts has
-        # an LP value > 1 + EPS, so it is new (the LP is optimal: its columns have value <= 1); below
-        # that, the pricer kept returning basic columns whose rounding excess alone passed the
-        # threshold, and CG stopped early
-        threshold = max(target + 1, scale + math.ceil(scale * EPS) + n + len(cuts))
+        p, q, target, threshold = priced(pi, sigma)
+        at = "LP"
+        if center > 0 and lp_value > k:
+            # at the duals' analytic center (dual_center), where the LP's vertex duals keep missing columns
+            u = dual_center(a, grouped, cuts, duals, k + center * (lp_value - k))
+            pc, sc = u[:n], u[n:]
+            worth = a.T @ pc - sr_rows(a, cuts).T @ sc
+            top = np.argsort(-worth, kind="stable")[:CENTER_STARTS]
+            if time.perf_counter() < heuristic_until and sum(grow(cols[c], pc, sc) for c in top) > 0:
+                continue
+            pc_p, pc_q, pc_target, pc_threshold = priced(pc, sc)
+            if pc_threshold == pc_target + 1:  # a proof if no column reaches it
+                pi, sigma, p, q, target, threshold = pc, sc, pc_p, pc_q, pc_target, pc_threshold
+                centered += 1
+                at = "center"
         t0 = time.perf_counter()
         penalties = list(zip(cuts, q, strict=True))
         if penalties and not isinstance(pricer, ScipPricer):
@@ -797,6 +886,10 @@ def lp_bound(dist: Matrix, k: int, cap: float, seconds: float, workers: int = 1,
             else pricer.find(p, threshold, stop - t0)
         exact_s += time.perf_counter() - t0
         calls += 1
+        LOG.info("exact call %d at the %s's duals: %s in %.0f s, LP %.6f, threshold %.6f, column value %s, "
+                 "%d columns, %d cuts", calls, at, status, time.perf_counter() - t0, lp_value, threshold / scale,
+                 "-" if tour is None else f"{(sum(p[v] for v in tour) - penalty_sum(tour, penalties)) / scale:.6f}",
+                 len(cols), len(cuts))
         if tour is not None:
             if not add(tour):
                 ended = "no-progress"  # already a column, or over the real cap: a tolerance artefact
@@ -806,7 +899,7 @@ def lp_bound(dist: Matrix, k: int, cap: float, seconds: float, workers: int = 1,
                 ended = "stalled"
                 break
             # the exact column's neighbours are cheap: the next exact call starts from a better LP
-            grow(tour, pi)
+            grow(tour, pi, sigma)
             continue
         if status == "INFEASIBLE" and threshold == target + 1 and max((p[i] for i in singles), default=0) <= target:
             # proven: every legal column (one-point ones too: no cut holds two of one point) is <= target
@@ -818,7 +911,7 @@ def lp_bound(dist: Matrix, k: int, cap: float, seconds: float, workers: int = 1,
                     iterations=iterations, columns=len(cols), exact_calls=calls,
                     seconds=time.perf_counter() - began, exact_seconds=exact_s, pricing=pricing,
                     pricing_stats=dict(pricer.stats) if isinstance(pricer, GsecPricer | ScipPricer) else {},
-                    ended=ended, cols=cols, x=xs + [0.0] * (len(cols) - len(xs)))
+                    ended=ended, cols=cols, x=xs + [0.0] * (len(cols) - len(xs)), centered=centered)
 
 
 # ---------------------------------------------------------------- cases, files and the command line

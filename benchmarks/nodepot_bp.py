@@ -17,7 +17,9 @@ candidates (restricted LPs over the column pool); --state DIR starts each case f
 cuts an earlier run stored there, and stores its own at the end; --heuristic-share F lets the pricing
 heuristic run for that share of a node's time (0.5 by default; 1 for a long run from a state, where
 the heuristic, which counts the cuts' duals, still finds most columns); --sr-max N holds at most N
-cuts in one LP (400 by default) and --state-cuts M starts from only the M stored cuts of largest dual.
+cuts in one LP (400 by default) and --state-cuts M starts from only the M stored cuts of largest dual;
+--center F prices at the analytic center of the duals (lp_bound) rather than at the LP's vertex duals;
+--log prints a line on stderr per exact pricing call and per round of cuts, to watch a long run.
 Each cut is a variable and four rows of the pricing MIP: eil51 K=3 and berlin52 K=3 were proven at the
 root with 40 cuts, where with 340-400 an exact call took up to 1400 s and the LP never converged.
 
@@ -27,13 +29,14 @@ and provenance.
 
 usage: python benchmarks/nodepot_bp.py [--cases eil51/3,...] [--seconds S] [--jobs J] [--stall-after N]
            [--strong C] [--sr-cuts M] [--sr-max N] [--state DIR] [--state-cuts M] [--heuristic-share F]
-           [--out benchmarks/results/nodepot_bp.json]
+           [--center F] [--log] [--out benchmarks/results/nodepot_bp.json]
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import logging
 import sys
 import time
 from collections.abc import Sequence
@@ -181,7 +184,7 @@ def branch_and_price(dist: np.ndarray, k: int, cap: float, seconds: float, seed:
                      master_seconds: float = 60.0, stall_after: int | None = None, strong: int = 0,
                      sr_cuts: int = 0, start_columns: Sequence[list[int]] = (),
                      start_cuts: Sequence[tuple[int, int, int]] = (), heuristic_share: float = 0.5,
-                     sr_max: int = SR_MAX) -> TreeResult:
+                     sr_max: int = SR_MAX, center: float = 0.0) -> TreeResult:
     """Depth first over Ryan-Foster branchings (together first), every node's LP to a certificate or
     to convergence (or, with `stall_after`, to that many exact columns: branching on an LP still
     tailing off is as sound, only the order of work changes); the time limit leaves the nodes not
@@ -190,8 +193,9 @@ def branch_and_price(dist: np.ndarray, k: int, cap: float, seconds: float, seed:
     > 0 every node's LP separates subset-row cuts (lp_bound); they hold for every partition, so every
     node starts from all the cuts found so far. `start_columns` and `start_cuts` (an earlier run's)
     seed the pool: lp_bound keeps only the columns that fit the cap and the node's rules, and any
-    triple is a valid cut. `heuristic_share` and `sr_max` are lp_bound's: the share of a node's time
-    the pricing heuristic may run, and the most cuts in one LP."""
+    triple is a valid cut. `heuristic_share`, `sr_max` and `center` are lp_bound's: the share of a
+    node's time the pricing heuristic may run, the most cuts in one LP, and where between K and the LP's
+    optimum the duals' center sits (0: price at the LP's duals)."""
     began = time.perf_counter()
     stop = began + seconds
     n = len(dist)
@@ -234,7 +238,8 @@ def branch_and_price(dist: np.ndarray, k: int, cap: float, seconds: float, seed:
         nodes += 1
         depth = max(depth, level)
         lp = lp_bound(dist, k, cap, left, seed=seed + nodes, rules=rules, pool=pool, stall_after=stall_after,
-                      sr_cuts=sr_cuts, cut_pool=cut_pool, heuristic_share=heuristic_share, sr_max=sr_max)
+                      sr_cuts=sr_cuts, cut_pool=cut_pool, heuristic_share=heuristic_share, sr_max=sr_max,
+                      center=center)
         cut_pool[:] = lp.cuts  # the node's LP started from the pool: its cuts hold every one
         for col in lp.cols:
             if frozenset(col) not in seen:
@@ -296,7 +301,7 @@ def load_state(path: Path, name: str, k: int, cap: float) -> tuple[list[list[int
 
 def run_case(name: str, k: int, seconds: float, known: Json, stall_after: int | None = None,
              strong: int = 0, sr_cuts: int = 0, state: Path | None = None, heuristic_share: float = 0.5,
-             sr_max: int = SR_MAX, state_cuts: int | None = None) -> Json:
+             sr_max: int = SR_MAX, state_cuts: int | None = None, center: float = 0.0) -> Json:
     """The case's 0.95 target through the tree; a cover found is checked against the cap here. With a
     `state` directory the tree starts from that case's stored columns and cuts (only the `state_cuts`
     of largest dual, if given) and stores its own."""
@@ -307,7 +312,8 @@ def run_case(name: str, k: int, seconds: float, known: Json, stall_after: int | 
     if state_cuts is not None:
         cuts = strongest_cuts(len(ids), columns, cuts, state_cuts)
     tree = branch_and_price(dist, k, cap, seconds, stall_after=stall_after, strong=strong, sr_cuts=sr_cuts,
-                            start_columns=columns, start_cuts=cuts, heuristic_share=heuristic_share, sr_max=sr_max)
+                            start_columns=columns, start_cuts=cuts, heuristic_share=heuristic_share, sr_max=sr_max,
+                            center=center)
     if state:
         state.mkdir(parents=True, exist_ok=True)  # point indices are into the sorted ids, as `dist`
         state_file(state, name, k).write_text(json.dumps(
@@ -327,6 +333,7 @@ def run_case(name: str, k: int, seconds: float, known: Json, stall_after: int | 
             "root_ended": tree.root.ended if tree.root else None,
             "root_exact_calls": tree.root.exact_calls if tree.root else None,
             "root_exact_seconds": tree.root.exact_seconds if tree.root else None,
+            "root_centered_calls": tree.root.centered if tree.root else None,
             "root_iterations": tree.root.iterations if tree.root else None,
             "root_cuts": len(tree.root.cuts) if tree.root else None,
             "started_from": {"columns": len(columns), "cuts": len(cuts), "stored_cuts": stored_cuts},
@@ -364,6 +371,9 @@ def main(argv: Sequence[str] | None = None) -> int:
                     help="start from only this many of the state's cuts, those of largest dual (default: all)")
     ap.add_argument("--heuristic-share", type=float, default=0.5,
                     help="share of each node's time the pricing heuristic may run (default 0.5)")
+    ap.add_argument("--center", type=float, default=0.0,
+                    help="price at the duals' analytic center, its net this share of the way from K to the LP (0: off)")
+    ap.add_argument("--log", action="store_true", help="progress on stderr: each exact call and cut round")
     ap.add_argument("--out", type=Path, default=DEFAULT_OUT)
     ap.add_argument("--best-known", type=Path, default=BEST_KNOWN)
     args = ap.parse_args(args_list)
@@ -382,8 +392,12 @@ def main(argv: Sequence[str] | None = None) -> int:
     if args.state_cuts is not None and (args.state_cuts < 0 or args.state is None):
         ap.error(f"Expected --state-cuts >= 0 with --state, got {args.state_cuts}"
                  f"{'' if args.state is not None else ' without --state'}")
+    if not 0 <= args.center <= 1:
+        ap.error(f"Expected --center in [0, 1], got {args.center}")
     if not 0 <= args.heuristic_share <= 1:
         ap.error(f"Expected --heuristic-share in [0, 1], got {args.heuristic_share}")
+    if args.log:  # the case processes are forked: they log with this configuration
+        logging.basicConfig(level=logging.INFO, stream=sys.stderr, format="%(asctime)s %(message)s")
     cases = [parse_case(c) for c in args.cases.split(",") if c]
     known = {(r["instance"], int(r["k"])): r for r in json.loads(args.best_known.read_text())["cases"]}
     for case in cases:
@@ -392,9 +406,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     doc: Json = {"bench": "nodepot_bp", **provenance(args_list), "seconds_per_case": args.seconds,
                  "stall_after": args.stall_after, "strong": args.strong, "sr_cuts": args.sr_cuts,
                  "heuristic_share": args.heuristic_share, "sr_max": args.sr_max, "state_cuts": args.state_cuts,
-                 "cases": []}
+                 "center": args.center, "cases": []}
     run_cases(cases, lambda c: (run_case, *c, args.seconds, known[c], args.stall_after, args.strong, args.sr_cuts,
-                                      args.state, args.heuristic_share, args.sr_max, args.state_cuts),
+                                      args.state, args.heuristic_share, args.sr_max, args.state_cuts, args.center),
               args.jobs, doc, args.out,
               lambda row: (f"{row['instance']} K={row['k']}: {row['verdict']} after {row['nodes']} nodes "
                            f"({row['closed_leaves']} closed, {row['open_nodes']} open), root LP "

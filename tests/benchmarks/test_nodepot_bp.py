@@ -447,3 +447,50 @@ def test_the_command_writes_a_row_per_case_and_refuses_bad_flags(tmp_path: Path)
         with pytest.raises(SystemExit) as exc:
             bp.main([*bad, "--out", str(out)])
         assert exc.value.code == 2
+
+
+@pytest.mark.parametrize(("xy", "k", "factor", "share"), [(RANDOM8, 2, 0.99, 0.5), (RANDOM8, 3, 0.97, 0.1),
+                                                          (GAP9, 3, 0.95, 0.9), (RANDOM7, 2, 0.95, 1.0)])
+def test_the_dual_center_is_strictly_inside_and_stationary(
+    xy: list[tuple[float, float]], k: int, factor: float, share: float
+) -> None:
+    dist = dist_of(xy)
+    n = len(dist)
+    cap = brute_force(dist, k) * factor
+    cols = [list(c) for c in columns(dist, cap)]
+    cuts = list(itertools.combinations(range(4), 3))
+    a = nb.incidence(n, cols)
+    res = nb.covering_lp(a, [], cuts)
+    assert res.fun > k  # an infeasible cap whose LP over every column says so
+    u_lp = np.maximum(-np.asarray(res.ineqlin.marginals), 0.0)
+    need = k + share * (res.fun - k) * (1 - 1e-3)
+    u = nb.dual_center(a, [], cuts, u_lp, need)
+    values = a.T @ u[:n] - nb.sr_rows(a, cuts).T @ u[n:]
+    net = u[:n].sum() - u[n:].sum()
+    assert (u > 0).all() and (values < 1).all() and net > need
+    # the barrier's gradient vanishes there: no direction raises the sum of the logs of the slacks
+    rows = np.vstack([a, -nb.sr_rows(a, cuts)]).T
+    ones = np.concatenate([np.ones(n), -np.ones(len(cuts))])
+    grad = -rows.T @ (1 / (1 - values)) + 1 / u + ones / (net - need)
+    assert np.abs(grad * u).max() < 1e-4
+    assert np.array_equal(u, nb.dual_center(a, [], cuts, u_lp, need))  # deterministic
+    with pytest.raises(ValueError, match="Expected LP duals of net above"):
+        nb.dual_center(a, [], cuts, u_lp, float(res.fun) + 1e-3)
+
+
+@pytest.mark.parametrize(("xy", "k", "factor"), [(GAP9, 3, 0.995), (BRANCHING9, 3, 0.999), (RANDOM8, 2, 0.999),
+                                                 (RANDOM8, 3, 1.02), (RANDOM7, 3, 0.97)])
+def test_pricing_at_the_dual_center_proves_the_same_caps(xy: list[tuple[float, float]], k: int, factor: float) -> None:
+    dist = dist_of(xy)
+    cap = brute_force(dist, k) * factor
+    plain = nb.lp_bound(dist, k, cap, seconds=60.0, sr_cuts=10)
+    got = nb.lp_bound(dist, k, cap, seconds=60.0, sr_cuts=10, center=0.5)
+    assert got.proven == plain.proven and got.ended in ("converged", "proven")
+    if got.proven:
+        # priced at the center: its certificate is the center's duals, not the LP's, and as true
+        assert got.centered >= 1 and got.status == "INFEASIBLE"
+        check_certificate(dist, cap, Rules(), k, got.prize, got.upper, got.cuts, got.cut_prize)
+    else:
+        assert got.lp_value == pytest.approx(enumerated_lp(dist, cap, Rules(), got.cuts), abs=1e-6)
+    with pytest.raises(ValueError, match=r"Expected center in \[0, 1\]"):
+        nb.lp_bound(dist, k, cap, seconds=1.0, center=1.5)
