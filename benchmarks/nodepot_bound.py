@@ -871,7 +871,10 @@ def lp_bound(dist: Matrix, k: int, cap: float, seconds: float, workers: int = 1,
             pc, sc = u[:n], u[n:]
             worth = a.T @ pc - sr_rows(a, cuts).T @ sc
             top = np.argsort(-worth, kind="stable")[:CENTER_STARTS]
-            if time.perf_counter() < heuristic_until and sum(grow(cols[c], pc, sc) for c in top) > 0:
+            grown = sum(grow(cols[c], pc, sc) for c in top) if time.perf_counter() < heuristic_until else 0
+            LOG.info("LP %.6f: the center of net %.6f, its known columns worth at most %.6f; %d columns from the "
+                     "heuristic there", lp_value, float(pc.sum() - sc.sum()), float(worth.max()), grown)
+            if grown:
                 continue
             pc_p, pc_q, pc_target, pc_threshold = priced(pc, sc)
             if pc_threshold == pc_target + 1:  # a proof if no column reaches it
@@ -887,9 +890,10 @@ def lp_bound(dist: Matrix, k: int, cap: float, seconds: float, workers: int = 1,
         exact_s += time.perf_counter() - t0
         calls += 1
         LOG.info("exact call %d at the %s's duals: %s in %.0f s, LP %.6f, threshold %.6f, column value %s, "
-                 "%d columns, %d cuts", calls, at, status, time.perf_counter() - t0, lp_value, threshold / scale,
+                 "SCIP's bound %s, %d columns, %d cuts", calls, at, status, time.perf_counter() - t0, lp_value,
+                 threshold / scale,
                  "-" if tour is None else f"{(sum(p[v] for v in tour) - penalty_sum(tour, penalties)) / scale:.6f}",
-                 len(cols), len(cuts))
+                 f"{pricer.last_bound / scale:.6f}" if isinstance(pricer, ScipPricer) else "-", len(cols), len(cuts))
         if tour is not None:
             if not add(tour):
                 ended = "no-progress"  # already a column, or over the real cap: a tolerance artefact
