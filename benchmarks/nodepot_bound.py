@@ -681,11 +681,10 @@ def dual_center(a: Matrix, grouped: Sequence[int], cuts: Sequence[tuple[int, int
     LP's duals, whose net must exceed `need`) pulled a little inside.
 
     Any duals make a certificate (lp_bound's docstring): the LP's own are a vertex fitted to the
-    columns known. On eil76 K=2 (11,778 columns, 100 cuts, LP 2.0271) the heuristic found none worth
-    more than 1.0025 there while the exact pricer kept finding columns above the threshold 1.0135. At
-    the center of net 2.01 every known column keeps a slack (mean value 0.926); there the heuristic
-    found 231 columns worth up to 1.049 in 13 rounds of recentring, then none above 1, and the exact
-    pricer's first column was worth 1.0076 against the center's threshold 1.005."""
+    columns known. On eil76 K=2 (benchmarks/RESULTS.md, eleventh session) the exact pricer at the
+    LP's duals found columns worth more than the threshold 1.0135, or nothing in two hours; at the
+    center of F = 0.5 its columns were 0.01-0.3 % above that center's threshold 1.0069, and the
+    heuristic, dry at the LP's duals, found columns again."""
     n = a.shape[0]
     values = np.vstack([a, -sr_rows(a, cuts)]).T  # a column's value is values @ u
     slack = np.zeros((len(grouped), len(u_lp)))
