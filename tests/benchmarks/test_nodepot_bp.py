@@ -443,7 +443,8 @@ def test_the_command_writes_a_row_per_case_and_refuses_bad_flags(tmp_path: Path)
     assert row["verdict"] != "infeasible" or row["closed_leaves"] >= 1
     assert doc["command"].startswith("python benchmarks/nodepot_bp.py")
     for bad in (["--seconds", "0"], ["--jobs", "0"], ["--stall-after", "0"], ["--strong", "-1"], ["--sr-cuts", "-1"],
-                ["--heuristic-share", "2"], ["--cases", "nowhere/2"], ["--sr-max", "0"], ["--state-cuts", "3"]):
+                ["--heuristic-share", "2"], ["--cases", "nowhere/2"], ["--sr-max", "0"], ["--state-cuts", "3"],
+                ["--center", "1.5"]):
         with pytest.raises(SystemExit) as exc:
             bp.main([*bad, "--out", str(out)])
         assert exc.value.code == 2
