@@ -77,9 +77,12 @@ def test_three_agents_converge_over_mutual_tls(tls_fleet: Fleet, obs: Observer,
     assert all(ep.startswith("tls/127.0.0.1:") for ep in tls_fleet.endpoints())
     plan = converged(obs, UAVS, sensor_ids, 30.0)
     assert {u: p.digest for u, p in obs.plans().items()} == {u: plan.digest for u in UAVS}
-    for u in UAVS:
-        st = obs.status(u)
-        assert st is not None and st.live == UAVS
+
+    def all_live() -> bool:
+        return all((st := obs.status(u)) is not None and st.live == UAVS for u in UAVS)
+
+    # a status is a heartbeat: one sent before its agent saw the last peer can arrive after the plan
+    wait_until(all_live, 10.0, f"every status to list {list(UAVS)} as live")
 
 
 @pytest.mark.integration
