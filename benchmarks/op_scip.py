@@ -4,12 +4,13 @@ The pricing problem of nodepot_bound.py's set-covering LP. Variables: y_v (point
 x_e (edge e is on the path) for the edges that fit (2 d(i, j) <= cap). Constraints: degree 2 y_v,
 sum d_e x_e <= cap, x_e <= y_i, y_i + y_j <= 1 for points that cannot share a path, at least 3
 points, and the generalized subtour cuts x(delta(S)) >= 2 (y_a + y_b - 1) for a in S, b outside,
-separated at every node of SCIP's search (a constraint handler), not only at integer points: a
-Gomory-Hu cut tree of the LP point's support holds every pair's minimum cut, so its edges find every
-violated cut; the MAX_CUTS most violated enter (`benchmarks/pricing_bench.py`: 0.85 of the time of
-the previous max-flow from four roots on eil51 K=3's pricing calls). Points of prize 0 are left out:
-by the triangle inequality a path without them is no longer. Two-point paths (length 2 d) are
-enumerated apart, as in the HiGHS pricer. Branching rules (`Rules`) add y_i = y_j for points that
+separated at every node of SCIP's search (a constraint handler), not only at integer points: where
+the LP point's support falls apart, its connected components are the cuts (x(delta(S)) = 0, found in
+one pass); else a Gomory-Hu cut tree of the support holds every pair's minimum cut, so its edges find
+every violated cut. The MAX_CUTS most violated enter. SCIP runs with TUNED (Gomory cuts at the root only).
+`benchmarks/pricing_bench.py` times both changes against the pricer before them on the same calls.
+Points of prize 0 are left out: by the triangle inequality a path without them is no longer.
+Two-point paths (length 2 d) are enumerated apart, as in the HiGHS pricer. Branching rules (`Rules`) add y_i = y_j for points that
 must share a path and y_i + y_j <= 1 for points that must not.
 """
 
@@ -32,13 +33,20 @@ Matrix = NDArray[np.float64]
 FLOW_SCALE = 1e6  # scipy's max-flow takes integer capacities
 VIOLATION = 1e-4  # a cut enters when the point violates it by this much
 MAX_CUTS = 10  # the most violated cuts a separation round adds
+SEPARATIONS = ("components", "tree")
+# SCIP parameters every solve starts from (a pricer's `settings` override them). Gomory cuts at the
+# root only: in the tree SCIP's Gomory separator took a third of a solve's time (11 of 31 s on eil51
+# K=3's first pricing call) for cuts it mostly threw away (23 applied of 1670), while at the root
+# they lift the bound the whole search starts from (pricing_bench.py's "hard" set).
+TUNED: dict[str, float] = {"separating/gomory/freq": 0}
+SCIP_DEFAULTS: dict[str, float] = {"separating/gomory/freq": 10}  # TUNED undone: the benchmark's baseline
 _VERBOSE = False  # SCIP's log on stdout, for a look at one solve
 
 
 class _Gsec(Conshdlr):
     """Generalized subtour cuts, separated from fractional and integer points."""
 
-    def __init__(self, edges: list[tuple[int, int]], x: list[Any], y: list[Any], separation: str = "tree") -> None:
+    def __init__(self, edges: list[tuple[int, int]], x: list[Any], y: list[Any], separation: str = "components") -> None:
         self.edges, self.x, self.y = edges, x, y
         self.separation = separation
         self.n = len(y)
@@ -75,29 +83,31 @@ class _Gsec(Conshdlr):
                     for a in s:
                         out.append((side, a, b))
             return out
-        return self._tree_cuts(g, ys) if self.separation == "tree" else self._root_cuts(g, ys)
+        return self._tree_cuts(g, ys)
 
-    def _root_cuts(self, g: csr_matrix, ys: NDArray[np.float64]) -> list[tuple[frozenset[int], int, int]]:
-        """The previous separation, kept as the benchmark's baseline: max-flow from the four points
-        of largest y (> 0.5) to every point they could violate a cut with; every violated cut."""
-        out: list[tuple[frozenset[int], int, int]] = []
-        seen: set[frozenset[int]] = set()
-        roots = [int(r) for r in np.argsort(-ys, kind="stable")[:4] if ys[r] > 0.5 + 1e-6]
-        for r in roots:
-            for t in range(self.n):
-                if t == r or ys[r] + ys[t] - 1 <= VIOLATION / 2:
-                    continue
-                flow = maximum_flow(g, r, t)
-                if flow.flow_value / FLOW_SCALE >= 2 * (ys[r] + ys[t] - 1) - VIOLATION:
-                    continue
-                key = frozenset(reach(g - flow.flow, r))
-                if key in seen:
-                    continue
-                seen.add(key)
-                inside = max(key, key=lambda v: ys[v])
-                outside = max((v for v in range(self.n) if v not in key), key=lambda v: ys[v])
-                out.append((key, inside, outside))
-        return out
+    def _component_cuts(self, g: csr_matrix, ys: NDArray[np.float64],
+                        on: NDArray[np.intp]) -> list[tuple[frozenset[int], int, int]]:
+        """The MAX_CUTS most violated cuts whose side is a connected component of the support (no
+        x crosses it, so x(delta(S)) = 0): one pass of connected_components instead of the tree's
+        max-flows, where the LP point falls apart. None if the support is connected."""
+        count, label = connected_components(g[on][:, on], directed=False)
+        if count < 2:
+            return []
+        best: dict[int, int] = {}  # per component, its point of largest y
+        for u in range(len(on)):
+            c = int(label[u])
+            if c not in best or ys[on[u]] > ys[on[best[c]]]:
+                best[c] = u
+        ranked = sorted(best.items(), key=lambda cu: -ys[on[cu[1]]])
+        out: list[tuple[float, frozenset[int], int, int]] = []
+        for c, u in ranked:
+            w = next(v for d, v in ranked if d != c)  # the largest y outside the component
+            slack = 2 * (ys[on[u]] + ys[on[w]] - 1)
+            if slack > VIOLATION:
+                side = frozenset(int(on[v]) for v in np.nonzero(label == c)[0])
+                out.append((slack, side, int(on[u]), int(on[w])))
+        out.sort(key=lambda cut: -cut[0])
+        return [(side, a, b) for _, side, a, b in out[:MAX_CUTS]]
 
     def _tree_cuts(self, g: csr_matrix, ys: NDArray[np.float64]) -> list[tuple[frozenset[int], int, int]]:
         """The MAX_CUTS most violated cuts, from a Gomory-Hu tree of the support (Gusfield: one max-flow
@@ -109,6 +119,9 @@ class _Gsec(Conshdlr):
         m = len(on)
         if m < 2:
             return []
+        split = self._component_cuts(g, ys, on) if self.separation == "components" else []
+        if split:
+            return split
         weight, sides = cut_tree(g[on][:, on].tocsr())
         out: list[tuple[float, frozenset[int], int, int]] = []
         for v in range(1, m):
@@ -313,17 +326,19 @@ class ScipPricer:
         default_factory=lambda: {"mip_solves": 0, "fractional_cuts": 0, "integral_cuts": 0, "nodes": 0})
     last_status: str = ""  # SCIP's status of the last solve
     last_bound: float = float("inf")  # SCIP's dual bound at the end of the last solve (prize units)
-    separation: str = "tree"  # fractional subtour cuts: "tree" (Gomory-Hu, the most violated) or "roots"
+    # fractional subtour cuts: "components" (the support's connected components when it falls apart,
+    # else as "tree") or "tree" (Gomory-Hu, the most violated)
+    separation: str = "components"
     # how w_S = [the path holds >= 2 of S] is bounded from below: "pairs" (w >= y_a + y_b - 1 for each
     # pair of S), "hull" (also 2 w >= y_a + y_b + y_c - 1: with the pairs, the convex hull of w over
     # binary y, so at y = 1/2 on all three w >= 1/4 where the pairs allow 0) or "edges" (also w >= x_ab:
     # a path on edge ab holds a and b; exact too, not yet timed against "hull")
     penalty_rows: str = "hull"
-    settings: dict[str, float] = field(default_factory=dict)  # SCIP parameters, e.g. tighter numerics/*
+    settings: dict[str, float] = field(default_factory=dict)  # SCIP parameters over TUNED, e.g. numerics/*
 
     def __post_init__(self) -> None:
-        if self.separation not in ("tree", "roots"):
-            raise ValueError(f"Expected separation 'tree' or 'roots', got {self.separation!r}")
+        if self.separation not in SEPARATIONS:
+            raise ValueError(f"Expected separation 'components' or 'tree', got {self.separation!r}")
         if self.penalty_rows not in ("pairs", "hull", "edges"):
             raise ValueError(f"Expected penalty_rows 'pairs', 'hull' or 'edges', got {self.penalty_rows!r}")
 
@@ -360,7 +375,7 @@ class ScipPricer:
         m.setParam("limits/solutions", 1)  # one column reaching the threshold is all the LP needs
         m.setParam("randomization/randomseedshift", 0)
         m.setIntParam("parallel/maxnthreads", 1)
-        for name, setting in self.settings.items():
+        for name, setting in {**TUNED, **self.settings}.items():
             m.setParam(name, setting)
         y = [m.addVar(vtype="B", name=f"y{a}", obj=float(p[nodes[a]])) for a in range(nv)]
         x = [m.addVar(vtype="B", name=f"x{a}_{b}") for a, b in pairs]

@@ -107,7 +107,7 @@ def test_the_scip_pricer_refuses_an_unknown_option() -> None:
     dist = dist_of([(0.0, 0.0), (1.0, 0.0), (0.0, 1.0)])
     with pytest.raises(ValueError, match="penalty_rows 'pairs', 'hull' or 'edges', got 'all'"):
         ScipPricer(dist, 10.0, penalty_rows="all")
-    with pytest.raises(ValueError, match="separation 'tree' or 'roots', got 'flow'"):
+    with pytest.raises(ValueError, match="separation 'components' or 'tree', got 'flow'"):
         ScipPricer(dist, 10.0, separation="flow")
 
 
