@@ -5,13 +5,13 @@ x_e (edge e is on the path) for the edges that fit (2 d(i, j) <= cap). Constrain
 sum d_e x_e <= cap, x_e <= y_i, y_i + y_j <= 1 for points that cannot share a path, at least 3
 points, and the generalized subtour cuts x(delta(S)) >= 2 (y_a + y_b - 1) for a in S, b outside,
 separated at every node of SCIP's search (a constraint handler), not only at integer points: where
-the LP point's support falls apart, its connected components are the cuts (x(delta(S)) = 0, found in
-one pass); else a Gomory-Hu cut tree of the support holds every pair's minimum cut, so its edges find
-every violated cut. The MAX_CUTS most violated enter. SCIP runs with TUNED (Gomory cuts at the root only).
-`benchmarks/pricing_bench.py` times both changes against the pricer before them on the same calls.
-Points of prize 0 are left out: by the triangle inequality a path without them is no longer.
-Two-point paths (length 2 d) are enumerated apart, as in the HiGHS pricer. Branching rules (`Rules`) add y_i = y_j for points that
-must share a path and y_i + y_j <= 1 for points that must not.
+the LP point's support falls apart, its connected components are the cuts (x(delta(S)) = 0, one
+pass); else a Gomory-Hu cut tree of the support holds every pair's minimum cut, so its edges find
+every violated cut. The MAX_CUTS most violated enter. SCIP runs with TUNED (Gomory cuts at the root
+only); `benchmarks/pricing_bench.py` times both against the pricer before them, same calls, same
+run. Points of prize 0 are left out: by the triangle inequality a path without them is no longer.
+Two-point paths (length 2 d) are enumerated apart, as in the HiGHS pricer. Branching rules (`Rules`)
+add y_i = y_j for points that must share a path and y_i + y_j <= 1 for points that must not.
 """
 
 from __future__ import annotations
@@ -89,7 +89,8 @@ class _Gsec(Conshdlr):
                         on: NDArray[np.intp]) -> list[tuple[frozenset[int], int, int]]:
         """The MAX_CUTS most violated cuts whose side is a connected component of the support (no
         x crosses it, so x(delta(S)) = 0): one pass of connected_components instead of the tree's
-        max-flows, where the LP point falls apart. None if the support is connected."""
+        max-flows, where the LP point falls apart. Empty if the support is connected or no component
+        violates its cut."""
         count, label = connected_components(g[on][:, on], directed=False)
         if count < 2:
             return []
