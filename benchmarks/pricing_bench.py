@@ -1,6 +1,6 @@
 """The exact pricer's speed: op_scip's configuration against its previous one, same calls, same run.
 
-Two sets of pricing calls, each a (prizes, threshold) question to ScipPricer.find:
+Three sets of pricing calls, each a (prizes, threshold) question to ScipPricer.find:
 - "feasible": the exact calls of nodepot_bound's column generation on eil51 K=3 at its target
   (`--capture` records the first --seconds of one lp_bound run to the calls file; otherwise the
   stored file is reused, so the same calls are timed each time). Each finds a column.
@@ -16,8 +16,9 @@ previous separation with op_scip.TUNED, "current" op_scip's defaults. JSON: per 
 configuration the seconds, status, SCIP nodes and cuts; the totals per set and the ratios to
 "previous"; provenance.
 
-usage: python benchmarks/pricing_bench.py [--sets feasible,proofs,hard] [--case eil51/3] [--capture --seconds S]
-           [--limit S] [--hard-seconds S] [--calls benchmarks/results/pricing_calls.json] [--out benchmarks/results/pricing_bench.json]
+usage: python benchmarks/pricing_bench.py [--sets feasible,proofs,hard] [--case eil51/3]
+           [--capture --seconds S] [--limit S] [--hard-seconds S]
+           [--calls benchmarks/results/pricing_calls.json] [--out benchmarks/results/pricing_bench.json]
 """
 
 from __future__ import annotations
@@ -179,7 +180,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         calls += proof_calls()
     if "hard" in sets:
         hard = json.loads(HARD_CALL.read_text())
-        calls.append({**{k: v for k, v in hard.items() if k != "source"}, "set": "hard", "limit": args.hard_seconds})
+        calls.append({**{key: v for key, v in hard.items() if key != "source"}, "set": "hard",
+                      "limit": args.hard_seconds})
     import nodepot_reference as nr
 
     watched = ("benchmarks/op_scip.py", "benchmarks/pricing_bench.py")
@@ -190,8 +192,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     doc.update({"rows": rows, "totals": totals(rows)})
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text(json.dumps(doc, indent=1) + "\n")
-    for name_, t in doc["totals"].items():
-        print(f"{name_}: " + ", ".join(f"{c} {t['seconds'][c]:.1f} s ({t['over_previous'][c]:.3f})" for c in CONFIGS))
+    for set_name, t in doc["totals"].items():
+        print(f"{set_name}: " + ", ".join(f"{c} {t['seconds'][c]:.1f} s ({t['over_previous'][c]:.3f})" for c in CONFIGS))
     return 0
 
 
