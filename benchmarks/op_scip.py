@@ -85,13 +85,13 @@ class _Gsec(Conshdlr):
             return out
         return self._tree_cuts(g, ys)
 
-    def _component_cuts(self, g: csr_matrix, ys: NDArray[np.float64],
+    def _component_cuts(self, sub: csr_matrix, ys: NDArray[np.float64],
                         on: NDArray[np.intp]) -> list[tuple[frozenset[int], int, int]]:
         """The MAX_CUTS most violated cuts whose side is a connected component of the support (no
         x crosses it, so x(delta(S)) = 0): one pass of connected_components instead of the tree's
-        max-flows, where the LP point falls apart. Empty if the support is connected or no component
-        violates its cut."""
-        count, label = connected_components(g[on][:, on], directed=False)
+        max-flows, where the LP point falls apart. `sub` is the support on the points `on` (row u is
+        point on[u]). Empty if the support is connected or no component violates its cut."""
+        count, label = connected_components(sub, directed=False)
         if count < 2:
             return []
         best: dict[int, int] = {}  # per component, its point of largest y
@@ -115,15 +115,17 @@ class _Gsec(Conshdlr):
         per point with y > 0). The min cut of any pair a, b is the lightest tree edge on their path; if
         any cut violates the inequality of a, b, that edge's cut does, with the largest y on each of
         its sides. So the tree's edges find a violated cut whenever there is one (points with y = 0
-        have no x and sit on either side)."""
+        have no x and sit on either side). With separation "components", a support that falls apart
+        gives its components' cuts instead, and no tree is built."""
         on = np.nonzero(ys > 1e-9)[0]
         m = len(on)
         if m < 2:
             return []
-        split = self._component_cuts(g, ys, on) if self.separation == "components" else []
+        sub = g[on][:, on].tocsr()  # the support on the points with y > 0, sliced once for both
+        split = self._component_cuts(sub, ys, on) if self.separation == "components" else []
         if split:
             return split
-        weight, sides = cut_tree(g[on][:, on].tocsr())
+        weight, sides = cut_tree(sub)
         out: list[tuple[float, frozenset[int], int, int]] = []
         for v in range(1, m):
             inside = max(sides[v], key=lambda u: ys[on[u]])
