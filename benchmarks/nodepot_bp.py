@@ -19,6 +19,8 @@ heuristic run for that share of a node's time (0.5 by default; 1 for a long run 
 the heuristic, which counts the cuts' duals, still finds most columns); --sr-max N holds at most N
 cuts in one LP (400 by default) and --state-cuts M starts from only the M stored cuts of largest dual;
 --center F prices at the analytic center of the duals (lp_bound) rather than at the LP's vertex duals;
+--cap-share F tries F x the target as the cap instead (a proof there is a lower bound below the target;
+its state file is the case's and F's);
 --log prints a line on stderr per exact pricing call and per round of cuts, to watch a long run.
 Each cut is a variable and four rows of the pricing MIP: eil51 K=3 and berlin52 K=3 were proven at the
 root with 40 cuts, where with 340-400 an exact call took up to 1400 s and the LP never converged.
@@ -29,7 +31,7 @@ and provenance.
 
 usage: python benchmarks/nodepot_bp.py [--cases eil51/3,...] [--seconds S] [--jobs J] [--stall-after N]
            [--strong C] [--sr-cuts M] [--sr-max N] [--state DIR] [--state-cuts M] [--heuristic-share F]
-           [--center F] [--log] [--out benchmarks/results/nodepot_bp.json]
+           [--center F] [--cap-share F] [--log] [--out benchmarks/results/nodepot_bp.json]
 """
 
 from __future__ import annotations
@@ -284,8 +286,9 @@ def branch_and_price(dist: np.ndarray, k: int, cap: float, seconds: float, seed:
     return done("infeasible")
 
 
-def state_file(state: Path, name: str, k: int) -> Path:
-    return state / f"{name}-{k}.json"
+def state_file(state: Path, name: str, k: int, cap_share: float = 1.0) -> Path:
+    """Where a case's columns and cuts are stored: one file per case and cap (its share of the target)."""
+    return state / (f"{name}-{k}.json" if cap_share == 1 else f"{name}-{k}-at-{cap_share:g}.json")
 
 
 def load_state(path: Path, name: str, k: int, cap: float) -> tuple[list[list[int]], list[tuple[int, int, int]]]:
@@ -301,22 +304,28 @@ def load_state(path: Path, name: str, k: int, cap: float) -> tuple[list[list[int
 
 def run_case(name: str, k: int, seconds: float, known: Json, stall_after: int | None = None,
              strong: int = 0, sr_cuts: int = 0, state: Path | None = None, heuristic_share: float = 0.5,
-             sr_max: int = SR_MAX, state_cuts: int | None = None, center: float = 0.0) -> Json:
-    """The case's 0.95 target through the tree; a cover found is checked against the cap here. With a
-    `state` directory the tree starts from that case's stored columns and cuts (only the `state_cuts`
-    of largest dual, if given) and stores its own."""
+             sr_max: int = SR_MAX, state_cuts: int | None = None, center: float = 0.0,
+             cap_share: float = 1.0) -> Json:
+    """The case's 0.95 target through the tree (or `cap_share` of it: "infeasible" there proves a lower
+    bound below the target); a cover found is checked against the cap here. With a `state` directory
+    the tree starts from that case's stored columns and cuts at this cap (only the `state_cuts` of
+    largest dual, if given) and stores its own."""
+    if not 0 < cap_share <= 1:
+        raise ValueError(f"Expected cap_share in (0, 1], got {cap_share}")
     ids, dist = instance_distances(name)
-    cap = float(known["target_longest"])
-    columns, cuts = load_state(state_file(state, name, k), name, k, cap) if state else ([], [])
+    target = float(known["target_longest"])
+    cap = target * cap_share
+    where = state_file(state, name, k, cap_share) if state else None
+    columns, cuts = load_state(where, name, k, cap) if where else ([], [])
     stored_cuts = len(cuts)
     if state_cuts is not None:
         cuts = strongest_cuts(len(ids), columns, cuts, state_cuts)
     tree = branch_and_price(dist, k, cap, seconds, stall_after=stall_after, strong=strong, sr_cuts=sr_cuts,
                             start_columns=columns, start_cuts=cuts, heuristic_share=heuristic_share, sr_max=sr_max,
                             center=center)
-    if state:
-        state.mkdir(parents=True, exist_ok=True)  # point indices are into the sorted ids, as `dist`
-        state_file(state, name, k).write_text(json.dumps(
+    if where:
+        where.parent.mkdir(parents=True, exist_ok=True)  # point indices are into the sorted ids, as `dist`
+        where.write_text(json.dumps(
             {"instance": name, "k": k, "target_longest": cap, "columns": tree.pool,
              "cuts": [list(t) for t in tree.cuts]}, separators=(",", ":")) + "\n")
     cover = None
@@ -325,7 +334,7 @@ def run_case(name: str, k: int, seconds: float, known: Json, stall_after: int | 
         if max(lengths) > cap * (1 + CAP_SLACK) or sorted(v for p in tree.cover for v in p) != list(range(len(ids))):
             raise RuntimeError(f"Expected a cover of every point with paths <= {cap}, got lengths {lengths}")
         cover = {"paths": [[ids[v] for v in p] for p in tree.cover], "lengths": lengths, "longest": max(lengths)}
-    return {"instance": name, "k": k, "n": len(ids), "target_longest": cap,
+    return {"instance": name, "k": k, "n": len(ids), "target_longest": target, "cap": cap, "cap_share": cap_share,
             "better_baseline_longest": known["better_baseline_longest"], "best_known_longest": known["best_longest"],
             "verdict": tree.verdict, "nodes": tree.nodes, "closed_leaves": len(tree.closed),
             "open_nodes": len(tree.open_rules), "max_depth": tree.max_depth, "columns": tree.columns,
@@ -373,6 +382,8 @@ def main(argv: Sequence[str] | None = None) -> int:
                     help="share of each node's time the pricing heuristic may run (default 0.5)")
     ap.add_argument("--center", type=float, default=0.0,
                     help="price at the duals' analytic center, its net this share of the way from K to the LP (0: off)")
+    ap.add_argument("--cap-share", type=float, default=1.0,
+                    help="try this share of the target as the cap (infeasible there: a proven lower bound)")
     ap.add_argument("--log", action="store_true", help="progress on stderr: each exact call and cut round")
     ap.add_argument("--out", type=Path, default=DEFAULT_OUT)
     ap.add_argument("--best-known", type=Path, default=BEST_KNOWN)
@@ -394,6 +405,8 @@ def main(argv: Sequence[str] | None = None) -> int:
                  f"{'' if args.state is not None else ' without --state'}")
     if not 0 <= args.center <= 1:
         ap.error(f"Expected --center in [0, 1], got {args.center}")
+    if not 0 < args.cap_share <= 1:
+        ap.error(f"Expected --cap-share in (0, 1], got {args.cap_share}")
     if not 0 <= args.heuristic_share <= 1:
         ap.error(f"Expected --heuristic-share in [0, 1], got {args.heuristic_share}")
     if args.log:  # the case processes are forked: they log with this configuration
@@ -406,17 +419,19 @@ def main(argv: Sequence[str] | None = None) -> int:
     doc: Json = {"bench": "nodepot_bp", **provenance(args_list), "seconds_per_case": args.seconds,
                  "stall_after": args.stall_after, "strong": args.strong, "sr_cuts": args.sr_cuts,
                  "heuristic_share": args.heuristic_share, "sr_max": args.sr_max, "state_cuts": args.state_cuts,
-                 "center": args.center, "cases": []}
+                 "center": args.center, "cap_share": args.cap_share, "cases": []}
     run_cases(cases, lambda c: (run_case, *c, args.seconds, known[c], args.stall_after, args.strong, args.sr_cuts,
-                                      args.state, args.heuristic_share, args.sr_max, args.state_cuts, args.center),
+                                      args.state, args.heuristic_share, args.sr_max, args.state_cuts, args.center,
+                                      args.cap_share),
               args.jobs, doc, args.out,
               lambda row: (f"{row['instance']} K={row['k']}: {row['verdict']} after {row['nodes']} nodes "
                            f"({row['closed_leaves']} closed, {row['open_nodes']} open), root LP "
                            f"{row['root_lp_value']}; {row['seconds']:.0f} s"))
-    print("| case | target | verdict | nodes | closed leaves | open | root LP | best known |")
-    print("|---|---|---|---|---|---|---|---|")
+    print("| case | target | cap | verdict | nodes | closed leaves | open | root LP | best known |")
+    print("|---|---|---|---|---|---|---|---|---|")
     for row in doc["cases"]:
-        print(f"| {row['instance']} K={row['k']} | {row['target_longest']:.3f} | {row['verdict']} | {row['nodes']} | "
+        print(f"| {row['instance']} K={row['k']} | {row['target_longest']:.3f} | {row['cap']:.3f} | {row['verdict']} | "
+              f"{row['nodes']} | "
               f"{row['closed_leaves']} | {row['open_nodes']} | {row['root_lp_value']:.4f} | "
               f"{row['best_known_longest']:.3f} |")
     return 0

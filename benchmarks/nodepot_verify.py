@@ -66,10 +66,12 @@ def verify_leaf(dist: np.ndarray, k: int, cap: float, leaf: Json, seconds: float
 
 
 def certificates(case: Json, bench: str) -> list[tuple[float, Json]]:
-    """A case's certificates as (cap, leaf): nodepot_bp's closed leaves (at the target), or
-    nodepot_bound's proven LP attempts (one per cap it proved: no cuts, no rules)."""
+    """A case's certificates as (cap, leaf): nodepot_bp's closed leaves (at its cap: the target unless
+    the run had --cap-share), or nodepot_bound's proven LP attempts (one per cap it proved: no cuts, no
+    rules)."""
     if bench == "nodepot_bp":
-        return [(float(case["target_longest"]), leaf) for leaf in case["leaves"]]
+        cap = float(case["cap"] if "cap" in case else case["target_longest"])
+        return [(cap, leaf) for leaf in case["leaves"]]
     return [(float(a["cap"]), {"depth": 0, "together": [], "apart": [], "prize": a["lp"]["certificate_prize"],
                                "upper": a["lp"]["certificate_upper"], "cuts": [], "cut_prize": []})
             for a in case["attempts"] if a.get("lp") and a["lp"].get("proven")]

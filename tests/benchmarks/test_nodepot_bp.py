@@ -318,6 +318,7 @@ def test_the_stricter_second_solve_confirms_true_leaves_and_refuses_forged_ones(
 def test_the_certificates_of_both_jsons_are_read_at_their_caps() -> None:
     leaf = {"depth": 1, "together": [[0, 1]], "apart": [], "prize": [1, 2], "upper": 1, "cuts": [], "cut_prize": []}
     assert nv.certificates({"target_longest": 9.0, "leaves": [leaf]}, "nodepot_bp") == [(9.0, leaf)]
+    assert nv.certificates({"target_longest": 9.0, "cap": 8.5, "leaves": [leaf]}, "nodepot_bp") == [(8.5, leaf)]
     proven = {"cap": 7.0, "lp": {"proven": True, "certificate_prize": [3, 4], "certificate_upper": 3}}
     unproven = {"cap": 8.0, "lp": {"proven": False, "certificate_prize": None, "certificate_upper": None}}
     (cap, got), = nv.certificates({"target_longest": 8.0, "attempts": [unproven, proven, {"cap": 6.0, "lp": None}]},
@@ -444,10 +445,26 @@ def test_the_command_writes_a_row_per_case_and_refuses_bad_flags(tmp_path: Path)
     assert doc["command"].startswith("python benchmarks/nodepot_bp.py")
     for bad in (["--seconds", "0"], ["--jobs", "0"], ["--stall-after", "0"], ["--strong", "-1"], ["--sr-cuts", "-1"],
                 ["--heuristic-share", "2"], ["--cases", "nowhere/2"], ["--sr-max", "0"], ["--state-cuts", "3"],
-                ["--center", "1.5"]):
+                ["--center", "1.5"], ["--cap-share", "0"], ["--cap-share", "1.5"]):
         with pytest.raises(SystemExit) as exc:
             bp.main([*bad, "--out", str(out)])
         assert exc.value.code == 2
+
+
+def test_a_cap_below_the_target_is_tried_and_stored_apart(tmp_path: Path) -> None:
+    out, state = tmp_path / "bp.json", tmp_path / "state"
+    assert bp.main(["--cases", "eil51/2", "--seconds", "60", "--cap-share", "0.45", "--state", str(state),
+                    "--out", str(out)]) == 0
+    (row,) = json.loads(out.read_text())["cases"]
+    assert row["cap_share"] == 0.45 and row["cap"] == pytest.approx(0.45 * row["target_longest"])
+    # 0.45 of the target is far below eil51 K=2's optimum (216.854): the root's certificate proves it
+    assert row["verdict"] == "infeasible" and row["closed_leaves"] == 1
+    ((cap, leaf),) = nv.certificates(row, "nodepot_bp")
+    assert cap == row["cap"] and sum(leaf["prize"]) - sum(leaf["cut_prize"]) > 2 * leaf["upper"]
+    stored = json.loads((state / "eil51-2-at-0.45.json").read_text())
+    assert stored["target_longest"] == row["cap"] and not (state / "eil51-2.json").exists()
+    with pytest.raises(ValueError, match="Expected cap_share"):
+        bp.run_case("eil51", 2, 1.0, {"target_longest": 200.0}, cap_share=0.0)
 
 
 @pytest.mark.parametrize(("xy", "k", "factor", "share"), [(RANDOM8, 2, 0.99, 0.5), (RANDOM8, 3, 0.97, 0.1),
