@@ -11,10 +11,10 @@ Three sets of pricing calls, each a (prizes, threshold) question to ScipPricer.f
   settles in hours (`benchmarks/results/pricing_hard_call.json`), run for --hard-seconds each: the
   dual bound SCIP reaches (over the threshold; 1 would be a proof) and the nodes it gets through.
 Each call is solved with every configuration (CONFIGS) in turn, one process: "previous" is the
-pricer before the change under test (Gomory-Hu separation, SCIP's defaults), "tuned" the
-previous separation with op_scip.TUNED, "current" op_scip's defaults. JSON: per call and
-configuration the seconds, status, SCIP nodes and cuts; the totals per set and the ratios to
-"previous"; provenance.
+pricer before the change under test (Gomory cuts at the root, op_scip.ROOT_GOMORY), "tree" the
+Gomory-Hu separation alone (no component cuts first) with op_scip.TUNED, "current" op_scip's
+defaults. JSON: per call and configuration the seconds, status, SCIP nodes and cuts; the totals
+per set and the ratios to "previous"; provenance.
 
 usage: python benchmarks/pricing_bench.py [--sets feasible,proofs,hard] [--case eil51/3]
            [--capture --seconds S] [--limit S] [--hard-seconds S]
@@ -46,8 +46,8 @@ HARD_CALL = BENCH / "results" / "pricing_hard_call.json"
 PROOF_SOURCES = (("nodepot_bound.json", ("berlin52/2", "eil51/2", "rat99/2", "eil76/2")),
                  ("nodepot_bp_sr40_b52_e76.json", ("berlin52/3",)))
 CONFIGS: dict[str, dict[str, Any]] = {
-    "previous": {"separation": "tree", "settings": op_scip.SCIP_DEFAULTS},
-    "tuned": {"separation": "tree", "settings": {}},
+    "previous": {"settings": op_scip.ROOT_GOMORY},
+    "tree": {"separation": "tree"},
     "current": {},
 }
 
