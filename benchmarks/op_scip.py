@@ -8,7 +8,8 @@ separated at every node of SCIP's search (a constraint handler), not only at int
 the LP point's support falls apart, its connected components are the cuts (x(delta(S)) = 0, one
 pass); else a Gomory-Hu cut tree of the support holds every pair's minimum cut, so its edges find
 every violated cut. The MAX_CUTS most violated enter. SCIP runs with TUNED (no Gomory cuts);
-`benchmarks/pricing_bench.py` times it against the pricer before it, same calls, same run. Points of prize 0 are left out: by the triangle inequality a path without them is no longer.
+`benchmarks/pricing_bench.py` times it against the pricer before it, same calls, same run. Points
+of prize 0 are left out: by the triangle inequality a path without them is no longer.
 Two-point paths (length 2 d) are enumerated apart, as in the HiGHS pricer. Branching rules (`Rules`)
 add y_i = y_j for points that must share a path and y_i + y_j <= 1 for points that must not.
 """
@@ -33,13 +34,14 @@ FLOW_SCALE = 1e6  # scipy's max-flow takes integer capacities
 VIOLATION = 1e-4  # a cut enters when the point violates it by this much
 MAX_CUTS = 10  # the most violated cuts a separation round adds
 SEPARATIONS = ("components", "tree")
-# SCIP parameters every solve starts from (a pricer's `settings` override them). No Gomory cuts: SCIP's
-# Gomory separator took a third of a solve's time (11 of 31 s on eil51 K=3's first pricing call) for
-# cuts it mostly threw away (23 applied of 1670). At the root only (the thirteenth session's setting,
-# ROOT_GOMORY) they still cost more than they lift: without them eil51 K=3's feasible calls took 0.39
-# of the time and the six stored proofs 0.66 (pricing_bench.py; RESULTS.md, fourteenth session).
+# SCIP parameters every solve starts from (a pricer's `settings` override them). No Gomory cuts:
+# SCIP's Gomory separator took a third of a solve's time (11 of 31 s on eil51 K=3's first pricing
+# call) for cuts it mostly threw away (23 applied of 1670). At the root only (ROOT_GOMORY, the
+# thirteenth session's setting) they still cost more than they lift: without them eil51 K=3's
+# feasible calls took 0.39 of the time and the six stored proofs 0.66 (RESULTS.md, fourteenth
+# session).
 TUNED: dict[str, float] = {"separating/gomory/freq": -1}
-ROOT_GOMORY: dict[str, float] = {"separating/gomory/freq": 0}  # the previous TUNED: the benchmark's baseline
+ROOT_GOMORY: dict[str, float] = {"separating/gomory/freq": 0}  # the previous TUNED: the baseline
 _VERBOSE = False  # SCIP's log on stdout, for a look at one solve
 
 
