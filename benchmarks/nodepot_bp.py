@@ -431,8 +431,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     print("|---|---|---|---|---|---|---|---|---|")
     for row in doc["cases"]:
         print(f"| {row['instance']} K={row['k']} | {row['target_longest']:.3f} | {row['cap']:.3f} | {row['verdict']} | "
-              f"{row['nodes']} | "
-              f"{row['closed_leaves']} | {row['open_nodes']} | {row['root_lp_value']:.4f} | "
+              f"{row['nodes']} | {row['closed_leaves']} | {row['open_nodes']} | {row['root_lp_value']:.4f} | "
               f"{row['best_known_longest']:.3f} |")
     return 0
 
