@@ -999,14 +999,28 @@ def run_cases(cases: Sequence[tuple[str, int]], task: Callable[[tuple[str, int]]
             out.write_text(json.dumps(doc, indent=1) + "\n")
 
 
-def provenance(argv: Sequence[str]) -> Json:
-    """Command, date, commit and machine of a run (nodepot_reference's, plus the solvers' versions)."""
+def provenance(argv: Sequence[str], script: str = "benchmarks/nodepot_bound.py",
+               watched: Sequence[str] = ("benchmarks/nodepot_bound.py",),
+               solvers: Sequence[str] = ("ortools", "scipy", "pyscipopt")) -> Json:
+    """Command, date, commit and machine of a run of `script` (nodepot_reference's: `watched` are
+    the files whose uncommitted changes it lists), plus the versions of the `solvers`."""
     from importlib.metadata import version
 
     import nodepot_reference as nr
 
-    return {**nr.provenance(argv, "benchmarks/nodepot_bound.py", ("benchmarks/nodepot_bound.py",)),
-            "ortools": version("ortools"), "scipy": version("scipy"), "pyscipopt": version("pyscipopt")}
+    return {**nr.provenance(argv, script, watched), **{name: version(name) for name in solvers}}
+
+
+def known_cases(ap: argparse.ArgumentParser, text: str,
+                best_known: Path) -> tuple[list[tuple[str, int]], dict[tuple[str, int], Json]]:
+    """The cases of a --cases flag and the best known rows of `best_known` by case; a case it does
+    not hold is a usage error (exit 2)."""
+    cases = [parse_case(c) for c in text.split(",") if c]
+    known = {(r["instance"], int(r["k"])): r for r in json.loads(best_known.read_text())["cases"]}
+    for case in cases:
+        if case not in known:
+            ap.error(f"Expected a case of {best_known.name}, got {case[0]}/{case[1]}")
+    return cases, known
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -1031,11 +1045,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         ap.error(f"Expected 0 < --first-share <= 1, got {args.first_share}")
     if args.jobs < 1:
         ap.error(f"Expected --jobs >= 1, got {args.jobs}")
-    cases = [parse_case(c) for c in args.cases.split(",") if c]
-    known = {(r["instance"], int(r["k"])): r for r in json.loads(args.best_known.read_text())["cases"]}
-    for case in cases:
-        if case not in known:
-            ap.error(f"Expected a case of {args.best_known.name}, got {case[0]}/{case[1]}")
+    cases, known = known_cases(ap, args.cases, args.best_known)
     doc: Json = {"bench": "nodepot_bound", **provenance(args_list), "seconds_per_case": args.seconds, "cases": []}
     task = partial(run_case, pricing=args.pricing)  # a partial of a module function pickles for the pool
     run_cases(cases, lambda c: (task, *c, args.seconds, known[c], args.workers, args.first_share), args.jobs, doc,

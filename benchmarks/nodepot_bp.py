@@ -56,12 +56,13 @@ from nodepot_bound import (
     covering_lp,
     incidence,
     instance_distances,
+    known_cases,
     lp_bound,
-    parse_case,
     path_length,
     run_cases,
     strongest_cuts,
 )
+from nodepot_bound import provenance as nb_provenance
 from op_scip import Rules
 
 BENCH = Path(__file__).resolve().parent
@@ -352,11 +353,8 @@ def run_case(name: str, k: int, seconds: float, known: Json, stall_after: int | 
 
 def provenance(argv: Sequence[str]) -> Json:
     """Command, date, commit and machine of a run, and the solvers' versions."""
-    from importlib.metadata import version
-
     watched = ("benchmarks/nodepot_bp.py", "benchmarks/nodepot_bound.py", "benchmarks/op_scip.py")
-    return {**nr.provenance(argv, "benchmarks/nodepot_bp.py", watched),
-            "scipy": version("scipy"), "pyscipopt": version("pyscipopt")}
+    return nb_provenance(argv, "benchmarks/nodepot_bp.py", watched, ("scipy", "pyscipopt"))
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -411,11 +409,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         ap.error(f"Expected --heuristic-share in [0, 1], got {args.heuristic_share}")
     if args.log:  # the case processes are forked: they log with this configuration
         logging.basicConfig(level=logging.INFO, stream=sys.stderr, format="%(asctime)s %(message)s")
-    cases = [parse_case(c) for c in args.cases.split(",") if c]
-    known = {(r["instance"], int(r["k"])): r for r in json.loads(args.best_known.read_text())["cases"]}
-    for case in cases:
-        if case not in known:
-            ap.error(f"Expected a case of {args.best_known.name}, got {case[0]}/{case[1]}")
+    cases, known = known_cases(ap, args.cases, args.best_known)
     doc: Json = {"bench": "nodepot_bp", **provenance(args_list), "seconds_per_case": args.seconds,
                  "stall_after": args.stall_after, "strong": args.strong, "sr_cuts": args.sr_cuts,
                  "heuristic_share": args.heuristic_share, "sr_max": args.sr_max, "state_cuts": args.state_cuts,

@@ -43,7 +43,6 @@ usage: python benchmarks/nodepot_exact.py [--cases eil76/2,...] [--seconds S] [-
 from __future__ import annotations
 
 import argparse
-import json
 import math
 import sys
 import time
@@ -59,10 +58,11 @@ from nodepot_bound import (
     Json,
     Matrix,
     instance_distances,
-    parse_case,
+    known_cases,
     path_length,
     run_cases,
 )
+from nodepot_bound import provenance as nb_provenance
 from op_scip import TUNED, _Gsec, cycle_order
 from pyscipopt import Model, quicksum
 from scipy.optimize import Bounds, LinearConstraint, milp
@@ -284,13 +284,8 @@ def run_case(name: str, k: int, seconds: float, known: Json, relabel: int | None
 
 def provenance(argv: Sequence[str]) -> Json:
     """Command, date, commit and machine of a run, and the solvers' versions."""
-    from importlib.metadata import version
-
-    import nodepot_reference as nr
-
     watched = ("benchmarks/nodepot_exact.py", "benchmarks/op_scip.py", "benchmarks/nodepot_bound.py")
-    return {**nr.provenance(argv, "benchmarks/nodepot_exact.py", watched),
-            "scipy": version("scipy"), "pyscipopt": version("pyscipopt")}
+    return nb_provenance(argv, "benchmarks/nodepot_exact.py", watched, ("scipy", "pyscipopt"))
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -310,11 +305,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         ap.error(f"Expected --seconds > 0, got {args.seconds}")
     if args.jobs < 1:
         ap.error(f"Expected --jobs >= 1, got {args.jobs}")
-    cases = [parse_case(c) for c in args.cases.split(",") if c]
-    known = {(r["instance"], int(r["k"])): r for r in json.loads(args.best_known.read_text())["cases"]}
-    for case in cases:
-        if case not in known:
-            ap.error(f"Expected a case of {args.best_known.name}, got {case[0]}/{case[1]}")
+    cases, known = known_cases(ap, args.cases, args.best_known)
     doc: Json = {"bench": "nodepot_exact", **provenance(args_list), "seconds_per_solve": args.seconds,
                  "relabel": args.relabel, "cases": []}
     run_cases(cases, lambda c: (run_case, *c, args.seconds, known[c], args.relabel, not args.skip_optimum),
