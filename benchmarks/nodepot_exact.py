@@ -34,15 +34,20 @@ tolerance, 1e-6 x T). Per case two runs: the 0.95 target as the cap (is it
 infeasible?), then the best known plan (nodepot_best_known.json) as the start with its longest as
 the cap (is it optimal?). SCIP is a floating-point solver (tolerances ~1e-6 absolute on a row): a
 proof is its word, so each runs again with the points relabelled by a seeded permutation (another
-symmetry breaking, another search) when --relabel is given, and the JSON keeps both.
+symmetry breaking, another search) when --relabel is given. Each run's proof stands on its own;
+per case the JSON has every run, the verdicts they prove together (the target infeasible: a run
+at the target INFEASIBLE or any run's bound above it; the optimum: a run OPTIMAL), how many runs
+made each claim, and provenance; runs that contradict each other stop the script. --render FILE
+works the verdicts out again from a stored JSON's runs (no solving) and prints the table.
 
 usage: python benchmarks/nodepot_exact.py [--cases eil76/2,...] [--seconds S] [--relabel SEED]
-           [--skip-optimum] [--out benchmarks/results/nodepot_exact.json]
+           [--skip-optimum] [--jobs J] [--out benchmarks/results/nodepot_exact.json] [--render FILE]
 """
 
 from __future__ import annotations
 
 import argparse
+import json
 import math
 import sys
 import time
@@ -269,18 +274,51 @@ def run_case(name: str, k: int, seconds: float, known: Json, relabel: int | None
         for key, cap, start in (("target", float(known["target_longest"]), None), ("best_known", best, best_paths)):
             if key in runs:
                 runs[key].append(run_one(dist, k, cap, seconds, start, ids, relabel))
-    target = runs["target"]
-    proven = all(r["status"] == "INFEASIBLE" for r in target)
-    bound = min(r["lower_bound"] for r in target)
-    optimal = "best_known" in runs and all(r["status"] == "OPTIMAL" for r in runs["best_known"])
-    if "best_known" in runs:
-        bound = max(bound, min(r["lower_bound"] for r in runs["best_known"]))
     return {"instance": name, "k": k, "n": len(ids), "target_longest": float(known["target_longest"]),
-            "best_known_longest": best, "target_proven_infeasible": proven,
-            "best_known_proven_optimal": optimal, "lower_bound": bound,
-            "bound_over_target": bound / float(known["target_longest"]), "runs": runs,
+            "best_known_longest": best, **verdicts(runs, float(known["target_longest"])), "runs": runs,
             "seconds": time.perf_counter() - began}
 
+
+def verdicts(runs: dict[str, list[Json]], target: float) -> Json:
+    """What a case's runs prove together. Each run's proof stands alone: the relabelled search is a
+    second look, and "proofs" counts how many runs made each claim. Runs that contradict each
+    other (a plan shorter than another run's proven bound) are an error, not a verdict."""
+    every = [r for rs in runs.values() for r in rs]
+    bound = max(r["lower_bound"] for r in every)
+    plans = [r["best_longest"] for r in every if r["best_longest"] is not None]
+    if plans and min(plans) < bound * (1 - 1e-9):
+        raise RuntimeError(f"Expected no plan below the proven bound {bound}, got one of {min(plans)}")
+    strict = [r for r in runs["target"] if r["status"] == "INFEASIBLE"]
+    optimal = [r for r in every if r["status"] == "OPTIMAL"]
+    above = [r for r in every if r["lower_bound"] > target]  # a bound above the target proves it too
+    return {"target_proven_infeasible": bool(strict or above), "optimum": optimal[0]["best_longest"] if optimal else None,
+            "proofs": {"target_infeasible": len(strict) + len(above),  # disjoint: a strict run's bound is the target
+                       "optimal": len(optimal), "runs": len(every), "optimum_runs": len(runs.get("best_known", []))},
+            "lower_bound": bound, "bound_over_target": bound / target}
+
+
+def render(path: Path) -> Json:
+    """A stored JSON with each case's verdicts worked out again from its runs (no solving), as
+    the rule in `verdicts` stands now; the file is rewritten."""
+    doc: Json = json.loads(path.read_text())
+    for row in doc["cases"]:
+        row.pop("best_known_proven_optimal", None)  # the first rule's verdict (every run had to agree)
+        row.update(verdicts(row["runs"], float(row["target_longest"])))
+    path.write_text(json.dumps(doc, indent=1) + "\n")
+    return doc
+
+
+def table(doc: Json) -> None:
+    """The cases as a markdown table on stdout."""
+    print("| case | target | target infeasible (runs) | best known | optimum (runs) | proven bound | bound / target |")
+    print("|---|---|---|---|---|---|---|")
+    for row in doc["cases"]:
+        proofs = row["proofs"]
+        optimum = "-" if row["optimum"] is None else f"{row['optimum']:.3f}"
+        print(f"| {row['instance']} K={row['k']} | {row['target_longest']:.3f} | "
+              f"{'yes' if row['target_proven_infeasible'] else 'no'} ({proofs['target_infeasible']} of "
+              f"{proofs['runs']}) | {row['best_known_longest']:.3f} | {optimum} ({proofs['optimal']} of "
+              f"{proofs['optimum_runs']}) | {row['lower_bound']:.3f} | {row['bound_over_target']:.4f} |")
 
 def provenance(argv: Sequence[str]) -> Json:
     """Command, date, commit and machine of a run, and the solvers' versions."""
@@ -300,7 +338,14 @@ def main(argv: Sequence[str] | None = None) -> int:
     ap.add_argument("--jobs", type=int, default=1, help="cases run at once, one process each")
     ap.add_argument("--out", type=Path, default=DEFAULT_OUT)
     ap.add_argument("--best-known", type=Path, default=BEST_KNOWN)
+    ap.add_argument("--render", type=Path, default=None,
+                    help="no solving: work out the verdicts of this JSON's runs again, rewrite it, print the table")
     args = ap.parse_args(args_list)
+    if args.render is not None:
+        if not args.render.is_file():
+            ap.error(f"Expected a JSON of nodepot_exact.py, got {args.render}")
+        table(render(args.render))
+        return 0
     if args.seconds <= 0:
         ap.error(f"Expected --seconds > 0, got {args.seconds}")
     if args.jobs < 1:
@@ -311,15 +356,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     run_cases(cases, lambda c: (run_case, *c, args.seconds, known[c], args.relabel, not args.skip_optimum),
               args.jobs, doc, args.out,
               lambda row: (f"{row['instance']} K={row['k']}: target infeasible {row['target_proven_infeasible']}, "
-                           f"best known optimal {row['best_known_proven_optimal']}, bound "
+                           f"optimum {row['optimum']}, bound "
                            f"{row['lower_bound']:.3f}; {row['seconds']:.0f} s"))
-    print("| case | target | target infeasible | best known | best known optimal | proven bound | bound / target |")
-    print("|---|---|---|---|---|---|---|")
-    for row in doc["cases"]:
-        print(f"| {row['instance']} K={row['k']} | {row['target_longest']:.3f} | "
-              f"{'yes' if row['target_proven_infeasible'] else 'no'} | {row['best_known_longest']:.3f} | "
-              f"{'yes' if row['best_known_proven_optimal'] else 'no'} | {row['lower_bound']:.3f} | "
-              f"{row['bound_over_target']:.4f} |")
+    table(doc)
     return 0
 
 

@@ -183,7 +183,33 @@ def test_the_command_writes_a_row_per_case_and_refuses_bad_flags(tmp_path: Path)
     assert row["lower_bound"] <= row["best_known_longest"] + 1e-9
     start = row["runs"]["best_known"][0]
     assert start["best_longest"] == pytest.approx(row["best_known_longest"])  # the start is the incumbent
+    assert row["proofs"]["runs"] == 2 and row["proofs"]["optimum_runs"] == 1
+    assert ne.main(["--render", str(out)]) == 0  # the verdicts again, from the stored runs
+    assert json.loads(out.read_text())["cases"][0]["lower_bound"] == row["lower_bound"]
+    for bad in (["--render", str(tmp_path / "none.json")],):
+        with pytest.raises(SystemExit) as exc:
+            ne.main(bad)
+        assert exc.value.code == 2
     for bad in (["--seconds", "0"], ["--jobs", "0"], ["--cases", "nowhere/2"]):
         with pytest.raises(SystemExit) as exc:
             ne.main([*bad, "--out", str(out)])
         assert exc.value.code == 2
+
+
+def run(status: str, bound: float, best: float | None = None) -> dict[str, object]:
+    return {"status": status, "lower_bound": bound, "best_longest": best}
+
+
+def test_each_runs_proof_stands_alone_and_runs_that_contradict_stop() -> None:
+    target = 100.0
+    got = ne.verdicts({"target": [run("UNKNOWN", 98.0), run("INFEASIBLE", 100.0)],
+                       "best_known": [run("OPTIMAL", 101.5, 101.5), run("UNKNOWN", 99.0, 101.5)]}, target)
+    assert got["target_proven_infeasible"] and got["optimum"] == 101.5 and got["lower_bound"] == 101.5
+    assert got["proofs"] == {"target_infeasible": 2, "optimal": 1, "runs": 4, "optimum_runs": 2}
+    # an optimum above the target proves the target infeasible without a run at the target
+    alone = ne.verdicts({"target": [run("UNKNOWN", 97.0)], "best_known": [run("OPTIMAL", 100.5, 100.5)]}, target)
+    assert alone["target_proven_infeasible"] and alone["bound_over_target"] == pytest.approx(1.005)
+    open_case = ne.verdicts({"target": [run("UNKNOWN", 97.0)], "best_known": [run("UNKNOWN", 98.0, 101.0)]}, target)
+    assert not open_case["target_proven_infeasible"] and open_case["optimum"] is None
+    with pytest.raises(RuntimeError, match="below the proven bound"):
+        ne.verdicts({"target": [run("INFEASIBLE", 100.0)], "best_known": [run("UNKNOWN", 95.0, 99.0)]}, target)
