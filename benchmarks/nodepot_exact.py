@@ -320,6 +320,7 @@ def table(doc: Json) -> None:
               f"{proofs['runs']}) | {row['best_known_longest']:.3f} | {optimum} ({proofs['optimal']} of "
               f"{proofs['optimum_runs']}) | {row['lower_bound']:.3f} | {row['bound_over_target']:.4f} |")
 
+
 def provenance(argv: Sequence[str]) -> Json:
     """Command, date, commit and machine of a run, and the solvers' versions."""
     watched = ("benchmarks/nodepot_exact.py", "benchmarks/op_scip.py", "benchmarks/nodepot_bound.py")
