@@ -122,8 +122,8 @@ class ExactResult:
     seconds: float
 
 
-def solve(dist: Matrix, k: int, cap: float, seconds: float, start: Sequence[Sequence[int]] | None = None,
-          seed: int = 0) -> ExactResult:
+def solve(dist: Matrix, k: int, cap: float, seconds: float,
+          start: Sequence[Sequence[int]] | None = None) -> ExactResult:
     """Minimise the longest of k closed paths covering every point, with every path <= cap. `start`
     (paths of point indices) seeds SCIP's incumbent if it fits the cap."""
     began = time.perf_counter()
@@ -138,7 +138,6 @@ def solve(dist: Matrix, k: int, cap: float, seconds: float, start: Sequence[Sequ
     m = Model()
     m.hideOutput()
     m.setParam("limits/time", seconds)
-    m.setParam("randomization/randomseedshift", seed)
     m.setIntParam("parallel/maxnthreads", 1)
     for name, setting in TUNED.items():
         m.setParam(name, setting)
@@ -168,12 +167,9 @@ def solve(dist: Matrix, k: int, cap: float, seconds: float, start: Sequence[Sequ
         m.addCons(quicksum(y[c]) >= (3 if not small_ok else 1 if n >= k else 0))
     for v in range(n):
         m.addCons(quicksum(y[c][v] for c in range(k)) == 1)
-    near = {(a, b) for a, b in pairs}
-    for a in range(n):
-        for b in range(a + 1, n):
-            if (a, b) not in near:
-                for c in range(k):
-                    m.addCons(y[c][a] + y[c][b] <= 1)
+    for a, b in zip(*np.nonzero(np.triu(2 * dist > limit, 1)), strict=True):  # the pairs left out of `pairs`
+        for c in range(k):
+            m.addCons(y[c][a] + y[c][b] <= 1)
     handlers = []
     for c in range(k):
         handler = _Gsec(pairs, x[c], y[c], "components")
@@ -199,15 +195,13 @@ def solve(dist: Matrix, k: int, cap: float, seconds: float, start: Sequence[Sequ
         best = max(path_length(dist, p) for p in paths)
     nodes, cuts = m.getNNodes(), sum(h.cuts["fractional"] + h.cuts["integral"] for h in handlers)
     if status in ("infeasible", "inforunbd"):
-        return ExactResult("INFEASIBLE", cap, None, None, not small_ok, nodes, cuts, time.perf_counter() - began)
-    if best is not None and best > limit:  # within SCIP's tolerance (1e-6 of the row), not within the cap
-        return ExactResult("UNKNOWN", min(float(m.getDualbound()), cap), best, paths, not small_ok, nodes, cuts,
-                           time.perf_counter() - began)
-    if status == "optimal" and best is not None:
-        return ExactResult("OPTIMAL", min(float(m.getDualbound()), best), best, paths, not small_ok, nodes, cuts,
-                           time.perf_counter() - began)
-    bound = min(float(m.getDualbound()), cap)
-    return ExactResult("UNKNOWN", bound, best, paths, not small_ok, nodes, cuts, time.perf_counter() - began)
+        verdict, bound = "INFEASIBLE", cap
+    # a plan over the cap is within SCIP's tolerance (1e-6 of the row), not within the cap: no optimum
+    elif status == "optimal" and best is not None and best <= limit:
+        verdict, bound = "OPTIMAL", min(float(m.getDualbound()), best)
+    else:
+        verdict, bound = "UNKNOWN", min(float(m.getDualbound()), cap)
+    return ExactResult(verdict, bound, best, paths, not small_ok, nodes, cuts, time.perf_counter() - began)
 
 
 def seed_incumbent(m: Model, dist: Matrix, k: int, limit: float, pairs: Sequence[tuple[int, int]],
@@ -302,7 +296,6 @@ def render(path: Path) -> Json:
     the rule in `verdicts` stands now; the file is rewritten."""
     doc: Json = json.loads(path.read_text())
     for row in doc["cases"]:
-        row.pop("best_known_proven_optimal", None)  # the first rule's verdict (every run had to agree)
         row.update(verdicts(row["runs"], float(row["target_longest"])))
     path.write_text(json.dumps(doc, indent=1) + "\n")
     return doc
