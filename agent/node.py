@@ -50,7 +50,7 @@ from shared_state.model import (
     present_sensors,
     tick,
 )
-from shared_state.plan import PlanRecord
+from shared_state.plan import MAX_EPOCH, PlanRecord, epoch_admissible
 from shared_state.sync import (
     VersionVector,
     delta_since,
@@ -204,6 +204,13 @@ class Node:
     def _on_PlanReceived(self, ev: PlanReceived, now: float) -> list[Effect]:
         mine = self.plan_key()
         if mine is not None and ev.plan.key <= mine:
+            return []
+        if not epoch_admissible(self.adopted, ev.plan):
+            # an epoch far above ours would use up the epoch space (PROTOCOL.md 6)
+            n = self.counters["refused"] = self.counters.get("refused", 0) + 1
+            if n <= 10 or n % 1000 == 0:
+                return [Record("plan_refused", {"from": ev.source, "epoch": ev.plan.epoch,
+                                                "why": "epoch jump", "refused": n})]
             return []
         return self._adopt(ev.plan, now, f"from {ev.source}")
 
@@ -388,6 +395,9 @@ class Node:
         if not exc or not self.view:
             return []
         sensors, uavs = self.sensors(), list(self.view)
+        if self.adopted is not None and self.adopted.epoch + 1 >= MAX_EPOCH:
+            self.retry_at = now + 1.0
+            return [Record("plan_error", {"error": "epoch space used up"})]
         try:
             if self.adopted is None:
                 new = self.planner.first(sensors, uavs)

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import itertools
 import json
 import logging
@@ -15,6 +16,7 @@ from typing import IO, Any
 from agent import events as ev
 from agent.bookkeeping import Counters, Timers
 from agent.config import AgentConfig
+from agent.heartbeat import Heartbeat, refreshed
 from agent.inbound import Decoder
 from agent.node import Node
 from agent.transport import (
@@ -36,6 +38,7 @@ from shared_state.sync import VersionVector
 
 log = logging.getLogger(__name__)
 TRIM, TRIM_AFTER_S = "_trim", 1.0  # a runtime timer (not the node's): malloc_trim after adopting
+LOG_EVERY = 1000  # after the first few, one log line per this many dropped items (no log flood)
 
 
 class Runtime:
@@ -66,7 +69,8 @@ class Runtime:
         self.tags = itertools.count(1)
         self.stop = threading.Event()
         self.left = False
-        self.status_seq = 0
+        self.heartbeat = Heartbeat(lambda st: self._put("status", st), cfg.status_interval_s,
+                                   self._refreshed)
         self.fuel_low_sent = False
         self.filter: FilteredTransport | None = None
         self._filtered: Callable[[Inbound], None] | None = None
@@ -128,6 +132,13 @@ class Runtime:
         """Run until stopped (signal, leave) on the worker thread that owns `transport`."""
         self.attach(transport)
         self.dispatch(ev.Started())
+        self.heartbeat.start()
+        try:
+            self._loop()
+        finally:
+            self.heartbeat.stop()
+
+    def _loop(self) -> None:
         step = self.cfg.step_s
         last_step = self.clock()
         while not self.stop.is_set():
@@ -191,26 +202,50 @@ class Runtime:
         return 1
 
     def dispatch(self, event: ev.Event) -> None:
-        """Run one event through the node and carry out its effects."""
+        """Run one event through the node and carry out its effects, each on its own.
+
+        Whatever the node or one effect raises is logged and counted, and the remaining
+        effects still run: a failed status or history line must not cost a plan or a timer.
+        """
         now = self.clock()
         try:
             effects = self.node.handle(event, now)
-            for effect in effects:
-                self.execute(effect, now)
         except Exception:  # one bad event must not kill the UAV: log it, count it, go on
-            self.counters.errors += 1
-            log.exception("error handling %s", type(event).__name__)
-            self.record("error", {"event": type(event).__name__})
+            self._failed("handling " + type(event).__name__)
+            return
+        for effect in effects:
+            try:
+                self.execute(effect, now)
+            except Exception:
+                self._failed(f"executing {type(effect).__name__} of {type(event).__name__}")
+
+    def _failed(self, what: str) -> None:
+        self.counters.errors += 1
+        if self.counters.errors <= 10 or self.counters.errors % LOG_EVERY == 0:
+            log.exception("error %s (%d so far)", what, self.counters.errors)
+        with contextlib.suppress(OSError, ValueError):  # the history itself failed (disk full)
+            self.record("error", {"what": what})
 
     # ---- inbound: the decoder makes events of payloads, counts and drops what fails -------
 
     def receive(self, item: Inbound) -> None:
-        """Handle one queued item (through the fault filter under --sim-control)."""
+        """Handle one queued item (through the fault filter under --sim-control).
+
+        Whatever one item raises on its way to an event is counted as a bad message and
+        dropped: no payload can end the loop (the decoder raises only DecodeError, and this
+        is the second line of defence).
+        """
         self.counters.received += 1
-        if self._filtered is not None:
-            self._filtered(item)
-        else:
-            self._receive(item)
+        try:
+            if self._filtered is not None:
+                self._filtered(item)
+            else:
+                self._receive(item)
+        except Exception:
+            self.counters.bad += 1
+            if self.counters.bad <= 10 or self.counters.bad % LOG_EVERY == 0:
+                log.exception("dropped an inbound %s (%d bad so far)", type(item).__name__,
+                              self.counters.bad)
 
     def _receive(self, item: Inbound) -> None:
         if isinstance(item, ReplyIn):
@@ -276,21 +311,26 @@ class Runtime:
         assert self.transport is not None
         self.transport.reply(handle, key, payload)
 
-    def status(self, now: float) -> Status:
+    def status(self, now: float, seq: int) -> Status:
         """Our heartbeat as a wire message."""
-        self.status_seq += 1
         x, y = self.vehicle.position
         n = self.node
         state = "leaving" if n.leaving else ("active" if self.follower.current() else "holding")
-        return Status(self.me, n.incarnation, self.status_seq, max(0, int(now * 1000)), x, y,
+        return Status(self.me, n.incarnation, seq, max(0, int(now * 1000)), x, y,
                       min(1.0, max(0.0, self.vehicle.fuel)), state, n.plan_key(),
                       n.state_digest(), self.counters.bad, n.view)
+
+    def _refreshed(self, last: Status, seq: int) -> Status:
+        # the watchdog's status: the loop's last one with a fresh clock, position and fuel
+        x, y = self.vehicle.position
+        return refreshed(last, seq, max(0, int(self.clock() * 1000)), x, y, self.vehicle.fuel,
+                         self.counters.bad)
 
     def execute(self, e: ev.Effect, now: float) -> None:
         """Carry out one effect of the node."""
         assert self.transport is not None
         if isinstance(e, ev.PublishStatus):
-            self._put("status", self.status(now))
+            self.heartbeat.beat(lambda seq: self.status(now, seq))
         elif isinstance(e, ev.PublishPlan):
             self._put("plan", PlanMsg(self.me, e.plan), block=True)
         elif isinstance(e, ev.PublishGossip):

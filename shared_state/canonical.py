@@ -4,12 +4,30 @@ from __future__ import annotations
 
 import hashlib
 import math
+import reprlib
 from collections.abc import Mapping, Sequence
 from typing import Any
 
 import msgpack
 
 DIGEST_SIZE = 16  # bytes; 128 bits is plenty against accidental collisions between plans
+
+
+_BRIEF = reprlib.Repr()
+# Every error text quotes what it rejects through this: a hostile payload can nest a list
+# ~1000 deep in 1 KB, and a plain repr of it raises RecursionError (not ValueError).
+for _name in ("maxlevel", "maxtuple", "maxlist", "maxarray", "maxdict", "maxset"):
+    setattr(_BRIEF, _name, 3 if _name == "maxlevel" else 6)
+_BRIEF.maxstring = _BRIEF.maxother = 60
+_BRIEF.maxlong = 40
+
+
+def brief(value: Any) -> str:
+    """A repr of `value` bounded in length and depth, for error texts (never raises)."""
+    try:
+        return _BRIEF.repr(value)
+    except (ValueError, RecursionError, TypeError):  # an int beyond str() digits, odd types
+        return f"<{type(value).__name__}>"
 
 
 _SCALARS = frozenset({str, int, bool, bytes, type(None)})
@@ -24,7 +42,7 @@ def _normalise(value: Any) -> Any:
         return value
     if t is float:
         if not math.isfinite(value):
-            raise ValueError(f"Expected a finite float, got {value!r}")
+            raise ValueError(f"Expected a finite float, got {brief(value)}")
         return value
     if t is list or t is tuple:
         return [v if type(v) in _SCALARS else _normalise(v) for v in value]
@@ -32,12 +50,12 @@ def _normalise(value: Any) -> Any:
         return value
     if isinstance(value, float):
         if not math.isfinite(value):
-            raise ValueError(f"Expected a finite float, got {value!r}")
+            raise ValueError(f"Expected a finite float, got {brief(value)}")
         return value
     if isinstance(value, Mapping):
         keys = list(value)
         if not all(isinstance(k, str) for k in keys):
-            raise ValueError(f"Expected string map keys, got {keys!r}")
+            raise ValueError(f"Expected string map keys, got {brief(keys)}")
         return {k: _normalise(value[k]) for k in sorted(keys)}
     if isinstance(value, Sequence):
         return [_normalise(v) for v in value]

@@ -5,6 +5,7 @@ from __future__ import annotations
 from collections.abc import Iterable, Mapping
 from dataclasses import dataclass
 
+from shared_state.canonical import brief
 from shared_state.plan import PlanRecord
 
 
@@ -24,7 +25,7 @@ class Exceptions:
         for name in ("uavs_left", "uavs_entered", "sensors_left", "sensors_entered"):
             v = getattr(self, name)
             if not isinstance(v, tuple) or list(v) != sorted(set(v)):
-                raise ValueError(f"Expected {name} a sorted tuple of unique ids, got {v!r}")
+                raise ValueError(f"Expected {name} a sorted tuple of unique ids, got {brief(v)}")
 
     def __bool__(self) -> bool:
         return bool(self.uavs_left or self.uavs_entered or self.sensors_left

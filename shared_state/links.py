@@ -7,6 +7,7 @@ from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import Any, ClassVar
 
+from shared_state.canonical import brief
 from shared_state.checks import (
     MAX_TIME_MS,
     check_choice,
@@ -48,7 +49,7 @@ class Reading:
         """Validate a wire row and return the reading (ValueError on anything wrong)."""
         r = check_len(row, "reading", 3)
         if len(r) != 3:
-            raise ValueError(f"Expected a reading [seq, time_ms, value], got {r!r}")
+            raise ValueError(f"Expected a reading [seq, time_ms, value], got {brief(r)}")
         return cls(r[0], r[1], r[2])
 
 
@@ -82,7 +83,7 @@ class SensorSpec:
         """Validate a wire row and return the spec (ValueError on anything wrong)."""
         r = check_len(row, "sensor", 3)
         if len(r) != 3:
-            raise ValueError(f"Expected a sensor [id, x, y], got {r!r}")
+            raise ValueError(f"Expected a sensor [id, x, y], got {brief(r)}")
         return cls(r[0], r[1], r[2])
 
 

@@ -7,6 +7,7 @@ from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import Any, ClassVar
 
+from shared_state.canonical import brief
 from shared_state.checks import (
     MAX_TIME_MS,
     check_bool,
@@ -20,7 +21,7 @@ from shared_state.checks import (
     check_sorted_ids,
 )
 from shared_state.model import MAX_SENSORS, MAX_UAVS, FleetState, SensorRecord, UavRecord
-from shared_state.plan import PLAN_FORMAT, PlanRecord, plan_from_map
+from shared_state.plan import MAX_EPOCH, PLAN_FORMAT, PlanRecord, plan_from_map
 from shared_state.sync import VersionVector
 
 KIB = 1024
@@ -35,7 +36,7 @@ def _exact_keys(m: Any, keys: tuple[str, ...], name: str) -> Mapping[str, Any]:
     if set(m) != set(keys):
         missing = sorted(set(keys) - set(m), key=str)
         extra = sorted(set(m) - set(keys), key=str)
-        raise ValueError(f"Expected {name} fields {sorted(keys)}, missing {missing}, extra {extra}")
+        raise ValueError(f"Expected {name} fields {sorted(keys)}, missing {missing}, extra {brief(extra)}")
     return m
 
 
@@ -114,8 +115,8 @@ class Status(Message):
         if self.plan is not None:
             p = check_len(self.plan, "plan", 2)
             if len(p) != 2:
-                raise ValueError(f"Expected plan null or [epoch, digest], got {p!r}")
-            object.__setattr__(self, "plan", (check_int(p[0], "plan epoch", 0, 2**62),
+                raise ValueError(f"Expected plan null or [epoch, digest], got {brief(p)}")
+            object.__setattr__(self, "plan", (check_int(p[0], "plan epoch", 0, MAX_EPOCH),
                                               check_hex(p[1], "plan digest")))
         check_hex(self.state_digest, "state_digest")
         check_int(self.bad_messages, "bad_messages", 0, MAX_TIME_MS)
@@ -188,7 +189,7 @@ class PlanMsg(Message):
     def from_map(cls, m: Mapping[str, Any]) -> PlanMsg:
         pm = _exact_keys(m["plan"], PLAN_KEYS, "plan")
         if pm["format"] != PLAN_FORMAT:
-            raise ValueError(f"Expected plan format {PLAN_FORMAT!r}, got {pm['format']!r}")
+            raise ValueError(f"Expected plan format {PLAN_FORMAT!r}, got {brief(pm['format'])}")
         check_hex(pm["digest"], "plan digest")  # the wire always carries it: it is re-checked
         for p in check_len(pm["paths"], "paths", MAX_UAVS):
             _exact_keys(p, PATH_KEYS, "path")

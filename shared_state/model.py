@@ -7,6 +7,7 @@ from dataclasses import dataclass, field
 from types import MappingProxyType
 from typing import Any
 
+from shared_state.canonical import brief
 from shared_state.checks import (
     MAX_COUNTER,
     MAX_TIME_MS,
@@ -168,7 +169,7 @@ def _frozen_map(records: Any, kind: type, limit: int, name: str) -> Mapping[str,
     for key in records:
         rec = records[key]
         if not isinstance(rec, kind) or rec.id != key:  # type: ignore[attr-defined]
-            raise ValueError(f"Expected {name}[{key!r}] a {kind.__name__} with that id")
+            raise ValueError(f"Expected {name}[{brief(key)}] a {kind.__name__} with that id")
     # Always a private copy: a caller's dict (even behind a proxy) must not mutate the view.
     return MappingProxyType({k: records[k] for k in sorted(records)})
 

@@ -8,11 +8,18 @@ from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field, replace
 from typing import Any
 
-from shared_state.canonical import DIGEST_SIZE, plan_digest
+from shared_state.canonical import DIGEST_SIZE, brief, plan_digest
 
 PLAN_FORMAT = "uav-plan/1"
 ID_RE = re.compile(r"^[A-Za-z0-9_.:-]{1,64}$")  # UAV and sensor ids; also a zenoh key chunk
 HEX_RE = re.compile(rf"^[0-9a-f]{{{2 * DIGEST_SIZE}}}$")
+MAX_EPOCH = 2**62  # epochs are ints in [0, MAX_EPOCH)
+# The largest epoch jump a receiver accepts over the plan it holds. Honest epochs rise by one
+# per replan, so only a partition side with a million more exceptions than its peers
+# outruns them by this much; a member that lies must have 2**22 plans adopted, one after
+# another, before the fleet is within EPOCH_HEADROOM of the end of the epoch space.
+MAX_EPOCH_STEP = 2**20
+EPOCH_HEADROOM = 2**40  # a first plan (nothing held to compare with) leaves this much room
 
 
 class PlanError(ValueError):
@@ -42,6 +49,9 @@ class PlanRecord:
     digest: str = field(default="")
 
     def __post_init__(self) -> None:
+        if isinstance(self.epoch, bool) or not isinstance(self.epoch, int) \
+                or not 0 <= self.epoch < MAX_EPOCH:
+            raise PlanError(f"Expected epoch an integer in [0, 2**62), got {brief(self.epoch)}")
         if not self.digest:
             object.__setattr__(self, "digest", plan_digest(self.to_map()))
 
@@ -79,6 +89,18 @@ class PlanRecord:
         return replace(self, epoch=epoch, parent=parent, digest="")
 
 
+def epoch_admissible(held: PlanRecord | None, incoming: PlanRecord) -> bool:
+    """Whether a receiver holding `held` may adopt a plan at `incoming`'s epoch.
+
+    At most MAX_EPOCH_STEP above the held plan; without one, EPOCH_HEADROOM below the end.
+    The bound keeps the epoch space from being used up by one message (a plan at 2**62 - 1
+    would leave no epoch for the next replan); it says nothing of the plan's contents.
+    """
+    if held is None:
+        return incoming.epoch < MAX_EPOCH - EPOCH_HEADROOM
+    return incoming.epoch <= held.epoch + MAX_EPOCH_STEP
+
+
 def newer(a: PlanRecord | None, b: PlanRecord | None) -> PlanRecord | None:
     """The winner of two plans under the plan order (None loses to any plan)."""
     if a is None:
@@ -91,7 +113,7 @@ def newer(a: PlanRecord | None, b: PlanRecord | None) -> PlanRecord | None:
 def _float(m: Mapping[str, Any], name: str) -> float:
     v = m.get(name)
     if isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v):
-        raise PlanError(f"Expected a finite number for {name!r}, got {v!r}")
+        raise PlanError(f"Expected a finite number for {brief(name)}, got {brief(v)}")
     return float(v)
 
 
@@ -99,7 +121,7 @@ def _point(v: Any, name: str) -> tuple[float, float] | None:
     if v is None:
         return None
     if not isinstance(v, Sequence) or isinstance(v, str) or len(v) != 2:
-        raise PlanError(f"Expected null or [x, y] for {name!r}, got {v!r}")
+        raise PlanError(f"Expected null or [x, y] for {brief(name)}, got {brief(v)}")
     xs = {"0": v[0], "1": v[1]}
     return (_float(xs, "0"), _float(xs, "1"))
 
@@ -109,10 +131,10 @@ def plan_from_map(m: Any, *, max_paths: int = 10_000, max_sensors: int = 1_000_0
     if not isinstance(m, Mapping):
         raise PlanError(f"Expected a plan map, got {type(m).__name__}")
     if m.get("format") != PLAN_FORMAT:
-        raise PlanError(f"Expected format {PLAN_FORMAT!r}, got {m.get('format')!r}")
+        raise PlanError(f"Expected format {PLAN_FORMAT!r}, got {brief(m.get('format'))}")
     epoch = m.get("epoch")
-    if isinstance(epoch, bool) or not isinstance(epoch, int) or not 0 <= epoch < 2**62:
-        raise PlanError(f"Expected epoch an integer in [0, 2**62), got {epoch!r}")
+    if isinstance(epoch, bool) or not isinstance(epoch, int) or not 0 <= epoch < MAX_EPOCH:
+        raise PlanError(f"Expected epoch an integer in [0, 2**62), got {brief(epoch)}")
     exponent = _float(m, "exponent")
     if not 1.0 <= exponent <= 64.0:
         raise PlanError(f"Expected exponent in [1, 64], got {exponent}")
@@ -121,7 +143,7 @@ def plan_from_map(m: Any, *, max_paths: int = 10_000, max_sensors: int = 1_000_0
         raise PlanError(f"Expected a plan cost >= 0, got {cost}")
     parent = m.get("parent")
     if parent is not None and (not isinstance(parent, str) or not HEX_RE.match(parent)):
-        raise PlanError(f"Expected parent null or a hex digest, got {parent!r}")
+        raise PlanError(f"Expected parent null or a hex digest, got {brief(parent)}")
     raw_paths = m.get("paths")
     if not isinstance(raw_paths, Sequence) or isinstance(raw_paths, str | bytes):
         raise PlanError(f"Expected a list of paths, got {type(raw_paths).__name__}")
@@ -133,7 +155,7 @@ def plan_from_map(m: Any, *, max_paths: int = 10_000, max_sensors: int = 1_000_0
             raise PlanError("Expected each path to be a map")
         uav, sensors = p.get("uav"), p.get("sensors")
         if not isinstance(uav, str) or not ID_RE.match(uav):
-            raise PlanError(f"Expected a UAV id matching {ID_RE.pattern}, got {uav!r}")
+            raise PlanError(f"Expected a UAV id matching {ID_RE.pattern}, got {brief(uav)}")
         if not isinstance(sensors, Sequence) or isinstance(sensors, str | bytes):
             raise PlanError(f"Expected a list of sensors on path {uav}")
         total += len(sensors)
@@ -141,9 +163,9 @@ def plan_from_map(m: Any, *, max_paths: int = 10_000, max_sensors: int = 1_000_0
             raise PlanError(f"Expected at most {max_sensors} sensors in a plan")
         for s in sensors:
             if not isinstance(s, str) or not ID_RE.match(s):
-                raise PlanError(f"Expected a sensor id matching {ID_RE.pattern}, got {s!r}")
+                raise PlanError(f"Expected a sensor id matching {ID_RE.pattern}, got {brief(s)}")
             if s in seen:
-                raise PlanError(f"Expected each sensor on one path, {s!r} is on two")
+                raise PlanError(f"Expected each sensor on one path, {brief(s)} is on two")
             seen.add(s)
         length = _float(p, "length")
         if length < 0:
@@ -159,5 +181,5 @@ def plan_from_map(m: Any, *, max_paths: int = 10_000, max_sensors: int = 1_000_0
     )
     claimed = m.get("digest")
     if claimed is not None and claimed != record.digest:
-        raise PlanError(f"Expected digest {record.digest}, got {claimed!r}")
+        raise PlanError(f"Expected digest {record.digest}, got {brief(claimed)}")
     return record

@@ -7,7 +7,7 @@ from dataclasses import dataclass, field
 from types import MappingProxyType
 from typing import Any
 
-from shared_state.canonical import digest
+from shared_state.canonical import brief, digest
 from shared_state.checks import MAX_COUNTER, MAX_TIME_MS, check_id, check_int, check_len
 from shared_state.model import MAX_SENSORS, MAX_UAVS, FleetState, Hlc
 
@@ -29,7 +29,7 @@ def _pairs(m: Any, name: str, limit: int, hi_second: int) -> Mapping[str, tuple[
         check_id(k, f"{name} key")
         pair = check_len(m[k], f"{name}[{k}]", 2)
         if len(pair) != 2:
-            raise ValueError(f"Expected {name}[{k}] a pair, got {pair!r}")
+            raise ValueError(f"Expected {name}[{k}] a pair, got {brief(pair)}")
         out[k] = (check_int(pair[0], f"{name}[{k}][0]", 0, MAX_TIME_MS),
                   check_int(pair[1], f"{name}[{k}][1]", 0, hi_second))
     return MappingProxyType(out)

@@ -6,7 +6,7 @@ from typing import Any, TypeVar, overload
 
 import msgpack
 
-from shared_state.canonical import canonical_bytes
+from shared_state.canonical import brief, canonical_bytes
 from shared_state.links import (
     Beacon,
     DataAck,
@@ -27,6 +27,9 @@ KINDS: dict[str, type[Message]] = {t.KIND: t for t in MESSAGE_TYPES}
 WIRE_VERSION = 1  # append-only: new kinds or versions are added, never changed in place
 VERSIONS = frozenset({1})  # versions this decoder understands; others raise DecodeError
 MAX_PAYLOAD = max(t.MAX_BYTES for t in KINDS.values())
+# Containers nest at most 5 deep in any valid payload (a plan message > its plan > paths >
+# a path > its sensor ids); deeper input is refused before any validator walks it.
+MAX_DEPTH = 8
 
 M = TypeVar("M", bound=Message)
 
@@ -61,11 +64,29 @@ def _unpack(data: Any, limit: int) -> Any:
     if len(data) > limit:  # before unpacking: an oversized payload costs nothing
         raise DecodeError(f"Expected a payload <= {limit} bytes, got {len(data)}")
     try:
-        return msgpack.unpackb(
+        obj = msgpack.unpackb(
             data, raw=False, strict_map_key=True, use_list=True, max_ext_len=0,
             object_pairs_hook=_pairs_to_map)
     except (ValueError, TypeError, OverflowError, RecursionError, msgpack.UnpackException) as e:
         raise DecodeError(f"Expected msgpack, got {type(e).__name__}: {e}") from None
+    _check_depth(obj, MAX_DEPTH)
+    return obj
+
+
+def _check_depth(obj: Any, limit: int) -> None:
+    """Refuse containers nested deeper than `limit` (iteratively: no recursion to exhaust)."""
+    stack: list[tuple[Any, int]] = [(obj, 1)]
+    while stack:
+        o, depth = stack.pop()
+        if isinstance(o, dict):
+            items: Any = o.values()  # keys are strings (strict_map_key)
+        elif isinstance(o, list):
+            items = o
+        else:
+            continue
+        if depth > limit:
+            raise DecodeError(f"Expected containers nested at most {limit} deep")
+        stack.extend((v, depth + 1) for v in items if isinstance(v, dict | list))
 
 
 def _build(obj: Any, expected: type[Message] | None, size: int) -> Message:
@@ -73,22 +94,22 @@ def _build(obj: Any, expected: type[Message] | None, size: int) -> Message:
         raise DecodeError(f"Expected a msgpack map, got {type(obj).__name__}")
     v, k = obj.get("v"), obj.get("k")
     if isinstance(v, bool) or not isinstance(v, int) or v not in VERSIONS:
-        raise DecodeError(f"Expected a known version in {sorted(VERSIONS)}, got {v!r}")
+        raise DecodeError(f"Expected a known version in {sorted(VERSIONS)}, got {brief(v)}")
     cls = KINDS.get(k) if isinstance(k, str) else None
     if cls is None:
-        raise DecodeError(f"Expected a known kind, got {k!r}")
+        raise DecodeError(f"Expected a known kind, got {brief(k)}")
     if expected is not None and cls is not expected:
-        raise DecodeError(f"Expected kind {expected.KIND!r}, got {k!r}")
+        raise DecodeError(f"Expected kind {expected.KIND!r}, got {brief(k)}")
     if size > cls.MAX_BYTES:
         raise DecodeError(f"Expected a {k} payload <= {cls.MAX_BYTES} bytes, got {size}")
     fields = {key: val for key, val in obj.items() if key not in ("v", "k")}
     if set(fields) != set(cls.FIELDS):
         missing = sorted(set(cls.FIELDS) - set(fields))
         extra = sorted(str(x) for x in set(fields) - set(cls.FIELDS))
-        raise DecodeError(f"Expected {k} fields {list(cls.FIELDS)}, missing {missing}, extra {extra}")
+        raise DecodeError(f"Expected {k} fields {list(cls.FIELDS)}, missing {missing}, extra {brief(extra)}")
     try:
         return cls.from_map(fields)
-    except (ValueError, TypeError, KeyError, IndexError, OverflowError) as e:
+    except (ValueError, TypeError, KeyError, IndexError, OverflowError, RecursionError) as e:
         raise DecodeError(f"Invalid {k}: {e}") from None
 
 
@@ -102,7 +123,7 @@ def decode(data: bytes, kind: type[M] | str) -> M | Message:
     """Validate `data` as a message of `kind` (a class or its "k"); raise only DecodeError."""
     if isinstance(kind, str):
         if kind not in KINDS:
-            raise ValueError(f"Expected a kind in {sorted(KINDS)}, got {kind!r}")  # caller's bug
+            raise ValueError(f"Expected a kind in {sorted(KINDS)}, got {brief(kind)}")  # caller's bug
         cls: type[Message] = KINDS[kind]
     else:
         cls = kind

@@ -6,6 +6,7 @@ import io
 import json
 import threading
 
+from agent import events as ev
 from agent.config import FAST
 from agent.node import Node, initial_state
 from agent.planning import PaperPlanner
@@ -13,6 +14,7 @@ from agent.runtime import Runtime
 from agent.transport import MemoryNetwork, SampleIn
 from agent.vehicle import SimVehicle
 from shared_state import wire
+from shared_state.links import OpsCommand
 from shared_state.messages import PlanMsg, Status
 from tests.conftest import wait_until
 
@@ -113,5 +115,62 @@ def test_a_queued_heartbeat_is_handled_and_the_heap_trimmed_after_a_plan() -> No
         wait_until(lambda: "uav-9" in rt.node.evidence, 5.0, "the heartbeat handled")
         wait_until(lambda: bool(trims), 5.0, "malloc_trim after adopting")
         assert trims[-1] >= adopted_at - 0.5
+    finally:
+        stop(rt, t)
+
+
+def test_a_blocked_loop_keeps_its_heartbeat_and_an_item_that_raises_is_dropped() -> None:
+    net = MemoryNetwork()
+    seen: list[Status] = []
+    spy = net.connect("spy", lambda item: seen.append(wire.decode(item.payload, Status))
+                      if isinstance(item, SampleIn) else None)
+    spy.subscribe("uavfleet/mem/status/*")
+    rt, t, _ = start(net, "uav-0")
+    release = threading.Event()
+    real = rt.node.handle
+
+    def handle(event: ev.Event, now: float) -> list[ev.Effect]:
+        if isinstance(event, ev.OpsReceived) and event.remove == ("stall",):
+            release.wait(30.0)  # a planner run that takes long: the loop is stuck here
+        if isinstance(event, ev.OpsReceived) and event.remove == ("boom",):
+            raise RuntimeError("a bug on some input")
+        return real(event, now)
+
+    rt.node.handle = handle  # type: ignore[method-assign,assignment]
+    try:
+        wait_until(lambda: rt.node.plan_key() is not None, 10.0, "a plan")
+        evil = net.connect("evil", lambda item: None)
+        evil.put("uavfleet/mem/ops/x", wire.encode(OpsCommand("o1", "remove_sensors", ids=("boom",))))
+        wait_until(lambda: rt.counters.errors >= 1, 5.0, "the failing event counted")
+        n = len(seen)
+        evil.put("uavfleet/mem/ops/x", wire.encode(OpsCommand("o2", "remove_sensors", ids=("stall",))))
+        # the loop is blocked, so only the watchdog can send: three more beats, seq increasing
+        wait_until(lambda: rt.heartbeat.watchdog_beats >= 3 and len(seen) >= n + 3, 10.0,
+                   "statuses from the watchdog while the loop is blocked")
+        seqs = [s.seq for s in seen]
+        assert seqs == sorted(seqs) and len(set(seqs)) == len(seqs)
+        release.set()
+        wait_until(lambda: "stall" in rt.node.state.sensors, 5.0, "the blocked event finished")
+    finally:
+        release.set()
+        stop(rt, t)
+
+
+def test_an_effect_that_raises_does_not_cost_the_ones_after_it() -> None:
+    class BrokenHistory(io.StringIO):
+        def write(self, s: str) -> int:
+            raise OSError(28, "No space left on device")
+
+    net = MemoryNetwork()
+    node = Node("uav-0", FAST, PaperPlanner(), initial_state(SQUARE), incarnation=1)
+    rt = Runtime(node, "mem", FAST, SimVehicle(FAST.speed_mps, FAST.time_scale, FAST.fuel_s),
+                 BrokenHistory())
+    t = threading.Thread(target=rt.run, args=(net.connect("uav-0", rt.enqueue),), daemon=True)
+    t.start()
+    try:
+        # every Record effect fails; the plan, its status and the timers still happen
+        wait_until(lambda: rt.node.plan_key() is not None and rt.follower.current() is not None,
+                   10.0, "a plan adopted and flown despite the failing history")
+        assert rt.counters.errors >= 1
     finally:
         stop(rt, t)

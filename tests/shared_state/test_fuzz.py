@@ -30,8 +30,18 @@ NASTY: list[Any] = [
 ]
 
 
+def _nest(rng: random.Random, depth: int) -> Any:
+    """Lists and maps nested `depth` deep (a repr of ~1000 levels raised RecursionError)."""
+    obj: Any = rng.choice(NASTY[:4])
+    for _ in range(depth):
+        obj = [obj] if rng.random() < 0.5 else {rng.choice(["v", "uav", "x"]): obj}
+    return obj
+
+
 def _mutate_value(rng: random.Random, obj: Any, depth: int = 0) -> Any:
     """Replace one random node of a decoded message with a nasty value (structure-aware)."""
+    if rng.random() < 0.02:
+        return _nest(rng, rng.choice([7, 9, 60, 500, 1010]))
     if isinstance(obj, dict) and obj and depth < 6 and (depth == 0 or rng.random() < 0.9):
         key = rng.choice(sorted(obj, key=repr))
         out = dict(obj)

@@ -74,3 +74,34 @@ def test_readings_are_kept_until_acked_and_nothing_is_lost(tmp_path: Path) -> No
     # The ground's store is durable: a fresh load sees the same readings.
     from sim_harness.ground import Store
     assert Store(tmp_path / "store.jsonl").upto == {"s000": upto}
+
+
+def test_deeply_nested_queries_kill_neither_the_field_nor_the_ground(tmp_path: Path) -> None:
+    import msgpack
+
+    from tests.agent.test_attacks import nested
+
+    ep = f"tcp/127.0.0.1:{free_port()}"
+    kids = Children(tmp_path / "logs")
+    try:
+        field = kids.spawn("field", python_module(
+            "sim_harness.field", "--fleet", "t", "--sensors", str(FIELD124), "--only", "2",
+            "--listen", ep, "--interval", "0.05", "--history", str(tmp_path / "field.jsonl")))
+        field.wait_ready(20)
+        ground = kids.spawn("ground", python_module(
+            "sim_harness.ground", "--fleet", "t", "--connect", ep,
+            "--store", str(tmp_path / "store.jsonl"), "--history", str(tmp_path / "ground.jsonl")))
+        ground.wait_ready(20)
+        with zconf.open_session(zconf.config("client", connect=[ep])) as uav:
+            for key, msg in (("field/s000", FieldQuery("uav-0", -1)),
+                             ("data/s000", DataMsg("s000", "uav-0", ()))):
+                body = msgpack.unpackb(encode(msg))
+                body["uav"] = nested(1010)
+                assert ask(uav, f"uavfleet/t/{key}", msgpack.packb(body)) == []
+            wait_until(lambda: bool(ask(uav, "uavfleet/t/field/s000",
+                                        encode(FieldQuery("uav-0", -1)))), 10, "a field reply")
+            acks = ask(uav, "uavfleet/t/data/s000", encode(DataMsg("s000", "uav-0", ())))
+            assert [decode(b, DataAck) for b in acks] == [DataAck("s000", 0)]
+        assert field.alive() and ground.alive()
+    finally:
+        kids.close()
