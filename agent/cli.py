@@ -21,6 +21,7 @@ from types import FrameType
 from typing import TYPE_CHECKING, Any, NoReturn
 
 from agent.config import PRESETS, AgentConfig, load_toml
+from shared_state.keys import Keys
 from shared_state.plan import ID_RE
 
 if TYPE_CHECKING:
@@ -306,10 +307,10 @@ def main(argv: Sequence[str] | None = None) -> int:
         start = mavlink.position
     else:
         vehicle = SimVehicle(cfg.speed_mps, cfg.time_scale, cfg.fuel_s, start)
-    node = Node(args.id, cfg, PaperPlanner(cfg.exponent), initial_state(sensors),
-                incarnation=int(time.time() * 1000), position=start)
-    runtime = Runtime(node, args.fleet, cfg, vehicle, open_history(args.history),
-                      sim_control=args.sim_control, service=not args.no_service)
+    node = Node(args.id, cfg, initial_state(sensors), incarnation=int(time.time() * 1000),
+                position=start, service=not args.no_service)
+    runtime = Runtime(node, args.fleet, cfg, vehicle, PaperPlanner(cfg.exponent),
+                      open_history(args.history), sim_control=args.sim_control)
     if mavlink is not None:
         mavlink.on_event = runtime.record
         runtime.record("mavlink", {
@@ -334,8 +335,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         sys.stderr.write(f"uav-agent: error: cannot open the field session: {e}\n")
         _bounded_close(session)
         os._exit(2)
+    keys = Keys(args.fleet)
     transport = ZenohTransport(session, runtime.enqueue, field,
-                               (f"uavfleet/{args.fleet}/field/", f"uavfleet/{args.fleet}/data/"))
+                               (keys.of("field", ""), keys.of("data", "")))
     code = 0
     # the imports and the initial state are long-lived: keep the cyclic GC from rescanning
     # them on every collection of an otherwise idle agent

@@ -2,13 +2,34 @@
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 from typing import Any
 
+from shared_state.links import Reading
 from shared_state.model import FleetState
 from shared_state.plan import PlanRecord
+from shared_state.sync import VersionVector
 
 PlanKey = tuple[int, str]
+Point = tuple[float, float]
+
+# ---- planner work, done off the loop ----------------------------------------------------
+
+
+@dataclass(frozen=True, slots=True)
+class Job:
+    """Planner work for the runtime's worker thread; its answer comes back as PlanComputed.
+
+    `parent` None: a first plan of `sensors` for `uavs` (epoch 0); else `parent` adapted to
+    them (epoch + 1, parent = its digest). `ticket` tells answers to old jobs apart.
+    """
+
+    ticket: int
+    parent: PlanRecord | None
+    sensors: Mapping[str, Point]
+    uavs: tuple[str, ...]
+
 
 # ---- events --------------------------------------------------------------------------------
 
@@ -68,23 +89,34 @@ class TimerFired:
 
 
 @dataclass(frozen=True, slots=True)
-class SensorReached:
-    """The vehicle arrived at `sensor` on its path."""
+class PlanComputed:
+    """The worker finished `ticket`: its plan, or the error the planner raised."""
 
-    sensor: str
+    ticket: int
+    plan: PlanRecord | None
+    error: str | None = None
+
+
+@dataclass(frozen=True, slots=True)
+class VehicleStepped:
+    """One vehicle step: where it is, its fuel fraction, whether it reached its target."""
+
+    position: Point
+    fuel: float
+    arrived: bool = False
 
 
 @dataclass(frozen=True, slots=True)
 class FieldReplied:
-    """The sensor's radio answered a FieldQuery with buffered readings (maybe none)."""
+    """The sensor's radio answered a field query with buffered readings (maybe none)."""
 
     sensor: str
-    readings: tuple[Any, ...]
+    readings: tuple[Reading, ...]
 
 
 @dataclass(frozen=True, slots=True)
 class FieldSilent:
-    """A FieldQuery to `sensor` ended with no reply."""
+    """A field query to `sensor` ended with no reply."""
 
     sensor: str
 
@@ -116,29 +148,40 @@ class OpsReceived:
 
 
 @dataclass(frozen=True, slots=True)
-class FuelLow:
-    """The vehicle reached its fuel reserve: leave the fleet."""
+class PlanQueried:
+    """A peer queried our plan queryable; answer with ReplyPlan(handle, ...)."""
+
+    handle: object
 
 
 @dataclass(frozen=True, slots=True)
-class QueryReceived:
-    """A peer queried our `kind` queryable ("plan" or "state"); answer with Reply."""
+class StateQueried:
+    """A peer queried our state queryable with its version vector (None: the full state)."""
 
-    kind: str
     handle: object
-    body: Any = None  # the decoded query payload (a VersionVector for "state")
+    vv: VersionVector | None = None
 
 
 Event = (Started | UavAlive | UavLost | StatusReceived | PlanReceived | StateReceived
-         | TimerFired | SensorReached | FieldReplied | FieldSilent | DataAcked | BeaconReceived
-         | OpsReceived | FuelLow | QueryReceived)
+         | TimerFired | PlanComputed | VehicleStepped | FieldReplied | FieldSilent | DataAcked
+         | BeaconReceived | OpsReceived | PlanQueried | StateQueried)
 
 # ---- effects -------------------------------------------------------------------------------
 
 
 @dataclass(frozen=True, slots=True)
+class StatusView:
+    """What our heartbeat says beyond position and fuel (the runtime adds those)."""
+
+    state: str  # "active" (flying a path), "holding" (no path), "leaving"
+    plan: PlanKey | None
+    state_digest: str
+    live: tuple[str, ...]
+
+
+@dataclass(frozen=True, slots=True)
 class PublishStatus:
-    """Put our status now (the runtime adds the vehicle's position and fuel)."""
+    """Put our status now (the node's `status_view()` once this event's effects are out)."""
 
 
 @dataclass(frozen=True, slots=True)
@@ -156,30 +199,74 @@ class PublishGossip:
 
 
 @dataclass(frozen=True, slots=True)
-class Query:
-    """Query a peer or the field: kind "plan" | "state" (target a UAV), "field" | "data"
-    (target a sensor); the replies come back as events."""
+class QueryPlans:
+    """Query the adopted plan of `target` ("*": every UAV); replies come as PlanReceived."""
 
-    kind: str
     target: str
-    body: Any = None
 
 
 @dataclass(frozen=True, slots=True)
-class Reply:
-    """Answer a query received as QueryReceived (`body` None: finish it without an answer)."""
+class QueryState:
+    """Query `target`'s state since `vv` (None: all of it); replies come as StateReceived."""
+
+    target: str
+    vv: VersionVector | None = None
+
+
+@dataclass(frozen=True, slots=True)
+class QueryField:
+    """Uplink from `sensor`, telling it the ground station's ack; FieldReplied or FieldSilent."""
+
+    sensor: str
+    ack_upto: int = -1
+
+
+@dataclass(frozen=True, slots=True)
+class ForwardData:
+    """Forward readings of `sensor` to the ground station; its answer comes as DataAcked."""
+
+    sensor: str
+    readings: tuple[Reading, ...]
+
+
+@dataclass(frozen=True, slots=True)
+class ReplyPlan:
+    """Answer a PlanQueried with our adopted plan (None: finish it without an answer)."""
 
     handle: object
-    kind: str
-    body: Any
+    plan: PlanRecord | None
+
+
+@dataclass(frozen=True, slots=True)
+class ReplyState:
+    """Answer a StateQueried: `state` (all of ours when `full`), and our full view's digest."""
+
+    handle: object
+    state: FleetState
+    full: bool
+    digest: str
+
+
+@dataclass(frozen=True, slots=True)
+class Compute:
+    """Run `job` on the planner's worker thread (a newer Compute supersedes a queued one)."""
+
+    job: Job
 
 
 @dataclass(frozen=True, slots=True)
 class Adopt:
-    """A new plan is adopted: fly our path in it (nearest point first), record it."""
+    """A new plan is adopted (for the history and the runtime's housekeeping)."""
 
     plan: PlanRecord
     previous: PlanKey | None
+
+
+@dataclass(frozen=True, slots=True)
+class Goto:
+    """Fly the vehicle to `target`; None: hold position."""
+
+    target: Point | None
 
 
 @dataclass(frozen=True, slots=True)
@@ -212,5 +299,6 @@ class Leave:
     reason: str
 
 
-Effect = (PublishStatus | PublishPlan | PublishGossip | Query | Reply | Adopt | SetTimer | Log
+Effect = (PublishStatus | PublishPlan | PublishGossip | QueryPlans | QueryState | QueryField
+          | ForwardData | ReplyPlan | ReplyState | Compute | Adopt | Goto | SetTimer | Log
           | Record | Leave)

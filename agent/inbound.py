@@ -3,15 +3,16 @@
 from __future__ import annotations
 
 import logging
-from typing import Any
+from typing import TypeVar
 
 from agent import events as ev
 from agent.bookkeeping import Counters
 from shared_state import wire
 from shared_state.links import Beacon, DataAck, FieldReply, OpsCommand
-from shared_state.messages import Gossip, PlanMsg, StateReply, Status
+from shared_state.messages import Gossip, Message, PlanMsg, StateQuery, StateReply, Status
 
 log = logging.getLogger(__name__)
+M = TypeVar("M", bound=Message)
 
 
 class Decoder:
@@ -21,7 +22,7 @@ class Decoder:
         self.counters = counters
         self.max_payload_bytes = max_payload_bytes
 
-    def decode(self, data: bytes | None, kind: type[Any]) -> Any:
+    def decode(self, data: bytes | None, kind: type[M]) -> M | None:
         """`data` as a message of `kind`, or None (counted bad) when missing, too big or invalid."""
         if data is None or len(data) > self.max_payload_bytes:
             self.counters.bad += 1
@@ -83,6 +84,18 @@ class Decoder:
             ack = self.decode(payload, DataAck)
             if ack is not None and ack.sensor == target:
                 return ev.DataAcked(target, ack.upto)
+        return None
+
+
+    def query_event(self, kind: str, handle: object, payload: bytes | None) -> ev.Event | None:
+        """The event of a query reaching our `kind` queryable ("plan" or "state"), or None."""
+        if kind == "plan":
+            return ev.PlanQueried(handle)
+        if kind == "state":
+            if not payload:
+                return ev.StateQueried(handle, None)
+            sq = self.decode(payload, StateQuery)
+            return ev.StateQueried(handle, sq.vv) if sq is not None else None
         return None
 
 

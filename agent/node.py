@@ -1,45 +1,21 @@
-"""The pure protocol of one UAV: `Node.handle(event, now_s) -> effects`, no clock, no network."""
+"""The pure protocol of one UAV: `Node.handle(event, now_s) -> effects`, no clock, no network.
+
+The node composes three concerns: membership (agent/membership.py), servicing the path's
+sensors (agent/servicing.py), and here the replicated view and the plans: detection of the
+paper's exceptions, the settle and rank delays, planner jobs run off the loop, adoption by
+the plan order (DESIGN.md 4), and the anti-entropy queries.
+"""
 
 from __future__ import annotations
 
-from collections.abc import Callable
 from dataclasses import replace
-from typing import Any
+from typing import Any, assert_never
 
+from agent import events as ev
 from agent.config import AgentConfig
-from agent.events import (
-    Adopt,
-    BeaconReceived,
-    DataAcked,
-    Effect,
-    Event,
-    FieldReplied,
-    FieldSilent,
-    FuelLow,
-    Leave,
-    Log,
-    OpsReceived,
-    PlanKey,
-    PlanReceived,
-    PublishGossip,
-    PublishPlan,
-    PublishStatus,
-    Query,
-    QueryReceived,
-    Record,
-    Reply,
-    SensorReached,
-    SetTimer,
-    Started,
-    StateReceived,
-    StatusReceived,
-    TimerFired,
-    UavAlive,
-    UavLost,
-)
-from agent.planning import Planner
+from agent.membership import Membership
+from agent.servicing import Servicing
 from shared_state.exceptions import Exceptions, exceptions
-from shared_state.links import MAX_READINGS
 from shared_state.merge import apply, apply_all, merge, ops_records
 from shared_state.model import (
     FleetState,
@@ -51,16 +27,10 @@ from shared_state.model import (
     tick,
 )
 from shared_state.plan import MAX_EPOCH, PlanRecord, epoch_admissible
-from shared_state.sync import (
-    VersionVector,
-    delta_since,
-    drop_future,
-    latest_stamp,
-    state_digest,
-    version_vector,
-)
+from shared_state.sync import delta_since, drop_future, latest_stamp, state_digest, version_vector
 
 REPLAN, STATUS = "replan", "status"
+Effects = list[ev.Effect]
 
 
 def initial_state(sensors: dict[str, tuple[float, float]]) -> FleetState:
@@ -74,24 +44,19 @@ def initial_state(sensors: dict[str, tuple[float, float]]) -> FleetState:
 class Node:
     """One agent's protocol state machine (DESIGN.md 4-5); every decision is made here."""
 
-    def __init__(self, me: str, cfg: AgentConfig, planner: Planner, state: FleetState,
-                 incarnation: int, position: tuple[float, float] = (0.0, 0.0)) -> None:
-        self.me, self.cfg, self.planner = me, cfg, planner
+    def __init__(self, me: str, cfg: AgentConfig, state: FleetState, incarnation: int,
+                 position: ev.Point = (0.0, 0.0), service: bool = True) -> None:
+        self.me, self.cfg = me, cfg
         self.clock = Hlc(0, 0, me)
         self.incarnation = incarnation
         own = UavRecord(me, "active", position[0], position[1], 1.0, incarnation, 0)
         self.state = apply(state, own)
+        self.members = Membership(me, cfg.status_timeout_s)
+        self.servicing = Servicing(cfg.silent_visits, cfg.fuel_reserve_s / cfg.fuel_s, service,
+                                   position)
         self._digest: str | None = None
         self._version = 0  # bumped on every state change (cache key of `pending`)
         self._pending: tuple[Any, Exceptions] | None = None
-        self.tokens: set[str] = set()  # peers whose liveliness token is present
-        self.evidence: dict[str, float] = {}  # peer -> last token PUT or status (local time)
-        self.suppressed: dict[str, float] = {}  # peer -> re-enters only on evidence after this
-        self.left_at: dict[str, float] = {}  # peer -> when its status said "leaving"
-        # peers an adopted plan added while we hold no token of theirs yet: someone saw them
-        # alive after our previous plan, so they stay in our view for a grace period instead
-        # of being planned out again (a rejoining UAV reaches peers one link at a time)
-        self.vouched: dict[str, float] = {}
         self.adopted: PlanRecord | None = None
         self.leaving = False
         self.started_at: float | None = None
@@ -99,10 +64,10 @@ class Node:
         self.changed_at = 0.0  # when the view, the sensors or the adopted plan last changed
         self.replan_at: float | None = None
         self.retry_at = 0.0  # after a failed replan, not again before this (no busy loop)
+        self.job: ev.Job | None = None  # the replan in flight on the worker, if any
+        self._job_key: Any = None  # what the job was made from (see _inputs_key)
+        self._tickets = 0
         self.last_query: dict[tuple[str, str], float] = {}
-        self.silent: dict[str, int] = {}  # sensor -> consecutive visits without an answer
-        self.acks: dict[str, int] = {}  # sensor -> ground-station ack to carry to the sensor
-        self.held: dict[str, dict[int, Any]] = {}  # sensor -> seq -> reading not yet acked
         self.counters: dict[str, int] = {"replans": 0, "adopted": 0}
 
     # ---- derived view ------------------------------------------------------------------
@@ -113,27 +78,13 @@ class Node:
             self._digest = state_digest(self.state)
         return self._digest
 
-    def plan_key(self) -> PlanKey | None:
+    def plan_key(self) -> ev.PlanKey | None:
         """(epoch, digest) of the adopted plan, None before the first."""
         return self.adopted.key if self.adopted is not None else None
 
     def live_uavs(self, now_s: float) -> tuple[str, ...]:
-        """Live UAVs: us, plus peers with a token, not left, not suppressed, not silent."""
-        live = set() if self.leaving else {self.me}
-        for u in sorted(self.tokens):
-            seen = self.evidence.get(u, float("-inf"))
-            if u in self.suppressed and seen <= self.suppressed[u]:
-                continue  # dropped by an adopted plan: needs evidence newer than that plan
-            rec = self.state.uavs.get(u)
-            if rec is not None and rec.status != "active" and seen <= self.left_at.get(u, 0.0):
-                continue
-            if now_s - seen > self.cfg.status_timeout_s:
-                continue  # the second signal: a token without heartbeats for a long time
-            live.add(u)
-        for u, since in sorted(self.vouched.items()):
-            if u not in self.tokens and now_s - since < self.cfg.status_timeout_s:
-                live.add(u)
-        return tuple(sorted(live))
+        """Live UAVs as this node sees them now (agent/membership.py)."""
+        return self.members.live(self.state.uavs, self.leaving, now_s)
 
     def sensors(self) -> dict[str, tuple[float, float]]:
         """The present sensors of the replicated view (what a plan must cover)."""
@@ -147,230 +98,214 @@ class Node:
             self._pending = (key, exceptions(self.adopted, self.sensors(), self.view))
         return self._pending[1]
 
+    def status_view(self) -> ev.StatusView:
+        """What our next heartbeat says (the runtime adds position, fuel and counters)."""
+        return ev.StatusView(self.servicing.state(self.leaving), self.plan_key(),
+                             self.state_digest(), self.view)
+
     # ---- the one entry point -----------------------------------------------------------
 
-    def handle(self, event: Event, now_s: float) -> list[Effect]:
+    def handle(self, event: ev.Event, now_s: float) -> Effects:
         """Apply one event at local time `now_s`; return what the runtime must do."""
-        handler: Callable[[Any, float], list[Effect]] = getattr(
-            self, "_on_" + type(event).__name__)
-        out = handler(event, now_s)
-        return out + self._check(now_s)
+        return self._on(event, now_s) + self._check(now_s)
 
-    def _on_Started(self, ev: Started, now: float) -> list[Effect]:
+    def _on(self, e: ev.Event, now: float) -> Effects:
+        match e:
+            case ev.Started():
+                return self._started(now)
+            case ev.UavAlive(uav):
+                if self.members.token_appeared(uav, now):
+                    return [ev.Record("uav_alive", {"peer": uav}), ev.Log(f"{uav} alive")]
+                return []
+            case ev.UavLost(uav):
+                if self.members.token_vanished(uav):
+                    return [ev.Record("uav_lost", {"peer": uav}), ev.Log(f"{uav} lost")]
+                return []
+            case ev.StatusReceived():
+                return self._status(e, now)
+            case ev.PlanReceived(plan, source):
+                return self._plan_received(plan, source, now)
+            case ev.StateReceived():
+                return self._state_received(e, now)
+            case ev.TimerFired(name):
+                return self._timer(name, now)
+            case ev.PlanComputed():
+                return self._computed(e, now)
+            case ev.VehicleStepped(position, fuel, arrived):
+                out, low = self.servicing.stepped(position, fuel, arrived)
+                return out + (self._leave(now, "low fuel") if low else [])
+            case ev.FieldReplied(sensor, readings):
+                return self.servicing.replied(sensor, readings)
+            case ev.FieldSilent(sensor):
+                rec = self.state.sensors.get(sensor)
+                if self.servicing.silent_visit(sensor) and rec is not None and rec.present:
+                    return self._write_sensor(replace(rec, present=False), now, "sensor_lost")
+                return []
+            case ev.DataAcked(sensor, upto):
+                self.servicing.acked(sensor, upto)
+                return []
+            case ev.BeaconReceived(sensor, x, y):
+                rec = self.state.sensors.get(sensor)
+                if rec is not None and rec.present:
+                    return []
+                new = SensorRecord(sensor, x, y, True, self.clock, self.me)
+                return self._write_sensor(new, now, "sensor_new")
+            case ev.OpsReceived():
+                return self._ops(e, now)
+            case ev.PlanQueried(handle):
+                return [ev.ReplyPlan(handle, self.adopted)]
+            case ev.StateQueried(handle, vv):
+                delta = self.state if vv is None else delta_since(self.state, vv)
+                return [ev.ReplyState(handle, delta, len(delta) == len(self.state),
+                                      self.state_digest())]
+            case _:
+                assert_never(e)
+
+    # ---- membership and replication ----------------------------------------------------
+
+    def _started(self, now: float) -> Effects:
         self.started_at = self.changed_at = now
         return [
-            Query("plan", "*"),
-            Query("state", "*", None),  # a joiner asks for the full state at once
-            PublishGossip(FleetState({}, {self.me: self.state.uavs[self.me]})),
-            PublishStatus(),
-            SetTimer(STATUS, now + self.cfg.status_interval_s),
-            Record("start", {"incarnation": self.incarnation}),
+            ev.QueryPlans("*"),
+            ev.QueryState("*", None),  # a joiner asks for the full state at once
+            ev.PublishGossip(FleetState({}, {self.me: self.state.uavs[self.me]})),
+            ev.PublishStatus(),
+            ev.SetTimer(STATUS, now + self.cfg.status_interval_s),
+            ev.Record("start", {"incarnation": self.incarnation}),
         ]
 
-    def _on_UavAlive(self, ev: UavAlive, now: float) -> list[Effect]:
-        if ev.uav == self.me:
+    def _status(self, e: ev.StatusReceived, now: float) -> Effects:
+        if e.uav == self.me:
             return []
-        fresh = ev.uav not in self.tokens
-        self.tokens.add(ev.uav)
-        self.evidence[ev.uav] = now
-        self.vouched.pop(ev.uav, None)
-        return [Record("uav_alive", {"peer": ev.uav}), Log(f"{ev.uav} alive")] if fresh else []
-
-    def _on_UavLost(self, ev: UavLost, now: float) -> list[Effect]:
-        self.vouched.pop(ev.uav, None)
-        if ev.uav not in self.tokens:
-            return []
-        self.tokens.discard(ev.uav)
-        return [Record("uav_lost", {"peer": ev.uav}), Log(f"{ev.uav} lost")]
-
-    def _on_StatusReceived(self, ev: StatusReceived, now: float) -> list[Effect]:
-        if ev.uav == self.me:
-            return []
-        out: list[Effect] = []
-        if ev.state == "leaving":
-            self.left_at[ev.uav] = now
-            self.suppressed[ev.uav] = now
-        else:
-            self.evidence[ev.uav] = now
+        self.members.heard(e.uav, e.state == "leaving", now)
+        out: Effects = []
         mine = self.plan_key()
-        if ev.plan is not None and (mine is None or ev.plan > mine):
-            out += self._query("plan", ev.uav, None, now)
-        if ev.state_digest != self.state_digest():
-            # a delta by version vector; StateReceived asks for the full state if that
+        if e.plan is not None and (mine is None or e.plan > mine):
+            out += self._query(ev.QueryPlans(e.uav), now)
+        if e.state_digest != self.state_digest():
+            # a delta by version vector; _state_received asks for the full state if that
             # delta did not bring us level (docs/PROTOCOL.md 7)
-            out += self._query("state", ev.uav, version_vector(self.state), now)
+            out += self._query(ev.QueryState(e.uav, version_vector(self.state)), now)
         return out
 
-    def _on_PlanReceived(self, ev: PlanReceived, now: float) -> list[Effect]:
-        mine = self.plan_key()
-        if mine is not None and ev.plan.key <= mine:
-            return []
-        if not epoch_admissible(self.adopted, ev.plan):
-            # an epoch far above ours would use up the epoch space (PROTOCOL.md 6)
-            n = self.counters["refused"] = self.counters.get("refused", 0) + 1
-            if n <= 10 or n % 1000 == 0:
-                return [Record("plan_refused", {"from": ev.source, "epoch": ev.plan.epoch,
-                                                "why": "epoch jump", "refused": n})]
-            return []
-        return self._adopt(ev.plan, now, f"from {ev.source}")
-
-    def _on_StateReceived(self, ev: StateReceived, now: float) -> list[Effect]:
+    def _state_received(self, e: ev.StateReceived, now: float) -> Effects:
         now_ms = max(0, int(now * 1000))
         # rows stamped far in the future would beat every honest write (PROTOCOL.md 5)
-        delta = drop_future(ev.state, now_ms)
+        delta = drop_future(e.state, now_ms)
         merged = merge(self.state, delta)
         if merged != self.state:
             for u, rec in delta.uavs.items():
                 # a newly learnt departure counts from now: only later evidence (a new token
                 # or heartbeat, a new incarnation) brings that UAV back
-                if u != self.me and rec.status != "active" and merged.uavs[u] == rec \
+                if rec.status != "active" and merged.uavs[u] == rec \
                         and self.state.uavs.get(u) != rec:
-                    self.left_at[u] = max(self.left_at.get(u, 0.0), now)
+                    self.members.departed(u, now)
             self._set_state(merged)
         latest = latest_stamp(delta)
         if latest is not None and latest > self.clock:
             self.clock = observe(self.clock, latest, now_ms)
-        if ev.digest is not None and ev.digest != self.state_digest():
-            return self._query("state_full", ev.source, None, now)
+        if e.digest is not None and e.digest != self.state_digest():
+            return self._query(ev.QueryState(e.source, None), now, "state_full")
         return []
 
-    def _on_TimerFired(self, ev: TimerFired, now: float) -> list[Effect]:
-        if ev.name == STATUS:
+    def _timer(self, name: str, now: float) -> Effects:
+        if name == STATUS:
             if self.leaving:
                 return []
-            return [PublishStatus(), SetTimer(STATUS, now + self.cfg.status_interval_s)]
-        if ev.name == REPLAN and self.replan_at is not None and now >= self.replan_at - 1e-6:
+            return [ev.PublishStatus(),
+                    ev.SetTimer(STATUS, now + self.cfg.status_interval_s)]
+        if name == REPLAN and self.replan_at is not None and now >= self.replan_at - 1e-6:
             self.replan_at = None
             return self._replan(now)
         return []
 
-    def _on_QueryReceived(self, ev: QueryReceived, now: float) -> list[Effect]:
-        if ev.kind == "plan":
-            return [Reply(ev.handle, "plan", self.adopted)]
-        if ev.kind == "state":
-            vv = ev.body if isinstance(ev.body, VersionVector) else VersionVector()
-            return [Reply(ev.handle, "state", delta_since(self.state, vv))]
-        return [Reply(ev.handle, ev.kind, None)]
-
-    # ---- servicing sensors (DESIGN.md 5) -----------------------------------------------
-
-    def _on_SensorReached(self, ev: SensorReached, now: float) -> list[Effect]:
-        return [Query("field", ev.sensor, self.acks.get(ev.sensor, -1))]
-
-    def _on_FieldReplied(self, ev: FieldReplied, now: float) -> list[Effect]:
-        self.silent.pop(ev.sensor, None)
-        held = self.held.setdefault(ev.sensor, {})
-        upto = self.acks.get(ev.sensor, -1)
-        for r in ev.readings:
-            seq = getattr(r, "seq", None)
-            if isinstance(seq, int) and seq > upto:
-                held[seq] = r
-        if not held:
-            return []
-        # store and forward: everything not yet acknowledged, oldest first, in batches the wire
-        # accepts (after a long ground-station outage the rest follows on later visits)
-        oldest = sorted(held)[:MAX_READINGS]
-        return [Query("data", ev.sensor, tuple(held[s] for s in oldest))]
-
-    def _on_FieldSilent(self, ev: FieldSilent, now: float) -> list[Effect]:
-        n = self.silent.get(ev.sensor, 0) + 1
-        self.silent[ev.sensor] = n
-        rec = self.state.sensors.get(ev.sensor)
-        if n < self.cfg.silent_visits or rec is None or not rec.present:
-            return []
-        self.silent.pop(ev.sensor, None)
-        return self._write_sensor(replace(rec, present=False), now, "sensor_lost")
-
-    def _on_DataAcked(self, ev: DataAcked, now: float) -> list[Effect]:
-        self.acks[ev.sensor] = max(self.acks.get(ev.sensor, -1), ev.upto)
-        held = self.held.get(ev.sensor, {})
-        for s in [s for s in held if s <= ev.upto]:
-            del held[s]
-        return []
-
-    def _on_BeaconReceived(self, ev: BeaconReceived, now: float) -> list[Effect]:
-        rec = self.state.sensors.get(ev.sensor)
-        if rec is not None and rec.present:
-            return []
-        new = SensorRecord(ev.sensor, ev.x, ev.y, True, self.clock, self.me)
-        return self._write_sensor(new, now, "sensor_new")
-
-    def _on_OpsReceived(self, ev: OpsReceived, now: float) -> list[Effect]:
-        out: list[Effect] = []
-        if ev.add or ev.remove:
+    def _ops(self, e: ev.OpsReceived, now: float) -> Effects:
+        out: Effects = []
+        if e.add or e.remove:
             self.clock = tick(self.clock, max(0, int(now * 1000)))
-            recs = ops_records(self.state, ev.add, ev.remove, self.clock)
+            recs = ops_records(self.state, e.add, e.remove, self.clock)
             self._set_state(apply_all(self.state, recs))
-            out += [PublishGossip(FleetState({r.id: r for r in recs}, {})),
-                    Record("ops", {"add": [a[0] for a in ev.add], "remove": list(ev.remove)}),
-                    Log(f"ops: add {len(ev.add)}, remove {len(ev.remove)}")]
-            out += [Record("ops_add", {"sensor": a[0]}) for a in ev.add]
-        if self.me in ev.home:
+            out += [ev.PublishGossip(FleetState({r.id: r for r in recs}, {})),
+                    ev.Record("ops", {"add": [a[0] for a in e.add], "remove": list(e.remove)}),
+                    ev.Log(f"ops: add {len(e.add)}, remove {len(e.remove)}")]
+            out += [ev.Record("ops_add", {"sensor": a[0]}) for a in e.add]
+        if self.me in e.home:
             out += self._leave(now, "sent home")
         return out
-
-    def _on_FuelLow(self, ev: FuelLow, now: float) -> list[Effect]:
-        return self._leave(now, "low fuel")
-
-    # ---- helpers -----------------------------------------------------------------------
 
     def _set_state(self, state: FleetState) -> None:
         self.state = state
         self._digest = None
         self._version += 1
 
-    def _write_sensor(self, rec: SensorRecord, now: float, kind: str) -> list[Effect]:
+    def _write_sensor(self, rec: SensorRecord, now: float, kind: str) -> Effects:
         """A local write: stamp it with a fresh clock, join it, gossip it."""
         self.clock = tick(self.clock, max(0, int(now * 1000)))
         rec = replace(rec, stamp=self.clock)
         self._set_state(apply(self.state, rec))
-        return [PublishGossip(FleetState({rec.id: rec}, {})),
-                Record(kind, {"sensor": rec.id, "present": rec.present}),
-                Log(f"{kind} {rec.id}")]
+        return [ev.PublishGossip(FleetState({rec.id: rec}, {})),
+                ev.Record(kind, {"sensor": rec.id, "present": rec.present}),
+                ev.Log(f"{kind} {rec.id}")]
 
-    def _leave(self, now: float, reason: str) -> list[Effect]:
+    def _leave(self, now: float, reason: str) -> Effects:
         if self.leaving:
             return []
         self.leaving = True
         own = self.state.uavs[self.me]
         rec = replace(own, status="leaving", seq=own.seq + 1, time_ms=max(0, int(now * 1000)))
         self._set_state(apply(self.state, rec))
-        return [PublishGossip(FleetState({}, {self.me: rec})), PublishStatus(),
-                Record("leave", {"reason": reason}), Log(f"leaving: {reason}"), Leave(reason)]
+        return [ev.PublishGossip(FleetState({}, {self.me: rec})),
+                *self.servicing.follow((), ()), ev.PublishStatus(),
+                ev.Record("leave", {"reason": reason}), ev.Log(f"leaving: {reason}"),
+                ev.Leave(reason)]
 
-    def _query(self, kind: str, target: str, body: Any, now: float) -> list[Effect]:
+    def _query(self, q: ev.QueryPlans | ev.QueryState, now: float,
+               kind: str | None = None) -> Effects:
         # at most one query of a kind to a peer per interval: digests can differ for a while
-        last = self.last_query.get((kind, target))
+        tag = (kind or type(q).__name__, q.target)
+        last = self.last_query.get(tag)
         if last is not None and now - last < self.cfg.anti_entropy_interval_s:
             return []
-        self.last_query[(kind, target)] = now
-        return [Query(kind, target, body)]
+        self.last_query[tag] = now
+        return [q]
 
-    def _adopt(self, plan: PlanRecord, now: float, why: str) -> list[Effect]:
-        held = self.adopted
+    # ---- plans -------------------------------------------------------------------------
+
+    def _plan_received(self, plan: PlanRecord, source: str, now: float) -> Effects:
+        mine = self.plan_key()
+        if mine is not None and plan.key <= mine:
+            return []
+        if not epoch_admissible(self.adopted, plan):
+            # an epoch far above ours would use up the epoch space (PROTOCOL.md 6)
+            n = self.counters["refused"] = self.counters.get("refused", 0) + 1
+            if n <= 10 or n % 1000 == 0:
+                return [ev.Record("plan_refused", {"from": source, "epoch": plan.epoch,
+                                                   "why": "epoch jump", "refused": n})]
+            return []
+        return self._adopt(plan, now, f"from {source}")
+
+    def _adopt(self, plan: PlanRecord, now: float, why: str) -> Effects:
+        before = self.adopted.uavs() if self.adopted is not None else ()
         previous = self.plan_key()
         self.adopted = plan
         self.changed_at = now
         self.counters["adopted"] += 1
-        planned = set(plan.uavs())
-        for u in sorted(self.tokens):
-            if u not in planned:
-                self.suppressed[u] = now  # DESIGN.md 4: no flapping back to the older view
-        # a starting agent has seen nobody lost yet: its first plan vouches for every member
-        before = set(held.uavs()) if held is not None else set()
-        for u in sorted(planned - before - self.tokens - {self.me}):
-            self.vouched[u] = now
-        for u in sorted(set(self.vouched) - planned):
-            del self.vouched[u]
-        return [Adopt(plan, previous), PublishStatus(),
-                Record("adopt", {"epoch": plan.epoch, "digest": plan.digest,
-                                 "uavs": list(plan.uavs()), "why": why}),
-                Log(f"adopted epoch {plan.epoch} {plan.digest[:8]} {why}")]
+        self.members.planned(plan.uavs(), before, now)
+        mine = next((p.sensors for p in plan.paths if p.uav == self.me), ())
+        known = [s for s in mine if s in self.state.sensors]
+        coords = [(self.state.sensors[s].x, self.state.sensors[s].y) for s in known]
+        fly = [] if self.leaving else self.servicing.follow(known, coords)
+        return [ev.Adopt(plan, previous), *fly, ev.PublishStatus(),
+                ev.Record("adopt", {"epoch": plan.epoch, "digest": plan.digest,
+                                    "previous": list(previous) if previous else None,
+                                    "covers": sum(len(p.sensors) for p in plan.paths),
+                                    "uavs": list(plan.uavs()), "why": why}),
+                ev.Log(f"adopted epoch {plan.epoch} {plan.digest[:8]} {why}")]
 
     def _rank(self) -> int:
         return self.view.index(self.me) if self.me in self.view else len(self.view)
 
-    def _check(self, now: float) -> list[Effect]:
+    def _check(self, now: float) -> Effects:
         """Re-derive the view; arm, move or cancel the replan timer."""
         view = self.live_uavs(now)
         if view != self.view:
@@ -378,40 +313,59 @@ class Node:
             self.changed_at = now
         if self.started_at is None or self.leaving:
             return []
-        exc = self.pending()
-        if not exc:
+        if not self.pending():
             self.replan_at = None
             return []
+        if self.job is not None and self._job_key == self._inputs_key():
+            return []  # its answer is on the way
         wait = self.cfg.initial_settle_s if self.adopted is None else self.cfg.settle_s
         start = max(self.changed_at, self.started_at) if self.adopted is None else self.changed_at
         at = max(start + wait + self._rank() * self.cfg.rank_delay_s, self.retry_at)
         if self.replan_at is not None and abs(self.replan_at - at) < 1e-9:
             return []
         self.replan_at = at
-        return [SetTimer(REPLAN, at)]
+        return [ev.SetTimer(REPLAN, at)]
 
-    def _replan(self, now: float) -> list[Effect]:
-        exc = self.pending()
-        if not exc or not self.view:
+    def _inputs_key(self) -> tuple[int, tuple[str, ...], ev.PlanKey | None]:
+        # cheap: any state change moves it (a UAV row too); _current then compares exactly
+        return (self._version, self.view, self.plan_key())
+
+    def _current(self, job: ev.Job) -> bool:
+        """Whether `job` was made from what we hold now (else its answer is stale)."""
+        if self._job_key == self._inputs_key():
+            return True
+        parent = job.parent.key if job.parent is not None else None
+        return parent == self.plan_key() and job.uavs == self.view \
+            and job.sensors == self.sensors()
+
+    def _replan(self, now: float) -> Effects:
+        if not self.pending() or not self.view:
             return []
-        sensors, uavs = self.sensors(), list(self.view)
+        if self.job is not None and self._job_key == self._inputs_key():
+            return []  # the same replan is already on the worker
         if self.adopted is not None and self.adopted.epoch + 1 >= MAX_EPOCH:
             self.retry_at = now + 1.0
-            return [Record("plan_error", {"error": "epoch space used up"})]
-        try:
-            if self.adopted is None:
-                new = self.planner.first(sensors, uavs)
-            else:
-                new = self.planner.adapt(self.adopted, sensors, uavs)
-        except Exception as e:  # a planner bug on some input must not take the UAV down
+            return [ev.Record("plan_error", {"error": "epoch space used up"})]
+        self._tickets += 1
+        self.job = ev.Job(self._tickets, self.adopted, self.sensors(), self.view)
+        self._job_key = self._inputs_key()
+        return [ev.Compute(self.job)]
+
+    def _computed(self, e: ev.PlanComputed, now: float) -> Effects:
+        job = self.job
+        if job is None or e.ticket != job.ticket:
+            return []  # superseded: a newer job was sent after it
+        self.job = None
+        if e.plan is None:  # a planner bug on some input must not take the UAV down
             self.counters["plan_errors"] = self.counters.get("plan_errors", 0) + 1
             self.retry_at = now + 1.0
-            return [Log(f"cannot plan: {type(e).__name__}: {e}"),
-                    Record("plan_error", {"error": f"{type(e).__name__}: {e}"})]
+            return [ev.Log(f"cannot plan: {e.error}"), ev.Record("plan_error", {"error": e.error})]
+        if not self._current(job) or self.leaving:
+            return [ev.Record("plan_stale", {"epoch": e.plan.epoch})]  # _check plans again
         self.counters["replans"] += 1
-        note = Record("replan", {"epoch": new.epoch, "digest": new.digest,
-                                 "exceptions": _exc_map(exc)})
-        return [note, *self._adopt(new, now, "own replan"), PublishPlan(new)]
+        note = ev.Record("replan", {"epoch": e.plan.epoch, "digest": e.plan.digest,
+                                    "exceptions": _exc_map(self.pending())})
+        return [note, *self._adopt(e.plan, now, "own replan"), ev.PublishPlan(e.plan)]
 
 
 def _exc_map(exc: Exceptions, cap: int = 50) -> dict[str, Any]:

@@ -1,10 +1,11 @@
-"""The planner behind a small seam: first plans and adaptations as plan records."""
+"""The planner behind a small seam: first plans and adaptations as plan records, and jobs."""
 
 from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
 from typing import Protocol
 
+from agent.events import Job, PlanComputed
 from shared_state.plan import PlanRecord
 
 Sensors = Mapping[str, tuple[float, float]]
@@ -45,3 +46,15 @@ class PaperPlanner:
 
         result = adapt(from_record(previous), dict(sensors), list(uavs), self.params)
         return to_record(result.plan, previous.epoch + 1, previous.digest, previous.origin)
+
+
+def compute(planner: Planner, job: Job) -> PlanComputed:
+    """Run `job` (a first plan, or its parent adapted); a planner error becomes the answer."""
+    try:
+        if job.parent is None:
+            plan = planner.first(job.sensors, job.uavs)
+        else:
+            plan = planner.adapt(job.parent, job.sensors, job.uavs)
+    except Exception as e:  # a planner bug on some input must not take the UAV down
+        return PlanComputed(job.ticket, None, f"{type(e).__name__}: {e}")
+    return PlanComputed(job.ticket, plan)

@@ -1,4 +1,5 @@
-"""The agent's loop: one worker thread decodes inbound items, runs the node, executes effects."""
+"""The agent's shell: the clock, the inbox, timers, the transport, the vehicle and the planner's
+worker thread around the pure node. Every protocol decision is the node's."""
 
 from __future__ import annotations
 
@@ -11,7 +12,7 @@ import threading
 import time
 from collections import deque
 from collections.abc import Callable
-from typing import IO, Any
+from typing import IO, Any, assert_never
 
 from agent import events as ev
 from agent.bookkeeping import Counters, Timers
@@ -19,6 +20,7 @@ from agent.config import AgentConfig
 from agent.heartbeat import Heartbeat, refreshed
 from agent.inbound import Decoder
 from agent.node import Node
+from agent.planning import Planner
 from agent.transport import (
     FaultFilter,
     FilteredTransport,
@@ -29,15 +31,16 @@ from agent.transport import (
     TokenIn,
     Transport,
 )
-from agent.vehicle import PathFollower, Vehicle
+from agent.vehicle import Vehicle
+from agent.worker import PlanWorker
 from shared_state import wire
+from shared_state.keys import Keys
 from shared_state.links import DataMsg, FieldQuery, SimControl
 from shared_state.messages import Gossip, Message, PlanMsg, StateQuery, StateReply, Status
-from shared_state.model import FleetState
-from shared_state.sync import VersionVector
 
 log = logging.getLogger(__name__)
 TRIM, TRIM_AFTER_S = "_trim", 1.0  # a runtime timer (not the node's): malloc_trim after adopting
+EXIT_AFTER_LEAVE_S = 0.2  # the leaving status and gossip get this long on the wire
 LOG_EVERY = 1000  # after the first few, one log line per this many dropped items (no log flood)
 
 
@@ -45,33 +48,31 @@ class Runtime:
     """Owns the node, the transport, the vehicle, the timers, the history; runs until stopped."""
 
     def __init__(self, node: Node, fleet: str, cfg: AgentConfig, vehicle: Vehicle,
-                 history: IO[str] | None = None, sim_control: bool = False,
-                 clock: Callable[[], float] = time.time, service: bool = True) -> None:
-        self.node, self.fleet, self.cfg, self.vehicle = node, fleet, cfg, vehicle
+                 planner: Planner, history: IO[str] | None = None, sim_control: bool = False,
+                 clock: Callable[[], float] = time.time) -> None:
+        self.node, self.cfg, self.vehicle = node, cfg, vehicle
         self.me = node.me
-        self.prefix = f"uavfleet/{fleet}/"
+        self.keys = Keys(fleet)
         self.history = history
         self.sim_control = sim_control
-        self.service = service  # query the field at each sensor (off when no field runs)
         self.clock = clock
-        self.inbox: queue.SimpleQueue[Inbound | None] = queue.SimpleQueue()
+        self.inbox: queue.SimpleQueue[Inbound | ev.PlanComputed | None] = queue.SimpleQueue()
         # heartbeats wait here without waking the loop: they are handled at its next wake-up
         # (a timer, a vehicle step, any other item; at most step_s later). ~30 statuses/s in a
         # 16-fleet each cost a futex wake, a GIL hand-off and a loop pass otherwise
         self.heartbeats: deque[Inbound] = deque()
-        self._status_prefix = self.prefix + "status/"
-        self._plan_prefix = self.prefix + "plan/"  # _priority runs on every inbound item
+        self._status_prefix = self.keys.of("status", "")
+        self._plan_prefix = self.keys.of("plan", "")  # _priority runs on every inbound item
         self.timers = Timers()
         self.counters = Counters()
         self.decoder = Decoder(self.counters, cfg.max_payload_bytes)
-        self.follower = PathFollower()
+        self.worker = PlanWorker(planner, self.inbox.put)
         self.queries: dict[int, tuple[str, str, bool]] = {}  # tag -> (kind, target, answered)
         self.tags = itertools.count(1)
         self.stop = threading.Event()
         self.left = False
         self.heartbeat = Heartbeat(lambda st: self._put("status", st), cfg.status_interval_s,
                                    self._refreshed)
-        self.fuel_low_sent = False
         self.filter: FilteredTransport | None = None
         self._filtered: Callable[[Inbound], None] | None = None
         self.transport: Transport | None = None
@@ -84,38 +85,32 @@ class Runtime:
     # ---- wiring ------------------------------------------------------------------------
 
     def enqueue(self, item: Inbound | None) -> None:
-        """The only thing zenoh callbacks do (field notes 1.6): hand the item to our loop."""
+        """The only thing zenoh callbacks do (docs/zenoh-notes.md): hand the item to our loop."""
         if isinstance(item, SampleIn) and item.key.startswith(self._status_prefix):
             self.heartbeats.append(item)  # deque.append is atomic: no lock, no wake-up
         else:
             self.inbox.put(item)
 
     def attach(self, transport: Transport) -> None:
-        """Declare everything on `transport` (called from the worker thread)."""
+        """Declare everything on `transport` (called from the loop's thread)."""
         if self.sim_control:
-            # the filter runs on this worker thread, on items the callbacks queued
+            # the filter runs on this loop's thread, on items the callbacks queued
             self.filter = FilteredTransport(transport, self._peer_of, self._delay)
             self._filtered = self.filter.wrap(self._receive)
             transport = self.filter
         self.transport = transport
-        p = self.prefix
-        transport.subscribe_tokens(p + "alive/*")
-        for k in ("status/*", "gossip/*", "plan/*", "ops/**", "field/*"):
-            transport.subscribe(p + k)
+        k = self.keys
+        transport.subscribe_tokens(k.any("alive"))
+        for kind in ("status", "gossip", "plan", "ops", "field"):
+            transport.subscribe(k.any(kind))
         if self.sim_control:
-            transport.subscribe(p + "sim/" + self.me)
-        transport.declare_queryable(p + "plan/" + self.me)
-        transport.declare_queryable(p + "state/" + self.me)
-        transport.declare_token(p + "alive/" + self.me)
-
-    def _split(self, key: str) -> tuple[str, str]:
-        # "<prefix><kind>/<id>" -> (kind, id); a key outside the fleet's prefix gives ("", "")
-        rest = key[len(self.prefix):] if key.startswith(self.prefix) else ""
-        kind, _, ident = rest.partition("/")
-        return kind, ident
+            transport.subscribe(k.of("sim", self.me))
+        transport.declare_queryable(k.of("plan", self.me))
+        transport.declare_queryable(k.of("state", self.me))
+        transport.declare_token(k.of("alive", self.me))
 
     def _peer_of(self, key: str) -> str | None:
-        kind, ident = self._split(key)
+        kind, ident = self.keys.split(key)
         if kind in ("alive", "status", "gossip", "plan", "state") and ident != self.me:
             return ident
         if kind in ("ops", "field"):
@@ -129,14 +124,16 @@ class Runtime:
     # ---- the loop ----------------------------------------------------------------------
 
     def run(self, transport: Transport) -> None:
-        """Run until stopped (signal, leave) on the worker thread that owns `transport`."""
+        """Run until stopped (signal, leave) on the thread that owns `transport`."""
         self.attach(transport)
+        self.worker.start()
         self.dispatch(ev.Started())
         self.heartbeat.start()
         try:
             self._loop()
         finally:
             self.heartbeat.stop()
+            self.worker.stop()
 
     def _loop(self) -> None:
         step = self.cfg.step_s
@@ -147,7 +144,7 @@ class Runtime:
             wake = min(next_step, self.timers.next_at() or next_step)
             if self._delayed_fns:
                 wake = min(wake, min(t for t, _ in self._delayed_fns))
-            batch: list[Inbound] = []
+            batch: list[Inbound | ev.PlanComputed] = []
             try:
                 item = self.inbox.get(timeout=max(0.0, wake - now))
             except queue.Empty:
@@ -173,7 +170,10 @@ class Runtime:
                 # the queues of agents that have not yet seen the plan itself
                 batch.sort(key=self._priority)
                 for it in batch:
-                    self.receive(it)
+                    if isinstance(it, ev.PlanComputed):
+                        self.dispatch(it)
+                    else:
+                        self.receive(it)
             now = self.clock()
             if self._delayed_fns:
                 ready = [f for t, f in self._delayed_fns if t <= now]
@@ -187,15 +187,19 @@ class Runtime:
                         self.trim()
                 else:
                     self.dispatch(ev.TimerFired(name))
+            if self._exit_at is not None and now >= self._exit_at:
+                return
             # a timer wake-up within half a step of the next step takes the step with it, so
             # the 2 Hz status timer and the 4 Hz steps share wake-ups (the step uses the true
             # elapsed time, so the kinematics do not change)
             if now >= next_step or (fired and now >= next_step - step / 2):
-                self.fly(now - last_step)
+                arrived = self.vehicle.step(now - last_step)
                 last_step = now
+                self.dispatch(ev.VehicleStepped(self.vehicle.position,
+                                                min(1.0, max(0.0, self.vehicle.fuel)), arrived))
 
-    def _priority(self, item: Inbound) -> int:
-        if isinstance(item, TokenIn):
+    def _priority(self, item: Inbound | ev.PlanComputed) -> int:
+        if isinstance(item, TokenIn | ev.PlanComputed):
             return 0
         if isinstance(item, SampleIn) and item.key.startswith(self._plan_prefix):
             return 0
@@ -251,15 +255,19 @@ class Runtime:
         if isinstance(item, ReplyIn):
             self._reply(item)
             return
-        kind, ident = self._split(item.key)
+        kind, ident = self.keys.split(item.key)
         if isinstance(item, TokenIn):
             if kind == "alive" and ident:
                 self.dispatch(ev.UavAlive(ident) if item.alive else ev.UavLost(ident))
             return
         if isinstance(item, QueryIn):
-            self._query_in(kind, item)
+            event = self.decoder.query_event(kind, item.handle, item.payload)
+            if event is None:
+                self._answer(item.handle, item.key, None)
+            else:
+                self.dispatch(event)
             return
-        if not isinstance(item, SampleIn) or (ident == self.me and kind != "sim"):
+        if ident == self.me and kind != "sim":
             return
         if kind != "sim":
             event = self.decoder.sample_event(kind, ident, item.payload)
@@ -272,18 +280,6 @@ class Runtime:
                                                    frozenset(sc.blocked)))
                 self.record("sim_control", {"loss": sc.loss, "delay_ms": sc.delay_ms,
                                             "blocked": list(sc.blocked)})
-
-    def _query_in(self, kind: str, q: QueryIn) -> None:
-        if kind == "plan":
-            self.dispatch(ev.QueryReceived("plan", q.handle))
-        elif kind == "state":
-            vv: VersionVector | None = None
-            if q.payload:
-                sq = self.decoder.decode(q.payload, StateQuery)
-                vv = sq.vv if sq is not None else None
-            self.dispatch(ev.QueryReceived("state", q.handle, vv))
-        else:
-            self._answer(q.handle, q.key, None)
 
     def _reply(self, r: ReplyIn) -> None:
         entry = self.queries.get(r.tag)
@@ -305,20 +301,19 @@ class Runtime:
     def _put(self, kind: str, msg: Message, block: bool = False) -> None:
         assert self.transport is not None
         self.counters.count_sent(kind)
-        self.transport.put(self.prefix + kind + "/" + self.me, wire.encode(msg), block=block)
+        self.transport.put(self.keys.of(kind, self.me), wire.encode(msg), block=block)
 
     def _answer(self, handle: object, key: str, payload: bytes | None) -> None:
         assert self.transport is not None
         self.transport.reply(handle, key, payload)
 
     def status(self, now: float, seq: int) -> Status:
-        """Our heartbeat as a wire message."""
+        """Our heartbeat as a wire message: the node's view plus the vehicle and counters."""
         x, y = self.vehicle.position
-        n = self.node
-        state = "leaving" if n.leaving else ("active" if self.follower.current() else "holding")
-        return Status(self.me, n.incarnation, seq, max(0, int(now * 1000)), x, y,
-                      min(1.0, max(0.0, self.vehicle.fuel)), state, n.plan_key(),
-                      n.state_digest(), self.counters.bad, n.view)
+        v = self.node.status_view()
+        return Status(self.me, self.node.incarnation, seq, max(0, int(now * 1000)), x, y,
+                      min(1.0, max(0.0, self.vehicle.fuel)), v.state, v.plan, v.state_digest,
+                      self.counters.bad, v.live)
 
     def _refreshed(self, last: Status, seq: int) -> Status:
         # the watchdog's status: the loop's last one with a fresh clock, position and fuel
@@ -329,97 +324,64 @@ class Runtime:
     def execute(self, e: ev.Effect, now: float) -> None:
         """Carry out one effect of the node."""
         assert self.transport is not None
-        if isinstance(e, ev.PublishStatus):
-            self.heartbeat.beat(lambda seq: self.status(now, seq))
-        elif isinstance(e, ev.PublishPlan):
-            self._put("plan", PlanMsg(self.me, e.plan), block=True)
-        elif isinstance(e, ev.PublishGossip):
-            self._put("gossip", Gossip(self.me, e.delta))
-        elif isinstance(e, ev.Query):
-            self._send_query(e)
-        elif isinstance(e, ev.Reply):
-            key = self.prefix + e.kind + "/" + self.me
-            payload: bytes | None = None
-            if e.kind == "plan" and e.body is not None:
-                payload = wire.encode(PlanMsg(self.me, e.body))
-            elif e.kind == "state" and isinstance(e.body, FleetState):
-                full = len(e.body) == len(self.node.state)
-                payload = wire.encode(StateReply(self.me, e.body, full, self.node.state_digest()))
-            if payload is not None:
-                self.counters.count_sent("reply_" + e.kind)
-            self._answer(e.handle, key, payload)
-        elif isinstance(e, ev.Adopt):
-            self.follow(e.plan)
-            if self.trim is not None:
-                self.timers.set(TRIM, now + TRIM_AFTER_S)
-            self.record("adopt", {"epoch": e.plan.epoch, "digest": e.plan.digest,
-                                  "previous": list(e.previous) if e.previous else None,
-                                  "covers": sum(len(p.sensors) for p in e.plan.paths),
-                                  "uavs": list(e.plan.uavs())})
-        elif isinstance(e, ev.SetTimer):
-            self.timers.set(e.name, e.at_s)
-        elif isinstance(e, ev.Log):
-            log.info("%s", e.message)
-        elif isinstance(e, ev.Record):
-            if e.kind != "adopt":  # the Adopt effect writes the richer line
-                self.record(e.kind, e.fields)
-        elif isinstance(e, ev.Leave):
-            self.left = True
-            self.transport.undeclare_token()
-            self.vehicle.goto(None)
-            self.follower.follow((), (), self.vehicle.position)
-            # give the leaving status and gossip a moment on the wire, then stop
-            self.timers.set("exit", now + 0.2)
-            self._exit_at = now + 0.2
+        match e:
+            case ev.PublishStatus():
+                self.heartbeat.beat(lambda seq: self.status(now, seq))
+            case ev.PublishPlan(plan):
+                self._put("plan", PlanMsg(self.me, plan), block=True)
+            case ev.PublishGossip(delta):
+                self._put("gossip", Gossip(self.me, delta))
+            case ev.QueryPlans(target):
+                self._query("plan", target, None)
+            case ev.QueryState(target, vv):
+                self._query("state", target, wire.encode(StateQuery(self.me, vv)))
+            case ev.QueryField(sensor, ack_upto):
+                self._query("field", sensor, wire.encode(FieldQuery(self.me, ack_upto)))
+            case ev.ForwardData(sensor, readings):
+                try:
+                    payload = wire.encode(DataMsg(sensor, self.me, readings))
+                except ValueError as err:  # over a wire cap: nothing is sent, the data stays held
+                    log.warning("not forwarding %s: %s", sensor, err)
+                    self.counters.unsent += 1
+                    return
+                self._query("data", sensor, payload)
+            case ev.ReplyPlan(handle, plan):
+                body = wire.encode(PlanMsg(self.me, plan)) if plan is not None else None
+                self._reply_with(handle, "plan", body)
+            case ev.ReplyState(handle, state, full, digest):
+                self._reply_with(handle, "state",
+                                 wire.encode(StateReply(self.me, state, full, digest)))
+            case ev.Compute(job):
+                self.worker.submit(job)
+            case ev.Adopt():
+                if self.trim is not None:
+                    self.timers.set(TRIM, now + TRIM_AFTER_S)
+            case ev.Goto(target):
+                self.vehicle.goto(target)
+            case ev.SetTimer(name, at_s):
+                self.timers.set(name, at_s)
+            case ev.Log(message):
+                log.info("%s", message)
+            case ev.Record(kind, fields):
+                self.record(kind, fields)
+            case ev.Leave():
+                self.left = True
+                self.transport.undeclare_token()
+                self._exit_at = now + EXIT_AFTER_LEAVE_S
+            case _:
+                assert_never(e)
 
-    def _send_query(self, q: ev.Query) -> None:
+    def _reply_with(self, handle: object, kind: str, payload: bytes | None) -> None:
+        if payload is not None:
+            self.counters.count_sent("reply_" + kind)
+        self._answer(handle, self.keys.of(kind, self.me), payload)
+
+    def _query(self, kind: str, target: str, payload: bytes | None) -> None:
         assert self.transport is not None
         tag = next(self.tags)
-        payload: bytes | None = None
-        kind = "state" if q.kind == "state_full" else q.kind
-        try:
-            if kind == "state":
-                vv = q.body if isinstance(q.body, VersionVector) else None
-                payload = wire.encode(StateQuery(self.me, vv))
-            elif q.kind == "field":
-                payload = wire.encode(FieldQuery(self.me, int(q.body)))
-            elif q.kind == "data":
-                payload = wire.encode(DataMsg(q.target, self.me, tuple(q.body)))
-        except ValueError as err:  # over a wire cap: nothing is sent, the data stays held
-            log.warning("%s: not sending %s query to %s: %s", self.me, q.kind, q.target, err)
-            self.counters.unsent += 1
-            return
-        self.queries[tag] = (kind, q.target, False)
-        self.counters.count_sent("query_" + q.kind)
-        self.transport.query(self.prefix + kind + "/" + q.target, payload, tag,
-                             self.cfg.query_timeout_s)
-
-    def follow(self, plan: Any) -> None:
-        """Fly our path in `plan`: nearest sensor first; no path (or an empty one): hold."""
-        mine = next((p for p in plan.paths if p.uav == self.me), None)
-        sensors = self.node.state.sensors
-        ids = [s for s in (mine.sensors if mine else ()) if s in sensors]
-        first = self.follower.follow(ids, [(sensors[s].x, sensors[s].y) for s in ids],
-                                     self.vehicle.position)
-        cur = self.follower.current()
-        self.vehicle.goto(cur[1] if cur and first else None)
-
-    def fly(self, dt_s: float) -> None:
-        """One vehicle step: arrivals become SensorReached, an empty tank FuelLow."""
-        if self._exit_at is not None and self.clock() >= self._exit_at:
-            self.stop.set()
-            return
-        if self.vehicle.step(dt_s):
-            cur = self.follower.current()
-            if cur is not None:
-                if self.service:
-                    self.dispatch(ev.SensorReached(cur[0]))
-                nxt = self.follower.advance()
-                self.vehicle.goto(nxt[1] if nxt else None)
-        reserve = self.cfg.fuel_reserve_s / self.cfg.fuel_s
-        if not self.fuel_low_sent and self.vehicle.fuel <= reserve:
-            self.fuel_low_sent = True
-            self.dispatch(ev.FuelLow())
+        self.queries[tag] = (kind, target, False)
+        self.counters.count_sent("query_" + kind)
+        self.transport.query(self.keys.of(kind, target), payload, tag, self.cfg.query_timeout_s)
 
     def record(self, kind: str, fields: dict[str, Any]) -> None:
         """One history line (JSON) for the harness."""

@@ -19,6 +19,7 @@ from agent.cli import parse_peers
 from agent.procs import die_with_parent, free_port
 from agent.zenoh_transport import SessionSpec, TlsSpec, open_session
 from shared_state import wire
+from shared_state.keys import Keys
 from shared_state.links import OpsCommand, SimControl
 from shared_state.messages import Message, PlanMsg, StateReply, Status
 from shared_state.plan import PlanRecord
@@ -201,7 +202,7 @@ class Observer:
     def __init__(self, fleet: str, connect: Sequence[str], count_puts: bool = False,
                  tls: TlsSpec | None = None) -> None:
         self.fleet = fleet
-        self.prefix = f"uavfleet/{fleet}/"
+        self.prefix = Keys(fleet).prefix
         self.lock = threading.Lock()
         self.statuses: dict[str, tuple[float, Status]] = {}
         self.log: list[tuple[float, str, tuple[int, str] | None]] = []  # (t, uav, plan key)

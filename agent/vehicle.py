@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import Protocol
 
@@ -83,34 +82,3 @@ class SimVehicle:
         self._fuel_left_s -= mission_dt
         self._pos = (self._pos[0] + dx / dist * reach, self._pos[1] + dy / dist * reach)
         return False
-
-
-@dataclass
-class PathFollower:
-    """Flies a closed path of sensors: start at the nearest one, then loop in path order."""
-
-    sensors: tuple[str, ...] = ()
-    points: tuple[Point, ...] = ()
-    index: int = -1
-
-    def follow(self, sensors: Sequence[str], points: Sequence[Point], at: Point) -> str | None:
-        """Switch to a new path; return the sensor to fly to first (the nearest), or None."""
-        self.sensors, self.points = tuple(sensors), tuple(points)
-        if not self.points:
-            self.index = -1
-            return None
-        d = [math.hypot(p[0] - at[0], p[1] - at[1]) for p in self.points]  # no underflow of squares
-        self.index = min(range(len(d)), key=lambda i: (d[i], i))
-        return self.sensors[self.index]
-
-    def current(self) -> tuple[str, Point] | None:
-        if self.index < 0:
-            return None
-        return self.sensors[self.index], self.points[self.index]
-
-    def advance(self) -> tuple[str, Point] | None:
-        """The next sensor on the closed path (wrapping to the first)."""
-        if self.index < 0:
-            return None
-        self.index = (self.index + 1) % len(self.points)
-        return self.sensors[self.index], self.points[self.index]

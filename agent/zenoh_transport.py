@@ -12,6 +12,7 @@ from dataclasses import dataclass
 from typing import Any
 
 from agent.transport import Deliver, QueryIn, ReplyIn, SampleIn, TokenIn
+from shared_state.keys import Keys
 from shared_state.plan import ID_RE
 
 # More receive workers than peers that can vanish at once (field notes 3.4): each dead TCP
@@ -67,7 +68,7 @@ def acl_config(fleet: str, peers: Sequence[str]) -> dict[str, Any]:
     the operator may also put on ops/** and sim/**; the field may put, reply and declare
     queryables on field/** and data/**. This peer sends anything under the prefix to all.
     """
-    p = f"uavfleet/{fleet}/"
+    p = Keys(fleet).prefix
     rules: list[dict[str, Any]] = [
         {"id": "fleet-read", "flows": ["ingress"], "permission": "allow",
          "messages": ["declare_subscriber", "declare_liveliness_subscriber", "liveliness_query",

@@ -22,6 +22,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from shared_state.keys import Keys
 from shared_state.links import Beacon, FieldQuery, FieldReply, Reading
 from shared_state.wire import DecodeError, decode, encode
 from sim_harness import zconf
@@ -119,7 +120,7 @@ def main(argv: list[str] | None = None) -> int:
     now = time.time()
     for sid, x, y in load_sensors(a.sensors, a.only):
         field.add(sid, x, y, now, new=False)
-    prefix = f"uavfleet/{a.fleet}/field/"
+    prefix = Keys(a.fleet).of("field", "")
     cmds = command_queue()
     session = zconf.open_session(zconf.config("peer", listen=[a.listen]))
     try:

@@ -16,6 +16,7 @@ import queue
 from pathlib import Path
 from typing import Any
 
+from shared_state.keys import Keys
 from shared_state.links import DataAck, DataMsg
 from shared_state.wire import DecodeError, decode, encode
 from sim_harness import zconf
@@ -81,7 +82,7 @@ def main(argv: list[str] | None = None) -> int:
     logging.basicConfig(level=logging.INFO, format="ground %(levelname)s %(message)s")
     store = Store(a.store)
     hist = JsonLines(a.history)
-    prefix = f"uavfleet/{a.fleet}/data/"
+    prefix = Keys(a.fleet).of("data", "")
     cmds = command_queue()
     session = zconf.open_session(zconf.config("peer", connect=[a.connect]))
     bad = 0

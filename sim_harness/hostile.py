@@ -13,6 +13,7 @@ import random
 import time
 from typing import Any
 
+from shared_state.keys import Keys
 from shared_state.messages import PlanMsg, Status
 from shared_state.wire import DecodeError, decode, encode
 from sim_harness import zconf
@@ -29,7 +30,7 @@ def junk(rng: random.Random, n: int) -> bytes:
 def old_plans(session: Any, fleet: str) -> list[PlanMsg]:
     """The plans the fleet holds now (from the plan queryables)."""
     out = []
-    for r in session.get(f"uavfleet/{fleet}/plan/*", timeout=1.0):
+    for r in session.get(Keys(fleet).any("plan"), timeout=1.0):
         if r.ok is not None:
             try:
                 out.append(decode(zconf.payload(r.ok.payload), PlanMsg))
@@ -57,7 +58,7 @@ def main(argv: list[str] | None = None) -> int:
     rng = random.Random(a.seed)
     modes = [m for m in a.modes.split(",") if m in HOSTILE_MODES]
     victims = [v for v in a.victims.split(",") if v] or ["uav-0"]
-    p = f"uavfleet/{a.fleet}/"
+    p = Keys(a.fleet).prefix
     session = zconf.open_session(zconf.config("peer", connect=a.connect))
     sent = {m: 0 for m in modes}
     try:

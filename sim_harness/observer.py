@@ -20,6 +20,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from shared_state.keys import Keys
 from shared_state.links import OpsCommand, SimControl
 from shared_state.messages import Gossip, PlanMsg, StateReply, Status
 from shared_state.wire import DecodeError, decode, encode
@@ -71,7 +72,7 @@ class Observer:
         self._worker.start()
 
     def key(self, part: str, uav: str) -> str:
-        return f"uavfleet/{self.fleet}/{part}/{uav}"
+        return Keys(self.fleet).of(part, uav)
 
     def watch(self, uav: str, endpoint: str) -> bool:
         """Open a client session to `uav`'s endpoint and subscribe to its own keys."""
@@ -169,7 +170,7 @@ class Observer:
         if p is not None:
             # Operator input travels on the operator's own key, never on a UAV's.
             p.session.put(self.key(part, uav) if part == "sim" else
-                          f"uavfleet/{self.fleet}/ops/harness", payload)
+                          Keys(self.fleet).of("ops", "harness"), payload)
 
     def final_state(self) -> None:
         """Ask every watched UAV for its full state once (for the record)."""

@@ -9,11 +9,12 @@ from dataclasses import dataclass, field
 from agent import events as ev
 from agent.config import FAST, AgentConfig
 from agent.node import Node, initial_state
-from agent.planning import PaperPlanner, Planner
-from shared_state.sync import VersionVector, delta_since
+from agent.planning import PaperPlanner, Planner, compute
+from shared_state.sync import delta_since
 
 LATENCY_S = 0.001
 DELETE_S = 0.004  # a kill -9 reaches the others as a liveliness DELETE in 3-4 ms
+COMPUTE_S = 0.005  # a planner job's answer comes back this long after it was sent
 
 
 @dataclass
@@ -39,8 +40,7 @@ class Cluster:
 
     def add(self, uav: str) -> Node:
         """A node starts: its token reaches the others, theirs reach it (history)."""
-        n = Node(uav, self.cfg, self.planner, initial_state(self.sensors),
-                 incarnation=int(self.now * 1000))
+        n = Node(uav, self.cfg, initial_state(self.sensors), incarnation=int(self.now * 1000))
         self.nodes[uav] = n
         self.effects[uav] = []
         self.at(self.now, uav, ev.Started())
@@ -97,28 +97,29 @@ class Cluster:
 
     def _effect(self, src: str, node: Node, e: ev.Effect) -> None:
         if isinstance(e, ev.PublishStatus):
-            state = "leaving" if node.leaving else "active"
-            self._broadcast(src, ev.StatusReceived(src, state, node.plan_key(),
-                                                   node.state_digest()))
+            v = node.status_view()
+            self._broadcast(src, ev.StatusReceived(src, v.state, v.plan, v.state_digest))
         elif isinstance(e, ev.PublishPlan):
             self._broadcast(src, ev.PlanReceived(e.plan, src))
         elif isinstance(e, ev.PublishGossip):
             self._broadcast(src, ev.StateReceived(e.delta, src))
         elif isinstance(e, ev.SetTimer):
             self.at(e.at_s, src, ev.TimerFired(e.name))
-        elif isinstance(e, ev.Query):
+        elif isinstance(e, ev.Compute):
+            self.at(self.now + COMPUTE_S, src, compute(self.planner, e.job))
+        elif isinstance(e, ev.QueryPlans | ev.QueryState):
             self.messages += 1
             targets = sorted(self.nodes) if e.target == "*" else [e.target]
             for t in targets:
                 peer = self.nodes.get(t)
                 if peer is None or not self.talk(src, t):
                     continue
-                if e.kind == "plan" and peer.adopted is not None:
+                if isinstance(e, ev.QueryPlans) and peer.adopted is not None:
                     self.at(self.now + 2 * LATENCY_S, src, ev.PlanReceived(peer.adopted, t))
-                elif e.kind in ("state", "state_full"):
-                    vv = e.body if isinstance(e.body, VersionVector) else VersionVector()
+                elif isinstance(e, ev.QueryState):
+                    delta = peer.state if e.vv is None else delta_since(peer.state, e.vv)
                     self.at(self.now + 2 * LATENCY_S, src,
-                            ev.StateReceived(delta_since(peer.state, vv), t, peer.state_digest()))
+                            ev.StateReceived(delta, t, peer.state_digest()))
         elif isinstance(e, ev.Leave):
             self.kill(src)
 

@@ -9,10 +9,11 @@ from hypothesis import strategies as st
 from agent import events as ev
 from agent.config import FAST
 from agent.node import REPLAN, Node, initial_state
-from agent.planning import PaperPlanner
+from agent.planning import PaperPlanner, compute
 from shared_state.exceptions import exceptions
 from shared_state.links import MAX_READINGS, DataMsg, Reading
 from shared_state.model import present_sensors
+from shared_state.sync import version_vector
 from tests.agent.sim import Cluster
 
 FIELD = {f"s{i:02d}": (float((i * 37) % 100) * 10.0, float((i * 61) % 100) * 10.0)
@@ -65,7 +66,7 @@ def test_kill_replans_once_by_the_lowest_rank_and_others_cancel() -> None:
 
 
 def test_replan_timer_is_settle_plus_rank_delay() -> None:
-    n = Node("uav-2", FAST, PLANNER, initial_state(FIELD), incarnation=1)
+    n = Node("uav-2", FAST, initial_state(FIELD), incarnation=1)
     n.handle(ev.Started(), 10.0)
     for u in ("uav-0", "uav-1"):
         n.handle(ev.UavAlive(u), 10.0)
@@ -85,7 +86,7 @@ def test_replan_timer_is_settle_plus_rank_delay() -> None:
 
 
 def test_adopts_only_higher_plans() -> None:
-    n = Node("uav-0", FAST, PLANNER, initial_state(FIELD), incarnation=1)
+    n = Node("uav-0", FAST, initial_state(FIELD), incarnation=1)
     n.handle(ev.Started(), 0.0)
     a = PLANNER.first(FIELD, ["uav-0"])
     b = PLANNER.adapt(a, FIELD, ["uav-0", "uav-1"])
@@ -95,7 +96,7 @@ def test_adopts_only_higher_plans() -> None:
 
 
 def test_a_uav_dropped_by_an_adopted_plan_reenters_only_on_fresh_evidence() -> None:
-    n = Node("uav-0", FAST, PLANNER, initial_state(FIELD), incarnation=1)
+    n = Node("uav-0", FAST, initial_state(FIELD), incarnation=1)
     n.handle(ev.Started(), 0.0)
     for u in ("uav-1", "uav-2"):
         n.handle(ev.UavAlive(u), 0.0)
@@ -158,47 +159,79 @@ def test_beacon_from_an_unknown_sensor_adds_it() -> None:
     assert "new-1" in c.nodes["uav-0"].adopted.assignment()  # type: ignore[union-attr]
 
 
-def test_store_and_forward_keeps_readings_until_acked() -> None:
-    n = Node("uav-0", FAST, PLANNER, initial_state(FIELD), incarnation=1)
-    assert n.handle(ev.SensorReached("s01"), 0.0)[0] == ev.Query("field", "s01", -1)
+def flying(sensors: list[str]) -> Node:
+    """A started node flying a one-UAV plan of `sensors` (nearest first from the origin)."""
+    field = {s: FIELD[s] for s in sensors}
+    n = Node("uav-0", FAST, initial_state(field), incarnation=1)
+    n.handle(ev.Started(), 0.0)
+    n.handle(ev.PlanReceived(PLANNER.first(field, ["uav-0"]), "uav-9"), 0.0)
+    return n
+
+
+def test_arrival_uplinks_and_flies_on_and_store_and_forward_keeps_readings_until_acked() -> None:
+    n = flying(["s01"])
+    cur = n.servicing.follower.current()
+    assert cur is not None and cur[0] == "s01"
+    out = n.handle(ev.VehicleStepped(FIELD["s01"], 0.9, arrived=True), 1.0)
+    assert ev.QueryField("s01", -1) in out and ev.Goto(FIELD["s01"]) in out, "a closed path"
     r = (Reading(1, 10, 1.0), Reading(2, 20, 2.0))
-    fwd = [e for e in n.handle(ev.FieldReplied("s01", r), 0.1) if isinstance(e, ev.Query)]
-    assert fwd == [ev.Query("data", "s01", r)]
-    n.handle(ev.DataAcked("s01", 1), 0.2)
-    assert n.handle(ev.SensorReached("s01"), 5.0)[0] == ev.Query("field", "s01", 1)
+    fwd = [e for e in n.handle(ev.FieldReplied("s01", r), 1.1) if isinstance(e, ev.ForwardData)]
+    assert fwd == [ev.ForwardData("s01", r)]
+    n.handle(ev.DataAcked("s01", 1), 1.2)
+    assert ev.QueryField("s01", 1) in n.handle(ev.VehicleStepped(FIELD["s01"], 0.9, True), 5.0)
     again = n.handle(ev.FieldReplied("s01", (Reading(2, 20, 2.0), Reading(3, 30, 3.0))), 5.1)
-    assert [e for e in again if isinstance(e, ev.Query)] == [
-        ev.Query("data", "s01", (Reading(2, 20, 2.0), Reading(3, 30, 3.0)))]
+    assert [e for e in again if isinstance(e, ev.ForwardData)] == [
+        ev.ForwardData("s01", (Reading(2, 20, 2.0), Reading(3, 30, 3.0)))]
+    assert not [e for e in n.handle(ev.VehicleStepped((1.0, 1.0), 0.9), 6.0)
+                if isinstance(e, ev.QueryField)], "no arrival, no uplink"
+
+
+def test_reaching_the_fuel_reserve_leaves_the_fleet_once() -> None:
+    n = flying(["s01", "s02"])
+    reserve = FAST.fuel_reserve_s / FAST.fuel_s
+    assert not any(isinstance(e, ev.Leave)
+                   for e in n.handle(ev.VehicleStepped((0.0, 0.0), reserve + 0.01), 1.0))
+    out = n.handle(ev.VehicleStepped((0.0, 0.0), reserve), 2.0)
+    assert [e.reason for e in out if isinstance(e, ev.Leave)] == ["low fuel"]
+    assert ev.Goto(None) in out and n.status_view().state == "leaving"
+    assert not any(isinstance(e, ev.Leave)
+                   for e in n.handle(ev.VehicleStepped((0.0, 0.0), reserve / 2), 3.0))
 
 
 def test_a_backlog_longer_than_the_wire_cap_is_forwarded_in_batches_oldest_first() -> None:
-    n = Node("uav-0", FAST, PLANNER, initial_state(FIELD), incarnation=1)
+    n = Node("uav-0", FAST, initial_state(FIELD), incarnation=1)
     backlog = tuple(Reading(i, i, 0.0) for i in range(MAX_READINGS + 5))
-    (fwd,) = [e for e in n.handle(ev.FieldReplied("s01", backlog), 0.1) if isinstance(e, ev.Query)]
-    assert fwd.body == backlog[:MAX_READINGS]
-    DataMsg("s01", "uav-0", fwd.body)  # the batch is one the wire accepts
+    (fwd,) = [e for e in n.handle(ev.FieldReplied("s01", backlog), 0.1)
+              if isinstance(e, ev.ForwardData)]
+    assert fwd.readings == backlog[:MAX_READINGS]
+    DataMsg("s01", "uav-0", fwd.readings)  # the batch is one the wire accepts
     n.handle(ev.DataAcked("s01", MAX_READINGS - 1), 0.2)
-    (rest,) = [e for e in n.handle(ev.FieldReplied("s01", ()), 5.0) if isinstance(e, ev.Query)]
-    assert rest.body == backlog[MAX_READINGS:]
+    (rest,) = [e for e in n.handle(ev.FieldReplied("s01", ()), 5.0)
+               if isinstance(e, ev.ForwardData)]
+    assert rest.readings == backlog[MAX_READINGS:]
 
 
 def test_status_with_a_higher_plan_or_other_digest_triggers_rate_limited_queries() -> None:
-    n = Node("uav-0", FAST, PLANNER, initial_state(FIELD), incarnation=1)
+    n = Node("uav-0", FAST, initial_state(FIELD), incarnation=1)
     n.handle(ev.Started(), 0.0)
     st_ = ev.StatusReceived("uav-1", "active", (3, "ab" * 16), "cd" * 16)
-    qs = [e for e in n.handle(st_, 1.0) if isinstance(e, ev.Query)]
-    assert {q.kind for q in qs} == {"plan", "state"}
-    assert not [e for e in n.handle(st_, 1.1) if isinstance(e, ev.Query)], "rate-limited"
-    assert {q.kind for q in n.handle(st_, 2.0) if isinstance(q, ev.Query)} == {"plan", "state"}
+    queries = (ev.QueryPlans, ev.QueryState)
+    qs = [e for e in n.handle(st_, 1.0) if isinstance(e, queries)]
+    assert sorted(type(q).__name__ for q in qs) == ["QueryPlans", "QueryState"]
+    assert all(q.target == "uav-1" for q in qs)
+    assert not [e for e in n.handle(st_, 1.1) if isinstance(e, queries)], "rate-limited"
+    assert len([e for e in n.handle(st_, 2.0) if isinstance(e, queries)]) == 2
 
 
 def test_plan_and_state_queryables_answer() -> None:
     c = cluster(2)
     n = c.nodes["uav-0"]
-    (rp,) = n.handle(ev.QueryReceived("plan", "h"), c.now)[:1]
-    assert isinstance(rp, ev.Reply) and rp.body == n.adopted
-    (rs,) = n.handle(ev.QueryReceived("state", "h"), c.now)[:1]
-    assert isinstance(rs, ev.Reply) and rs.body == n.state
+    (rp,) = n.handle(ev.PlanQueried("h"), c.now)[:1]
+    assert rp == ev.ReplyPlan("h", n.adopted)
+    (rs,) = n.handle(ev.StateQueried("h"), c.now)[:1]
+    assert rs == ev.ReplyState("h", n.state, True, n.state_digest())
+    (delta,) = n.handle(ev.StateQueried("h", version_vector(n.state)), c.now)[:1]
+    assert isinstance(delta, ev.ReplyState) and delta.digest == n.state_digest()
 
 
 actions = st.lists(
@@ -255,16 +288,37 @@ class BrokenPlanner:
 
 
 def test_a_planner_bug_is_logged_and_retried_later_not_in_a_busy_loop() -> None:
-    n = Node("uav-0", FAST, BrokenPlanner(), initial_state(FIELD), incarnation=1)  # type: ignore[arg-type]
+    n = Node("uav-0", FAST, initial_state(FIELD), incarnation=1)
     n.handle(ev.Started(), 0.0)
-    out = n.handle(ev.TimerFired(REPLAN), 5.0)
+    (job,) = [e.job for e in n.handle(ev.TimerFired(REPLAN), 5.0) if isinstance(e, ev.Compute)]
+    answer = compute(BrokenPlanner(), job)  # type: ignore[arg-type]
+    assert answer.plan is None and answer.error is not None and "IndexError" in answer.error
+    out = n.handle(answer, 5.1)
     assert any(isinstance(e, ev.Record) and e.kind == "plan_error" for e in out)
     timers = [e for e in out if isinstance(e, ev.SetTimer) and e.name == REPLAN]
     assert timers and timers[0].at_s >= 6.0
 
 
+def test_a_replan_is_computed_off_the_loop_and_a_stale_answer_is_dropped() -> None:
+    n = Node("uav-0", FAST, initial_state(FIELD), incarnation=1)
+    n.handle(ev.Started(), 0.0)
+    (job,) = [e.job for e in n.handle(ev.TimerFired(REPLAN), 5.0) if isinstance(e, ev.Compute)]
+    assert job.parent is None and job.uavs == ("uav-0",) and n.adopted is None
+    # the same inputs: no second job while the first is on the worker
+    assert not [e for e in n.handle(ev.TimerFired(REPLAN), 5.0) if isinstance(e, ev.Compute)]
+    n.handle(ev.UavAlive("uav-1"), 5.01)  # the view changed while the planner ran
+    out = n.handle(compute(PLANNER, job), 5.02)
+    assert n.adopted is None and not any(isinstance(e, ev.PublishPlan) for e in out)
+    (job2,) = [e.job for e in n.handle(ev.TimerFired(REPLAN), n.replan_at or 9.0)
+               if isinstance(e, ev.Compute)]
+    assert job2.uavs == ("uav-0", "uav-1") and job2.ticket > job.ticket
+    assert n.handle(compute(PLANNER, job), 9.1) == [], "an answer to an older ticket"
+    out = n.handle(compute(PLANNER, job2), 9.2)
+    assert n.adopted is not None and ev.PublishPlan(n.adopted) in out
+
+
 def test_a_uav_added_by_a_newer_plan_is_vouched_for_until_its_token_arrives() -> None:
-    n = Node("uav-3", FAST, PLANNER, initial_state(FIELD), incarnation=1)
+    n = Node("uav-3", FAST, initial_state(FIELD), incarnation=1)
     n.handle(ev.Started(), 0.0)
     for u in ("uav-0", "uav-1"):
         n.handle(ev.UavAlive(u), 0.0)
@@ -279,7 +333,7 @@ def test_a_uav_added_by_a_newer_plan_is_vouched_for_until_its_token_arrives() ->
 
 
 def test_a_killed_uav_is_not_vouched_for_by_a_plan_that_merely_kept_it() -> None:
-    n = Node("uav-1", FAST, PLANNER, initial_state(FIELD), incarnation=1)
+    n = Node("uav-1", FAST, initial_state(FIELD), incarnation=1)
     n.handle(ev.Started(), 0.0)
     for u in ("uav-0", "uav-2"):
         n.handle(ev.UavAlive(u), 0.0)

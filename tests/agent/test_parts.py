@@ -11,7 +11,8 @@ from hypothesis import strategies as st
 
 from agent.bookkeeping import Timers
 from agent.config import DEFAULT, FAST, AgentConfig, load_toml
-from agent.vehicle import PathFollower, SimVehicle
+from agent.servicing import PathFollower
+from agent.vehicle import SimVehicle
 
 
 def test_config_rejects_bad_values_with_expected_wording() -> None:

@@ -24,9 +24,9 @@ SQUARE = {"a": (0.0, 0.0), "b": (200.0, 0.0), "c": (200.0, 200.0), "d": (0.0, 20
 def start(net: MemoryNetwork, uav: str, service: bool = False) -> tuple[Runtime, threading.Thread,
                                                                         io.StringIO]:
     hist = io.StringIO()
-    node = Node(uav, FAST, PaperPlanner(), initial_state(SQUARE), incarnation=1)
+    node = Node(uav, FAST, initial_state(SQUARE), incarnation=1, service=service)
     rt = Runtime(node, "mem", FAST, SimVehicle(FAST.speed_mps, FAST.time_scale, FAST.fuel_s),
-                 hist, service=service)
+                 PaperPlanner(), hist)
     transport = net.connect(uav, rt.enqueue)
     t = threading.Thread(target=rt.run, args=(transport,), daemon=True)
     t.start()
@@ -50,10 +50,11 @@ def test_two_runtimes_agree_and_fly_their_paths() -> None:
         wait_until(lambda: r0.node.plan_key() is not None
                    and r0.node.plan_key() == r1.node.plan_key(), 10.0, "one plan")
         # a path of two or more sensors is flown in a loop: the follower moves on
-        busy = [r for r in (r0, r1) if len(r.follower.sensors) >= 2]
+        busy = [r for r in (r0, r1) if len(r.node.servicing.follower.sensors) >= 2]
         assert busy
-        start_index = busy[0].follower.index
-        wait_until(lambda: busy[0].follower.index != start_index, 10.0, "the UAV moves on")
+        start_index = busy[0].node.servicing.follower.index
+        wait_until(lambda: busy[0].node.servicing.follower.index != start_index, 10.0,
+                   "the UAV moves on")
         statuses = [wire.decode(p, Status) for p in seen if p]
         assert {s.uav for s in statuses} == {"uav-0", "uav-1"}
     finally:
@@ -87,8 +88,8 @@ def _status(uav: str, digest: str) -> bytes:
 
 
 def test_heartbeats_wait_for_the_next_wake_up_other_items_wake_the_loop() -> None:
-    node = Node("uav-0", FAST, PaperPlanner(), initial_state(SQUARE), incarnation=1)
-    rt = Runtime(node, "mem", FAST, SimVehicle())
+    node = Node("uav-0", FAST, initial_state(SQUARE), incarnation=1)
+    rt = Runtime(node, "mem", FAST, SimVehicle(), PaperPlanner())
     rt.enqueue(SampleIn("uavfleet/mem/status/uav-9", _status("uav-9", node.state_digest())))
     assert len(rt.heartbeats) == 1 and rt.inbox.empty()  # queued, nobody woken
     rt.enqueue(SampleIn("uavfleet/mem/plan/uav-9", b"x"))
@@ -100,9 +101,9 @@ def test_a_queued_heartbeat_is_handled_and_the_heap_trimmed_after_a_plan() -> No
     net = MemoryNetwork()
     trims: list[float] = []
     hist = io.StringIO()
-    node = Node("uav-0", FAST, PaperPlanner(), initial_state(SQUARE), incarnation=1)
+    node = Node("uav-0", FAST, initial_state(SQUARE), incarnation=1)
     rt = Runtime(node, "mem", FAST, SimVehicle(FAST.speed_mps, FAST.time_scale, FAST.fuel_s),
-                 hist)
+                 PaperPlanner(), hist)
     rt.trim = lambda: trims.append(rt.clock())
     t = threading.Thread(target=rt.run, args=(net.connect("uav-0", rt.enqueue),), daemon=True)
     t.start()
@@ -112,7 +113,7 @@ def test_a_queued_heartbeat_is_handled_and_the_heap_trimmed_after_a_plan() -> No
         adopted_at = rt.clock()
         peer.put("uavfleet/mem/status/uav-9", _status("uav-9", rt.node.state_digest()))
         # handled at the loop's next wake-up (a step, 0.25 s at most), without a wake of its own
-        wait_until(lambda: "uav-9" in rt.node.evidence, 5.0, "the heartbeat handled")
+        wait_until(lambda: "uav-9" in rt.node.members.evidence, 5.0, "the heartbeat handled")
         wait_until(lambda: bool(trims), 5.0, "malloc_trim after adopting")
         assert trims[-1] >= adopted_at - 0.5
     finally:
@@ -162,15 +163,15 @@ def test_an_effect_that_raises_does_not_cost_the_ones_after_it() -> None:
             raise OSError(28, "No space left on device")
 
     net = MemoryNetwork()
-    node = Node("uav-0", FAST, PaperPlanner(), initial_state(SQUARE), incarnation=1)
+    node = Node("uav-0", FAST, initial_state(SQUARE), incarnation=1)
     rt = Runtime(node, "mem", FAST, SimVehicle(FAST.speed_mps, FAST.time_scale, FAST.fuel_s),
-                 BrokenHistory())
+                 PaperPlanner(), BrokenHistory())
     t = threading.Thread(target=rt.run, args=(net.connect("uav-0", rt.enqueue),), daemon=True)
     t.start()
     try:
         # every Record effect fails; the plan, its status and the timers still happen
-        wait_until(lambda: rt.node.plan_key() is not None and rt.follower.current() is not None,
-                   10.0, "a plan adopted and flown despite the failing history")
+        wait_until(lambda: rt.node.plan_key() is not None
+                   and rt.node.servicing.follower.current() is not None, 10.0, "a plan adopted and flown despite the failing history")
         assert rt.counters.errors >= 1
     finally:
         stop(rt, t)
