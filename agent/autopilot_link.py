@@ -10,7 +10,7 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
 
-from agent.config import AgentConfig
+from agent.config import MavlinkConfig
 from planner.fileio import to_enu
 
 # MAVLink 2 from the first message we send (ArduPilot and PX4 speak it; pymavlink picks the
@@ -101,7 +101,7 @@ class AutopilotLink:
 
     conn: Any  # a pymavlink mavfile
     origin: Point  # (lat, lon) of the plan's local frame
-    cfg: AgentConfig
+    cfg: MavlinkConfig
     clock: Callable[[], float] = time.monotonic
     on_event: Record | None = None  # history lines ("mavlink" events) for the harness
     counters: LinkCounters = field(default_factory=LinkCounters)
@@ -137,7 +137,7 @@ class AutopilotLink:
     _refused: set[int] = field(init=False, default_factory=set)  # refused, not yet accepted
 
     def __post_init__(self) -> None:
-        self._airborne = self.cfg.mavlink_takeoff_alt_m == 0.0  # the operator's job then
+        self._airborne = self.cfg.takeoff_alt_m == 0.0  # the operator's job then
 
     # ---- what the autopilot tells us -------------------------------------------------
 
@@ -168,7 +168,7 @@ class AutopilotLink:
     def _lock_on(self, hb: Any, src: tuple[int, int]) -> None:
         if hb.autopilot == mav.MAV_AUTOPILOT_INVALID or hb.type in NOT_AUTOPILOTS:
             return
-        if self.cfg.mavlink_sysid not in (0, src[0]):
+        if self.cfg.sysid not in (0, src[0]):
             return
         self.target_system, self.target_component = src
         self.mav_type = int(hb.type)
@@ -271,14 +271,14 @@ class AutopilotLink:
     def request_streams(self) -> None:
         """Ask for position and battery at mavlink_stream_hz (and the old stream request)."""
         self._streams_at = self.clock()
-        interval_us = 1e6 / self.cfg.mavlink_stream_hz
+        interval_us = 1e6 / self.cfg.stream_hz
         for msg_id in (mav.MAVLINK_MSG_ID_GLOBAL_POSITION_INT, mav.MAVLINK_MSG_ID_SYS_STATUS,
                        mav.MAVLINK_MSG_ID_BATTERY_STATUS):
             self._command(mav.MAV_CMD_SET_MESSAGE_INTERVAL, msg_id, interval_us)
         # the target echo only confirms a send: 2 Hz is enough
         self._command(mav.MAV_CMD_SET_MESSAGE_INTERVAL,
                       mav.MAVLINK_MSG_ID_POSITION_TARGET_GLOBAL_INT, 5e5)
-        rate = max(1, round(self.cfg.mavlink_stream_hz))
+        rate = max(1, round(self.cfg.stream_hz))
         for stream in (mav.MAV_DATA_STREAM_POSITION, mav.MAV_DATA_STREAM_EXTENDED_STATUS):
             # ArduPilot before 4.0 only knows REQUEST_DATA_STREAM
             self._send(self.conn.mav.request_data_stream_send, self.target_system,

@@ -3,13 +3,9 @@
 from __future__ import annotations
 
 import argparse
-import ctypes
-import ctypes.util
-import gc
 import logging
 import math
 import os
-import re
 import signal
 import sys
 import threading
@@ -20,15 +16,20 @@ from pathlib import Path
 from types import FrameType
 from typing import TYPE_CHECKING, Any, NoReturn
 
+from agent.bookkeeping import open_history
 from agent.config import PRESETS, AgentConfig, load_toml
+from agent.credentials import tls_from
+from agent.tuning import before_numpy, freeze_heap, limit_arenas, reexec_optimized
 from shared_state.keys import Keys
 from shared_state.plan import ID_RE
 
 if TYPE_CHECKING:
     from agent.mavlink import MavlinkVehicle
+    from agent.runtime import Runtime
+    from agent.vehicle import Vehicle
+    from agent.zenoh_transport import SessionSpec
 
-CLOSE_DEADLINE_S = 0.6  # SIGTERM -> exit within 1 s even when close() hangs (field notes 1.7)
-M_ARENA_MAX = -8  # glibc mallopt parameter (malloc.h)
+CLOSE_DEADLINE_S = 0.6  # SIGTERM -> exit within 1 s even when close() hangs (zenoh#2675)
 
 
 class _Parser(argparse.ArgumentParser):
@@ -74,7 +75,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--no-service", action="store_true",
                    help="fly without querying the field (no sensor field is running)")
     p.add_argument("--multicast", action="store_true", help="enable multicast scouting")
-    p.add_argument("--log-level", default="INFO", help="stderr log level")
+    p.add_argument("--log-level", default="INFO", type=str.upper,
+                   choices=("DEBUG", "INFO", "WARNING", "ERROR", "CRITICAL"),
+                   help="stderr log level")
     p.add_argument("--tls-ca", help="fleet CA certificate (PEM): mutual TLS and the ACL on")
     p.add_argument("--tls-cert", help="this UAV's certificate (PEM, CN = its id)")
     p.add_argument("--tls-key", help="this UAV's private key (PEM)")
@@ -90,94 +93,6 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--mavlink-takeoff-alt", type=float,
                    help="arm and take off to this height (m); default 0: already airborne")
     return p
-
-
-@dataclass(frozen=True, slots=True)
-class TlsOptions:
-    """The TLS files and the ACL's UAV ids, from the flags or the TOML `[tls]` table."""
-
-    ca: str
-    cert: str
-    key: str
-    peers: tuple[str, ...]
-
-
-_RANGE_RE = re.compile(r"^(.*)\{(\d+)\.\.(\d+)\}(.*)$")
-
-
-def parse_peers(text: str) -> tuple[str, ...]:
-    """`uav-0,uav-1` or `uav-{0..15}` (ranges inclusive, mixable) -> sorted unique ids."""
-    out: set[str] = set()
-    for item in (t.strip() for t in text.split(",")):
-        if not item:
-            continue
-        m = _RANGE_RE.match(item)
-        if m is None:
-            names = [item]
-        else:
-            lo, hi = int(m.group(2)), int(m.group(3))
-            if hi < lo or hi - lo >= 10_000:
-                raise ValueError(f"Expected a range {{lo..hi}} with lo <= hi, got {item!r}")
-            names = [f"{m.group(1)}{i}{m.group(4)}" for i in range(lo, hi + 1)]
-        for name in names:
-            if not ID_RE.match(name):
-                raise ValueError(f"Expected TLS peer ids matching {ID_RE.pattern}, got {name!r}")
-            out.add(name)
-    return tuple(sorted(out))
-
-
-def tls_from(args: argparse.Namespace) -> TlsOptions | None:
-    """TLS options (flags win over `[tls]` in --config), or None: all three files or none."""
-    table: dict[str, Any] = {}
-    if args.config is not None:
-        _, doc = load_toml(args.config)
-        raw = doc.get("tls", {})
-        if not isinstance(raw, dict):
-            raise ValueError(f"Expected a [tls] table in {args.config}, got {type(raw).__name__}")
-        unknown = sorted(set(raw) - {"ca", "cert", "key", "peers"})
-        if unknown:
-            raise ValueError(f"Expected [tls] keys ca, cert, key, peers, got {', '.join(unknown)}")
-        table = raw
-    files: dict[str, str] = {}
-    for name in ("ca", "cert", "key"):
-        v = getattr(args, f"tls_{name}") or table.get(name)
-        if v is not None:
-            if not isinstance(v, str) or not v:
-                raise ValueError(f"Expected [tls] {name} a path, got {v!r}")
-            files[name] = v
-    peers_raw = args.tls_peers if args.tls_peers is not None else table.get("peers")
-    if not files:
-        if peers_raw is not None:
-            raise ValueError("--tls-peers needs --tls-ca, --tls-cert and --tls-key")
-        return None
-    missing = [f"--tls-{n}" for n in ("ca", "cert", "key") if n not in files]
-    if missing:
-        raise ValueError(f"--tls-ca, --tls-cert and --tls-key go together; missing {', '.join(missing)}")
-    for name, path in files.items():
-        try:
-            with open(path, "rb") as fh:
-                fh.read(1)
-        except OSError as e:
-            raise ValueError(f"cannot read --tls-{name} {path}: {e.strerror or e}") from None
-    if isinstance(peers_raw, list) and all(isinstance(x, str) for x in peers_raw):
-        peers_raw = ",".join(peers_raw)
-    if not isinstance(peers_raw, str):
-        raise ValueError("--tls-peers (or [tls] peers) is required with TLS: the ACL's UAV ids")
-    peers = tuple(sorted({*parse_peers(peers_raw), args.id}))
-    _check_cn(Path(files["cert"]), args.id)
-    return TlsOptions(files["ca"], files["cert"], files["key"], peers)
-
-
-def _check_cn(cert: Path, uav: str) -> None:
-    """Refuse a certificate whose CN is not our id: every peer's ACL would drop all we send."""
-    from agent.pki import PkiError, cert_cn
-
-    try:
-        cn = cert_cn(cert)
-    except PkiError as e:
-        raise ValueError(f"--tls-cert: {e}") from None
-    if cn is not None and cn != uav:
-        raise ValueError(f"--tls-cert has CN {cn!r}, expected the --id {uav!r} (the ACL keys on it)")
 
 
 def read_sensors(path: Path) -> dict[str, tuple[float, float]]:
@@ -215,102 +130,40 @@ def config_from(args: argparse.Namespace) -> AgentConfig:
     if args.config is not None:
         cfg, _ = load_toml(args.config, cfg)
     flags = {"lease_ms": args.lease_ms, "time_scale": args.time_scale, "speed_mps": args.speed,
-             "fuel_s": args.fuel, "mavlink_alt_m": args.mavlink_alt,
-             "mavlink_takeoff_alt_m": args.mavlink_takeoff_alt}
+             "fuel_s": args.fuel}
+    mav = {"alt_m": args.mavlink_alt, "takeoff_alt_m": args.mavlink_takeoff_alt}
     cfg = cfg.with_values(**{k: v for k, v in flags.items() if v is not None})
+    cfg = cfg.with_values(mavlink=cfg.mavlink.with_values(
+        **{k: v for k, v in mav.items() if v is not None}))
     if args.vehicle == "mavlink":
         # the runtime leaves at fuel <= fuel_reserve_s / fuel_s; a battery's fuel is already
         # a fraction, so a "tank" of 1 with the battery reserve is the same rule
-        cfg = cfg.with_values(fuel_s=1.0, fuel_reserve_s=cfg.mavlink_battery_reserve)
+        cfg = cfg.with_values(fuel_s=1.0, fuel_reserve_s=cfg.mavlink.battery_reserve)
     return cfg
 
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Parse flags, open the zenoh session(s), run the agent until a signal or a leave."""
     if argv is None:
-        _reexec_optimized()
+        reexec_optimized()
     args = build_parser().parse_args(argv)
-    # before numpy loads (the sensors reader imports the planner): the planner's arrays are
-    # tiny, so BLAS worker threads (numpy's and scipy's each) only cost memory and wake-ups
-    os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
-    if not ID_RE.match(args.id) or not ID_RE.match(args.fleet):
-        sys.stderr.write(f"uav-agent: error: bad --id or --fleet (must match {ID_RE.pattern})\n")
-        return 2
-    origin: tuple[float, float] | None = None
+    before_numpy()
     try:
-        cfg = config_from(args)
-        tls = tls_from(args)
-        sensors, file_origin = read_field(args.sensors)
-        if args.vehicle == "mavlink":
-            if not args.mavlink:
-                raise ValueError("--vehicle mavlink needs --mavlink URL")
-            from agent.autopilot_link import check_url
-
-            check_url(args.mavlink)
-            origin = mavlink_origin(args, file_origin)
-        elif args.mavlink is not None:
-            raise ValueError("--mavlink needs --vehicle mavlink")
+        setup = checked(args)
     except ImportError as e:
-        sys.stderr.write(f"uav-agent: error: --vehicle mavlink needs pymavlink "
-                         f"(pip install 'uavfleet[mavlink]'): {e}\n")
-        return 2
+        return _fail(f"--vehicle mavlink needs pymavlink (pip install 'uavfleet[mavlink]'): {e}")
     except (OSError, ValueError) as e:
-        sys.stderr.write(f"uav-agent: error: {e}\n")
-        return 2
+        return _fail(str(e))
     logging.basicConfig(
         stream=sys.stderr, level=args.log_level.upper(),
         format=f"%(asctime)s {args.id} %(levelname)s %(name)s: %(message)s")
-    libc = _libc()
-    if libc is not None:
-        # zenoh's ~20 threads would each get a glibc malloc arena (up to 8 per core), each
-        # keeping its own freed pages resident; two arenas serve an agent's few allocations
-        libc.mallopt(M_ARENA_MAX, 2)
-    from agent.bookkeeping import open_history
-    from agent.node import Node, initial_state
-    from agent.planning import PaperPlanner
-    from agent.runtime import Runtime
-    from agent.vehicle import SimVehicle, Vehicle
-    from agent.zenoh_transport import (
-        SessionError,
-        SessionSpec,
-        TlsSpec,
-        ZenohTransport,
-        fleet_salt,
-        open_session,
-    )
+    trim = limit_arenas()
+    from agent.zenoh_transport import SessionError, ZenohTransport, open_session
 
-    try:
-        tls_spec = (TlsSpec(tls.ca, tls.cert, tls.key, args.fleet, tls.peers)
-                    if tls is not None else None)
-        spec = SessionSpec(listen=tuple(args.listen), connect=tuple(args.connect),
-                           index=args.index, salt=fleet_salt(args.fleet), lease_ms=cfg.lease_ms,
-                           keep_alive=cfg.keep_alive, multicast=args.multicast, tls=tls_spec)
-        # the field/data link is a separate radio network (client mode): it stays plain tcp
-        field_spec = (SessionSpec(connect=(args.field_connect,), mode="client")
-                      if args.field_connect else None)
-    except ValueError as e:
-        sys.stderr.write(f"uav-agent: error: {e}\n")
+    vehicle, mavlink, start = _vehicle(args, setup)
+    if vehicle is None:
         return 2
-    start = args.start if args.start is not None else (0.0, 0.0)
-    vehicle: Vehicle
-    mavlink: MavlinkVehicle | None = None
-    if origin is not None:
-        from agent.autopilot_link import MavlinkError
-        from agent.mavlink import connect
-
-        try:  # bounded by mavlink_connect_timeout_s: a heartbeat and a position fix
-            mavlink = connect(str(args.mavlink), origin, cfg)
-        except MavlinkError as e:
-            sys.stderr.write(f"uav-agent: error: {e}\n")
-            return 2
-        vehicle = mavlink
-        start = mavlink.position
-    else:
-        vehicle = SimVehicle(cfg.speed_mps, cfg.time_scale, cfg.fuel_s, start)
-    node = Node(args.id, cfg, initial_state(sensors), incarnation=int(time.time() * 1000),
-                position=start, service=not args.no_service)
-    runtime = Runtime(node, args.fleet, cfg, vehicle, PaperPlanner(cfg.exponent),
-                      open_history(args.history), sim_control=args.sim_control)
+    runtime = _runtime(args, setup, vehicle, start)
     if mavlink is not None:
         mavlink.on_event = runtime.record
         runtime.record("mavlink", {
@@ -325,27 +178,22 @@ def main(argv: Sequence[str] | None = None) -> int:
     signal.signal(signal.SIGTERM, on_signal)
     signal.signal(signal.SIGINT, on_signal)
     try:
-        session = open_session(spec)
+        session = open_session(setup.session)
     except SessionError as e:
-        sys.stderr.write(f"uav-agent: error: cannot open the zenoh session: {e}\n")
-        return 2
+        return _fail(f"cannot open the zenoh session: {e}")
     try:
-        field = open_session(field_spec) if field_spec is not None else None
+        field = open_session(setup.field) if setup.field is not None else None
     except SessionError as e:
-        sys.stderr.write(f"uav-agent: error: cannot open the field session: {e}\n")
         _bounded_close(session)
+        sys.stderr.write(f"uav-agent: error: cannot open the field session: {e}\n")
         os._exit(2)
     keys = Keys(args.fleet)
     transport = ZenohTransport(session, runtime.enqueue, field,
                                (keys.of("field", ""), keys.of("data", "")))
-    code = 0
-    # the imports and the initial state are long-lived: keep the cyclic GC from rescanning
-    # them on every collection of an otherwise idle agent
-    gc.collect()
-    gc.freeze()
-    if libc is not None:
-        runtime.trim = lambda: libc.malloc_trim(0)  # hand freed heap pages back (planner runs)
-        runtime.trim()
+    freeze_heap()
+    runtime.trim = trim
+    if trim is not None:
+        trim()
     try:
         runtime.run(transport)
     finally:
@@ -359,37 +207,89 @@ def main(argv: Sequence[str] | None = None) -> int:
         _bounded_close(transport)
     logging.shutdown()
     sys.stderr.flush()
-    os._exit(code)
+    os._exit(0)
 
 
-def _reexec_optimized() -> None:
-    """Become `python -OO <the same command line>` (same pid), unless already or opted out.
-
-    Measured 5 MB less resident memory per running agent (numpy's and scipy's docstrings
-    and what they pin), and nothing here reads a docstring; the asserts -OO drops are type
-    narrowing only. The second interpreter start costs ~50 ms once the -OO bytecode is
-    cached (under PYTHONDONTWRITEBYTECODE compile it once: agent/README.md).
-    UAV_AGENT_OPTIMIZE=0 keeps the interpreter as launched (for debugging with asserts).
-    """
-    if sys.flags.optimize >= 2 or os.environ.get("UAV_AGENT_OPTIMIZE", "1") == "0":
-        return
-    orig = list(getattr(sys, "orig_argv", ()))
-    if not orig or not os.path.isabs(sys.executable):
-        return
-    sys.stdout.flush()
-    sys.stderr.flush()
-    os.execv(sys.executable, [sys.executable, "-OO", *orig[1:]])
+def _fail(message: str) -> int:
+    sys.stderr.write(f"uav-agent: error: {message}\n")
+    return 2
 
 
-def _libc() -> ctypes.CDLL | None:
-    """glibc, for its malloc tuning (None elsewhere: the agent runs without the tuning)."""
-    name = ctypes.util.find_library("c")
-    try:
-        libc = ctypes.CDLL(name or "libc.so.6")
-        libc.mallopt, libc.malloc_trim  # noqa: B018 - both exist in glibc only
-    except (OSError, AttributeError):
-        return None
-    return libc
+@dataclass(frozen=True, slots=True)
+class Setup:
+    """Everything the flags decide, checked before any session or link is opened."""
+
+    cfg: AgentConfig
+    sensors: dict[str, tuple[float, float]]
+    origin: tuple[float, float] | None  # the MAVLink frame's (lat, lon); None: simulated
+    session: SessionSpec
+    field: SessionSpec | None
+
+
+def checked(args: argparse.Namespace) -> Setup:
+    """The flags, the config file and the sensors file checked (ValueError or OSError)."""
+    from agent.zenoh_transport import SessionSpec, TlsSpec, fleet_salt
+
+    if not ID_RE.match(args.id) or not ID_RE.match(args.fleet):
+        raise ValueError(f"bad --id or --fleet (must match {ID_RE.pattern})")
+    cfg = config_from(args)
+    tls = tls_from(args)
+    sensors, file_origin = read_field(args.sensors)
+    origin: tuple[float, float] | None = None
+    if args.vehicle == "mavlink":
+        if not args.mavlink:
+            raise ValueError("--vehicle mavlink needs --mavlink URL")
+        from agent.autopilot_link import check_url
+
+        check_url(args.mavlink)
+        origin = mavlink_origin(args, file_origin)
+    elif args.mavlink is not None:
+        raise ValueError("--mavlink needs --vehicle mavlink")
+    tls_spec = (TlsSpec(tls.ca, tls.cert, tls.key, args.fleet, tls.peers)
+                if tls is not None else None)
+    spec = SessionSpec(listen=tuple(args.listen), connect=tuple(args.connect), index=args.index,
+                       salt=fleet_salt(args.fleet), lease_ms=cfg.lease_ms,
+                       keep_alive=cfg.keep_alive, multicast=args.multicast, tls=tls_spec)
+    # the field/data link is a separate radio network (client mode): it stays plain tcp
+    field = (SessionSpec(connect=(args.field_connect,), mode="client")
+             if args.field_connect else None)
+    history = open_history(args.history)  # a folder we cannot write: exit 2 now, not later
+    if history is not None:
+        history.close()
+    return Setup(cfg, sensors, origin, spec, field)
+
+
+def _vehicle(args: argparse.Namespace, setup: Setup
+             ) -> tuple[Vehicle | None, MavlinkVehicle | None, tuple[float, float]]:
+    """The simulated vehicle, or the autopilot link once it answered (None: it did not)."""
+    from agent.vehicle import SimVehicle
+
+    start = args.start if args.start is not None else (0.0, 0.0)
+    if setup.origin is None:
+        cfg = setup.cfg
+        return SimVehicle(cfg.speed_mps, cfg.time_scale, cfg.fuel_s, start), None, start
+    from agent.autopilot_link import MavlinkError
+    from agent.mavlink import connect
+
+    try:  # bounded by [mavlink] connect_timeout_s: a heartbeat and a position fix
+        mavlink = connect(str(args.mavlink), setup.origin, setup.cfg.mavlink)
+    except MavlinkError as e:
+        _fail(str(e))
+        return None, None, start
+    return mavlink, mavlink, mavlink.position
+
+
+def _runtime(args: argparse.Namespace, setup: Setup, vehicle: Vehicle,
+             start: tuple[float, float]) -> Runtime:
+    from agent.node import Node, initial_state
+    from agent.planning import PaperPlanner
+    from agent.runtime import Runtime
+
+    cfg = setup.cfg
+    node = Node(args.id, cfg, initial_state(setup.sensors), incarnation=int(time.time() * 1000),
+                position=start, service=not args.no_service)
+    return Runtime(node, args.fleet, cfg, vehicle, PaperPlanner(cfg.exponent),
+                   open_history(args.history), sim_control=args.sim_control)
 
 
 def _bounded_close(transport: object) -> None:

@@ -4,9 +4,84 @@ from __future__ import annotations
 
 import math
 import tomllib
-from dataclasses import dataclass, fields, replace
+from dataclasses import dataclass, field, fields, replace
 from pathlib import Path
-from typing import Any
+from typing import Any, TypeVar
+
+
+@dataclass(frozen=True, slots=True)
+class MavlinkConfig:
+    """The autopilot link of `--vehicle mavlink` (agent/mavlink.py; `[mavlink]` in the TOML)."""
+
+    # Flight altitude above home (m) of every position target: clear of trees and masts,
+    # under the usual 120 m ceiling; the planner's frame is 2-D, so one altitude for all.
+    alt_m: float = 30.0
+    # > 0: arm and take off to this height (m) when the first path starts; 0: the operator
+    # has the vehicle airborne (in GUIDED) before the agent flies it, the safe default.
+    takeoff_alt_m: float = 0.0
+    # A target counts as reached within this horizontal distance (m): GPS noise (~1-2 m) plus
+    # ArduPilot's own waypoint radius (WPNAV_RADIUS 2 m), so a hovering copter is "there".
+    accept_m: float = 3.0
+    # No autopilot HEARTBEAT (1 Hz) for this long -> link lost (logged, counted, position
+    # stale): three missed heartbeats, ArduPilot's own rule for a silent component.
+    link_timeout_s: float = 3.0
+    # Start-up wait for the autopilot's HEARTBEAT and first position fix; then exit 2.
+    connect_timeout_s: float = 30.0
+    # Rate (Hz) asked for GLOBAL_POSITION_INT and the battery: 10 Hz moves a 15 m/s vehicle
+    # 1.5 m between fixes, under the acceptance radius, at ~0.5 kB/s of telemetry.
+    stream_hz: float = 10.0
+    # Leave the fleet (exception 1) at this battery fraction: a quarter is left to fly home
+    # and land, above ArduPilot's typical critical-battery failsafe.
+    battery_reserve: float = 0.25
+    # After a leave: "RTL" (fly home and land, ArduPilot's RTL mode) or "hold" (hover).
+    leave_mode: str = "RTL"
+    # MAVLink system id of the autopilot to fly; 0: the first autopilot heard.
+    sysid: int = 0
+
+    def __post_init__(self) -> None:
+        if self.leave_mode not in ("RTL", "hold"):
+            raise ValueError(f"Expected leave_mode 'RTL' or 'hold', got {self.leave_mode!r}")
+        _check_numbers(self, {"sysid": (0, 255)}, positive=(
+            "alt_m", "accept_m", "link_timeout_s", "connect_timeout_s", "stream_hz"),
+            non_negative=("takeoff_alt_m",), skip=("leave_mode",))
+        if not 0.0 <= self.battery_reserve < 1.0:
+            raise ValueError(f"Expected battery_reserve in [0, 1), got {self.battery_reserve}")
+
+    def with_values(self, **values: Any) -> MavlinkConfig:
+        """A copy with some fields replaced (validated again)."""
+        return _with_values(self, values)
+
+
+def _check_numbers(cfg: Any, ints: dict[str, tuple[int, int]], positive: tuple[str, ...],
+                   non_negative: tuple[str, ...], skip: tuple[str, ...] = ("mavlink",)) -> None:
+    """Every field a finite number; `ints` integers in range; the named ones > 0 or >= 0."""
+    for name, (lo, hi) in ints.items():
+        v = getattr(cfg, name)
+        if isinstance(v, bool) or not isinstance(v, int) or not lo <= v <= hi:
+            raise ValueError(f"Expected {name} an integer in [{lo}, {hi}], got {v!r}")
+    for f in fields(cfg):
+        if f.name in ints or f.name in skip:
+            continue
+        v = getattr(cfg, f.name)
+        if isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v):
+            raise ValueError(f"Expected {f.name} a finite number, got {v!r}")
+    for name in positive:
+        if getattr(cfg, name) <= 0:
+            raise ValueError(f"Expected {name} > 0, got {getattr(cfg, name)}")
+    for name in non_negative:
+        if getattr(cfg, name) < 0:
+            raise ValueError(f"Expected {name} >= 0, got {getattr(cfg, name)}")
+
+
+C = TypeVar("C", "AgentConfig", MavlinkConfig)
+
+
+def _with_values(cfg: C, values: dict[str, Any]) -> C:
+    known = {f.name for f in fields(cfg)}
+    unknown = sorted(set(values) - known)
+    if unknown:
+        raise ValueError(f"Expected known config keys, got {', '.join(unknown)}")
+    return replace(cfg, **values)
 
 
 @dataclass(frozen=True, slots=True)
@@ -57,62 +132,20 @@ class AgentConfig:
     max_payload_bytes: int = 1 << 20
     # Planner exponent a of C = sum D_k^a (the paper's default 4).
     exponent: float = 4.0
-    # --vehicle mavlink (agent/mavlink.py, agent/README.md "Real autopilot"): flight altitude
-    # above home (m) of every position target: clear of trees and masts, under the usual 120 m
-    # ceiling; the planner's frame is 2-D, so one altitude for the whole field.
-    mavlink_alt_m: float = 30.0
-    # > 0: arm and take off to this height (m) when the first path starts; 0: the operator
-    # has the vehicle airborne (in GUIDED) before the agent flies it, the safe default.
-    mavlink_takeoff_alt_m: float = 0.0
-    # A target counts as reached within this horizontal distance (m): GPS noise (~1-2 m) plus
-    # ArduPilot's own waypoint radius (WPNAV_RADIUS 2 m), so a hovering copter is "there".
-    mavlink_accept_m: float = 3.0
-    # No autopilot HEARTBEAT (1 Hz) for this long -> link lost (logged, counted, position
-    # stale): three missed heartbeats, ArduPilot's own rule for a silent component.
-    mavlink_link_timeout_s: float = 3.0
-    # Start-up wait for the autopilot's HEARTBEAT and first position fix; then exit 2.
-    mavlink_connect_timeout_s: float = 30.0
-    # Rate (Hz) asked for GLOBAL_POSITION_INT and the battery: 10 Hz moves a 15 m/s vehicle
-    # 1.5 m between fixes, under the acceptance radius, at ~0.5 kB/s of telemetry.
-    mavlink_stream_hz: float = 10.0
-    # Leave the fleet (exception 1) at this battery fraction: a quarter is left to fly home
-    # and land, above ArduPilot's typical critical-battery failsafe.
-    mavlink_battery_reserve: float = 0.25
-    # After a leave: "RTL" (fly home and land, ArduPilot's RTL mode) or "hold" (hover).
-    mavlink_leave_mode: str = "RTL"
-    # MAVLink system id of the autopilot to fly; 0: the first autopilot heard.
-    mavlink_sysid: int = 0
+    # --vehicle mavlink: the autopilot link's own section ([mavlink] in the TOML)
+    mavlink: MavlinkConfig = field(default_factory=lambda: MavlinkConfig())
 
     def __post_init__(self) -> None:
         ints = {"lease_ms": (100, 60_000), "keep_alive": (1, 100), "silent_visits": (1, 100),
-                "max_payload_bytes": (1024, 1 << 28), "mavlink_sysid": (0, 255)}
-        if self.mavlink_leave_mode not in ("RTL", "hold"):
-            raise ValueError(f"Expected mavlink_leave_mode 'RTL' or 'hold', got {self.mavlink_leave_mode!r}")
-        for name, (lo, hi) in ints.items():
-            v = getattr(self, name)
-            if isinstance(v, bool) or not isinstance(v, int) or not lo <= v <= hi:
-                raise ValueError(f"Expected {name} an integer in [{lo}, {hi}], got {v!r}")
-        for f in fields(self):
-            if f.name in ints or f.name == "mavlink_leave_mode":
-                continue
-            v = getattr(self, f.name)
-            if isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v):
-                raise ValueError(f"Expected {f.name} a finite number, got {v!r}")
-        positive = ("status_interval_s", "status_timeout_s", "query_timeout_s", "speed_mps",
-                    "time_scale", "step_s", "visit_radius_m", "anti_entropy_interval_s",
-                    "mavlink_alt_m", "mavlink_accept_m", "mavlink_link_timeout_s",
-                    "mavlink_connect_timeout_s", "mavlink_stream_hz")
-        for name in positive:
-            if getattr(self, name) <= 0:
-                raise ValueError(f"Expected {name} > 0, got {getattr(self, name)}")
-        for name in ("settle_s", "rank_delay_s", "initial_settle_s", "fuel_reserve_s",
-                     "mavlink_takeoff_alt_m"):
-            if getattr(self, name) < 0:
-                raise ValueError(f"Expected {name} >= 0, got {getattr(self, name)}")
+                "max_payload_bytes": (1024, 1 << 28)}
+        if not isinstance(self.mavlink, MavlinkConfig):
+            raise ValueError(f"Expected mavlink a MavlinkConfig, got {type(self.mavlink).__name__}")
+        _check_numbers(self, ints, positive=(
+            "status_interval_s", "status_timeout_s", "query_timeout_s", "speed_mps", "time_scale",
+            "step_s", "visit_radius_m", "anti_entropy_interval_s"),
+            non_negative=("settle_s", "rank_delay_s", "initial_settle_s", "fuel_reserve_s"))
         if self.fuel_s <= self.fuel_reserve_s:
             raise ValueError(f"Expected fuel_s > fuel_reserve_s, got {self.fuel_s} <= {self.fuel_reserve_s}")
-        if not 0.0 <= self.mavlink_battery_reserve < 1.0:
-            raise ValueError(f"Expected mavlink_battery_reserve in [0, 1), got {self.mavlink_battery_reserve}")
         if not 1.0 <= self.exponent <= 64.0:
             raise ValueError(f"Expected exponent in [1, 64], got {self.exponent}")
 
@@ -122,11 +155,7 @@ class AgentConfig:
 
     def with_values(self, **values: Any) -> AgentConfig:
         """A copy with some fields replaced (validated again)."""
-        known = {f.name for f in fields(self)}
-        unknown = sorted(set(values) - known)
-        if unknown:
-            raise ValueError(f"Expected known config keys, got {', '.join(unknown)}")
-        return replace(self, **values)
+        return _with_values(self, values)
 
 
 DEFAULT = AgentConfig()
@@ -137,15 +166,45 @@ PRESETS = {"default": DEFAULT, "fast": FAST}
 
 
 def load_toml(path: Path, base: AgentConfig = DEFAULT) -> tuple[AgentConfig, dict[str, Any]]:
-    """Read a TOML file: `[agent]` keys update `base`, other top-level keys are returned as flags."""
+    """Read a TOML file: `[agent]` keys update `base`, `[mavlink]` its autopilot section; the
+    other top-level keys and tables are returned (flags, `[tls]`)."""
     with path.open("rb") as fh:
         doc = tomllib.load(fh)
     section = doc.pop("agent", {})
-    if not isinstance(section, dict):
-        raise ValueError(f"Expected an [agent] table in {path}, got {type(section).__name__}")
+    mavlink = doc.pop("mavlink", {})
+    for name, table in (("agent", section), ("mavlink", mavlink)):
+        if not isinstance(table, dict):
+            raise ValueError(f"Expected an [{name}] table in {path}, got {type(table).__name__}")
     preset = section.pop("preset", None)
     if preset is not None:
         if preset not in PRESETS:
             raise ValueError(f"Expected preset one of {sorted(PRESETS)}, got {preset!r}")
         base = PRESETS[preset]
-    return base.with_values(**section), doc
+    if "mavlink" in section:
+        raise ValueError("Expected the autopilot's keys in a [mavlink] table, not in [agent]")
+    cfg = base.with_values(**section)
+    return cfg.with_values(mavlink=cfg.mavlink.with_values(**mavlink)), doc
+
+
+def to_toml(cfg: AgentConfig) -> str:
+    """`cfg` as TOML that load_toml reads back to an equal record (every field written)."""
+    def table(name: str, record: Any) -> list[str]:
+        out = [f"[{name}]"]
+        for f in fields(record):
+            v = getattr(record, f.name)
+            if isinstance(v, MavlinkConfig):
+                continue
+            out.append(f"{f.name} = {_toml_value(v)}")
+        return out
+
+    return "\n".join([*table("agent", cfg), "", *table("mavlink", cfg.mavlink)]) + "\n"
+
+
+def _toml_value(v: Any) -> str:
+    if isinstance(v, str):
+        return '"' + v.replace("\\", "\\\\").replace('"', '\\"') + '"'
+    if isinstance(v, bool):
+        return "true" if v else "false"
+    if isinstance(v, float):
+        return repr(v)  # shortest round-trip form; inf and nan never pass validation
+    return str(v)

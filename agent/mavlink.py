@@ -8,7 +8,7 @@ import os
 import time
 
 from agent.autopilot_link import AutopilotLink, MavlinkError, Point, Record, open_link
-from agent.config import AgentConfig
+from agent.config import MavlinkConfig
 from planner.fileio import from_enu
 
 os.environ.setdefault("MAVLINK20", "1")  # as agent.autopilot_link (imported above) already set it
@@ -77,7 +77,7 @@ class MavlinkVehicle(AutopilotLink):
                 or not self.has_fix):
             return False
         dx, dy = self._target[0] - self._pos[0], self._target[1] - self._pos[1]
-        if math.sqrt(dx * dx + dy * dy) <= self.cfg.mavlink_accept_m:
+        if math.sqrt(dx * dx + dy * dy) <= self.cfg.accept_m:
             self._arrived = True
             return True
         return False
@@ -106,13 +106,13 @@ class MavlinkVehicle(AutopilotLink):
             self._send(self.conn.mav.heartbeat_send, mav.MAV_TYPE_ONBOARD_CONTROLLER,
                        mav.MAV_AUTOPILOT_INVALID, 0, 0, mav.MAV_STATE_ACTIVE)
         if (not self.lost and self._last_hb_rx is not None
-                and now - self._last_hb_rx > self.cfg.mavlink_link_timeout_s):
+                and now - self._last_hb_rx > self.cfg.link_timeout_s):
             self.lost = True
             self.counters.link_lost += 1
             log.warning("MAVLink link lost: no HEARTBEAT from %d/%d for %.1f s (position stale)",
                         self.target_system, self.target_component, now - self._last_hb_rx)
             self._event("link_lost", since_s=round(now - self._last_hb_rx, 3))
-        timeout = self.cfg.mavlink_link_timeout_s
+        timeout = self.cfg.link_timeout_s
         if not self.lost and self._fix_rx is not None and now - self._fix_rx > timeout:
             # heartbeats but no positions: the streams were turned off (a GCS setting SRx_
             # rates to 0, a reboot we did not see); no arrivals meanwhile, and ask again
@@ -143,7 +143,7 @@ class MavlinkVehicle(AutopilotLink):
             return
         self.guided_once = True  # ours from now on, until a pilot or a failsafe switches away
         if not self._airborne:
-            if self._rel_alt_m >= 0.9 * self.cfg.mavlink_takeoff_alt_m and self.armed:
+            if self._rel_alt_m >= 0.9 * self.cfg.takeoff_alt_m and self.armed:
                 self._airborne = True
                 self._event("airborne", alt_m=round(self._rel_alt_m, 2))
             else:
@@ -153,7 +153,7 @@ class MavlinkVehicle(AutopilotLink):
                         self._command(mav.MAV_CMD_COMPONENT_ARM_DISARM, 1)
                     else:
                         self._command(mav.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, math.nan, 0, 0,
-                                      self.cfg.mavlink_takeoff_alt_m)
+                                      self.cfg.takeoff_alt_m)
                 return
         if (self._target_ll is not None and not self._confirmed
                 and self._target_sends < TARGET_SENDS and now - self._sent_target_at >= RESEND_S):
@@ -165,7 +165,7 @@ class MavlinkVehicle(AutopilotLink):
             self._send(self.conn.mav.set_position_target_global_int_send,
                        int(now * 1000) & 0xFFFFFFFF, self.target_system, self.target_component,
                        mav.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT, POSITION_ONLY, lat, lon,
-                       self.cfg.mavlink_alt_m, 0, 0, 0, 0, 0, 0, 0, 0)
+                       self.cfg.alt_m, 0, 0, 0, 0, 0, 0, 0, 0)
 
     # ---- start and end ----------------------------------------------------------------
 
@@ -188,7 +188,7 @@ class MavlinkVehicle(AutopilotLink):
     def finish(self, left: bool) -> None:
         """At the agent's end: RTL after a leave (if configured), else hold; then close."""
         if self.target_system != 0 and not self.lost and self.guided_once and not self.overridden:
-            if left and self.cfg.mavlink_leave_mode == "RTL" and self.set_mode("RTL"):
+            if left and self.cfg.leave_mode == "RTL" and self.set_mode("RTL"):
                 self._event("rtl")
                 log.info("MAVLink: left the fleet, RTL")
             else:
@@ -196,14 +196,14 @@ class MavlinkVehicle(AutopilotLink):
         self.close()
 
 
-def connect(url: str, origin: Point, cfg: AgentConfig,
+def connect(url: str, origin: Point, cfg: MavlinkConfig,
             on_event: Record | None = None) -> MavlinkVehicle:
-    """Open `url`, wait (bounded by cfg.mavlink_connect_timeout_s) for the autopilot, return it."""
+    """Open `url`, wait (bounded by cfg.connect_timeout_s) for the autopilot, return it."""
     start = time.monotonic()  # one budget for a TCP dial and the wait
-    v = MavlinkVehicle(open_link(url, cfg.mavlink_connect_timeout_s), origin, cfg,
+    v = MavlinkVehicle(open_link(url, cfg.connect_timeout_s), origin, cfg,
                        on_event=on_event)
     try:
-        v.wait_ready(cfg.mavlink_connect_timeout_s, started=start)
+        v.wait_ready(cfg.connect_timeout_s, started=start)
     except MavlinkError as e:
         v.close()
         raise MavlinkError(f"{url}: {e}") from None

@@ -15,7 +15,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from agent.cli import parse_peers
+from agent.credentials import parse_peers
 from agent.procs import die_with_parent, free_port
 from agent.zenoh_transport import SessionSpec, TlsSpec, open_session
 from shared_state import wire

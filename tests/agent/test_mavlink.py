@@ -22,7 +22,7 @@ from hypothesis import strategies as st
 
 from agent.autopilot_link import MavlinkError, check_url, open_link
 from agent.cli import main
-from agent.config import AgentConfig
+from agent.config import MavlinkConfig
 from agent.mavlink import MavlinkVehicle
 from agent.procs import die_with_parent
 from agent.testing import REPO, AgentProc, Fleet, Observer
@@ -136,7 +136,7 @@ class Link:
 def link() -> Iterator[Link]:
     port = free_udp_port()
     clock = Clock()
-    cfg = AgentConfig(mavlink_link_timeout_s=3.0)
+    cfg = MavlinkConfig(link_timeout_s=3.0)
     vehicle = MavlinkVehicle(open_link(f"udpin:127.0.0.1:{port}"), ORIGIN, cfg, clock=clock)
     ap = mavutil.mavlink_connection(f"udpout:127.0.0.1:{port}", source_system=1,
                                     source_component=1, dialect="ardupilotmega")
@@ -234,7 +234,7 @@ def test_goto_switches_to_guided_then_commands_the_target(link: Link) -> None:
     link.settle(lambda: bool(link.sent("SET_POSITION_TARGET_GLOBAL_INT")), "the position target")
     t = link.sent("SET_POSITION_TARGET_GLOBAL_INT")[0]
     assert t.coordinate_frame == mav.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT
-    assert t.alt == v.cfg.mavlink_alt_m and t.type_mask == 0b110111111000
+    assert t.alt == v.cfg.alt_m and t.type_mask == 0b110111111000
     assert to_enu(t.lat_int / 1e7, t.lon_int / 1e7, ORIGIN) == pytest.approx((50.0, 20.0), abs=0.02)
     assert not v.step(0.25)  # still at the origin
     lat, lon = from_enu(48.0, 20.5, ORIGIN)  # 2.06 m short: inside the 3 m acceptance radius
@@ -244,7 +244,7 @@ def test_goto_switches_to_guided_then_commands_the_target(link: Link) -> None:
 
 
 def test_a_target_is_sent_once_when_echoed_and_at_most_three_times_otherwise(link: Link) -> None:
-    link.vehicle = v = replace_cfg(link.vehicle, mavlink_link_timeout_s=1000.0)  # no heartbeats
+    link.vehicle = v = replace_cfg(link.vehicle, link_timeout_s=1000.0)  # no heartbeats
     locked(link, COPTER["GUIDED"])
 
     def targets() -> list[Any]:
@@ -310,7 +310,7 @@ def test_a_pilot_taking_over_is_not_overridden(link: Link) -> None:
 
 def test_takeoff_only_when_configured(link: Link) -> None:
     v = link.vehicle
-    link.vehicle = v = replace_cfg(v, mavlink_takeoff_alt_m=12.0)
+    link.vehicle = v = replace_cfg(v, takeoff_alt_m=12.0)
     link.heartbeat(COPTER["GUIDED"], armed=False)
     link.position(*ORIGIN, rel_alt_m=0.0)
     link.settle(lambda: v.target_system == 1 and v.has_fix, "lock-on")
@@ -337,7 +337,7 @@ def test_lost_link_is_counted_and_survived(link: Link) -> None:
     v.on_event = lambda kind, fields: events.append(fields)
     locked(link, COPTER["GUIDED"])
     v.goto((0.0, 0.0))
-    link.clock.t += 3.5  # past mavlink_link_timeout_s without a heartbeat
+    link.clock.t += 3.5  # past link_timeout_s without a heartbeat
     assert not v.step(0.25)  # within the radius, but the position is stale: no arrival
     assert v.lost and v.counters.link_lost == 1
     assert v.position == pytest.approx((0.0, 0.0), abs=0.01)
@@ -458,7 +458,7 @@ class Flight:
 
     def agent(self, *toml: str) -> AgentProc:
         cfg = self.workdir / "agent.toml"
-        cfg.write_text("[agent]\nmavlink_connect_timeout_s = 20.0\n" + "".join(f"{t}\n" for t in toml))
+        cfg.write_text("[mavlink]\nconnect_timeout_s = 20.0\n" + "".join(f"{t}\n" for t in toml))
         return self.fleet.spawn(0, extra=("--vehicle", "mavlink", "--mavlink",
                                           f"udpin:127.0.0.1:{self.port}", "--config", str(cfg)))
 
@@ -545,7 +545,7 @@ def test_from_the_ground_the_agent_takes_off_when_configured(flight: Flight) -> 
     ap = flight.autopilots.spawn(flight.port, "--home", "37.70015,-121.799775", "--mode",
                                  "LOITER", "--speed", "40", "--climb", "10", "--reach", "3.0")
     cfg = flight.workdir / "takeoff.toml"
-    cfg.write_text("[agent]\nmavlink_connect_timeout_s = 20.0\n", encoding="utf-8")
+    cfg.write_text("[mavlink]\nconnect_timeout_s = 20.0\n", encoding="utf-8")
     agent = flight.fleet.spawn(0, extra=("--vehicle", "mavlink", "--mavlink",
                                          f"udpin:127.0.0.1:{flight.port}", "--config", str(cfg),
                                          "--mavlink-takeoff-alt", "10"))
@@ -581,7 +581,7 @@ def test_low_battery_leaves_the_fleet_and_returns_home(flight: Flight) -> None:
 @pytest.mark.integration
 def test_a_dead_autopilot_does_not_kill_the_agent(flight: Flight) -> None:
     ap = flight.autopilot()
-    agent = flight.agent("mavlink_link_timeout_s = 1.0")
+    agent = flight.agent("link_timeout_s = 1.0")
     wait_until(lambda: len(ap.events("reached")) >= 1, 20.0, "the first waypoint")
     ap.proc.kill()
     ap.proc.wait(5.0)
@@ -620,7 +620,7 @@ def test_bad_mavlink_flags_exit_2_with_one_line(tmp_path: Path, capsys: pytest.C
         (["--sensors", str(geo), "--vehicle", "mavlink", "--mavlink", "udpin:127.0.0.1:9",
           "--mavlink-origin", "37.7,-121.8"], "fixes the origin"),
         (["--sensors", str(geo), "--vehicle", "mavlink", "--mavlink", "udpin:127.0.0.1:9",
-          "--mavlink-alt", "-5"], "Expected mavlink_alt_m > 0"),
+          "--mavlink-alt", "-5"], "Expected alt_m > 0"),
     ]
     for args, message in cases:
         assert main([*base, *args]) == 2
@@ -633,7 +633,7 @@ def test_no_autopilot_exits_2_after_the_connect_timeout(tmp_path: Path,
     xy = tmp_path / "xy.csv"
     xy.write_text("id,x,y\na,0,0\nb,10,0\n", encoding="utf-8")
     cfg = tmp_path / "agent.toml"
-    cfg.write_text("[agent]\nmavlink_connect_timeout_s = 0.3\n", encoding="utf-8")
+    cfg.write_text("[mavlink]\nconnect_timeout_s = 0.3\n", encoding="utf-8")
     port = free_udp_port()
     assert main(["--id", "uav-0", "--fleet", "f", "--sensors", str(xy), "--config", str(cfg),
                  "--vehicle", "mavlink", "--mavlink", f"udpin:127.0.0.1:{port}",
@@ -650,7 +650,7 @@ def test_tcp_link_and_a_peer_that_goes_away(tmp_path: Path) -> None:
         open_link(f"tcp:127.0.0.1:{port}", timeout_s=0.1)  # nobody listens: one dial, no wait
     server = mavutil.mavlink_connection(f"tcpin:127.0.0.1:{port}", source_system=1,
                                         source_component=1, dialect="ardupilotmega")
-    v = MavlinkVehicle(open_link(f"tcp:127.0.0.1:{port}"), ORIGIN, AgentConfig())
+    v = MavlinkVehicle(open_link(f"tcp:127.0.0.1:{port}"), ORIGIN, MavlinkConfig())
     try:
         def hear() -> bool:
             server.recv_msg()  # accepts the connection
@@ -694,7 +694,7 @@ def test_no_input_breaks_the_vehicle(garbage: bytes, lat: int, lon: int, rel_alt
     # random bytes, then well-formed frames with any field values
     conn = open_link(f"udpin:127.0.0.1:{free_udp_port()}")
     try:
-        v = MavlinkVehicle(conn, ORIGIN, AgentConfig())
+        v = MavlinkVehicle(conn, ORIGIN, MavlinkConfig())
         ap = mav.MAVLink(None, srcSystem=1, srcComponent=1)
         frames = [garbage,
                   ap.heartbeat_encode(2, 3, base, mode, 4).pack(ap),
@@ -738,7 +738,7 @@ def test_positions_that_stop_are_stale_and_asked_for_again(link: Link) -> None:
     (True, "RTL", "rtl"), (True, "hold", "hold"), (False, "RTL", "hold")])
 def test_finish_returns_home_after_a_leave_and_holds_otherwise(
         link: Link, left: bool, leave_mode: str, expect: str) -> None:
-    link.vehicle = v = replace_cfg(link.vehicle, mavlink_leave_mode=leave_mode)
+    link.vehicle = v = replace_cfg(link.vehicle, leave_mode=leave_mode)
     locked(link, COPTER["GUIDED"])
     v.goto((20.0, 0.0))
     link.settle(lambda: len(link.sent("SET_POSITION_TARGET_GLOBAL_INT")) == 1, "flying")

@@ -13,7 +13,8 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
-from agent.cli import build_parser, main, parse_peers, tls_from
+from agent.cli import build_parser, main
+from agent.credentials import parse_peers, tls_from
 from agent.pki import main as pki_main
 from agent.pki import make_ca, make_cert, make_fleet
 from agent.testing import Fleet, Observer

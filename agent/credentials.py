@@ -1,0 +1,100 @@
+"""TLS flags and the TOML `[tls]` table merged into one validated record (mutual TLS + ACL)."""
+
+from __future__ import annotations
+
+import argparse
+import re
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from agent.config import load_toml
+from shared_state.plan import ID_RE
+
+
+@dataclass(frozen=True, slots=True)
+class TlsOptions:
+    """The TLS files and the ACL's UAV ids, from the flags or the TOML `[tls]` table."""
+
+    ca: str
+    cert: str
+    key: str
+    peers: tuple[str, ...]
+
+
+_RANGE_RE = re.compile(r"^(.*)\{(\d+)\.\.(\d+)\}(.*)$")
+
+
+def parse_peers(text: str) -> tuple[str, ...]:
+    """`uav-0,uav-1` or `uav-{0..15}` (ranges inclusive, mixable) -> sorted unique ids."""
+    out: set[str] = set()
+    for item in (t.strip() for t in text.split(",")):
+        if not item:
+            continue
+        m = _RANGE_RE.match(item)
+        if m is None:
+            names = [item]
+        else:
+            lo, hi = int(m.group(2)), int(m.group(3))
+            if hi < lo or hi - lo >= 10_000:
+                raise ValueError(f"Expected a range {{lo..hi}} with lo <= hi, got {item!r}")
+            names = [f"{m.group(1)}{i}{m.group(4)}" for i in range(lo, hi + 1)]
+        for name in names:
+            if not ID_RE.match(name):
+                raise ValueError(f"Expected TLS peer ids matching {ID_RE.pattern}, got {name!r}")
+            out.add(name)
+    return tuple(sorted(out))
+
+
+def tls_from(args: argparse.Namespace) -> TlsOptions | None:
+    """TLS options (flags win over `[tls]` in --config), or None: all three files or none."""
+    table: dict[str, Any] = {}
+    if args.config is not None:
+        _, doc = load_toml(args.config)
+        raw = doc.get("tls", {})
+        if not isinstance(raw, dict):
+            raise ValueError(f"Expected a [tls] table in {args.config}, got {type(raw).__name__}")
+        unknown = sorted(set(raw) - {"ca", "cert", "key", "peers"})
+        if unknown:
+            raise ValueError(f"Expected [tls] keys ca, cert, key, peers, got {', '.join(unknown)}")
+        table = raw
+    files: dict[str, str] = {}
+    for name in ("ca", "cert", "key"):
+        v = getattr(args, f"tls_{name}") or table.get(name)
+        if v is not None:
+            if not isinstance(v, str) or not v:
+                raise ValueError(f"Expected [tls] {name} a path, got {v!r}")
+            files[name] = v
+    peers_raw = args.tls_peers if args.tls_peers is not None else table.get("peers")
+    if not files:
+        if peers_raw is not None:
+            raise ValueError("--tls-peers needs --tls-ca, --tls-cert and --tls-key")
+        return None
+    missing = [f"--tls-{n}" for n in ("ca", "cert", "key") if n not in files]
+    if missing:
+        raise ValueError(f"--tls-ca, --tls-cert and --tls-key go together; missing {', '.join(missing)}")
+    for name, path in files.items():
+        try:
+            with open(path, "rb") as fh:
+                fh.read(1)
+        except OSError as e:
+            raise ValueError(f"cannot read --tls-{name} {path}: {e.strerror or e}") from None
+    if isinstance(peers_raw, list) and all(isinstance(x, str) for x in peers_raw):
+        peers_raw = ",".join(peers_raw)
+    if not isinstance(peers_raw, str):
+        raise ValueError("--tls-peers (or [tls] peers) is required with TLS: the ACL's UAV ids")
+    peers = tuple(sorted({*parse_peers(peers_raw), args.id}))
+    _check_cn(Path(files["cert"]), args.id)
+    return TlsOptions(files["ca"], files["cert"], files["key"], peers)
+
+
+def _check_cn(cert: Path, uav: str) -> None:
+    """Refuse a certificate whose CN is not our id: every peer's ACL would drop all we send."""
+    from agent.pki import PkiError, cert_cn
+
+    try:
+        cn = cert_cn(cert)
+    except PkiError as e:
+        raise ValueError(f"--tls-cert: {e}") from None
+    if cn is not None and cn != uav:
+        raise ValueError(f"--tls-cert has CN {cn!r}, expected the --id {uav!r} (the ACL keys on it)")
