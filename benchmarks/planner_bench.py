@@ -218,6 +218,12 @@ def tsplib_instance(name: str) -> tuple[dict[str, bl.Point], bl.Point]:
     return pts, depot
 
 
+def nodepot_points(name: str) -> dict[str, bl.Point]:
+    """A TSPLIB instance as the no-depot sections see it: node 1 is an ordinary sensor."""
+    pts, depot = tsplib_instance(name)
+    return {**pts, "1": depot}
+
+
 def uniform_field(n: int, side_m: float = 10_000.0) -> dict[str, bl.Point]:
     """N sensors uniform in a square, seeded by N so every run sees the same field."""
     xy = np.random.default_rng(n).uniform(0.0, side_m, size=(n, 2))
@@ -557,8 +563,7 @@ def nodepot_section(
     configs: list[tuple[str, dict[str, Any]]] = [(f"{a:g}", {"exponent": a}) for a in exponents]
     configs.append(("minmax", {"minmax": True}))
     for name, ks in instances:
-        pts, depot = tsplib_instance(name)
-        pts = {**pts, "1": depot}  # without a depot node 1 is an ordinary sensor
+        pts = nodepot_points(name)
         tour: list[str] | None = None
         tour_s = None
         if baselines:
@@ -702,7 +707,8 @@ def _parse_param(text: str) -> tuple[str, Any]:
         return key, raw
 
 
-def _provenance() -> Json:
+def provenance(watched: Sequence[str] = ("planner",)) -> Json:
+    """The machine and commit of a run, and whether the code the numbers depend on was dirty."""
     import os
     import subprocess
 
@@ -716,7 +722,7 @@ def _provenance() -> Json:
         "cpus": os.cpu_count(),
         "load_avg_at_start": list(os.getloadavg()),
         "commit": git("rev-parse", "--short", "HEAD"),
-        "planner_dirty": bool(git("status", "--porcelain", "--", "planner")),
+        "planner_dirty": bool(git("status", "--porcelain", "--", *watched)),
     }
 
 
@@ -756,7 +762,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         "preset": name,
         "date": datetime.now(UTC).isoformat(timespec="seconds"),
         "command": " ".join(["python", "benchmarks/planner_bench.py", *(argv if argv is not None else sys.argv[1:])]),
-        "machine": _provenance(),
+        "machine": provenance(),
         "planner_params": dict(EXTRA_PARAMS),
         "ortools": ortools,
         "elkai": baselines,

@@ -1,4 +1,4 @@
-"""Planner benchmark results: the issue's targets, markdown tables, trimming and comparing result files."""
+"""Planner benchmark results: the targets, markdown tables, trimming and comparing result files."""
 
 from __future__ import annotations
 
@@ -6,11 +6,11 @@ from collections.abc import Sequence
 from typing import Any
 
 Json = dict[str, Any]
-LARGE = ("rat783", "pr1002", "pcb1173")  # the issue's ~1000-node cases, m = 10
+LARGE = ("rat783", "pr1002", "pcb1173")  # the ~1000-node cases, m = 10
 
 
 def targets(r: Json) -> list[Json]:
-    """Each target of issue 2 with the measured value and met / not met."""
+    """Each planner target (speed, adaptation, churn, quality) with its measured value, met or not."""
     rows: list[Json] = []
 
     def add(name: str, value: float | None, limit: float, unit: str = "") -> None:

@@ -22,10 +22,10 @@ import sys
 import time
 from collections.abc import Iterator, Sequence
 from contextlib import contextmanager
+from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any
 
-import nodepot_reference as nr
 import planner_bench as pb
 
 import planner.params as pp
@@ -71,7 +71,7 @@ def basins() -> Json:
         with rounds_per_sensor(per):
             for case in BASINS:
                 name, k = case.split("/")
-                points = nr.nodepot_points(name)
+                points = pb.nodepot_points(name)
                 known = best[(name, int(k))]
                 ratios = [objective(points, int(k), PlannerParams(minmax=True, seed=s, starts=starts)) / known
                           for s in range(6)]
@@ -108,17 +108,19 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = ap.parse_args(args_list)
     began = time.perf_counter()
     doc: Json = {"bench": "starts_sweep",
-                 **nr.provenance(args_list, "benchmarks/starts_sweep.py", ("planner", "benchmarks/starts_sweep.py")),
+                 "command": " ".join(["python", "benchmarks/starts_sweep.py", *args_list]),
+                 "date": datetime.now(UTC).isoformat(timespec="seconds"),
+                 "machine": pb.provenance(("planner", "benchmarks/starts_sweep.py")),
                  "max_split": pp.MAX_SPLIT, "rounds_per_sensor": pp.SPLIT_ROUNDS_PER_SENSOR}
     only = set(args.only.split(","))
     if "basins" in only:
         doc["basins"] = basins()
     if "k5to10" in only:
-        cases = [(f"{n}/{k}", nr.nodepot_points(n), k, True) for n in SMALL for k in (5, 7, 10)]
+        cases = [(f"{n}/{k}", pb.nodepot_points(n), k, True) for n in SMALL for k in (5, 7, 10)]
         doc["k5to10"] = versus_one_start(cases, 4)
         print(f"  k5to10: mean {doc['k5to10']['mean']:.4f}", file=sys.stderr)
     if "mixed" in only:
-        fields = [(n, nr.nodepot_points(n)) for n in SMALL]
+        fields = [(n, pb.nodepot_points(n)) for n in SMALL]
         fields += [(f"uniform{n}", pb.uniform_field(n)) for n in (124, 150, 200, 300)]
         cases = [(name, pts, k, mm) for name, pts in fields for k in (3, 10) for mm in (False, True)]
         doc["mixed"] = versus_one_start(cases, 3)

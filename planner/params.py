@@ -89,7 +89,7 @@ class PlannerParams:
         n = max(n, 1)
         if self.minmax and self.depot is None:
             # No-depot min-max fields of ~1000 sensors need more rounds to land reliably
-            # (benchmarks/RESULTS.md, Planner, "Not met", item 1): 1000 up to N = 400,
+            # (benchmarks/RESULTS.md, Planner, the "No depot" item): 1000 up to N = 400,
             # 2500 at N = 1000, then falling as 1/N (250 at N = 10000).
             return max(100, min(2500, max(1000, 5 * n // 2), 2_500_000 // n))
         return min(1000, max(100, 400_000 // n))
@@ -102,8 +102,8 @@ class PlannerParams:
         from seeds seed, seed + 1, ..., each keeping SPLIT_ROUNDS_PER_SENSOR rounds per sensor.
         On six K = 2-3 no-depot min-max cases over seeds 0-5, the best known value was reached
         in 15 of 36 runs with one start and 23 of 36 with the rounds shared, in the same time
-        (4 rounds per sensor did better than 3, 5 or 8; benchmarks/RESULTS.md, Planner, "Not
-        met"). Explicit starts each get the whole budget.
+        (4 rounds per sensor did better than 3, 5 or 8; benchmarks/RESULTS.md, Planner, "Shared
+        starts"). Explicit starts each get the whole budget.
         """
         rounds = self.perturbation_rounds(n)
         if self.starts >= 1:

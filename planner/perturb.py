@@ -109,7 +109,7 @@ def ruin_and_recreate(
 
     `threshold` is the relative worsening a round may bring at the start, falling linearly to 0
     (PlannerParams.acceptance_threshold: 2 % under min-max, 1 % on sum D^a; measured in
-    benchmarks/RESULTS.md, planner notes, "Acceptance threshold").
+    benchmarks/RESULTS.md, Planner, "Acceptance threshold").
     """
     n = tours.n
     if n < 4 or rounds <= 0:
