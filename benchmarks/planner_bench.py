@@ -28,11 +28,11 @@ from planner_report import LARGE, compare, render_markdown, summarise, targets
 
 BENCH = Path(__file__).resolve().parent
 REPO = BENCH.parent
-SHARED = REPO.parent / "shared"
-TSPLIB = SHARED / "bench" / "tsplib"
-REFERENCE = SHARED / "bench" / "mtsp_reference"
+DATA = REPO / "tests" / "data"  # one copy of the instances for tests and benchmarks (README there)
+TSPLIB = DATA / "tsplib"
+REFERENCE = DATA / "mtsp_reference"
 FIELD124 = REPO / "sim_harness" / "data" / "field124.csv"
-CHECK_PLAN = SHARED / "tools" / "check_plan.py"
+CHECK_PLAN = REPO.parent / "shared" / "tools" / "check_plan.py"
 SECTIONS = ("paper", "speed", "adapt", "depot", "nodepot")
 EXPONENTS = (3.0, 4.0, 6.0)
 SMALL = ("eil51", "berlin52", "eil76", "rat99")

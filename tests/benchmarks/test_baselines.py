@@ -11,12 +11,10 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from tests.conftest import SHARED
+from tests.conftest import MTSP_REFERENCE as REFERENCE
+from tests.conftest import TSPLIB
 
 Points = dict[str, tuple[float, float]]
-
-REFERENCE = SHARED / "bench" / "mtsp_reference"
-TSPLIB = SHARED / "bench" / "tsplib"
 
 
 def _tsp(name: str) -> dict[str, tuple[float, float]]:
@@ -121,7 +119,7 @@ def test_kmeans_elkai_covers_every_sensor() -> None:
         ev = bl.evaluate(points, bl.kmeans_elkai(points, k))
         assert len(ev.lengths) == k
     tour = bl.elkai_tour(points, sorted(points))
-    # eil51's best unrounded tour is 428.87 (shared/bench/tsplib/README.md): LKH gets within 1 %
+    # eil51's best unrounded tour is 428.87 (tests/data/tsplib/README.md): LKH gets within 1 %
     assert bl.closed_length([points[s] for s in tour], None) <= 428.88 * 1.01
 
 

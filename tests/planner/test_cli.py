@@ -12,7 +12,7 @@ import pytest
 
 from planner.cli import main
 from planner.fileio import read_sensors, to_enu
-from tests.conftest import FIELD124, SHARED
+from tests.conftest import FIELD124, SHARED, TSPLIB
 
 CHECKER = SHARED / "tools" / "check_plan.py"
 
@@ -87,7 +87,7 @@ def test_plan_json_is_byte_identical_across_processes(tmp_path: Path) -> None:
 
 def test_depot_and_minmax_on_tsplib(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     # The first 16 nodes of eil51, as a TSPLIB file of its own (small: the test stays fast).
-    lines = (SHARED / "bench" / "tsplib" / "eil51.tsp").read_text().splitlines()
+    lines = (TSPLIB / "eil51.tsp").read_text().splitlines()
     start = next(i for i, ln in enumerate(lines) if ln.startswith("NODE_COORD_SECTION"))
     tsp = tmp_path / "eil16.tsp"
     tsp.write_text("\n".join([*lines[: start + 1], *lines[start + 1 : start + 17], "EOF"]) + "\n")
