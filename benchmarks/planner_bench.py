@@ -32,7 +32,6 @@ DATA = REPO / "tests" / "data"  # one copy of the instances for tests and benchm
 TSPLIB = DATA / "tsplib"
 REFERENCE = DATA / "mtsp_reference"
 FIELD124 = REPO / "sim_harness" / "data" / "field124.csv"
-CHECK_PLAN = REPO.parent / "shared" / "tools" / "check_plan.py"
 SECTIONS = ("paper", "speed", "adapt", "depot", "nodepot")
 EXPONENTS = (3.0, 4.0, 6.0)
 SMALL = ("eil51", "berlin52", "eil76", "rat99")
@@ -285,7 +284,7 @@ def paper_section(points: dict[str, bl.Point], ks: Sequence[int], leave: str, fi
         m = measure(points, s)
         m["sensors_per_path_range"] = _range(m["sensors_per_path"])
         out["plans"][str(k)] = m
-        out.setdefault("crosscheck", {})[str(k)] = cross_check(points, s, k, BENCH / "out" / "crosscheck")
+        out.setdefault("crosscheck", {})[str(k)] = cross_check(points, s, k)
     if 16 in solved:
         before = solved[16]
         survivors = [u for u in before.uavs if u != leave]
@@ -540,7 +539,7 @@ def depot_section(
                 limit = long_s[1] if name in LARGE else long_s[0]
                 row["ortools_long"] = _ortools_row(pts, depot, m, limit, ours.longest)
         if not out["cases"]:
-            out["crosscheck"] = {f"{name}/m{m}": cross_check(pts, s, m, BENCH / "out" / "crosscheck", depot)}
+            out["crosscheck"] = {f"{name}/m{m}": cross_check(pts, s, m, depot)}
         out["cases"].append(row)
         print(f"  depot {name} m={m}: {row['ratio_to_reference']:.3f} of ref", file=sys.stderr)
     small_rows = [r for r in out["cases"] if r["instance"] in SMALL]
@@ -596,7 +595,7 @@ def nodepot_section(
                 m["longest_over_better_baseline"] = m["longest"] / better if better else None
                 row["planner"][label] = m
                 if not out["cases"] and label == configs[0][0]:
-                    out["crosscheck"] = {f"{name}/k{k}": cross_check(pts, s, k, BENCH / "out" / "crosscheck")}
+                    out["crosscheck"] = {f"{name}/k{k}": cross_check(pts, s, k)}
             out["cases"].append(row)
             r4 = row["planner"].get("4", row["planner"][configs[0][0]])
             if better:
@@ -604,27 +603,19 @@ def nodepot_section(
     return out
 
 
-def cross_check(points: bl.Points, s: Solved, k: int, scratch: Path, depot: bl.Point | None = None) -> Json:
-    """Run the shared independent checker on one plan file and compare with our evaluator."""
-    import subprocess
+def cross_check(points: bl.Points, s: Solved, k: int, depot: bl.Point | None = None) -> Json:
+    """The project's contract checker on one plan, and its lengths against our evaluator's."""
+    from planner.check import check_plan, closed_length
 
-    scratch.mkdir(parents=True, exist_ok=True)
-    csv = scratch / "crosscheck_sensors.csv"
-    csv.write_text("id,x,y\n" + "".join(f"{i},{x!r},{y!r}\n" for i, (x, y) in sorted(points.items())))
-    plan_file = scratch / "crosscheck_plan.json"
-    plan_file.write_text(json.dumps(s.record.to_map()))
-    proc = subprocess.run(
-        [sys.executable, str(CHECK_PLAN), str(csv), str(plan_file), "--uavs", str(k)],
-        capture_output=True, text=True, timeout=60, check=False,
-    )
-    if proc.returncode != 0:
-        return {"valid": False, "stderr": proc.stderr.strip()}
-    theirs = json.loads(proc.stdout)
+    violations = check_plan(s.record.to_map(), dict(points), uav_ids(k))
+    if violations:
+        return {"valid": False, "violations": violations}
+    theirs = [closed_length([points[x] for x in p], depot) for p in s.paths]
     ours = bl.evaluate(points, s.paths, depot)
     return {
         "valid": True,
-        "max_agrees": abs(theirs["max"] - ours.longest) <= 1e-6 * max(1.0, ours.longest),
-        "sum_agrees": abs(theirs["sum"] - ours.total) <= 1e-6 * max(1.0, ours.total),
+        "max_agrees": abs(max(theirs) - ours.longest) <= 1e-6 * max(1.0, ours.longest),
+        "sum_agrees": abs(sum(theirs) - ours.total) <= 1e-6 * max(1.0, ours.total),
     }
 
 

@@ -43,7 +43,7 @@ def targets(r: Json) -> list[Json]:
     for section in ("depot", "nodepot", "paper"):
         for case, c in (r.get(section) or {}).get("crosscheck", {}).items():
             ok = bool(c.get("valid") and c.get("max_agrees") and c.get("sum_agrees"))
-            rows.append({"target": f"check_plan.py agrees ({section} {case})", "value": float(ok),
+            rows.append({"target": f"contract checker agrees ({section} {case})", "value": float(ok),
                          "limit": 1.0, "unit": "", "met": ok})
     if paper and "leave" in paper and paper["leave"]["voluntary_over_forced"] is not None:
         add("churn field124 K=16 UAV leaves: voluntary / forced", paper["leave"]["voluntary_over_forced"], 2.0)
@@ -180,7 +180,7 @@ def render_markdown(doc: Json) -> str:
                        f"(median {la['subnets_changed_median']}).")
             if "crosscheck" in p:
                 ok = all(c.get("valid") and c.get("max_agrees") and c.get("sum_agrees") for c in p["crosscheck"].values())
-                out.append(f"`shared/tools/check_plan.py` on the K={','.join(p['crosscheck'])} plans: "
+                out.append(f"`planner.check` on the K={','.join(p['crosscheck'])} plans: "
                            f"{'valid, same max and sum as our evaluator' if ok else 'DISAGREES: see JSON'}.")
             out.append("")
     if "speed" in r:

@@ -12,7 +12,6 @@ REPO = Path(__file__).resolve().parent.parent
 DATA = REPO / "tests" / "data"  # the instances and references tests and benchmarks read
 TSPLIB = DATA / "tsplib"
 MTSP_REFERENCE = DATA / "mtsp_reference"
-SHARED = REPO.parent / "shared"  # only for the external plan checker, until the project has its own
 FIELD124 = REPO / "sim_harness" / "data" / "field124.csv"
 
 

@@ -10,11 +10,10 @@ from pathlib import Path
 
 import pytest
 
+from planner.check import check_plan
 from planner.cli import main
 from planner.fileio import read_sensors, to_enu
-from tests.conftest import FIELD124, SHARED, TSPLIB
-
-CHECKER = SHARED / "tools" / "check_plan.py"
+from tests.conftest import FIELD124, TSPLIB
 
 
 def uav_plan(*args: str, env: dict[str, str] | None = None, cwd: Path | None = None,
@@ -45,26 +44,24 @@ def test_bad_input_in_a_real_process_has_no_traceback(tmp_path: Path) -> None:
     assert not (tmp_path / "o.json").exists()
 
 
-def test_plan_then_adapt_pass_the_contract_checker(tmp_path: Path) -> None:
+def test_plan_then_adapt_pass_the_contract_checker(
+    tmp_path: Path, field124: dict[str, tuple[float, float]]
+) -> None:
+    # field124 comes from the CSV by the csv module, not through the planner's own reader.
     out, png = tmp_path / "p.json", tmp_path / "p.png"
     r = uav_plan("plan", "--sensors", str(FIELD124), "--uavs", "16", "--out", str(out),
                  "--png", str(png))
     assert r.returncode == 0, r.stderr
     assert r.stdout == "" and "cost" in r.stderr and png.stat().st_size > 1000
-    check = subprocess.run([sys.executable, str(CHECKER), str(FIELD124), str(out), "--uavs", "16"],
-                           capture_output=True, text=True, timeout=60)
-    assert check.returncode == 0, check.stderr
-    ids = ",".join(f"uav-{i}" for i in range(16) if i != 10)
-    r2 = uav_plan("adapt", "--plan", str(out), "--sensors", str(FIELD124), "--uavs", ids)
+    old = json.loads(out.read_text())
+    assert check_plan(old, field124, [f"uav-{i}" for i in range(16)]) == []
+    ids = [f"uav-{i}" for i in range(16) if i != 10]
+    r2 = uav_plan("adapt", "--plan", str(out), "--sensors", str(FIELD124), "--uavs", ",".join(ids))
     assert r2.returncode == 0, r2.stderr
     assert "churn" in r2.stderr
     new = json.loads(r2.stdout)
-    old = json.loads(out.read_text())
     assert new["epoch"] == 1 and new["parent"] == old["digest"]
-    (tmp_path / "a.json").write_text(r2.stdout)
-    check = subprocess.run([sys.executable, str(CHECKER), str(FIELD124), str(tmp_path / "a.json"),
-                            "--uavs", "15"], capture_output=True, text=True, timeout=60)
-    assert check.returncode == 0, check.stderr
+    assert check_plan(new, field124, ids) == []
 
 
 def test_plan_json_is_byte_identical_across_processes(tmp_path: Path) -> None:
