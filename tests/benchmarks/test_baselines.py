@@ -11,6 +11,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from tests.benchmarks.conftest import needs
 from tests.conftest import MTSP_REFERENCE as REFERENCE
 from tests.conftest import TSPLIB
 
@@ -112,8 +113,9 @@ def test_cut_tour_with_one_path_is_the_tour(square4: Points) -> None:
     assert bl.cut_tour(square4, ["a", "b"], 3) == [["a"], ["b"], []]
 
 
+@pytest.mark.bench
 def test_kmeans_elkai_covers_every_sensor() -> None:
-    pytest.importorskip("elkai")
+    needs("elkai")
     points = _tsp("eil51")
     for k in (1, 3, 7):
         ev = bl.evaluate(points, bl.kmeans_elkai(points, k))
@@ -123,8 +125,9 @@ def test_kmeans_elkai_covers_every_sensor() -> None:
     assert bl.closed_length([points[s] for s in tour], None) <= 428.88 * 1.01
 
 
+@pytest.mark.bench
 def test_ortools_minmax_depot_on_a_square(square4: Points) -> None:
-    pytest.importorskip("ortools")
+    needs("ortools")
     routes = bl.ortools_minmax_depot(square4, (50.0, 50.0), 2, time_limit_s=0.5)
     assert routes is not None
     ev = bl.evaluate(square4, routes, (50.0, 50.0))
@@ -150,7 +153,8 @@ def test_a_closed_length_ignores_rotation_and_direction(
     assert base >= 2 * far - 1e-6
 
 
+@pytest.mark.bench
 def test_kmeans_elkai_is_deterministic() -> None:
-    pytest.importorskip("elkai")
+    needs("elkai")
     points = _tsp("berlin52")
     assert bl.kmeans_elkai(points, 5, seed=3) == bl.kmeans_elkai(points, 5, seed=3)

@@ -9,7 +9,9 @@ from pathlib import Path
 
 import planner_bench as pb
 import planner_report as pr
+import pytest
 
+from tests.benchmarks.conftest import needs
 from tests.conftest import REPO
 
 SCRIPT = REPO / "benchmarks" / "planner_bench.py"
@@ -25,7 +27,9 @@ def _run(*args: str, timeout_s: float = 120.0) -> subprocess.CompletedProcess[st
 def test_smoke_run_writes_every_section_targets_and_figures(tmp_path: Path) -> None:
     out = tmp_path / "smoke.json"
     # No ruin-and-recreate rounds: a fast run that still goes through every section and flag.
-    proc = _run("--smoke", "--out", str(out), "--figures", str(tmp_path / "fig"), "--param", "perturbations=0")
+    # Without the baselines, so it runs the same whether or not the [bench] extra is installed.
+    proc = _run("--smoke", "--out", str(out), "--figures", str(tmp_path / "fig"), "--param", "perturbations=0",
+                "--no-ortools", "--no-baselines")
     assert proc.returncode == 0, proc.stderr
     doc = json.loads(out.read_text())
     assert set(doc["results"]) == set(pb.SECTIONS)
@@ -43,6 +47,23 @@ def test_smoke_run_writes_every_section_targets_and_figures(tmp_path: Path) -> N
     rendered = _run("--render", str(out))
     assert rendered.returncode == 0, rendered.stderr
     assert "### Targets" in rendered.stdout and "### Depot" in rendered.stdout
+
+
+@pytest.mark.bench
+def test_smoke_run_against_the_baselines(tmp_path: Path) -> None:
+    needs("ortools")
+    needs("elkai")
+    out = tmp_path / "smoke.json"
+    proc = _run("--smoke", "--only", "depot,nodepot", "--out", str(out), "--param", "perturbations=0")
+    assert proc.returncode == 0, proc.stderr
+    doc = json.loads(out.read_text())
+    assert doc["ortools"] and doc["elkai"]
+    depot = doc["results"]["depot"]["cases"]
+    assert depot and all(c["ortools_equal_time"]["longest"] is not None for c in depot)
+    nodepot = doc["results"]["nodepot"]["cases"]
+    assert nodepot and all(c["better_baseline_longest"] > 0 for c in nodepot)
+    assert all(c["valid"] and c["max_agrees"] for sec in ("depot", "nodepot")
+               for c in doc["results"][sec]["crosscheck"].values())
 
 
 def test_compare_prints_ratios_of_one_for_the_same_file(tmp_path: Path) -> None:
