@@ -26,7 +26,7 @@ from shared_state.plan import ID_RE
 if TYPE_CHECKING:
     from agent.mavlink import MavlinkVehicle
 
-CLOSE_DEADLINE_S = 0.6  # SIGTERM -> exit within 1 s even when close() hangs (field notes 1.7)
+CLOSE_DEADLINE_S = 0.6  # SIGTERM -> exit within 1 s even when close() hangs (docs/zenoh-notes.md 4)
 M_ARENA_MAX = -8  # glibc mallopt parameter (malloc.h)
 
 

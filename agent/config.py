@@ -14,11 +14,11 @@ class AgentConfig:
     """Timing and behaviour of one agent; every fleet member should run the same values."""
 
     # 1000 ms: a silent UAV is dropped after 0.77-1.0 s while stalls under 0.6 s never cause a
-    # false DELETE (field notes 2.3); 500 ms would false-trip on a 0.4 s GC or VM pause.
+    # false DELETE (docs/zenoh-notes.md 2); 500 ms would false-trip on a 0.4 s GC or VM pause.
     lease_ms: int = 1000
     # 4 keep-alives per lease, zenoh's default: detection lands in [0.75, 1.0] x lease.
     keep_alive: int = 4
-    # ~2 Hz status (issue 4): heartbeat and anti-entropy trigger at a negligible cost.
+    # ~2 Hz status: heartbeat and anti-entropy trigger at a negligible cost.
     status_interval_s: float = 0.5
     # A UAV whose token is still present but whose status stopped this long ago is dropped:
     # the second signal, well past any lease so it never races the liveliness DELETE, and
@@ -34,7 +34,7 @@ class AgentConfig:
     # vain; the fallback only matters when rank 0 is stalled, which costs a lease anyway.
     rank_delay_s: float = 0.1
     # Before the first epoch-0 plan the membership view must stay unchanged this long: a
-    # freshly opened session sees a partial view (field notes 1.1).
+    # freshly opened session sees a partial view (docs/zenoh-notes.md 7).
     initial_settle_s: float = 1.0
     # Minimum time between two anti-entropy state queries to the same peer: bounds traffic
     # when digests differ for a while (a query is in flight, a merge is propagating).
@@ -49,7 +49,7 @@ class AgentConfig:
     fuel_reserve_s: float = 60.0
     # Vehicle update period in (wall) seconds: 4 Hz keeps an idle agent's wake-ups low.
     step_s: float = 0.25
-    # Sensors silent on this many consecutive visits are reported lost (issue 4: two).
+    # Sensors silent on this many consecutive visits are reported lost (two: one lost reply is no loss).
     silent_visits: int = 2
     # Radius (m) within which a sensor counts as visited.
     visit_radius_m: float = 1.0

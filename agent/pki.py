@@ -1,4 +1,4 @@
-"""Fleet PKI with the openssl CLI: a fleet CA and one certificate per UAV (field notes 4.1).
+"""Fleet PKI with the openssl CLI: a fleet CA and one certificate per UAV (docs/zenoh-notes.md 9).
 
 `python -m agent.pki DIR uav-0 uav-1 ... [--ca-cn fleet-ca] [--days 30]` writes DIR/ca.pem,
 DIR/ca.key and DIR/<cn>.pem, DIR/<cn>.key for every CN (an existing CA in DIR is reused, so

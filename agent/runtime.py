@@ -80,7 +80,7 @@ class Runtime:
     # ---- wiring ------------------------------------------------------------------------
 
     def enqueue(self, item: Inbound | None) -> None:
-        """The only thing zenoh callbacks do (field notes 1.6): hand the item to our loop."""
+        """The only thing zenoh callbacks do (docs/zenoh-notes.md 5): hand the item to our loop."""
         if isinstance(item, SampleIn) and item.key.startswith(self._status_prefix):
             self.heartbeats.append(item)  # deque.append is atomic: no lock, no wake-up
         else:

@@ -72,8 +72,8 @@ class Fleet:
     extra: tuple[str, ...] = ()
     timeout_s: float = 240.0  # hard limit of every process, enforced by a watchdog thread
     service: bool = False  # query the field at sensors: only when a sensor field runs
-    # zenoh RX workers per agent: more than the peers one agent can lose at once (field
-    # notes 3.4); raise it for fleets larger than 16
+    # zenoh RX workers per agent: more than the peers one agent can lose at once
+    # (docs/zenoh-notes.md 3.2); raise it for fleets larger than 16
     rx_workers: int = 16
     # mutual TLS and the ACL (agent/README.md, Security): a directory made by agent.pki with
     # ca.pem and <uav>.pem / <uav>.key for every agent spawned; None keeps plain tcp/

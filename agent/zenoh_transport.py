@@ -1,4 +1,4 @@
-"""The Transport over eclipse-zenoh: peer config (field notes 7.2), callbacks that only enqueue."""
+"""The Transport over eclipse-zenoh: peer config (docs/zenoh-notes.md 10), enqueue-only callbacks."""
 
 from __future__ import annotations
 
@@ -14,8 +14,8 @@ from typing import Any
 from agent.transport import Deliver, QueryIn, ReplyIn, SampleIn, TokenIn
 from shared_state.plan import ID_RE
 
-# More receive workers than peers that can vanish at once (field notes 3.4): each dead TCP
-# link parks one worker for zenoh's 10 s SO_LINGER. Must be set before zenoh is imported.
+# More receive workers than peers that can vanish at once (docs/zenoh-notes.md 3.2): each dead
+# TCP link parks one worker for zenoh's 10 s SO_LINGER. Must be set before zenoh is imported.
 os.environ.setdefault("ZENOH_RUNTIME", "(rx: (worker_threads: 16))")
 
 import zenoh
@@ -31,7 +31,7 @@ ACL_MESSAGES = ("put", "delete", "declare_subscriber", "query", "reply", "declar
 
 @dataclass(frozen=True, slots=True)
 class TlsSpec:
-    """Mutual TLS with a fleet CA and the zenoh ACL of DESIGN.md 7 (field notes 4).
+    """Mutual TLS with a fleet CA and the zenoh ACL of DESIGN.md 7 (docs/zenoh-notes.md 9).
 
     `peers` are the UAV ids (= certificate CNs) allowed to speak for themselves in `fleet`:
     zenoh ACL rules cannot say "the sender's own CN", so one subject per id is generated.
@@ -136,7 +136,7 @@ class SessionSpec:
 
 
 def zid_for_index(index: int, salt: int = 0) -> str:
-    """A fixed zenoh id ordered like the fleet index (field notes 3: no duplicate links).
+    """A fixed zenoh id ordered like the fleet index (docs/zenoh-notes.md 3.1: no duplicate links).
 
     With a salt (from the fleet name) the index sits in the low 32 bits under a fleet
     prefix: still ordered like the index inside the fleet, but two fleets on one host never
@@ -214,7 +214,7 @@ class ZenohTransport:
             return self.field
         return self.session
 
-    # callbacks: only enqueue (field notes 1.6); never call zenoh here
+    # callbacks: only enqueue (docs/zenoh-notes.md 5); never call zenoh here
     def _on_sample(self, sample: Any) -> None:
         self.deliver(SampleIn(str(sample.key_expr), _bytes(sample.payload)))
 
@@ -227,7 +227,7 @@ class ZenohTransport:
 
     # indirect=False: the callback runs on the zenoh thread that received the item (it only
     # enqueues), instead of one extra Python thread per subscriber and a second hand-off
-    # (field notes 1.6, 2.1: lower latency at fleet rates, fewer wake-ups when idle)
+    # (docs/zenoh-notes.md 5: lower latency at fleet rates, fewer wake-ups when idle)
     def subscribe(self, keyexpr: str) -> None:
         self._entities.append(self._for(keyexpr).declare_subscriber(
             keyexpr, zenoh.handlers.Callback(self._on_sample, indirect=False)))
@@ -277,8 +277,9 @@ class ZenohTransport:
             q.drop()
 
     def close(self) -> None:
-        # undeclare first: closing with live entities is where hangs were reported (field
-        # notes 1.7, zenoh-python#624); close() itself is bounded by the runtime's deadline
+        # undeclare first: closing with live entities is where hangs were reported
+        # (docs/zenoh-notes.md 4, zenoh-python#624); close() itself is bounded by the
+        # runtime's deadline
         self.undeclare_token()
         for e in reversed(self._entities):
             try:

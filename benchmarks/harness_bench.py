@@ -174,7 +174,7 @@ def main(argv: list[str] | None = None) -> int:
               "workdir": str(work), **result}
     out.write_text(json.dumps(result, indent=2) + "\n")
     print(json.dumps({k: v for k, v in result.items() if k != "rows"}, indent=2))
-    # The exit code says whether the part met its target (issue 5).
+    # The exit code says whether the part met its target, so a script can gate on it.
     if a.part == "soak":
         ok = result["valid"] == result["runs"] and result["readings_lost"] == 0
     elif a.part == "heal":

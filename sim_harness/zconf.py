@@ -9,7 +9,8 @@ import threading
 from collections.abc import Sequence
 from typing import Any
 
-# More receive workers than links that can die at once (field notes 3.4); before import zenoh.
+# More receive workers than links that can die at once (docs/zenoh-notes.md 3.2); set before
+# zenoh is imported.
 os.environ.setdefault("ZENOH_RUNTIME", "(rx: (worker_threads: 16))")
 
 import zenoh
@@ -43,7 +44,7 @@ def open_session(conf: Any) -> Any:
 
 
 def close_within(sessions: Sequence[Any], deadline_s: float = 2.0) -> None:
-    """Close sessions in a daemon thread: a cut-off session can block 10-18 s (field notes 1.7)."""
+    """Close sessions in a daemon thread: a cut-off one can block 10-18 s (docs/zenoh-notes.md 4)."""
     def run() -> None:
         for s in sessions:
             # A close that timed out on a dead link raises; the process exits anyway.

@@ -1,4 +1,4 @@
-"""Integration: real agent processes over real zenoh on loopback (issue 4's list)."""
+"""Integration: real agent processes over real zenoh on loopback: joins, faults, ops, partitions."""
 
 from __future__ import annotations
 

@@ -515,7 +515,7 @@ def test_the_agent_flies_its_planned_path_through_the_autopilot(flight: Flight) 
         wait_until(lambda: obs.status("uav-0") is not None, 5.0, "a status")
 
         def got_plan() -> bool:
-            # the first query of a fresh session can miss its reply (field notes): ask again
+            # the first query of a fresh session can miss its reply (docs/zenoh-notes.md 7): ask again
             plans.update(obs.plans("uav-0"))
             return "uav-0" in plans
 

@@ -107,7 +107,7 @@ def test_query_reply_and_end_of_replies(pair: tuple[End, End]) -> None:
 
     def answered() -> bool:
         # ask again only once the last query has ended without an answer: the first query
-        # right after opening a session can miss replies (field notes 1.1)
+        # right after opening a session can miss replies (docs/zenoh-notes.md 7)
         if not asked or any(r.done for r in replies(asked[-1])):
             asked.append(len(asked) + 1)
             a.transport.query("uavfleet/f/plan/*", b"ask", asked[-1], 2.0)
