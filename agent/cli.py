@@ -29,7 +29,7 @@ if TYPE_CHECKING:
     from agent.vehicle import Vehicle
     from agent.zenoh_transport import SessionSpec
 
-CLOSE_DEADLINE_S = 0.6  # SIGTERM -> exit within 1 s even when close() hangs (zenoh#2675)
+CLOSE_DEADLINE_S = 0.6  # SIGTERM -> exit within 1 s even when close() hangs (docs/zenoh-notes.md 4)
 
 
 class _Parser(argparse.ArgumentParser):

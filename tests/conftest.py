@@ -9,7 +9,9 @@ from pathlib import Path
 import pytest
 
 REPO = Path(__file__).resolve().parent.parent
-SHARED = REPO.parent / "shared"
+DATA = REPO / "tests" / "data"  # the instances and references tests and benchmarks read
+TSPLIB = DATA / "tsplib"
+MTSP_REFERENCE = DATA / "mtsp_reference"
 FIELD124 = REPO / "sim_harness" / "data" / "field124.csv"
 
 

@@ -11,12 +11,11 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from tests.conftest import SHARED
+from tests.benchmarks.conftest import needs
+from tests.conftest import MTSP_REFERENCE as REFERENCE
+from tests.conftest import TSPLIB
 
 Points = dict[str, tuple[float, float]]
-
-REFERENCE = SHARED / "bench" / "mtsp_reference"
-TSPLIB = SHARED / "bench" / "tsplib"
 
 
 def _tsp(name: str) -> dict[str, tuple[float, float]]:
@@ -114,19 +113,21 @@ def test_cut_tour_with_one_path_is_the_tour(square4: Points) -> None:
     assert bl.cut_tour(square4, ["a", "b"], 3) == [["a"], ["b"], []]
 
 
+@pytest.mark.bench
 def test_kmeans_elkai_covers_every_sensor() -> None:
-    pytest.importorskip("elkai")
+    needs("elkai")
     points = _tsp("eil51")
     for k in (1, 3, 7):
         ev = bl.evaluate(points, bl.kmeans_elkai(points, k))
         assert len(ev.lengths) == k
     tour = bl.elkai_tour(points, sorted(points))
-    # eil51's best unrounded tour is 428.87 (shared/bench/tsplib/README.md): LKH gets within 1 %
+    # eil51's best unrounded tour is 428.87 (tests/data/tsplib/README.md): LKH gets within 1 %
     assert bl.closed_length([points[s] for s in tour], None) <= 428.88 * 1.01
 
 
+@pytest.mark.bench
 def test_ortools_minmax_depot_on_a_square(square4: Points) -> None:
-    pytest.importorskip("ortools")
+    needs("ortools")
     routes = bl.ortools_minmax_depot(square4, (50.0, 50.0), 2, time_limit_s=0.5)
     assert routes is not None
     ev = bl.evaluate(square4, routes, (50.0, 50.0))
@@ -152,7 +153,8 @@ def test_a_closed_length_ignores_rotation_and_direction(
     assert base >= 2 * far - 1e-6
 
 
+@pytest.mark.bench
 def test_kmeans_elkai_is_deterministic() -> None:
-    pytest.importorskip("elkai")
+    needs("elkai")
     points = _tsp("berlin52")
     assert bl.kmeans_elkai(points, 5, seed=3) == bl.kmeans_elkai(points, 5, seed=3)
