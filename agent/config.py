@@ -132,18 +132,45 @@ class AgentConfig:
     max_payload_bytes: int = 1 << 20
     # Planner exponent a of C = sum D_k^a (the paper's default 4).
     exponent: float = 4.0
+    # ---- what a peer that lies can make us do (docs/SECURITY.md) ----
+    # A plan whose parent we do not hold (a joiner, a healed partition) is adopted when its
+    # cost is at most this multiple of our own plan's: two honest adaptations of different
+    # parents measured within it; an all-on-one-UAV plan costs K**(a-1) times a balanced one.
+    plan_cost_bound: float = 1.5
+    # A plan that does not match our view (a DELETE or a sensor we have not seen yet) waits
+    # this long for the view to catch up; the slowest membership signal is status_timeout_s.
+    candidate_ttl_s: float = 5.0
+    # Plans we take from one proposer: a burst, then a rate (a flood is dropped, counted).
+    plan_burst: int = 20
+    plan_rate_hz: float = 5.0
+    # A proposer whose plan provably is not what it claims is ignored this long.
+    penalty_s: float = 30.0
+    # Sensor rows one writer may change in our view: a burst (an operator's big add is
+    # applied by every agent from the command itself), then a slow refill (a lost or new
+    # sensor now and then is what an honest UAV writes).
+    sensor_write_burst: int = 1000
+    sensor_write_rate_hz: float = 1.0
+    # An operator command more than this far from our clock is refused (no replays).
+    ops_max_age_s: float = 60.0
+    # Statuses go out at most this often, however many plans are adopted meanwhile.
+    status_min_gap_s: float = 0.05
     # --vehicle mavlink: the autopilot link's own section ([mavlink] in the TOML)
     mavlink: MavlinkConfig = field(default_factory=lambda: MavlinkConfig())
 
     def __post_init__(self) -> None:
         ints = {"lease_ms": (100, 60_000), "keep_alive": (1, 100), "silent_visits": (1, 100),
-                "max_payload_bytes": (1024, 1 << 28)}
+                "max_payload_bytes": (1024, 1 << 28), "plan_burst": (1, 10_000),
+                "sensor_write_burst": (1, 1_000_000)}
         if not isinstance(self.mavlink, MavlinkConfig):
             raise ValueError(f"Expected mavlink a MavlinkConfig, got {type(self.mavlink).__name__}")
         _check_numbers(self, ints, positive=(
             "status_interval_s", "status_timeout_s", "query_timeout_s", "speed_mps", "time_scale",
-            "step_s", "visit_radius_m", "anti_entropy_interval_s"),
-            non_negative=("settle_s", "rank_delay_s", "initial_settle_s", "fuel_reserve_s"))
+            "step_s", "visit_radius_m", "anti_entropy_interval_s", "candidate_ttl_s",
+            "plan_rate_hz", "ops_max_age_s"),
+            non_negative=("settle_s", "rank_delay_s", "initial_settle_s", "fuel_reserve_s",
+                          "penalty_s", "sensor_write_rate_hz", "status_min_gap_s"))
+        if self.plan_cost_bound < 1.0:
+            raise ValueError(f"Expected plan_cost_bound >= 1, got {self.plan_cost_bound}")
         if self.fuel_s <= self.fuel_reserve_s:
             raise ValueError(f"Expected fuel_s > fuel_reserve_s, got {self.fuel_s} <= {self.fuel_reserve_s}")
         if not 1.0 <= self.exponent <= 64.0:

@@ -55,9 +55,10 @@ class UavLost:
 
 @dataclass(frozen=True, slots=True)
 class StatusReceived:
-    """A peer's heartbeat: its state, the plan it adopted and the digest of its view."""
+    """A peer's heartbeat: its life (incarnation), state, adopted plan and view digest."""
 
     uav: str
+    incarnation: int
     state: str
     plan: PlanKey | None
     state_digest: str
@@ -140,8 +141,11 @@ class BeaconReceived:
 
 @dataclass(frozen=True, slots=True)
 class OpsReceived:
-    """Operator input: sensors to add (id, x, y), sensors to remove, UAVs to send home."""
+    """Operator command `op` sent at `time_ms`: sensors to add (id, x, y), sensors to remove,
+    UAVs to send home."""
 
+    op: str
+    time_ms: int
     add: tuple[tuple[str, float, float], ...] = ()
     remove: tuple[str, ...] = ()
     home: tuple[str, ...] = ()

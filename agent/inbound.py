@@ -47,7 +47,7 @@ class Decoder:
         if kind == "status":
             st = self.decode(payload, Status)
             if st is not None and self.owned(st.uav, ident):
-                return ev.StatusReceived(st.uav, st.state, st.plan, st.state_digest)
+                return ev.StatusReceived(st.uav, st.incarnation, st.state, st.plan, st.state_digest)
         elif kind == "gossip":
             g = self.decode(payload, Gossip)
             if g is not None and self.owned(g.sender, ident):
@@ -66,15 +66,19 @@ class Decoder:
                 return ev.BeaconReceived(b.sensor, b.x, b.y)
         return None
 
-    def reply_event(self, kind: str, target: str, payload: bytes | None) -> ev.Event | None:
-        """The event of one reply to our `kind` query of `target`, or None to drop it."""
+    def reply_event(self, kind: str, target: str, replier: str,
+                    payload: bytes | None) -> ev.Event | None:
+        """The event of one reply to our `kind` query of `target`, or None to drop it.
+
+        `replier` is the id in the reply's key: a UAV answers for itself only.
+        """
         if kind == "plan":
             pm = self.decode(payload, PlanMsg)
-            if pm is not None:
+            if pm is not None and self.owned(pm.proposer, replier):
                 return ev.PlanReceived(pm.plan, pm.proposer)
         elif kind == "state":
             sr = self.decode(payload, StateReply)
-            if sr is not None:
+            if sr is not None and self.owned(sr.sender, replier):
                 return ev.StateReceived(sr.state, sr.sender, sr.digest)
         elif kind == "field":
             fr = self.decode(payload, FieldReply)
@@ -85,7 +89,6 @@ class Decoder:
             if ack is not None and ack.sensor == target:
                 return ev.DataAcked(target, ack.upto)
         return None
-
 
     def query_event(self, kind: str, handle: object, payload: bytes | None) -> ev.Event | None:
         """The event of a query reaching our `kind` queryable ("plan" or "state"), or None."""
@@ -101,7 +104,7 @@ class Decoder:
 
 def _ops_event(op: OpsCommand) -> ev.OpsReceived:
     if op.action == "add_sensors":
-        return ev.OpsReceived(add=tuple((s.id, s.x, s.y) for s in op.sensors))
+        return ev.OpsReceived(op.op, op.time_ms, add=tuple((s.id, s.x, s.y) for s in op.sensors))
     if op.action == "remove_sensors":
-        return ev.OpsReceived(remove=op.ids)
-    return ev.OpsReceived(home=(op.uav,) if op.uav else ())
+        return ev.OpsReceived(op.op, op.time_ms, remove=op.ids)
+    return ev.OpsReceived(op.op, op.time_ms, home=(op.uav,) if op.uav else ())

@@ -9,12 +9,16 @@ the plan order (DESIGN.md 4), and the anti-entropy queries.
 from __future__ import annotations
 
 from dataclasses import replace
+from types import MappingProxyType
 from typing import Any, assert_never
 
 from agent import events as ev
+from agent.admission import admit
+from agent.budget import Budgets
 from agent.config import AgentConfig
 from agent.membership import Membership
 from agent.servicing import Servicing
+from agent.verify import Limits, judge, mismatch
 from shared_state.exceptions import Exceptions, exceptions
 from shared_state.merge import apply, apply_all, merge, ops_records
 from shared_state.model import (
@@ -27,9 +31,12 @@ from shared_state.model import (
     tick,
 )
 from shared_state.plan import MAX_EPOCH, PlanRecord, epoch_admissible
-from shared_state.sync import delta_since, drop_future, latest_stamp, state_digest, version_vector
+from shared_state.sync import delta_since, latest_stamp, state_digest, version_vector
 
-REPLAN, STATUS = "replan", "status"
+EMPTY_ROWS: Any = FleetState().uavs
+REPLAN, STATUS, STATUS_SOON = "replan", "status", "status_soon"
+MAX_CANDIDATES = 16  # plans held while our view catches up (the highest are kept)
+MAX_OPS_SEEN = 4096  # operator op ids remembered (a replay of one of them is refused)
 Effects = list[ev.Effect]
 
 
@@ -64,18 +71,38 @@ class Node:
         self.changed_at = 0.0  # when the view, the sensors or the adopted plan last changed
         self.replan_at: float | None = None
         self.retry_at = 0.0  # after a failed replan, not again before this (no busy loop)
-        self.job: ev.Job | None = None  # the replan in flight on the worker, if any
+        self.job: ev.Job | None = None  # the planner job in flight on the worker, if any
         self._job_key: Any = None  # what the job was made from (see _inputs_key)
+        self.own_job: ev.Job | None = None  # the job `own` answered
         self._tickets = 0
         self.last_query: dict[tuple[str, str], float] = {}
         self.counters: dict[str, int] = {"replans": 0, "adopted": 0}
+        # ---- checking others' plans (agent/verify.py) ----
+        self.limits = Limits(cfg.plan_cost_bound)
+        self.candidates: dict[str, tuple[PlanRecord, str, float]] = {}  # digest -> plan
+        self.own: PlanRecord | None = None  # our planner's answer for _own_key's inputs
+        self._own_key: Any = None
+        self.publish_own = False  # the replan timer fired: our own answer is to go out
+        self.outbid = -1  # the highest epoch of a plan we refused since our last adoption
+        self.penalty: dict[str, float] = {}  # proposer -> its plans are ignored until then
+        self.peer_epochs: dict[str, int] = {}  # the epoch each peer's last status reported
+        self.plan_budget = Budgets(cfg.plan_rate_hz, cfg.plan_burst)
+        self.writers = Budgets(cfg.sensor_write_rate_hz, cfg.sensor_write_burst)
+        self.ops_seen: dict[str, None] = {}  # insertion-ordered: the oldest is forgotten first
+        self.last_status_at = float("-inf")
+        self._resolved_key: Any = None  # the inputs the held plans were last decided on
 
     # ---- derived view ------------------------------------------------------------------
 
     def state_digest(self) -> str:
-        """The digest of our replicated view (cached until the view changes)."""
+        """The digest of our sensor registry (cached until it changes).
+
+        UAV rows are each written and sent by their owner only (agent/admission.py), so two
+        agents may hold different UAV rows for a while: the digest that drives anti-entropy
+        covers the sensors, which every agent must agree on to plan alike.
+        """
         if self._digest is None:
-            self._digest = state_digest(self.state)
+            self._digest = state_digest(FleetState.trusted(self.state.sensors, EMPTY_ROWS))
         return self._digest
 
     def plan_key(self) -> ev.PlanKey | None:
@@ -155,8 +182,13 @@ class Node:
             case ev.PlanQueried(handle):
                 return [ev.ReplyPlan(handle, self.adopted)]
             case ev.StateQueried(handle, vv):
-                delta = self.state if vv is None else delta_since(self.state, vv)
-                return [ev.ReplyState(handle, delta, len(delta) == len(self.state),
+                # our sensor rows (all, or those newer than the asker's vector) and our own
+                # UAV row: nobody takes a UAV's row from anyone but that UAV
+                mine = FleetState.trusted(self.state.sensors,
+                                          MappingProxyType({self.me: self.state.uavs[self.me]}))
+                delta = mine if vv is None else delta_since(mine, vv)
+                return [ev.ReplyState(handle, delta,
+                                      len(delta.sensors) == len(self.state.sensors),
                                       self.state_digest())]
             case _:
                 assert_never(e)
@@ -164,7 +196,7 @@ class Node:
     # ---- membership and replication ----------------------------------------------------
 
     def _started(self, now: float) -> Effects:
-        self.started_at = self.changed_at = now
+        self.started_at = self.changed_at = self.last_status_at = now
         return [
             ev.QueryPlans("*"),
             ev.QueryState("*", None),  # a joiner asks for the full state at once
@@ -175,9 +207,11 @@ class Node:
         ]
 
     def _status(self, e: ev.StatusReceived, now: float) -> Effects:
-        if e.uav == self.me:
+        if e.uav == self.me or not self.members.heard(e.uav, e.incarnation,
+                                                      e.state == "leaving", now):
             return []
-        self.members.heard(e.uav, e.state == "leaving", now)
+        if e.plan is not None:
+            self.peer_epochs[e.uav] = e.plan[0]
         out: Effects = []
         mine = self.plan_key()
         if e.plan is not None and (mine is None or e.plan > mine):
@@ -190,8 +224,12 @@ class Node:
 
     def _state_received(self, e: ev.StateReceived, now: float) -> Effects:
         now_ms = max(0, int(now * 1000))
-        # rows stamped far in the future would beat every honest write (PROTOCOL.md 5)
-        delta = drop_future(e.state, now_ms)
+        # rows stamped far in the future would beat every honest write (PROTOCOL.md 5), a
+        # UAV row is taken from its owner only, and one writer changes only so many rows
+        got = admit(self.state, e.state, e.source, now_ms, self.writers, now)
+        if got.refused:
+            self.counters["rows_refused"] = self.counters.get("rows_refused", 0) + got.refused
+        delta = got.delta
         merged = merge(self.state, delta)
         if merged != self.state:
             for u, rec in delta.uavs.items():
@@ -212,14 +250,26 @@ class Node:
         if name == STATUS:
             if self.leaving:
                 return []
+            self.last_status_at = now
             return [ev.PublishStatus(),
                     ev.SetTimer(STATUS, now + self.cfg.status_interval_s)]
+        if name == STATUS_SOON:
+            self.last_status_at = now
+            return [ev.PublishStatus()]
         if name == REPLAN and self.replan_at is not None and now >= self.replan_at - 1e-6:
             self.replan_at = None
             return self._replan(now)
         return []
 
     def _ops(self, e: ev.OpsReceived, now: float) -> Effects:
+        age_s = abs(now - e.time_ms / 1000.0)
+        if e.op in self.ops_seen or age_s > self.cfg.ops_max_age_s:
+            n = self.counters["ops_refused"] = self.counters.get("ops_refused", 0) + 1
+            why = "repeated" if e.op in self.ops_seen else f"{age_s:.0f} s from our clock"
+            return [ev.Record("ops_refused", {"op": e.op, "why": why})] if n <= 100 else []
+        self.ops_seen[e.op] = None
+        while len(self.ops_seen) > MAX_OPS_SEEN:
+            del self.ops_seen[next(iter(self.ops_seen))]
         out: Effects = []
         if e.add or e.remove:
             self.clock = tick(self.clock, max(0, int(now * 1000)))
@@ -254,6 +304,7 @@ class Node:
         own = self.state.uavs[self.me]
         rec = replace(own, status="leaving", seq=own.seq + 1, time_ms=max(0, int(now * 1000)))
         self._set_state(apply(self.state, rec))
+        self.last_status_at = now
         return [ev.PublishGossip(FleetState({}, {self.me: rec})),
                 *self.servicing.follow((), ()), ev.PublishStatus(),
                 ev.Record("leave", {"reason": reason}), ev.Log(f"leaving: {reason}"),
@@ -275,27 +326,91 @@ class Node:
         mine = self.plan_key()
         if mine is not None and plan.key <= mine:
             return []
-        if not epoch_admissible(self.adopted, plan):
-            # an epoch far above ours would use up the epoch space (PROTOCOL.md 6)
-            n = self.counters["refused"] = self.counters.get("refused", 0) + 1
-            if n <= 10 or n % 1000 == 0:
-                return [ev.Record("plan_refused", {"from": source, "epoch": plan.epoch,
-                                                   "why": "epoch jump", "refused": n})]
+        if plan.digest in self.candidates:
             return []
-        return self._adopt(plan, now, f"from {source}")
+        if self.penalty.get(source, float("-inf")) > now:
+            return self._count("plans_ignored")
+        if not self.plan_budget.take(source, now):
+            return self._count("plans_flood")
+        if not epoch_admissible(self.adopted, plan, self._anchor()):
+            # an epoch far above ours would use up the epoch space (PROTOCOL.md 6)
+            return self._refused(plan, source, "epoch jump", now)
+        self.candidates[plan.digest] = (plan, source, now)
+        if len(self.candidates) > MAX_CANDIDATES:
+            lowest = min(self.candidates, key=lambda d: self.candidates[d][0].key)
+            del self.candidates[lowest]
+        return self._resolve(now)
+
+    def _anchor(self) -> int:
+        """Without a plan of our own, the lowest epoch our live peers report adopting."""
+        epochs = [self.peer_epochs[u] for u in self.view if u in self.peer_epochs]
+        return min(epochs, default=0)
+
+    def _count(self, name: str) -> Effects:
+        self.counters[name] = self.counters.get(name, 0) + 1
+        return []
+
+    def _refused(self, plan: PlanRecord, source: str, why: str, now: float,
+                 blame: bool = False, ratio: float | None = None) -> Effects:
+        n = self.counters["refused"] = self.counters.get("refused", 0) + 1
+        if blame:
+            self.penalty[source] = now + self.cfg.penalty_s
+        self.outbid = max(self.outbid, plan.epoch)
+        if n > 10 and n % 100:  # a record for the first few, then one per hundred
+            return []
+        fields: dict[str, Any] = {"from": source, "epoch": plan.epoch, "digest": plan.digest,
+                                  "why": why, "refused": n, "ignored_s": self.cfg.penalty_s
+                                  if blame else 0.0}
+        if ratio is not None:
+            fields["cost_ratio"] = round(ratio, 6)
+        return [ev.Record("plan_refused", fields), ev.Log(f"refused a plan of {source}: {why}")]
+
+    def _reference(self) -> PlanRecord | None:
+        """The plan we would hold for our view now: the adopted one when nothing changed,
+        else our planner's answer for these inputs (None: not computed yet)."""
+        if self.adopted is not None and not self.pending():
+            return self.adopted
+        if self.own is not None and self._current(self._own_key, self.own_job):
+            return self.own
+        return None
+
+    def _resolve(self, now: float) -> Effects:
+        """Decide on the plans held: adopt the highest one we could have computed ourselves,
+        refuse the ones that we provably could not, let the others wait for our view."""
+        out: Effects = []
+        for digest in sorted(self.candidates, key=lambda d: self.candidates[d][0].key,
+                             reverse=True):
+            plan, source, at = self.candidates[digest]
+            mine = self.plan_key()
+            if (mine is not None and plan.key <= mine) or now - at > self.cfg.candidate_ttl_s:
+                del self.candidates[digest]
+                continue
+            if mismatch(plan, self.sensors(), self.view, self.cfg.exponent) is not None:
+                continue  # maybe an honest peer a moment ahead of us: wait for our view
+            reference = self._reference()
+            if reference is None:
+                return out + self._compute(now)  # then decide, once our own answer is in
+            del self.candidates[digest]
+            verdict = judge(plan, reference, self.adopted, self.limits)
+            if verdict.adopt:
+                return out + self._adopt(plan, now, f"from {source} ({verdict.rule})")
+            out += self._refused(plan, source, verdict.rule, now, verdict.blame, verdict.ratio)
+        return out
 
     def _adopt(self, plan: PlanRecord, now: float, why: str) -> Effects:
-        before = self.adopted.uavs() if self.adopted is not None else ()
         previous = self.plan_key()
         self.adopted = plan
         self.changed_at = now
         self.counters["adopted"] += 1
-        self.members.planned(plan.uavs(), before, now)
+        self.outbid, self.publish_own = -1, False
+        for d in [d for d, c in self.candidates.items() if c[0].key <= plan.key]:
+            del self.candidates[d]
+        self.members.planned(plan.uavs(), now)
         mine = next((p.sensors for p in plan.paths if p.uav == self.me), ())
         known = [s for s in mine if s in self.state.sensors]
         coords = [(self.state.sensors[s].x, self.state.sensors[s].y) for s in known]
         fly = [] if self.leaving else self.servicing.follow(known, coords)
-        return [ev.Adopt(plan, previous), *fly, ev.PublishStatus(),
+        return [ev.Adopt(plan, previous), *fly, *self._status_soon(now),
                 ev.Record("adopt", {"epoch": plan.epoch, "digest": plan.digest,
                                     "previous": list(previous) if previous else None,
                                     "covers": sum(len(p.sensors) for p in plan.paths),
@@ -313,36 +428,41 @@ class Node:
             self.changed_at = now
         if self.started_at is None or self.leaving:
             return []
-        if not self.pending():
+        out: Effects = []
+        if self.candidates and self._resolved_key != self._inputs_key():
+            self._resolved_key = self._inputs_key()  # the view moved: a held plan may fit now
+            out += self._resolve(now)
+        if not self._needs_plan():
             self.replan_at = None
-            return []
+            return out
         if self.job is not None and self._job_key == self._inputs_key():
-            return []  # its answer is on the way
+            return out  # its answer is on the way
         wait = self.cfg.initial_settle_s if self.adopted is None else self.cfg.settle_s
         start = max(self.changed_at, self.started_at) if self.adopted is None else self.changed_at
         at = max(start + wait + self._rank() * self.cfg.rank_delay_s, self.retry_at)
         if self.replan_at is not None and abs(self.replan_at - at) < 1e-9:
-            return []
+            return out
         self.replan_at = at
-        return [ev.SetTimer(REPLAN, at)]
+        return [*out, ev.SetTimer(REPLAN, at)]
 
     def _inputs_key(self) -> tuple[int, tuple[str, ...], ev.PlanKey | None]:
         # cheap: any state change moves it (a UAV row too); _current then compares exactly
         return (self._version, self.view, self.plan_key())
 
-    def _current(self, job: ev.Job) -> bool:
-        """Whether `job` was made from what we hold now (else its answer is stale)."""
-        if self._job_key == self._inputs_key():
+    def _current(self, key: Any, job: ev.Job | None) -> bool:
+        """Whether `job` (made when the inputs key was `key`) was made from what we hold now."""
+        if job is None:
+            return False
+        if key == self._inputs_key():
             return True
         parent = job.parent.key if job.parent is not None else None
         return parent == self.plan_key() and job.uavs == self.view \
             and job.sensors == self.sensors()
 
-    def _replan(self, now: float) -> Effects:
-        if not self.pending() or not self.view:
-            return []
+    def _compute(self, now: float) -> Effects:
+        """Ask the worker for our own plan of the current inputs (once per inputs)."""
         if self.job is not None and self._job_key == self._inputs_key():
-            return []  # the same replan is already on the worker
+            return []  # the same job is already on the worker
         if self.adopted is not None and self.adopted.epoch + 1 >= MAX_EPOCH:
             self.retry_at = now + 1.0
             return [ev.Record("plan_error", {"error": "epoch space used up"})]
@@ -350,6 +470,20 @@ class Node:
         self.job = ev.Job(self._tickets, self.adopted, self.sensors(), self.view)
         self._job_key = self._inputs_key()
         return [ev.Compute(self.job)]
+
+    def _needs_plan(self) -> bool:
+        """Our view differs from the adopted plan, or we refused a plan above ours that an
+        honest peer may hold (then ours must go out above it, or the fleet stays split)."""
+        held = self.adopted.epoch if self.adopted is not None else -1
+        return bool(self.pending()) or self.outbid >= held
+
+    def _replan(self, now: float) -> Effects:
+        if not self._needs_plan() or not self.view:
+            return []
+        self.publish_own = True
+        if self._reference() is not None:
+            return self._publish_own(now)
+        return self._compute(now)
 
     def _computed(self, e: ev.PlanComputed, now: float) -> Effects:
         job = self.job
@@ -360,12 +494,38 @@ class Node:
             self.counters["plan_errors"] = self.counters.get("plan_errors", 0) + 1
             self.retry_at = now + 1.0
             return [ev.Log(f"cannot plan: {e.error}"), ev.Record("plan_error", {"error": e.error})]
-        if not self._current(job) or self.leaving:
+        if not self._current(self._job_key, job) or self.leaving:
             return [ev.Record("plan_stale", {"epoch": e.plan.epoch})]  # _check plans again
+        self.own, self._own_key, self.own_job = e.plan, self._job_key, job
+        out = self._resolve(now)  # a peer's plan may have waited for ours
+        if self.publish_own and self._needs_plan():
+            out += self._publish_own(now)
+        return out
+
+    def _publish_own(self, now: float) -> Effects:
+        """Adopt our own plan and publish it, above any plan we refused meanwhile."""
+        plan = self._reference()
+        if plan is None:
+            return []
+        if plan is self.adopted:  # nothing changed here: the same paths, one epoch on
+            plan = plan.with_epoch(plan.epoch + 1, plan.digest)
+        if self.outbid >= plan.epoch:
+            # an honest peer may hold the refused plan: ours must win the plan order
+            if self.outbid + 1 >= MAX_EPOCH:
+                return [ev.Record("plan_error", {"error": "epoch space used up"})]
+            plan = plan.with_epoch(self.outbid + 1, plan.parent)
         self.counters["replans"] += 1
-        note = ev.Record("replan", {"epoch": e.plan.epoch, "digest": e.plan.digest,
+        note = ev.Record("replan", {"epoch": plan.epoch, "digest": plan.digest,
                                     "exceptions": _exc_map(self.pending())})
-        return [note, *self._adopt(e.plan, now, "own replan"), ev.PublishPlan(e.plan)]
+        return [note, *self._adopt(plan, now, "own replan"), ev.PublishPlan(plan)]
+
+    def _status_soon(self, now: float) -> Effects:
+        """A status now, or at most status_min_gap_s after the last one (a flood of plans
+        adopted one after another costs one status per gap, not one each)."""
+        if now >= self.last_status_at + self.cfg.status_min_gap_s - 1e-9:
+            self.last_status_at = now
+            return [ev.PublishStatus()]
+        return [ev.SetTimer(STATUS_SOON, self.last_status_at + self.cfg.status_min_gap_s)]
 
 
 def _exc_map(exc: Exceptions, cap: int = 50) -> dict[str, Any]:

@@ -292,7 +292,7 @@ class Runtime:
                 self.dispatch(ev.FieldSilent(target))
             return
         self.queries[r.tag] = (kind, target, True)
-        event = self.decoder.reply_event(kind, target, r.payload)
+        event = self.decoder.reply_event(kind, target, self.keys.split(r.key)[1], r.payload)
         if event is not None:
             self.dispatch(event)
 

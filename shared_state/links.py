@@ -89,21 +89,25 @@ class SensorSpec:
 
 @dataclass(frozen=True, slots=True)
 class OpsCommand(Message):
-    """An operator command (`ops/**`). Fields: op (a unique id), action, sensors, ids, uav.
+    """An operator command (`ops/**`). Fields: op (a unique id), action, sensors, ids, uav,
+    time_ms (the operator's clock when sent: receivers refuse stale or future commands).
 
     "add_sensors" uses `sensors` only, "remove_sensors" `ids` only, "go_home" `uav` only;
-    the unused fields are empty / None. Ids are unique and sorted.
+    the unused fields are empty / None. Ids are unique and sorted. Version 2 (version 1
+    had no time_ms, so a replayed command could never be told from a fresh one).
     """
 
     KIND: ClassVar[str] = "ops"
+    VERSION: ClassVar[int] = 2
     MAX_BYTES: ClassVar[int] = 4 * MIB
-    FIELDS: ClassVar[tuple[str, ...]] = ("op", "action", "sensors", "ids", "uav")
+    FIELDS: ClassVar[tuple[str, ...]] = ("op", "action", "sensors", "ids", "uav", "time_ms")
 
     op: str
     action: str
     sensors: tuple[SensorSpec, ...] = ()
     ids: tuple[str, ...] = ()
     uav: str | None = None
+    time_ms: int = 0
 
     def __post_init__(self) -> None:
         check_id(self.op, "op")
@@ -120,15 +124,16 @@ class OpsCommand(Message):
                 "go_home": self.uav is not None}
         if not used[self.action] or sum(used.values()) != 1:
             raise ValueError(f"Expected only the field of action {self.action!r} set, got {used}")
+        check_int(self.time_ms, "time_ms", 0, MAX_TIME_MS)
 
     def to_map(self) -> dict[str, Any]:
         return {"op": self.op, "action": self.action,
                 "sensors": [s.to_row() for s in self.sensors], "ids": list(self.ids),
-                "uav": self.uav}
+                "uav": self.uav, "time_ms": self.time_ms}
 
     @classmethod
     def from_map(cls, m: Mapping[str, Any]) -> OpsCommand:
-        return cls(m["op"], m["action"], m["sensors"], m["ids"], m["uav"])
+        return cls(m["op"], m["action"], m["sensors"], m["ids"], m["uav"], m["time_ms"])
 
 
 @dataclass(frozen=True, slots=True)

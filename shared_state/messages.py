@@ -41,10 +41,11 @@ def _exact_keys(m: Any, keys: tuple[str, ...], name: str) -> Mapping[str, Any]:
 
 
 class Message:
-    """Base of every wire message: `KIND` is its "k", `MAX_BYTES` its payload cap."""
+    """Base of every wire message: `KIND` is its "k", `VERSION` its "v", `MAX_BYTES` its cap."""
 
     __slots__ = ()
     KIND: ClassVar[str]
+    VERSION: ClassVar[int] = 1
     MAX_BYTES: ClassVar[int]
     FIELDS: ClassVar[tuple[str, ...]]
 

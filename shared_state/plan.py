@@ -89,16 +89,16 @@ class PlanRecord:
         return replace(self, epoch=epoch, parent=parent, digest="")
 
 
-def epoch_admissible(held: PlanRecord | None, incoming: PlanRecord) -> bool:
+def epoch_admissible(held: PlanRecord | None, incoming: PlanRecord, anchor: int = 0) -> bool:
     """Whether a receiver holding `held` may adopt a plan at `incoming`'s epoch.
 
-    At most MAX_EPOCH_STEP above the held plan; without one, EPOCH_HEADROOM below the end.
-    The bound keeps the epoch space from being used up by one message (a plan at 2**62 - 1
-    would leave no epoch for the next replan); it says nothing of the plan's contents.
+    At most MAX_EPOCH_STEP above the held plan or, holding none, above `anchor` (the lowest
+    epoch its peers report): one message cannot use up the epoch space (a plan at 2**62 - 1
+    would leave no epoch for the next replan), nor carry a joiner away from the fleet's
+    epochs. It says nothing of the plan's contents.
     """
-    if held is None:
-        return incoming.epoch < MAX_EPOCH - EPOCH_HEADROOM
-    return incoming.epoch <= held.epoch + MAX_EPOCH_STEP
+    base = held.epoch if held is not None else anchor
+    return incoming.epoch <= base + MAX_EPOCH_STEP and incoming.epoch < MAX_EPOCH - EPOCH_HEADROOM
 
 
 def newer(a: PlanRecord | None, b: PlanRecord | None) -> PlanRecord | None:

@@ -24,8 +24,9 @@ MESSAGE_TYPES: tuple[type[Message], ...] = (
     Beacon, DataMsg, DataAck, SimControl)
 KINDS: dict[str, type[Message]] = {t.KIND: t for t in MESSAGE_TYPES}
 
-WIRE_VERSION = 1  # append-only: new kinds or versions are added, never changed in place
-VERSIONS = frozenset({1})  # versions this decoder understands; others raise DecodeError
+# Each kind has one schema version ("v"): append-only, a changed field set gets a new one and
+# the old is never changed in place. A payload of another version is a DecodeError.
+VERSIONS: dict[str, int] = {t.KIND: t.VERSION for t in MESSAGE_TYPES}
 MAX_PAYLOAD = max(t.MAX_BYTES for t in KINDS.values())
 # Containers nest at most 5 deep in any valid payload (a plan message > its plan > paths >
 # a path > its sensor ids); deeper input is refused before any validator walks it.
@@ -43,7 +44,7 @@ def encode(msg: Message) -> bytes:
     if not isinstance(msg, Message):
         raise ValueError(f"Expected a wire message, got {type(msg).__name__}")
     body = msg.to_map()
-    body["v"] = WIRE_VERSION
+    body["v"] = msg.VERSION
     body["k"] = msg.KIND
     data = canonical_bytes(body)
     if len(data) > msg.MAX_BYTES:
@@ -93,13 +94,13 @@ def _build(obj: Any, expected: type[Message] | None, size: int) -> Message:
     if not isinstance(obj, dict):
         raise DecodeError(f"Expected a msgpack map, got {type(obj).__name__}")
     v, k = obj.get("v"), obj.get("k")
-    if isinstance(v, bool) or not isinstance(v, int) or v not in VERSIONS:
-        raise DecodeError(f"Expected a known version in {sorted(VERSIONS)}, got {brief(v)}")
     cls = KINDS.get(k) if isinstance(k, str) else None
     if cls is None:
         raise DecodeError(f"Expected a known kind, got {brief(k)}")
     if expected is not None and cls is not expected:
         raise DecodeError(f"Expected kind {expected.KIND!r}, got {brief(k)}")
+    if isinstance(v, bool) or not isinstance(v, int) or v != cls.VERSION:
+        raise DecodeError(f"Expected {k} version {cls.VERSION}, got {brief(v)}")
     if size > cls.MAX_BYTES:
         raise DecodeError(f"Expected a {k} payload <= {cls.MAX_BYTES} bytes, got {size}")
     fields = {key: val for key, val in obj.items() if key not in ("v", "k")}

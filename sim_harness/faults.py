@@ -73,6 +73,7 @@ class FaultInjector:
                 if obs is not None:
                     obs.send({"cmd": "ops", "uav": a.uav, "msg": {
                         "op": f"home-{a.uav}-{int(now * 1000)}", "action": "go_home",
+                        "time_ms": int(now * 1000),
                         "uav": a.uav}})
                 a.live = False
                 self.run.note("uav_down", uav=a.uav, how="leave")

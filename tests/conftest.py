@@ -15,6 +15,11 @@ MTSP_REFERENCE = DATA / "mtsp_reference"
 FIELD124 = REPO / "sim_harness" / "data" / "field124.csv"
 
 
+def now_ms() -> int:
+    """The wall clock in ms: operator commands carry it (agents refuse stale ones)."""
+    return int(time.time() * 1000)
+
+
 def wait_until(predicate: Callable[[], bool], timeout_s: float, what: str, poll_s: float = 0.02) -> None:
     """Poll `predicate` until it is true; fail the test naming `what` was awaited, never sleep blindly."""
     deadline = time.monotonic() + timeout_s

@@ -67,8 +67,13 @@ class Cluster:
                     self.at(self.now + 0.8, b, ev.UavLost(a))
 
     def heal(self) -> None:
-        """Restore every link: tokens reappear on both sides."""
+        """Restore every link: tokens reappear on both sides (a lease expiry still on its
+        way is void: zenoh re-declares the tokens of a link after it, never before)."""
         pairs = sorted(tuple(sorted(p)) for p in self.cut)
+        healed = {frozenset(p) for p in pairs}
+        self.queue = [q for q in self.queue if not (
+            isinstance(q[3], ev.UavLost) and frozenset((q[2], q[3].uav)) in healed)]
+        heapq.heapify(self.queue)
         self.cut.clear()
         for a, b in pairs:
             if a in self.nodes and b in self.nodes:
@@ -98,7 +103,8 @@ class Cluster:
     def _effect(self, src: str, node: Node, e: ev.Effect) -> None:
         if isinstance(e, ev.PublishStatus):
             v = node.status_view()
-            self._broadcast(src, ev.StatusReceived(src, v.state, v.plan, v.state_digest))
+            self._broadcast(src, ev.StatusReceived(src, node.incarnation, v.state, v.plan,
+                                                   v.state_digest))
         elif isinstance(e, ev.PublishPlan):
             self._broadcast(src, ev.PlanReceived(e.plan, src))
         elif isinstance(e, ev.PublishGossip):
@@ -122,6 +128,11 @@ class Cluster:
                             ev.StateReceived(delta, t, peer.state_digest()))
         elif isinstance(e, ev.Leave):
             self.kill(src)
+
+    def ops(self, target: str, **what: object) -> None:
+        """An operator command to `target` now (a fresh op id, our clock as its time)."""
+        op = f"op-{next(self.seq)}"
+        self.at(self.now, target, ev.OpsReceived(op, int(self.now * 1000), **what))  # type: ignore[arg-type]
 
     def plan_keys(self) -> set[tuple[int, str] | None]:
         return {n.plan_key() for n in self.nodes.values()}

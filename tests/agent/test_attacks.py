@@ -16,7 +16,7 @@ from shared_state.messages import Gossip, Message, PlanMsg, StateQuery, StateRep
 from shared_state.model import FleetState
 from shared_state.plan import MAX_EPOCH
 from tests.agent.conftest import converged, observe
-from tests.conftest import wait_until
+from tests.conftest import now_ms, wait_until
 
 pytestmark = pytest.mark.integration
 MAX_GAP_S = 2.0  # the longest silence between two statuses of a UAV under attack
@@ -62,7 +62,7 @@ def test_deeply_nested_messages_on_every_key_kill_nobody(fleet: Fleet,
         assert st0 is not None
         attacks = [("status", st0, "uav"), ("plan", PlanMsg("uav-0", plan), "proposer"),
                    ("gossip", Gossip("uav-0", FleetState()), "sender"),
-                   ("ops", OpsCommand("op-1", "remove_sensors", ids=("s000",)), "op")]
+                   ("ops", OpsCommand("op-1", "remove_sensors", ids=("s000",), time_ms=now_ms()), "op")]
         for u in live:
             for key, msg, field in attacks:
                 obs.put_raw(f"{key}/{u}", deep(msg, field))

@@ -16,7 +16,7 @@ from shared_state import wire
 from shared_state.links import OpsCommand, SensorSpec, SimControl
 from shared_state.messages import PlanMsg
 from tests.agent.conftest import converged, observe
-from tests.conftest import FIELD124, wait_until
+from tests.conftest import FIELD124, now_ms, wait_until
 
 pytestmark = pytest.mark.integration
 
@@ -70,12 +70,12 @@ def test_ops_add_and_remove_sensors(fleet: Fleet, field124_ids: list[str]) -> No
     with observe(fleet) as obs:
         converged(obs, fleet.live(), field124_ids, 30.0)
         t = time.monotonic()
-        obs.ops(OpsCommand("op1", "add_sensors", (SensorSpec("n1", 100.0, 200.0),
-                                                  SensorSpec("n2", 5000.0, 5000.0))))
+        obs.ops(OpsCommand("op1", "add_sensors", time_ms=now_ms(), sensors=(
+            SensorSpec("n1", 100.0, 200.0), SensorSpec("n2", 5000.0, 5000.0))))
         added = [*field124_ids, "n1", "n2"]
         converged(obs, fleet.live(), added, 10.0, t, "ops add (exception 4)")
         t = time.monotonic()
-        obs.ops(OpsCommand("op2", "remove_sensors", ids=("n1", "s000", "s001")))
+        obs.ops(OpsCommand("op2", "remove_sensors", ids=("n1", "s000", "s001"), time_ms=now_ms()))
         left = [s for s in added if s not in ("n1", "s000", "s001")]
         converged(obs, fleet.live(), left, 10.0, t, "ops remove (exception 3)")
         states = obs.states()
@@ -87,7 +87,7 @@ def test_ops_go_home_is_a_graceful_leave(fleet: Fleet, field124_ids: list[str]) 
     with observe(fleet) as obs:
         converged(obs, fleet.live(), field124_ids, 30.0)
         t = time.monotonic()
-        obs.ops(OpsCommand("op3", "go_home", uav="uav-2"))
+        obs.ops(OpsCommand("op3", "go_home", uav="uav-2", time_ms=now_ms()))
         converged(obs, ["uav-0", "uav-1"], field124_ids, 5.0, t, "go home")
         wait_until(lambda: not fleet.agents["uav-2"].alive(), 5.0, "uav-2 exits after leaving")
         assert fleet.agents["uav-2"].proc.returncode == 0
@@ -108,7 +108,7 @@ def test_two_exceptions_at_once_seen_by_different_agents(
                                    sim_fleet.agents[u].history_lines())
                                for u in ("uav-1", "uav-3", "uav-4")), 5.0, "filters applied")
         t = time.monotonic()
-        obs.ops(OpsCommand("op4", "add_sensors", (SensorSpec("z1", 3000.0, 3000.0),)))
+        obs.ops(OpsCommand("op4", "add_sensors", (SensorSpec("z1", 3000.0, 3000.0),), time_ms=now_ms()))
         sim_fleet.kill("uav-2")
         survivors = [u for u in sim_fleet.live() if u != "uav-2"]
         plan = converged(obs, survivors, [*field124_ids, "z1"], 15.0, t, "both exceptions")

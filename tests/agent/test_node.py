@@ -21,6 +21,15 @@ FIELD = {f"s{i:02d}": (float((i * 37) % 100) * 10.0, float((i * 61) % 100) * 10.
 PLANNER = PaperPlanner()
 
 
+def step(n: Node, event: ev.Event, now: float) -> list[ev.Effect]:
+    """`n.handle(event, now)`, with every planner job answered at once (like a fast worker)."""
+    out = n.handle(event, now)
+    for e in list(out):
+        if isinstance(e, ev.Compute):
+            out += step(n, compute(PLANNER, e.job), now)
+    return out
+
+
 def settled(c: Cluster) -> None:
     """Every live node holds one plan that matches its view of sensors and UAVs."""
     keys = c.plan_keys()
@@ -69,20 +78,20 @@ def test_replan_timer_is_settle_plus_rank_delay() -> None:
     n = Node("uav-2", FAST, initial_state(FIELD), incarnation=1)
     n.handle(ev.Started(), 10.0)
     for u in ("uav-0", "uav-1"):
-        n.handle(ev.UavAlive(u), 10.0)
-        n.handle(ev.StatusReceived(u, "active", None, n.state_digest()), 10.0)
+        step(n, ev.UavAlive(u), 10.0)
+        step(n, ev.StatusReceived(u, 1, "active", None, n.state_digest()), 10.0)
     plan = PLANNER.first(FIELD, ["uav-0", "uav-1", "uav-2"])
-    n.handle(ev.PlanReceived(plan, "uav-0"), 10.1)
+    step(n, ev.PlanReceived(plan, "uav-0"), 10.1)
     assert n.replan_at is None
-    out = n.handle(ev.UavLost("uav-0"), 11.0)
+    out = step(n, ev.UavLost("uav-0"), 11.0)
     timers = [e for e in out if isinstance(e, ev.SetTimer) and e.name == REPLAN]
     # rank of uav-2 among the live (uav-1, uav-2) is 1
     assert timers and timers[0].at_s == pytest.approx(11.0 + FAST.settle_s + FAST.rank_delay_s)
     # a newer plan that matches the view cancels the pending replan
     child = PLANNER.adapt(plan, FIELD, ["uav-1", "uav-2"])
-    n.handle(ev.PlanReceived(child, "uav-1"), 11.01)
+    step(n, ev.PlanReceived(child, "uav-1"), 11.01)
     assert n.replan_at is None and n.plan_key() == child.key
-    assert n.handle(ev.TimerFired(REPLAN), 12.0) == []
+    assert step(n, ev.TimerFired(REPLAN), 12.0) == []
 
 
 def test_adopts_only_higher_plans() -> None:
@@ -90,28 +99,51 @@ def test_adopts_only_higher_plans() -> None:
     n.handle(ev.Started(), 0.0)
     a = PLANNER.first(FIELD, ["uav-0"])
     b = PLANNER.adapt(a, FIELD, ["uav-0", "uav-1"])
-    n.handle(ev.PlanReceived(b, "x"), 1.0)
-    out = n.handle(ev.PlanReceived(a, "x"), 1.1)
+    step(n, ev.UavAlive("uav-1"), 0.5)
+    step(n, ev.StatusReceived("uav-1", 1, "active", None, n.state_digest()), 0.5)
+    step(n, ev.PlanReceived(b, "uav-1"), 1.0)
+    out = step(n, ev.PlanReceived(a, "uav-1"), 1.1)
     assert n.plan_key() == b.key and not any(isinstance(e, ev.Adopt) for e in out)
 
 
-def test_a_uav_dropped_by_an_adopted_plan_reenters_only_on_fresh_evidence() -> None:
+def join(n: Node, uav: str, now: float) -> None:
+    """`uav`'s token and one heartbeat reach `n` (a token alone makes nobody a member)."""
+    step(n, ev.UavAlive(uav), now)
+    step(n, ev.StatusReceived(uav, 1, "active", None, n.state_digest()), now)
+
+
+def test_a_plan_dropping_a_uav_we_still_see_waits_and_a_token_alone_brings_nobody_back(
+        ) -> None:
     n = Node("uav-0", FAST, initial_state(FIELD), incarnation=1)
     n.handle(ev.Started(), 0.0)
     for u in ("uav-1", "uav-2"):
-        n.handle(ev.UavAlive(u), 0.0)
+        join(n, u, 0.0)
     three = PLANNER.first(FIELD, ["uav-0", "uav-1", "uav-2"])
-    n.handle(ev.PlanReceived(three, "uav-1"), 1.0)
-    # another agent timed uav-2 out first; we still hold its token
+    step(n, ev.PlanReceived(three, "uav-1"), 1.0)
+    assert n.plan_key() == three.key
+    # another agent timed uav-2 out first; we still hold its token: not our view yet
     two = PLANNER.adapt(three, FIELD, ["uav-0", "uav-1"])
-    n.handle(ev.PlanReceived(two, "uav-1"), 1.5)
-    assert n.view == ("uav-0", "uav-1") and n.replan_at is None, "no flapping back"
-    # its token vanishes later: still nothing to do
-    n.handle(ev.UavLost("uav-2"), 1.7)
-    assert n.replan_at is None
-    # fresh evidence newer than the plan: it re-enters and we replan
-    n.handle(ev.UavAlive("uav-2"), 2.0)
+    step(n, ev.PlanReceived(two, "uav-1"), 1.5)
+    assert n.plan_key() == three.key and two.digest in n.candidates, "held, not adopted"
+    step(n, ev.UavLost("uav-2"), 1.7)  # our own DELETE: now the plan is one of our view
+    assert n.plan_key() == two.key and n.replan_at is None and not n.candidates
+    step(n, ev.UavAlive("uav-2"), 2.0)  # a token without heartbeats (an old one, a forgery)
+    assert n.view == ("uav-0", "uav-1") and n.replan_at is None
+    step(n, ev.StatusReceived("uav-2", 1, "active", None, n.state_digest()), 2.1)
     assert tuple(n.view) == ("uav-0", "uav-1", "uav-2") and n.replan_at is not None
+
+
+def test_a_heartbeat_of_an_older_life_is_ignored() -> None:
+    n = Node("uav-0", FAST, initial_state(FIELD), incarnation=1)
+    n.handle(ev.Started(), 0.0)
+    step(n, ev.UavAlive("uav-1"), 0.0)
+    step(n, ev.StatusReceived("uav-1", 200, "active", None, n.state_digest()), 0.1)
+    assert n.view == ("uav-0", "uav-1")
+    # a "leaving" status replayed from uav-1's previous life (incarnation 100)
+    step(n, ev.StatusReceived("uav-1", 100, "leaving", None, n.state_digest()), 0.2)
+    assert n.view == ("uav-0", "uav-1")
+    step(n, ev.StatusReceived("uav-1", 200, "leaving", None, n.state_digest()), 0.3)
+    assert tuple(n.view) == ("uav-0",)
 
 
 def test_a_status_saying_leaving_drops_the_uav_at_once() -> None:
@@ -119,13 +151,14 @@ def test_a_status_saying_leaving_drops_the_uav_at_once() -> None:
     leaving = c.nodes["uav-2"]
     c.run(0.0)
     n = c.nodes["uav-0"]
-    n.handle(ev.StatusReceived("uav-2", "leaving", leaving.plan_key(), n.state_digest()), c.now)
+    step(n, ev.StatusReceived("uav-2", leaving.incarnation, "leaving", leaving.plan_key(),
+                                 n.state_digest()), c.now)
     assert "uav-2" not in n.view
 
 
 def test_graceful_leave_by_ops_replans_without_waiting_for_a_lease() -> None:
     c = cluster(3)
-    c.at(c.now, "uav-1", ev.OpsReceived(home=("uav-1",)))
+    c.ops("uav-1", home=("uav-1",))
     c.run(1.0)
     assert sorted(c.nodes) == ["uav-0", "uav-2"]
     settled(c)
@@ -164,7 +197,7 @@ def flying(sensors: list[str]) -> Node:
     field = {s: FIELD[s] for s in sensors}
     n = Node("uav-0", FAST, initial_state(field), incarnation=1)
     n.handle(ev.Started(), 0.0)
-    n.handle(ev.PlanReceived(PLANNER.first(field, ["uav-0"]), "uav-9"), 0.0)
+    step(n, ev.PlanReceived(PLANNER.first(field, ["uav-0"]), "uav-9"), 0.0)
     return n
 
 
@@ -214,7 +247,7 @@ def test_a_backlog_longer_than_the_wire_cap_is_forwarded_in_batches_oldest_first
 def test_status_with_a_higher_plan_or_other_digest_triggers_rate_limited_queries() -> None:
     n = Node("uav-0", FAST, initial_state(FIELD), incarnation=1)
     n.handle(ev.Started(), 0.0)
-    st_ = ev.StatusReceived("uav-1", "active", (3, "ab" * 16), "cd" * 16)
+    st_ = ev.StatusReceived("uav-1", 1, "active", (3, "ab" * 16), "cd" * 16)
     queries = (ev.QueryPlans, ev.QueryState)
     qs = [e for e in n.handle(st_, 1.0) if isinstance(e, queries)]
     assert sorted(type(q).__name__ for q in qs) == ["QueryPlans", "QueryState"]
@@ -229,7 +262,9 @@ def test_plan_and_state_queryables_answer() -> None:
     (rp,) = n.handle(ev.PlanQueried("h"), c.now)[:1]
     assert rp == ev.ReplyPlan("h", n.adopted)
     (rs,) = n.handle(ev.StateQueried("h"), c.now)[:1]
-    assert rs == ev.ReplyState("h", n.state, True, n.state_digest())
+    assert isinstance(rs, ev.ReplyState) and rs.full and rs.digest == n.state_digest()
+    assert rs.state.sensors == n.state.sensors and list(rs.state.uavs) == ["uav-0"], \
+        "every sensor, and of the UAV rows our own only"
     (delta,) = n.handle(ev.StateQueried("h", version_vector(n.state)), c.now)[:1]
     assert isinstance(delta, ev.ReplyState) and delta.digest == n.state_digest()
 
@@ -259,10 +294,9 @@ def test_any_schedule_of_exceptions_converges_to_one_matching_plan(
             c.run(0.01)
             c.add(victim)  # the same id in a new incarnation
         elif kind == "add":
-            c.at(c.now, live[pick % len(live)],
-                 ev.OpsReceived(add=((f"n{pick}", pick * 17.0, pick * 29.0),)))
+            c.ops(live[pick % len(live)], add=((f"n{pick}", pick * 17.0, pick * 29.0),))
         elif kind == "remove":
-            c.at(c.now, live[pick % len(live)], ev.OpsReceived(remove=(f"s{pick % 24:02d}",)))
+            c.ops(live[pick % len(live)], remove=(f"s{pick % 24:02d}",))
         elif kind == "split" and len(live) > 1:
             c.heal()
             c.partition(set(live[: 1 + pick % (len(live) - 1)]))
@@ -307,6 +341,7 @@ def test_a_replan_is_computed_off_the_loop_and_a_stale_answer_is_dropped() -> No
     # the same inputs: no second job while the first is on the worker
     assert not [e for e in n.handle(ev.TimerFired(REPLAN), 5.0) if isinstance(e, ev.Compute)]
     n.handle(ev.UavAlive("uav-1"), 5.01)  # the view changed while the planner ran
+    n.handle(ev.StatusReceived("uav-1", 1, "active", None, n.state_digest()), 5.01)
     out = n.handle(compute(PLANNER, job), 5.02)
     assert n.adopted is None and not any(isinstance(e, ev.PublishPlan) for e in out)
     (job2,) = [e.job for e in n.handle(ev.TimerFired(REPLAN), n.replan_at or 9.0)
@@ -317,36 +352,42 @@ def test_a_replan_is_computed_off_the_loop_and_a_stale_answer_is_dropped() -> No
     assert n.adopted is not None and ev.PublishPlan(n.adopted) in out
 
 
-def test_a_uav_added_by_a_newer_plan_is_vouched_for_until_its_token_arrives() -> None:
+def test_a_plan_with_a_uav_we_do_not_see_yet_waits_for_its_token_and_heartbeat() -> None:
     n = Node("uav-3", FAST, initial_state(FIELD), incarnation=1)
     n.handle(ev.Started(), 0.0)
     for u in ("uav-0", "uav-1"):
-        n.handle(ev.UavAlive(u), 0.0)
+        join(n, u, 0.0)
     base = PLANNER.first(FIELD, ["uav-0", "uav-1", "uav-3"])
-    n.handle(ev.PlanReceived(base, "uav-0"), 1.0)
+    step(n, ev.PlanReceived(base, "uav-0"), 1.0)
     # uav-2 came back and reached uav-0 first; its link to us is still being re-dialled
     joined = PLANNER.adapt(base, FIELD, ["uav-0", "uav-1", "uav-2", "uav-3"])
-    n.handle(ev.PlanReceived(joined, "uav-0"), 2.0)
-    assert "uav-2" in n.view and n.replan_at is None, "no replan that drops it again"
-    n.handle(ev.TimerFired("status"), 2.0 + FAST.status_timeout_s + 0.1)
-    assert "uav-2" not in n.view and n.replan_at is not None, "never seen: dropped after a grace"
+    step(n, ev.PlanReceived(joined, "uav-0"), 2.0)
+    assert n.plan_key() == base.key and n.replan_at is None, "nothing to replan meanwhile"
+    join(n, "uav-2", 2.3)
+    assert n.plan_key() == joined.key and n.replan_at is None
+    # a plan that never fits our view is forgotten after the wait, and never refused
+    never = PLANNER.adapt(joined, FIELD, ["uav-0", "uav-1", "uav-2", "uav-3", "uav-9"])
+    step(n, ev.PlanReceived(never, "uav-0"), 3.0)
+    assert never.digest in n.candidates
+    step(n, ev.TimerFired("status"), 3.0 + FAST.candidate_ttl_s + 0.1)
+    assert never.digest not in n.candidates and n.counters.get("refused", 0) == 0
 
 
-def test_a_killed_uav_is_not_vouched_for_by_a_plan_that_merely_kept_it() -> None:
+def test_a_plan_that_merely_kept_a_killed_uav_is_not_adopted() -> None:
     n = Node("uav-1", FAST, initial_state(FIELD), incarnation=1)
     n.handle(ev.Started(), 0.0)
     for u in ("uav-0", "uav-2"):
-        n.handle(ev.UavAlive(u), 0.0)
+        join(n, u, 0.0)
     base = PLANNER.first(FIELD, ["uav-0", "uav-1", "uav-2"])
-    n.handle(ev.PlanReceived(base, "uav-0"), 1.0)
-    n.handle(ev.UavLost("uav-2"), 2.0)
+    step(n, ev.PlanReceived(base, "uav-0"), 1.0)
+    step(n, ev.UavLost("uav-2"), 2.0)
     # a plan made at the same moment by someone who had not yet seen the DELETE
     other = PLANNER.adapt(base, {**FIELD, "x": (1.0, 1.0)}, ["uav-0", "uav-1", "uav-2"])
-    n.handle(ev.PlanReceived(other, "uav-0"), 2.01)
+    step(n, ev.PlanReceived(other, "uav-0"), 2.01)
     assert "uav-2" not in n.view and n.replan_at is not None
 
 
-def test_a_gossiped_leaving_row_drops_the_uav_even_without_its_status() -> None:
+def test_a_gossiped_leaving_row_drops_the_uav_but_only_from_the_uav_itself() -> None:
     c = cluster(3)
     n = c.nodes["uav-0"]
     own = c.nodes["uav-2"].state.uavs["uav-2"]
@@ -355,7 +396,12 @@ def test_a_gossiped_leaving_row_drops_the_uav_even_without_its_status() -> None:
     from shared_state.model import FleetState
 
     leaving = replace(own, status="leaving", seq=own.seq + 1)
-    n.handle(ev.StateReceived(FleetState({}, {"uav-2": leaving}), "uav-1"), c.now)
+    # relayed by another UAV (a stolen certificate could forge it): not taken
+    step(n, ev.StateReceived(FleetState({}, {"uav-2": leaving}), "uav-1"), c.now)
+    assert "uav-2" in n.view and n.state.uavs["uav-2"] == own
+    assert n.counters["rows_refused"] == 1
+    step(n, ev.StateReceived(FleetState({}, {"uav-2": leaving}), "uav-2"), c.now)
     assert "uav-2" not in n.view
-    n.handle(ev.UavAlive("uav-2"), c.now + 1.0)  # a new token: fresh evidence
+    step(n, ev.StatusReceived("uav-2", own.incarnation, "active", None, n.state_digest()),
+         c.now + 1.0)  # a heartbeat after it: fresh evidence
     assert "uav-2" in n.view

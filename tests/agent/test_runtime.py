@@ -16,7 +16,7 @@ from agent.vehicle import SimVehicle
 from shared_state import wire
 from shared_state.links import OpsCommand
 from shared_state.messages import PlanMsg, Status
-from tests.conftest import wait_until
+from tests.conftest import now_ms, wait_until
 
 SQUARE = {"a": (0.0, 0.0), "b": (200.0, 0.0), "c": (200.0, 200.0), "d": (0.0, 200.0)}
 
@@ -141,10 +141,12 @@ def test_a_blocked_loop_keeps_its_heartbeat_and_an_item_that_raises_is_dropped()
     try:
         wait_until(lambda: rt.node.plan_key() is not None, 10.0, "a plan")
         evil = net.connect("evil", lambda item: None)
-        evil.put("uavfleet/mem/ops/x", wire.encode(OpsCommand("o1", "remove_sensors", ids=("boom",))))
+        evil.put("uavfleet/mem/ops/x", wire.encode(OpsCommand("o1", "remove_sensors", ids=("boom",),
+                                                               time_ms=now_ms())))
         wait_until(lambda: rt.counters.errors >= 1, 5.0, "the failing event counted")
         n = len(seen)
-        evil.put("uavfleet/mem/ops/x", wire.encode(OpsCommand("o2", "remove_sensors", ids=("stall",))))
+        evil.put("uavfleet/mem/ops/x", wire.encode(OpsCommand("o2", "remove_sensors", ids=("stall",),
+                                                               time_ms=now_ms())))
         # the loop is blocked, so only the watchdog can send: three more beats, seq increasing
         wait_until(lambda: rt.heartbeat.watchdog_beats >= 3 and len(seen) >= n + 3, 10.0,
                    "statuses from the watchdog while the loop is blocked")

@@ -23,7 +23,7 @@ from shared_state import wire
 from shared_state.links import OpsCommand
 from shared_state.messages import PlanMsg, Status
 from tests.agent.conftest import converged
-from tests.conftest import FIELD124, wait_until
+from tests.conftest import FIELD124, now_ms, wait_until
 
 UAVS = ("uav-0", "uav-1", "uav-2")
 
@@ -164,7 +164,7 @@ def test_only_the_operator_may_send_ops(tls_fleet: Fleet, obs: Observer,
                    "the uav-0 session linked to every agent")
         control = dataclasses.replace(plan, epoch=plan.epoch + 100, digest="")
         uav0.put(obs.prefix + "ops/op-spoof",
-                 wire.encode(OpsCommand("op-spoof", "go_home", uav="uav-1")))
+                 wire.encode(OpsCommand("op-spoof", "go_home", uav="uav-1", time_ms=now_ms())))
         uav0.put(obs.prefix + "plan/uav-0", wire.encode(PlanMsg("uav-0", control)))
         # uav-1 handles messages of one link in order: the plan's adoption comes after the ops
         wait_until(lambda: any(h.get("digest") == control.digest and h["kind"] == "adopt"
@@ -176,7 +176,7 @@ def test_only_the_operator_may_send_ops(tls_fleet: Fleet, obs: Observer,
         uav0.close()
     # the operator's certificate may: uav-2 goes home and the others cover the field
     t = time.monotonic()
-    obs.ops(OpsCommand("op-home", "go_home", uav="uav-2"))
+    obs.ops(OpsCommand("op-home", "go_home", uav="uav-2", time_ms=now_ms()))
     converged(obs, ["uav-0", "uav-1"], sensor_ids, 10.0, t)
     wait_until(lambda: not tls_fleet.agents["uav-2"].alive(), 5.0, "uav-2 exits after leaving")
     assert "leave" in [h["kind"] for h in tls_fleet.agents["uav-2"].history_lines()]

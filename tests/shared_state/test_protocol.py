@@ -12,7 +12,7 @@ from shared_state.links import MAX_READINGS, DataAck
 from shared_state.messages import MAX_LIVE
 from shared_state.model import MAX_SENSORS, MAX_UAVS, FleetState
 from shared_state.sync import state_digest
-from shared_state.wire import KINDS, VERSIONS, WIRE_VERSION, decode, encode
+from shared_state.wire import KINDS, VERSIONS, decode, encode
 from tests.conftest import REPO
 from tests.shared_state.test_wire import golden_messages
 
@@ -33,8 +33,8 @@ def test_documented_kinds_fields_and_limits_are_the_codes() -> None:
         assert f"`{kind}`" in text, f"kind {kind} undocumented"
         for f in cls.FIELDS:
             assert re.search(rf"\b{f}\b", text), f"field {kind}.{f} undocumented"
-    assert f"version **{WIRE_VERSION}**" in text
-    assert frozenset({WIRE_VERSION}) == VERSIONS
+    for kind, v in VERSIONS.items():
+        assert f"| `{kind}` | {v} |" in text, f"version of {kind} undocumented"
     for limit in (MAX_SENSORS, MAX_UAVS, MAX_READINGS):
         assert f"{limit:,}".replace(",", " ") in text
     assert f"| {MAX_LIVE} |" in text

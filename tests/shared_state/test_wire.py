@@ -77,10 +77,10 @@ def golden_messages() -> dict[str, Message]:
         "state_query": StateQuery("uav-1", version_vector(view)),
         "state_query_full": StateQuery("observer"),
         "state": StateReply("uav-0", view, True, state_digest(view)),
-        "ops_add": OpsCommand("op-1", "add_sensors",
+        "ops_add": OpsCommand("op-1", "add_sensors", time_ms=1_700_000_000_000,
                               sensors=(SensorSpec("n1", 5.0, 6.0), SensorSpec("n2", -1.0, 0.5))),
-        "ops_remove": OpsCommand("op-2", "remove_sensors", ids=("s1", "s2")),
-        "ops_home": OpsCommand("op-3", "go_home", uav="uav-0"),
+        "ops_remove": OpsCommand("op-2", "remove_sensors", ids=("s1", "s2"), time_ms=1),
+        "ops_home": OpsCommand("op-3", "go_home", uav="uav-0", time_ms=2**40),
         "field_query": FieldQuery("uav-0", -1),
         "field_reply": FieldReply("s1", 10.0, -20.5, reading),
         "beacon": Beacon("n1", 5.0, 6.0),
@@ -135,9 +135,10 @@ def _mutated(name: str, **changes: Any) -> tuple[bytes, type[Message]]:
 
 
 MUTATIONS: list[tuple[str, str, dict[str, Any], str]] = [
-    ("unknown version", "status", {"v": 2}, "known version"),
-    ("bool version", "status", {"v": True}, "known version"),
-    ("no version", "status", {"v": KeyError}, "known version"),
+    ("unknown version", "status", {"v": 2}, "status version 1"),
+    ("bool version", "status", {"v": True}, "status version 1"),
+    ("no version", "status", {"v": KeyError}, "status version 1"),
+    ("ops of version 1", "ops_home", {"v": 1}, "ops version 2"),
     ("unknown kind", "status", {"k": "statuz"}, "known kind"),
     ("missing field", "status", {"fuel": KeyError}, "missing \\['fuel'\\]"),
     ("extra field", "status", {"extra": 1}, "extra \\['extra'\\]"),

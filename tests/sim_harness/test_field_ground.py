@@ -100,8 +100,11 @@ def test_deeply_nested_queries_kill_neither_the_field_nor_the_ground(tmp_path: P
                 assert ask(uav, f"uavfleet/t/{key}", msgpack.packb(body)) == []
             wait_until(lambda: bool(ask(uav, "uavfleet/t/field/s000",
                                         encode(FieldQuery("uav-0", -1)))), 10, "a field reply")
-            acks = ask(uav, "uavfleet/t/data/s000", encode(DataMsg("s000", "uav-0", ())))
-            assert [decode(b, DataAck) for b in acks] == [DataAck("s000", 0)]
+            wait_until(lambda: bool(ask(uav, "uavfleet/t/data/s000",
+                                        encode(DataMsg("s000", "uav-0", ())))),
+                       10, "a ground station ack")
+            got = ask(uav, "uavfleet/t/data/s000", encode(DataMsg("s000", "uav-0", ())))
+            assert [decode(b, DataAck) for b in got] == [DataAck("s000", 0)]
         assert field.alive() and ground.alive()
     finally:
         kids.close()
