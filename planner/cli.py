@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import math
+import re
 import sys
 from collections.abc import Sequence
 from dataclasses import replace
@@ -16,6 +17,7 @@ from planner.model import Plan
 from planner.params import FAST, QUALITY, PlannerParams
 from planner.record import from_record, to_record
 from planner.solve import plan as make_plan
+from shared_state.model import MAX_UAVS
 from shared_state.plan import ID_RE
 
 
@@ -27,10 +29,10 @@ class _Parser(argparse.ArgumentParser):
 
 def _uavs(text: str) -> list[str]:
     text = text.strip()
-    if text.isdigit():
+    if re.fullmatch(r"[+-]?\d+", text):  # a count, never a UAV named "-1"
         k = int(text)
-        if k < 1:
-            raise InputError(f"Expected k >= 1 UAVs, got {k}")
+        if not 1 <= k <= MAX_UAVS:
+            raise InputError(f"Expected 1 <= k <= {MAX_UAVS} UAVs, got {k}")
         return [f"uav-{i}" for i in range(k)]
     ids = [t.strip() for t in text.split(",") if t.strip()]
     if not ids:
@@ -40,6 +42,8 @@ def _uavs(text: str) -> list[str]:
             raise InputError(f"Expected a UAV id matching {ID_RE.pattern}, got {u!r}")
     if len(set(ids)) != len(ids):
         raise InputError("Expected distinct UAV ids, got duplicates")
+    if len(ids) > MAX_UAVS:
+        raise InputError(f"Expected at most {MAX_UAVS} UAVs, got {len(ids)}")
     return ids
 
 
@@ -54,6 +58,8 @@ def _point(text: str) -> tuple[float, float]:
     return (x, y)
 
 
+MAX_STARTS = 64  # independent starts of one plan: more only multiplies the time
+
 # How hard the search works: FAST (no ruin-and-recreate, what the agents use), the defaults, or
 # QUALITY (6000 ruin-and-recreate rounds: 10-20 s at N = 1000).
 EFFORTS = {"fast": FAST, "default": PlannerParams(), "quality": QUALITY}
@@ -65,8 +71,8 @@ def _with_effort(params: PlannerParams, effort: str, budget: int | None,
     """`params` with the search effort of a preset, a move budget and a number of starts."""
     chosen = EFFORTS[effort]
     if starts is not None:
-        if starts < 1:
-            raise InputError(f"Expected --starts >= 1, got {starts}")
+        if not 1 <= starts <= MAX_STARTS:
+            raise InputError(f"Expected 1 <= --starts <= {MAX_STARTS}, got {starts}")
         params = replace(params, starts=starts)
     params = replace(params, **{f: getattr(chosen, f) for f in _EFFORT_FIELDS})
     if budget is not None:

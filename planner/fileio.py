@@ -13,12 +13,20 @@ import json
 import math
 from pathlib import Path
 
+from shared_state.canonical import brief
+from shared_state.checks import MAX_COORD_M
+from shared_state.model import MAX_SENSORS
 from shared_state.plan import ID_RE, PlanError, PlanRecord, plan_from_map
 
 Point = tuple[float, float]
 WGS84_A = 6378137.0  # semi-major axis, metres
 WGS84_F = 1.0 / 298.257223563  # flattening
 WGS84_E2 = WGS84_F * (2.0 - WGS84_F)
+
+
+# A field of MAX_SENSORS sensors is a few MB in any of the formats: a bigger file is refused
+# before it is read, so a mistaken or hostile file costs neither seconds nor gigabytes.
+MAX_FILE_BYTES = 32 << 20
 
 
 class InputError(ValueError):
@@ -66,17 +74,19 @@ def _number(text: object, what: str) -> float:
     try:
         v = float(text)  # type: ignore[arg-type]
     except (TypeError, ValueError):
-        raise InputError(f"Expected a number for {what}, got {text!r}") from None
+        raise InputError(f"Expected a number for {what}, got {brief(text)}") from None
     if not math.isfinite(v):
-        raise InputError(f"Expected a finite number for {what}, got {text!r}")
+        raise InputError(f"Expected a finite number for {what}, got {brief(text)}")
     return v
 
 
 def _add(out: dict[str, Point], sid: str, point: Point) -> None:
     if not ID_RE.match(sid):
-        raise InputError(f"Expected a sensor id matching {ID_RE.pattern}, got {sid!r}")
+        raise InputError(f"Expected a sensor id matching {ID_RE.pattern}, got {brief(sid)}")
     if sid in out:
         raise InputError(f"Expected unique sensor ids, {sid!r} appears twice")
+    if len(out) >= MAX_SENSORS:
+        raise InputError(f"Expected at most {MAX_SENSORS} sensors, got more")
     out[sid] = point
 
 
@@ -92,20 +102,25 @@ def _geo(raw: dict[str, Point], origin: Point | None) -> tuple[dict[str, Point],
 
 
 def _read_csv(text: str, origin: Point | None) -> tuple[dict[str, Point], Point | None]:
-    rows = list(csv.reader(text.splitlines()))
-    rows = [r for r in rows if any(c.strip() for c in r)]
-    if not rows:
-        raise InputError("Expected a CSV header id,x,y or id,lat,lon, got an empty file")
-    header = [c.strip().lower() for c in rows[0]]
-    if header not in (["id", "x", "y"], ["id", "lat", "lon"]):
-        raise InputError(f"Expected a CSV header id,x,y or id,lat,lon, got {','.join(header)}")
+    rows = ((n, r) for n, r in enumerate(csv.reader(text.splitlines()), start=1)
+            if any(c.strip() for c in r))
     raw: dict[str, Point] = {}
-    for line, r in enumerate(rows[1:], start=2):
-        if len(r) != 3:
-            raise InputError(f"Expected 3 fields on CSV line {line}, got {len(r)}")
-        sid = r[0].strip()
-        _add(raw, sid, (_number(r[1].strip(), f"{header[1]} of {sid!r}"),
-                        _number(r[2].strip(), f"{header[2]} of {sid!r}")))
+    try:
+        first = next(rows, None)
+        if first is None:
+            raise InputError("Expected a CSV header id,x,y or id,lat,lon, got an empty file")
+        header = [c.strip().lower() for c in first[1]]
+        if header not in (["id", "x", "y"], ["id", "lat", "lon"]):
+            raise InputError("Expected a CSV header id,x,y or id,lat,lon, got "
+                             f"{brief(','.join(header))}")
+        for line, r in rows:
+            if len(r) != 3:
+                raise InputError(f"Expected 3 fields on CSV line {line}, got {len(r)}")
+            sid = r[0].strip()
+            _add(raw, sid, (_number(r[1].strip(), f"{header[1]} of {brief(sid)}"),
+                            _number(r[2].strip(), f"{header[2]} of {brief(sid)}")))
+    except csv.Error as e:  # a field over the csv module's limit, a NUL byte
+        raise InputError(f"Expected CSV, got {e}") from None
     if header[1] == "lat" and raw:
         return _geo(raw, origin)
     return raw, None
@@ -116,6 +131,8 @@ def _read_geojson(text: str, origin: Point | None) -> tuple[dict[str, Point], Po
         doc = json.loads(text)
     except json.JSONDecodeError as e:
         raise InputError(f"Expected GeoJSON, got invalid JSON ({e.msg} at line {e.lineno})") from None
+    except RecursionError:
+        raise InputError("Expected GeoJSON, got JSON nested too deep to read") from None
     if not isinstance(doc, dict) or doc.get("type") != "FeatureCollection":
         raise InputError("Expected a GeoJSON FeatureCollection")
     features = doc.get("features")
@@ -167,10 +184,7 @@ def read_sensors(path: str | Path, origin: Point | None = None) -> tuple[dict[st
     suffix = p.suffix.lower()
     if suffix not in (".csv", ".geojson", ".json", ".tsp"):
         raise InputError(f"Expected a .csv, .geojson, .json or .tsp sensor file, got {p.name!r}")
-    try:
-        text = p.read_text(encoding="utf-8-sig")
-    except (OSError, UnicodeDecodeError) as e:
-        raise InputError(f"Cannot read {str(p)!r}: {getattr(e, 'strerror', None) or e}") from None
+    text = _read_text(p)
     if not text.strip():
         raise InputError(f"Expected sensors in {p.name!r}, got an empty file")
     if suffix == ".csv":
@@ -181,20 +195,35 @@ def read_sensors(path: str | Path, origin: Point | None = None) -> tuple[dict[st
         sensors, used = _read_geojson(text, origin)
     if not sensors:
         raise InputError(f"Expected at least one sensor in {p.name!r}, got none")
+    for sid, (x, y) in sensors.items():
+        # one bound for coordinates from files and from the wire (shared_state.checks)
+        if abs(x) > MAX_COORD_M or abs(y) > MAX_COORD_M:
+            raise InputError(f"Expected |x|, |y| <= {MAX_COORD_M:g} m for sensor {sid!r}, "
+                             f"got ({x:g}, {y:g})")
     return sensors, used
+
+
+def _read_text(p: Path) -> str:
+    try:
+        size = p.stat().st_size
+        if size > MAX_FILE_BYTES:
+            raise InputError(f"Expected a file of at most {MAX_FILE_BYTES >> 20} MiB, "
+                             f"{p.name!r} has {size / 2**20:.0f} MiB")
+        return p.read_text(encoding="utf-8-sig")
+    except (OSError, UnicodeDecodeError) as e:
+        raise InputError(f"Cannot read {str(p)!r}: {getattr(e, 'strerror', None) or e}") from None
 
 
 def read_plan(path: str | Path) -> PlanRecord:
     """A plan file, validated against the plan contract."""
     p = Path(path)
-    try:
-        text = p.read_text(encoding="utf-8-sig")
-    except (OSError, UnicodeDecodeError) as e:
-        raise InputError(f"Cannot read {str(p)!r}: {getattr(e, 'strerror', None) or e}") from None
+    text = _read_text(p)
     try:
         return plan_from_map(json.loads(text))
     except json.JSONDecodeError as e:
         raise InputError(f"Expected plan JSON in {p.name!r} ({e.msg} at line {e.lineno})") from None
+    except RecursionError:
+        raise InputError(f"Expected plan JSON in {p.name!r}, got JSON nested too deep") from None
     except PlanError as e:
         raise InputError(f"Bad plan {p.name!r}: {e}") from None
 

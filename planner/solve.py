@@ -14,9 +14,8 @@ from planner.model import Plan, Point, make_plan, objective_key
 from planner.params import PlannerParams
 from planner.perturb import ruin_and_recreate
 from planner.tours import Tours
+from shared_state.checks import MAX_COORD_M as MAX_COORD  # the one bound, files and wire
 from shared_state.plan import ID_RE
-
-MAX_COORD = 1e12  # metres; squares stay far inside the float range, Earth is ~1.3e7 m across
 
 
 def check_inputs(sensors: Mapping[str, Point], uavs: Sequence[str]) -> tuple[list[str], list[str]]:

@@ -155,25 +155,37 @@ def test_sigterm_exits_within_one_second(fleet: Fleet, field124_ids: list[str]) 
     assert code == 0
 
 
-def test_bad_flags_exit_2_with_one_line(tmp_path: Path) -> None:
-    env = {**os.environ, "PYTHONPATH": str(REPO)}
+def test_bad_flags_exit_2_with_one_line(tmp_path: Path,
+                                       capsys: pytest.CaptureFixture[str]) -> None:
+    from agent.cli import main
+
     bad_toml = tmp_path / "agent.toml"
     bad_toml.write_text("[agent]\nsettle_s = -1\n")
     unknown_toml = tmp_path / "unknown.toml"
     unknown_toml.write_text("[agent]\nnope = 1\n")
+    far = tmp_path / "far.csv"
+    far.write_text("id,x,y\na,0,0\nb,1e9,0\n")  # beyond the wire's coordinate bound
+    nested = tmp_path / "nested.geojson"
+    nested.write_text("[" * 100_000 + "]" * 100_000)
+    base = ["--id", "u", "--fleet", "f", "--sensors", str(FIELD124)]
     for args in (["--id", "uav-0"], ["--id", "bad id!", "--fleet", "f", "--sensors", str(FIELD124)],
                  ["--id", "u", "--fleet", "f", "--sensors", "/nonexistent.csv"],
-                 ["--id", "u", "--fleet", "f", "--sensors", str(FIELD124), "--start", "1,x"],
-                 ["--id", "u", "--fleet", "f", "--sensors", str(FIELD124), "--lease-ms", "5"],
-                 ["--id", "u", "--fleet", "f", "--sensors", str(FIELD124), "--config",
-                  str(bad_toml)],
-                 ["--id", "u", "--fleet", "f", "--sensors", str(FIELD124), "--config",
-                  str(unknown_toml)],
-                 ["--id", "u", "--fleet", "f", "--sensors", str(FIELD124), "--connect", "nope"]):
-        r = subprocess.run([sys.executable, "-m", "agent.cli", *args], capture_output=True,
-                           env=env, timeout=30, text=True)
-        assert r.returncode == 2, (args, r.stderr)
-        assert len(r.stderr.strip().splitlines()) == 1, r.stderr
+                 [*base, "--start", "1,x"], [*base, "--lease-ms", "5"],
+                 [*base, "--config", str(bad_toml)], [*base, "--config", str(unknown_toml)],
+                 [*base, "--connect", "nope"], [*base, "--log-level", "BOGUS"],
+                 ["--id", "u", "--fleet", "f", "--sensors", str(far)],
+                 ["--id", "u", "--fleet", "f", "--sensors", str(nested)],
+                 [*base, "--history", str(tmp_path / "file.csv" / "sub" / "h.jsonl")],
+                 [*base, "--config", str(tmp_path / "missing.toml")]):
+        if args[-1].endswith("h.jsonl"):
+            (tmp_path / "file.csv").write_text("not a folder")
+        try:
+            code = main(args)
+        except SystemExit as e:  # argparse's own errors exit 2 from the parser
+            code = e.code if isinstance(e.code, int) else 1
+        err = capsys.readouterr().err
+        assert code == 2, (args, err)
+        assert len(err.strip().splitlines()) == 1 and "Traceback" not in err, (args, err)
 
 
 def test_a_listen_endpoint_in_use_exits_2_with_one_line() -> None:

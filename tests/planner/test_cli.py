@@ -141,6 +141,10 @@ BAD_CSV = {
     "bad.geojson": "{",
     "nocoords.tsp": "NAME : x\nDIMENSION : 1\n",
     "huge.csv": "id,x,y\na,0,0\nb,1e300,0\n",
+    "far.csv": "id,x,y\na,0,0\nb,100000001,0\n",  # the wire's bound: files share it
+    "onefield.csv": "id,x,y\n" + "x" * 200_000 + "\n",  # over the csv module's field limit
+    "nested.geojson": "[" * 100_000 + "]" * 100_000,
+    "nul.csv": "id,x,y\na,0,0\x00\n",
 }
 
 
@@ -175,6 +179,9 @@ def test_bad_sensor_files_exit_2_with_one_line(
         ["plan", "--sensors", str(FIELD124), "--uavs", "2", "--budget", "0"],
         ["plan", "--sensors", str(FIELD124), "--uavs", "2", "--budget", "many"],
         ["plan", "--sensors", str(FIELD124), "--uavs", "2", "--starts", "0"],
+        ["plan", "--sensors", str(FIELD124), "--uavs", "2", "--starts", "100000"],
+        ["plan", "--sensors", str(FIELD124), "--uavs", "-1"],
+        ["plan", "--sensors", str(FIELD124), "--uavs", "10001"],
     ],
 )
 def test_bad_arguments_exit_2_with_one_line(
@@ -186,6 +193,18 @@ def test_bad_arguments_exit_2_with_one_line(
     assert r.returncode == 2
     assert r.stderr.count("\n") == 1 and "Traceback" not in r.stderr, r.stderr
     assert not out.exists() and r.stdout == ""
+
+
+def test_a_field_file_too_big_to_be_one_is_refused_before_it_is_read(
+        tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    from planner.fileio import MAX_FILE_BYTES
+
+    big = tmp_path / "big.csv"
+    with big.open("w") as fh:
+        fh.write("id,x,y\n")
+        fh.truncate(MAX_FILE_BYTES + 1)
+    r = in_process(capsys, "plan", "--sensors", str(big), "--uavs", "2")
+    assert r.returncode == 2 and "MiB" in r.stderr and r.stderr.count("\n") == 1
 
 
 def test_effort_and_budget_bound_the_search(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
