@@ -1,7 +1,7 @@
 """The ground station: stores forwarded readings durably, deduplicated, and acknowledges them.
 
 A queryable on `uavfleet/<fleet>/data/*` takes a DataMsg, appends each new (sensor, seq) to a
-JSON-lines store (flushed and fsynced before the ack goes out, so an ack always means stored),
+store of framed records (fsynced before the ack goes out, so an ack always means stored),
 and replies DataAck(sensor, upto) with the highest seq up to which it holds every reading:
 the sensor drops exactly those, so a gap (a lost forward) is never acknowledged away.
 """
@@ -9,10 +9,13 @@ the sensor drops exactly those, so a gap (a lost forward) is never acknowledged 
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import logging
 import os
 import queue
+import zlib
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
@@ -20,23 +23,47 @@ from shared_state.keys import Keys
 from shared_state.links import DataAck, DataMsg
 from shared_state.wire import DecodeError, decode, encode
 from sim_harness import zconf
-from sim_harness.proc import JsonLines, command_queue, read_jsonl, ready
+from sim_harness.proc import JsonLines, command_queue, ready
 
 log = logging.getLogger(__name__)
 
 
+class StoreError(OSError):
+    """A write to the store failed (a full disk): the readings were not stored, nor acked."""
+
+
 class Store:
-    """Readings received per sensor, rebuilt from the durable store on start."""
+    """Readings received per sensor, in an append-only file of framed records.
+
+    Each record is one line `<crc32 hex> <length> <json>`: a torn record (a full disk, a
+    kill mid-write) fails its length or checksum. On open the file is read up to its last
+    whole record and cut there, so an append never follows a torn tail (which would hide
+    the acknowledged reading after it at the next restart). A record is acknowledged only
+    after it, and on creation the directory entry, reached the disk (fsync).
+    """
 
     def __init__(self, path: Path) -> None:
         self.path = path
         self.seqs: dict[str, set[int]] = {}
         self.upto: dict[str, int] = {}
         self.duplicates = 0
-        for rec in read_jsonl(path):
-            self._note(str(rec["sensor"]), int(rec["seq"]))
+        self.torn_bytes = 0  # cut from the tail when the store was opened
         path.parent.mkdir(parents=True, exist_ok=True)
-        self._f = path.open("a", encoding="utf-8")
+        created = not path.exists()
+        self._f = path.open("ab+")
+        self._f.seek(0)
+        good = 0
+        for rec, end in _records(self._f.read()):
+            self._note(str(rec["sensor"]), int(rec["seq"]))
+            good = end
+        size = self._f.seek(0, os.SEEK_END)
+        if size > good:
+            self.torn_bytes = size - good
+            self._f.truncate(good)
+            os.fsync(self._f.fileno())
+        self.size = good
+        if created:
+            _fsync_dir(path.parent)
 
     def _note(self, sensor: str, seq: int) -> bool:
         got = self.seqs.setdefault(sensor, set())
@@ -51,24 +78,69 @@ class Store:
 
     def receive(self, msg: DataMsg) -> DataAck:
         """Store the new readings of `msg` (durably) and return the acknowledgement."""
-        lines = []
-        for r in msg.readings:
-            if self._note(msg.sensor, r.seq):
-                lines.append(json.dumps({"sensor": msg.sensor, "seq": r.seq, "uav": msg.uav,
-                                         "time_ms": r.time_ms, "value": r.value}))
-            else:
-                self.duplicates += 1
-        if lines:
-            self._f.write("\n".join(lines) + "\n")
+        held = self.seqs.get(msg.sensor, set())
+        new = [r for r in msg.readings if r.seq not in held]  # seqs are unique in a message
+        self.duplicates += len(msg.readings) - len(new)
+        if new:
+            data = b"".join(_frame({"sensor": msg.sensor, "seq": r.seq, "uav": msg.uav,
+                                    "time_ms": r.time_ms, "value": r.value}) for r in new)
+            self._append(data)
+            for r in new:
+                self._note(msg.sensor, r.seq)
+        return DataAck(msg.sensor, self.upto.get(msg.sensor, 0))
+
+    def _append(self, data: bytes) -> None:
+        try:
+            self._f.seek(self.size)
+            self._f.write(data)
             self._f.flush()
             os.fsync(self._f.fileno())
-        return DataAck(msg.sensor, self.upto.get(msg.sensor, 0))
+        except OSError as e:
+            # take the torn part back: nothing of this message is stored or acknowledged
+            with contextlib.suppress(OSError):
+                self._f.truncate(self.size)
+                os.fsync(self._f.fileno())
+            raise StoreError(e.errno, f"cannot store readings: {e.strerror or e}") from None
+        self.size += len(data)
 
     def final(self) -> dict[str, Any]:
         return {s: sorted(q) for s, q in sorted(self.seqs.items())}
 
     def close(self) -> None:
         self._f.close()
+
+
+def _frame(rec: dict[str, Any]) -> bytes:
+    body = json.dumps(rec, sort_keys=True).encode()
+    return f"{zlib.crc32(body):08x} {len(body)} ".encode() + body + b"\n"
+
+
+def _records(data: bytes) -> Iterator[tuple[dict[str, Any], int]]:
+    """The whole records at the start of `data`, each with the offset just after it."""
+    at = 0
+    while True:
+        nl = data.find(b"\n", at)
+        if nl < 0:
+            return
+        head, _, rest = data[at:nl].partition(b" ")
+        length, _, body = rest.partition(b" ")
+        try:
+            ok = len(body) == int(length) and zlib.crc32(body) == int(head, 16)
+            rec = json.loads(body) if ok else None
+        except ValueError:
+            return
+        if not isinstance(rec, dict) or "sensor" not in rec or "seq" not in rec:
+            return
+        at = nl + 1
+        yield rec, at
+
+
+def _fsync_dir(path: Path) -> None:
+    fd = os.open(path, os.O_RDONLY)
+    try:
+        os.fsync(fd)
+    finally:
+        os.close(fd)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -108,8 +180,14 @@ def main(argv: list[str] | None = None) -> int:
                     bad += 1  # readings must travel on their own sensor's key
                     q.drop()
                     continue
-                q.reply(q.key_expr, encode(store.receive(msg)))
-                del q
+                try:
+                    ack = store.receive(msg)
+                except StoreError as e:
+                    log.error("%s", e)  # no ack: the UAV keeps the readings and retries
+                    q.drop()
+                    continue
+                q.reply(q.key_expr, encode(ack))
+                q.drop()
         qbl.undeclare()
     finally:
         hist.write("ground_final", delivered=store.final(), duplicates=store.duplicates, bad=bad)

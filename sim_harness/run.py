@@ -137,7 +137,7 @@ class Run:
         f.wait_ready(30)
         g = self.kids.spawn("ground", python_module(
             "sim_harness.ground", "--fleet", self.fleet, "--connect", self.net.field_endpoint,
-            "--store", str(self.out / "ground-store.jsonl"),
+            "--store", str(self.out / "ground-store.log"),
             "--history", str(self.out / "ground.jsonl")), netns=fns)
         g.wait_ready(30)
         self.phase_mark("converge")

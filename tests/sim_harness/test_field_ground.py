@@ -108,3 +108,39 @@ def test_deeply_nested_queries_kill_neither_the_field_nor_the_ground(tmp_path: P
         assert field.alive() and ground.alive()
     finally:
         kids.close()
+
+
+def test_the_ground_store_cuts_a_torn_tail_and_keeps_every_acknowledged_reading(
+        tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    from shared_state.links import Reading
+    from sim_harness.ground import Store, StoreError
+
+    path = tmp_path / "store.log"
+    s = Store(path)
+    assert s.receive(DataMsg("a", "uav-0", (Reading(1, 1, 1.0), Reading(2, 2, 2.0)))).upto == 2
+    s.close()
+    whole = path.read_bytes()
+    with path.open("ab") as fh:  # a kill or a full disk mid-record
+        fh.write(whole[: len(whole) // 3])
+    s = Store(path)
+    assert s.upto == {"a": 2} and s.torn_bytes == len(whole) // 3
+    assert s.receive(DataMsg("a", "uav-0", (Reading(3, 3, 3.0),))).upto == 3
+    s.close()
+    s = Store(path)
+    assert s.upto == {"a": 3} and s.torn_bytes == 0, "the reading after the cut is kept"
+    # a write that fails half-way is taken back and not acknowledged
+    real = s._f.write
+
+    def half(data: bytes) -> int:
+        real(data[: len(data) // 2])
+        raise OSError(28, "No space left on device")
+
+    monkeypatch.setattr(s._f, "write", half)
+    with pytest.raises(StoreError, match="No space"):
+        s.receive(DataMsg("b", "uav-0", (Reading(1, 1, 1.0),)))
+    monkeypatch.undo()
+    assert "b" not in s.upto
+    s.close()
+    s = Store(path)
+    assert s.upto == {"a": 3} and s.torn_bytes == 0
+    s.close()
