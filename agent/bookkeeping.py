@@ -47,6 +47,7 @@ class Counters:
     sent: int = 0  # puts and queries sent
     received: int = 0  # samples, queries and replies received
     errors: int = 0  # events whose handling raised (logged with a traceback)
+    dropped: int = 0  # items a rate gate or a full inbox turned away before decoding
     by_kind: dict[str, int] = field(default_factory=dict)
 
     def count_sent(self, kind: str) -> None:

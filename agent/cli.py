@@ -202,7 +202,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         if mavlink is not None:
             mavlink.finish(runtime.left)  # RTL after a leave, else hold; then close the link
             extra["mavlink"] = mavlink.counters.as_map()
-        runtime.record("stop", {"left": runtime.left, "bad": c.bad, "sent": c.sent,
+        runtime.record("stop", {"left": runtime.left, "bad": c.bad, "dropped": c.dropped,
+                                "errors": c.errors, "sent": c.sent,
                                 "received": c.received, "sent_by_kind": c.by_kind, **extra})
         _bounded_close(transport)
     logging.shutdown()

@@ -16,6 +16,7 @@ from typing import IO, Any, assert_never
 
 from agent import events as ev
 from agent.bookkeeping import Counters, Timers
+from agent.budget import Bucket, Budgets
 from agent.config import AgentConfig
 from agent.heartbeat import Heartbeat, refreshed
 from agent.inbound import Decoder
@@ -42,6 +43,22 @@ log = logging.getLogger(__name__)
 TRIM, TRIM_AFTER_S = "_trim", 1.0  # a runtime timer (not the node's): malloc_trim after adopting
 EXIT_AFTER_LEAVE_S = 0.2  # the leaving status and gossip get this long on the wire
 LOG_EVERY = 1000  # after the first few, one log line per this many dropped items (no log flood)
+# The inbox holds at most this many items (about 10 s of a 32-UAV fleet's traffic): beyond
+# it, samples and queries are dropped on arrival (counted); tokens and our own queries'
+# replies always go in. Heartbeats wait in a ring of their own (a newer one supersedes).
+MAX_INBOX = 20_000
+MAX_HEARTBEATS = 4096
+# Samples and queries taken from one key id per second (a burst, then the rate), and from all
+# ids of a kind together: a flood is dropped before it is decoded. An honest UAV sends ~2
+# statuses, a few gossips and rarely a plan per second.
+GATES: dict[str, tuple[float, float, float, float]] = {  # kind: per id (rate, burst), all
+    "status": (10.0, 20.0, 400.0, 800.0),
+    "gossip": (20.0, 50.0, 400.0, 800.0),
+    "plan": (10.0, 20.0, 100.0, 200.0),
+    "ops": (20.0, 50.0, 50.0, 100.0),
+    "field": (5.0, 10.0, 200.0, 400.0),
+}
+QUERY_GATE = (200.0, 400.0)  # queries of our plan and state queryables (one key: ours)
 
 
 class Runtime:
@@ -60,12 +77,16 @@ class Runtime:
         # heartbeats wait here without waking the loop: they are handled at its next wake-up
         # (a timer, a vehicle step, any other item; at most step_s later). ~30 statuses/s in a
         # 16-fleet each cost a futex wake, a GIL hand-off and a loop pass otherwise
-        self.heartbeats: deque[Inbound] = deque()
+        self.heartbeats: deque[Inbound] = deque(maxlen=MAX_HEARTBEATS)
         self._status_prefix = self.keys.of("status", "")
         self._plan_prefix = self.keys.of("plan", "")  # _priority runs on every inbound item
         self.timers = Timers()
         self.counters = Counters()
         self.decoder = Decoder(self.counters, cfg.max_payload_bytes)
+        t0 = clock()
+        self.gates = {kind: (Budgets(rate, burst), Bucket(all_rate, all_burst, all_burst, t0))
+                      for kind, (rate, burst, all_rate, all_burst) in GATES.items()}
+        self.query_gate = Bucket(QUERY_GATE[0], QUERY_GATE[1], QUERY_GATE[1], t0)
         self.worker = PlanWorker(planner, self.inbox.put)
         self.queries: dict[int, tuple[str, str, bool]] = {}  # tag -> (kind, target, answered)
         self.tags = itertools.count(1)
@@ -88,6 +109,8 @@ class Runtime:
         """The only thing zenoh callbacks do (docs/zenoh-notes.md 5): hand the item to our loop."""
         if isinstance(item, SampleIn) and item.key.startswith(self._status_prefix):
             self.heartbeats.append(item)  # deque.append is atomic: no lock, no wake-up
+        elif isinstance(item, SampleIn | QueryIn) and self.inbox.qsize() >= MAX_INBOX:
+            self.counters.dropped += 1  # a full inbox: a flood, dropped before any work
         else:
             self.inbox.put(item)
 
@@ -240,6 +263,9 @@ class Runtime:
         is the second line of defence).
         """
         self.counters.received += 1
+        if isinstance(item, SampleIn | QueryIn) and not self._admitted(item):
+            self.counters.dropped += 1
+            return
         try:
             if self._filtered is not None:
                 self._filtered(item)
@@ -250,6 +276,18 @@ class Runtime:
             if self.counters.bad <= 10 or self.counters.bad % LOG_EVERY == 0:
                 log.exception("dropped an inbound %s (%d bad so far)", type(item).__name__,
                               self.counters.bad)
+
+    def _admitted(self, item: SampleIn | QueryIn) -> bool:
+        """Whether the rate gate of this item's kind (and key id) has room for one more."""
+        now = self.clock()
+        if isinstance(item, QueryIn):
+            return self.query_gate.take(now)
+        kind, ident = self.keys.split(item.key)
+        gate = self.gates.get(kind)
+        if gate is None:
+            return True
+        per_id, total = gate
+        return total.take(now) and per_id.take(ident, now)
 
     def _receive(self, item: Inbound) -> None:
         if isinstance(item, ReplyIn):
