@@ -148,7 +148,7 @@ class AgentConfig:
     # Sensor rows one writer may change in our view: a burst (an operator's big add is
     # applied by every agent from the command itself), then a slow refill (a lost or new
     # sensor now and then is what an honest UAV writes).
-    sensor_write_burst: int = 1000
+    sensor_write_burst: int = 64
     sensor_write_rate_hz: float = 1.0
     # An operator command more than this far from our clock is refused (no replays).
     ops_max_age_s: float = 60.0

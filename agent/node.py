@@ -165,7 +165,10 @@ class Node:
                 return self.servicing.replied(sensor, readings)
             case ev.FieldSilent(sensor):
                 rec = self.state.sensors.get(sensor)
-                if self.servicing.silent_visit(sensor) and rec is not None and rec.present:
+                # we report lost only a sensor of our own path (peers take no other from us)
+                ours = self.adopted is not None and self.adopted.assignment().get(sensor) == self.me
+                if self.servicing.silent_visit(sensor) and ours and rec is not None \
+                        and rec.present:
                     return self._write_sensor(replace(rec, present=False), now, "sensor_lost")
                 return []
             case ev.DataAcked(sensor, upto):
@@ -226,7 +229,8 @@ class Node:
         now_ms = max(0, int(now * 1000))
         # rows stamped far in the future would beat every honest write (PROTOCOL.md 5), a
         # UAV row is taken from its owner only, and one writer changes only so many rows
-        got = admit(self.state, e.state, e.source, now_ms, self.writers, now)
+        owners = self.adopted.assignment() if self.adopted is not None else {}
+        got = admit(self.state, e.state, e.source, now_ms, self.writers, now, owners)
         if got.refused:
             self.counters["rows_refused"] = self.counters.get("rows_refused", 0) + got.refused
         delta = got.delta

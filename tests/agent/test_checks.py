@@ -145,6 +145,17 @@ def test_one_writer_changes_only_its_budget_of_rows_and_no_ops_cost_nothing() ->
     assert set(other.delta.sensors) == {"e"}, "budgets are per writer"
 
 
+def test_a_uav_reports_lost_only_the_sensors_of_its_own_path() -> None:
+    held = FleetState.of([row("a"), row("b")])
+    owners = {"a": "uav-1", "b": "uav-2"}
+    delta = FleetState.of([row("a", present=False, wall=2), row("b", present=False, wall=2)])
+    got = admit(held, delta, "uav-1", 1000, Budgets(1.0, 10), 1.0, owners)
+    assert set(got.delta.sensors) == {"a"} and got.not_owner == 1
+    ops = FleetState.of([replace(row("b", present=False, wall=2), reporter="ops")])
+    assert set(admit(held, ops, "uav-1", 1000, Budgets(1.0, 10), 1.0, owners).delta.sensors) \
+        == {"b"}, "an operator's removal is anyone's to relay"
+
+
 def test_rows_from_the_future_and_beyond_the_cap_are_left_out(
         monkeypatch: pytest.MonkeyPatch) -> None:
     import agent.admission as adm

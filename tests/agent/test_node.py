@@ -175,13 +175,21 @@ def test_join_gets_a_path() -> None:
 
 def test_sensor_silent_on_two_visits_is_lost_and_replanned() -> None:
     c = cluster(2)
-    c.at(c.now, "uav-0", ev.FieldSilent("s03"))
+    plan = c.nodes["uav-0"].adopted
+    assert plan is not None
+    mine = next(p.sensors for p in plan.paths if p.uav == "uav-0")[0]
+    theirs = next(p.sensors for p in plan.paths if p.uav == "uav-1")[0]
+    for s in (mine, theirs):
+        c.at(c.now, "uav-0", ev.FieldSilent(s))
     c.run(0.5)
-    assert c.nodes["uav-1"].state.sensors["s03"].present, "one silent visit is not enough"
-    c.at(c.now, "uav-0", ev.FieldSilent("s03"))
+    assert c.nodes["uav-1"].state.sensors[mine].present, "one silent visit is not enough"
+    for s in (mine, theirs):
+        c.at(c.now, "uav-0", ev.FieldSilent(s))
     c.run(1.0)
     settled(c)
-    assert "s03" not in c.nodes["uav-1"].adopted.assignment()  # type: ignore[union-attr]
+    after = c.nodes["uav-1"].adopted
+    assert after is not None and mine not in after.assignment()
+    assert theirs in after.assignment(), "a sensor of another UAV's path is not ours to lose"
 
 
 def test_beacon_from_an_unknown_sensor_adds_it() -> None:
@@ -302,8 +310,10 @@ def test_any_schedule_of_exceptions_converges_to_one_matching_plan(
             c.partition(set(live[: 1 + pick % (len(live) - 1)]))
         elif kind == "lose":
             target = live[pick % len(live)]
-            for _ in range(FAST.silent_visits):
-                c.at(c.now, target, ev.FieldSilent(f"s{pick % 24:02d}"))
+            held = c.nodes[target].adopted
+            path = next((p.sensors for p in held.paths if p.uav == target), ()) if held else ()
+            for _ in range(FAST.silent_visits * bool(path)):
+                c.at(c.now, target, ev.FieldSilent(path[pick % len(path)]))
         c.run(gap)
     c.run(2.0)
     c.heal()
