@@ -13,7 +13,7 @@ from types import MappingProxyType
 from typing import Any, assert_never
 
 from agent import events as ev
-from agent.admission import admit
+from agent.admission import Area, admit
 from agent.budget import Budgets
 from agent.config import AgentConfig
 from agent.membership import Membership
@@ -88,7 +88,12 @@ class Node:
         self.peer_epochs: dict[str, int] = {}  # the epoch each peer's last status reported
         self.plan_budget = Budgets(cfg.plan_rate_hz, cfg.plan_burst)
         self.writers = Budgets(cfg.sensor_write_rate_hz, cfg.sensor_write_burst)
+        self.foreign_removals = Budgets(1.0 / cfg.foreign_removal_period_s,
+                                        cfg.foreign_removal_burst)
         self.ops_seen: dict[str, None] = {}  # insertion-ordered: the oldest is forgotten first
+        # where our UAVs may report new sensors: the field we started from, and a margin
+        self.area = Area.around(((r.x, r.y) for r in state.sensors.values() if r.present),
+                                cfg.area_margin, cfg.area_margin_min_m)
         self.last_status_at = float("-inf")
         self._resolved_key: Any = None  # the inputs the held plans were last decided on
 
@@ -178,6 +183,8 @@ class Node:
                 rec = self.state.sensors.get(sensor)
                 if rec is not None and rec.present:
                     return []
+                if self.area is not None and not self.area.holds(x, y):
+                    return self._count("beacons_far")
                 new = SensorRecord(sensor, x, y, True, self.clock, self.me)
                 return self._write_sensor(new, now, "sensor_new")
             case ev.OpsReceived():
@@ -230,7 +237,8 @@ class Node:
         # rows stamped far in the future would beat every honest write (PROTOCOL.md 5), a
         # UAV row is taken from its owner only, and one writer changes only so many rows
         owners = self.adopted.assignment() if self.adopted is not None else {}
-        got = admit(self.state, e.state, e.source, now_ms, self.writers, now, owners)
+        got = admit(self.state, e.state, e.source, now_ms, self.writers, now, owners, self.area,
+                    self.foreign_removals)
         if got.refused:
             self.counters["rows_refused"] = self.counters.get("rows_refused", 0) + got.refused
         delta = got.delta

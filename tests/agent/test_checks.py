@@ -145,15 +145,32 @@ def test_one_writer_changes_only_its_budget_of_rows_and_no_ops_cost_nothing() ->
     assert set(other.delta.sensors) == {"e"}, "budgets are per writer"
 
 
-def test_a_uav_reports_lost_only_the_sensors_of_its_own_path() -> None:
-    held = FleetState.of([row("a"), row("b")])
-    owners = {"a": "uav-1", "b": "uav-2"}
-    delta = FleetState.of([row("a", present=False, wall=2), row("b", present=False, wall=2)])
+def test_a_uav_reports_lost_the_sensors_of_its_own_path_and_few_others() -> None:
+    held = FleetState.of([row("a"), row("b"), row("c")])
+    owners = {"a": "uav-1", "b": "uav-2", "c": "uav-2"}
+    delta = FleetState.of([row(k, present=False, wall=2) for k in "abc"])
     got = admit(held, delta, "uav-1", 1000, Budgets(1.0, 10), 1.0, owners)
-    assert set(got.delta.sensors) == {"a"} and got.not_owner == 1
+    assert set(got.delta.sensors) == {"a"} and got.not_owner == 2
+    foreign = Budgets(0.0, 1)  # one loss on another path (a partition's other plan)
+    got = admit(held, delta, "uav-1", 1000, Budgets(1.0, 10), 1.0, owners, foreign=foreign)
+    assert set(got.delta.sensors) == {"a", "b"} and got.not_owner == 1
     ops = FleetState.of([replace(row("b", present=False, wall=2), reporter="ops")])
     assert set(admit(held, ops, "uav-1", 1000, Budgets(1.0, 10), 1.0, owners).delta.sensors) \
         == {"b"}, "an operator's removal is anyone's to relay"
+
+
+def test_a_sensor_reported_far_outside_the_field_is_left_out() -> None:
+    from agent.admission import Area
+
+    area = Area.around([(0.0, 0.0), (1000.0, 0.0)], 0.5, 100.0)
+    assert area is not None and area.holds(-499.0, 0.0) and not area.holds(-501.0, 0.0)
+    assert Area.around([], 0.5, 100.0) is None
+    delta = FleetState.of([row("near", x=1200.0), row("far", x=1e8)])
+    got = admit(FleetState(), delta, "uav-1", 1000, Budgets(1.0, 10), 1.0, area=area)
+    assert set(got.delta.sensors) == {"near"} and got.far == 1
+    ops = FleetState.of([replace(row("far", x=1e8), reporter="ops")])
+    assert set(admit(FleetState(), ops, "uav-1", 1000, Budgets(1.0, 10), 1.0,
+                     area=area).delta.sensors) == {"far"}, "an operator may add anywhere"
 
 
 def test_rows_from_the_future_and_beyond_the_cap_are_left_out(
