@@ -1,11 +1,21 @@
-"""What of a received delta may enter our replicated view (docs/SECURITY.md), pure.
+"""What of a received delta enters our view, and what of the view the planner sees (pure).
 
 Writers own their records: a UAV's row is taken only from that UAV itself, never relayed
 (a relayed row at a huge incarnation would beat its owner's for good). Sensor rows are
-last-writer-wins, so any member may add a sensor (it heard a beacon), but a UAV reports a
-sensor lost from its own path (it visits no other: a loss elsewhere, from a partition's
-other plan, has a small budget of its own), one writer may change only so many of our rows
-(a burst, then a slow refill), and the view never grows past its cap.
+last-writer-wins, and any member may add a sensor (it heard a beacon) or report one lost,
+so a member that lies could fill or empty the field. Two rules bound it, and both are pure
+functions of rows and of the replicated view, so every agent that holds the same view plans
+for the same sensors (a filter that depended on when or from whom a row came would keep
+honest replicas apart for good):
+
+- a sensor a UAV reports present must lie in the field the agents started from, grown by a
+  margin (a UAV hears a beacon only near it; one claimed 1e8 m out would send a UAV away);
+- the planner counts, per writer, only its first `additions` new or moved sensors and its
+  first `removals` lost ones, in stamp order; a writer's later changes are left out of the
+  plan (an honest UAV reports a few in a mission, a lie would be many at once).
+
+An operator's command is applied by every agent that receives it, as identical rows
+(writer `ops`, stamped with the command's time), and is not capped.
 """
 
 from __future__ import annotations
@@ -14,12 +24,11 @@ import math
 from collections.abc import Iterable, Mapping
 from dataclasses import dataclass
 
-from agent.budget import Budgets
-from shared_state.merge import sensor_max
 from shared_state.model import MAX_SENSORS, FleetState, SensorRecord
 from shared_state.sync import drop_future
 
-OPS = "ops"  # the reporter of rows written on an operator's command (merge.ops_records)
+OPS, INIT = "ops", "init"  # the writers of operator commands and of the initial field
+Point = tuple[float, float]
 
 
 @dataclass(frozen=True, slots=True)
@@ -28,25 +37,18 @@ class Admitted:
 
     delta: FleetState
     foreign_uavs: int = 0  # UAV rows not written by the sender
-    over_budget: int = 0  # sensor rows of writers that spent their budget
-    not_owner: int = 0  # removals of sensors on another UAV's path, over their own budget
     far: int = 0  # sensors a UAV reports outside the fleet's area
     over_cap: int = 0  # new sensors beyond the view's cap
     future: int = 0  # rows stamped far ahead of our clock
 
     @property
     def refused(self) -> int:
-        return (self.foreign_uavs + self.over_budget + self.not_owner + self.far + self.over_cap
-                + self.future)
+        return self.foreign_uavs + self.far + self.over_cap + self.future
 
 
 @dataclass(frozen=True, slots=True)
 class Area:
-    """Where a UAV may report a sensor: the field's bounding box and a margin around it.
-
-    A UAV hears a beacon only near it, so one claimed far away (1e8 m out) is a lie that
-    would send a UAV away for good; an operator's command may place sensors anywhere.
-    """
+    """Where a UAV may report a sensor: the field's bounding box and a margin around it."""
 
     x0: float
     y0: float
@@ -54,8 +56,7 @@ class Area:
     y1: float
 
     @classmethod
-    def around(cls, points: Iterable[tuple[float, float]], share: float,
-               at_least_m: float) -> Area | None:
+    def around(cls, points: Iterable[Point], share: float, at_least_m: float) -> Area | None:
         """The box of `points` grown by `share` of its diagonal (at least `at_least_m`)."""
         pts = list(points)
         if not pts:
@@ -68,50 +69,72 @@ class Area:
         return self.x0 <= x <= self.x1 and self.y0 <= y <= self.y1
 
 
-def _changes(held: SensorRecord | None, row: SensorRecord) -> bool:
-    """Whether merging `row` changes what the planner sees of this sensor."""
-    if held is None:
-        return True
-    if sensor_max(held, row) is held:
-        return False
-    return (held.present, held.x, held.y) != (row.present, row.x, row.y)
-
-
 def admit(state: FleetState, delta: FleetState, sender: str, now_ms: int,
-          writers: Budgets, now_s: float, owners: Mapping[str, str] | None = None,
-          area: Area | None = None, foreign: Budgets | None = None) -> Admitted:
-    """The rows of `delta` (from `sender`) that may be merged into `state`.
-
-    `owners`: sensor -> the UAV whose path it is on in our adopted plan. A removal written
-    by a UAV (not on an operator's behalf) of a sensor on another UAV's path spends the
-    writer's `foreign` budget too; a sensor it reports present must lie inside `area`.
-    """
-    owners = owners or {}
+          area: Area | None = None) -> Admitted:
+    """The rows of `delta` (from `sender`) that may be merged into `state`."""
     uavs = {u: r for u, r in delta.uavs.items() if u == sender}
     timely = drop_future(FleetState(delta.sensors, {}), now_ms)
     future = len(delta.sensors) - len(timely.sensors)
     room = MAX_SENSORS - len(state.sensors)
     sensors: dict[str, SensorRecord] = {}
-    over_budget = over_cap = not_owner = far = 0
+    far = over_cap = 0
     for k, row in timely.sensors.items():
         held = state.sensors.get(k)
-        if _changes(held, row):
-            if held is None and room <= 0:
+        if row.present and row.stamp.node != OPS and area is not None \
+                and not area.holds(row.x, row.y):
+            far += 1
+            continue
+        if held is None:
+            if room <= 0:
                 over_cap += 1
                 continue
-            if (not row.present and row.reporter != OPS and k in owners
-                    and owners[k] != row.stamp.node
-                    and (foreign is None or not foreign.take(row.stamp.node, now_s))):
-                not_owner += 1
-                continue
-            if row.present and row.reporter != OPS and area is not None \
-                    and not area.holds(row.x, row.y):
-                far += 1
-                continue
-            if not writers.take(row.stamp.node, now_s):
-                over_budget += 1
-                continue
-            room -= held is None
+            room -= 1
         sensors[k] = row
-    return Admitted(FleetState(sensors, uavs), len(delta.uavs) - len(uavs), over_budget,
-                    not_owner, far, over_cap, future)
+    return Admitted(FleetState(sensors, uavs), len(delta.uavs) - len(uavs), far, over_cap,
+                    future)
+
+
+@dataclass(frozen=True, slots=True)
+class Caps:
+    """How many changes of one writer (a UAV) the planner counts."""
+
+    additions: int = 64  # sensors it reports new, or moved
+    removals: int = 16  # sensors it reports lost
+
+    def __post_init__(self) -> None:
+        if self.additions < 0 or self.removals < 0:
+            raise ValueError(f"Expected caps >= 0, got {self.additions}, {self.removals}")
+
+
+def planned(state: FleetState, initial: Mapping[str, Point], caps: Caps
+            ) -> tuple[dict[str, Point], dict[str, int]]:
+    """The sensors the planner covers, and per writer how many of its changes it left out.
+
+    A row of a writer over its cap counts as if unwritten: a new sensor stays out, a sensor
+    of the initial field stays in, where the field file has it.
+    """
+    changes: dict[str, list[tuple[tuple[int, int], str, bool]]] = {}
+    for k, r in state.sensors.items():
+        w = r.stamp.node
+        if w in (OPS, INIT):
+            continue
+        if r.present and initial.get(k) == (r.x, r.y):
+            continue  # back where the field file has it: no change to count
+        changes.setdefault(w, []).append(((r.stamp.wall_ms, r.stamp.counter), k, r.present))
+    ignored: set[str] = set()
+    over: dict[str, int] = {}
+    for w, rows in sorted(changes.items()):
+        rows.sort()
+        added = [k for _, k, present in rows if present][caps.additions:]
+        removed = [k for _, k, present in rows if not present][caps.removals:]
+        if added or removed:
+            over[w] = len(added) + len(removed)
+            ignored.update(added, removed)
+    out: dict[str, Point] = {}
+    for k, r in state.sensors.items():
+        if k not in ignored:
+            if r.present:
+                out[k] = (r.x, r.y)
+        elif k in initial:  # a sensor of the field file stays where the file has it
+            out[k] = initial[k]
+    return out, over

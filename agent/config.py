@@ -145,15 +145,12 @@ class AgentConfig:
     plan_rate_hz: float = 5.0
     # A proposer whose plan provably is not what it claims is ignored this long.
     penalty_s: float = 30.0
-    # Sensor rows one writer may change in our view: a burst (an operator's big add is
-    # applied by every agent from the command itself), then a slow refill (a lost or new
-    # sensor now and then is what an honest UAV writes).
-    sensor_write_burst: int = 64
-    sensor_write_rate_hz: float = 1.0
-    # A UAV reports lost the sensors of its own path; one lost elsewhere (the plan of the
-    # other side of a partition had it there) comes from this small budget per writer.
-    foreign_removal_burst: int = 4
-    foreign_removal_period_s: float = 60.0
+    # The planner counts this many sensors one UAV reports new (or moved) and this many it
+    # reports lost, the first in stamp order; later ones are left out of the plan. An honest
+    # UAV reports a few in a mission (a beacon, two silent visits); a lying member could
+    # otherwise fill or empty the field in one message. Operators' commands are not capped.
+    sensor_additions_cap: int = 64
+    sensor_removals_cap: int = 16
     # A UAV may report a new sensor (a beacon it heard) only within the field it started from
     # grown by this share of the field's diagonal, and at least by area_margin_min_m: a
     # beacon claimed 1e8 m away would send a UAV off for good (an operator may add anywhere).
@@ -169,15 +166,15 @@ class AgentConfig:
     def __post_init__(self) -> None:
         ints = {"lease_ms": (100, 60_000), "keep_alive": (1, 100), "silent_visits": (1, 100),
                 "max_payload_bytes": (1024, 1 << 28), "plan_burst": (1, 10_000),
-                "sensor_write_burst": (1, 1_000_000), "foreign_removal_burst": (1, 1_000_000)}
+                "sensor_additions_cap": (0, 1_000_000), "sensor_removals_cap": (0, 1_000_000)}
         if not isinstance(self.mavlink, MavlinkConfig):
             raise ValueError(f"Expected mavlink a MavlinkConfig, got {type(self.mavlink).__name__}")
         _check_numbers(self, ints, positive=(
             "status_interval_s", "status_timeout_s", "query_timeout_s", "speed_mps", "time_scale",
             "step_s", "visit_radius_m", "anti_entropy_interval_s", "candidate_ttl_s",
-            "plan_rate_hz", "ops_max_age_s", "foreign_removal_period_s"),
+            "plan_rate_hz", "ops_max_age_s"),
             non_negative=("settle_s", "rank_delay_s", "initial_settle_s", "fuel_reserve_s",
-                          "penalty_s", "sensor_write_rate_hz", "status_min_gap_s", "area_margin",
+                          "penalty_s", "status_min_gap_s", "area_margin",
                           "area_margin_min_m"))
         if self.plan_cost_bound < 1.0:
             raise ValueError(f"Expected plan_cost_bound >= 1, got {self.plan_cost_bound}")

@@ -13,7 +13,7 @@ from types import MappingProxyType
 from typing import Any, assert_never
 
 from agent import events as ev
-from agent.admission import Area, admit
+from agent.admission import INIT, OPS, Area, Caps, admit, planned
 from agent.budget import Budgets
 from agent.config import AgentConfig
 from agent.membership import Membership
@@ -27,7 +27,6 @@ from shared_state.model import (
     SensorRecord,
     UavRecord,
     observe,
-    present_sensors,
     tick,
 )
 from shared_state.plan import MAX_EPOCH, PlanRecord, epoch_admissible
@@ -87,9 +86,10 @@ class Node:
         self.penalty: dict[str, float] = {}  # proposer -> its plans are ignored until then
         self.peer_epochs: dict[str, int] = {}  # the epoch each peer's last status reported
         self.plan_budget = Budgets(cfg.plan_rate_hz, cfg.plan_burst)
-        self.writers = Budgets(cfg.sensor_write_rate_hz, cfg.sensor_write_burst)
-        self.foreign_removals = Budgets(1.0 / cfg.foreign_removal_period_s,
-                                        cfg.foreign_removal_burst)
+        self.caps = Caps(cfg.sensor_additions_cap, cfg.sensor_removals_cap)
+        self.initial = {k: (r.x, r.y) for k, r in state.sensors.items()
+                        if r.stamp.node == INIT and r.present}
+        self._planned: tuple[int, dict[str, tuple[float, float]]] | None = None
         self.ops_seen: dict[str, None] = {}  # insertion-ordered: the oldest is forgotten first
         # where our UAVs may report new sensors: the field we started from, and a margin
         self.area = Area.around(((r.x, r.y) for r in state.sensors.values() if r.present),
@@ -119,8 +119,13 @@ class Node:
         return self.members.live(self.state.uavs, self.leaving, now_s)
 
     def sensors(self) -> dict[str, tuple[float, float]]:
-        """The present sensors of the replicated view (what a plan must cover)."""
-        return present_sensors(self.state)
+        """The sensors a plan must cover: the present ones, each writer's changes up to its
+        caps (agent/admission.py), alike in every agent that holds this view."""
+        if self._planned is None or self._planned[0] != self._version:
+            view, over = planned(self.state, self.initial, self.caps)
+            self.counters["writers_over_caps"] = len(over)
+            self._planned = (self._version, view)
+        return self._planned[1]
 
     def pending(self) -> Exceptions:
         """How the adopted plan differs from the view (empty: nothing to do)."""
@@ -235,10 +240,8 @@ class Node:
     def _state_received(self, e: ev.StateReceived, now: float) -> Effects:
         now_ms = max(0, int(now * 1000))
         # rows stamped far in the future would beat every honest write (PROTOCOL.md 5), a
-        # UAV row is taken from its owner only, and one writer changes only so many rows
-        owners = self.adopted.assignment() if self.adopted is not None else {}
-        got = admit(self.state, e.state, e.source, now_ms, self.writers, now, owners, self.area,
-                    self.foreign_removals)
+        # UAV row is taken from its owner only, a UAV's sensor only in the field's area
+        got = admit(self.state, e.state, e.source, now_ms, self.area)
         if got.refused:
             self.counters["rows_refused"] = self.counters.get("rows_refused", 0) + got.refused
         delta = got.delta
@@ -284,8 +287,11 @@ class Node:
             del self.ops_seen[next(iter(self.ops_seen))]
         out: Effects = []
         if e.add or e.remove:
-            self.clock = tick(self.clock, max(0, int(now * 1000)))
-            recs = ops_records(self.state, e.add, e.remove, self.clock)
+            # every agent writes the same rows for one command: writer "ops", its own time
+            stamp = Hlc(e.time_ms, 0, OPS)
+            recs = ops_records(self.state, e.add, e.remove, stamp)
+            if stamp > self.clock:
+                self.clock = observe(self.clock, stamp, max(0, int(now * 1000)))
             self._set_state(apply_all(self.state, recs))
             out += [ev.PublishGossip(FleetState({r.id: r for r in recs}, {})),
                     ev.Record("ops", {"add": [a[0] for a in e.add], "remove": list(e.remove)}),
@@ -365,9 +371,10 @@ class Node:
     def _refused(self, plan: PlanRecord, source: str, why: str, now: float,
                  blame: bool = False, ratio: float | None = None) -> Effects:
         n = self.counters["refused"] = self.counters.get("refused", 0) + 1
-        if blame:
+        if blame:  # provably not what it claims: no honest peer holds it
             self.penalty[source] = now + self.cfg.penalty_s
-        self.outbid = max(self.outbid, plan.epoch)
+        elif why == "cost bound":  # an honest peer may hold it: ours must go out above it
+            self.outbid = max(self.outbid, plan.epoch)
         if n > 10 and n % 100:  # a record for the first few, then one per hundred
             return []
         fields: dict[str, Any] = {"from": source, "epoch": plan.epoch, "digest": plan.digest,

@@ -87,6 +87,7 @@ class Runtime:
         self.gates = {kind: (Budgets(rate, burst), Bucket(all_rate, all_burst, all_burst, t0))
                       for kind, (rate, burst, all_rate, all_burst) in GATES.items()}
         self.query_gate = Bucket(QUERY_GATE[0], QUERY_GATE[1], QUERY_GATE[1], t0)
+        self._gate_lock = threading.Lock()
         self.worker = PlanWorker(planner, self.inbox.put)
         self.queries: dict[int, tuple[str, str, bool]] = {}  # tag -> (kind, target, answered)
         self.tags = itertools.count(1)
@@ -107,10 +108,15 @@ class Runtime:
 
     def enqueue(self, item: Inbound | None) -> None:
         """The only thing zenoh callbacks do (docs/zenoh-notes.md 5): hand the item to our loop."""
+        if isinstance(item, SampleIn | QueryIn):
+            with self._gate_lock:  # callbacks run on several zenoh threads at once
+                admitted = self.inbox.qsize() < MAX_INBOX and self._admitted(item)
+                if not admitted:
+                    self.counters.dropped += 1  # a flood, dropped before any work
+            if not admitted:
+                return
         if isinstance(item, SampleIn) and item.key.startswith(self._status_prefix):
             self.heartbeats.append(item)  # deque.append is atomic: no lock, no wake-up
-        elif isinstance(item, SampleIn | QueryIn) and self.inbox.qsize() >= MAX_INBOX:
-            self.counters.dropped += 1  # a full inbox: a flood, dropped before any work
         else:
             self.inbox.put(item)
 
@@ -263,9 +269,6 @@ class Runtime:
         is the second line of defence).
         """
         self.counters.received += 1
-        if isinstance(item, SampleIn | QueryIn) and not self._admitted(item):
-            self.counters.dropped += 1
-            return
         try:
             if self._filtered is not None:
                 self._filtered(item)
@@ -278,7 +281,8 @@ class Runtime:
                               self.counters.bad)
 
     def _admitted(self, item: SampleIn | QueryIn) -> bool:
-        """Whether the rate gate of this item's kind (and key id) has room for one more."""
+        """Whether the rate gate of this item's kind (and key id) has room for one more
+        (on the zenoh thread that delivers it, under the gate's lock)."""
         now = self.clock()
         if isinstance(item, QueryIn):
             return self.query_gate.take(now)

@@ -8,7 +8,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from agent.admission import admit
+from agent.admission import Caps, admit, planned
 from agent.budget import Bucket, Budgets
 from agent.membership import Membership
 from agent.planning import PaperPlanner
@@ -128,35 +128,33 @@ def uav_row(uid: str, inc: int = 5) -> UavRecord:
 
 def test_uav_rows_are_taken_from_their_owner_only() -> None:
     delta = FleetState.of([], [uav_row("uav-1"), uav_row("uav-2", 2**61)])
-    got = admit(FleetState(), delta, "uav-1", 1000, Budgets(1.0, 10), 1.0)
+    got = admit(FleetState(), delta, "uav-1", 1000)
     assert list(got.delta.uavs) == ["uav-1"] and got.foreign_uavs == 1
 
 
-def test_one_writer_changes_only_its_budget_of_rows_and_no_ops_cost_nothing() -> None:
-    held = FleetState.of([row("a"), row("b")])
-    writers = Budgets(rate=0.0, burst=2)
-    delta = FleetState.of([row("a", wall=0), row("b", present=False, wall=2),
-                           row("c", wall=2), row("d", wall=2)])
-    got = admit(held, delta, "uav-1", 1000, writers, 1.0)
-    # "a" loses to the held row (free); the tombstone of b and the new c spend the budget
-    assert set(got.delta.sensors) == {"a", "b", "c"} and got.over_budget == 1
-    other = admit(held, FleetState.of([row("e", node="uav-2", wall=2)]), "uav-2", 1000,
-                  writers, 1.0)
-    assert set(other.delta.sensors) == {"e"}, "budgets are per writer"
+def test_the_planner_counts_a_writers_first_changes_only_and_operators_always() -> None:
+    initial = {"a": (0.0, 0.0), "b": (0.0, 0.0), "c": (0.0, 0.0)}
+    state = FleetState.of([
+        row("a", present=False, wall=3), row("b", present=False, wall=5),  # uav-1 removes two
+        row("c", wall=1, x=7.0),  # moves one: a change too
+        row("n1", wall=2), row("n2", wall=4),  # and adds two
+        row("o1", wall=9, node="ops"), row("o2", present=False, wall=9, node="ops"),
+    ])
+    view, over = planned(state, initial, Caps(additions=2, removals=1))
+    # uav-1's changes in stamp order: c (1), n1 (2), a- (3), n2 (4), b- (5): c and n1 are
+    # its two additions, a its one removal; n2 and the removal of b are left out
+    assert view == {"b": (0.0, 0.0), "c": (7.0, 0.0), "n1": (0.0, 0.0), "o1": (0.0, 0.0)}
+    assert over == {"uav-1": 2}
+    assert planned(state, initial, Caps(10, 10))[0].keys() == {"c", "n1", "n2", "o1"}
 
 
-def test_a_uav_reports_lost_the_sensors_of_its_own_path_and_few_others() -> None:
-    held = FleetState.of([row("a"), row("b"), row("c")])
-    owners = {"a": "uav-1", "b": "uav-2", "c": "uav-2"}
-    delta = FleetState.of([row(k, present=False, wall=2) for k in "abc"])
-    got = admit(held, delta, "uav-1", 1000, Budgets(1.0, 10), 1.0, owners)
-    assert set(got.delta.sensors) == {"a"} and got.not_owner == 2
-    foreign = Budgets(0.0, 1)  # one loss on another path (a partition's other plan)
-    got = admit(held, delta, "uav-1", 1000, Budgets(1.0, 10), 1.0, owners, foreign=foreign)
-    assert set(got.delta.sensors) == {"a", "b"} and got.not_owner == 1
-    ops = FleetState.of([replace(row("b", present=False, wall=2), reporter="ops")])
-    assert set(admit(held, ops, "uav-1", 1000, Budgets(1.0, 10), 1.0, owners).delta.sensors) \
-        == {"b"}, "an operator's removal is anyone's to relay"
+def test_planned_views_agree_whenever_the_states_do() -> None:
+    initial = {f"s{i}": (float(i), 0.0) for i in range(5)}
+    rows = [row(f"s{i}", present=i % 2 == 0, wall=10 + i, node=f"uav-{i % 3}", x=float(i))
+            for i in range(5)] + [row(f"n{i}", wall=i, node="uav-1") for i in range(8)]
+    a = FleetState.of(rows)
+    b = FleetState.of(list(reversed(rows)))
+    assert planned(a, initial, Caps(3, 1)) == planned(b, initial, Caps(3, 1))
 
 
 def test_a_sensor_reported_far_outside_the_field_is_left_out() -> None:
@@ -165,12 +163,11 @@ def test_a_sensor_reported_far_outside_the_field_is_left_out() -> None:
     area = Area.around([(0.0, 0.0), (1000.0, 0.0)], 0.5, 100.0)
     assert area is not None and area.holds(-499.0, 0.0) and not area.holds(-501.0, 0.0)
     assert Area.around([], 0.5, 100.0) is None
-    delta = FleetState.of([row("near", x=1200.0), row("far", x=1e8)])
-    got = admit(FleetState(), delta, "uav-1", 1000, Budgets(1.0, 10), 1.0, area=area)
-    assert set(got.delta.sensors) == {"near"} and got.far == 1
-    ops = FleetState.of([replace(row("far", x=1e8), reporter="ops")])
-    assert set(admit(FleetState(), ops, "uav-1", 1000, Budgets(1.0, 10), 1.0,
-                     area=area).delta.sensors) == {"far"}, "an operator may add anywhere"
+    delta = FleetState.of([row("near", x=1200.0), row("far", x=1e8),
+                           row("op", x=1e8, node="ops")])
+    got = admit(FleetState(), delta, "uav-1", 1000, area=area)
+    assert set(got.delta.sensors) == {"near", "op"} and got.far == 1, \
+        "an operator may add anywhere"
 
 
 def test_rows_from_the_future_and_beyond_the_cap_are_left_out(
@@ -180,7 +177,7 @@ def test_rows_from_the_future_and_beyond_the_cap_are_left_out(
     monkeypatch.setattr(adm, "MAX_SENSORS", 3)
     held = FleetState.of([row("a"), row("b")])
     delta = FleetState.of([row("c", wall=2), row("d", wall=2), row("z", wall=10**9)])
-    got = admit(held, delta, "uav-1", 1000, Budgets(1.0, 100), 1.0)
+    got = admit(held, delta, "uav-1", 1000)
     assert set(got.delta.sensors) == {"c"} and got.over_cap == 1 and got.future == 1
     assert got.refused == 2
 
