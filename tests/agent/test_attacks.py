@@ -18,7 +18,7 @@ import pytest
 
 from agent.testing import REPO, Fleet, Observer
 from shared_state import wire
-from shared_state.links import OpsCommand
+from shared_state.links import Beacon, OpsCommand, SensorSpec
 from shared_state.messages import Gossip, Message, PlanMsg, StateQuery, StateReply
 from shared_state.model import FleetState
 from shared_state.plan import MAX_EPOCH, PlanRecord
@@ -275,3 +275,43 @@ def test_a_member_that_lies_cannot_kill_freeze_or_steer_the_fleet(
     assert max(gaps.values()) < MAX_GAP_S, gaps
     final = flown(obs, rest)
     assert fair(final, PaperPlanner().first(coords, [*rest, LIAR])) < 1.5
+
+
+def test_without_tls_replays_stale_commands_far_beacons_and_ghosts_change_nothing(
+        fleet: Fleet, field124_ids: list[str]) -> None:
+    """What an outsider can try without TLS (then anyone is a member: issue of the secure
+    default) and a member's captured messages: none of it is believed."""
+    fleet.start(3)
+    live = fleet.live()
+    with observe(fleet) as obs:
+        converged(obs, live, field124_ids, 30.0)
+        # an operator's removal, the sensor added back, then the removal replayed
+        t = time.monotonic()
+        remove = OpsCommand("op-rm", "remove_sensors", ids=("s007",), time_ms=now_ms())
+        obs.ops(remove)
+        less = [s for s in field124_ids if s != "s007"]
+        converged(obs, live, less, 10.0, t, "the removal")
+        t = time.monotonic()
+        obs.ops(OpsCommand("op-add", "add_sensors", (SensorSpec("s007", 1.0, 2.0),),
+                           time_ms=now_ms()))
+        converged(obs, live, field124_ids, 10.0, t, "the sensor back")
+        obs.ops(remove)  # the same op id again
+        obs.ops(replace(remove, op="op-old", time_ms=now_ms() - 120_000))  # two minutes old
+        obs.ops(replace(remove, op="op-new", time_ms=now_ms() + 120_000))  # from the future
+        # a beacon 1e8 m out, a ghost's token, and a status of uav-1's earlier life
+        obs.put_raw("field/far", wire.encode(Beacon("far", 1e8, 1e8)))
+        ghost = obs.session.liveliness().declare_token(obs.prefix + "alive/ghost-1")
+        old = obs.status("uav-1")
+        assert old is not None
+        obs.put_raw("status/uav-1", wire.encode(replace(old, incarnation=old.incarnation - 1,
+                                                        state="leaving", seq=old.seq + 1)))
+        t = time.monotonic()
+        wait_until(lambda: all(any(h.get("kind") == "ops_refused"
+                                   for h in fleet.agents[u].history_lines()) for u in live),
+                   10.0, "every agent refusing the replayed and stale commands")
+        plan = converged(obs, live, field124_ids, 5.0, t, "the same fleet, the same field")
+        assert "far" not in plan.assignment() and "ghost-1" not in plan.uavs()
+        refused = [h["why"] for h in fleet.agents["uav-0"].history_lines()
+                   if h.get("kind") == "ops_refused"]
+        assert sorted(refused) == sorted(["repeated", *(["120 s from our clock"] * 2)]), refused
+        ghost.undeclare()
