@@ -132,6 +132,17 @@ class AgentConfig:
     max_payload_bytes: int = 1 << 20
     # Planner exponent a of C = sum D_k^a (the paper's default 4).
     exponent: float = 4.0
+    # ---- refinement: the full search after a change, as agreed epochs ----
+    # The UAV last in the sorted live ids refines the plan held once the view has been quiet
+    # this long (planner.refine at the default effort, on the worker thread: 1.5-3 s for 124
+    # sensors), publishing it as the next epoch if it cuts C by refine_min_gain, moving at
+    # most refine_moved_share of the sensors between UAVs; at most refine_max_epochs times
+    # per change. On field124 two such epochs bring a fast first plan (1.19-1.31 x the
+    # default plan) to 1.000 (benchmarks/RESULTS.md, Refinement).
+    refine_quiet_s: float = 1.0
+    refine_min_gain: float = 0.005
+    refine_moved_share: float = 0.5
+    refine_max_epochs: int = 3
     # ---- what a peer that lies can make us do (docs/SECURITY.md) ----
     # A plan whose parent we do not hold (a joiner, a healed partition) is adopted when its
     # cost is at most this multiple of our own plan's: two honest adaptations of different
@@ -166,16 +177,17 @@ class AgentConfig:
     def __post_init__(self) -> None:
         ints = {"lease_ms": (100, 60_000), "keep_alive": (1, 100), "silent_visits": (1, 100),
                 "max_payload_bytes": (1024, 1 << 28), "plan_burst": (1, 10_000),
-                "sensor_additions_cap": (0, 1_000_000), "sensor_removals_cap": (0, 1_000_000)}
+                "sensor_additions_cap": (0, 1_000_000), "sensor_removals_cap": (0, 1_000_000),
+                "refine_max_epochs": (0, 100)}
         if not isinstance(self.mavlink, MavlinkConfig):
             raise ValueError(f"Expected mavlink a MavlinkConfig, got {type(self.mavlink).__name__}")
         _check_numbers(self, ints, positive=(
             "status_interval_s", "status_timeout_s", "query_timeout_s", "speed_mps", "time_scale",
             "step_s", "visit_radius_m", "anti_entropy_interval_s", "candidate_ttl_s",
-            "plan_rate_hz", "ops_max_age_s"),
+            "plan_rate_hz", "ops_max_age_s", "refine_quiet_s"),
             non_negative=("settle_s", "rank_delay_s", "initial_settle_s", "fuel_reserve_s",
                           "penalty_s", "status_min_gap_s", "area_margin",
-                          "area_margin_min_m"))
+                          "area_margin_min_m", "refine_min_gain", "refine_moved_share"))
         if self.plan_cost_bound < 1.0:
             raise ValueError(f"Expected plan_cost_bound >= 1, got {self.plan_cost_bound}")
         if self.fuel_s <= self.fuel_reserve_s:

@@ -22,13 +22,15 @@ class Job:
     """Planner work for the runtime's worker thread; its answer comes back as PlanComputed.
 
     `parent` None: a first plan of `sensors` for `uavs` (epoch 0); else `parent` adapted to
-    them (epoch + 1, parent = its digest). `ticket` tells answers to old jobs apart.
+    them (epoch + 1, parent = its digest), or, with `refine` set, improved by the full
+    search moving at most `refine` sensors between UAVs. `ticket` tells answers apart.
     """
 
     ticket: int
     parent: PlanRecord | None
     sensors: Mapping[str, Point]
     uavs: tuple[str, ...]
+    refine: int | None = None
 
 
 # ---- events --------------------------------------------------------------------------------

@@ -18,7 +18,7 @@ from agent.budget import Budgets
 from agent.config import AgentConfig
 from agent.membership import Membership
 from agent.servicing import Servicing
-from agent.verify import Limits, judge, mismatch
+from agent.verify import Limits, cost, judge, mismatch, moved
 from shared_state.exceptions import Exceptions, exceptions
 from shared_state.merge import apply, apply_all, merge, ops_records
 from shared_state.model import (
@@ -33,7 +33,7 @@ from shared_state.plan import MAX_EPOCH, PlanRecord, epoch_admissible
 from shared_state.sync import delta_since, latest_stamp, state_digest, version_vector
 
 EMPTY_ROWS: Any = FleetState().uavs
-REPLAN, STATUS, STATUS_SOON = "replan", "status", "status_soon"
+REPLAN, STATUS, STATUS_SOON, REFINE = "replan", "status", "status_soon", "refine"
 MAX_CANDIDATES = 16  # plans held while our view catches up (the highest are kept)
 MAX_OPS_SEEN = 4096  # operator op ids remembered (a replay of one of them is refused)
 Effects = list[ev.Effect]
@@ -77,7 +77,12 @@ class Node:
         self.last_query: dict[tuple[str, str], float] = {}
         self.counters: dict[str, int] = {"replans": 0, "adopted": 0}
         # ---- checking others' plans (agent/verify.py) ----
-        self.limits = Limits(cfg.plan_cost_bound)
+        self.limits = Limits(cfg.plan_cost_bound, cfg.refine_min_gain, cfg.refine_moved_share)
+        # refinement (agent/planning.py refine): epochs since the last change, whether the
+        # search found nothing better for the plan held, and when it runs next
+        self.refined = 0
+        self.refine_done = False
+        self.refine_at: float | None = None
         self.candidates: dict[str, tuple[PlanRecord, str, float]] = {}  # digest -> plan
         self.own: PlanRecord | None = None  # our planner's answer for _own_key's inputs
         self._own_key: Any = None
@@ -274,6 +279,9 @@ class Node:
         if name == REPLAN and self.replan_at is not None and now >= self.replan_at - 1e-6:
             self.replan_at = None
             return self._replan(now)
+        if name == REFINE and self.refine_at is not None and now >= self.refine_at - 1e-6:
+            self.refine_at = None
+            return self._refine(now)
         return []
 
     def _ops(self, e: ev.OpsReceived, now: float) -> Effects:
@@ -412,16 +420,20 @@ class Node:
             del self.candidates[digest]
             verdict = judge(plan, reference, self.adopted, self.limits)
             if verdict.adopt:
-                return out + self._adopt(plan, now, f"from {source} ({verdict.rule})")
+                return out + self._adopt(plan, now, f"from {source} ({verdict.rule})",
+                                         refinement=verdict.rule == "refinement")
             out += self._refused(plan, source, verdict.rule, now, verdict.blame, verdict.ratio)
         return out
 
-    def _adopt(self, plan: PlanRecord, now: float, why: str) -> Effects:
+    def _adopt(self, plan: PlanRecord, now: float, why: str,
+               refinement: bool = False) -> Effects:
         previous = self.plan_key()
         self.adopted = plan
         self.changed_at = now
         self.counters["adopted"] += 1
         self.outbid, self.publish_own = -1, False
+        self.refined = self.refined + 1 if refinement else 0
+        self.refine_done = False
         for d in [d for d, c in self.candidates.items() if c[0].key <= plan.key]:
             del self.candidates[d]
         self.members.planned(plan.uavs(), now)
@@ -453,8 +465,9 @@ class Node:
             out += self._resolve(now)
         if not self._needs_plan():
             self.replan_at = None
-            return out
-        if self.job is not None and self._job_key == self._inputs_key():
+            return out + self._arm_refine()
+        self.refine_at = None
+        if self._waiting():
             return out  # its answer is on the way
         wait = self.cfg.initial_settle_s if self.adopted is None else self.cfg.settle_s
         start = max(self.changed_at, self.started_at) if self.adopted is None else self.changed_at
@@ -463,6 +476,52 @@ class Node:
             return out
         self.replan_at = at
         return [*out, ev.SetTimer(REPLAN, at)]
+
+    def _waiting(self) -> bool:
+        """Whether a replan (not a refinement) for the current inputs is on the worker."""
+        return self.job is not None and self.job.refine is None \
+            and self._job_key == self._inputs_key()
+
+    def _arm_refine(self) -> Effects:
+        """Refine the plan held once the view has been quiet: the UAV last in the sorted
+        live ids does (the first plans after a change), at most refine_max_epochs times."""
+        if (self.adopted is None or self.refine_done or self.job is not None
+                or self.refined >= self.cfg.refine_max_epochs or not self.view
+                or self.view[-1] != self.me):
+            self.refine_at = None
+            return []
+        at = self.changed_at + self.cfg.refine_quiet_s
+        if self.refine_at is not None and abs(self.refine_at - at) < 1e-9:
+            return []
+        self.refine_at = at
+        return [ev.SetTimer(REFINE, at)]
+
+    def _refine(self, now: float) -> Effects:
+        if self._needs_plan() or self.adopted is None or self.job is not None:
+            return []
+        self._tickets += 1
+        sensors = self.sensors()
+        self.job = ev.Job(self._tickets, self.adopted, sensors, self.view,
+                          refine=self.limits.max_moved(len(sensors)))
+        self._job_key = self._inputs_key()
+        return [ev.Compute(self.job)]
+
+    def _refined(self, job: ev.Job, plan: PlanRecord, now: float) -> Effects:
+        """Our refinement is in: publish it as the next epoch if it is worth one."""
+        held = self.adopted
+        if held is None or not self._current(self._job_key, job):
+            return [ev.Record("plan_stale", {"epoch": plan.epoch, "refine": True})]
+        ratio = cost(plan) / cost(held) if cost(held) > 0 else 1.0
+        if plan is held or ratio > 1.0 - self.limits.min_gain:
+            self.refine_done = True
+            return [ev.Record("refine_none", {"epoch": held.epoch,
+                                              "cost_ratio": round(ratio, 6)})]
+        moved_n = moved(held, plan)
+        self.counters["refinements"] = self.counters.get("refinements", 0) + 1
+        note = ev.Record("refine", {"epoch": plan.epoch, "digest": plan.digest,
+                                    "moved": moved_n, "cost_ratio": round(ratio, 6)})
+        return [note, *self._adopt(plan, now, "own refinement", refinement=True),
+                ev.PublishPlan(plan)]
 
     def _inputs_key(self) -> tuple[int, tuple[str, ...], ev.PlanKey | None]:
         # cheap: any state change moves it (a UAV row too); _current then compares exactly
@@ -479,8 +538,9 @@ class Node:
             and job.sensors == self.sensors()
 
     def _compute(self, now: float) -> Effects:
-        """Ask the worker for our own plan of the current inputs (once per inputs)."""
-        if self.job is not None and self._job_key == self._inputs_key():
+        """Ask the worker for our own plan of the current inputs (once per inputs; it
+        supersedes a refinement, which only ever improves what we hold)."""
+        if self._waiting():
             return []  # the same job is already on the worker
         if self.adopted is not None and self.adopted.epoch + 1 >= MAX_EPOCH:
             self.retry_at = now + 1.0
@@ -509,6 +569,8 @@ class Node:
         if job is None or e.ticket != job.ticket:
             return []  # superseded: a newer job was sent after it
         self.job = None
+        if e.plan is not None and job.refine is not None:
+            return self._refined(job, e.plan, now)
         if e.plan is None:  # a planner bug on some input must not take the UAV down
             self.counters["plan_errors"] = self.counters.get("plan_errors", 0) + 1
             self.retry_at = now + 1.0

@@ -20,25 +20,36 @@ class Planner(Protocol):
     def adapt(self, previous: PlanRecord, sensors: Sensors, uavs: Sequence[str]) -> PlanRecord:
         """`previous` adapted to the view, as epoch + 1 with parent = its digest."""
 
+    def refine(self, previous: PlanRecord, sensors: Sensors, uavs: Sequence[str],
+               max_moved: int) -> PlanRecord:
+        """`previous` improved by the full search (moving at most `max_moved` sensors), as
+        epoch + 1 with parent = its digest; `previous` itself when nothing better is found."""
+
 
 class PaperPlanner:
-    """The paper's planner (`planner` package): plan() for epoch 0, adapt() for epoch + 1."""
+    """The paper's planner (`planner` package): plan() for epoch 0, adapt() for epoch + 1,
+    both at the fast effort (an answer within milliseconds), and refine() at the default one.
 
-    def __init__(self, exponent: float = 4.0, fast: bool = True) -> None:
+    `origin` is the (lat, lon) of the sensors' local frame (a lat/lon field), carried in
+    every plan so that outside tools can place it on a map.
+    """
+
+    def __init__(self, exponent: float = 4.0, fast: bool = True,
+                 origin: tuple[float, float] | None = None) -> None:
+        from dataclasses import replace
+
         from planner import PlannerParams
         from planner.params import FAST
 
-        self.params = FAST if fast else PlannerParams()
-        if exponent != self.params.exponent:
-            from dataclasses import replace
-
-            self.params = replace(self.params, exponent=exponent)
+        self.params = replace(FAST if fast else PlannerParams(), exponent=exponent)
+        self.full = PlannerParams(exponent=exponent)
+        self.origin = origin
 
     def first(self, sensors: Sensors, uavs: Sequence[str]) -> PlanRecord:
         """plan(view) as the epoch-0 record."""
         from planner import plan, to_record
 
-        return to_record(plan(dict(sensors), list(uavs), self.params), 0, None, None)
+        return to_record(plan(dict(sensors), list(uavs), self.params), 0, None, self.origin)
 
     def adapt(self, previous: PlanRecord, sensors: Sensors, uavs: Sequence[str]) -> PlanRecord:
         """adapt(previous, view) as the record of the next epoch, child of `previous`."""
@@ -47,12 +58,25 @@ class PaperPlanner:
         result = adapt(from_record(previous), dict(sensors), list(uavs), self.params)
         return to_record(result.plan, previous.epoch + 1, previous.digest, previous.origin)
 
+    def refine(self, previous: PlanRecord, sensors: Sensors, uavs: Sequence[str],
+               max_moved: int) -> PlanRecord:
+        """refine(previous, view) at the default effort, as the record of the next epoch."""
+        from planner import from_record, to_record
+        from planner.refine import refine
+
+        result = refine(from_record(previous), dict(sensors), list(uavs), self.full, max_moved)
+        if not result.applied:
+            return previous
+        return to_record(result.plan, previous.epoch + 1, previous.digest, previous.origin)
+
 
 def compute(planner: Planner, job: Job) -> PlanComputed:
     """Run `job` (a first plan, or its parent adapted); a planner error becomes the answer."""
     try:
         if job.parent is None:
             plan = planner.first(job.sensors, job.uavs)
+        elif job.refine is not None:
+            plan = planner.refine(job.parent, job.sensors, job.uavs, job.refine)
         else:
             plan = planner.adapt(job.parent, job.sensors, job.uavs)
     except Exception as e:  # a planner bug on some input must not take the UAV down

@@ -343,7 +343,8 @@ class Runtime:
     def _put(self, kind: str, msg: Message, block: bool = False) -> None:
         assert self.transport is not None
         self.counters.count_sent(kind)
-        self.transport.put(self.keys.of(kind, self.me), wire.encode(msg), block=block)
+        self.transport.put(self.keys.of(kind, self.me), wire.encode(msg), block=block,
+                           urgent=kind == "status")
 
     def _answer(self, handle: object, key: str, payload: bytes | None) -> None:
         assert self.transport is not None

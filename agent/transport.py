@@ -67,8 +67,9 @@ class Transport(Protocol):
     def undeclare_token(self) -> None:
         """Drop our token: peers see it vanish at once (a graceful leave)."""
 
-    def put(self, key: str, payload: bytes, *, block: bool = False) -> None:
-        """Publish `payload` on `key`; `block` waits for queue space instead of dropping."""
+    def put(self, key: str, payload: bytes, *, block: bool = False, urgent: bool = False) -> None:
+        """Publish `payload` on `key`; `block` waits for queue space instead of dropping;
+        `urgent` goes ahead of other traffic (heartbeats: a UAV must never look dead)."""
 
     def query(self, selector: str, payload: bytes | None, tag: int, timeout_s: float) -> None:
         """Query `selector`; replies come as ReplyIn(tag, ...), then one with done=True."""
@@ -196,7 +197,7 @@ class MemoryTransport:
                 if peer is not self:
                     peer.token_event(key, False)
 
-    def put(self, key: str, payload: bytes, *, block: bool = False) -> None:
+    def put(self, key: str, payload: bytes, *, block: bool = False, urgent: bool = False) -> None:
         if self.closed:
             return
         self.sent += 1
@@ -325,10 +326,10 @@ class FilteredTransport:
     def undeclare_token(self) -> None:
         self.inner.undeclare_token()
 
-    def put(self, key: str, payload: bytes, *, block: bool = False) -> None:
+    def put(self, key: str, payload: bytes, *, block: bool = False, urgent: bool = False) -> None:
         # SimControl faults apply to incoming messages (PROTOCOL 4.9): our puts go out, and
         # blocked peers drop them on their side (a partition filters both ends)
-        self.inner.put(key, payload, block=block)
+        self.inner.put(key, payload, block=block, urgent=urgent)
 
     def query(self, selector: str, payload: bytes | None, tag: int, timeout_s: float) -> None:
         if self._out_blocked(selector.partition("?")[0]):

@@ -73,15 +73,21 @@ class Limits:
 
     cost_bound: float = 1.5  # a plan whose parent we do not hold: C <= bound x C(our own)
     min_gain: float = 0.005  # a refinement (same view, same parent) must cut C by this share
-    max_moved: int = 1_000_000  # ... moving at most this many sensors between UAVs
+    moved_share: float = 0.5  # ... moving at most this share of the sensors between UAVs
+    moved_min: int = 8  # ... or this many, on small fields
 
     def __post_init__(self) -> None:
         if not (math.isfinite(self.cost_bound) and self.cost_bound >= 1.0):
             raise ValueError(f"Expected cost_bound >= 1, got {self.cost_bound}")
         if not 0.0 <= self.min_gain < 1.0:
             raise ValueError(f"Expected min_gain in [0, 1), got {self.min_gain}")
-        if self.max_moved < 0:
-            raise ValueError(f"Expected max_moved >= 0, got {self.max_moved}")
+        if not (0.0 <= self.moved_share <= 1.0 and self.moved_min >= 0):
+            raise ValueError(f"Expected moved_share in [0, 1] and moved_min >= 0, got "
+                             f"{self.moved_share}, {self.moved_min}")
+
+    def max_moved(self, sensors: int) -> int:
+        """The most sensors one refinement of a plan of `sensors` may move between UAVs."""
+        return max(self.moved_min, math.ceil(self.moved_share * sensors))
 
 
 @dataclass(frozen=True, slots=True)
@@ -107,7 +113,8 @@ def judge(plan: PlanRecord, reference: PlanRecord, held: PlanRecord | None,
     child = plan.parent == (held.digest if held is not None else None)
     if child and held is not None and reference is held:
         # the view is what the parent was made for: only a refinement can differ from it
-        ok = ratio <= 1.0 - limits.min_gain and moved(held, plan) <= limits.max_moved
+        ok = (ratio <= 1.0 - limits.min_gain
+              and moved(held, plan) <= limits.max_moved(len(held.assignment())))
         return Verdict(ok, "refinement", blame=not ok, ratio=ratio)
     if child:  # the same parent and the same view must give the same plan
         return Verdict(False, "not the recomputed plan", blame=True, ratio=ratio)

@@ -249,9 +249,13 @@ class ZenohTransport:
             self._token.undeclare()
             self._token = None
 
-    def put(self, key: str, payload: bytes, *, block: bool = False) -> None:
+    def put(self, key: str, payload: bytes, *, block: bool = False, urgent: bool = False) -> None:
         cc = zenoh.CongestionControl.BLOCK if block else zenoh.CongestionControl.DROP
-        self._for(key).put(key, payload, congestion_control=cc)
+        if urgent:  # its own priority queue, sent at once (no batching behind bulk traffic)
+            self._for(key).put(key, payload, congestion_control=cc,
+                               priority=zenoh.Priority.INTERACTIVE_HIGH, express=True)
+        else:
+            self._for(key).put(key, payload, congestion_control=cc)
 
     def query(self, selector: str, payload: bytes | None, tag: int, timeout_s: float) -> None:
         deliver = self.deliver

@@ -104,12 +104,14 @@ def ruin_and_recreate(
     seed: int,
     reoptimise: Callable[[Tours, set[int], set[int]], object],
     threshold: float = 0.01,
+    allowed: Callable[[Tours], bool] | None = None,
 ) -> int:
     """Run up to `rounds` ruin-and-recreate steps; leaves `tours` at the best found; returns accepts.
 
     `threshold` is the relative worsening a round may bring at the start, falling linearly to 0
     (PlannerParams.acceptance_threshold: 2 % under min-max, 1 % on sum D^a; measured in
-    benchmarks/RESULTS.md, Planner, "Acceptance threshold").
+    benchmarks/RESULTS.md, Planner, "Acceptance threshold"). With `allowed`, a round is kept
+    only if its state is allowed (a refinement that may move only so many sensors).
     """
     n = tours.n
     if n < 4 or rounds <= 0:
@@ -141,7 +143,7 @@ def ruin_and_recreate(
         # may grow by the a-th power of the factor (no a-th root: pow is libm's).
         factor = 1.0 + threshold * (1.0 - it / rounds)
         limit = cur * (factor if tours.minmax else tours.pw(factor))
-        if score <= limit:
+        if score <= limit and (allowed is None or allowed(tours)):
             cur = score
             accepted += 1
             for r in changed:

@@ -15,6 +15,7 @@ from shared_state.sync import delta_since
 LATENCY_S = 0.001
 DELETE_S = 0.004  # a kill -9 reaches the others as a liveliness DELETE in 3-4 ms
 COMPUTE_S = 0.005  # a planner job's answer comes back this long after it was sent
+NO_REFINE = FAST.with_values(refine_max_epochs=0)  # the full search is tested on its own
 
 
 @dataclass
@@ -22,7 +23,7 @@ class Cluster:
     """Nodes joined by a perfect network; `down` peers are gone, `cut` pairs cannot talk."""
 
     sensors: dict[str, tuple[float, float]]
-    cfg: AgentConfig = FAST
+    cfg: AgentConfig = NO_REFINE
     planner: Planner = field(default_factory=PaperPlanner)
     now: float = 1000.0
     nodes: dict[str, Node] = field(default_factory=dict)

@@ -90,7 +90,8 @@ def test_a_refinement_must_cut_the_cost_and_move_few_sensors() -> None:
     v = judge(child, held, held, Limits())
     assert v.rule == "refinement" and v.adopt == (cost(child) <= 0.995 * cost(held))
     assert moved(held, child) == 2
-    assert not judge(child, held, held, Limits(min_gain=0.0, max_moved=1)).adopt
+    assert not judge(child, held, held, Limits(min_gain=0.0, moved_share=0.0, moved_min=1)).adopt
+    assert Limits().max_moved(124) == 62 and Limits().max_moved(4) == 8
 
 
 def test_limits_are_validated() -> None:

@@ -415,3 +415,33 @@ def test_a_gossiped_leaving_row_drops_the_uav_but_only_from_the_uav_itself() -> 
     step(n, ev.StatusReceived("uav-2", own.incarnation, "active", None, n.state_digest()),
          c.now + 1.0)  # a heartbeat after it: fresh evidence
     assert "uav-2" in n.view
+
+
+def test_the_last_uav_refines_a_quiet_plan_and_everyone_adopts_it_within_the_limits() -> None:
+    field = {f"r{i:02d}": (float((i * 53) % 97) * 10.0, float((i * 29) % 89) * 10.0)
+             for i in range(40)}
+    c = Cluster(field, cfg=FAST, planner=PLANNER)
+    for i in range(4):
+        c.add(f"uav-{i}")
+    c.run(FAST.initial_settle_s + 0.3)
+    first = c.nodes["uav-0"].adopted
+    assert first is not None and first.epoch == 0, "the fast first plan, not yet refined"
+    c.run(10.0)
+    settled(c)
+    last = c.nodes["uav-3"]
+    plan = last.adopted
+    assert plan is not None and plan.key > first.key, "refined: a later epoch"
+    refines = [e for e in c.effects["uav-3"] if isinstance(e, ev.Record) and e.kind == "refine"]
+    assert refines and all(r.fields["cost_ratio"] <= 1 - FAST.refine_min_gain for r in refines)
+    assert not any(isinstance(e, ev.Record) and e.kind == "refine"
+                   for u in ("uav-0", "uav-1", "uav-2") for e in c.effects[u]), "one refiner"
+    assert len(refines) <= FAST.refine_max_epochs
+    from agent.verify import cost
+
+    assert cost(plan) < cost(first)
+    # a change resets the count and the first plan after it is the paper's local adaptation
+    c.kill("uav-1")
+    c.run(10.0)
+    settled(c)
+    after = c.nodes["uav-0"].adopted
+    assert after is not None and "uav-1" not in after.uavs()

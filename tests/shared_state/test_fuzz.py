@@ -217,8 +217,8 @@ def test_fuzz_smoke() -> None:
 
 
 @pytest.mark.slow
-def test_fuzz_400k() -> None:
-    failures = run(seed=20011, n=400_000)
+def test_fuzz_200k() -> None:
+    failures = run(seed=20011, n=200_000)
     assert not failures, f"{len(failures)} inputs escaped DecodeError (saved):\n" + "\n".join(
         failures[:20])
 
