@@ -223,6 +223,7 @@ class Setup:
     cfg: AgentConfig
     sensors: dict[str, tuple[float, float]]
     origin: tuple[float, float] | None  # the MAVLink frame's (lat, lon); None: simulated
+    frame: tuple[float, float] | None  # the (lat, lon) of the sensors' frame, for the plans
     session: SessionSpec
     field: SessionSpec | None
 
@@ -257,7 +258,7 @@ def checked(args: argparse.Namespace) -> Setup:
     history = open_history(args.history)  # a folder we cannot write: exit 2 now, not later
     if history is not None:
         history.close()
-    return Setup(cfg, sensors, origin, spec, field)
+    return Setup(cfg, sensors, origin, origin or file_origin, spec, field)
 
 
 def _vehicle(args: argparse.Namespace, setup: Setup
@@ -289,7 +290,7 @@ def _runtime(args: argparse.Namespace, setup: Setup, vehicle: Vehicle,
     cfg = setup.cfg
     node = Node(args.id, cfg, initial_state(setup.sensors), incarnation=int(time.time() * 1000),
                 position=start, service=not args.no_service)
-    return Runtime(node, args.fleet, cfg, vehicle, PaperPlanner(cfg.exponent),
+    return Runtime(node, args.fleet, cfg, vehicle, PaperPlanner(cfg.exponent, origin=setup.frame),
                    open_history(args.history), sim_control=args.sim_control)
 
 
