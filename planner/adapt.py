@@ -15,7 +15,6 @@ import math
 from collections.abc import Mapping, Sequence
 
 import numpy as np
-from scipy.spatial import cKDTree
 
 from planner.construct import split_subnet
 from planner.geometry import nearest
@@ -113,8 +112,7 @@ def _adapt(
     incoming = sorted(orphans + fresh, key=lambda s: index[s])
     if incoming:
         placed = np.array(sorted(v for r in routes for v in r if v < n), dtype=np.int64)
-        tree = cKDTree(xy[placed])
-        near = nearest(tree, xy[placed], xy[[index[s] for s in incoming]], 1)[:, 0]
+        near = nearest(xy[placed], xy[[index[s] for s in incoming]], 1)[:, 0]
         for s, t in zip(incoming, near.tolist(), strict=True):
             j = index[s]
             r = tours.route_of[int(placed[t])]

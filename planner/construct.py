@@ -8,7 +8,6 @@ __all__ = ["hull_order", "insertion_path", "kmeans", "maximin_seeds", "split_sub
 
 import numpy as np
 from numpy.typing import NDArray
-from scipy.spatial import cKDTree
 
 from planner.geometry import hull_order, nearest
 from planner.geometry import norm as _norm
@@ -63,7 +62,7 @@ def _nearest_centre(xy: FloatArray, centres: FloatArray) -> IntArray:
         first: IntArray = np.argmin(_norm(dx, dy), axis=1).astype(np.int64)
         return first
     # Large K: a KD-tree proposes, exact distances decide (ties to the lowest centre index).
-    out: IntArray = nearest(cKDTree(centres), centres, xy, 1)[:, 0]
+    out: IntArray = nearest(centres, xy, 1)[:, 0]
     return out
 
 

@@ -4,13 +4,17 @@ the same tie-breaks on every platform (see planner.model on why only basic IEEE 
 from __future__ import annotations
 
 from fractions import Fraction
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
-from scipy.spatial import cKDTree
 
 FloatArray = NDArray[np.float64]
 IntArray = NDArray[np.int64]
+# Up to this many query-point pairs the k nearest are ranked against every point at once;
+# beyond it a KD-tree proposes candidates. Both give the same answer (exact distances, ties
+# by index); the brute force spares small fields scipy's import, ~0.4 s of every agent start.
+BRUTE_PAIRS = 250_000
 
 _MARGIN = 1e-9  # relative: a KD-tree's own distances are within a few ulps of the exact ones
 _GROW_LIMIT = 8  # fetch at most this many times k + 4 points, then rank the row by brute force
@@ -23,10 +27,18 @@ def norm(dx: FloatArray | float, dy: FloatArray | float) -> FloatArray:
     return out
 
 
-def nearest(tree: cKDTree, data: FloatArray, queries: FloatArray, k: int) -> IntArray:
+def kd_tree(data: FloatArray) -> Any:
+    """scipy's KD-tree of `data` (imported here: small fields never need it)."""
+    from scipy.spatial import cKDTree
+
+    return cKDTree(data)
+
+
+def nearest(data: FloatArray, queries: FloatArray, k: int, tree: Any = None) -> IntArray:
     """The k data points nearest each query, ordered by (exact distance, index).
 
-    A KD-tree proposes candidates; exact distances rank them. A row whose k-th distance comes
+    Few pairs: ranked against every point. Else a KD-tree (`tree`, or one built here)
+    proposes candidates; exact distances rank them. A row whose k-th distance comes
     within a rounding margin of the farthest candidate might have a tied point the tree left
     out, so it is asked again with twice the candidates, up to 8 (k + 4); a row still in doubt
     then (dozens of points at one distance) is ranked against every point.
@@ -36,6 +48,16 @@ def nearest(tree: cKDTree, data: FloatArray, queries: FloatArray, k: int) -> Int
     out = np.empty((q, k), dtype=np.int64)
     if q == 0 or k == 0:
         return out
+    if n * q <= BRUTE_PAIRS:
+        dist = norm(data[None, :, 0] - queries[:, 0:1], data[None, :, 1] - queries[:, 1:2])
+        if k == 1:
+            kth = dist.min(axis=1)
+            out[:, 0] = np.where(dist == kth[:, None], np.arange(n)[None, :], n).min(axis=1)
+        else:  # the columns are in index order: a stable sort by distance ranks (d, index)
+            out[:] = np.argsort(dist, axis=1, kind="stable")[:, :k]
+        return out
+    if tree is None:
+        tree = kd_tree(data)
     todo = np.arange(q)
     fetch = min(n, k + 2 if k == 1 else k + 4)
     while len(todo):
@@ -84,7 +106,7 @@ def neighbour_lists(xy: FloatArray, k: int) -> list[list[int]]:
     if n < 2:
         return [[] for _ in range(n)]
     kk = min(n, k + 1)
-    idx = nearest(cKDTree(xy), xy, xy, kk)
+    idx = nearest(xy, xy, kk)
     # A sensor is not its own neighbour: a stable sort moves it last, and the last is cut (if
     # many sensors share its point it may not be among the kk; then the farthest is cut).
     own = idx == np.arange(n)[:, None]

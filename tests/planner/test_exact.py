@@ -122,8 +122,9 @@ tied_points = st.lists(st.tuples(st.integers(0, 6), st.integers(0, 6)), min_size
 def test_nearest_breaks_ties_by_index_like_a_brute_force(pts: list[tuple[int, int]], k: int) -> None:
     # Small integer grids: exact ties everywhere, and many coincident points.
     data = np.array(pts, dtype=np.float64) * 0.1
-    got = nearest(cKDTree(data), data, data, k)
-    assert got.tolist() == brute_nearest(data, data, k)
+    want = brute_nearest(data, data, k)
+    assert nearest(data, data, k).tolist() == want, "the brute force of small inputs"
+    assert nearest(data, data, k, tree=cKDTree(data)).tolist() == want, "the KD-tree path"
 
 
 def test_nearest_ranks_many_coincident_points_by_index() -> None:
@@ -131,8 +132,9 @@ def test_nearest_ranks_many_coincident_points_by_index() -> None:
     rng = Generator(PCG64(3))
     data = np.vstack([np.zeros((200, 2)), rng.random((40, 2))])
     data = data[rng.permutation(len(data))]
-    got = nearest(cKDTree(data), data, data, 13)
-    assert got.tolist() == brute_nearest(data, data, 13)
+    want = brute_nearest(data, data, 13)
+    assert nearest(data, data, 13).tolist() == want
+    assert nearest(data, data, 13, tree=cKDTree(data)).tolist() == want
 
 
 @settings(max_examples=100, deadline=None)
