@@ -12,7 +12,7 @@ from pathlib import Path as FilePath
 from typing import NoReturn
 
 from planner.adapt import adapt, params_of
-from planner.fileio import InputError, plan_json, read_plan, read_sensors
+from planner.fileio import InputError, plan_json, read_field, read_plan
 from planner.model import Plan
 from planner.params import FAST, QUALITY, PlannerParams
 from planner.record import from_record, to_record
@@ -93,7 +93,7 @@ def _parser() -> argparse.ArgumentParser:
     ap = _Parser(prog="uav-plan", description="Plan or adapt closed UAV paths over a sensor field.")
     sub = ap.add_subparsers(dest="command", required=True, parser_class=_Parser)
     p = sub.add_parser("plan", help="a fresh plan (paper 2.1)")
-    p.add_argument("--sensors", required=True, help="CSV id,x,y or id,lat,lon; GeoJSON; TSPLIB .tsp")
+    p.add_argument("--sensors", required=True, help="CSV with id and x,y or lat,lon columns; GeoJSON; KML; TSPLIB .tsp")
     p.add_argument("--uavs", required=True, help="a count K (uav-0..uav-K-1) or comma-separated ids")
     obj = p.add_mutually_exclusive_group()
     obj.add_argument("--exponent", type=float, default=4.0, help="a in C = sum D_k^a (default 4)")
@@ -134,7 +134,8 @@ def run(argv: Sequence[str] | None = None) -> int:
         if args.seed < 0:
             raise InputError(f"Expected --seed >= 0, got {args.seed}")
         uavs = _uavs(args.uavs)
-        sensors, origin = read_sensors(args.sensors)
+        field = read_field(args.sensors)
+        sensors, origin = field.sensors, field.origin
         depot = _point(args.depot) if args.depot else None
         params = _with_effort(PlannerParams(exponent=args.exponent, minmax=args.minmax,
                                             depot=depot, seed=args.seed), args.effort, args.budget,
@@ -151,7 +152,8 @@ def run(argv: Sequence[str] | None = None) -> int:
         previous = from_record(old)
         params = _with_effort(params_of(previous), args.effort, args.budget)
         uavs = _uavs(args.uavs)
-        sensors, origin = read_sensors(args.sensors, origin=old.origin)
+        field = read_field(args.sensors, origin=old.origin)
+        sensors, origin = field.sensors, field.origin
         adapted = adapt(previous, sensors, uavs, params)
         result = adapted.plan
         record = to_record(result, epoch=old.epoch + 1, parent=old.digest,
@@ -176,6 +178,8 @@ def run(argv: Sequence[str] | None = None) -> int:
         written.append(path)
     if not args.out:
         sys.stdout.write(text)
+    for note in field.notes:  # after the work, so bad input still reports exactly one line
+        sys.stderr.write(f"uav-plan: note: {note}\n")
     sys.stderr.write(line + "\n")
     return 0
 
