@@ -12,6 +12,7 @@ from pathlib import Path
 from typing import NoReturn
 
 from sim_harness.checkers import check_all, exit_code, measure_all, verdict
+from sim_harness.field import load_field
 from sim_harness.proc import read_jsonl
 from sim_harness.run import RunResult, print_progress, run_scenario
 from sim_harness.scenario import Fault, Scenario, ScenarioError, load_scenario, random_scenario
@@ -105,6 +106,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             sc = load_scenario(a.scenario)
         else:
             sc = random_scenario(a.seed, a.faults, a.uavs, a.sensors)
+        load_field(sc.field_path(), sc.sensors)  # a bad field file: one line now, not mid-run
     except (OSError, ScenarioError, ValueError) as e:
         sys.stderr.write(f"uav-sim: error: {e}\n")
         return 2

@@ -11,7 +11,6 @@ still holds, for the nothing-lost checker.
 from __future__ import annotations
 
 import argparse
-import csv
 import hashlib
 import logging
 import math
@@ -22,6 +21,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from planner.fileio import read_sensors
 from shared_state.keys import Keys
 from shared_state.links import Beacon, FieldQuery, FieldReply, Reading
 from shared_state.wire import DecodeError, decode, encode
@@ -33,11 +33,17 @@ BEACON_PERIOD_S = 0.5
 MAX_REPLY = 5000  # readings per reply: well under FieldReply's 1 MiB cap
 
 
+def load_field(path: Path, only: int = 0) -> tuple[list[tuple[str, float, float]], tuple[float, float] | None]:
+    """Sensors (id, x, y metres) of any file uav-plan reads, sorted by id (the first `only` if
+    > 0), and the (lat, lon) origin of a file in degrees (planner.fileio projects it)."""
+    sensors, origin = read_sensors(path)
+    rows = sorted((sid, x, y) for sid, (x, y) in sensors.items())
+    return (rows[:only] if only > 0 else rows), origin
+
+
 def load_sensors(path: Path, only: int = 0) -> list[tuple[str, float, float]]:
-    """Sensors (id, x, y) of an `id,x,y` CSV, sorted by id; the first `only` if > 0."""
-    with path.open(newline="") as f:
-        rows = sorted((r["id"], float(r["x"]), float(r["y"])) for r in csv.DictReader(f))
-    return rows[:only] if only > 0 else rows
+    """Sensors (id, x, y metres) of any file uav-plan reads, sorted by id; the first `only` if > 0."""
+    return load_field(path, only)[0]
 
 
 def reading_value(sensor: str, seq: int) -> float:

@@ -21,7 +21,7 @@ from typing import Any
 
 from sim_harness.checkers import Check, FleetView, check_all, measure_all, verdict
 from sim_harness.faults import FaultInjector
-from sim_harness.field import load_sensors
+from sim_harness.field import load_field
 from sim_harness.net import LoopbackNet, NetnsNet, is_root
 from sim_harness.proc import JsonLines, read_jsonl, records
 from sim_harness.scenario import Scenario
@@ -41,7 +41,8 @@ def agent_argv(uav: str, index: int, fleet: str, sensors: Path, listen: str, con
         AGENT_MODULE, "--id", uav, "--fleet", fleet, "--sensors", str(sensors),
         "--listen", listen, "--index", str(index), "--lease-ms", str(sc.lease_ms),
         "--time-scale", str(sc.time_scale), "--speed", str(sc.speed_mps),
-        "--start", f"{start[0]:.1f},{start[1]:.1f}", "--history", str(history),
+        # one token with "=": a field centred on its origin starts at "-1234.5,..." (not a flag)
+        f"--start={start[0]:.1f},{start[1]:.1f}", "--history", str(history),
         "--field-connect", field_ep, "--sim-control", "--preset", "fast",
         "--fuel", "1e9")  # fuel never runs out in a scenario: leaving is a scheduled fault
     for ep in connect:
@@ -108,7 +109,8 @@ class Run:
         self.visited: set[str] = set()
         self.sim: dict[str, dict[str, Any]] = {}  # per-UAV SimControl state (full messages)
         self.next_index = sc.uavs
-        self.sensors = load_sensors(sc.field_path(), sc.sensors)
+        # any format uav-plan reads; a file in degrees is projected (origin kept for figures)
+        self.sensors, self.origin = load_field(sc.field_path(), sc.sensors)
         self.sensor_file = out / "sensors.csv"
         self.last_change = time.time()
         self.phase = "setup"
