@@ -1,8 +1,10 @@
-"""`uav-plan plan` and `uav-plan adapt` (DESIGN.md 3): files in, a plan file out, exit 2 on bad input."""
+"""`uav-plan plan`, `adapt` and `export` (DESIGN.md 3): files in, a plan or mission files out,
+exit 2 on bad input."""
 
 from __future__ import annotations
 
 import argparse
+import json
 import math
 import re
 import sys
@@ -12,6 +14,7 @@ from pathlib import Path as FilePath
 from typing import NoReturn
 
 from planner.adapt import adapt, params_of
+from planner.export import FORMATS, MissionParams, geojson, kml, qgc_plan, routes, wpl
 from planner.fileio import InputError, plan_json, read_field, read_plan
 from planner.model import Plan
 from planner.params import FAST, QUALITY, PlannerParams
@@ -114,6 +117,21 @@ def _parser() -> argparse.ArgumentParser:
     _search_flags(a, starts=False)
     a.add_argument("--out", help="plan JSON file (default: stdout)")
     a.add_argument("--png", help="draw before and after to this PNG file")
+    e = sub.add_parser("export", help="mission files for autopilots and maps (docs/MISSION.md)")
+    e.add_argument("plan", help="the plan JSON")
+    e.add_argument("--format", required=True, choices=FORMATS,
+                   help="qgc: QGroundControl .plan; wpl: QGC WPL 110 text; geojson; kml")
+    e.add_argument("--sensors", required=True, help="the sensor file the plan was made from")
+    e.add_argument("--out", required=True,
+                   help="the file; qgc and wpl write one per UAV (F-<uav>.plan) without --uav")
+    e.add_argument("--uav", help="only this UAV's path")
+    e.add_argument("--alt", type=float, default=MissionParams().alt_m,
+                   help="flight altitude above home, m (default 30)")
+    e.add_argument("--repeat", type=int, default=MissionParams().repeat,
+                   help="DO_JUMP repeat count: the loop is flown N+1 times (-1: forever on "
+                        "ArduPilot; default 1)")
+    e.add_argument("--origin", help="LAT,LON of the frame of a plan in metres (south or west: "
+                                    "--origin=-33.86,151.21)")
     return ap
 
 
@@ -124,9 +142,114 @@ def _summary(verb: str, p: Plan, extra: str = "") -> str:
             f"cost {p.cost:.6g}{extra}")
 
 
+def _write_all(outputs: Sequence[tuple[FilePath, bytes]]) -> None:
+    """Write every file or none: a failure takes back what this run wrote."""
+    written: list[FilePath] = []
+    for path, data in outputs:
+        try:
+            path.write_bytes(data)
+        except OSError as e:
+            for done in written:
+                done.unlink(missing_ok=True)
+            raise InputError(f"Cannot write {str(path)!r}: {e.strerror or e}") from None
+        written.append(path)
+
+
+def _latlon(text: str) -> tuple[float, float]:
+    try:
+        lat, lon = (float(v) for v in text.split(","))
+    except ValueError:
+        raise InputError(f"Expected --origin LAT,LON in degrees, got {text!r}") from None
+    if not (math.isfinite(lat) and math.isfinite(lon) and -90.0 < lat < 90.0
+            and -180.0 <= lon <= 180.0):
+        raise InputError(f"Expected --origin LAT in (-90, 90), LON in [-180, 180], got {text!r}")
+    return (lat, lon)
+
+
+def per_uav_path(out: FilePath, uav: str) -> FilePath:
+    """Where one UAV's mission goes when a plan has several: its id before the suffix of --out."""
+    return out.with_name(f"{out.stem}-{uav}{out.suffix}")
+
+
+def _export(args: argparse.Namespace) -> int:
+    """`uav-plan export`: the plan's paths as mission files, in degrees; all files or none."""
+    record = read_plan(args.plan)
+    plan_name, out = FilePath(args.plan).name, FilePath(args.out)
+    try:
+        mission = MissionParams(alt_m=args.alt, repeat=args.repeat)
+    except ValueError as e:
+        raise InputError(str(e)) from None
+    origin = record.origin
+    if args.origin is not None:
+        if origin is not None:
+            raise InputError(f"Expected --origin only for a plan in metres; {plan_name} has its "
+                             f"origin {origin[0]:g},{origin[1]:g}")
+        origin = _latlon(args.origin)
+    for given in (args.plan, args.sensors):
+        if out.resolve() == FilePath(given).resolve():
+            raise InputError(f"Expected --out to differ from the input {given!r}")
+    field = read_field(args.sensors, origin=origin)
+    origin = origin if origin is not None else field.origin
+    if origin is None:
+        raise InputError(f"Expected --origin LAT,LON: {plan_name} and {FilePath(args.sensors).name} "
+                         "are in metres, and mission files need latitude and longitude")
+    on_paths = {s for p in record.paths for s in p.sensors}
+    missing = sorted(on_paths - set(field.sensors))
+    if missing:
+        raise InputError(f"Expected every sensor of {plan_name} in {FilePath(args.sensors).name}, "
+                         f"missing {len(missing)}: {', '.join(missing[:3])}"
+                         f"{', ...' if len(missing) > 3 else ''}")
+    notes = list(field.notes)
+    unused = len(set(field.sensors) - on_paths)
+    if unused:
+        notes.append(f"{unused} sensor{'s' if unused > 1 else ''} of "
+                     f"{FilePath(args.sensors).name} on no path of {plan_name}: not exported")
+    rts = routes(record, field.sensors, origin)
+    if args.uav is not None:
+        rts = tuple(r for r in rts if r.uav == args.uav)
+        if not rts:
+            raise InputError(f"Expected --uav to be a UAV of {plan_name} "
+                             f"({', '.join(record.uavs()[:4])}{', ...' if len(record.uavs()) > 4 else ''}), "
+                             f"got {args.uav!r}")
+    outputs: list[tuple[FilePath, bytes]] = []
+    if args.format in ("qgc", "wpl"):  # one autopilot mission per UAV
+        flying = [r for r in rts if r.sensors]
+        idle = [r.uav for r in rts if not r.sensors]
+        if not flying:
+            raise InputError(f"Expected a path with sensors to fly, {args.uav or 'every path'} "
+                             f"of {plan_name} is empty")
+        if idle:
+            notes.append(f"no mission for {', '.join(idle)}: an empty path")
+        several = len(rts) > 1
+        for r in flying:
+            body = (json.dumps(qgc_plan(r, mission), indent=4, allow_nan=False) + "\n"
+                    if args.format == "qgc" else wpl(r, mission))
+            outputs.append((per_uav_path(out, r.uav) if several else out, body.encode()))
+        where = (f"one file per UAV next to {args.out}: {outputs[0][0].name} .. {outputs[-1][0].name}"
+                 if several else args.out)
+    elif args.format == "geojson":
+        doc = geojson(rts, record.epoch)
+        feats = ",\n".join(json.dumps(f, allow_nan=False) for f in doc["features"])
+        outputs.append((out, f'{{"type": "FeatureCollection", "features": [\n{feats}\n]}}\n'.encode()))
+        where = args.out
+    else:
+        outputs.append((out, kml(rts, record.epoch, mission.alt_m, plan_name).encode()))
+        where = args.out
+    _write_all(outputs)
+    for note in notes:
+        sys.stderr.write(f"uav-plan: note: {note}\n")
+    n = sum(len(r.sensors) for r in rts)
+    alt = f", altitude {mission.alt_m:g} m" if args.format != "geojson" else ""
+    sys.stderr.write(f"uav-plan export: {args.format}, {len(rts)} path{'s' if len(rts) > 1 else ''}, "
+                     f"{n} sensors{alt} -> {where}\n")
+    return 0
+
+
 def run(argv: Sequence[str] | None = None) -> int:
     """Parse, compute, then write; raise InputError before anything is written."""
     args = _parser().parse_args(argv)
+    if args.command == "export":
+        return _export(args)
     outputs: list[tuple[FilePath, bytes]] = []
     if args.command == "plan":
         if not (math.isfinite(args.exponent) and 1.0 <= args.exponent <= 64.0):
@@ -167,15 +290,7 @@ def run(argv: Sequence[str] | None = None) -> int:
     text = plan_json(record)
     if args.out:
         outputs.insert(0, (FilePath(args.out), text.encode()))
-    written: list[FilePath] = []
-    for path, data in outputs:
-        try:
-            path.write_bytes(data)
-        except OSError as e:
-            for done in written:  # all or nothing: take back what this run wrote
-                done.unlink(missing_ok=True)
-            raise InputError(f"Cannot write {str(path)!r}: {e.strerror or e}") from None
-        written.append(path)
+    _write_all(outputs)
     if not args.out:
         sys.stdout.write(text)
     for note in field.notes:  # after the work, so bad input still reports exactly one line
