@@ -269,7 +269,7 @@ def run(argv: Sequence[str] | None = None) -> int:
         if args.png:
             from planner.draw import render_plan
 
-            outputs.append((FilePath(args.png), render_plan(result, sensors)))
+            outputs.append((FilePath(args.png), render_plan(result, sensors, origin=origin)))
     else:
         old = read_plan(args.plan)
         previous = from_record(old)
@@ -284,9 +284,14 @@ def run(argv: Sequence[str] | None = None) -> int:
         applied = ",".join(adapted.applied) or "none"
         line = _summary("adapt", result, f", churn {adapted.churn} ({applied})")
         if args.png:
-            from planner.draw import render_pair
+            from planner.draw import distance_text, render_pair
 
-            outputs.append((FilePath(args.png), render_pair(previous, result, sensors)))
+            titles = (f"before: epoch {old.epoch}, {len(previous.paths)} UAVs, longest path "
+                      f"{distance_text(max(previous.lengths, default=0.0))}",
+                      f"after: epoch {record.epoch}, {len(result.paths)} UAVs, longest path "
+                      f"{distance_text(max(result.lengths, default=0.0))}, churn {adapted.churn}")
+            outputs.append((FilePath(args.png), render_pair(previous, result, sensors, titles,
+                                                            origin=record.origin)))
     text = plan_json(record)
     if args.out:
         outputs.insert(0, (FilePath(args.out), text.encode()))

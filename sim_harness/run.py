@@ -371,7 +371,7 @@ def run_scenario(sc: Scenario, out: Path, progress: Progress | None = None,
     figures: list[str] = []
     if draw:
         from sim_harness.figures import draw_run
-        figures = draw_run(history, run.sensors, out)
+        figures = draw_run(history, run.sensors, out, run.origin)
     results = {"scenario": {"name": sc.name, "uavs": sc.uavs, "sensors": len(run.sensors),
                             "netns": run.net.netns,
                             "faults": [f.to_map() for f in sc.faults]},
