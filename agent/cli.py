@@ -8,7 +8,6 @@ import math
 import os
 import signal
 import sys
-import threading
 import time
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -158,7 +157,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         stream=sys.stderr, level=args.log_level.upper(),
         format=f"%(asctime)s {args.id} %(levelname)s %(name)s: %(message)s")
     trim = limit_arenas()
-    from agent.zenoh_transport import SessionError, ZenohTransport, open_session
+    from agent.zenoh_transport import SessionError, ZenohTransport, close_within, open_session
 
     vehicle, mavlink, start = _vehicle(args, setup)
     if vehicle is None:
@@ -184,7 +183,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     try:
         field = open_session(setup.field) if setup.field is not None else None
     except SessionError as e:
-        _bounded_close(session)
+        close_within([session], CLOSE_DEADLINE_S)
         sys.stderr.write(f"uav-agent: error: cannot open the field session: {e}\n")
         os._exit(2)
     keys = Keys(args.fleet)
@@ -204,7 +203,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             extra["mavlink"] = mavlink.counters.as_map()
         runtime.record("stop", {"left": runtime.left, "bad": c.bad, "sent": c.sent,
                                 "received": c.received, "sent_by_kind": c.by_kind, **extra})
-        _bounded_close(transport)
+        close_within([transport], CLOSE_DEADLINE_S)
     logging.shutdown()
     sys.stderr.flush()
     os._exit(0)
@@ -290,23 +289,6 @@ def _runtime(args: argparse.Namespace, setup: Setup, vehicle: Vehicle,
                 position=start, service=not args.no_service)
     return Runtime(node, args.fleet, cfg, vehicle, PaperPlanner(cfg.exponent),
                    open_history(args.history), sim_control=args.sim_control)
-
-
-def _bounded_close(transport: object) -> None:
-    """Close the session in a daemon thread; give up after CLOSE_DEADLINE_S (zenoh#2675)."""
-    close = getattr(transport, "close", None)
-    if close is None:
-        return
-
-    def run() -> None:
-        try:
-            close()
-        except Exception as e:  # zenoh raises ZError('close operation timed out!'): log it
-            logging.getLogger(__name__).warning("close failed: %s", e)
-
-    t = threading.Thread(target=run, name="close", daemon=True)
-    t.start()
-    t.join(CLOSE_DEADLINE_S)
 
 
 if __name__ == "__main__":

@@ -1,4 +1,8 @@
-"""The Transport over eclipse-zenoh: peer config (field notes 7.2), callbacks that only enqueue."""
+"""Every zenoh session of the project: its config (field notes 7.2), the Transport, bounded close.
+
+The agents, the harness's processes (field, ground station, observer, hostile peer) and the
+tests open their sessions here, so one builder decides endpoints, scouting, lease and buffers.
+"""
 
 from __future__ import annotations
 
@@ -7,9 +11,9 @@ import json
 import logging
 import os
 import threading
-from collections.abc import Sequence
+from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, Protocol
 
 from agent.transport import Deliver, QueryIn, ReplyIn, SampleIn, TokenIn
 from shared_state.keys import Keys
@@ -22,6 +26,7 @@ os.environ.setdefault("ZENOH_RUNTIME", "(rx: (worker_threads: 16))")
 import zenoh
 
 log = logging.getLogger(__name__)
+ZError = zenoh.ZError
 
 # Certificate common names of the non-UAV principals the ACL knows (agent/README.md, Security)
 OPERATOR_CN = "operator"  # may put on ops/** and sim/**, and read everything
@@ -122,6 +127,9 @@ class SessionSpec:
     lease_ms: int = 1000
     keep_alive: int = 4
     multicast: bool = False
+    # False: never learn of other nodes through the linked one. An outside observer's client
+    # follows only the UAV it dials, so it can never route between (bridge) two partitions.
+    gossip: bool = True
     tls: TlsSpec | None = None  # None: plain tcp/ as before; else tls/ endpoints only, mTLS, ACL
 
     def __post_init__(self) -> None:
@@ -153,7 +161,7 @@ def fleet_salt(fleet: str) -> int:
 
 
 def make_config(spec: SessionSpec, zid: str | None = None) -> Any:
-    """The zenoh Config of a fleet member: explicit endpoints, no multicast, short lease."""
+    """The zenoh Config of any fleet session: explicit endpoints, no multicast, short lease."""
     c = zenoh.Config()
     c.insert_json5("mode", json.dumps(spec.mode))
     if zid is not None:
@@ -162,14 +170,16 @@ def make_config(spec: SessionSpec, zid: str | None = None) -> Any:
         c.insert_json5("id", json.dumps(zid_for_index(spec.index, spec.salt)))
     c.insert_json5("listen/endpoints", json.dumps(list(spec.listen)))
     c.insert_json5("connect/endpoints", json.dumps(list(spec.connect)))
+    # a UAV that comes back is re-dialled by its higher-index peers (and re-joined by a client
+    # that watched it) within 0.5 s
+    c.insert_json5("connect/retry", json.dumps(
+        {"period_init_ms": 250, "period_max_ms": 500, "period_increase_factor": 2}))
     if spec.mode == "peer":
-        # a UAV that comes back is re-dialled by its higher-index peers within 0.5 s
-        c.insert_json5("connect/retry", json.dumps(
-            {"period_init_ms": 250, "period_max_ms": 500, "period_increase_factor": 2}))
         strategy = json.dumps({"peer": {"to_router": "always", "to_peer": "greater-zid"}})
         c.insert_json5("scouting/multicast/autoconnect_strategy", strategy)
         c.insert_json5("scouting/gossip/autoconnect_strategy", strategy)
     c.insert_json5("scouting/multicast/enabled", json.dumps(spec.multicast))
+    c.insert_json5("scouting/gossip/enabled", json.dumps(spec.gossip))
     c.insert_json5("transport/link/tx/lease", str(spec.lease_ms))
     c.insert_json5("transport/link/tx/keep_alive", str(spec.keep_alive))
     # fleet messages are a few KB: shared memory buys nothing, and every peer's mapped pool
@@ -195,7 +205,8 @@ def make_config(spec: SessionSpec, zid: str | None = None) -> Any:
     return c
 
 
-def _bytes(z: Any) -> bytes:
+def payload_bytes(z: Any) -> bytes:
+    """The bytes of a zenoh payload (b"" when absent)."""
     return bytes(z.to_bytes()) if z is not None else b""
 
 
@@ -217,14 +228,14 @@ class ZenohTransport:
 
     # callbacks: only enqueue (field notes 1.6); never call zenoh here
     def _on_sample(self, sample: Any) -> None:
-        self.deliver(SampleIn(str(sample.key_expr), _bytes(sample.payload)))
+        self.deliver(SampleIn(str(sample.key_expr), payload_bytes(sample.payload)))
 
     def _on_token(self, sample: Any) -> None:
         self.deliver(TokenIn(str(sample.key_expr), sample.kind == zenoh.SampleKind.PUT))
 
     def _on_query(self, query: Any) -> None:
-        payload = _bytes(query.payload) if query.payload is not None else None
-        self.deliver(QueryIn(str(query.key_expr), payload, str(query.parameters), query))
+        body = payload_bytes(query.payload) if query.payload is not None else None
+        self.deliver(QueryIn(str(query.key_expr), body, str(query.parameters), query))
 
     # indirect=False: the callback runs on the zenoh thread that received the item (it only
     # enqueues), instead of one extra Python thread per subscriber and a second hand-off
@@ -259,7 +270,7 @@ class ZenohTransport:
         def on_reply(reply: Any) -> None:
             ok = reply.ok
             if ok is not None:
-                deliver(ReplyIn(tag, str(ok.key_expr), _bytes(ok.payload)))
+                deliver(ReplyIn(tag, str(ok.key_expr), payload_bytes(ok.payload)))
 
         def on_done() -> None:
             deliver(ReplyIn(tag, selector, None, done=True))
@@ -303,3 +314,30 @@ def open_session(spec: SessionSpec, zid: str | None = None) -> Any:
         return zenoh.open(make_config(spec, zid))
     except zenoh.ZError as e:
         raise SessionError(str(e).splitlines()[0] if str(e) else "zenoh.open failed") from None
+
+
+class Closeable(Protocol):
+    """A zenoh session, or a Transport that closes its sessions."""
+
+    def close(self) -> None: ...
+
+
+def close_within(things: Iterable[Closeable], deadline_s: float = 2.0) -> bool:
+    """Close `things` in order in a daemon thread; give up after `deadline_s` (True: all closed).
+
+    A session just cut off from its peers can block 10-18 s in close() and then raise
+    ZError('close operation timed out!') (field notes 1.7, zenoh#2675): the caller exits anyway.
+    """
+    items = list(things)
+
+    def run() -> None:
+        for item in items:
+            try:
+                item.close()
+            except ZError as e:
+                log.warning("close failed: %s", e)
+
+    t = threading.Thread(target=run, name="close", daemon=True)
+    t.start()
+    t.join(deadline_s)
+    return not t.is_alive()

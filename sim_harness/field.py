@@ -22,10 +22,10 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from agent.zenoh_transport import SessionSpec, close_within, open_session, payload_bytes
 from shared_state.keys import Keys
 from shared_state.links import Beacon, FieldQuery, FieldReply, Reading
 from shared_state.wire import DecodeError, decode, encode
-from sim_harness import zconf
 from sim_harness.proc import JsonLines, command_queue, ready
 
 log = logging.getLogger(__name__)
@@ -120,11 +120,11 @@ def main(argv: list[str] | None = None) -> int:
     now = time.time()
     for sid, x, y in load_sensors(a.sensors, a.only):
         field.add(sid, x, y, now, new=False)
-    prefix = Keys(a.fleet).of("field", "")
+    keys = Keys(a.fleet)
     cmds = command_queue()
-    session = zconf.open_session(zconf.config("peer", listen=[a.listen]))
+    session = open_session(SessionSpec(listen=(a.listen,)))
     try:
-        qbl = session.declare_queryable(prefix + "*", lambda q: cmds.put({"cmd": "query", "q": q}))
+        qbl = session.declare_queryable(keys.any("field"), lambda q: cmds.put({"cmd": "query", "q": q}))
         ready(listen=a.listen)
         next_beacon = 0.0
         while True:
@@ -137,9 +137,9 @@ def main(argv: list[str] | None = None) -> int:
                 break
             if cmd["cmd"] == "query":
                 q = cmd["q"]
-                sid = str(q.key_expr)[len(prefix):]
+                sid = keys.split(str(q.key_expr))[1]
                 try:
-                    fq = decode(zconf.payload(q.payload), FieldQuery)
+                    fq = decode(payload_bytes(q.payload), FieldQuery)
                 except DecodeError:
                     q.drop()  # a malformed uplink request is dropped, like radio noise
                     continue
@@ -158,12 +158,12 @@ def main(argv: list[str] | None = None) -> int:
                 next_beacon = now + BEACON_PERIOD_S
                 for s in field.sensors.values():
                     if s.new and s.visits == 0 and s.died_s is None:
-                        session.put(prefix + s.id, encode(Beacon(s.id, s.x, s.y)))
+                        session.put(keys.of("field", s.id), encode(Beacon(s.id, s.x, s.y)))
         qbl.undeclare()
     finally:
         hist.write("field_final", sensors=field.final(time.time()))
         hist.close()
-        zconf.close_within([session])
+        close_within([session])
     return 0
 
 

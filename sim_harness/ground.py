@@ -16,10 +16,10 @@ import queue
 from pathlib import Path
 from typing import Any
 
+from agent.zenoh_transport import SessionSpec, close_within, open_session, payload_bytes
 from shared_state.keys import Keys
 from shared_state.links import DataAck, DataMsg
 from shared_state.wire import DecodeError, decode, encode
-from sim_harness import zconf
 from sim_harness.proc import JsonLines, command_queue, read_jsonl, ready
 
 log = logging.getLogger(__name__)
@@ -82,12 +82,12 @@ def main(argv: list[str] | None = None) -> int:
     logging.basicConfig(level=logging.INFO, format="ground %(levelname)s %(message)s")
     store = Store(a.store)
     hist = JsonLines(a.history)
-    prefix = Keys(a.fleet).of("data", "")
+    keys = Keys(a.fleet)
     cmds = command_queue()
-    session = zconf.open_session(zconf.config("peer", connect=[a.connect]))
+    session = open_session(SessionSpec(connect=(a.connect,)))
     bad = 0
     try:
-        qbl = session.declare_queryable(prefix + "*", lambda q: cmds.put({"cmd": "query", "q": q}))
+        qbl = session.declare_queryable(keys.any("data"), lambda q: cmds.put({"cmd": "query", "q": q}))
         ready()
         while True:
             try:
@@ -99,12 +99,12 @@ def main(argv: list[str] | None = None) -> int:
             if cmd["cmd"] == "query":
                 q = cmd["q"]
                 try:
-                    msg = decode(zconf.payload(q.payload), DataMsg)
+                    msg = decode(payload_bytes(q.payload), DataMsg)
                 except DecodeError:
                     bad += 1
                     q.drop()  # end the query now: the sender need not wait for its timeout
                     continue
-                if str(q.key_expr) != prefix + msg.sensor:
+                if str(q.key_expr) != keys.of("data", msg.sensor):
                     bad += 1  # readings must travel on their own sensor's key
                     q.drop()
                     continue
@@ -115,7 +115,7 @@ def main(argv: list[str] | None = None) -> int:
         hist.write("ground_final", delivered=store.final(), duplicates=store.duplicates, bad=bad)
         hist.close()
         store.close()
-        zconf.close_within([session])
+        close_within([session])
     return 0
 
 

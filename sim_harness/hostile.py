@@ -13,10 +13,10 @@ import random
 import time
 from typing import Any
 
+from agent.zenoh_transport import SessionSpec, close_within, open_session, payload_bytes
 from shared_state.keys import Keys
 from shared_state.messages import PlanMsg, Status
 from shared_state.wire import DecodeError, decode, encode
-from sim_harness import zconf
 from sim_harness.scenario import HOSTILE_MODES
 
 HOSTILE_ID = "hostile-0"
@@ -33,7 +33,7 @@ def old_plans(session: Any, fleet: str) -> list[PlanMsg]:
     for r in session.get(Keys(fleet).any("plan"), timeout=1.0):
         if r.ok is not None:
             try:
-                out.append(decode(zconf.payload(r.ok.payload), PlanMsg))
+                out.append(decode(payload_bytes(r.ok.payload), PlanMsg))
             except DecodeError:
                 continue
     return out
@@ -58,8 +58,8 @@ def main(argv: list[str] | None = None) -> int:
     rng = random.Random(a.seed)
     modes = [m for m in a.modes.split(",") if m in HOSTILE_MODES]
     victims = [v for v in a.victims.split(",") if v] or ["uav-0"]
-    p = Keys(a.fleet).prefix
-    session = zconf.open_session(zconf.config("peer", connect=a.connect))
+    k = Keys(a.fleet)
+    session = open_session(SessionSpec(connect=tuple(a.connect)))
     sent = {m: 0 for m in modes}
     try:
         plans = old_plans(session, a.fleet) if "replay" in modes else []
@@ -71,29 +71,29 @@ def main(argv: list[str] | None = None) -> int:
             for mode in modes:
                 if mode == "malformed":
                     for part in ("status", "plan", "gossip", "state", "ops"):
-                        session.put(p + f"{part}/{victim}", junk(rng, rng.randint(0, 300)))
-                    session.put(p + f"plan/{victim}", b"\x81\xa1v\x01")  # msgpack {"v": 1}
+                        session.put(k.of(part, victim), junk(rng, rng.randint(0, 300)))
+                    session.put(k.of("plan", victim), b"\x81\xa1v\x01")  # msgpack {"v": 1}
                 elif mode == "oversized":
                     if seq % 20 == 1:  # 9 MiB, above every cap, once a second: not a DoS test
-                        session.put(p + f"plan/{victim}", junk(rng, 9 << 20))
-                    session.put(p + f"status/{victim}", junk(rng, 64 << 10))
+                        session.put(k.of("plan", victim), junk(rng, 9 << 20))
+                    session.put(k.of("status", victim), junk(rng, 64 << 10))
                 elif mode == "replay":
                     for pm in plans:
-                        session.put(p + f"plan/{pm.proposer}", encode(pm))
+                        session.put(k.of("plan", pm.proposer), encode(pm))
                         if pm.plan.epoch > 0:
                             older = pm.plan.with_epoch(pm.plan.epoch - 1, pm.plan.parent)
-                            session.put(p + f"plan/{pm.proposer}", encode(PlanMsg(pm.proposer, older)))
+                            session.put(k.of("plan", pm.proposer), encode(PlanMsg(pm.proposer, older)))
                 elif mode == "spoof":
                     other = victims[(seq + 1) % len(victims)]
-                    session.put(p + f"status/{victim}", encode(spoofed_status(victim, other, seq)))
-                    session.put(p + f"status/{HOSTILE_ID}", encode(spoofed_status(victim, victim, seq)))
+                    session.put(k.of("status", victim), encode(spoofed_status(victim, other, seq)))
+                    session.put(k.of("status", HOSTILE_ID), encode(spoofed_status(victim, victim, seq)))
                     for pm in plans:
-                        session.put(p + f"plan/{HOSTILE_ID}", encode(PlanMsg(victim, pm.plan)))
+                        session.put(k.of("plan", HOSTILE_ID), encode(PlanMsg(victim, pm.plan)))
                 sent[mode] += 1
             time.sleep(0.05)  # a paced flood: hostile, but it must not starve 2 shared cores
     finally:
         print({"sent": sent}, flush=True)
-        zconf.close_within([session])
+        close_within([session])
     return 0
 
 

@@ -20,11 +20,11 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from agent.zenoh_transport import SessionSpec, ZError, close_within, open_session, payload_bytes
 from shared_state.keys import Keys
 from shared_state.links import OpsCommand, SimControl
 from shared_state.messages import Gossip, PlanMsg, StateReply, Status
 from shared_state.wire import DecodeError, decode, encode
-from sim_harness import zconf
 from sim_harness.proc import JsonLines, command_queue, ready
 
 log = logging.getLogger(__name__)
@@ -81,7 +81,7 @@ class Observer:
         if not wait_tcp(endpoint, 20.0):
             self.hist.write("observer_error", uav=uav, error=f"no listener at {endpoint}")
             return False
-        s = zconf.open_session(zconf.config("client", connect=[endpoint]))
+        s = open_session(SessionSpec(connect=(endpoint,), mode="client", gossip=False))
         p = Probe(uav, s)
         for part in ("status", "plan", "gossip"):
             p.entities.append(s.declare_subscriber(
@@ -106,7 +106,7 @@ class Observer:
                 continue
             try:
                 replies = list(p.session.get(self.key(part, uav), timeout=QUERY_TIMEOUT_S))
-            except zconf.ZError:
+            except ZError:
                 continue
             for r in replies:
                 if r.ok is not None:
@@ -118,7 +118,7 @@ class Observer:
             state = "put" if str(smp.kind).endswith("PUT") else "delete"
             self.hist.write("alive", t=t, uav=uav, state=state)
             return
-        data = zconf.payload(smp.payload)
+        data = payload_bytes(smp.payload)
         try:
             if part == "status":
                 st = decode(data, Status)
@@ -181,9 +181,9 @@ class Observer:
         self.jobs.put(None)
         for p in self.probes.values():
             for e in p.entities:
-                with contextlib.suppress(zconf.ZError):
+                with contextlib.suppress(ZError):
                     e.undeclare()
-        zconf.close_within([p.session for p in self.probes.values()], 3.0)
+        close_within([p.session for p in self.probes.values()], 3.0)
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -1,5 +1,5 @@
 """The dependency rule of DESIGN.md 1, enforced: pure modules do no I/O, packages import only
-downwards (shared_state <- planner <- agent <- sim_harness), and zenoh stays behind two seams."""
+downwards (shared_state <- planner <- agent <- sim_harness), and zenoh stays behind one seam."""
 
 from __future__ import annotations
 
@@ -21,8 +21,8 @@ FORBIDDEN_MODULES = {
     "sys", "signal", "select", "queue", "multiprocessing", "ctypes",
 }
 FORBIDDEN_CALLS = {"open", "print", "input"}
-# The only modules that import zenoh: the agent's transport and the harness's session helper.
-ZENOH_MODULES = {"agent/zenoh_transport.py", "sim_harness/zconf.py"}
+# The only module that imports zenoh: every session (agents, harness, tools) is opened there.
+ZENOH_MODULES = {"agent/zenoh_transport.py"}
 
 
 def sources(*dirs: str) -> list[Path]:

@@ -8,9 +8,9 @@ from pathlib import Path
 import pytest
 
 from agent.procs import free_port
+from agent.zenoh_transport import SessionSpec, open_session, payload_bytes
 from shared_state.links import DataAck, DataMsg, FieldQuery, FieldReply
 from shared_state.wire import decode, encode
-from sim_harness import zconf
 from sim_harness.checkers import check_nothing_lost
 from sim_harness.proc import read_jsonl
 from sim_harness.spawn import Children, python_module
@@ -21,7 +21,7 @@ pytestmark = pytest.mark.integration
 
 def ask(session: object, key: str, payload: bytes) -> list[bytes]:
     replies = session.get(key, payload=payload, timeout=2.0)  # type: ignore[attr-defined]
-    return [zconf.payload(r.ok.payload) for r in replies if r.ok is not None]
+    return [payload_bytes(r.ok.payload) for r in replies if r.ok is not None]
 
 
 def test_readings_are_kept_until_acked_and_nothing_is_lost(tmp_path: Path) -> None:
@@ -36,7 +36,7 @@ def test_readings_are_kept_until_acked_and_nothing_is_lost(tmp_path: Path) -> No
             "sim_harness.ground", "--fleet", "t", "--connect", ep,
             "--store", str(tmp_path / "store.jsonl"), "--history", str(tmp_path / "ground.jsonl")))
         ground.wait_ready(20)
-        with zconf.open_session(zconf.config("client", connect=[ep])) as uav:
+        with open_session(SessionSpec(connect=(ep,), mode="client", gossip=False)) as uav:
             def visit(ack: int) -> FieldReply:
                 got: list[FieldReply] = []
                 def one() -> bool:
@@ -92,7 +92,7 @@ def test_deeply_nested_queries_kill_neither_the_field_nor_the_ground(tmp_path: P
             "sim_harness.ground", "--fleet", "t", "--connect", ep,
             "--store", str(tmp_path / "store.jsonl"), "--history", str(tmp_path / "ground.jsonl")))
         ground.wait_ready(20)
-        with zconf.open_session(zconf.config("client", connect=[ep])) as uav:
+        with open_session(SessionSpec(connect=(ep,), mode="client", gossip=False)) as uav:
             for key, msg in (("field/s000", FieldQuery("uav-0", -1)),
                              ("data/s000", DataMsg("s000", "uav-0", ()))):
                 body = msgpack.unpackb(encode(msg))
