@@ -25,8 +25,8 @@ from typing import Any
 REPO = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(REPO))
 
-from agent.testing import Fleet, Observer, covers  # noqa: E402
 from planner.fileio import read_sensors  # noqa: E402
+from sim_harness.fleet import Fleet, Observer, covers  # noqa: E402
 
 FIELD = REPO / "sim_harness" / "data" / "field124.csv"
 TICK = os.sysconf("SC_CLK_TCK")

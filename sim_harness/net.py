@@ -15,7 +15,7 @@ import shutil
 import subprocess
 from collections.abc import Sequence
 
-from agent.procs import free_port
+from sim_harness.spawn import free_port
 
 _PROBED: list[bool] = []
 

@@ -1,12 +1,14 @@
-"""Child processes of a run: a ready handshake, signals, and reaping on every exit."""
+"""Child processes of a run: free ports, a ready handshake, signals, and reaping on every exit."""
 
 from __future__ import annotations
 
 import contextlib
+import ctypes
 import json
 import os
 import select
 import signal
+import socket
 import subprocess
 import sys
 import threading
@@ -16,7 +18,22 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import IO, Any
 
-from agent.procs import die_with_parent
+PR_SET_PDEATHSIG = 1
+
+
+def free_port(host: str = "127.0.0.1") -> int:
+    """A TCP port on `host` that was free a moment ago (bind port 0: never a fixed port)."""
+    with socket.socket() as s:
+        s.bind((host, 0))
+        return int(s.getsockname()[1])
+
+
+def die_with_parent() -> None:  # pragma: no cover - runs in the child between fork and exec
+    """Have the kernel kill this process when its parent dies (a `preexec_fn` for Popen)."""
+    # the kernel kills the child if the test process or the harness dies, even by SIGKILL:
+    # no orphans, even on a crash
+    libc = ctypes.CDLL("libc.so.6", use_errno=True)
+    libc.prctl(PR_SET_PDEATHSIG, signal.SIGKILL)
 
 
 @dataclass

@@ -7,8 +7,8 @@ from pathlib import Path
 
 import pytest
 
-from agent.testing import Fleet, Observer, covers
 from shared_state.plan import PlanRecord
+from sim_harness.fleet import Fleet, Observer, covers
 from tests.conftest import FIELD124, wait_until
 
 

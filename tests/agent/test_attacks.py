@@ -9,12 +9,12 @@ from dataclasses import replace
 import msgpack
 import pytest
 
-from agent.testing import Fleet, Observer
 from shared_state import wire
 from shared_state.links import OpsCommand
 from shared_state.messages import Gossip, Message, PlanMsg, StateQuery, StateReply
 from shared_state.model import FleetState
 from shared_state.plan import MAX_EPOCH
+from sim_harness.fleet import Fleet, Observer
 from tests.agent.conftest import converged, observe
 from tests.conftest import wait_until
 

@@ -11,10 +11,10 @@ from pathlib import Path
 
 import pytest
 
-from agent.testing import REPO, Fleet
 from shared_state import wire
 from shared_state.links import OpsCommand, SensorSpec, SimControl
 from shared_state.messages import PlanMsg
+from sim_harness.fleet import REPO, Fleet
 from tests.agent.conftest import converged, observe
 from tests.conftest import FIELD124, wait_until
 

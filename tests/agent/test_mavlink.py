@@ -24,10 +24,10 @@ from agent.autopilot_link import MavlinkError, check_url, open_link
 from agent.cli import main
 from agent.config import MavlinkConfig
 from agent.mavlink import MavlinkVehicle
-from agent.procs import die_with_parent
-from agent.testing import REPO, AgentProc, Fleet, Observer
 from planner.fileio import from_enu, to_enu
 from shared_state.plan import PlanRecord
+from sim_harness.fleet import REPO, AgentProc, Fleet, Observer
+from sim_harness.spawn import die_with_parent
 from tests.conftest import wait_until
 
 os.environ.setdefault("MAVLINK20", "1")  # as agent.autopilot_link (imported above) already set it
@@ -393,7 +393,7 @@ FIELD = "id,lat,lon\na,37.7000,-121.8000\nb,37.7000,-121.79955\nc,37.7003,-121.7
 
 @dataclass
 class Autopilot:
-    """The fake autopilot process (agent.testing_autopilot) and its JSON-lines log."""
+    """The fake autopilot process (sim_harness.autopilot) and its JSON-lines log."""
 
     proc: subprocess.Popen[bytes]
     log: Path
@@ -429,7 +429,7 @@ class Autopilots:
 
     def spawn(self, port: int, *args: str) -> Autopilot:
         log = self.workdir / f"autopilot{len(self.all)}.jsonl"
-        cmd = [sys.executable, "-m", "agent.testing_autopilot", "--connect",
+        cmd = [sys.executable, "-m", "sim_harness.autopilot", "--connect",
                f"udpout:127.0.0.1:{port}", "--log", str(log), "--timeout", "60", *args]
         err = (self.workdir / f"autopilot{len(self.all)}.stderr").open("ab")
         with err:

@@ -10,9 +10,9 @@ from typing import Any
 import pytest
 import zenoh
 
-from agent.testing import Fleet, Observer
 from shared_state import wire
 from shared_state.links import Beacon, DataAck, DataMsg, FieldQuery, FieldReply, Reading
+from sim_harness.fleet import Fleet, Observer
 from tests.conftest import wait_until
 
 pytestmark = pytest.mark.integration
@@ -119,8 +119,8 @@ def test_store_and_forward_lost_and_new_sensors(tmp_path: Path) -> None:
 
 
 def test_field_connect_services_the_field_over_a_second_session(tmp_path: Path) -> None:
-    from agent.procs import free_port
     from agent.zenoh_transport import SessionSpec, open_session
+    from sim_harness.spawn import free_port
 
     csv = tmp_path / "square.csv"
     csv.write_text("id,x,y\n" + "".join(f"{k},{x},{y}\n" for k, (x, y) in SQUARE.items()))

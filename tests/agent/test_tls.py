@@ -17,11 +17,11 @@ from agent.cli import build_parser, main
 from agent.credentials import parse_peers, tls_from
 from agent.pki import main as pki_main
 from agent.pki import make_ca, make_cert, make_fleet
-from agent.testing import Fleet, Observer
 from agent.zenoh_transport import SessionSpec, TlsSpec, acl_config, make_config, open_session
 from shared_state import wire
 from shared_state.links import OpsCommand
 from shared_state.messages import PlanMsg, Status
+from sim_harness.fleet import Fleet, Observer
 from tests.agent.conftest import converged
 from tests.conftest import FIELD124, wait_until
 

@@ -9,7 +9,6 @@ from typing import Any
 
 import pytest
 
-from agent.procs import free_port
 from agent.transport import (
     FaultFilter,
     FilteredTransport,
@@ -22,6 +21,7 @@ from agent.transport import (
     Transport,
     key_matches,
 )
+from sim_harness.spawn import free_port
 from tests.conftest import wait_until
 
 

@@ -7,13 +7,12 @@ from pathlib import Path
 
 import pytest
 
-from agent.procs import free_port
 from agent.zenoh_transport import SessionSpec, open_session, payload_bytes
 from shared_state.links import DataAck, DataMsg, FieldQuery, FieldReply
 from shared_state.wire import decode, encode
 from sim_harness.checkers import check_nothing_lost
 from sim_harness.proc import read_jsonl
-from sim_harness.spawn import Children, python_module
+from sim_harness.spawn import Children, free_port, python_module
 from tests.conftest import FIELD124, wait_until
 
 pytestmark = pytest.mark.integration

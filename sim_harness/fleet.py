@@ -16,13 +16,13 @@ from pathlib import Path
 from typing import Any
 
 from agent.credentials import parse_peers
-from agent.procs import die_with_parent, free_port
 from agent.zenoh_transport import SessionSpec, TlsSpec, open_session
 from shared_state import wire
 from shared_state.keys import Keys
 from shared_state.links import OpsCommand, SimControl
 from shared_state.messages import Message, PlanMsg, StateReply, Status
 from shared_state.plan import PlanRecord
+from sim_harness.spawn import die_with_parent, free_port
 
 REPO = Path(__file__).resolve().parent.parent
 

@@ -1,7 +1,7 @@
 """A fake ArduCopter speaking real MAVLink over UDP: GUIDED targets, point-mass flight, a battery.
 
 For tests and demos of `uav-agent --vehicle mavlink` without SITL: `python -m
-agent.testing_autopilot --connect udpout:127.0.0.1:14550 --home 37.7,-121.8`. It answers
+sim_harness.autopilot --connect udpout:127.0.0.1:14550 --home 37.7,-121.8`. It answers
 DO_SET_MODE / SET_MODE, ARM, NAV_TAKEOFF and SET_MESSAGE_INTERVAL with COMMAND_ACK, flies
 toward each SET_POSITION_TARGET_GLOBAL_INT (in GUIDED, armed) at a fixed speed, flies home and
 lands in RTL, streams HEARTBEAT, GLOBAL_POSITION_INT, SYS_STATUS, BATTERY_STATUS and (in
@@ -228,7 +228,7 @@ def _pair(text: str) -> tuple[float, float]:
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Run the fake autopilot until SIGTERM or --timeout."""
-    p = argparse.ArgumentParser(prog="testing_autopilot", description=__doc__)
+    p = argparse.ArgumentParser(prog="sim_harness.autopilot", description=__doc__)
     p.add_argument("--connect", required=True, help="e.g. udpout:127.0.0.1:14550")
     p.add_argument("--home", type=_pair, required=True, help="LAT,LON of home")
     p.add_argument("--at", type=_pair, help="LAT,LON to start at (default home)")
