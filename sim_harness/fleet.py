@@ -1,20 +1,17 @@
-"""Spawn real agent processes on loopback and watch them from outside (tests, harness, benches)."""
+"""A fleet of real agent processes on loopback for tests and benchmarks, and an observer."""
 
 from __future__ import annotations
 
-import json
 import os
 import signal
-import subprocess
-import sys
 import threading
 import time
-from collections.abc import Iterator, Sequence
-from contextlib import contextmanager
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from agent.config import FAST, AgentConfig
 from agent.credentials import parse_peers
 from agent.zenoh_transport import SessionSpec, TlsSpec, open_session
 from shared_state import wire
@@ -22,60 +19,31 @@ from shared_state.keys import Keys
 from shared_state.links import OpsCommand, SimControl
 from shared_state.messages import Message, PlanMsg, StateReply, Status
 from shared_state.plan import PlanRecord
-from sim_harness.spawn import die_with_parent, free_port
-
-REPO = Path(__file__).resolve().parent.parent
-
-@dataclass
-class AgentProc:
-    """One spawned agent: its id, fleet index, endpoint, process and files."""
-
-    uav: str
-    index: int
-    port: int
-    proc: subprocess.Popen[bytes]
-    history: Path
-    stderr: Path
-    scheme: str = "tcp"  # "tls" when the fleet runs mutual TLS
-
-    @property
-    def endpoint(self) -> str:
-        return f"{self.scheme}/127.0.0.1:{self.port}"
-
-    def alive(self) -> bool:
-        return self.proc.poll() is None
-
-    def signal(self, sig: int) -> None:
-        if self.alive():
-            os.kill(self.proc.pid, sig)
-
-    def history_lines(self) -> list[dict[str, Any]]:
-        """The agent's JSON-lines history so far."""
-        if not self.history.exists():
-            return []
-        out = []
-        for line in self.history.read_text(encoding="utf-8").splitlines():
-            try:
-                out.append(json.loads(line))
-            except json.JSONDecodeError:
-                break  # a line being written
-        return out
+from sim_harness.spawn import (
+    RX_WORKERS,
+    AgentProc,
+    AgentSpec,
+    AgentTls,
+    Children,
+    free_port,
+    lower_peers,
+    spawn_agent,
+    write_config,
+)
 
 
 @dataclass
 class Fleet:
-    """N agent processes of one fleet; every process is killed and reaped by `close()`."""
+    """N agent processes of one fleet on loopback; every one is stopped and reaped by `close()`."""
 
     workdir: Path
     sensors: Path
     name: str = field(default_factory=lambda: f"t{os.getpid()}x{time.monotonic_ns() % 10**9}")
-    preset: str = "fast"
-    extra: tuple[str, ...] = ()
+    cfg: AgentConfig = FAST  # every agent's config (a TOML file in workdir), unless spawn(cfg=)
     timeout_s: float = 240.0  # hard limit of every process, enforced by a watchdog thread
     service: bool = False  # query the field at sensors: only when a sensor field runs
-    # zenoh RX workers per agent: more than the peers one agent can lose at once (field
-    # notes 3.4); raise it for fleets larger than 16
-    rx_workers: int = 16
+    sim_control: bool = False  # obey SimControl on sim/<uav> (in-agent loss, delay, partitions)
+    rx_workers: int = RX_WORKERS  # raise it for fleets larger than 16
     # mutual TLS and the ACL (agent/README.md, Security): a directory made by agent.pki with
     # ca.pem and <uav>.pem / <uav>.key for every agent spawned; None keeps plain tcp/
     tls: Path | None = None
@@ -83,49 +51,26 @@ class Fleet:
     agents: dict[str, AgentProc] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
-        self.workdir.mkdir(parents=True, exist_ok=True)
-        self._deadline = time.monotonic() + self.timeout_s
-        self._closed = threading.Event()
-        self._watchdog = threading.Thread(target=self._watch, daemon=True, name="fleet-watchdog")
-        self._watchdog.start()
-
-    def _watch(self) -> None:
-        while not self._closed.wait(0.5):
-            if time.monotonic() > self._deadline:
-                self.close()
-                return
+        self.children = Children(self.workdir, timeout_s=self.timeout_s)
+        self.config = write_config(self.cfg, self.workdir / "agent.toml")
 
     def spawn(self, index: int, uav: str | None = None, extra: Sequence[str] = (),
-              env: dict[str, str] | None = None) -> AgentProc:
+              env: dict[str, str] | None = None, cfg: AgentConfig | None = None) -> AgentProc:
         """Start agent `index` (id uav-<index>), connected to every lower-index agent."""
         uav = uav or f"uav-{index}"
         # a UAV that comes back listens where it listened before: the higher-index peers
         # only dial lower ones, so their connect retries are how they find it again
         old = self.agents.get(uav)
-        port = old.port if old is not None else free_port()
-        connects = [a.endpoint for a in sorted(self.agents.values(), key=lambda a: a.index)
-                    if a.index < index]
-        hist = self.workdir / f"{uav}.jsonl"
-        err = self.workdir / f"{uav}.stderr"
         scheme = "tcp" if self.tls is None else "tls"
-        cmd = [sys.executable, "-m", "agent.cli", "--id", uav, "--fleet", self.name,
-               "--sensors", str(self.sensors), "--listen", f"{scheme}/127.0.0.1:{port}",
-               "--index", str(index), "--history", str(hist), "--preset", self.preset]
-        for c in connects:
-            cmd += ["--connect", c]
-        if not self.service:
-            cmd.append("--no-service")
-        if self.tls is not None:  # before `extra`, so a test can swap in other files
-            cmd += ["--tls-ca", str(self.tls / "ca.pem"), "--tls-cert", str(self.tls / f"{uav}.pem"),
-                    "--tls-key", str(self.tls / f"{uav}.key"), "--tls-peers", self.tls_peers]
-        cmd += [*self.extra, *extra]
-        full_env = {**os.environ, "PYTHONPATH": str(REPO),
-                    "ZENOH_RUNTIME": f"(rx: (worker_threads: {self.rx_workers}))", **(env or {})}
-        with err.open("ab") as fh:
-            proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=fh, env=full_env,
-                                    cwd=str(REPO), start_new_session=True,
-                                    preexec_fn=die_with_parent)
-        a = AgentProc(uav, index, port, proc, hist, err, scheme)
+        listen = old.endpoint if old is not None else f"{scheme}/127.0.0.1:{free_port()}"
+        config = self.config if cfg is None else write_config(cfg, self.workdir / f"{uav}.toml")
+        tls = None if self.tls is None else AgentTls(
+            self.tls / "ca.pem", self.tls / f"{uav}.pem", self.tls / f"{uav}.key", self.tls_peers)
+        spec = AgentSpec(uav, index, self.name, self.sensors, config, listen,
+                         connect=lower_peers(self.agents.values(), index),
+                         history=self.workdir / f"{uav}.jsonl", sim_control=self.sim_control,
+                         service=self.service, tls=tls, extra=tuple(extra))
+        a = spawn_agent(self.children, spec, env=env, rx_workers=self.rx_workers)
         self.agents[uav] = a
         return a
 
@@ -153,47 +98,18 @@ class Fleet:
         self.agents[uav].signal(sig)
 
     def terminate(self, uav: str, timeout_s: float = 3.0) -> int | None:
-        """SIGTERM one agent and wait for it; SIGKILL after `timeout_s`."""
-        a = self.agents[uav]
-        a.signal(signal.SIGCONT)
-        a.signal(signal.SIGTERM)
-        try:
-            return a.proc.wait(timeout_s)
-        except subprocess.TimeoutExpired:
-            a.signal(signal.SIGKILL)
-            return a.proc.wait(5)
+        """Stop one agent with the stop ladder (SIGCONT, SIGTERM, SIGKILL); its exit code."""
+        return self.agents[uav].child.stop(timeout_s)
 
     def close(self) -> None:
-        """Stop every agent (SIGTERM, then SIGKILL) and reap it."""
-        self._closed.set()
-        for a in self.agents.values():
-            if a.alive():
-                a.signal(signal.SIGCONT)
-                a.signal(signal.SIGTERM)
-        deadline = time.monotonic() + 2.0
-        for a in self.agents.values():
-            try:
-                a.proc.wait(max(0.05, deadline - time.monotonic()))
-            except subprocess.TimeoutExpired:
-                a.signal(signal.SIGKILL)
-                a.proc.wait(5)
+        """Stop every agent at once (SIGTERM, then SIGKILL after 2 s) and reap it."""
+        self.children.close(timeout_s=2.0)
 
     def __enter__(self) -> Fleet:
         return self
 
     def __exit__(self, *exc: object) -> None:
         self.close()
-
-
-@contextmanager
-def spawn_fleet(n: int, workdir: Path, sensors: Path, **kw: Any) -> Iterator[Fleet]:
-    """A fleet of `n` agents that is always torn down (even when the test fails)."""
-    fleet = Fleet(workdir, sensors, **kw)
-    try:
-        fleet.start(n)
-        yield fleet
-    finally:
-        fleet.close()
 
 
 class Observer:

@@ -19,34 +19,37 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from agent.config import FAST, AgentConfig
 from sim_harness.checkers import Check, FleetView, check_all, measure_all, verdict
 from sim_harness.faults import FaultInjector
 from sim_harness.field import load_sensors
 from sim_harness.net import LoopbackNet, NetnsNet, is_root
 from sim_harness.proc import JsonLines, read_jsonl, records
 from sim_harness.scenario import Scenario
-from sim_harness.spawn import Child, Children, python_module
+from sim_harness.spawn import (
+    AgentProc,
+    AgentSpec,
+    Child,
+    Children,
+    lower_peers,
+    python_module,
+    spawn_agent,
+    stop_all,
+    write_config,
+)
 
 log = logging.getLogger(__name__)
 Progress = Callable[[str], None]
 STABLE_S = 1.5
 SIM_RESEND_S = 1.0  # the fleet must hold one covering plan this long before recovery ends early
-AGENT_MODULE = "agent.cli"
+HARD_MARGIN_S = 120.0  # the watchdog's limit: the scenario's own phases plus this for the rest
 
 
-def agent_argv(uav: str, index: int, fleet: str, sensors: Path, listen: str, connect: list[str],
-               field_ep: str, history: Path, sc: Scenario, start: tuple[float, float]) -> list[str]:
-    """The uav-agent command line of one fleet member (flags of the agent's CLI)."""
-    argv = python_module(
-        AGENT_MODULE, "--id", uav, "--fleet", fleet, "--sensors", str(sensors),
-        "--listen", listen, "--index", str(index), "--lease-ms", str(sc.lease_ms),
-        "--time-scale", str(sc.time_scale), "--speed", str(sc.speed_mps),
-        "--start", f"{start[0]:.1f},{start[1]:.1f}", "--history", str(history),
-        "--field-connect", field_ep, "--sim-control", "--preset", "fast",
-        "--fuel", "1e9")  # fuel never runs out in a scenario: leaving is a scheduled fault
-    for ep in connect:
-        argv += ["--connect", ep]
-    return argv
+def agent_config(sc: Scenario) -> AgentConfig:
+    """The config of every agent of a run: the fast preset with the scenario's timing."""
+    # fuel never runs out in a scenario: leaving is a scheduled fault
+    return FAST.with_values(lease_ms=sc.lease_ms, time_scale=sc.time_scale,
+                            speed_mps=sc.speed_mps, fuel_s=1e9)
 
 
 class Tail:
@@ -69,14 +72,27 @@ class Tail:
 
 @dataclass
 class Agent:
-    """One agent process and what the harness knows about it."""
+    """One agent process and what the harness knows about it (its truth: live, stopped)."""
 
-    uav: str
-    index: int
-    endpoint: str
-    child: Child
+    proc: AgentProc
     live: bool = True
     stopped: bool = False
+
+    @property
+    def uav(self) -> str:
+        return self.proc.uav
+
+    @property
+    def index(self) -> int:
+        return self.proc.index
+
+    @property
+    def endpoint(self) -> str:
+        return self.proc.endpoint
+
+    @property
+    def child(self) -> Child:
+        return self.proc.child
 
 
 @dataclass
@@ -98,7 +114,9 @@ class Run:
         self.progress = progress or (lambda line: None)
         self.fleet = f"{sc.name}-{int(time.time() * 1000) % 10**9}"
         self.rng = random.Random(sc.seed)  # explicit seed: new sensors, loss seeds
-        self.kids = Children(out / "logs")
+        self.kids = Children(out / "logs", timeout_s=sc.converge_timeout_s + sc.duration_s()
+                             + HARD_MARGIN_S)
+        self.agent_config = out / "agent.toml"
         self.truth = JsonLines(out / "truth.jsonl")
         self.agents: dict[str, Agent] = {}
         self.observers: dict[str, Child] = {}  # one per UAV (netns) or one for all ("*")
@@ -125,6 +143,7 @@ class Run:
     # --- processes ---------------------------------------------------------------------
     def start(self) -> None:
         self.out.mkdir(parents=True, exist_ok=True)
+        write_config(agent_config(self.sc), self.agent_config)
         with self.sensor_file.open("w", newline="") as fh:
             w = csv.writer(fh)
             w.writerow(["id", "x", "y"])
@@ -166,14 +185,12 @@ class Run:
 
     def spawn_agent(self, uav: str, index: int) -> Agent:
         endpoint = self.net.add_uav(index)
-        lower = sorted(self.agents.values(), key=lambda a: a.index)
-        argv = agent_argv(uav, index, self.fleet, self.sensor_file, endpoint,
-                          [a.endpoint for a in lower if a.index < index],
-                          self.net.field_endpoint, self.out / "agents" / f"{uav}.jsonl", self.sc,
-                          self.start_point(index))
-        (self.out / "agents").mkdir(parents=True, exist_ok=True)
-        child = self.kids.spawn(uav, argv, pipe=False, netns=self.net.ns_of(index))
-        a = Agent(uav, index, endpoint, child)
+        spec = AgentSpec(uav, index, self.fleet, self.sensor_file, self.agent_config, endpoint,
+                         connect=lower_peers((a.proc for a in self.agents.values()), index),
+                         history=self.out / "agents" / f"{uav}.jsonl",
+                         start=self.start_point(index), field_connect=self.net.field_endpoint,
+                         sim_control=True)
+        a = Agent(spawn_agent(self.kids, spec, netns=self.net.ns_of(index)))
         self.agents[uav] = a
         self.sim[uav] = {"loss": 0.0, "delay_ms": 0, "seed": self.rng.randrange(2**31),
                          "blocked": []}
@@ -300,19 +317,12 @@ class Run:
 
     def finish(self) -> list[dict[str, Any]]:
         """Stop every process (observer first, field last), merge and return the history."""
-        for name in sorted(self.observers):
-            self.observers[name].send({"cmd": "stop"})
         for a in self.agents.values():
-            a.child.signal(signal.SIGCONT)
-        for name in sorted(self.observers):
-            self.observers[name].stop(8.0)
-        for a in sorted(self.agents.values(), key=lambda a: a.index):
-            a.child.signal(signal.SIGTERM)
-        for a in self.agents.values():
-            a.child.stop(5.0)
-        for name in ("ground", "field"):
-            if name in self.kids.all:
-                self.kids.all[name].stop(8.0)
+            a.child.signal(signal.SIGCONT)  # a paused agent must answer the final state query
+        stop_all([self.observers[name] for name in sorted(self.observers)], 8.0)
+        stop_all([a.child for a in sorted(self.agents.values(), key=lambda a: a.index)], 5.0)
+        stop_all([self.kids.all[name] for name in ("ground", "field") if name in self.kids.all],
+                 8.0)
         self.kids.close()
         self.truth.close()
         parts = ["truth.jsonl", "field.jsonl", "ground.jsonl",

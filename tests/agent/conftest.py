@@ -32,7 +32,7 @@ def fleet(tmp_path: Path) -> Iterator[Fleet]:
 @pytest.fixture
 def sim_fleet(tmp_path: Path) -> Iterator[Fleet]:
     """Like `fleet`, with --sim-control on every agent (in-agent faults)."""
-    f = Fleet(tmp_path / "fleet", FIELD124, timeout_s=200.0, extra=("--sim-control",))
+    f = Fleet(tmp_path / "fleet", FIELD124, timeout_s=200.0, sim_control=True)
     try:
         yield f
     finally:

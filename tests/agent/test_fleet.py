@@ -14,9 +14,9 @@ import pytest
 from shared_state import wire
 from shared_state.links import OpsCommand, SensorSpec, SimControl
 from shared_state.messages import PlanMsg
-from sim_harness.fleet import REPO, Fleet
+from sim_harness.fleet import Fleet
 from tests.agent.conftest import converged, observe
-from tests.conftest import FIELD124, wait_until
+from tests.conftest import FIELD124, REPO, wait_until
 
 pytestmark = pytest.mark.integration
 

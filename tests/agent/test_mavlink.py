@@ -6,10 +6,8 @@ import itertools
 import json
 import math
 import os
-import signal
 import socket
 import subprocess
-import sys
 import time
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
@@ -22,12 +20,12 @@ from hypothesis import strategies as st
 
 from agent.autopilot_link import MavlinkError, check_url, open_link
 from agent.cli import main
-from agent.config import MavlinkConfig
+from agent.config import FAST, AgentConfig, MavlinkConfig
 from agent.mavlink import MavlinkVehicle
 from planner.fileio import from_enu, to_enu
 from shared_state.plan import PlanRecord
-from sim_harness.fleet import REPO, AgentProc, Fleet, Observer
-from sim_harness.spawn import die_with_parent
+from sim_harness.fleet import Fleet, Observer
+from sim_harness.spawn import REPO, AgentProc, Child, Children, python_module
 from tests.conftest import wait_until
 
 os.environ.setdefault("MAVLINK20", "1")  # as agent.autopilot_link (imported above) already set it
@@ -395,8 +393,12 @@ FIELD = "id,lat,lon\na,37.7000,-121.8000\nb,37.7000,-121.79955\nc,37.7003,-121.7
 class Autopilot:
     """The fake autopilot process (sim_harness.autopilot) and its JSON-lines log."""
 
-    proc: subprocess.Popen[bytes]
+    child: Child
     log: Path
+
+    @property
+    def proc(self) -> subprocess.Popen[bytes]:
+        return self.child.popen
 
     def events(self, name: str | None = None) -> list[dict[str, Any]]:
         out = []
@@ -410,39 +412,31 @@ class Autopilot:
                     out.append(e)
         return out
 
-    def stop(self) -> None:
-        if self.proc.poll() is None:
-            self.proc.send_signal(signal.SIGTERM)
-            try:
-                self.proc.wait(3.0)
-            except subprocess.TimeoutExpired:
-                self.proc.kill()
-        self.proc.wait(5.0)
-
 
 class Autopilots:
     """Spawns fake autopilots; every one is stopped and reaped at the end of the test."""
 
     def __init__(self, workdir: Path) -> None:
         self.workdir = workdir
-        self.all: list[Autopilot] = []
+        self.children = Children(workdir, timeout_s=90.0)
+        self.count = 0
 
     def spawn(self, port: int, *args: str) -> Autopilot:
-        log = self.workdir / f"autopilot{len(self.all)}.jsonl"
-        cmd = [sys.executable, "-m", "sim_harness.autopilot", "--connect",
-               f"udpout:127.0.0.1:{port}", "--log", str(log), "--timeout", "60", *args]
-        err = (self.workdir / f"autopilot{len(self.all)}.stderr").open("ab")
-        with err:
-            proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=err, cwd=str(REPO),
-                                    env={**os.environ, "PYTHONPATH": str(REPO)},
-                                    start_new_session=True, preexec_fn=die_with_parent)
-        ap = Autopilot(proc, log)
-        self.all.append(ap)
-        return ap
+        log = self.workdir / f"autopilot{self.count}.jsonl"
+        argv = python_module("sim_harness.autopilot", "--connect", f"udpout:127.0.0.1:{port}",
+                             "--log", str(log), "--timeout", "60", *args)
+        child = self.children.spawn(f"autopilot{self.count}", argv, pipe=False,
+                                    env={"PYTHONPATH": str(REPO)})
+        self.count += 1
+        return Autopilot(child, log)
 
     def close(self) -> None:
-        for ap in self.all:
-            ap.stop()
+        self.children.close(timeout_s=6.0)
+
+
+def mavlink_config(**mavlink: float) -> AgentConfig:
+    """The tests' agent config with a 20 s autopilot connect timeout and `mavlink` values."""
+    return FAST.with_values(mavlink=MavlinkConfig(connect_timeout_s=20.0).with_values(**mavlink))
 
 
 @dataclass
@@ -456,11 +450,9 @@ class Flight:
     origin: tuple[float, float]
     workdir: Path
 
-    def agent(self, *toml: str) -> AgentProc:
-        cfg = self.workdir / "agent.toml"
-        cfg.write_text("[mavlink]\nconnect_timeout_s = 20.0\n" + "".join(f"{t}\n" for t in toml))
-        return self.fleet.spawn(0, extra=("--vehicle", "mavlink", "--mavlink",
-                                          f"udpin:127.0.0.1:{self.port}", "--config", str(cfg)))
+    def agent(self, **mavlink: float) -> AgentProc:
+        return self.fleet.spawn(0, cfg=mavlink_config(**mavlink), extra=(
+            "--vehicle", "mavlink", "--mavlink", f"udpin:127.0.0.1:{self.port}"))
 
     def autopilot(self, *args: str) -> Autopilot:
         # home in the field's middle, airborne at 30 m, in GUIDED: what the operator hands over
@@ -544,11 +536,9 @@ def test_from_the_ground_the_agent_takes_off_when_configured(flight: Flight) -> 
     # on the ground, disarmed, in LOITER: GUIDED, arm, take off to 10 m, then the path at 30 m
     ap = flight.autopilots.spawn(flight.port, "--home", "37.70015,-121.799775", "--mode",
                                  "LOITER", "--speed", "40", "--climb", "10", "--reach", "3.0")
-    cfg = flight.workdir / "takeoff.toml"
-    cfg.write_text("[mavlink]\nconnect_timeout_s = 20.0\n", encoding="utf-8")
-    agent = flight.fleet.spawn(0, extra=("--vehicle", "mavlink", "--mavlink",
-                                         f"udpin:127.0.0.1:{flight.port}", "--config", str(cfg),
-                                         "--mavlink-takeoff-alt", "10"))
+    agent = flight.fleet.spawn(0, cfg=mavlink_config(), extra=(
+        "--vehicle", "mavlink", "--mavlink", f"udpin:127.0.0.1:{flight.port}",
+        "--mavlink-takeoff-alt", "10"))
     wait_until(lambda: bool(ap.events("reached")), 20.0, "the first sensor reached")
     order = [e["event"] for e in ap.events() if e["event"] in ("mode", "armed", "takeoff", "target")]
     assert order[:4] == ["mode", "armed", "takeoff", "target"], order
@@ -581,7 +571,7 @@ def test_low_battery_leaves_the_fleet_and_returns_home(flight: Flight) -> None:
 @pytest.mark.integration
 def test_a_dead_autopilot_does_not_kill_the_agent(flight: Flight) -> None:
     ap = flight.autopilot()
-    agent = flight.agent("link_timeout_s = 1.0")
+    agent = flight.agent(link_timeout_s=1.0)
     wait_until(lambda: len(ap.events("reached")) >= 1, 20.0, "the first waypoint")
     ap.proc.kill()
     ap.proc.wait(5.0)
