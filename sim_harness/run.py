@@ -315,15 +315,22 @@ class Run:
             if time.time() >= until:
                 return
 
-    def finish(self) -> list[dict[str, Any]]:
-        """Stop every process (observer first, field last), merge and return the history."""
+    def stop(self) -> None:
+        """Stop every process in order: observers, agents, the rest, ground and field last."""
+        # Each group is stopped at once, the next only after it: an observer closes its
+        # sessions fast while its UAVs live, and agents forward readings until they exit.
         for a in self.agents.values():
             a.child.signal(signal.SIGCONT)  # a paused agent must answer the final state query
         stop_all([self.observers[name] for name in sorted(self.observers)], 8.0)
         stop_all([a.child for a in sorted(self.agents.values(), key=lambda a: a.index)], 5.0)
-        stop_all([self.kids.all[name] for name in ("ground", "field") if name in self.kids.all],
-                 8.0)
+        last = [self.kids.all[name] for name in ("ground", "field") if name in self.kids.all]
+        stop_all([c for c in self.kids.all.values() if c not in last], 5.0)  # the hostile peer
+        stop_all(last, 8.0)
         self.kids.close()
+
+    def finish(self) -> list[dict[str, Any]]:
+        """Stop every process, merge and return the history."""
+        self.stop()
         self.truth.close()
         parts = ["truth.jsonl", "field.jsonl", "ground.jsonl",
                  *sorted(p.name for p in self.out.glob("observer*.jsonl"))]
@@ -335,7 +342,8 @@ class Run:
         return history
 
     def close(self) -> None:
-        self.kids.close()
+        """Stop what still runs (a failed run) and delete the namespaces."""
+        self.stop()
         self.net.close()
 
 
