@@ -4,9 +4,11 @@
         [--baseline OLD.json]
 
 Writes JSON (default benchmarks/results/convergence.json); with --baseline, the headline
-numbers of an earlier run and the ratios new / old are added. Latency is measured by an outside
-observer: from the signal to the first moment every survivor's latest status names the same
-new plan, a plan that covers every sensor with the survivors only.
+numbers of an earlier run and the ratios new / old are added. Latency is measured by the
+harness's outside observer and its definition of convergence (sim_harness.checkers.FleetView,
+replayed by convergence_times as `uav-sim` measures it): from the signal to the first moment
+every survivor reports, since the signal, the same plan, one that covers every sensor with the
+survivors only.
 """
 
 from __future__ import annotations
@@ -26,7 +28,8 @@ REPO = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(REPO))
 
 from planner.fileio import read_sensors  # noqa: E402
-from sim_harness.fleet import Fleet, Observer, covers  # noqa: E402
+from sim_harness.fleet import Fleet  # noqa: E402
+from sim_harness.observer import Observer  # noqa: E402
 
 FIELD = REPO / "sim_harness" / "data" / "field124.csv"
 TICK = os.sysconf("SC_CLK_TCK")
@@ -40,14 +43,12 @@ def quantile(xs: list[float], q: float) -> float:
 
 def wait_converged(obs: Observer, uavs: list[str], sensors: list[str], since: float,
                    timeout_s: float, old: tuple[int, str] | None) -> tuple[int, str] | None:
-    """Poll until the survivors agree on a new covering plan; its key, or None on timeout."""
+    """Poll until the survivors converged on a new plan since `since`; its key, or None."""
     deadline = time.monotonic() + timeout_s
     while time.monotonic() < deadline:
-        key = obs.agreed(uavs, since)
-        if key is not None and key != old:
-            plan = obs.plans(uavs[0]).get(uavs[0])
-            if plan is not None and plan.key == key and covers(plan, sensors, uavs):
-                return key
+        plan = obs.converged(uavs, sensors, since)
+        if plan is not None and plan.key != old:
+            return plan.key
         time.sleep(0.01)
     return None
 
@@ -76,7 +77,7 @@ def trial(fleet: Fleet, obs: Observer, sensors: list[str], victim: str, sig: int
           timeout_s: float) -> dict[str, Any]:
     """Signal `victim`, measure convergence of the rest, then bring it back and reconverge."""
     live = fleet.live()
-    before = obs.agreed(live)
+    before = obs.agreed(live)  # the plan they hold now: the new one must differ
     survivors = [u for u in live if u != victim]
     t0 = time.monotonic()
     fleet.kill(victim, sig)
@@ -88,11 +89,11 @@ def trial(fleet: Fleet, obs: Observer, sensors: list[str], victim: str, sig: int
         out["stuck"] = {u: {"plan": list(st.plan) if st.plan else None, "live": list(st.live)}
                         for u in survivors if (st := obs.status(u)) is not None}
     else:
-        t1 = obs.first_agreement(survivors, t0, key)
-        out["latency_s"] = None if t1 is None else t1 - t0
+        latency = obs.convergence_s(t0, survivors, sensors)
+        out["latency_s"] = latency
         out["epoch"] = key[0]
         # puts from the fault to one lease after the agreement (stragglers included)
-        settle_end = (t1 or time.monotonic()) + 1.0
+        settle_end = (time.monotonic() if latency is None else t0 + latency) + 1.0
         while time.monotonic() < settle_end:
             time.sleep(0.05)
         out["puts"] = obs.puts_between(t0, settle_end)
@@ -102,6 +103,7 @@ def trial(fleet: Fleet, obs: Observer, sensors: list[str], victim: str, sig: int
         fleet.kill(victim, signal.SIGCONT)
     else:
         fleet.agents[victim].proc.wait(5)
+        # same id and port: the observer's client for it reconnects on its own
         fleet.spawn(fleet.agents[victim].index, victim)
     back = wait_converged(obs, fleet.live(), sensors, t2, 30.0, key)
     out["recovered"] = back is not None
@@ -109,8 +111,8 @@ def trial(fleet: Fleet, obs: Observer, sensors: list[str], victim: str, sig: int
 
 
 def obs_messages(obs: Observer) -> int:
-    with obs.lock:
-        return len(obs.log)
+    """Statuses the observer has seen so far (every agent's heartbeats)."""
+    return len(obs.events(("status",)))
 
 
 HEADLINES = (("idle", "cpu_pct_mean"), ("idle", "cpu_pct_max"), ("idle", "rss_mb_mean"),
@@ -148,7 +150,7 @@ def main(argv: list[str] | None = None) -> int:
     with tempfile.TemporaryDirectory() as tmp, \
             Fleet(args.workdir or Path(tmp), FIELD, timeout_s=900.0) as fleet:
         fleet.start(args.agents)
-        obs = Observer(fleet.name, fleet.endpoints(), count_puts=True)
+        obs = fleet.observe()
         try:
             t0 = time.monotonic()
             first = wait_converged(obs, fleet.live(), sensors, 0.0, 60.0, None)

@@ -69,17 +69,28 @@ def quantile(xs: Sequence[float], q: float) -> float:
 
 @dataclass(slots=True)
 class FleetView:
-    """The replayed state at one moment: the truth and what each UAV last reported."""
+    """The replayed state at one moment: the truth and what each UAV last reported.
+
+    `converged()` is the one definition of convergence that the checkers, the harness's run,
+    the tests and the benchmarks use: every live UAV reports the same plan in a report newer
+    than the last change, and that plan covers every live sensor exactly once with live UAVs
+    only (and the fleet is not partitioned).
+    """
 
     uavs: set[str] = field(default_factory=set)
     sensors: set[str] = field(default_factory=set)
     partitioned: bool = False
     groups: list[set[str]] = field(default_factory=list)
+    # An agent adopts the highest plan it has seen and proposes only above it, so the highest
+    # key it ever reported is the one it holds now; `fresh` counts reports since the last change.
     latest: dict[str, PlanKey] = field(default_factory=dict)
+    fresh: dict[str, PlanKey] = field(default_factory=dict)
     plans: dict[str, dict[str, tuple[str, ...]]] = field(default_factory=dict)
 
     def apply(self, e: Event) -> None:
         kind = e["kind"]
+        if kind in CHANGE_KINDS:
+            self.fresh = {}  # what a UAV held before a change says nothing about after it
         if kind == "run":
             self.uavs = set(e["uavs"])
             self.sensors = set(e["sensors"])
@@ -97,18 +108,19 @@ class FleetView:
         elif kind == "heal":
             self.partitioned = False
             self.groups = []
-        elif kind in ("status", "plan"):
+        elif kind in ("status", "plan") and e.get("epoch") is not None:  # None: no plan yet
             key = (int(e["epoch"]), str(e["digest"]))
-            # An agent adopts the highest plan it has seen and proposes only above it, so the
-            # highest key it ever reported is the one it holds now.
-            if key > self.latest.get(e["uav"], (-1, "")):
-                self.latest[e["uav"]] = key
+            for held in (self.latest, self.fresh):
+                if key > held.get(e["uav"], (-1, "")):
+                    held[e["uav"]] = key
             if kind == "plan" and "paths" in e:
                 self.plans[key[1]] = {u: tuple(s) for u, s in e["paths"].items()}
 
-    def agreed(self, uavs: set[str] | None = None) -> PlanKey | None:
-        """The one plan every live UAV (of `uavs`, default all) holds, if they agree."""
-        keys = {self.latest.get(u) for u in sorted(self.uavs if uavs is None else uavs)}
+    def agreed(self, uavs: set[str] | None = None, fresh: bool = False) -> PlanKey | None:
+        """The one plan every live UAV (of `uavs`, default all) holds, if they agree; with
+        `fresh`, as reported since the last change."""
+        held = self.fresh if fresh else self.latest
+        keys = {held.get(u) for u in sorted(self.uavs if uavs is None else uavs)}
         if len(keys) != 1 or None in keys:
             return None
         return next(iter(keys))
@@ -134,19 +146,19 @@ class FleetView:
         return errors
 
     def converged(self) -> PlanKey | None:
-        """The agreed plan if the fleet is converged (one plan, covering, not partitioned)."""
+        """The agreed plan if the fleet is converged (one plan reported since the last change,
+        covering, not partitioned)."""
         if self.partitioned:
             return None
-        key = self.agreed()
+        key = self.agreed(fresh=True)
         return key if key is not None and not self.coverage_errors(key) else None
-
 
     def sides_converged(self) -> list[bool]:
         """During a partition: has each side (its live UAVs) one plan covering every sensor?"""
         out = []
         for g in self.groups:
             side = g & self.uavs
-            key = self.agreed(side) if side else None
+            key = self.agreed(side, fresh=True) if side else None
             out.append(key is not None and not self.coverage_errors(key, side))
         return out
 
@@ -212,9 +224,13 @@ def check_nothing_lost(history: Iterable[Event]) -> Check:
     })
 
 
-def convergence_times(history: Iterable[Event]) -> list[tuple[Event, float | None]]:
-    """Each change of the truth and the seconds until the fleet next converged (None: never)."""
-    fleet = FleetView()
+def convergence_times(history: Iterable[Event],
+                      start: FleetView | None = None) -> list[tuple[Event, float | None]]:
+    """Each change of the truth and the seconds until the fleet next converged (None: never).
+
+    The replay starts from `start` (default: nothing known), e.g. with plan contents already seen.
+    """
+    fleet = start if start is not None else FleetView()
     pending: list[Event] = []
     out: list[tuple[Event, float | None]] = []
     for e in _ordered(history):

@@ -54,7 +54,7 @@ def draw_timeline(history: Sequence[Mapping[str, Any]], path: Path) -> None:
     fig, ax = plt.subplots(figsize=(11, 5), dpi=100)
     series: dict[str, tuple[list[float], list[int]]] = {}
     for e in events:
-        if e["kind"] in ("status", "plan"):
+        if e["kind"] in ("status", "plan") and e.get("epoch") is not None:
             xs, ys = series.setdefault(e["uav"], ([], []))
             best = max(ys[-1] if ys else -1, int(e["epoch"]))
             xs.append(float(e["t"]) - t0)

@@ -1,24 +1,18 @@
-"""A fleet of real agent processes on loopback for tests and benchmarks, and an observer."""
+"""A fleet of real agent processes on loopback, for tests and benchmarks."""
 
 from __future__ import annotations
 
 import os
 import signal
-import threading
 import time
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
 
 from agent.config import FAST, AgentConfig
 from agent.credentials import parse_peers
-from agent.zenoh_transport import SessionSpec, TlsSpec, open_session
-from shared_state import wire
-from shared_state.keys import Keys
-from shared_state.links import OpsCommand, SimControl
-from shared_state.messages import Message, PlanMsg, StateReply, Status
-from shared_state.plan import PlanRecord
+from agent.zenoh_transport import TlsSpec
+from sim_harness.observer import Observer
 from sim_harness.spawn import (
     RX_WORKERS,
     AgentProc,
@@ -91,6 +85,14 @@ class Fleet:
     def endpoints(self) -> list[str]:
         return [a.endpoint for a in sorted(self.agents.values(), key=lambda a: a.index)]
 
+    def watchlist(self) -> dict[str, str]:
+        """uav -> endpoint of every live agent: what an Observer dials, one client each."""
+        return {u: a.endpoint for u, a in sorted(self.agents.items()) if a.alive()}
+
+    def observe(self, tls: TlsSpec | None = None) -> Observer:
+        """An outside Observer of every live agent (close it, or use it in a `with`)."""
+        return Observer(self.name, self.watchlist(), tls=tls)
+
     def live(self) -> list[str]:
         return sorted(u for u, a in self.agents.items() if a.alive())
 
@@ -110,138 +112,3 @@ class Fleet:
 
     def __exit__(self, *exc: object) -> None:
         self.close()
-
-
-class Observer:
-    """A zenoh session outside the fleet: statuses, plans, state, and ops/sim input."""
-
-    def __init__(self, fleet: str, connect: Sequence[str], count_puts: bool = False,
-                 tls: TlsSpec | None = None) -> None:
-        self.fleet = fleet
-        self.prefix = Keys(fleet).prefix
-        self.lock = threading.Lock()
-        self.statuses: dict[str, tuple[float, Status]] = {}
-        self.log: list[tuple[float, str, tuple[int, str] | None]] = []  # (t, uav, plan key)
-        self.bad = 0
-        self.session = open_session(SessionSpec(connect=tuple(connect), tls=tls))
-        self._sub = self.session.declare_subscriber(self.prefix + "status/*", self._on_status)
-        self.puts: list[tuple[float, str]] = []  # (t, kind) of every put on the fleet's keys
-        self._all = (self.session.declare_subscriber(self.prefix + "**", self._on_put)
-                     if count_puts else None)
-
-    def _on_put(self, sample: Any) -> None:
-        kind = str(sample.key_expr)[len(self.prefix):].split("/", 1)[0]
-        now = time.monotonic()
-        with self.lock:
-            self.puts.append((now, kind))
-
-    def puts_between(self, t0: float, t1: float) -> dict[str, int]:
-        """Puts seen on the fleet's keys in [t0, t1], by kind (status, plan, gossip, ...)."""
-        out: dict[str, int] = {}
-        with self.lock:
-            for t, k in self.puts:
-                if t0 <= t <= t1:
-                    out[k] = out.get(k, 0) + 1
-        return out
-
-    def _on_status(self, sample: Any) -> None:
-        try:
-            st = wire.decode(bytes(sample.payload.to_bytes()), Status)
-        except wire.DecodeError:
-            with self.lock:
-                self.bad += 1
-            return
-        now = time.monotonic()
-        with self.lock:
-            self.statuses[st.uav] = (now, st)
-            self.log.append((now, st.uav, st.plan))
-
-    def status(self, uav: str) -> Status | None:
-        with self.lock:
-            got = self.statuses.get(uav)
-        return got[1] if got else None
-
-    def status_since(self, uav: str, t: float) -> Status | None:
-        """The latest status of `uav` received after monotonic time `t`."""
-        with self.lock:
-            got = self.statuses.get(uav)
-        return got[1] if got and got[0] >= t else None
-
-    def _get(self, selector: str, kind: type[Message], payload: bytes | None = None,
-             timeout_s: float = 2.0) -> list[Any]:
-        out = []
-        for reply in self.session.get(selector, payload=payload, timeout=timeout_s):
-            ok = reply.ok
-            if ok is None:
-                continue
-            try:
-                out.append(wire.decode(bytes(ok.payload.to_bytes()), kind))
-            except wire.DecodeError:
-                with self.lock:  # _on_status counts on a zenoh thread at the same time
-                    self.bad += 1
-        return out
-
-    def plans(self, uav: str = "*") -> dict[str, PlanRecord]:
-        """The adopted plan of each agent, by querying plan/<uav>."""
-        return {m.proposer: m.plan for m in self._get(self.prefix + "plan/" + uav, PlanMsg)}
-
-    def states(self, uav: str = "*") -> dict[str, StateReply]:
-        """The full replicated state of each agent, by querying state/<uav>."""
-        return {m.sender: m for m in self._get(self.prefix + "state/" + uav, StateReply)}
-
-    def ops(self, cmd: OpsCommand) -> None:
-        self.session.put(self.prefix + "ops/" + cmd.op, wire.encode(cmd))
-
-    def sim(self, uav: str, ctl: SimControl) -> None:
-        self.session.put(self.prefix + "sim/" + uav, wire.encode(ctl))
-
-    def put_raw(self, key: str, payload: bytes) -> None:
-        self.session.put(self.prefix + key, payload)
-
-    def agreed(self, uavs: Sequence[str], since: float = 0.0) -> tuple[int, str] | None:
-        """The plan key every one of `uavs` reports (in a status newer than `since`), if one."""
-        keys = set()
-        for u in uavs:
-            st = self.status_since(u, since)
-            if st is None or st.plan is None:
-                return None
-            keys.add(st.plan)
-        return keys.pop() if len(keys) == 1 else None
-
-    def first_agreement(self, uavs: Sequence[str], since: float,
-                        target: tuple[int, str]) -> float | None:
-        """The earliest time after `since` from which every one of `uavs` last reported plan
-        `target`, replayed from the status log (None if that never happened)."""
-        want = set(uavs)
-        latest: dict[str, tuple[int, str] | None] = {}
-        with self.lock:
-            log = [e for e in self.log if e[0] >= since and e[1] in want]
-        start: float | None = None
-        for t, u, key in log:
-            latest[u] = key
-            agree = len(latest) == len(want) and all(k == target for k in latest.values())
-            if agree and start is None:
-                start = t
-            elif not agree:
-                start = None
-        return start
-
-    def close(self) -> None:
-        try:
-            self._sub.undeclare()
-            if self._all is not None:
-                self._all.undeclare()
-        finally:
-            self.session.close()
-
-    def __enter__(self) -> Observer:
-        return self
-
-    def __exit__(self, *exc: object) -> None:
-        self.close()
-
-
-def covers(plan: PlanRecord, sensors: Sequence[str], uavs: Sequence[str]) -> bool:
-    """Every sensor on exactly one path, and paths for exactly `uavs`."""
-    flat = [s for p in plan.paths for s in p.sensors]
-    return sorted(flat) == sorted(sensors) and sorted(plan.uavs()) == sorted(uavs)

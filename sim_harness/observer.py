@@ -1,10 +1,14 @@
-"""The outside observer: NOT an agent, it sees the fleet only through the public key expressions.
+"""The outside observer: one zenoh CLIENT session per watched UAV, and what the fleet reports.
 
-For each UAV it opens one zenoh CLIENT session to that UAV's own endpoint and watches only that
-UAV's keys (status, plan puts, gossip puts, its liveliness token), fetches plan contents from the
-UAV's plan queryable and, at the end, its state queryable. A client links to exactly one peer and
-routes for no one, so the observer can never bridge a partition. Events go to a JSON-lines
-history; commands on stdin add watches and forward SimControl and ops messages.
+Each probe dials one UAV's own endpoint and subscribes only to that UAV's keys (status, plan
+puts, gossip puts, its liveliness token); it asks that UAV's plan queryable for contents it
+lacks and, at the end, its state queryable. A client links to exactly one peer and routes for
+no one, so the observer never bridges a partition. Callbacks only enqueue (with their arrival
+time); one loop decodes each sample into a report, the event map that the harness's history
+and checkers read. Tests and benchmarks keep the reports in memory (`Observer(fleet, watch)`
+drains them on a worker thread); `uav-sim` runs it as a process (`python -m
+sim_harness.observer`) that also writes them to a JSON-lines history and takes commands on
+stdin. Both judge convergence with `sim_harness.checkers.FleetView`, the one definition.
 """
 
 from __future__ import annotations
@@ -12,39 +16,42 @@ from __future__ import annotations
 import argparse
 import contextlib
 import logging
+import math
 import queue
-import socket
 import threading
 import time
+from collections.abc import Callable, Collection, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, TypeVar
 
-from agent.zenoh_transport import SessionSpec, ZError, close_within, open_session, payload_bytes
-from shared_state.keys import Keys
+from agent.zenoh_transport import (
+    SessionSpec,
+    TlsSpec,
+    ZError,
+    close_within,
+    open_session,
+    payload_bytes,
+)
+from shared_state.keys import UAV_KINDS, Keys
 from shared_state.links import OpsCommand, SimControl
-from shared_state.messages import Gossip, PlanMsg, StateReply, Status
+from shared_state.messages import Gossip, Message, PlanMsg, StateReply, Status
+from shared_state.plan import PlanRecord
 from shared_state.wire import DecodeError, decode, encode
+from sim_harness.checkers import FleetView, PlanKey, convergence_times
 from sim_harness.proc import JsonLines, command_queue, ready
+from sim_harness.spawn import wait_tcp
 
-log = logging.getLogger(__name__)
 QUERY_TIMEOUT_S = 1.0
+ASK_AGAIN_S = 1.0  # a plan query whose reply was lost is repeated after this long
+REPORTS = ("status", "plan")  # the reports that say which plan a UAV holds
+PUT_KINDS = ("status", "plan", "gossip")  # the keys a probe subscribes to besides alive
+M = TypeVar("M", bound=Message)
 
 
-def wait_tcp(endpoint: str, timeout_s: float) -> bool:
-    """Poll until `tcp/host:port` accepts a connection (the agent is listening)."""
-    host, port = endpoint.split("/", 1)[1].rsplit(":", 1)
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        with contextlib.suppress(OSError), socket.create_connection((host, int(port)), timeout=0.2):
-            return True
-        time.sleep(0.05)
-    return False
-
-
-def plan_paths(msg: PlanMsg) -> dict[str, list[str]]:
-    """uav -> sensors of a plan message."""
-    return {p.uav: list(p.sensors) for p in msg.plan.paths}
+def plan_paths(plan: PlanRecord) -> dict[str, list[str]]:
+    """uav -> sensors of a plan."""
+    return {p.uav: list(p.sensors) for p in plan.paths}
 
 
 @dataclass(slots=True)
@@ -57,136 +64,321 @@ class Probe:
 
 
 class Observer:
-    """Watches UAVs; callbacks only enqueue (with their arrival time), one loop does the rest."""
+    """Watches UAVs from outside; callbacks only enqueue (with their arrival time), `handle` decodes.
 
-    def __init__(self, fleet: str, hist: JsonLines) -> None:
-        self.fleet = fleet
-        self.hist = hist
+    `clock` stamps arrivals (monotonic in a test, wall time in the harness's process, whose
+    history merges with other processes'); `history` also writes every report there; with
+    `worker` a thread drains the inbox, else the owner calls `drain`.
+    """
+
+    def __init__(self, fleet: str, watch: Mapping[str, str] | None = None, *,
+                 tls: TlsSpec | None = None, clock: Callable[[], float] = time.monotonic,
+                 history: JsonLines | None = None, worker: bool = True) -> None:
+        self.keys = Keys(fleet)
+        self.prefix = self.keys.prefix
+        self.tls, self.clock, self.history = tls, clock, history
         self.inbox: queue.Queue[tuple[float, str, str, Any]] = queue.Queue()
         self.jobs: queue.Queue[tuple[str, str] | None] = queue.Queue()
+        self.lock = threading.Lock()  # guards everything below: the loop writes, callers read
         self.probes: dict[str, Probe] = {}
-        self.known: set[str] = set()  # plan digests whose contents are in the history
+        self.reports: list[dict[str, Any]] = []  # every report, in the order handled
+        self.statuses: dict[str, tuple[float, Status]] = {}
+        self.records: dict[str, PlanRecord] = {}  # digest -> the plan (the digest is checked)
+        self.paths: dict[str, dict[str, tuple[str, ...]]] = {}  # digest -> uav -> sensors
         self.asked: dict[tuple[str, str], float] = {}  # (uav, digest) -> when we last asked
         self.bad = 0
-        self._worker = threading.Thread(target=self._queries, daemon=True)
-        self._worker.start()
+        self._stop = threading.Event()
+        threading.Thread(target=self._queries, daemon=True, name="observer-queries").start()
+        if worker:
+            threading.Thread(target=self._work, daemon=True, name="observer").start()
+        for uav, endpoint in sorted((watch or {}).items()):
+            self.watch(uav, endpoint)
 
-    def key(self, part: str, uav: str) -> str:
-        return Keys(self.fleet).of(part, uav)
-
-    def watch(self, uav: str, endpoint: str) -> bool:
-        """Open a client session to `uav`'s endpoint and subscribe to its own keys."""
+    # --- sessions ----------------------------------------------------------------------
+    def watch(self, uav: str, endpoint: str, timeout_s: float = 20.0) -> bool:
+        """Dial `uav` at `endpoint` with a client session and subscribe to its own keys."""
         if uav in self.probes:
             return True
-        if not wait_tcp(endpoint, 20.0):
-            self.hist.write("observer_error", uav=uav, error=f"no listener at {endpoint}")
+        if not wait_tcp(endpoint, timeout_s):  # a client cannot open before its peer listens
+            self._report(self.clock(), "observer_error",
+                         {"uav": uav, "error": f"no listener at {endpoint}"})
             return False
-        s = open_session(SessionSpec(connect=(endpoint,), mode="client", gossip=False))
+        s = open_session(SessionSpec(connect=(endpoint,), mode="client", gossip=False,
+                                     tls=self.tls))
         p = Probe(uav, s)
-        for part in ("status", "plan", "gossip"):
+        for part in PUT_KINDS:
             p.entities.append(s.declare_subscriber(
-                self.key(part, uav),
-                lambda smp, part=part: self.inbox.put((time.time(), part, uav, smp))))
+                self.keys.of(part, uav),
+                lambda smp, part=part: self.inbox.put((self.clock(), part, uav, smp))))
         p.entities.append(s.liveliness().declare_subscriber(
-            self.key("alive", uav), lambda smp: self.inbox.put((time.time(), "alive", uav, smp)),
-            history=True))
-        self.probes[uav] = p
+            self.keys.of("alive", uav),
+            lambda smp: self.inbox.put((self.clock(), "alive", uav, smp)), history=True))
+        with self.lock:
+            self.probes[uav] = p
         self.jobs.put(("plan", uav))
         return True
 
+    def _probes(self, uav: str = "*") -> list[Probe]:
+        with self.lock:
+            return [p for u, p in sorted(self.probes.items()) if uav in ("*", u)]
+
+    def _via(self, uav: str | None) -> Probe | None:
+        """The probe of `uav` if watched, else the first one linked to its UAV."""
+        probes = self._probes()
+        mine = [p for p in probes if p.uav == uav]
+        if mine:
+            return mine[0]
+        linked = [p for p in probes if list(p.session.info.peers_zid())]
+        return next(iter(linked + probes), None)
+
     def _queries(self) -> None:
-        # Queries block until replies or timeout: a paused UAV must not stall the event loop.
-        while True:
-            job = self.jobs.get()
-            if job is None:
-                return
+        # Queries block until replies or timeout: a paused UAV must not stall the loop.
+        while (job := self.jobs.get()) is not None:
             part, uav = job
-            p = self.probes.get(uav)
-            if p is None:
-                continue
-            try:
-                replies = list(p.session.get(self.key(part, uav), timeout=QUERY_TIMEOUT_S))
-            except ZError:
-                continue
-            for r in replies:
-                if r.ok is not None:
-                    self.inbox.put((time.time(), f"{part}_reply", uav, r.ok))
+            for p in self._probes(uav):
+                try:
+                    replies = list(p.session.get(self.keys.of(part, uav), timeout=QUERY_TIMEOUT_S))
+                except ZError:
+                    continue
+                for r in replies:
+                    if r.ok is not None:
+                        self.inbox.put((self.clock(), f"{part}_reply", uav, r.ok))
 
-    def handle(self, t: float, part: str, uav: str, smp: Any) -> None:
-        """Decode one received sample and write its event."""
-        if part == "alive":
-            state = "put" if str(smp.kind).endswith("PUT") else "delete"
-            self.hist.write("alive", t=t, uav=uav, state=state)
-            return
-        data = payload_bytes(smp.payload)
+    def _work(self) -> None:
+        while not self._stop.is_set():
+            self.drain(0.05)
+
+    # --- what the fleet reports --------------------------------------------------------
+    def drain(self, timeout_s: float = 0.0) -> None:
+        """Handle every sample queued so far (waiting up to `timeout_s` for the first)."""
         try:
-            if part == "status":
-                st = decode(data, Status)
-                if st.uav != uav:
-                    raise DecodeError(f"status of {st.uav} on {uav}'s key")
-                if st.plan is None:
-                    return
-                epoch, digest = st.plan
-                self._write_at(t, "status", uav=uav, epoch=epoch, digest=digest, state=st.state,
-                               live=list(st.live), bad_messages=st.bad_messages, x=st.x, y=st.y,
-                               fuel=st.fuel, state_digest=st.state_digest)
-                # Ask the UAV's plan queryable for contents we lack, again if a reply was lost.
-                if digest not in self.known and t - self.asked.get((uav, digest), 0.0) > 1.0:
-                    self.asked[(uav, digest)] = t
-                    self.jobs.put(("plan", uav))
-            elif part in ("plan", "plan_reply"):
-                pm = decode(data, PlanMsg)
-                # The full record once per digest (for figures); paths always (for checkers).
-                extra = {} if pm.plan.digest in self.known else {"record": pm.plan.to_map()}
-                self.known.add(pm.plan.digest)
-                self._write_at(t, "plan", uav=uav, proposer=pm.proposer, epoch=pm.plan.epoch,
-                               digest=pm.plan.digest, parent=pm.plan.parent,
-                               paths=plan_paths(pm), cost=pm.plan.cost,
-                               source="put" if part == "plan" else "query", **extra)
-            elif part == "gossip":
-                g = decode(data, Gossip)
-                self._write_at(t, "gossip", uav=uav, sender=g.sender, bytes=len(data))
-            elif part == "state_reply":
-                sr = decode(data, StateReply)
-                self._write_at(t, "state", uav=uav, digest=sr.digest, full=sr.full,
-                               sensors=sorted(r.id for r in sr.state.sensors.values() if r.present))
-        except DecodeError as e:
-            self.bad += 1
-            self._write_at(t, "observer_bad", uav=uav, part=part, error=str(e)[:200])
-
-    def drain(self) -> None:
-        """Handle every sample queued so far."""
+            item = self.inbox.get(timeout=timeout_s) if timeout_s > 0 else self.inbox.get_nowait()
+        except queue.Empty:
+            return
+        self.handle(*item)
         with contextlib.suppress(queue.Empty):
             while True:
                 self.handle(*self.inbox.get_nowait())
 
-    def _write_at(self, t: float, kind: str, **fields: Any) -> None:
-        # The arrival time, not the time the loop got to it.
-        self.hist.write(kind, t=t, **fields)
+    def handle(self, t: float, part: str, uav: str, smp: Any) -> None:
+        """Decode one sample received at `t` on `uav`'s `part` key into its report."""
+        if part == "alive":
+            state = "put" if str(smp.kind).endswith("PUT") else "delete"
+            self._report(t, "alive", {"uav": uav, "state": state})
+            return
+        self.decode(t, part, uav, payload_bytes(smp.payload))
 
-    def put(self, uav: str, part: str, payload: bytes) -> None:
-        """Put `payload` on `part/<uav>` through the session of `uav` (or any when gone)."""
-        p = self.probes.get(uav) or next(iter(self.probes.values()), None)
-        if p is not None:
-            # Operator input travels on the operator's own key, never on a UAV's.
-            p.session.put(self.key(part, uav) if part == "sim" else
-                          Keys(self.fleet).of("ops", "harness"), payload)
+    def decode(self, t: float, part: str, uav: str, data: bytes) -> None:
+        """Decode one payload of `uav`'s `part` key (or a `<part>_reply`) into its report."""
+        try:
+            if part == "status":
+                self._status(t, uav, decode(data, Status))
+            elif part in ("plan", "plan_reply"):
+                self._plan(t, uav, decode(data, PlanMsg), "put" if part == "plan" else "query")
+            elif part == "gossip":
+                g = decode(data, Gossip)
+                self._report(t, "gossip", {"uav": uav, "sender": g.sender, "bytes": len(data)})
+            elif part == "state_reply":
+                self._state(t, uav, decode(data, StateReply))
+        except DecodeError as e:
+            with self.lock:
+                self.bad += 1
+            self._report(t, "observer_bad", {"uav": uav, "part": part, "error": str(e)[:200]})
 
-    def final_state(self) -> None:
-        """Ask every watched UAV for its full state once (for the record)."""
-        for uav in sorted(self.probes):
-            self.jobs.put(("state", uav))
+    def _status(self, t: float, uav: str, st: Status) -> None:
+        if st.uav != uav:
+            raise DecodeError(f"status of {st.uav} on {uav}'s key")
+        epoch, digest = st.plan if st.plan is not None else (None, None)
+        with self.lock:
+            self.statuses[uav] = (t, st)
+            ask = (digest is not None and digest not in self.records
+                   and t - self.asked.get((uav, digest), -math.inf) > ASK_AGAIN_S)
+            if ask and digest is not None:
+                self.asked[(uav, digest)] = t
+        self._report(t, "status", {
+            "uav": uav, "epoch": epoch, "digest": digest, "state": st.state, "live": list(st.live),
+            "bad_messages": st.bad_messages, "x": st.x, "y": st.y, "fuel": st.fuel,
+            "state_digest": st.state_digest})
+        if ask:  # the contents of a plan named by a status, from the UAV that holds it
+            self.jobs.put(("plan", uav))
+
+    def _plan(self, t: float, uav: str, pm: PlanMsg, source: str) -> None:
+        if pm.proposer != uav:  # agents drop it too: a plan travels on its sender's key
+            raise DecodeError(f"plan of {pm.proposer} on {uav}'s key")
+        plan = pm.plan
+        with self.lock:
+            new = self._remember(plan)
+        # the full record once per digest (for figures); paths always (for the checkers)
+        self._report(t, "plan", {
+            "uav": uav, "proposer": pm.proposer, "epoch": plan.epoch, "digest": plan.digest,
+            "parent": plan.parent, "paths": plan_paths(plan), "cost": plan.cost,
+            "source": source, **({"record": plan.to_map()} if new else {})})
+
+    def _state(self, t: float, uav: str, sr: StateReply) -> None:
+        self._report(t, "state", {
+            "uav": uav, "digest": sr.digest, "full": sr.full,
+            "sensors": sorted(r.id for r in sr.state.sensors.values() if r.present)})
+
+    def _remember(self, plan: PlanRecord) -> bool:
+        # under self.lock; True if the plan was new
+        if plan.digest in self.records:
+            return False
+        self.records[plan.digest] = plan
+        self.paths[plan.digest] = {p.uav: tuple(p.sensors) for p in plan.paths}
+        return True
+
+    def _report(self, t: float, kind: str, fields: dict[str, Any]) -> None:
+        with self.lock:
+            self.reports.append({"t": t, "kind": kind, **fields})
+        if self.history is not None:
+            self.history.write(kind, t=t, **fields)  # the arrival time, not the time handled
+
+    # --- reading the reports -----------------------------------------------------------
+    def events(self, kinds: Collection[str], since: float = -math.inf,
+               until: float = math.inf) -> list[dict[str, Any]]:
+        """The reports of `kinds` that arrived in [since, until]."""
+        with self.lock:
+            return [e for e in self.reports if e["kind"] in kinds and since <= e["t"] <= until]
+
+    def status(self, uav: str) -> Status | None:
+        """The latest status of `uav`."""
+        with self.lock:
+            got = self.statuses.get(uav)
+        return got[1] if got else None
+
+    def status_since(self, uav: str, t: float) -> Status | None:
+        """The latest status of `uav` if it arrived at or after `t`."""
+        with self.lock:
+            got = self.statuses.get(uav)
+        return got[1] if got and got[0] >= t else None
+
+    def status_times(self, uav: str, since: float = -math.inf) -> list[float]:
+        """When each status of `uav` arrived, from `since` on."""
+        return [e["t"] for e in self.events(("status",), since) if e["uav"] == uav]
+
+    def puts_between(self, t0: float, t1: float) -> dict[str, int]:
+        """Puts seen on the watched UAVs' keys in [t0, t1], by kind (status, plan, gossip)."""
+        out: dict[str, int] = {}
+        for e in self.events((*PUT_KINDS, "observer_bad"), t0, t1):
+            kind = e["part"] if e["kind"] == "observer_bad" else e["kind"]
+            if kind in PUT_KINDS and e.get("source", "put") == "put":
+                out[kind] = out.get(kind, 0) + 1
+        return out
+
+    def view(self, uavs: Collection[str], sensors: Collection[str] = (),
+             since: float = -math.inf) -> FleetView:
+        """The harness's FleetView of `uavs` and `sensors` over the reports since `since`."""
+        with self.lock:
+            reports = [e for e in self.reports if e["kind"] in REPORTS and e["t"] >= since]
+            view = FleetView(uavs=set(uavs), sensors=set(sensors), plans=dict(self.paths))
+        for e in reports:
+            view.apply(e)
+        return view
+
+    def agreed(self, uavs: Collection[str], since: float = -math.inf) -> PlanKey | None:
+        """The plan key every one of `uavs` reported last since `since`, if they agree."""
+        return self.view(uavs, (), since).agreed()
+
+    def converged(self, uavs: Collection[str], sensors: Collection[str],
+                  since: float = -math.inf) -> PlanRecord | None:
+        """The plan if `uavs` converged since `since`: FleetView.converged, the one definition."""
+        key = self.view(uavs, sensors, since).converged()
+        if key is None:
+            return None
+        with self.lock:
+            return self.records.get(key[1])
+
+    def convergence_s(self, t0: float, uavs: Collection[str],
+                      sensors: Collection[str]) -> float | None:
+        """Seconds from a change at `t0` (to `uavs` and `sensors`) until the fleet converged,
+        replayed by checkers.convergence_times as the harness measures it (None: not yet)."""
+        change = {"t": t0, "kind": "run", "uavs": sorted(uavs), "sensors": sorted(sensors)}
+        with self.lock:
+            reports = [e for e in self.reports if e["kind"] in REPORTS and e["t"] >= t0]
+            start = FleetView(plans=dict(self.paths))
+        return convergence_times([change, *reports], start)[0][1]
+
+    # --- asking and telling ------------------------------------------------------------
+    def query(self, part: str, uav: str = "*", payload: bytes | None = None,
+              timeout_s: float = 2.0) -> list[tuple[str, bytes]]:
+        """Ask `part/<uav>` of every watched UAV (or one) at once: (uav, payload) of each reply."""
+        pending = [(p.uav, p.session.get(self.keys.of(part, p.uav), payload=payload,
+                                         timeout=timeout_s)) for p in self._probes(uav)]
+        return [(u, payload_bytes(r.ok.payload)) for u, replies in pending for r in replies
+                if r.ok is not None]
+
+    def _answers(self, part: str, kind: type[M], uav: str) -> list[tuple[str, M]]:
+        """The replies of `query(part, uav)` decoded as `kind` (the others counted as bad)."""
+        out = []
+        for u, data in self.query(part, uav):
+            try:
+                out.append((u, decode(data, kind)))
+            except DecodeError:
+                with self.lock:
+                    self.bad += 1
+        return out
+
+    def plans(self, uav: str = "*") -> dict[str, PlanRecord]:
+        """The adopted plan of each watched UAV (or one), from its plan queryable."""
+        out = {u: m.plan for u, m in self._answers("plan", PlanMsg, uav) if m.proposer == u}
+        with self.lock:
+            for plan in out.values():
+                self._remember(plan)
+        return out
+
+    def states(self, uav: str = "*") -> dict[str, StateReply]:
+        """The full replicated state of each watched UAV (or one), from its state queryable."""
+        return {u: m for u, m in self._answers("state", StateReply, uav) if m.sender == u}
+
+    def final_state(self, timeout_s: float = 0.5) -> None:
+        """Ask every watched UAV for its full state once and report it (for the record)."""
+        for u, data in self.query("state", timeout_s=timeout_s):
+            self.decode(self.clock(), "state_reply", u, data)
+
+    def put_key(self, key: str, payload: bytes, via: str | None = None) -> None:
+        """Put on `key` through the session of UAV `via` if watched, else through one linked
+        session (its UAV forwards the put to the others) or, under TLS, through every one: a
+        UAV's ACL lets it forward nothing it may not send itself, so each must hear it directly."""
+        if via not in self.probes and self.tls is not None:
+            probes = self._probes()
+        else:
+            one = self._via(via)
+            probes = [] if one is None else [one]
+        for p in probes:
+            p.session.put(key, payload)
+
+    def put_raw(self, key: str, payload: bytes) -> None:
+        """Put `payload` on `uavfleet/<fleet>/<key>` (through that UAV's session if it names one)."""
+        kind, ident = self.keys.split(self.prefix + key)
+        self.put_key(self.prefix + key, payload, ident if kind in UAV_KINDS else None)
+
+    def ops(self, cmd: OpsCommand, via: str | None = None) -> None:
+        """Operator input on `ops/<op>` (an agent ignores ops on keys with its own id)."""
+        self.put_key(self.keys.of("ops", cmd.op), encode(cmd), via)
+
+    def sim(self, uav: str, ctl: SimControl) -> None:
+        """In-agent fault filters of `uav` (agents run with --sim-control)."""
+        self.put_key(self.keys.of("sim", uav), encode(ctl), uav)
 
     def close(self) -> None:
+        """Stop the loops, undeclare everything and close every session (bounded)."""
+        self._stop.set()
         self.jobs.put(None)
-        for p in self.probes.values():
+        probes = self._probes()
+        for p in probes:
             for e in p.entities:
                 with contextlib.suppress(ZError):
                     e.undeclare()
-        close_within([p.session for p in self.probes.values()], 3.0)
+        close_within([p.session for p in probes], 3.0)
+
+    def __enter__(self) -> Observer:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
 
 
-def main(argv: list[str] | None = None) -> int:
+def main(argv: Sequence[str] | None = None) -> int:
     """Run the observer until stdin closes or a stop command or SIGTERM arrives."""
     ap = argparse.ArgumentParser(prog="uav-sim-observer", description=__doc__)
     ap.add_argument("--fleet", required=True)
@@ -196,29 +388,29 @@ def main(argv: list[str] | None = None) -> int:
     logging.basicConfig(level=logging.INFO, format="observer %(levelname)s %(message)s")
     hist = JsonLines(a.history)
     cmds = command_queue()
-    obs = Observer(a.fleet, hist)
-    for w in a.watch:
-        uav, ep = w.split("=", 1)
-        obs.watch(uav, ep)
+    # wall time: the history merges with the harness's, the field's and the ground's
+    watch = {uav: endpoint for uav, _, endpoint in (w.partition("=") for w in a.watch)}
+    obs = Observer(a.fleet, watch, clock=time.time, history=hist, worker=False)
     ready(watching=sorted(obs.probes))
-    stop_at: float | None = None
     try:
-        while stop_at is None or time.time() < stop_at:
+        while True:
             obs.drain()
             try:
                 cmd = cmds.get(timeout=0.02)
             except queue.Empty:
                 continue
-            if cmd["cmd"] == "stop" and stop_at is None:
-                obs.final_state()
-                stop_at = time.time() + 0.5  # let the final state replies arrive
-            elif cmd["cmd"] == "watch":
+            if cmd["cmd"] == "stop":
+                break
+            if cmd["cmd"] == "watch":
                 obs.watch(cmd["uav"], cmd["endpoint"])
             elif cmd["cmd"] == "sim":
-                msg = SimControl(**cmd["msg"])
-                obs.put(cmd["uav"], "sim", encode(msg))
+                obs.sim(cmd["uav"], SimControl(**cmd["msg"]))
             elif cmd["cmd"] == "ops":
-                obs.put(cmd["uav"], "ops", encode(OpsCommand(**cmd["msg"])))
+                # operator input travels on the operator's own key, never on a UAV's
+                obs.put_key(obs.keys.of("ops", "harness"), encode(OpsCommand(**cmd["msg"])),
+                            cmd["uav"])
+        obs.drain()
+        obs.final_state()
         obs.drain()
     finally:
         hist.write("observer_final", bad=obs.bad, watched=sorted(obs.probes))

@@ -43,6 +43,17 @@ def free_port(host: str = "127.0.0.1") -> int:
         return int(s.getsockname()[1])
 
 
+def wait_tcp(endpoint: str, timeout_s: float) -> bool:
+    """Poll until `tcp/host:port` (or `tls/`) accepts a connection (the agent is listening)."""
+    host, port = endpoint.split("/", 1)[1].rsplit(":", 1)
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        with contextlib.suppress(OSError), socket.create_connection((host, int(port)), timeout=0.2):
+            return True
+        time.sleep(0.05)
+    return False
+
+
 def die_with_parent() -> None:  # pragma: no cover - runs in the child between fork and exec
     """Have the kernel kill this process when its parent dies (a `preexec_fn` for Popen)."""
     # the kernel kills the child if the test process or the harness dies, even by SIGKILL:

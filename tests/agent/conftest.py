@@ -8,7 +8,8 @@ from pathlib import Path
 import pytest
 
 from shared_state.plan import PlanRecord
-from sim_harness.fleet import Fleet, Observer, covers
+from sim_harness.fleet import Fleet
+from sim_harness.observer import Observer
 from tests.conftest import FIELD124, wait_until
 
 
@@ -40,24 +41,21 @@ def sim_fleet(tmp_path: Path) -> Iterator[Fleet]:
 
 
 def observe(f: Fleet) -> Observer:
-    """An observer connected to every agent of `f` (close it in a finally)."""
-    return Observer(f.name, f.endpoints())
+    """An observer with one client session on every live agent of `f` (close it in a finally)."""
+    return f.observe()
 
 
 def converged(obs: Observer, uavs: Sequence[str], sensors: Sequence[str], timeout_s: float,
               since: float = 0.0, what: str = "agreement") -> PlanRecord:
-    """Wait until every one of `uavs` reports one plan that covers `sensors` with `uavs` only."""
+    """Wait until every one of `uavs` reports (since `since`) one plan that covers `sensors`
+    with `uavs` only: the harness's definition, sim_harness.checkers.FleetView.converged."""
     found: list[PlanRecord] = []
 
     def check() -> bool:
-        key = obs.agreed(uavs, since)
-        if key is None:
-            return False
-        plan = obs.plans(uavs[0]).get(uavs[0])
-        if plan is None or plan.key != key or not covers(plan, sensors, uavs):
-            return False
-        found.append(plan)
-        return True
+        plan = obs.converged(uavs, sensors, since)
+        if plan is not None:
+            found.append(plan)
+        return plan is not None
 
     wait_until(check, timeout_s, f"{what}: one covering plan held by {list(uavs)}", poll_s=0.05)
     return found[-1]

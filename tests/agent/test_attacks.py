@@ -11,10 +11,11 @@ import pytest
 
 from shared_state import wire
 from shared_state.links import OpsCommand
-from shared_state.messages import Gossip, Message, PlanMsg, StateQuery, StateReply
+from shared_state.messages import Gossip, Message, PlanMsg, StateQuery
 from shared_state.model import FleetState
 from shared_state.plan import MAX_EPOCH
-from sim_harness.fleet import Fleet, Observer
+from sim_harness.fleet import Fleet
+from sim_harness.observer import Observer
 from tests.agent.conftest import converged, observe
 from tests.conftest import wait_until
 
@@ -42,11 +43,9 @@ def deep(msg: Message, field: str) -> bytes:
 def status_gaps(obs: Observer, uavs: list[str], since: float) -> dict[str, float]:
     """The longest time between two statuses of each of `uavs` seen after `since`, until now."""
     now = time.monotonic()
-    with obs.lock:
-        log = [(t, u) for t, u, _ in obs.log if t >= since]
     out = {}
     for u in uavs:
-        times = [since] + [t for t, v in log if v == u] + [now]
+        times = [since, *obs.status_times(u, since), now]
         out[u] = max(b - a for a, b in itertools.pairwise(times))
     return out
 
@@ -67,8 +66,7 @@ def test_deeply_nested_messages_on_every_key_kill_nobody(fleet: Fleet,
             for key, msg, field in attacks:
                 obs.put_raw(f"{key}/{u}", deep(msg, field))
         # the queryables decode query payloads too
-        obs._get(obs.prefix + "state/*", StateReply,
-                 payload=deep(StateQuery("uav-0", None), "sender"), timeout_s=1.0)
+        obs.query("state", payload=deep(StateQuery("uav-0", None), "sender"), timeout_s=1.0)
         wait_until(lambda: all((st := obs.status_since(u, t)) is not None and st.bad_messages >= 4
                                for u in live), 10.0, "every agent counted the nested payloads")
         assert all(fleet.agents[u].alive() for u in live)

@@ -56,10 +56,8 @@ def test_sixth_agent_joins_and_gets_a_path(fleet: Fleet, field124_ids: list[str]
     with observe(fleet) as obs:
         first = converged(obs, fleet.live(), field124_ids, 30.0)
         t = time.monotonic()
-        fleet.spawn(5)
-    # A new observer that dials the newcomer too: the first one has no listener, so whether
-    # it ever links to uav-5 would depend on its random zenoh id (greater-zid autoconnect).
-    with observe(fleet) as obs:
+        newcomer = fleet.spawn(5)
+        assert obs.watch(newcomer.uav, newcomer.endpoint), "uav-5 listens"
         plan = converged(obs, fleet.live(), field124_ids, 15.0, t, "join")
         assert plan.key > first.key
         assert next(p for p in plan.paths if p.uav == "uav-5").sensors

@@ -24,7 +24,7 @@ from agent.config import FAST, AgentConfig, MavlinkConfig
 from agent.mavlink import MavlinkVehicle
 from planner.fileio import from_enu, to_enu
 from shared_state.plan import PlanRecord
-from sim_harness.fleet import Fleet, Observer
+from sim_harness.fleet import Fleet
 from sim_harness.spawn import REPO, AgentProc, Child, Children, python_module
 from tests.conftest import wait_until
 
@@ -503,7 +503,7 @@ def test_the_agent_flies_its_planned_path_through_the_autopilot(flight: Flight) 
     ready = mavlink_events(agent, "ready")
     assert ready and ready[0]["mode"] == "GUIDED" and ready[0]["sysid"] == 1
     plans: dict[str, PlanRecord] = {}
-    with Observer(flight.fleet.name, flight.fleet.endpoints()) as obs:
+    with flight.fleet.observe() as obs:
         wait_until(lambda: obs.status("uav-0") is not None, 5.0, "a status")
 
         def got_plan() -> bool:
@@ -578,7 +578,7 @@ def test_a_dead_autopilot_does_not_kill_the_agent(flight: Flight) -> None:
     killed = time.monotonic()
     wait_until(lambda: bool(mavlink_events(agent, "link_lost")), 5.0, "the agent to see the link lost")
     lost_after = time.monotonic() - killed
-    with Observer(flight.fleet.name, flight.fleet.endpoints()) as obs:
+    with flight.fleet.observe() as obs:
         t0 = time.monotonic()
         wait_until(lambda: obs.status_since("uav-0", t0) is not None, 5.0,
                    "a status from the agent after the link was lost")

@@ -10,9 +10,10 @@ from typing import Any
 import pytest
 import zenoh
 
+from agent.zenoh_transport import SessionSpec, open_session
 from shared_state import wire
 from shared_state.links import Beacon, DataAck, DataMsg, FieldQuery, FieldReply, Reading
-from sim_harness.fleet import Fleet, Observer
+from sim_harness.fleet import Fleet
 from tests.conftest import wait_until
 
 pytestmark = pytest.mark.integration
@@ -88,9 +89,11 @@ def test_store_and_forward_lost_and_new_sensors(tmp_path: Path) -> None:
     csv = tmp_path / "square.csv"
     csv.write_text("id,x,y\n" + "".join(f"{k},{x},{y}\n" for k, (x, y) in SQUARE.items()))
     with Fleet(tmp_path / "fleet", csv, timeout_s=120.0, service=True) as fleet:
-        fleet.spawn(0, extra=["--start", "0,0"])
-        with Observer(fleet.name, fleet.endpoints()) as obs:
-            fld = TinyField(obs.session, obs.prefix)
+        uav = fleet.spawn(0, extra=["--start", "0,0"])
+        # the sensors and the ground station: a peer of the agent, outside the observer
+        radio = open_session(SessionSpec(connect=(uav.endpoint,)))
+        with fleet.observe() as obs:
+            fld = TinyField(radio, obs.prefix)
             try:
                 fld.station()
                 for sid in ("a", "b", "c"):  # d is dead: it never answers
@@ -106,8 +109,8 @@ def test_store_and_forward_lost_and_new_sensors(tmp_path: Path) -> None:
                 wait_until(lambda: plan_sensors() == {"a", "b", "c"}, 30.0,
                            "d reported lost after two silent visits (exception 3)")
                 fld.sensor("e")
-                obs.session.put(obs.prefix + "field/e", wire.encode(Beacon("e", 100.0, 100.0)),
-                                congestion_control=zenoh.CongestionControl.BLOCK)
+                radio.put(obs.prefix + "field/e", wire.encode(Beacon("e", 100.0, 100.0)),
+                          congestion_control=zenoh.CongestionControl.BLOCK)
                 wait_until(lambda: plan_sensors() == {"a", "b", "c", "e"}, 20.0,
                            "e added from its beacon (exception 4)")
                 with fld.lock:
@@ -116,10 +119,10 @@ def test_store_and_forward_lost_and_new_sensors(tmp_path: Path) -> None:
                         assert set(range(1, fld.acked[sid] + 1)) <= fld.ground[sid]
             finally:
                 fld.close()
+                radio.close()
 
 
 def test_field_connect_services_the_field_over_a_second_session(tmp_path: Path) -> None:
-    from agent.zenoh_transport import SessionSpec, open_session
     from sim_harness.spawn import free_port
 
     csv = tmp_path / "square.csv"
@@ -135,7 +138,7 @@ def test_field_connect_services_the_field_over_a_second_session(tmp_path: Path) 
                 fld.station()
                 for sid in ("a", "b", "c"):
                     fld.sensor(sid)
-                with Observer(fleet.name, fleet.endpoints()) as obs:
+                with fleet.observe() as obs:
                     wait_until(lambda: all(fld.acked.get(s, -1) >= 1 for s in "abc"), 30.0,
                                "acks carried back over the radio session")
 

@@ -21,7 +21,8 @@ from agent.zenoh_transport import SessionSpec, TlsSpec, acl_config, make_config,
 from shared_state import wire
 from shared_state.links import OpsCommand
 from shared_state.messages import PlanMsg, Status
-from sim_harness.fleet import Fleet, Observer
+from sim_harness.fleet import Fleet
+from sim_harness.observer import Observer
 from tests.agent.conftest import converged
 from tests.conftest import FIELD124, wait_until
 
@@ -51,7 +52,7 @@ def tls_fleet(pki: tuple[Path, Path], tmp_path_factory: pytest.TempPathFactory) 
 
 @pytest.fixture(scope="module")
 def obs(tls_fleet: Fleet) -> Iterator[Observer]:
-    with Observer(tls_fleet.name, tls_fleet.endpoints(), tls=tls_fleet.tls_spec()) as o:
+    with tls_fleet.observe(tls=tls_fleet.tls_spec()) as o:
         yield o
 
 
@@ -65,6 +66,12 @@ def sensor_ids() -> list[str]:
 def outside(f: Fleet, tls: TlsSpec) -> Any:
     """A zenoh session that dials every agent of `f` with the given certificate."""
     return open_session(SessionSpec(connect=tuple(f.endpoints()), tls=tls))
+
+
+def reported(obs: Observer, key: tuple[int, str], since: float) -> bool:
+    """Every agent's own status since `since` names plan `key`: the agents adopted it (a put on
+    plan/<uav> by another holder of that UAV's certificate counts for obs.agreed, not here)."""
+    return all((st := obs.status_since(u, since)) is not None and st.plan == key for u in UAVS)
 
 
 def adopted_digests(f: Fleet) -> set[str]:
@@ -106,7 +113,7 @@ def test_peer_with_a_rogue_ca_cert_cannot_connect_or_inject(
             if len(list(honest.info.peers_zid())) < len(UAVS):
                 return False
             honest.put(obs.prefix + "plan/uav-2", wire.encode(PlanMsg("uav-2", control)))
-            return obs.agreed(UAVS, since) == control.key
+            return reported(obs, control.key, since)
 
         wait_until(control_adopted, 20.0, "the honest session's plan adopted", poll_s=0.1)
         assert list(rogue.info.peers_zid()) == []
@@ -139,7 +146,7 @@ def test_valid_cert_cannot_publish_under_another_uavs_id(
         # the same link, after the forgeries: its own key is allowed, and a lower epoch, so
         # its adoption proves the higher forged plan never arrived
         spoof.put(obs.prefix + "plan/uav-2", wire.encode(PlanMsg("uav-2", control)))
-        wait_until(lambda: obs.agreed(UAVS, since) == control.key, 10.0,
+        wait_until(lambda: reported(obs, control.key, since), 10.0,
                    "uav-2's own plan adopted by every agent")
         assert forged.digest not in adopted_digests(tls_fleet)
         for u in UAVS:
