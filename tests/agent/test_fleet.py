@@ -15,6 +15,7 @@ from shared_state import wire
 from shared_state.links import OpsCommand, SensorSpec, SimControl
 from shared_state.messages import PlanMsg
 from sim_harness.fleet import Fleet
+from sim_harness.spawn import Children, python_module
 from tests.agent.conftest import converged, observe
 from tests.conftest import FIELD124, REPO, wait_until
 
@@ -154,24 +155,32 @@ def test_sigterm_exits_within_one_second(fleet: Fleet, field124_ids: list[str]) 
 
 
 def test_bad_flags_exit_2_with_one_line(tmp_path: Path) -> None:
-    env = {**os.environ, "PYTHONPATH": str(REPO)}
     bad_toml = tmp_path / "agent.toml"
     bad_toml.write_text("[agent]\nsettle_s = -1\n")
     unknown_toml = tmp_path / "unknown.toml"
     unknown_toml.write_text("[agent]\nnope = 1\n")
-    for args in (["--id", "uav-0"], ["--id", "bad id!", "--fleet", "f", "--sensors", str(FIELD124)],
-                 ["--id", "u", "--fleet", "f", "--sensors", "/nonexistent.csv"],
-                 ["--id", "u", "--fleet", "f", "--sensors", str(FIELD124), "--start", "1,x"],
-                 ["--id", "u", "--fleet", "f", "--sensors", str(FIELD124), "--lease-ms", "5"],
-                 ["--id", "u", "--fleet", "f", "--sensors", str(FIELD124), "--config",
-                  str(bad_toml)],
-                 ["--id", "u", "--fleet", "f", "--sensors", str(FIELD124), "--config",
-                  str(unknown_toml)],
-                 ["--id", "u", "--fleet", "f", "--sensors", str(FIELD124), "--connect", "nope"]):
-        r = subprocess.run([sys.executable, "-m", "agent.cli", *args], capture_output=True,
-                           env=env, timeout=30, text=True)
-        assert r.returncode == 2, (args, r.stderr)
-        assert len(r.stderr.strip().splitlines()) == 1, r.stderr
+    cases = (["--id", "uav-0"], ["--id", "bad id!", "--fleet", "f", "--sensors", str(FIELD124)],
+             ["--id", "u", "--fleet", "f", "--sensors", "/nonexistent.csv"],
+             ["--id", "u", "--fleet", "f", "--sensors", str(FIELD124), "--start", "1,x"],
+             ["--id", "u", "--fleet", "f", "--sensors", str(FIELD124), "--lease-ms", "5"],
+             ["--id", "u", "--fleet", "f", "--sensors", str(FIELD124), "--config",
+              str(bad_toml)],
+             ["--id", "u", "--fleet", "f", "--sensors", str(FIELD124), "--config",
+              str(unknown_toml)],
+             ["--id", "u", "--fleet", "f", "--sensors", str(FIELD124), "--connect", "nope"])
+    # all at once: each is an interpreter start-up and nothing else (stderr goes to its log)
+    children = Children(tmp_path / "runs", timeout_s=60.0)
+    try:
+        runs = [(args, children.spawn(f"case{i}", python_module("agent.cli", *args), pipe=False,
+                                      env={"PYTHONPATH": str(REPO)}))
+                for i, args in enumerate(cases)]
+        for args, child in runs:
+            code = child.popen.wait(30)
+            err = child.log_path.read_text()
+            assert code == 2, (args, err)
+            assert len(err.strip().splitlines()) == 1, err
+    finally:
+        children.close()
 
 
 def test_a_listen_endpoint_in_use_exits_2_with_one_line() -> None:
