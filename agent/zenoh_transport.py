@@ -73,19 +73,19 @@ def acl_config(fleet: str, peers: Sequence[str]) -> dict[str, Any]:
     the operator may also put on ops/** and sim/**; the field may put, reply and declare
     queryables on field/** and data/**. This peer sends anything under the prefix to all.
     """
-    p = Keys(fleet).prefix
+    k = Keys(fleet)
     rules: list[dict[str, Any]] = [
         {"id": "fleet-read", "flows": ["ingress"], "permission": "allow",
          "messages": ["declare_subscriber", "declare_liveliness_subscriber", "liveliness_query",
                       "query"],
-         "key_exprs": [p + "**"]},
+         "key_exprs": [k.everything]},
         {"id": "fleet-egress", "flows": ["egress"], "permission": "allow",
-         "messages": list(ACL_MESSAGES), "key_exprs": [p + "**"]},
+         "messages": list(ACL_MESSAGES), "key_exprs": [k.everything]},
         {"id": "operator-input", "flows": ["ingress"], "permission": "allow",
-         "messages": ["put", "delete"], "key_exprs": [p + "ops/**", p + "sim/**"]},
+         "messages": ["put", "delete"], "key_exprs": [k.of("ops", "**"), k.of("sim", "**")]},
         {"id": "field-input", "flows": ["ingress"], "permission": "allow",
          "messages": ["put", "delete", "reply", "declare_queryable"],
-         "key_exprs": [p + "field/**", p + "data/**"]},
+         "key_exprs": [k.of("field", "**"), k.of("data", "**")]},
     ]
     subjects: list[dict[str, Any]] = [
         {"id": "operator", "cert_common_names": [OPERATOR_CN]},
@@ -97,13 +97,13 @@ def acl_config(fleet: str, peers: Sequence[str]) -> dict[str, Any]:
     ]
     # subject and rule ids are positional: a UAV id may hold characters an ACL id should not
     for i, uav in enumerate(sorted(set(peers))):
-        own = [p + f"{kind}/{uav}" for kind in ("status", "gossip", "plan", "state")]
-        served = [p + f"plan/{uav}", p + f"state/{uav}"]
+        own = [k.of(kind, uav) for kind in ("status", "gossip", "plan", "state")]
+        served = [k.of("plan", uav), k.of("state", uav)]
         rules += [
             {"id": f"own-put-{i}", "flows": ["ingress"], "permission": "allow",
              "messages": ["put", "delete"], "key_exprs": own},
             {"id": f"own-token-{i}", "flows": ["ingress"], "permission": "allow",
-             "messages": ["liveliness_token"], "key_exprs": [p + f"alive/{uav}"]},
+             "messages": ["liveliness_token"], "key_exprs": [k.of("alive", uav)]},
             {"id": f"own-serve-{i}", "flows": ["ingress"], "permission": "allow",
              "messages": ["declare_queryable", "reply"], "key_exprs": served},
         ]
