@@ -44,6 +44,7 @@ from sim_harness.spawn import wait_tcp
 
 QUERY_TIMEOUT_S = 1.0
 ASK_AGAIN_S = 1.0  # a plan query whose reply was lost is repeated after this long
+WATCH_TIMEOUT_S = 20.0  # an agent that does not listen by then is reported, not watched
 REPORTS = ("status", "plan")  # the reports that say which plan a UAV holds
 PUT_KINDS = ("status", "plan", "gossip")  # the keys a probe subscribes to besides alive
 M = TypeVar("M", bound=Message)
@@ -95,7 +96,7 @@ class Observer:
             self.watch(uav, endpoint)
 
     # --- sessions ----------------------------------------------------------------------
-    def watch(self, uav: str, endpoint: str, timeout_s: float = 20.0) -> bool:
+    def watch(self, uav: str, endpoint: str, timeout_s: float = WATCH_TIMEOUT_S) -> bool:
         """Dial `uav` at `endpoint` with a client session and subscribe to its own keys."""
         if uav in self.probes:
             return True
@@ -389,11 +390,18 @@ def main(argv: Sequence[str] | None = None) -> int:
     hist = JsonLines(a.history)
     cmds = command_queue()
     # wall time: the history merges with the harness's, the field's and the ground's
-    watch = {uav: endpoint for uav, _, endpoint in (w.partition("=") for w in a.watch)}
-    obs = Observer(a.fleet, watch, clock=time.time, history=hist, worker=False)
-    ready(watching=sorted(obs.probes))
+    obs = Observer(a.fleet, clock=time.time, history=hist, worker=False)
+    # UAVs to watch once they listen: tried every turn of the loop, so that commands (a stop
+    # above all) and samples never wait for an agent that is still starting
+    pending = {uav: (endpoint, time.monotonic() + WATCH_TIMEOUT_S)
+               for uav, _, endpoint in (w.partition("=") for w in a.watch)}
+    ready()
     try:
         while True:
+            for uav, (endpoint, give_up) in sorted(pending.items()):
+                if wait_tcp(endpoint, 0.0) or time.monotonic() > give_up:
+                    del pending[uav]
+                    obs.watch(uav, endpoint, timeout_s=0.0)  # reports a listener that never came
             obs.drain()
             try:
                 cmd = cmds.get(timeout=0.02)
@@ -402,7 +410,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             if cmd["cmd"] == "stop":
                 break
             if cmd["cmd"] == "watch":
-                obs.watch(cmd["uav"], cmd["endpoint"])
+                pending[cmd["uav"]] = (cmd["endpoint"], time.monotonic() + WATCH_TIMEOUT_S)
             elif cmd["cmd"] == "sim":
                 obs.sim(cmd["uav"], SimControl(**cmd["msg"]))
             elif cmd["cmd"] == "ops":

@@ -47,11 +47,12 @@ def wait_tcp(endpoint: str, timeout_s: float) -> bool:
     """Poll until `tcp/host:port` (or `tls/`) accepts a connection (the agent is listening)."""
     host, port = endpoint.split("/", 1)[1].rsplit(":", 1)
     deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
+    while True:  # at least one try: timeout_s=0 asks "listening now?"
         with contextlib.suppress(OSError), socket.create_connection((host, int(port)), timeout=0.2):
             return True
+        if time.monotonic() >= deadline:
+            return False
         time.sleep(0.05)
-    return False
 
 
 def die_with_parent() -> None:  # pragma: no cover - runs in the child between fork and exec
