@@ -7,6 +7,7 @@ verdict from the outside history; the failure message carries every check's deta
 from __future__ import annotations
 
 import json
+import os
 from dataclasses import replace
 from pathlib import Path
 
@@ -59,7 +60,9 @@ def test_partition_and_heal_with_network_namespaces(tmp_path: Path) -> None:
     history = [json.loads(line) for line in (res.out / "history.jsonl").read_text().splitlines()]
     sides = check_partition_sides(history)
     assert sides.valid is True, sides.to_map()  # each side replanned on its own while split
-    assert not leftover_namespaces("uf"), "every namespace of the run was deleted"
+    # this process's namespaces only (NetnsNet names them uf<pid>-...): another test run on the
+    # same machine may hold its own at this moment
+    assert not leftover_namespaces(f"uf{os.getpid()}-"), "every namespace of the run was deleted"
 
 
 @pytest.mark.parametrize("seed", [1, 2, 3])
@@ -84,8 +87,6 @@ def processes_mentioning(text: str) -> list[int]:
 @pytest.mark.netns
 @pytest.mark.skipif(not is_root(), reason="network namespaces need root")
 def test_a_failing_run_deletes_its_namespaces_and_reaps_its_processes(tmp_path: Path) -> None:
-    import os
-
     from sim_harness.scenario import Scenario
 
     name = f"boom{os.getpid()}"
