@@ -150,9 +150,9 @@ def main(argv: list[str] | None = None) -> int:
     with tempfile.TemporaryDirectory() as tmp, \
             Fleet(args.workdir or Path(tmp), FIELD, timeout_s=900.0) as fleet:
         fleet.start(args.agents)
+        t0 = time.monotonic()  # before the observer: it waits for every agent to listen
         obs = fleet.observe()
         try:
-            t0 = time.monotonic()
             first = wait_converged(obs, fleet.live(), sensors, 0.0, 60.0, None)
             result["initial_convergence_s"] = time.monotonic() - t0 if first else None
             # idle footprint: a converged fleet doing nothing but heartbeats
