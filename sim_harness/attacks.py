@@ -16,14 +16,13 @@ from collections.abc import Sequence
 
 from agent.credentials import parse_peers
 from agent.verify import path_length
-from agent.zenoh_transport import SessionSpec, TlsSpec, open_session
+from agent.zenoh_transport import SessionSpec, TlsSpec, close_within, open_session
 from shared_state import wire
 from shared_state.keys import Keys
 from shared_state.messages import Gossip, Message, PlanMsg, Status
 from shared_state.model import FleetState, Hlc, SensorRecord, UavRecord
 from shared_state.plan import PathRecord, PlanRecord
 from shared_state.sync import state_digest
-from sim_harness.zconf import close_within
 
 EMPTY_DIGEST = state_digest(FleetState())
 

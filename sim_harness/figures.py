@@ -125,7 +125,7 @@ def _rows(events: Sequence[Mapping[str, Any]], t0: float,
 
     for e in events:
         t = float(e["t"]) - t0
-        if e["kind"] in ("status", "plan"):
+        if e["kind"] in ("status", "plan") and e.get("epoch") is not None:
             uav, epoch = str(e["uav"]), int(e["epoch"])
             rows.setdefault(uav, [])
             last = held.get(uav)

@@ -16,15 +16,16 @@ from typing import Any
 import msgpack
 import pytest
 
-from agent.testing import REPO, Fleet, Observer
 from shared_state import wire
 from shared_state.links import Beacon, OpsCommand, SensorSpec
-from shared_state.messages import Gossip, Message, PlanMsg, StateQuery, StateReply
+from shared_state.messages import Gossip, Message, PlanMsg, StateQuery
 from shared_state.model import FleetState
 from shared_state.plan import MAX_EPOCH, PlanRecord
 from sim_harness.attacks import Liar, fake_uavs, forged_row, gossip, new_sensors, skewed, tombstones
+from sim_harness.fleet import Fleet
+from sim_harness.observer import Observer
 from tests.agent.conftest import converged, observe
-from tests.conftest import FIELD124, now_ms, wait_until
+from tests.conftest import FIELD124, REPO, now_ms, wait_until
 
 pytestmark = pytest.mark.integration
 MAX_GAP_S = 2.0  # the longest silence between two statuses of a UAV under attack
@@ -50,11 +51,9 @@ def deep(msg: Message, field: str) -> bytes:
 def status_gaps(obs: Observer, uavs: list[str], since: float) -> dict[str, float]:
     """The longest time between two statuses of each of `uavs` seen after `since`, until now."""
     now = time.monotonic()
-    with obs.lock:
-        log = [(t, u) for t, u, _ in obs.log if t >= since]
     out = {}
     for u in uavs:
-        times = [since] + [t for t, v in log if v == u] + [now]
+        times = [since, *obs.status_times(u, since), now]
         out[u] = max(b - a for a, b in itertools.pairwise(times))
     return out
 
@@ -75,8 +74,7 @@ def test_deeply_nested_messages_on_every_key_kill_nobody(fleet: Fleet,
             for key, msg, field in attacks:
                 obs.put_raw(f"{key}/{u}", deep(msg, field))
         # the queryables decode query payloads too
-        obs._get(obs.prefix + "state/*", StateReply,
-                 payload=deep(StateQuery("uav-0", None), "sender"), timeout_s=1.0)
+        obs.query("state", payload=deep(StateQuery("uav-0", None), "sender"), timeout_s=1.0)
         wait_until(lambda: all((st := obs.status_since(u, t)) is not None and st.bad_messages >= 4
                                for u in live), 10.0, "every agent counted the nested payloads")
         assert all(fleet.agents[u].alive() for u in live)
@@ -139,7 +137,7 @@ def lied_to(request: pytest.FixtureRequest, tmp_path: Path,
     try:
         f.start(len(HONEST))
         spec = f.tls_spec() if tls_dir else None
-        with Observer(f.name, f.endpoints(), tls=spec) as obs, \
+        with f.observe(tls=spec) as obs, \
                 Liar(f.name, f.endpoints(), LIAR,
                      f.tls_spec(LIAR) if tls_dir else None) as liar:
             yield f, obs, liar, measures
@@ -300,7 +298,7 @@ def test_without_tls_replays_stale_commands_far_beacons_and_ghosts_change_nothin
         obs.ops(replace(remove, op="op-new", time_ms=now_ms() + 120_000))  # from the future
         # a beacon 1e8 m out, a ghost's token, and a status of uav-1's earlier life
         obs.put_raw("field/far", wire.encode(Beacon("far", 1e8, 1e8)))
-        ghost = obs.session.liveliness().declare_token(obs.prefix + "alive/ghost-1")
+        ghost = Liar(fleet.name, fleet.endpoints(), "ghost-1", heartbeat=False)  # a token only
         old = obs.status("uav-1")
         assert old is not None
         obs.put_raw("status/uav-1", wire.encode(replace(old, incarnation=old.incarnation - 1,
@@ -314,4 +312,4 @@ def test_without_tls_replays_stale_commands_far_beacons_and_ghosts_change_nothin
         refused = [h["why"] for h in fleet.agents["uav-0"].history_lines()
                    if h.get("kind") == "ops_refused"]
         assert sorted(refused) == sorted(["repeated", *(["120 s from our clock"] * 2)]), refused
-        ghost.undeclare()
+        ghost.close()
