@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from typing import Protocol
 
 from agent.events import Job, PlanComputed
@@ -21,9 +21,10 @@ class Planner(Protocol):
         """`previous` adapted to the view, as epoch + 1 with parent = its digest."""
 
     def refine(self, previous: PlanRecord, sensors: Sensors, uavs: Sequence[str],
-               max_moved: int) -> PlanRecord:
+               max_moved: int, stop: Callable[[], bool] | None = None) -> PlanRecord:
         """`previous` improved by the full search (moving at most `max_moved` sensors), as
-        epoch + 1 with parent = its digest; `previous` itself when nothing better is found."""
+        epoch + 1 with parent = its digest; `previous` itself when nothing better is found.
+        Raises Stopped when `stop` says so between rounds."""
 
 
 class PaperPlanner:
@@ -59,26 +60,35 @@ class PaperPlanner:
         return to_record(result.plan, previous.epoch + 1, previous.digest, previous.origin)
 
     def refine(self, previous: PlanRecord, sensors: Sensors, uavs: Sequence[str],
-               max_moved: int) -> PlanRecord:
+               max_moved: int, stop: Callable[[], bool] | None = None) -> PlanRecord:
         """refine(previous, view) at the default effort, as the record of the next epoch."""
         from planner import from_record, to_record
         from planner.refine import refine
 
-        result = refine(from_record(previous), dict(sensors), list(uavs), self.full, max_moved)
+        result = refine(from_record(previous), dict(sensors), list(uavs), self.full, max_moved,
+                        stop)
         if not result.applied:
             return previous
         return to_record(result.plan, previous.epoch + 1, previous.digest, previous.origin)
 
 
-def compute(planner: Planner, job: Job) -> PlanComputed:
-    """Run `job` (a first plan, or its parent adapted); a planner error becomes the answer."""
+STOPPED = "stopped"  # the error of a refinement that gave way to a change
+
+
+def compute(planner: Planner, job: Job, stop: Callable[[], bool] | None = None) -> PlanComputed:
+    """Run `job` (a first plan, its parent adapted or refined); a planner error becomes the
+    answer, and so does a refinement told to `stop`."""
+    from planner.perturb import Stopped
+
     try:
         if job.parent is None:
             plan = planner.first(job.sensors, job.uavs)
         elif job.refine is not None:
-            plan = planner.refine(job.parent, job.sensors, job.uavs, job.refine)
+            plan = planner.refine(job.parent, job.sensors, job.uavs, job.refine, stop)
         else:
             plan = planner.adapt(job.parent, job.sensors, job.uavs)
+    except Stopped:
+        return PlanComputed(job.ticket, None, STOPPED)
     except Exception as e:  # a planner bug on some input must not take the UAV down
         return PlanComputed(job.ticket, None, f"{type(e).__name__}: {e}")
     return PlanComputed(job.ticket, plan)

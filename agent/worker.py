@@ -16,8 +16,9 @@ class PlanWorker:
     """Runs one planner job at a time on its own thread; a newer job replaces a queued one.
 
     The loop keeps decoding, adopting peers' plans, heartbeating and detecting failures
-    while a plan is computed. A job cannot be stopped once started: the node discards an
-    answer whose inputs are no longer current, so a slow or superseded plan is never adopted.
+    while a plan is computed. A refinement (seconds of search) gives way: a newer job stops
+    it between two rounds. Other jobs take milliseconds and run to their end; the node
+    discards an answer whose inputs are no longer current.
     """
 
     def __init__(self, planner: Planner, answer: Callable[[PlanComputed], None]) -> None:
@@ -26,6 +27,8 @@ class PlanWorker:
         self._next: Job | None = None
         self._stop = False
         self.superseded = 0  # queued jobs replaced before they started
+        self._running: Job | None = None
+        self._stop_running = threading.Event()
         self._thread = threading.Thread(target=self._run, name="planner", daemon=True)
 
     def start(self) -> None:
@@ -37,6 +40,8 @@ class PlanWorker:
             if self._next is not None:
                 self.superseded += 1
             self._next = job
+            if self._running is not None and self._running.refine is not None:
+                self._stop_running.set()  # a change wins over a refinement in progress
             self._cv.notify()
 
     def stop(self) -> None:
@@ -53,5 +58,10 @@ class PlanWorker:
                 if self._stop:
                     return
                 job, self._next = self._next, None
+                self._running = job
+                self._stop_running.clear()
             assert job is not None
-            self.answer(compute(self.planner, job))
+            answer = compute(self.planner, job, self._stop_running.is_set)
+            with self._cv:
+                self._running = None
+            self.answer(answer)

@@ -14,6 +14,11 @@ from planner.construct import split_subnet
 from planner.rng import Stream
 from planner.tours import Tours
 
+
+class Stopped(Exception):
+    """The caller asked a search to stop before its end."""
+
+
 STRINGS = 0.8  # share of rounds that ruin strings of consecutive sensors instead of a disc
 RETIRE = 0.1  # share of rounds that retire the shortest path and split the longest one ...
 LOPSIDED = 0.5  # ... while the shortest path is under this share of the longest
@@ -105,13 +110,16 @@ def ruin_and_recreate(
     reoptimise: Callable[[Tours, set[int], set[int]], object],
     threshold: float = 0.01,
     allowed: Callable[[Tours], bool] | None = None,
+    stop: Callable[[], bool] | None = None,
 ) -> int:
     """Run up to `rounds` ruin-and-recreate steps; leaves `tours` at the best found; returns accepts.
 
     `threshold` is the relative worsening a round may bring at the start, falling linearly to 0
     (PlannerParams.acceptance_threshold: 2 % under min-max, 1 % on sum D^a; measured in
     benchmarks/RESULTS.md, Planner, "Acceptance threshold"). With `allowed`, a round is kept
-    only if its state is allowed (a refinement that may move only so many sensors).
+    only if its state is allowed (a refinement that may move only so many sensors). `stop`
+    is asked before every round; when it says so the search raises Stopped (its partial
+    result is never used, so a search that ends is still a pure function of its inputs).
     """
     n = tours.n
     if n < 4 or rounds <= 0:
@@ -128,6 +136,8 @@ def ruin_and_recreate(
     for it in range(rounds):
         if tours.budget <= 0:
             break
+        if stop is not None and stop():
+            raise Stopped
         tours.changed.clear()
         lengths = tours.lengths
         lopsided = k > 1 and min(lengths) < LOPSIDED * max(lengths)

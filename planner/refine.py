@@ -9,7 +9,7 @@ the same plan for the same view gets the same plan, byte for byte.
 
 from __future__ import annotations
 
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import replace
 
 import numpy as np
@@ -25,9 +25,13 @@ REFINED = "refined"
 
 
 def refine(previous: Plan, sensors: Mapping[str, Point], uavs: Sequence[str],
-           params: PlannerParams, max_moved: int) -> AdaptResult:
+           params: PlannerParams, max_moved: int,
+           stop: Callable[[], bool] | None = None) -> AdaptResult:
     """`previous` (a plan of exactly these sensors and UAVs) improved by `params`' ruin and
-    recreate rounds, moving at most `max_moved` sensors to another UAV; never worse."""
+    recreate rounds, moving at most `max_moved` sensors to another UAV; never worse.
+
+    `stop` is asked between rounds: when it says so, planner.perturb.Stopped is raised (a
+    refinement gives way to a change, and is thrown away)."""
     if max_moved < 0:
         raise ValueError(f"Expected max_moved >= 0, got {max_moved}")
     ids, ulist = check_inputs(sensors, uavs)
@@ -35,13 +39,14 @@ def refine(previous: Plan, sensors: Mapping[str, Point], uavs: Sequence[str],
     if sorted(held) != ids or sorted(p.uav for p in previous.paths) != ulist:
         raise ValueError("Expected a plan of exactly the given sensors and UAVs to refine")
     try:
-        return _refine(previous, sensors, ids, ulist, params, max_moved)
+        return _refine(previous, sensors, ids, ulist, params, max_moved, stop)
     except OverflowError:
         raise overflow(params) from None
 
 
 def _refine(previous: Plan, sensors: Mapping[str, Point], ids: list[str], ulist: list[str],
-            params: PlannerParams, max_moved: int) -> AdaptResult:
+            params: PlannerParams, max_moved: int,
+            stop: Callable[[], bool] | None) -> AdaptResult:
     n = len(ids)
     index = {s: i for i, s in enumerate(ids)}
     xy = np.array([sensors[s] for s in ids], dtype=np.float64).reshape(n, 2)
@@ -64,7 +69,7 @@ def _refine(previous: Plan, sensors: Mapping[str, Point], ids: list[str], ulist:
     seed = params.seed + 7919 * n + 104729 * len(ulist)
     ruin_and_recreate(tours, params.perturbation_rounds(n), seed,
                       lambda t, routes, active: improve(t, routes, active, quick),
-                      params.acceptance_threshold(), allowed)
+                      params.acceptance_threshold(), allowed, stop)
     new = tours_to_plan(tours, ids, ulist, sensors, params)
     if not new.cost < previous.cost:
         new = previous  # nothing better within the limit: the plan stays as it was

@@ -16,6 +16,7 @@ from agent.vehicle import SimVehicle
 from shared_state import wire
 from shared_state.links import OpsCommand
 from shared_state.messages import PlanMsg, Status
+from shared_state.plan import PlanRecord
 from tests.conftest import now_ms, wait_until
 
 SQUARE = {"a": (0.0, 0.0), "b": (200.0, 0.0), "c": (200.0, 200.0), "d": (0.0, 200.0)}
@@ -177,3 +178,36 @@ def test_an_effect_that_raises_does_not_cost_the_ones_after_it() -> None:
         assert rt.counters.errors >= 1
     finally:
         stop(rt, t)
+
+
+def test_a_refinement_on_the_worker_gives_way_to_a_newer_job() -> None:
+    from agent.events import Job, PlanComputed
+    from agent.planning import STOPPED
+    from agent.worker import PlanWorker
+
+    started = threading.Event()
+
+    class SlowRefiner(PaperPlanner):
+        def refine(self, previous: PlanRecord, sensors: object, uavs: object,
+                   max_moved: int, stop: object = None) -> PlanRecord:
+            started.set()
+            assert callable(stop)
+            while not stop():  # a long search, asked between its rounds
+                threading.Event().wait(0.001)
+            from planner.perturb import Stopped
+
+            raise Stopped
+
+    answers: list[PlanComputed] = []
+    worker = PlanWorker(SlowRefiner(), answers.append)
+    worker.start()
+    try:
+        base = PaperPlanner().first(SQUARE, ["uav-0"])
+        worker.submit(Job(1, base, SQUARE, ("uav-0",), refine=2))
+        wait_until(started.is_set, 5.0, "the refinement running")
+        worker.submit(Job(2, base, SQUARE, ("uav-0", "uav-1")))  # a change: uav-1 entered
+        wait_until(lambda: len(answers) == 2, 5.0, "both answers")
+        assert answers[0].ticket == 1 and answers[0].error == STOPPED
+        assert answers[1].ticket == 2 and answers[1].plan is not None
+    finally:
+        worker.stop()
