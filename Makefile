@@ -43,10 +43,13 @@ $(BENCH_STAMP): pyproject.toml | $(BIN)/python
 demo: $(DEMO_STAMP)
 	$(BIN)/uav-sim demo
 
+# Two workers for everything but the tests that assert wall-time bounds, which then run on an
+# otherwise quiet machine (pytest -m serial). Both phases always run; the target fails if either did.
 test: $(TEST_STAMP)
 	$(BIN)/python -m ruff check planner shared_state agent sim_harness tests benchmarks
 	$(BIN)/python -m mypy
-	$(BIN)/python -m pytest
+	$(BIN)/python -m pytest -n 2 -m "not serial"; a=$$?; $(BIN)/python -m pytest -m serial; b=$$?; \
+	  test $$a -eq 0 -a $$b -eq 0
 
 lint: $(TEST_STAMP)
 	$(BIN)/python -m ruff check planner shared_state agent sim_harness tests benchmarks

@@ -27,7 +27,7 @@ from sim_harness.observer import Observer
 from tests.agent.conftest import converged, observe
 from tests.conftest import FIELD124, REPO, now_ms, wait_until
 
-pytestmark = pytest.mark.integration
+pytestmark = [pytest.mark.integration, pytest.mark.serial]
 MAX_GAP_S = 2.0  # the longest silence between two statuses of a UAV under attack
 
 

@@ -143,6 +143,7 @@ def test_junk_on_every_fleet_key_changes_nothing(fleet: Fleet, field124_ids: lis
         assert {u: p.key for u, p in obs.plans().items()} == {u: plan.key for u in live}
 
 
+@pytest.mark.serial
 def test_sigterm_exits_within_one_second(fleet: Fleet, field124_ids: list[str]) -> None:
     fleet.start(2)
     with observe(fleet) as obs:

@@ -489,6 +489,7 @@ def mavlink_events(a: AgentProc, name: str) -> list[dict[str, Any]]:
 
 
 @pytest.mark.integration
+@pytest.mark.serial
 def test_the_agent_flies_its_planned_path_through_the_autopilot(flight: Flight) -> None:
     ap = flight.autopilot()
     agent = flight.agent()
@@ -532,6 +533,7 @@ def test_the_agent_flies_its_planned_path_through_the_autopilot(flight: Flight) 
 
 
 @pytest.mark.integration
+@pytest.mark.serial
 def test_from_the_ground_the_agent_takes_off_when_configured(flight: Flight) -> None:
     # on the ground, disarmed, in LOITER: GUIDED, arm, take off to 10 m, then the path at 30 m
     ap = flight.autopilots.spawn(flight.port, "--home", "37.70015,-121.799775", "--mode",
@@ -550,6 +552,7 @@ def test_from_the_ground_the_agent_takes_off_when_configured(flight: Flight) -> 
 
 
 @pytest.mark.integration
+@pytest.mark.serial
 def test_low_battery_leaves_the_fleet_and_returns_home(flight: Flight) -> None:
     ap = flight.autopilot("--battery", "32", "--drain", "2.5")  # 25 % after ~3 s
     agent = flight.agent()
@@ -569,6 +572,7 @@ def test_low_battery_leaves_the_fleet_and_returns_home(flight: Flight) -> None:
 
 
 @pytest.mark.integration
+@pytest.mark.serial
 def test_a_dead_autopilot_does_not_kill_the_agent(flight: Flight) -> None:
     ap = flight.autopilot()
     agent = flight.agent(link_timeout_s=1.0)

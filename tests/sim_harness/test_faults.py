@@ -19,6 +19,11 @@ from sim_harness.scenario import load_scenario, random_scenario
 
 SCENARIOS = Path(__file__).resolve().parents[2] / "scenarios"
 pytestmark = pytest.mark.integration
+# The scenarios fly 3 x faster here than their files say: leases, settle times, heartbeats and
+# queries are wall time and unchanged, only flights (and so a dead sensor's two silent visits,
+# and the revisits every check waits for) take a third as long. Measured: kill, sensors and a
+# random schedule VALID at both scales, 15.7/15.0/35.2 s at 100, 7.9/9.0/21.7 s at 300.
+TIME_SCALE = 300.0
 
 
 def explain(res: RunResult) -> str:
@@ -26,7 +31,7 @@ def explain(res: RunResult) -> str:
 
 
 def run_file(name: str, tmp_path: Path, netns: str = "off") -> RunResult:
-    sc = replace(load_scenario(SCENARIOS / f"{name}.toml"), netns=netns)
+    sc = replace(load_scenario(SCENARIOS / f"{name}.toml"), netns=netns, time_scale=TIME_SCALE)
     return run_scenario(sc, tmp_path / name, draw=False)
 
 
@@ -67,7 +72,7 @@ def test_partition_and_heal_with_network_namespaces(tmp_path: Path) -> None:
 
 @pytest.mark.parametrize("seed", [1, 2, 3])
 def test_random_schedule(seed: int, tmp_path: Path) -> None:
-    sc = replace(random_scenario(seed, 3, uavs=4, sensors=24), netns="off")
+    sc = replace(random_scenario(seed, 3, uavs=4, sensors=24), netns="off", time_scale=TIME_SCALE)
     res = run_scenario(sc, tmp_path / sc.name, draw=False)
     assert res.valid is True, f"{[f.to_map() for f in sc.faults]}\n{explain(res)}"
 
