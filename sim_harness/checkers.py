@@ -280,24 +280,41 @@ def check_messages(history: Iterable[Event]) -> Check:
     })
 
 
-def check_churn(history: Iterable[Event]) -> Check:
-    """How many sensors changed UAV between consecutive converged plans."""
+def check_churn(history: Iterable[Event], max_refinements: int = 3) -> Check:
+    """How many sensors changed UAV between consecutive converged plans, split by cause.
+
+    A transition between two plans of the same UAVs and the same sensors is a refinement
+    (the fleet improving its plan, no exception). Refinements in a row, with no change and
+    no exception plan between them, may be at most `max_refinements` (the agents'
+    refine_max_epochs); churn is reported for the exceptions and for the refinements apart.
+    """
     fleet = FleetView()
-    converged: list[PlanKey] = []
+    converged: list[tuple[PlanKey, int]] = []  # (plan, changes seen so far)
+    changes = 0
     for e in _ordered(history):
         fleet.apply(e)
+        changes += e["kind"] in CHANGE_KINDS
         key = fleet.converged()
-        if key is not None and (not converged or converged[-1] != key):
-            converged.append(key)
+        if key is not None and (not converged or converged[-1][0] != key):
+            converged.append((key, changes))
     if not converged:
         return Check("churn", None, {"reason": "never converged"})
-    moves = []
-    for a, b in itertools.pairwise(converged):
+    moves: list[int] = []
+    refined: list[int] = []
+    run, most, last = 0, 0, -1  # refinements in a row since the last change or exception plan
+    for (a, _), (b, at) in itertools.pairwise(converged):
         pa = {s: u for u, ss in fleet.plans[a[1]].items() for s in ss}
         pb = {s: u for u, ss in fleet.plans[b[1]].items() for s in ss}
-        moves.append(sum(1 for s in sorted(set(pa) & set(pb)) if pa[s] != pb[s]))
-    return Check("churn", True, {"transitions": moves, "total": sum(moves),
-                                 "plans": [[e, d] for e, d in converged]})
+        n = sum(1 for s in sorted(set(pa) & set(pb)) if pa[s] != pb[s])
+        same = set(pa) == set(pb) and set(fleet.plans[a[1]]) == set(fleet.plans[b[1]])
+        (refined if same else moves).append(n)
+        run = 0 if not same or at != last else run
+        run, last = run + same, at
+        most = max(most, run)
+    return Check("churn", most <= max_refinements, {
+        "transitions": moves, "total": sum(moves), "refinements": refined,
+        "refinement_churn": sum(refined), "most_refinements_per_change": most,
+        "plans": [[e, d] for (e, d), _ in converged]})
 
 
 def check_revisits(history: Iterable[Event]) -> Check:

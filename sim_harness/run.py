@@ -361,6 +361,7 @@ def summarise(sc: Scenario, history: list[dict[str, Any]], checks: list[Check]) 
         "readings": {k: lost.get(k) for k in ("produced", "delivered", "held", "lost")},
         "messages_per_change": by["messages_per_change"].detail.get("mean"),
         "churn_total": by["churn"].detail.get("total"),
+        "refinement_churn": by["churn"].detail.get("refinement_churn"),
         # what the agents say they dropped (malformed, oversized, spoofed: the hostile peer)
         "bad_messages_reported": sum(
             max((int(e.get("bad_messages", 0)) for e in history

@@ -143,11 +143,26 @@ def test_messages_counted_between_change_and_convergence() -> None:
     assert c.detail["totals"] == {"plan": 2, "gossip": 2}
 
 
-def test_churn_counts_sensors_that_changed_uav() -> None:
-    h = [*converged_two(), plan(3.0, "uav-0", 2, "e2", P3), status(3.1, "uav-1", 2, "e2")]
+def test_churn_counts_sensors_that_changed_uav_split_by_cause() -> None:
+    # e1 -> e2 keeps the sensors and the UAVs: a refinement; e2 -> e3 follows a new sensor.
+    p4 = {"uav-0": ["a", "e"], "uav-1": ["b", "c", "d"]}
+    h = [*converged_two(), plan(3.0, "uav-0", 2, "e2", P3), status(3.1, "uav-1", 2, "e2"),
+         {"t": 4.0, "kind": "sensor_up", "sensor": "e"},
+         plan(5.0, "uav-0", 3, "e3", p4), status(5.1, "uav-1", 3, "e3")]
     c = check_churn(h)
-    assert c.valid is True and c.detail["transitions"] == [2] and c.detail["total"] == 2
+    assert c.valid is True
+    assert c.detail["refinements"] == [2] and c.detail["refinement_churn"] == 2
+    assert c.detail["transitions"] == [1] and c.detail["total"] == 1
+    assert c.detail["most_refinements_per_change"] == 1
     assert check_churn([run()]).valid is None
+
+
+def test_churn_false_when_the_fleet_refines_more_than_allowed_after_one_change() -> None:
+    h = converged_two()
+    for i, paths in enumerate([P3, P1, P3, P1], start=2):
+        h += [plan(2.0 + i, "uav-0", i, f"e{i}", paths), status(2.1 + i, "uav-1", i, f"e{i}")]
+    assert check_churn(h).valid is False
+    assert check_churn(h, max_refinements=4).valid is True
 
 
 def test_revisits_interval_and_unvisited_sensors() -> None:
