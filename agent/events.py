@@ -261,6 +261,13 @@ class Compute:
 
 
 @dataclass(frozen=True, slots=True)
+class StopRefinement:
+    """Stop the refinement running on the worker (its inputs are gone; its answer is dropped)."""
+
+    ticket: int
+
+
+@dataclass(frozen=True, slots=True)
 class Adopt:
     """A new plan is adopted (for the history and the runtime's housekeeping)."""
 
@@ -306,5 +313,5 @@ class Leave:
 
 
 Effect = (PublishStatus | PublishPlan | PublishGossip | QueryPlans | QueryState | QueryField
-          | ForwardData | ReplyPlan | ReplyState | Compute | Adopt | Goto | SetTimer | Log
+          | ForwardData | ReplyPlan | ReplyState | Compute | StopRefinement | Adopt | Goto | SetTimer | Log
           | Record | Leave)

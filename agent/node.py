@@ -457,9 +457,15 @@ class Node:
         if view != self.view:
             self.view = view
             self.changed_at = now
-        if self.started_at is None or self.leaving:
-            return []
         out: Effects = []
+        job = self.job
+        if job is not None and job.refine is not None and not self._current(self._job_key, job):
+            # a change (or a peer's plan) makes the refinement moot: stop its search now
+            # rather than hold a core for seconds while the fleet handles the change
+            self.job = None
+            out.append(ev.StopRefinement(job.ticket))
+        if self.started_at is None or self.leaving:
+            return out
         if self.candidates and self._resolved_key != self._inputs_key():
             self._resolved_key = self._inputs_key()  # the view moved: a held plan may fit now
             out += self._resolve(now)

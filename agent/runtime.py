@@ -396,6 +396,8 @@ class Runtime:
                                  wire.encode(StateReply(self.me, state, full, digest)))
             case ev.Compute(job):
                 self.worker.submit(job)
+            case ev.StopRefinement(ticket):
+                self.worker.stop_refinement(ticket)
             case ev.Adopt():
                 if self.trim is not None:
                     self.timers.set(TRIM, now + TRIM_AFTER_S)

@@ -8,7 +8,9 @@ numbers of an earlier run and the ratios new / old are added. Latency is measure
 harness's outside observer and its definition of convergence (sim_harness.checkers.FleetView,
 replayed by convergence_times as `uav-sim` measures it): from the signal to the first moment
 every survivor reports, since the signal, the same plan, one that covers every sensor with the
-survivors only.
+survivors only. Every trial and the idle window start once the fleet is quiet: no agent busier
+than 20 % of a core over 1.5 s (after a change the last UAV refines the plan for a few
+seconds; benchmarks/refine_bench.py measures a kill during that search).
 """
 
 from __future__ import annotations
@@ -73,16 +75,35 @@ def rss_mb(pid: int) -> float:
     return float("nan")
 
 
+def wait_quiet(fleet: Fleet, timeout_s: float = 30.0, busy_pct: float = 20.0,
+               window_s: float = 1.5) -> float | None:
+    """Poll until no agent uses more than `busy_pct` of a core over `window_s` (the refiner
+    has finished its search after a change); the seconds it took, or None at the deadline."""
+    t0 = time.monotonic()
+    while time.monotonic() - t0 < timeout_s:
+        pids = {u: a.proc.pid for u, a in fleet.agents.items() if a.proc.poll() is None}
+        c0, w0 = {u: cpu_ticks(p) for u, p in pids.items()}, time.monotonic()
+        time.sleep(window_s)
+        busy = [100.0 * (cpu_ticks(p) - c0[u]) / TICK / (time.monotonic() - w0)
+                for u, p in pids.items()]
+        if max(busy, default=0.0) < busy_pct:
+            return time.monotonic() - t0
+    return None
+
+
 def trial(fleet: Fleet, obs: Observer, sensors: list[str], victim: str, sig: int,
           timeout_s: float) -> dict[str, Any]:
-    """Signal `victim`, measure convergence of the rest, then bring it back and reconverge."""
+    """Once the fleet is quiet (no refinement searching), signal `victim`, measure the
+    convergence of the rest, then bring it back and reconverge."""
+    quiet_s = wait_quiet(fleet)
     live = fleet.live()
     before = obs.agreed(live)  # the plan they hold now: the new one must differ
     survivors = [u for u in live if u != victim]
     t0 = time.monotonic()
     fleet.kill(victim, sig)
     key = wait_converged(obs, survivors, sensors, t0, timeout_s, before)
-    out: dict[str, Any] = {"victim": victim, "signal": signal.Signals(sig).name}
+    out: dict[str, Any] = {"victim": victim, "signal": signal.Signals(sig).name,
+                           "quiet_wait_s": quiet_s}
     if key is None:
         out["latency_s"] = None
         # what each survivor reported when it did not converge (for the record)
@@ -155,7 +176,9 @@ def main(argv: list[str] | None = None) -> int:
         try:
             first = wait_converged(obs, fleet.live(), sensors, 0.0, 60.0, None)
             result["initial_convergence_s"] = time.monotonic() - t0 if first else None
-            # idle footprint: a converged fleet doing nothing but heartbeats
+            # idle footprint: a converged fleet doing nothing but heartbeats (the refiner's
+            # search after the first plan is over)
+            result["refined_quiet_s"] = wait_quiet(fleet, 60.0)
             time.sleep(2.0)
             pids = {u: a.proc.pid for u, a in fleet.agents.items()}
             c0, w0 = {u: cpu_ticks(pid) for u, pid in pids.items()}, time.monotonic()

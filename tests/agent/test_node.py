@@ -417,6 +417,36 @@ def test_a_gossiped_leaving_row_drops_the_uav_but_only_from_the_uav_itself() -> 
     assert "uav-2" in n.view
 
 
+def test_a_change_stops_the_refinement_on_the_worker() -> None:
+    """The refiner's search holds a core for seconds: a change makes it moot at once."""
+    import heapq
+
+    field = {f"r{i:02d}": (float((i * 53) % 97) * 10.0, float((i * 29) % 89) * 10.0)
+             for i in range(40)}
+    c = Cluster(field, cfg=FAST, planner=PLANNER)
+    for i in range(4):
+        c.add(f"uav-{i}")
+    jobs: list[ev.Job] = []
+    while not jobs and c.now < 1030.0:
+        c.run(0.001)  # finer than COMPUTE_S: the answer is still queued when we look
+        jobs = [e.job for e in c.effects["uav-3"]
+                if isinstance(e, ev.Compute) and e.job.refine is not None]
+    assert jobs, "uav-3 (last of the sorted ids) started a refinement"
+    (job,) = jobs
+    # the search is still running: its answer has not come back
+    c.queue = [q for q in c.queue if not (q[2] == "uav-3" and isinstance(q[3], ev.PlanComputed)
+                                          and q[3].ticket == job.ticket)]
+    heapq.heapify(c.queue)
+    c.kill("uav-1")
+    c.run(0.5)
+    assert ev.StopRefinement(job.ticket) in c.effects["uav-3"]
+    assert c.nodes["uav-3"].job is None or c.nodes["uav-3"].job.ticket != job.ticket
+    c.run(10.0)
+    settled(c)
+    plan = c.nodes["uav-3"].adopted
+    assert plan is not None and "uav-1" not in plan.uavs()
+
+
 def test_the_last_uav_refines_a_quiet_plan_and_everyone_adopts_it_within_the_limits() -> None:
     field = {f"r{i:02d}": (float((i * 53) % 97) * 10.0, float((i * 29) % 89) * 10.0)
              for i in range(40)}

@@ -207,7 +207,24 @@ def test_a_refinement_on_the_worker_gives_way_to_a_newer_job() -> None:
         wait_until(started.is_set, 5.0, "the refinement running")
         worker.submit(Job(2, base, SQUARE, ("uav-0", "uav-1")))  # a change: uav-1 entered
         wait_until(lambda: len(answers) == 2, 5.0, "both answers")
-        assert answers[0].ticket == 1 and answers[0].error == STOPPED
-        assert answers[1].ticket == 2 and answers[1].plan is not None
+        first, second = sorted(answers, key=lambda a: a.ticket)  # two threads: any order
+        assert first.ticket == 1 and first.error == STOPPED
+        assert second.ticket == 2 and second.plan is not None
+        # the node stops a refinement whose inputs are gone (agent.events.StopRefinement)
+        started.clear()
+        worker.submit(Job(3, base, SQUARE, ("uav-0",), refine=2))
+        wait_until(started.is_set, 5.0, "the second refinement running")
+        worker.stop_refinement(3)
+        wait_until(lambda: len(answers) == 3, 5.0, "the stopped refinement's answer")
+        assert answers[2].ticket == 3 and answers[2].error == STOPPED
+        # the refinement runs below everything else on the host, the fast jobs do not
+        import os
+
+        from agent.worker import REFINE_NICE
+
+        tids = {t.name: t.native_id or 0 for t in threading.enumerate()
+                if t.name in ("planner", "refiner")}
+        assert os.getpriority(os.PRIO_PROCESS, tids["refiner"]) == REFINE_NICE
+        assert os.getpriority(os.PRIO_PROCESS, tids["planner"]) == os.getpriority(os.PRIO_PROCESS, 0)
     finally:
         worker.stop()
