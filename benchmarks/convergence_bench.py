@@ -165,6 +165,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--out", type=Path,
                    default=REPO / "benchmarks" / "results" / "convergence.json")
     args = p.parse_args(argv)
+    # SIGTERM unwinds like Ctrl-C: every agent is reaped and every namespace deleted
+    signal.signal(signal.SIGTERM, lambda signum, frame: sys.exit(128 + signum))
     sensors = sorted(read_sensors(FIELD)[0])
     result: dict[str, Any] = {"agents": args.agents, "sensors": len(sensors),
                               "machine_cpus": os.cpu_count()}

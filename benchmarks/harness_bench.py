@@ -14,6 +14,7 @@ import argparse
 import json
 import os
 import shutil
+import signal
 import sys
 import tempfile
 import time
@@ -159,6 +160,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--out", type=Path)
     ap.add_argument("--keep", type=Path, help="keep run directories here (default: a temp dir)")
     a = ap.parse_args(argv)
+    # SIGTERM unwinds like Ctrl-C: every agent is reaped and every namespace deleted
+    signal.signal(signal.SIGTERM, lambda signum, frame: sys.exit(128 + signum))
     out = a.out or ROOT / "benchmarks" / "out" / f"harness_{a.part}.json"
     out.parent.mkdir(parents=True, exist_ok=True)
     work = a.keep or Path(tempfile.mkdtemp(prefix="harness-bench-"))

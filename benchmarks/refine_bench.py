@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import signal
 import sys
 import tempfile
 import time
@@ -175,6 +176,8 @@ def main() -> int:
                    default=REPO / "benchmarks" / "results" / "figures" / "refine.png")
     p.add_argument("--redraw", action="store_true", help="only draw the figure from --out")
     a = p.parse_args()
+    # SIGTERM unwinds like Ctrl-C: every agent is reaped
+    signal.signal(signal.SIGTERM, lambda signum, frame: sys.exit(128 + signum))
     if a.redraw:
         draw(json.loads(a.out.read_text())["cases"], a.figure)
         return 0
