@@ -74,6 +74,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--no-service", action="store_true",
                    help="fly without querying the field (no sensor field is running)")
     p.add_argument("--multicast", action="store_true", help="enable multicast scouting")
+    p.add_argument("--site", action="store_true",
+                   help="a member of a site: --connect names the site's uav-router (and peers "
+                        "of this site); other sites are reached only through routers")
     p.add_argument("--log-level", default="INFO", type=str.upper,
                    choices=("DEBUG", "INFO", "WARNING", "ERROR", "CRITICAL"),
                    help="stderr log level")
@@ -250,7 +253,8 @@ def checked(args: argparse.Namespace) -> Setup:
                 if tls is not None else None)
     spec = SessionSpec(listen=tuple(args.listen), connect=tuple(args.connect), index=args.index,
                        salt=fleet_salt(args.fleet), lease_ms=cfg.lease_ms,
-                       keep_alive=cfg.keep_alive, multicast=args.multicast, tls=tls_spec)
+                       keep_alive=cfg.keep_alive, multicast=args.multicast, tls=tls_spec,
+                       site=args.site)
     # the field/data link is a separate radio network (client mode): it stays plain tcp
     field = (SessionSpec(connect=(args.field_connect,), mode="client")
              if args.field_connect else None)

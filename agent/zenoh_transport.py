@@ -131,10 +131,16 @@ class SessionSpec:
     # follows only the UAV it dials, so it can never route between (bridge) two partitions.
     gossip: bool = True
     tls: TlsSpec | None = None  # None: plain tcp/ as before; else tls/ endpoints only, mTLS, ACL
+    # a peer of a site (agent/README.md, "Sites"): it meshes with the peers of its own site
+    # and reaches the others only through its router (`connect`), never by dialling another
+    # site's router or peers that gossip names to it
+    site: bool = False
 
     def __post_init__(self) -> None:
-        if self.mode not in ("peer", "client"):
-            raise ValueError(f"Expected mode peer or client, got {self.mode!r}")
+        if self.mode not in ("peer", "client", "router"):
+            raise ValueError(f"Expected mode peer, client or router, got {self.mode!r}")
+        if self.site and self.mode != "peer":
+            raise ValueError("Expected a site member in peer mode")
         if self.index is not None and not 0 <= self.index < 2**32:
             raise ValueError(f"Expected index in [0, 2**32), got {self.index}")
         for ep in (*self.listen, *self.connect):
@@ -178,6 +184,10 @@ def make_config(spec: SessionSpec, zid: str | None = None) -> Any:
         strategy = json.dumps({"peer": {"to_router": "always", "to_peer": "greater-zid"}})
         c.insert_json5("scouting/multicast/autoconnect_strategy", strategy)
         c.insert_json5("scouting/gossip/autoconnect_strategy", strategy)
+    if spec.site:
+        c.insert_json5("scouting/gossip/autoconnect", json.dumps({"peer": ["peer"]}))
+    if spec.mode == "router":  # routers link only where told (the backhaul is configured)
+        c.insert_json5("scouting/gossip/autoconnect", json.dumps({"router": []}))
     c.insert_json5("scouting/multicast/enabled", json.dumps(spec.multicast))
     c.insert_json5("scouting/gossip/enabled", json.dumps(spec.gossip))
     c.insert_json5("transport/link/tx/lease", str(spec.lease_ms))

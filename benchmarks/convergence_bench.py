@@ -23,6 +23,7 @@ import statistics
 import sys
 import tempfile
 import time
+from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
@@ -32,6 +33,7 @@ sys.path.insert(0, str(REPO))
 from planner.fileio import read_sensors  # noqa: E402
 from sim_harness.fleet import Fleet  # noqa: E402
 from sim_harness.observer import Observer  # noqa: E402
+from sim_harness.spawn import AgentProc  # noqa: E402
 
 FIELD = REPO / "sim_harness" / "data" / "field124.csv"
 TICK = os.sysconf("SC_CLK_TCK")
@@ -75,18 +77,21 @@ def rss_mb(pid: int) -> float:
     return float("nan")
 
 
-def wait_quiet(fleet: Fleet, timeout_s: float = 30.0, busy_pct: float = 20.0,
-               window_s: float = 1.5) -> float | None:
-    """Poll until no agent uses more than `busy_pct` of a core over `window_s` (the refiner
-    has finished its search after a change); the seconds it took, or None at the deadline."""
+def wait_quiet(agents: Mapping[str, AgentProc], timeout_s: float = 30.0,
+               busy_pct: float = 20.0, window_s: float = 1.5, calm: int = 1) -> float | None:
+    """Poll until no agent uses more than `busy_pct` of a core over `calm` windows of
+    `window_s` in a row (the refiner has finished its search after a change; two windows
+    also skip the 1 s pause between two refinement epochs); the seconds it took, or None."""
     t0 = time.monotonic()
+    quiet = 0
     while time.monotonic() - t0 < timeout_s:
-        pids = {u: a.proc.pid for u, a in fleet.agents.items() if a.proc.poll() is None}
+        pids = {u: a.proc.pid for u, a in agents.items() if a.proc.poll() is None}
         c0, w0 = {u: cpu_ticks(p) for u, p in pids.items()}, time.monotonic()
         time.sleep(window_s)
         busy = [100.0 * (cpu_ticks(p) - c0[u]) / TICK / (time.monotonic() - w0)
                 for u, p in pids.items()]
-        if max(busy, default=0.0) < busy_pct:
+        quiet = quiet + 1 if max(busy, default=0.0) < busy_pct else 0
+        if quiet >= calm:
             return time.monotonic() - t0
     return None
 
@@ -95,7 +100,7 @@ def trial(fleet: Fleet, obs: Observer, sensors: list[str], victim: str, sig: int
           timeout_s: float) -> dict[str, Any]:
     """Once the fleet is quiet (no refinement searching), signal `victim`, measure the
     convergence of the rest, then bring it back and reconverge."""
-    quiet_s = wait_quiet(fleet)
+    quiet_s = wait_quiet(fleet.agents)
     live = fleet.live()
     before = obs.agreed(live)  # the plan they hold now: the new one must differ
     survivors = [u for u in live if u != victim]
@@ -180,7 +185,7 @@ def main(argv: list[str] | None = None) -> int:
             result["initial_convergence_s"] = time.monotonic() - t0 if first else None
             # idle footprint: a converged fleet doing nothing but heartbeats (the refiner's
             # search after the first plan is over)
-            result["refined_quiet_s"] = wait_quiet(fleet, 60.0)
+            result["refined_quiet_s"] = wait_quiet(fleet.agents, 60.0)
             time.sleep(2.0)
             pids = {u: a.proc.pid for u, a in fleet.agents.items()}
             c0, w0 = {u: cpu_ticks(pid) for u, pid in pids.items()}, time.monotonic()

@@ -3,6 +3,7 @@
     .venv/bin/python benchmarks/harness_bench.py converge --uavs 32
     .venv/bin/python benchmarks/harness_bench.py heal --trials 3
     .venv/bin/python benchmarks/harness_bench.py soak --runs 50 [--first-seed 100]
+    .venv/bin/python benchmarks/harness_bench.py sites --sites 4 --per-site 12 --trials 3
 
 Each part writes benchmarks/out/harness_<part>.json (or --out) and prints it. Nothing here is a
 timed test: the numbers come from the outside observer's history and from /proc.
@@ -114,6 +115,80 @@ def bench_heal(trials: int, workdir: Path, uavs: int) -> dict[str, Any]:
             "within_1s": sum(1 for x in lats if x <= 1.0), "measured": len(lats)}
 
 
+def bench_sites(sites: int, per_site: int, trials: int, workdir: Path) -> dict[str, Any]:
+    """Sites joined by uav-routers (netns, root): first plan, links, kill -9, cut and heal.
+
+    Judged from the agents' histories (sim_harness/sites.py): agreement is every agent's
+    last adopted plan the same, for exactly the UAVs expected.
+    """
+    from convergence_bench import wait_quiet  # a sibling script (mypy_path: benchmarks)
+
+    from agent.config import FAST
+    from sim_harness.net import SitesNet
+    from sim_harness.sites import start_sites, wait_for
+    from sim_harness.spawn import Children
+
+    field = ROOT / "sim_harness" / "data" / "field124.csv"
+    if sites < 2:
+        raise ValueError(f"Expected at least 2 sites, got {sites}")
+    net = SitesNet(sites)
+    n = sites * per_site
+    children = Children(workdir / "logs", timeout_s=600.0)
+    out: dict[str, Any] = {"sites": sites, "per_site": per_site, "uavs": n}
+    try:
+        t0 = time.monotonic()
+        fleet = start_sites(net, children, workdir, per_site, FAST, field,
+                            f"sites{os.getpid()}", rx_workers=max(16, per_site + 8))
+        out["spawn_s"] = round(time.monotonic() - t0, 2)
+        everyone = sorted(fleet.agents)
+        first = wait_for(fleet.agreeing(everyone), 120.0)
+        out["first_plan_after_spawn_s"] = None if first is None else round(first, 2)
+        if first is None:
+            # what each agent held at the deadline: epoch, digest prefix, UAVs planned for
+            out["stuck"] = {u: None if (h := fleet.last_adopted(u)) is None
+                            else [h[0], h[1][:8], len(h[2])] for u in everyone}
+            return out
+        out["links"] = fleet.links()
+        out["quiet_wait_s"] = wait_quiet(fleet.agents, 90.0, calm=2)  # refinement over
+        pids = {u: a.proc.pid for u, a in fleet.agents.items()}
+        cpu0, w0 = {u: proc_cpu_s(pid) for u, pid in pids.items()}, time.monotonic()
+        time.sleep(10.0)
+        cpu1, w1 = {u: proc_cpu_s(pid) for u, pid in pids.items()}, time.monotonic()
+        out["idle_cpu_pct_per_agent"] = stats(
+            [100.0 * (b - a) / (w1 - w0) for u in pids
+             if (a := cpu0[u]) is not None and (b := cpu1[u]) is not None])
+        out["rss_mb_per_agent"] = stats(
+            [r for r in (proc_rss_mb(p) for p in pids.values()) if r is not None])
+        cuts, heals, kills = [], [], []
+        for k in range(trials):
+            site = 1 + k % (sites - 1)
+            net.cut(site)
+            mine = fleet.side(site)
+            others = sorted(u for s in range(sites) if s != site for u in fleet.side(s))
+            cut = wait_for(fleet.agreeing(mine, others), 30.0)
+            net.heal(site)
+            live = sorted(u for u in everyone if fleet.agents[u].alive())
+            heal = wait_for(fleet.agreeing(live), 30.0)
+            cuts.append(cut)
+            heals.append(heal)
+        for k in range(trials):
+            alive = sorted(u for u in everyone if fleet.agents[u].alive())
+            victim = alive[k * 5 % len(alive)]
+            fleet.agents[victim].signal(9)
+            live = sorted(u for u in everyone if u != victim and fleet.agents[u].alive())
+            kills.append(wait_for(fleet.agreeing(live), 30.0))
+            everyone = live
+        out["cut_each_side_s"] = cuts
+        out["heal_to_one_plan_s"] = heals
+        out["kill9_s"] = kills
+        ok = [x for x in kills if x is not None]
+        out["kill9_p50_s"] = round(quantile(ok, 0.5), 3) if ok else None
+        return out
+    finally:
+        children.close()
+        net.close()
+
+
 def bench_soak(runs: int, first_seed: int, faults: int, workdir: Path,
                out_path: Path) -> dict[str, Any]:
     """`runs` seeded random fault schedules back to back: how many valid, readings lost."""
@@ -150,7 +225,9 @@ def soak_summary(rows: list[dict[str, Any]], wall_s: float, faults: int) -> dict
 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
-    ap.add_argument("part", choices=("converge", "heal", "soak"))
+    ap.add_argument("part", choices=("converge", "heal", "soak", "sites"))
+    ap.add_argument("--sites", type=int, default=4)
+    ap.add_argument("--per-site", type=int, default=12)
     ap.add_argument("--uavs", type=int, default=32)
     ap.add_argument("--window", type=float, default=10.0, help="steady-state CPU window (s)")
     ap.add_argument("--trials", type=int, default=3)
@@ -170,6 +247,8 @@ def main(argv: list[str] | None = None) -> int:
         result = bench_converge(a.uavs, a.window, work)
     elif a.part == "heal":
         result = bench_heal(a.trials, work, a.uavs if a.uavs != 32 else 6)
+    elif a.part == "sites":
+        result = bench_sites(a.sites, a.per_site, a.trials, work)
     else:
         result = bench_soak(a.runs, a.first_seed, a.faults, work, out)
     result = {"part": a.part, "date": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()),
@@ -182,6 +261,9 @@ def main(argv: list[str] | None = None) -> int:
         ok = result["valid"] == result["runs"] and result["readings_lost"] == 0
     elif a.part == "heal":
         ok = result["within_1s"] == result["measured"] == a.trials
+    elif a.part == "sites":
+        ok = result.get("kill9_p50_s") is not None and None not in (
+            *result["cut_each_side_s"], *result["heal_to_one_plan_s"], *result["kill9_s"])
     else:
         ok = bool(result["converged"])
     return 0 if ok else 1

@@ -145,3 +145,65 @@ def leftover_namespaces(tag: str) -> list[str]:
     out = subprocess.run(["ip", "netns", "list"], capture_output=True, text=True, timeout=10)
     return sorted(line.split()[0] for line in out.stdout.splitlines()
                   if line.split() and line.split()[0].startswith(tag))
+
+
+class SitesNet:
+    """Sites joined by a backhaul (issue #25): one namespace per site, one for the backhaul.
+
+    A site's namespace holds its router and its agents, which talk over the site's own
+    loopback (every port unique across sites, so a locator gossiped from another site never
+    reaches a process here by accident). The site's `eth0` sits on the backhaul bridge with
+    address 10.97.0.<site + 1>; its router listens there for the other routers. Cutting a
+    site sets its backhaul port down; healing sets it up. `close()` deletes every namespace.
+    """
+
+    def __init__(self, sites: int, tag: str | None = None) -> None:
+        if not is_root():
+            raise PermissionError("Expected root to create network namespaces")
+        if not 1 <= sites <= 200:
+            raise ValueError(f"Expected 1 to 200 sites, got {sites}")
+        self.tag = tag or f"us{os.getpid()}"
+        self.backhaul_ns = f"{self.tag}-bh"
+        self.made: list[str] = []
+        self.sites = sites
+        self.backhaul_port = free_port()
+        try:
+            _ip("netns", "add", self.backhaul_ns)
+            self.made.append(self.backhaul_ns)
+            _ip("-n", self.backhaul_ns, "link", "add", "br0", "type", "bridge")
+            _ip("-n", self.backhaul_ns, "link", "set", "br0", "up")
+            for s in range(sites):
+                ns = self.ns_of(s)
+                _ip("netns", "add", ns)
+                self.made.append(ns)
+                _ip("-n", self.backhaul_ns, "link", "add", f"vs{s}", "type", "veth", "peer",
+                    "name", "eth0", "netns", ns)
+                _ip("-n", self.backhaul_ns, "link", "set", f"vs{s}", "master", "br0")
+                _ip("-n", self.backhaul_ns, "link", "set", f"vs{s}", "up")
+                _ip("-n", ns, "addr", "add", f"10.97.0.{s + 1}/24", "dev", "eth0")
+                for dev in ("lo", "eth0"):
+                    _ip("-n", ns, "link", "set", dev, "up")
+        except (subprocess.CalledProcessError, subprocess.TimeoutExpired):
+            self.close()
+            raise
+
+    def ns_of(self, site: int) -> str:
+        return f"{self.tag}-s{site}"
+
+    def backhaul_endpoint(self, site: int) -> str:
+        """Where site `site`'s router listens for the other routers."""
+        return f"tcp/10.97.0.{site + 1}:{self.backhaul_port}"
+
+    def cut(self, site: int) -> None:
+        """Cut site `site` off the backhaul (its own network goes on)."""
+        _ip("-n", self.backhaul_ns, "link", "set", f"vs{site}", "down")
+
+    def heal(self, site: int) -> None:
+        _ip("-n", self.backhaul_ns, "link", "set", f"vs{site}", "up")
+
+    def close(self) -> None:
+        """Delete every namespace this run made (their veths go with them)."""
+        for ns in reversed(self.made):
+            with contextlib.suppress(subprocess.CalledProcessError, subprocess.TimeoutExpired):
+                _ip("netns", "del", ns)
+        self.made.clear()
