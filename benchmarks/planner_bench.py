@@ -393,7 +393,9 @@ def _fit_exponent(ns: Sequence[int], ts: Sequence[float]) -> float | None:
 def speed_section(ns: Sequence[int], cap_s: float, repeats: int = 3) -> Json:
     """Wall time per phase on uniform fields (best of `repeats` up to N=2000), and its exponent in N."""
     out: Json = {"cap_s": cap_s, "repeats_up_to_2000": repeats, "runs": []}
-    for label, kfun in (("K=10", lambda n: 10), ("K=N/100", lambda n: max(1, round(n / 100)))):
+    series: tuple[tuple[str, Callable[[int], int]], ...] = (
+        ("K=10", lambda n: 10), ("K=N/100", lambda n: max(1, round(n / 100))))
+    for label, kfun in series:
         last: tuple[int, float] | None = None
         times: list[tuple[int, float]] = []
         for n in ns:
