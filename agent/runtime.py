@@ -37,7 +37,16 @@ from agent.worker import PlanWorker
 from shared_state import wire
 from shared_state.keys import Keys
 from shared_state.links import DataMsg, FieldQuery, SimControl
-from shared_state.messages import Gossip, Message, PlanMsg, StateQuery, StateReply, Status
+from shared_state.messages import (
+    EMPTY_VIEW,
+    Gossip,
+    Message,
+    PlanMsg,
+    StateQuery,
+    StateReply,
+    Status,
+    view_digest,
+)
 
 log = logging.getLogger(__name__)
 TRIM, TRIM_AFTER_S = "_trim", 1.0  # a runtime timer (not the node's): malloc_trim after adopting
@@ -82,6 +91,8 @@ class Runtime:
         self._plan_prefix = self.keys.of("plan", "")  # _priority runs on every inbound item
         self.timers = Timers()
         self.counters = Counters()
+        self._view_of: tuple[str, ...] = ()
+        self._view = EMPTY_VIEW
         self.decoder = Decoder(self.counters, cfg.max_payload_bytes)
         t0 = clock()
         self.gates = {kind: (Budgets(rate, burst), Bucket(all_rate, all_burst, all_burst, t0))
@@ -356,7 +367,12 @@ class Runtime:
         v = self.node.status_view()
         return Status(self.me, self.node.incarnation, seq, max(0, int(now * 1000)), x, y,
                       min(1.0, max(0.0, self.vehicle.fuel)), v.state, v.plan, v.state_digest,
-                      self.counters.bad, v.live)
+                      self.counters.bad, len(v.live), self._view_digest(v.live))
+
+    def _view_digest(self, live: tuple[str, ...]) -> str:
+        if live != self._view_of:  # once per change of the view, not per heartbeat
+            self._view_of, self._view = live, view_digest(live)
+        return self._view
 
     def _refreshed(self, last: Status, seq: int) -> Status:
         # the watchdog's status: the loop's last one with a fresh clock, position and fuel

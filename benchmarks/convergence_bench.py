@@ -112,7 +112,7 @@ def trial(fleet: Fleet, obs: Observer, sensors: list[str], victim: str, sig: int
     if key is None:
         out["latency_s"] = None
         # what each survivor reported when it did not converge (for the record)
-        out["stuck"] = {u: {"plan": list(st.plan) if st.plan else None, "live": list(st.live)}
+        out["stuck"] = {u: {"plan": list(st.plan) if st.plan else None, "live_n": st.live_n}
                         for u in survivors if (st := obs.status(u)) is not None}
     else:
         latency = obs.convergence_s(t0, survivors, sensors)

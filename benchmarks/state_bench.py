@@ -18,7 +18,7 @@ from pathlib import Path
 from typing import Any
 
 from shared_state.merge import apply_all, merge
-from shared_state.messages import Gossip, PlanMsg, StateQuery, StateReply, Status
+from shared_state.messages import Gossip, PlanMsg, StateQuery, StateReply, Status, view_digest
 from shared_state.model import FleetState, Hlc, SensorRecord, UavRecord
 from shared_state.plan import PathRecord, PlanRecord
 from shared_state.sync import delta_since, state_digest, version_vector
@@ -92,8 +92,8 @@ def run(budget_s: float) -> dict[str, Any]:
         for r in list(view.sensors.values())[::10]])
     plan = build_plan(view)
     status = Status("uav-3", T0, 123456, T0 + 60_000, 1234.5, 2345.5, 0.66, "active",
-                    (plan.epoch, plan.digest), state_digest(view), 0,
-                    tuple(sorted(view.uavs)))
+                    (plan.epoch, plan.digest), state_digest(view), 0, len(view.uavs),
+                    view_digest(view.uavs))
     full = StateReply("uav-3", view, True, state_digest(view))
     gossip = Gossip("uav-3", delta)
     plan_msg = PlanMsg("uav-3", plan)

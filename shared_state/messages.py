@@ -3,11 +3,11 @@
 from __future__ import annotations
 
 import itertools
-from collections.abc import Mapping
+from collections.abc import Iterable, Mapping
 from dataclasses import dataclass
 from typing import Any, ClassVar
 
-from shared_state.canonical import brief
+from shared_state.canonical import brief, digest
 from shared_state.checks import (
     MAX_TIME_MS,
     check_bool,
@@ -18,7 +18,6 @@ from shared_state.checks import (
     check_id,
     check_int,
     check_len,
-    check_sorted_ids,
 )
 from shared_state.model import MAX_SENSORS, MAX_UAVS, FleetState, SensorRecord, UavRecord
 from shared_state.plan import MAX_EPOCH, PLAN_FORMAT, PlanRecord, plan_from_map
@@ -26,8 +25,15 @@ from shared_state.sync import VersionVector
 
 KIB = 1024
 MIB = 1024 * KIB
-MAX_LIVE = 1024  # ids in a status's live list
 STATUS_STATES = ("active", "leaving", "holding", "gone")
+
+
+def view_digest(uavs: Iterable[str]) -> str:
+    """The digest of a set of UAV ids (the canonical encoding of the sorted unique ids)."""
+    return digest(sorted(set(uavs)))
+
+
+EMPTY_VIEW = view_digest(())
 
 
 def _exact_keys(m: Any, keys: tuple[str, ...], name: str) -> Mapping[str, Any]:
@@ -82,14 +88,18 @@ class Status(Message):
 
     Fields: uav, incarnation, seq (per incarnation, increasing), time_ms (sender clock),
     x, y (m), fuel in [0, 1], state, plan = (epoch, digest) adopted or None, state_digest,
-    bad_messages (dropped so far), live (the UAV ids the sender believes alive, sorted).
+    bad_messages (dropped so far), live_n and view: how many UAVs the sender believes alive
+    and `view_digest` of their ids. Version 2: version 1 carried the ids themselves, so a
+    status grew with the fleet (O(N^2) bytes fleet-wide per heartbeat round) and its 4 KiB
+    cap ended fleets at 156 UAVs; two UAVs agree on who is live iff their views are equal.
     """
 
     KIND: ClassVar[str] = "status"
+    VERSION: ClassVar[int] = 2
     MAX_BYTES: ClassVar[int] = 4 * KIB
     FIELDS: ClassVar[tuple[str, ...]] = (
         "uav", "incarnation", "seq", "time_ms", "x", "y", "fuel", "state", "plan",
-        "state_digest", "bad_messages", "live")
+        "state_digest", "bad_messages", "live_n", "view")
 
     uav: str
     incarnation: int
@@ -102,7 +112,8 @@ class Status(Message):
     plan: tuple[int, str] | None
     state_digest: str
     bad_messages: int = 0
-    live: tuple[str, ...] = ()
+    live_n: int = 0
+    view: str = EMPTY_VIEW
 
     def __post_init__(self) -> None:
         check_id(self.uav, "uav")
@@ -121,7 +132,8 @@ class Status(Message):
                                               check_hex(p[1], "plan digest")))
         check_hex(self.state_digest, "state_digest")
         check_int(self.bad_messages, "bad_messages", 0, MAX_TIME_MS)
-        object.__setattr__(self, "live", check_sorted_ids(self.live, "live", MAX_LIVE))
+        check_int(self.live_n, "live_n", 0, MAX_UAVS + 1)
+        check_hex(self.view, "view")
 
     def to_map(self) -> dict[str, Any]:
         return {
@@ -129,7 +141,7 @@ class Status(Message):
             "time_ms": self.time_ms, "x": self.x, "y": self.y, "fuel": self.fuel,
             "state": self.state, "plan": list(self.plan) if self.plan is not None else None,
             "state_digest": self.state_digest, "bad_messages": self.bad_messages,
-            "live": list(self.live),
+            "live_n": self.live_n, "view": self.view,
         }
 
     @classmethod

@@ -19,7 +19,7 @@ from agent.verify import path_length
 from agent.zenoh_transport import SessionSpec, TlsSpec, close_within, open_session
 from shared_state import wire
 from shared_state.keys import Keys
-from shared_state.messages import Gossip, Message, PlanMsg, Status
+from shared_state.messages import Gossip, Message, PlanMsg, Status, view_digest
 from shared_state.model import FleetState, Hlc, SensorRecord, UavRecord
 from shared_state.plan import PathRecord, PlanRecord
 from shared_state.sync import state_digest
@@ -51,7 +51,8 @@ class Liar:
             with contextlib.suppress(Exception):  # a closing session: the thread just ends
                 self.put("status", Status(self.uav, self.incarnation, seq,
                                           int(time.time() * 1000), 0.0, 0.0, 1.0, "active",
-                                          self.plan, self.digest, 0, (self.uav,)))
+                                          self.plan, self.digest, 0, 1,
+                                          view_digest((self.uav,))))
 
     def put(self, kind: str, msg: Message) -> None:
         """Put `msg` on our own key of `kind` (the only keys an ACL lets us write)."""

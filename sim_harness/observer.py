@@ -197,7 +197,7 @@ class Observer:
             if ask and digest is not None:
                 self.asked[(uav, digest)] = t
         self._report(t, "status", {
-            "uav": uav, "epoch": epoch, "digest": digest, "state": st.state, "live": list(st.live),
+            "uav": uav, "epoch": epoch, "digest": digest, "state": st.state, "live_n": st.live_n, "view": st.view,
             "bad_messages": st.bad_messages, "x": st.x, "y": st.y, "fuel": st.fuel,
             "state_digest": st.state_digest})
         if ask:  # the contents of a plan named by a status, from the UAV that holds it

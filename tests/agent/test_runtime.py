@@ -15,7 +15,7 @@ from agent.transport import MemoryNetwork, SampleIn
 from agent.vehicle import SimVehicle
 from shared_state import wire
 from shared_state.links import OpsCommand
-from shared_state.messages import PlanMsg, Status
+from shared_state.messages import PlanMsg, Status, view_digest
 from shared_state.plan import PlanRecord
 from tests.conftest import now_ms, wait_until
 
@@ -85,7 +85,8 @@ def test_bad_and_spoofed_payloads_are_counted_and_dropped() -> None:
 
 
 def _status(uav: str, digest: str) -> bytes:
-    return wire.encode(Status(uav, 1, 1, 1, 0.0, 0.0, 1.0, "active", None, digest, 0, (uav,)))
+    return wire.encode(Status(uav, 1, 1, 1, 0.0, 0.0, 1.0, "active", None, digest, 0, 1,
+                              view_digest((uav,))))
 
 
 def test_heartbeats_wait_for_the_next_wake_up_other_items_wake_the_loop() -> None:

@@ -20,7 +20,7 @@ from agent.pki import make_ca, make_cert, make_fleet
 from agent.zenoh_transport import SessionSpec, TlsSpec, acl_config, make_config, open_session
 from shared_state import wire
 from shared_state.links import OpsCommand
-from shared_state.messages import PlanMsg, Status
+from shared_state.messages import PlanMsg, Status, view_digest
 from sim_harness.fleet import Fleet
 from sim_harness.observer import Observer
 from tests.agent.conftest import converged
@@ -87,7 +87,7 @@ def test_three_agents_converge_over_mutual_tls(tls_fleet: Fleet, obs: Observer,
     assert {u: p.digest for u, p in obs.plans().items()} == {u: plan.digest for u in UAVS}
 
     def all_live() -> bool:
-        return all((st := obs.status(u)) is not None and st.live == UAVS for u in UAVS)
+        return all((st := obs.status(u)) is not None and st.view == view_digest(UAVS) for u in UAVS)
 
     # a status is a heartbeat: one sent before its agent saw the last peer can arrive after the plan
     wait_until(all_live, 10.0, f"every status to list {list(UAVS)} as live")
@@ -153,7 +153,7 @@ def test_valid_cert_cannot_publish_under_another_uavs_id(
             got = obs.status_since(u, since)
             assert isinstance(got, Status) and got.plan == control.key
             # a leaving status for uav-1 would suppress it; a uav-9 token would add it
-            assert got.live == UAVS, (u, got.live)
+            assert got.view == view_digest(UAVS), (u, got.live_n)
         assert all(a.alive() for a in tls_fleet.agents.values())
     finally:
         if token is not None:

@@ -100,7 +100,7 @@ messages_by_kind: dict[str, st.SearchStrategy[Message]] = {
         st.integers(0, 2**62 - 1), coords, coords, st.floats(0, 1),
         st.sampled_from(["active", "leaving", "holding", "gone"]),
         st.none() | st.tuples(st.integers(0, 2**62 - 1), digests), digests,
-        st.integers(0, 10**9), sorted_ids),
+        st.integers(0, 10**9), st.integers(0, 10_000), digests),
     "gossip": st.builds(Gossip, any_id, states()),
     "plan": st.builds(PlanMsg, any_id, plans()),
     "state_query": st.builds(StateQuery, any_id, st.none() | states().map(version_vector)),

@@ -9,7 +9,6 @@ import sys
 
 from shared_state.canonical import canonical_bytes
 from shared_state.links import MAX_READINGS, DataAck
-from shared_state.messages import MAX_LIVE
 from shared_state.model import MAX_SENSORS, MAX_UAVS, FleetState
 from shared_state.sync import state_digest
 from shared_state.wire import KINDS, VERSIONS, decode, encode
@@ -37,7 +36,6 @@ def test_documented_kinds_fields_and_limits_are_the_codes() -> None:
         assert f"| `{kind}` | {v} |" in text, f"version of {kind} undocumented"
     for limit in (MAX_SENSORS, MAX_UAVS, MAX_READINGS):
         assert f"{limit:,}".replace(",", " ") in text
-    assert f"| {MAX_LIVE} |" in text
 
 
 def test_the_worked_examples_in_the_document_are_right() -> None:

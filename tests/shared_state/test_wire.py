@@ -24,7 +24,15 @@ from shared_state.links import (
     SensorSpec,
     SimControl,
 )
-from shared_state.messages import Gossip, Message, PlanMsg, StateQuery, StateReply, Status
+from shared_state.messages import (
+    Gossip,
+    Message,
+    PlanMsg,
+    StateQuery,
+    StateReply,
+    Status,
+    view_digest,
+)
 from shared_state.model import FleetState, Hlc, SensorRecord, UavRecord
 from shared_state.plan import PathRecord, PlanRecord
 from shared_state.sync import state_digest, version_vector
@@ -69,9 +77,10 @@ def golden_messages() -> dict[str, Message]:
     reading = (Reading(0, 1000, 21.5), Reading(1, 2000, -3.0))
     return {
         "status": Status("uav-0", 3, 42, 1_700_000_000_000, 1.5, 2.5, 0.75, "active",
-                         (plan.epoch, plan.digest), state_digest(view), 1, ("uav-0", "uav-1")),
+                         (plan.epoch, plan.digest), state_digest(view), 1, 2,
+                         view_digest(("uav-0", "uav-1"))),
         "status_no_plan": Status("uav-1", 0, 0, 0, 0.0, 0.0, 1.0, "holding", None,
-                                 state_digest(FleetState()), 0, ()),
+                                 state_digest(FleetState()), 0, 0, view_digest(())),
         "gossip": Gossip("uav-0", view),
         "plan": PlanMsg("uav-1", plan),
         "state_query": StateQuery("uav-1", version_vector(view)),
@@ -135,9 +144,10 @@ def _mutated(name: str, **changes: Any) -> tuple[bytes, type[Message]]:
 
 
 MUTATIONS: list[tuple[str, str, dict[str, Any], str]] = [
-    ("unknown version", "status", {"v": 2}, "status version 1"),
-    ("bool version", "status", {"v": True}, "status version 1"),
-    ("no version", "status", {"v": KeyError}, "status version 1"),
+    ("old version", "status", {"v": 1}, "status version 2"),
+    ("unknown version", "status", {"v": 3}, "status version 2"),
+    ("bool version", "status", {"v": True}, "status version 2"),
+    ("no version", "status", {"v": KeyError}, "status version 2"),
     ("ops of version 1", "ops_home", {"v": 1}, "ops version 2"),
     ("unknown kind", "status", {"k": "statuz"}, "known kind"),
     ("missing field", "status", {"fuel": KeyError}, "missing \\['fuel'\\]"),
@@ -154,9 +164,9 @@ MUTATIONS: list[tuple[str, str, dict[str, Any], str]] = [
     ("empty id", "beacon", {"sensor": ""}, "id matching"),
     ("long id", "beacon", {"sensor": "s" * 65}, "id matching"),
     ("bytes id", "beacon", {"sensor": b"s1"}, "id matching"),
-    ("unsorted live", "status", {"live": ["uav-1", "uav-0"]}, "sorted"),
-    ("duplicate live", "status", {"live": ["uav-1", "uav-1"]}, "sorted"),
-    ("too many live", "status", {"live": [f"u{i}" for i in range(1025)]}, "payload|at most"),
+    ("negative live_n", "status", {"live_n": -1}, "live_n"),
+    ("too many live", "status", {"live_n": 10_001}, "live_n"),
+    ("bad view", "status", {"view": "uav-0,uav-1"}, "hex digest"),
     ("bad state", "status", {"state": "flying"}, "state one of"),
     ("bad plan pair", "status", {"plan": [1]}, "plan"),
     ("bad digest", "status", {"state_digest": "XYZ"}, "hex digest"),
@@ -280,11 +290,14 @@ def test_negative_zero_is_normalised_so_equal_views_have_equal_digests() -> None
 
 
 def test_encode_refuses_an_oversized_message() -> None:
-    # 100 ids of 64 characters: a valid status by its fields, but over the 4 KiB cap.
-    status = Status("u" * 64, 0, 0, 0, 0.0, 0.0, 0.0, "active", None, "0" * 32, 0,
-                    tuple(f"{i:064d}" for i in range(100)))
-    with pytest.raises(ValueError, match="payload <= 4096"):
-        encode(status)
+    top = 2**62 - 1
+    status = Status("u" * 64, top, top, top, -1e8, 1e8, 0.5, "active", (top, "f" * 32),
+                    "0" * 32, top, 10_000, "f" * 32)
+    assert len(encode(status)) < 4096  # the largest status: it no longer grows with the fleet
+    # 70 000 ids of 64 characters: a valid ops command by its fields, over the 4 MiB cap
+    ops = OpsCommand("o" * 64, "remove_sensors", ids=tuple(sorted(f"{i:064d}" for i in range(70_000))))
+    with pytest.raises(ValueError, match="payload <= "):
+        encode(ops)
 
 
 if __name__ == "__main__":  # regenerate the golden file (only when the format changes, on purpose)
