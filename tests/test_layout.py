@@ -9,10 +9,11 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parent.parent
 PACKAGES = ("shared_state", "planner", "agent", "sim_harness")  # each may import only leftwards
 # Pure: data in, data out. The two pure packages, the agent's protocol core (the node and
-# the modules it is made of) and the harness's checkers (judged on hand-written histories).
+# the modules it is made of), uav-ctl's core and the harness's checkers (judged on hand-written
+# histories).
 PURE_PACKAGES = ("planner", "shared_state")
 PURE_MODULES = ("agent/node.py", "agent/membership.py", "agent/servicing.py", "agent/events.py",
-                "agent/verify.py", "agent/admission.py", "agent/budget.py",
+                "agent/verify.py", "agent/admission.py", "agent/budget.py", "agent/ctl/core.py",
                 "sim_harness/checkers.py")
 # The planner's thin shell (PyVRP keeps its I/O in read.py and cli.py the same way).
 SHELL = {"planner/cli.py", "planner/fileio.py", "planner/draw.py"}

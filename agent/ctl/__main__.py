@@ -1,0 +1,7 @@
+"""`python -m agent.ctl ...`: the same as `uav-ctl ...`."""
+
+import sys
+
+from agent.ctl import main
+
+sys.exit(main())

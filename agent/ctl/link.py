@@ -1,0 +1,186 @@
+"""`uav-ctl`'s side of the wire: one zenoh CLIENT session per `--connect` endpoint.
+
+A client links to the one agent it dials and routes for no one, so the operator's tool never
+bridges a partition (as sim_harness/observer.py). One session per endpoint, not one session
+for all: with TLS each agent's ACL lets it forward only what it may send itself (its own
+status, token and plan replies), so a UAV is heard, and a command reaches it, only through a
+session linked to it. Without TLS one endpoint is enough: that agent routes the fleet's
+keys to us. Callbacks only enqueue (DESIGN.md 8); `pump` decodes on the caller's thread.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import queue
+import time
+from collections.abc import Sequence
+from typing import Any
+
+from agent.ctl.core import Seen
+from agent.zenoh_transport import (
+    SessionError,
+    SessionSpec,
+    TlsSpec,
+    ZError,
+    close_within,
+    open_session,
+    payload_bytes,
+)
+from shared_state.keys import Keys
+from shared_state.links import OpsCommand
+from shared_state.messages import PlanMsg, Status
+from shared_state.wire import DecodeError, decode, encode
+
+CLOSE_DEADLINE_S = 1.0  # a client just cut off can block in close(): exit anyway (zenoh#2675)
+QUERY_TIMEOUT_S = 2.0
+
+
+class Link:
+    """Client sessions to the given endpoints; what they hear accumulates in `seen`."""
+
+    def __init__(self, fleet: str, endpoints: Sequence[str], tls: TlsSpec | None = None,
+                 clock: Any = time.monotonic) -> None:
+        self.keys = Keys(fleet)
+        self.clock = clock
+        self.inbox: queue.SimpleQueue[tuple[float, str, int, Any]] = queue.SimpleQueue()
+        self.seen = Seen()
+        self.sessions: list[Any] = []
+        self.unreachable: list[str] = []  # endpoints no session could be opened to
+        self.bad = 0  # payloads that failed to decode (or spoke for another UAV)
+        self._tokens: list[set[str]] = []  # per session: a UAV is live if any session says so
+        self._entities: list[Any] = []
+        self._closed: bool | None = None
+        for ep in endpoints:
+            try:
+                s = open_session(SessionSpec(connect=(ep,), mode="client", gossip=False, tls=tls))
+            except SessionError:
+                self.unreachable.append(ep)
+                continue
+            self._add(s)
+        self._sync_tokens()
+
+    def _add(self, s: Any) -> None:
+        i = len(self.sessions)
+        self.sessions.append(s)
+        self._tokens.append(set())
+        put = self.inbox.put
+        self._entities.append(s.declare_subscriber(
+            self.keys.any("status"), lambda smp: put((self.clock(), "status", i, smp))))
+        self._entities.append(s.liveliness().declare_subscriber(
+            self.keys.any("alive"), lambda smp: put((self.clock(), "alive", i, smp)),
+            history=True))
+
+    def _sync_tokens(self, timeout_s: float = QUERY_TIMEOUT_S) -> None:
+        """Ask each session for the tokens present now (all sessions at once), so that "every
+        live UAV has reported" is never judged on a half-delivered token history."""
+        pending = []
+        for i, s in enumerate(self.sessions):
+            with contextlib.suppress(ZError):
+                pending.append((i, s.liveliness().get(self.keys.any("alive"), timeout=timeout_s)))
+        for i, replies in pending:
+            for r in replies:
+                if r.ok is not None:
+                    kind, ident = self.keys.split(str(r.ok.key_expr))
+                    if kind == "alive" and ident:
+                        self._tokens[i].add(ident)
+        self.seen.tokens = set().union(*self._tokens)
+
+    # --- what we hear --------------------------------------------------------------------
+    def pump(self, timeout_s: float = 0.0) -> int:
+        """Handle every queued sample (waiting up to `timeout_s` for the first); how many."""
+        n = 0
+        try:
+            item = self.inbox.get(timeout=timeout_s) if timeout_s > 0 else self.inbox.get_nowait()
+            while True:
+                self._handle(*item)
+                n += 1
+                item = self.inbox.get_nowait()
+        except queue.Empty:
+            return n
+
+    def _handle(self, t: float, part: str, i: int, smp: Any) -> None:
+        kind, ident = self.keys.split(str(smp.key_expr))
+        if part == "alive":
+            if kind != "alive" or not ident:
+                return
+            if str(smp.kind).endswith("PUT"):
+                self._tokens[i].add(ident)
+            else:
+                self._tokens[i].discard(ident)
+            self.seen.tokens = set().union(*self._tokens)
+            return
+        try:
+            st = decode(payload_bytes(smp.payload), Status)
+        except DecodeError:
+            self.bad += 1
+            return
+        if st.uav != ident:  # a status travels on its sender's key (agents drop it too)
+            self.bad += 1
+            return
+        self.seen.heard(t, st)
+
+    def fetch_plans(self) -> None:
+        """Fetch the contents of every plan a status names and we lack (the plan queryables)."""
+        want = self.seen.wanted_digests()
+        if not want:
+            return
+        for _, pm in self.plans():
+            if pm.plan.digest in want:
+                self.seen.plans[pm.plan.digest] = pm.plan
+
+    def plans(self, timeout_s: float = QUERY_TIMEOUT_S) -> list[tuple[str, PlanMsg]]:
+        """(uav, its adopted plan) from `plan/*` through every session, asked all at once."""
+        pending = []
+        for s in self.sessions:
+            with contextlib.suppress(ZError):
+                pending.append(s.get(self.keys.any("plan"), timeout=timeout_s))
+        out: dict[str, PlanMsg] = {}
+        for replies in pending:
+            for r in replies:
+                if r.ok is None:
+                    continue
+                ident = self.keys.split(str(r.ok.key_expr))[1]
+                try:
+                    pm = decode(payload_bytes(r.ok.payload), PlanMsg)
+                except DecodeError:
+                    self.bad += 1
+                    continue
+                if pm.proposer != ident:
+                    self.bad += 1
+                    continue
+                out[ident] = pm
+        return sorted(out.items())
+
+    # --- what we say ---------------------------------------------------------------------
+    def send(self, cmd: OpsCommand, tls: bool) -> int:
+        """Put `cmd` on `ops/<op>`: through one session, whose agent routes it to the others,
+        or with TLS through every session (an agent forwards no operator put: its ACL keys
+        on the sender's certificate). Agents drop a repeat of an op id, so extra copies are
+        harmless. The number of sessions it was put through."""
+        key, payload = self.keys.of("ops", cmd.op), encode(cmd)
+        targets = self.sessions if tls else self.sessions[:1]
+        sent = 0
+        for s in targets:
+            try:
+                s.put(key, payload)
+                sent += 1
+            except ZError:
+                continue
+        return sent
+
+    def close(self) -> bool:
+        """Undeclare everything and close the sessions, bounded (True: all closed in time)."""
+        if self._closed is not None:
+            return self._closed
+        for e in reversed(self._entities):
+            with contextlib.suppress(ZError):
+                e.undeclare()
+        self._entities.clear()
+        self._closed = close_within(self.sessions, CLOSE_DEADLINE_S)
+        return self._closed
+
+    def __enter__(self) -> Link:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
