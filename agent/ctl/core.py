@@ -49,9 +49,18 @@ class Seen:
         self.statuses[st.uav] = (t, st)
         return True
 
+    def named(self) -> set[str]:
+        """The UAVs that UAVs with a token name alive in their statuses (`live` lists).
+
+        With TLS a UAV is heard only through a session linked to it: one named here without
+        a token of its own is a member we are not linked to, not a member that is gone.
+        """
+        return {u for v, (_, st) in self.statuses.items() if v in self.tokens for u in st.live}
+
     def live(self) -> list[str]:
-        """The UAVs to wait for: a token present, and not announced leaving by their status."""
-        return sorted(u for u in self.tokens
+        """The UAVs to wait for: a token present or named alive by one that has one, and not
+        announced leaving by their own status."""
+        return sorted(u for u in self.tokens | self.named()
                       if u not in self.statuses or self.statuses[u][1].state not in GONE_STATES)
 
     def since(self, t: float) -> dict[str, Status]:
@@ -72,7 +81,9 @@ class Row:
     """One line of the fleet table."""
 
     uav: str
-    state: str  # the status's state, "silent" (token, no status) or "lost" (status, no token)
+    # the status's state; "silent": a token, no status; "lost": a status, no token;
+    # "unlinked": named alive by others, neither heard nor a token (give its endpoint)
+    state: str
     x: float | None
     y: float | None
     fuel: float | None
@@ -94,10 +105,11 @@ def rows(seen: Seen, since: float = -math.inf) -> list[Row]:
     """The table: every UAV with a token or a status heard since `since`, sorted by id."""
     heard = seen.since(since)
     out = []
-    for uav in sorted(seen.tokens | set(heard)):
+    for uav in sorted(seen.tokens | set(heard) | seen.named()):
         st = heard.get(uav)
         if st is None:
-            out.append(Row(uav, "silent", None, None, None, None, None))
+            state = "silent" if uav in seen.tokens else "unlinked"
+            out.append(Row(uav, state, None, None, None, None, None))
             continue
         plan = seen.plans.get(st.plan[1]) if st.plan is not None else None
         n = path_sizes(plan).get(uav, 0) if plan is not None else None
@@ -149,15 +161,29 @@ def verdict(seen: Seen, since: float = -math.inf) -> Verdict:
         if u in heard:
             by_key.setdefault(heard[u].plan, []).append(u)
     if silent:
-        return Verdict(None, f"no status from {', '.join(silent)}", silent)
+        return Verdict(None, _silence(silent, seen.tokens), silent)
     if len(by_key) == 1:
         key = next(iter(by_key))
         if key is None:
             return Verdict(None, f"no plan yet on {', '.join(live)}")
         return Verdict(key, f"{len(live)} UAVs on epoch {key[0]} {key[1][:SHORT]}")
+    return Verdict(None, _disagreement(by_key))
+
+
+def _disagreement(by_key: Mapping[PlanKey | None, Sequence[str]]) -> str:
     parts = [f"{'no plan' if k is None else f'epoch {k[0]} {k[1][:SHORT]}'}: {', '.join(us)}"
              for k, us in sorted(by_key.items(), key=lambda kv: (kv[0] is None, kv[0] or (0, "")))]
-    return Verdict(None, "UAVs disagree: " + "; ".join(parts))
+    return "UAVs disagree: " + "; ".join(parts)
+
+
+def _silence(silent: Sequence[str], tokens: Collection[str]) -> str:
+    quiet = [u for u in silent if u in tokens]
+    unlinked = [u for u in silent if u not in tokens]
+    parts = [f"no status from {', '.join(quiet)}"] if quiet else []
+    if unlinked:
+        parts.append(f"{', '.join(unlinked)} named live by the fleet but not heard "
+                     "(with TLS, --connect every agent)")
+    return "; ".join(parts)
 
 
 def highest(seen: Seen, uavs: Collection[str] | None = None) -> PlanKey | None:
@@ -310,26 +336,31 @@ class Progress:
 
 def progress(seen: Seen, cmd: OpsCommand, since: float) -> Progress:
     """Has every live UAV (the one sent home excluded) reported, since `since`, one plan that
-    reflects `cmd`? Else one line saying what is still missing."""
+    reflects `cmd`? Else one line saying what is still missing: what the plan they hold
+    lacks, first; then who has not reported since the command."""
     live = [u for u in seen.live() if u != cmd.uav]
-    heard = seen.since(since)
     if not live:
         return Progress(None, "no live UAV left")
-    keys = {heard[u].plan for u in live if u in heard}
+    heard = seen.since(since)
     silent = [u for u in live if u not in heard]
-    if silent:
-        return Progress(None, f"no status from {', '.join(silent)} since the command")
-    if len(keys) > 1:
-        return Progress(None, verdict(seen, since).line)
-    key = next(iter(keys))
+    latest = {u: seen.statuses[u][1] for u in live if u in seen.statuses}
+    by_key: dict[PlanKey | None, list[str]] = {}
+    for u, st in sorted(latest.items()):
+        by_key.setdefault(st.plan, []).append(u)
+    if len(by_key) > 1:
+        return Progress(None, _disagreement(by_key))
+    key = next(iter(by_key), None)
     if key is None:
-        return Progress(None, "no plan on the live UAVs")
+        return Progress(None, _silence(silent, seen.tokens) if silent else "no plan yet")
     plan = seen.plans.get(key[1])
     if plan is None:
         return Progress(None, f"epoch {key[0]} {key[1][:SHORT]}: contents not fetched yet")
     lacking = missing(plan, cmd)
     if lacking:
-        return Progress(None, f"epoch {key[0]} (all {len(live)} live UAVs): " + ", ".join(lacking))
+        return Progress(None, f"epoch {key[0]} (held by {plural(len(latest), 'live UAV')}): "
+                        + ", ".join(lacking))
+    if silent:
+        return Progress(None, _silence(silent, seen.tokens) + " since the command")
     return Progress(key, f"epoch {key[0]} {key[1][:SHORT]} adopted by {len(live)} UAVs")
 
 

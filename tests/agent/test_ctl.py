@@ -4,6 +4,7 @@ zenoh, then the command line against one shared fleet of real agents on loopback
 from __future__ import annotations
 
 import json
+import shutil
 import subprocess
 import sys
 from collections.abc import Iterator, Sequence
@@ -28,8 +29,9 @@ CTL_TIMEOUT_S = 60.0  # hard limit of every uav-ctl process a test runs
 
 
 def status(uav: str, plan: tuple[int, str] | None = (1, HEX_A), seq: int = 1,
-           state: str = "active", incarnation: int = 7) -> Status:
-    return Status(uav, incarnation, seq, 1000, 10.0, 20.0, 0.5, state, plan, HEX_B)
+           state: str = "active", incarnation: int = 7, live: Sequence[str] = ()) -> Status:
+    return Status(uav, incarnation, seq, 1000, 10.0, 20.0, 0.5, state, plan, HEX_B,
+                  live=tuple(sorted(live)))
 
 
 def plan_of(paths: dict[str, Sequence[str]], epoch: int = 1,
@@ -90,6 +92,16 @@ def test_verdict_agreement_disagreement_and_silence() -> None:
     assert core.verdict(one, since=11.0).agreed is None  # nothing heard since then
     assert core.verdict(seen_of({"uav-0": status("uav-0", None)})).line == "no plan yet on uav-0"
     assert core.status_map(one, 0.0, "demo")["agreed"] == {"epoch": 1, "digest": HEX_A}
+
+
+def test_a_uav_named_live_but_not_linked_is_waited_for() -> None:
+    # with TLS only a linked UAV is heard: uav-0's status names uav-1, which we cannot hear
+    s = seen_of({"uav-0": status("uav-0", live=["uav-0", "uav-1"])})
+    assert s.live() == ["uav-0", "uav-1"]
+    assert [(r.uav, r.state) for r in core.rows(s)] == [("uav-0", "active"), ("uav-1", "unlinked")]
+    v = core.verdict(s)
+    assert v.agreed is None and v.silent == ("uav-1",)
+    assert v.line == "uav-1 named live by the fleet but not heard (with TLS, --connect every agent)"
 
 
 def test_watch_events_name_entries_losses_and_new_epochs() -> None:
@@ -315,6 +327,27 @@ def test_sensors_add_then_remove_return_the_epoch_that_reflects_them(fleet4: Fle
 
 
 @pytest.mark.integration
+def test_sensors_from_a_file_latlon_refused_and_a_timeout_says_what_is_missing(
+        fleet4: Fleet, tmp_path: Path) -> None:
+    extra = tmp_path / "extra.csv"
+    extra.write_text("id,x,y\nf1,100,200\nf2,9000,300\n")
+    added = one_line_json(ctl("sensors", "add", "--file", str(extra), "--json", *on(fleet4)))
+    assert {"f1", "f2"} <= set(read_plan_text(ctl("plan", *on(fleet4, 1)).stdout).assignment())
+    assert added["action"] == "add_sensors"
+    # field124 is in metres: its plans have no origin to project degrees with
+    latlon = ctl("sensors", "add", "g1", "37.7,-121.8", "--latlon", *on(fleet4))
+    assert latlon.returncode == 2 and latlon.stderr.count("\n") == 1 and "origin" in latlon.stderr
+    # too short a wait: exit 1, one line naming what the fleet's plan still lacks
+    late = ctl("sensors", "remove", "f1", "f2", "--timeout", "0.001", *on(fleet4))
+    assert late.returncode == 1, late.stderr
+    assert late.stderr.count("\n") == 1 and "timed out" in late.stderr and "f1" in late.stderr
+    # the command was sent all the same: the fleet carries it out
+    wait_until(lambda: not {"f1", "f2"} & set(
+        read_plan_text(ctl("plan", *on(fleet4, 1)).stdout).assignment()), 20.0,
+        "the fleet's plan without f1 and f2", poll_s=0.2)
+
+
+@pytest.mark.integration
 def test_watch_for_prints_the_table_in_line_mode(fleet4: Fleet) -> None:
     r = ctl("watch", "--for", "1.5", *on(fleet4))
     assert r.returncode == 0, r.stderr
@@ -340,3 +373,43 @@ def test_an_unreachable_fleet_exits_2_with_one_line() -> None:
     port = free_port()
     r = ctl("status", "--fleet", "nobody", "--connect", f"tcp/127.0.0.1:{port}")
     assert r.returncode == 2 and r.stderr == f"uav-ctl: error: no agent reachable at tcp/127.0.0.1:{port}\n"
+
+
+# --- TLS: the operator's certificate, one session per agent ----------------------------------
+
+
+@pytest.fixture(scope="module")
+def tls_fleet(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Fleet]:
+    from agent.pki import make_fleet
+
+    pki = tmp_path_factory.mktemp("ctl-pki")
+    make_fleet(pki, ["uav-0", "uav-1", "uav-2", "operator"])
+    f = Fleet(tmp_path_factory.mktemp("ctl-tls-fleet"), FIELD124, timeout_s=200.0, tls=pki,
+              tls_peers="uav-{0..15}")
+    try:
+        f.start(3)
+        yield f
+    finally:
+        f.close()
+
+
+def tls_flags(f: Fleet, cn: str = "operator", n: int = 3) -> list[str]:
+    assert f.tls is not None
+    return [*on(f, n), "--tls-ca", str(f.tls / "ca.pem"), "--tls-cert", str(f.tls / f"{cn}.pem"),
+            "--tls-key", str(f.tls / f"{cn}.key"), "--tls-peers", f.tls_peers]
+
+
+@pytest.mark.integration
+def test_tls_status_and_a_command_through_every_agents_session(tls_fleet: Fleet) -> None:
+    wait_until(lambda: ctl("status", *tls_flags(tls_fleet)).returncode == 0, 60.0,
+               "uav-ctl status over TLS: three agents on one plan", poll_s=0.1)
+    # one endpoint: its agent forwards nothing of the others (the ACL), which are named live
+    # in its status but cannot be heard: not a verdict of agreement
+    one = ctl("status", *tls_flags(tls_fleet, n=1))
+    assert one.returncode == 1 and "not heard" in one.stdout
+    as_uav = ctl("sensors", "add", "t1", "10,10", *tls_flags(tls_fleet, "uav-0"))
+    if shutil.which("openssl"):
+        assert as_uav.returncode == 2 and "CN 'uav-0'" in as_uav.stderr
+    added = one_line_json(ctl("sensors", "add", "t1", "10,10", "--json", *tls_flags(tls_fleet)))
+    wait_until(lambda: all(adopted(tls_fleet, u, added["digest"]) for u in tls_fleet.live()), 10.0,
+               "every TLS agent adopted the plan with t1")
