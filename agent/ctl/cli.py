@@ -71,10 +71,10 @@ def build_parser() -> argparse.ArgumentParser:
     common.add_argument("--tls-cert", help="this tool's certificate (PEM; CN operator to command)")
     common.add_argument("--tls-key", help="its private key (PEM)")
     common.add_argument("--tls-peers", help="the UAV ids of the fleet's ACL, e.g. uav-{0..15}")
-    common.add_argument("--json", action="store_true", help="machine-readable output on stdout")
     p = _Parser(prog=PROG, description="The operator's command line of a uavfleet.")
     sub = p.add_subparsers(dest="cmd", required=True, metavar="COMMAND", parser_class=_Parser)
     st = sub.add_parser("status", parents=[common], help="the fleet as one table")
+    st.add_argument("--json", action="store_true", help="the table and verdict as JSON")
     st.add_argument("--wait", type=_seconds, default=STATUS_WAIT_S,
                     help=f"gather statuses at most this long (default {STATUS_WAIT_S:g} s)")
     w = sub.add_parser("watch", parents=[common], help="the table, refreshed, with events")
@@ -95,6 +95,7 @@ def build_parser() -> argparse.ArgumentParser:
     home = sub.add_parser("home", parents=[common], help="order one UAV home")
     home.add_argument("uav")
     for q in (add, rem, home):
+        q.add_argument("--json", action="store_true", help="the adopted epoch as JSON")
         q.add_argument("--timeout", type=_seconds, default=OPS_TIMEOUT_S,
                        help=f"wait this long for a plan that reflects it (default {OPS_TIMEOUT_S:g} s)")
         q.add_argument("--wait", type=_seconds, default=STATUS_WAIT_S,
@@ -337,6 +338,10 @@ def cmd_ops(link: Link, args: argparse.Namespace, out: TextIO, tls: bool) -> int
             next_fetch = time.monotonic() + FETCH_EVERY_S
         state = core.progress(link.seen, cmd, sent_at)
     took = time.monotonic() - sent_at
+    if state.done is None:
+        link.pump()
+        link.fetch_plans()  # the line names what the newest plans lack, not "not fetched"
+        state = core.progress(link.seen, cmd, sent_at)
     if state.done is None:
         sys.stderr.write(f"{PROG}: timed out after {args.timeout:g} s ({cmd.action} {cmd.op}): "
                          f"{state.line}\n")

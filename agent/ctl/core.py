@@ -347,8 +347,12 @@ def progress(seen: Seen, cmd: OpsCommand, since: float) -> Progress:
     by_key: dict[PlanKey | None, list[str]] = {}
     for u, st in sorted(latest.items()):
         by_key.setdefault(st.plan, []).append(u)
-    if len(by_key) > 1:
-        return Progress(None, _disagreement(by_key))
+    if len(by_key) > 1:  # a replan on its way: say what the highest plan still lacks
+        best = max(k for k in by_key if k is not None)
+        plan = seen.plans.get(best[1])
+        lacking = missing(plan, cmd) if plan is not None else []
+        tail = f"; epoch {best[0]}: {', '.join(lacking)}" if lacking else ""
+        return Progress(None, _disagreement(by_key) + tail)
     key = next(iter(by_key), None)
     if key is None:
         return Progress(None, _silence(silent, seen.tokens) if silent else "no plan yet")

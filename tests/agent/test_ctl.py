@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import json
 import shutil
+import signal
 import subprocess
 import sys
 from collections.abc import Iterator, Sequence
@@ -176,6 +177,10 @@ def test_progress_waits_for_every_live_uav_on_a_reflecting_plan() -> None:
     assert "not fetched" in core.progress(seen_of(on, plans=[old]), cmd, 5.0).line
     mixed = {"uav-0": status("uav-0", new.key), "uav-1": status("uav-1", old.key)}
     assert "disagree" in core.progress(seen_of(mixed, plans=[old, new]), cmd, 5.0).line
+    newer = plan_of({"uav-0": ["a"], "uav-1": ["c"]}, epoch=3)  # a refinement, without n1
+    both = {"uav-0": status("uav-0", newer.key), "uav-1": status("uav-1", old.key)}
+    assert core.progress(seen_of(both, plans=[old, newer]), cmd, 5.0).line.endswith(
+        "; epoch 3: n1 on no path")
     stale = {u: status(u, old.key) for u in ("uav-0", "uav-1")}
     assert core.progress(seen_of(stale, plans=[old]), cmd, 5.0).line.endswith("n1 on no path")
     # the UAV sent home is not waited for, whether its token is still there or not
@@ -340,7 +345,9 @@ def test_sensors_from_a_file_latlon_refused_and_a_timeout_says_what_is_missing(
     # too short a wait: exit 1, one line naming what the fleet's plan still lacks
     late = ctl("sensors", "remove", "f1", "f2", "--timeout", "0.001", *on(fleet4))
     assert late.returncode == 1, late.stderr
-    assert late.stderr.count("\n") == 1 and "timed out" in late.stderr and "f1" in late.stderr
+    assert late.stderr.count("\n") == 1 and "timed out" in late.stderr
+    # what the plan(s) held lack; or, caught mid-replan, which UAVs hold which epoch
+    assert "f1 still on" in late.stderr or "UAVs disagree" in late.stderr, late.stderr
     # the command was sent all the same: the fleet carries it out
     wait_until(lambda: not {"f1", "f2"} & set(
         read_plan_text(ctl("plan", *on(fleet4, 1)).stdout).assignment()), 20.0,
@@ -353,6 +360,26 @@ def test_watch_for_prints_the_table_in_line_mode(fleet4: Fleet) -> None:
     assert r.returncode == 0, r.stderr
     assert r.stdout.splitlines()[0].split()[:2] == ["UAV", "STATE"]
     assert "\x1b[" not in r.stdout  # not a tty: no ANSI redraw
+
+
+@pytest.mark.integration
+def test_watch_exits_0_on_ctrl_c(fleet4: Fleet) -> None:
+    proc = subprocess.Popen([sys.executable, "-m", "agent.ctl", "watch", *on(fleet4)],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        assert proc.stdout is not None
+        first = proc.stdout.readline()  # the table's header: it is watching
+        assert first.split()[:2] == ["UAV", "STATE"]
+        proc.send_signal(signal.SIGINT)
+        assert proc.wait(timeout=10.0) == 0
+        assert proc.stderr is not None and proc.stderr.read() == ""
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+        proc.wait(timeout=10.0)
+        for pipe in (proc.stdout, proc.stderr):
+            if pipe is not None:
+                pipe.close()
 
 
 @pytest.mark.integration
@@ -369,10 +396,14 @@ def test_home_sends_one_uav_home_and_the_plan_drops_it(fleet4: Fleet) -> None:
 
 
 @pytest.mark.integration
-def test_an_unreachable_fleet_exits_2_with_one_line() -> None:
+def test_an_unreachable_fleet_exits_2_with_one_line(fleet4: Fleet) -> None:
     port = free_port()
     r = ctl("status", "--fleet", "nobody", "--connect", f"tcp/127.0.0.1:{port}")
     assert r.returncode == 2 and r.stderr == f"uav-ctl: error: no agent reachable at tcp/127.0.0.1:{port}\n"
+    # an agent listens there, but of another fleet: nobody answers
+    other = ctl("status", "--fleet", "nobody", "--connect", fleet4.endpoints()[0], "--wait", "0.5")
+    assert other.returncode == 2
+    assert other.stderr == "uav-ctl: error: no agent of fleet 'nobody' answered within 0.5 s\n"
 
 
 # --- TLS: the operator's certificate, one session per agent ----------------------------------
