@@ -16,6 +16,7 @@ sent), or no agent reachable. Errors are one line on stderr, never a traceback.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import math
 import os
@@ -23,7 +24,7 @@ import signal
 import sys
 import time
 import uuid
-from collections.abc import Callable, Sequence
+from collections.abc import Sequence
 from pathlib import Path
 from types import FrameType
 from typing import TYPE_CHECKING, NoReturn, TextIO
@@ -252,6 +253,10 @@ def cmd_plan(link: Link, args: argparse.Namespace, out: TextIO) -> int:
         link.pump(0.1)
         plans = link.plans(timeout_s=max(0.1, deadline - time.monotonic()))
     if not plans:
+        if link.seen.tokens:  # agents are there: they serve no plan before their first
+            sys.stderr.write(f"{PROG}: the fleet ({', '.join(sorted(link.seen.tokens))}) "
+                             "has no plan yet\n")
+            return 1
         return _fail(f"no agent of fleet {args.fleet!r} answered a plan query within {args.wait:g} s")
     keys = {pm.plan.key for _, pm in plans}
     best = max((pm.plan for _, pm in plans), key=lambda p: p.key)
@@ -339,8 +344,9 @@ def cmd_ops(link: Link, args: argparse.Namespace, out: TextIO, tls: bool) -> int
         state = core.progress(link.seen, cmd, sent_at)
     took = time.monotonic() - sent_at
     if state.done is None:
-        link.pump()
-        link.fetch_plans()  # the line names what the newest plans lack, not "not fetched"
+        # the contents of plans named before the deadline (no statuses after it), so that
+        # the line says what they lack rather than "not fetched"
+        link.fetch_plans()
         state = core.progress(link.seen, cmd, sent_at)
     if state.done is None:
         sys.stderr.write(f"{PROG}: timed out after {args.timeout:g} s ({cmd.action} {cmd.op}): "
@@ -369,24 +375,25 @@ def _fail(message: str) -> int:
     return 2
 
 
-def run(argv: Sequence[str] | None, out: TextIO,
-        link_factory: Callable[[argparse.Namespace, TlsSpec | None], Link] | None = None) -> tuple[int, bool]:
+def run(argv: Sequence[str] | None, out: TextIO) -> tuple[int, bool]:
     """Parse, check, connect, run the command; (exit code, whether every session closed)."""
     args = build_parser().parse_args(argv)
     try:
         tls = checked(args)
     except CtlError as e:
         return _fail(str(e)), True
-    if link_factory is None:
-        from agent.ctl.link import Link
+    from agent.ctl.link import Link
+    from agent.zenoh_transport import ZError
 
-        def link_factory(a: argparse.Namespace, t: TlsSpec | None) -> Link:
-            return Link(a.fleet, a.connect, t)
-
-    link = link_factory(args, tls)
+    try:
+        link = Link(args.fleet, args.connect, tls)
+    except ZError as e:
+        return _fail(f"zenoh: {e}"), True
     closed = False
     try:
         code = _dispatch(link, args, tls, out)
+    except ZError as e:  # a session failing mid-command: one line, not a traceback
+        code = _fail(f"zenoh: {str(e).splitlines()[0] if str(e) else type(e).__name__}")
     finally:
         closed = link.close()
     return code, closed
@@ -420,7 +427,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         code, closed = 130, False
     except BrokenPipeError:  # `uav-ctl watch | head`
         code, closed = 0, False
-    sys.stdout.flush()
+    with contextlib.suppress(BrokenPipeError):
+        sys.stdout.flush()
     sys.stderr.flush()
     if not closed:
         os._exit(code)  # a session still closing in its daemon thread would hang exit

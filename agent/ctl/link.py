@@ -56,19 +56,24 @@ class Link:
             except SessionError:
                 self.unreachable.append(ep)
                 continue
-            self._add(s)
+            try:
+                self._add(s)
+            except ZError:  # declared nothing usable on it: as good as unreachable
+                close_within([s], CLOSE_DEADLINE_S)
+                self.unreachable.append(ep)
         self._sync_tokens()
 
     def _add(self, s: Any) -> None:
         i = len(self.sessions)
+        put = self.inbox.put
+        status = s.declare_subscriber(
+            self.keys.any("status"), lambda smp: put((self.clock(), "status", i, smp)))
+        alive = s.liveliness().declare_subscriber(
+            self.keys.any("alive"), lambda smp: put((self.clock(), "alive", i, smp)),
+            history=True)
         self.sessions.append(s)
         self._tokens.append(set())
-        put = self.inbox.put
-        self._entities.append(s.declare_subscriber(
-            self.keys.any("status"), lambda smp: put((self.clock(), "status", i, smp))))
-        self._entities.append(s.liveliness().declare_subscriber(
-            self.keys.any("alive"), lambda smp: put((self.clock(), "alive", i, smp)),
-            history=True))
+        self._entities += [status, alive]
 
     def _sync_tokens(self, timeout_s: float = QUERY_TIMEOUT_S) -> None:
         """Ask each session for the tokens present now (all sessions at once), so that "every
