@@ -236,6 +236,16 @@ def test_tls_flags_need_tls_endpoints_and_peers(tmp_path: Path) -> None:
     assert spec is not None and spec.peers == ("uav-0", "uav-1", "uav-2", "uav-3")
 
 
+def test_the_console_script_is_agent_ctl_main() -> None:
+    import tomllib
+
+    from agent.ctl import main
+    from tests.conftest import REPO
+
+    scripts = tomllib.loads((REPO / "pyproject.toml").read_text())["project"]["scripts"]
+    assert scripts["uav-ctl"] == "agent.ctl:main" and callable(main)
+
+
 # --- real agents ------------------------------------------------------------------------
 
 
@@ -268,6 +278,12 @@ def one_line_json(r: subprocess.CompletedProcess[str]) -> dict[str, object]:
     assert r.returncode == 0, r.stderr
     out: dict[str, object] = json.loads(r.stdout)
     return out
+
+
+def ops_lines(f: Fleet) -> int:
+    """Operator commands the agents applied or refused, by their histories."""
+    return sum(1 for a in f.agents.values() for line in a.history_lines()
+               if line.get("kind") in ("ops", "ops_refused"))
 
 
 def adopted(f: Fleet, uav: str, digest: object) -> bool:
@@ -319,11 +335,15 @@ def test_sensors_add_then_remove_return_the_epoch_that_reflects_them(fleet4: Fle
     assert added["action"] == "add_sensors"
     wait_until(lambda: all(adopted(fleet4, u, added["digest"]) for u in fleet4.live()), 10.0,
                "every agent's history: adopted the plan uav-ctl returned")
+    st = one_line_json(ctl("status", "--json", *on(fleet4)))
+    assert all(u["epoch"] >= added["epoch"] for u in st["uavs"])  # type: ignore[attr-defined]
     plan = read_plan_text(ctl("plan", *on(fleet4, 1)).stdout)
     assert plan.epoch >= added["epoch"]  # type: ignore[operator]
     assert "n1" in plan.assignment()
+    applied = ops_lines(fleet4)
     again = ctl("sensors", "add", "n1", "5000,5000", *on(fleet4))
     assert again.returncode == 2 and "already on" in again.stderr
+    assert ops_lines(fleet4) == applied  # refused before sending: no agent saw a command
     removed = one_line_json(ctl("sensors", "remove", "n1", "--json", *on(fleet4)))
     assert removed["epoch"] > added["epoch"]  # type: ignore[operator]
     assert "n1" not in read_plan_text(ctl("plan", *on(fleet4, 1)).stdout).assignment()
