@@ -135,6 +135,8 @@ class AutopilotLink:
     _confirmed: bool = field(init=False, default=False)  # the autopilot echoed it
     _sent_cmd_at: float = field(init=False, default=-math.inf)
     _refused: set[int] = field(init=False, default_factory=set)  # refused, not yet accepted
+    _accepted: dict[int, int] = field(init=False, default_factory=dict)  # command -> accepted acks
+    _finishing: bool = field(init=False, default=False)  # finish(): our own mode change follows
 
     def __post_init__(self) -> None:
         self._airborne = self.cfg.takeoff_alt_m == 0.0  # the operator's job then
@@ -205,7 +207,7 @@ class AutopilotLink:
         guided = self.modes.get("GUIDED")
         if self._active and mode == guided:
             self.guided_once, self.overridden = True, False
-        elif self.guided_once and not self.overridden:
+        elif self.guided_once and not self.overridden and not self._finishing:
             self.overridden = True
             log.warning("MAVLink: the autopilot left GUIDED for %s: not taking it back",
                         self.mode_name(mode))
@@ -254,6 +256,8 @@ class AutopilotLink:
         cmd, result = int(m.command), int(m.result)
         if result in (mav.MAV_RESULT_ACCEPTED, mav.MAV_RESULT_IN_PROGRESS):
             self._refused.discard(cmd)
+            if result == mav.MAV_RESULT_ACCEPTED:
+                self._accepted[cmd] = self._accepted.get(cmd, 0) + 1
             return True
         self.counters.denied += 1
         if cmd not in self._refused:  # a mode change is retried each second: say it once

@@ -37,12 +37,15 @@ class MavlinkConfig:
     leave_mode: str = "RTL"
     # MAVLink system id of the autopilot to fly; 0: the first autopilot heard.
     sysid: int = 0
+    # At the agent's end the RTL or hold is re-sent until the autopilot confirms it (mode in
+    # its HEARTBEAT, COMMAND_ACK, target echo), at most this long (s), before the link closes.
+    confirm_s: float = 3.0
 
     def __post_init__(self) -> None:
         if self.leave_mode not in ("RTL", "hold"):
             raise ValueError(f"Expected leave_mode 'RTL' or 'hold', got {self.leave_mode!r}")
         _check_numbers(self, {"sysid": (0, 255)}, positive=(
-            "alt_m", "accept_m", "link_timeout_s", "connect_timeout_s", "stream_hz"),
+            "alt_m", "accept_m", "link_timeout_s", "connect_timeout_s", "stream_hz", "confirm_s"),
             non_negative=("takeoff_alt_m",), skip=("leave_mode",))
         if not 0.0 <= self.battery_reserve < 1.0:
             raise ValueError(f"Expected battery_reserve in [0, 1), got {self.battery_reserve}")

@@ -6,6 +6,7 @@ import logging
 import math
 import os
 import time
+from collections.abc import Callable
 
 from agent.autopilot_link import AutopilotLink, MavlinkError, Point, Record, open_link
 from agent.config import MavlinkConfig
@@ -18,6 +19,7 @@ from pymavlink.dialects.v20 import ardupilotmega as mav
 log = logging.getLogger(__name__)
 
 HEARTBEAT_S = 1.0  # MAVLink's heartbeat rate; ArduPilot marks a silent component lost at 3 s
+CONFIRM_RESEND_S = 0.5  # at the end, re-send an unconfirmed RTL or hold this often
 RESEND_S = 1.0  # repeat a pending mode/arm/takeoff command or an unconfirmed target this often
 # A position target is sent once and confirmed by the autopilot's POSITION_TARGET_GLOBAL_INT
 # echo (ArduCopter >= 3.6 streams it in GUIDED): re-sending a target makes ArduCopter start the
@@ -86,20 +88,7 @@ class MavlinkVehicle(AutopilotLink):
 
     def poll(self) -> None:
         """Handle every queued message, our heartbeat, the link timeout, and pending commands."""
-        for _ in range(MAX_PER_POLL):
-            try:
-                msg = self.conn.recv_msg()
-            except OSError as e:  # a TCP peer gone, a serial port unplugged: the next poll retries
-                self.counters.errors += 1
-                log.debug("MAVLink receive failed: %s", e)
-                break
-            except (ValueError, mav.MAVError) as e:  # a frame the parser could not take
-                self.counters.bad += 1
-                log.debug("MAVLink parse failed: %s", e)
-                break
-            if msg is None:
-                break
-            self.handle(msg, self.clock())
+        self._read()
         now = self.clock()
         if now - self._last_hb_tx >= HEARTBEAT_S:
             self._last_hb_tx = now
@@ -126,6 +115,23 @@ class MavlinkVehicle(AutopilotLink):
                 self.request_streams()
         if not self.lost:
             self._drive(now)
+
+    def _read(self) -> None:
+        """Handle every queued message (at most MAX_PER_POLL)."""
+        for _ in range(MAX_PER_POLL):
+            try:
+                msg = self.conn.recv_msg()
+            except OSError as e:  # a TCP peer gone, a serial port unplugged: the next poll retries
+                self.counters.errors += 1
+                log.debug("MAVLink receive failed: %s", e)
+                break
+            except (ValueError, mav.MAVError) as e:  # a frame the parser could not take
+                self.counters.bad += 1
+                log.debug("MAVLink parse failed: %s", e)
+                break
+            if msg is None:
+                break
+            self.handle(msg, self.clock())
 
     # ---- commands: what goto asked for ---------------------------------------------------
 
@@ -161,11 +167,14 @@ class MavlinkVehicle(AutopilotLink):
             self._target_sends += 1
             if self._target_sends == TARGET_SENDS:
                 self.counters.unconfirmed += 1  # never echoed: old firmware, or a lossy link
-            lat, lon = self._target_ll
-            self._send(self.conn.mav.set_position_target_global_int_send,
-                       int(now * 1000) & 0xFFFFFFFF, self.target_system, self.target_component,
-                       mav.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT, POSITION_ONLY, lat, lon,
-                       self.cfg.alt_m, 0, 0, 0, 0, 0, 0, 0, 0)
+            self._send_target(self._target_ll)
+
+    def _send_target(self, target: tuple[int, int]) -> None:
+        lat, lon = target
+        self._send(self.conn.mav.set_position_target_global_int_send,
+                   int(self.clock() * 1000) & 0xFFFFFFFF, self.target_system,
+                   self.target_component, mav.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT, POSITION_ONLY,
+                   lat, lon, self.cfg.alt_m, 0, 0, 0, 0, 0, 0, 0, 0)
 
     # ---- start and end ----------------------------------------------------------------
 
@@ -186,15 +195,76 @@ class MavlinkVehicle(AutopilotLink):
                                "supported: only ArduCopter and ArduRover (GUIDED position targets)")
 
     def finish(self, left: bool) -> None:
-        """At the agent's end: RTL after a leave (if configured), else hold; then close."""
+        """At the agent's end: RTL after a leave (if configured), else hold; then close.
+
+        The command is confirmed before the link closes (an autopilot may drop what it had
+        not read when its peer goes, issue #26): RTL by the HEARTBEAT's mode or an accepted
+        COMMAND_ACK, a hold by the POSITION_TARGET_GLOBAL_INT echo; it is re-sent every
+        CONFIRM_RESEND_S within `[mavlink] confirm_s`, and recorded as done only once
+        confirmed (`rtl`, `hold`), else as `rtl_failed` / `hold_failed`.
+        """
         if self.target_system != 0 and not self.lost and self.guided_once and not self.overridden:
-            if left and self.cfg.leave_mode == "RTL" and self.set_mode("RTL"):
-                self._event("rtl")
-                log.info("MAVLink: left the fleet, RTL")
+            self._finishing = True  # our own RTL is no pilot's override
+            if left and self.cfg.leave_mode == "RTL" and "RTL" in self.modes:
+                self._finish_rtl()
             else:
-                self.goto(None)
+                self._finish_hold()
         self.close()
 
+    def _finish_rtl(self) -> None:
+        rtl = self.modes["RTL"]
+        acks = self._accepted.get(mav.MAV_CMD_DO_SET_MODE, 0)
+        waited, sends = self.confirm(lambda: self.set_mode("RTL"), lambda: (
+            "heartbeat" if self.mode == rtl else
+            "ack" if self._accepted.get(mav.MAV_CMD_DO_SET_MODE, 0) > acks else None))
+        if waited is not None:
+            log.info("MAVLink: left the fleet, RTL (confirmed after %.2f s)", waited[0])
+            self._event("rtl", confirmed=True, by=waited[1], waited_s=round(waited[0], 3),
+                        sends=sends)
+        else:
+            log.warning("MAVLink: RTL not confirmed within %.1f s (%d sends)",
+                        self.cfg.confirm_s, sends)
+            self._event("rtl_failed", confirmed=False, waited_s=self.cfg.confirm_s, sends=sends)
+
+    def _finish_hold(self) -> None:
+        self._active = True
+        self._target, self._arrived, self._target_ll = None, False, self._latlon
+        self._resend_target()
+        hold = self._target_ll
+        if hold is None:
+            return
+        waited, sends = self.confirm(lambda: self._send_target(hold), lambda: (
+            "echo" if self._confirmed else None))
+        fields = {"lat": hold[0] / 1e7, "lon": hold[1] / 1e7, "sends": sends}
+        if waited is not None:
+            log.info("MAVLink: holding (confirmed after %.2f s)", waited[0])
+            self._event("hold", confirmed=True, by=waited[1], waited_s=round(waited[0], 3),
+                        **fields)
+        else:
+            log.warning("MAVLink: hold not confirmed within %.1f s (%d sends)",
+                        self.cfg.confirm_s, sends)
+            self._event("hold_failed", confirmed=False, waited_s=self.cfg.confirm_s, **fields)
+
+    def confirm(self, send: Callable[[], object], confirmed: Callable[[], str | None]
+                ) -> tuple[tuple[float, str] | None, int]:
+        """Send, and re-send every CONFIRM_RESEND_S, until `confirmed()` names how (then
+        (seconds waited, how)) or `[mavlink] confirm_s` passed (None); and the sends made.
+        A bounded blocking wait on the wall clock, at the agent's end only."""
+        start = time.monotonic()
+        next_send, sends = start, 0
+        while True:
+            self._read()
+            now = time.monotonic()
+            how = confirmed() if sends else None
+            if how is not None:
+                return (now - start, how), sends
+            if now - start >= self.cfg.confirm_s:
+                return None, sends
+            if now >= next_send:
+                send()
+                sends += 1
+                next_send = now + CONFIRM_RESEND_S
+            time.sleep(0.01)  # a bounded wait for the autopilot's answer, not a test
 
 def connect(url: str, origin: Point, cfg: MavlinkConfig,
             on_event: Record | None = None) -> MavlinkVehicle:

@@ -7,11 +7,17 @@ toward each SET_POSITION_TARGET_GLOBAL_INT (in GUIDED, armed) at a fixed speed, 
 lands in RTL, streams HEARTBEAT, GLOBAL_POSITION_INT, SYS_STATUS, BATTERY_STATUS and (in
 GUIDED) the POSITION_TARGET_GLOBAL_INT echo, drains its battery, and writes what it did as JSON
 lines (`--log`): target, target_again (a repeated one), reached, mode, ...
+
+`--input-lag S` handles each received message S seconds after it arrived, and what is still
+unhandled when the companion's port closes (the ICMP port-unreachable of our next datagram)
+is dropped (`dropped_unread`): as ArduPilot behind a TCP link, whose reset discards the bytes
+not yet read, the loss of commands a companion sends just before it closes its link.
 """
 
 from __future__ import annotations
 
 import argparse
+import collections
 import json
 import math
 import os
@@ -93,13 +99,21 @@ class FakeCopter:
 class Autopilot:
     """The MAVLink side: one connection, the copter, a JSON-lines log."""
 
-    def __init__(self, url: str, copter: FakeCopter, sysid: int, log: IO[str] | None) -> None:
+    def __init__(self, url: str, copter: FakeCopter, sysid: int, log: IO[str] | None,
+                 input_lag_s: float = 0.0) -> None:
         self.conn = mavutil.mavlink_connection(url, source_system=sysid, source_component=1,
                                                dialect="ardupilotmega")
         self.c = copter
         self.log = log
         self.sent: dict[int, float] = {}
         self.companions: set[tuple[int, int]] = set()
+        self.input_lag_s = input_lag_s
+        self.pending: collections.deque[tuple[float, Any]] = collections.deque()  # (due, msg)
+        self.sock: Any = None
+        if url.startswith("udpout:") and input_lag_s > 0:
+            # connected: a datagram to a closed port comes back as ECONNREFUSED on recv
+            self.sock = self.conn.port
+            self.sock.connect(self.conn.destination_addr)
 
     def record(self, event: str, **fields: Any) -> None:
         if self.log is not None:
@@ -206,12 +220,34 @@ class Autopilot:
                 self.conn.mav.battery_status_send(0, 0, 0, 2000, [3700] * 4 + [65535] * 6, 1000,
                                                   -1, -1, pct)
 
+    def receive(self, now: float) -> None:
+        """Queue what arrived (due after the input lag); handle what is due."""
+        if self.sock is None:
+            while (m := self.conn.recv_msg()) is not None:
+                self.pending.append((now + self.input_lag_s, m))
+        else:
+            while True:
+                try:
+                    data = self.sock.recv(65535)
+                except BlockingIOError:
+                    break
+                except ConnectionRefusedError:  # the companion's port is closed
+                    if self.pending:
+                        self.record("dropped_unread", count=len(self.pending),
+                                    kinds=sorted({m.get_type() for _, m in self.pending}))
+                        self.pending.clear()
+                    break
+                for m in self.conn.mav.parse_buffer(data) or []:
+                    self.pending.append((now + self.input_lag_s, m))
+        while self.pending and self.pending[0][0] <= now:
+            m = self.pending.popleft()[1]
+            if m.get_type() != "BAD_DATA":
+                self.handle(m)
+
     def run(self, rate_hz: float, deadline: float, stop: list[bool]) -> None:
         last = time.monotonic()
         while not stop and time.monotonic() < deadline:
-            while (m := self.conn.recv_msg()) is not None:
-                if m.get_type() != "BAD_DATA":
-                    self.handle(m)
+            self.receive(time.monotonic())
             now = time.monotonic()
             event = self.c.fly(now - last)
             last = now
@@ -243,6 +279,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     p.add_argument("--drain", type=float, default=0.0, help="battery drain (%%/s)")
     p.add_argument("--sysid", type=int, default=1)
     p.add_argument("--rate", type=float, default=50.0, help="simulation tick (Hz)")
+    p.add_argument("--input-lag", type=float, default=0.0,
+                   help="handle each message this long after it arrived; drop the rest when "
+                        "the companion closes (s)")
     p.add_argument("--log", type=Path, help="JSON-lines log of what it did")
     p.add_argument("--timeout", type=float, default=120.0, help="exit after this long (s)")
     args = p.parse_args(argv)
@@ -259,7 +298,7 @@ def main(argv: Sequence[str] | None = None) -> int:
 
     signal.signal(signal.SIGTERM, on_signal)
     signal.signal(signal.SIGINT, on_signal)
-    ap = Autopilot(args.connect, c, args.sysid, log)
+    ap = Autopilot(args.connect, c, args.sysid, log, args.input_lag)
     ap.record("start", mode=args.mode)
     ap.run(args.rate, time.monotonic() + args.timeout, stop)
     ap.record("stop")

@@ -8,6 +8,7 @@ import math
 import os
 import socket
 import subprocess
+import threading
 import time
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
@@ -599,6 +600,43 @@ def test_a_dead_autopilot_does_not_kill_the_agent(flight: Flight) -> None:
     assert stop["mavlink"]["link_back"] == 1
 
 
+def ap_targets_since(ap: Any, t0: float) -> list[tuple[float, float]]:
+    return [(e["to_lat"], e["to_lon"]) for e in ap.events() if e["t"] >= t0
+            and e["event"] in ("target", "target_again")]
+
+
+@pytest.mark.integration
+@pytest.mark.serial
+def test_sigterm_hold_reaches_a_slow_autopilot_before_the_link_closes(flight: Flight) -> None:
+    # the autopilot handles what it receives 0.5 s late and drops what it had not handled when
+    # the companion closes: the hold must be confirmed (the target echo) before the close
+    ap = flight.autopilot("--input-lag", "0.5")
+    agent = flight.agent()
+    wait_until(lambda: bool(ap.events("reached")), 20.0, "the first sensor reached")
+    t0 = time.time()
+    assert flight.fleet.terminate("uav-0", timeout_s=12.0) == 0, agent.stderr.read_text()
+    holds = mavlink_events(agent, "hold")
+    assert holds and holds[0]["confirmed"] is True, agent.history_lines()[-5:]
+    hold = (holds[0]["lat"], holds[0]["lon"])
+    # the old finish() sent the hold and closed at once: the autopilot dropped it unread
+    assert hold in ap_targets_since(ap, t0), (hold, ap.events()[-10:])
+    assert 0.4 <= holds[0]["waited_s"] <= 3.0  # the lag, at most the configured wait
+    assert not mavlink_events(agent, "hold_failed")
+
+
+@pytest.mark.integration
+@pytest.mark.serial
+def test_low_battery_rtl_reaches_a_slow_autopilot_before_the_link_closes(flight: Flight) -> None:
+    ap = flight.autopilot("--battery", "32", "--drain", "2.5", "--input-lag", "0.5")
+    agent = flight.agent()
+    wait_until(lambda: agent.proc.poll() is not None, 25.0, "the agent to leave and exit")
+    assert agent.proc.returncode == 0, agent.stderr.read_text()
+    wait_until(lambda: any(e.get("mode") == "RTL" for e in ap.events("mode")), 5.0,
+               "the autopilot in RTL")
+    rtl = mavlink_events(agent, "rtl")
+    assert rtl and rtl[0]["confirmed"] is True and 0.4 <= rtl[0]["waited_s"] <= 3.0
+
+
 def test_bad_mavlink_flags_exit_2_with_one_line(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     geo = tmp_path / "geo.csv"
     geo.write_text(FIELD, encoding="utf-8")
@@ -728,6 +766,38 @@ def test_positions_that_stop_are_stale_and_asked_for_again(link: Link) -> None:
     assert events.count("fix_stale") == 1
 
 
+def finish_answered(link: Link, left: bool, answer: bool = True) -> list[dict[str, Any]]:
+    """v.finish(left) on a thread while the autopilot end answers its RTL (the HEARTBEAT's
+    mode) or its hold (the target echo), or stays silent; the vehicle's events."""
+    v = link.vehicle
+    events: list[dict[str, Any]] = []
+    v.on_event = lambda kind, fields: events.append(fields)
+    done = threading.Event()
+
+    def run() -> None:
+        v.finish(left)
+        done.set()
+
+    worker = threading.Thread(target=run, daemon=True)
+    worker.start()
+
+    def answered() -> bool:
+        while (m := link.ap.recv_msg()) is not None:
+            link.got.append(m)
+            if not answer:
+                continue
+            if m.get_type() == "COMMAND_LONG" and m.command == mav.MAV_CMD_DO_SET_MODE:
+                link.heartbeat(int(m.param2))
+            elif m.get_type() == "SET_POSITION_TARGET_GLOBAL_INT":
+                link.send("position_target_global_int", 0, 6, 0xFF8, m.lat_int, m.lon_int,
+                          m.alt, 0, 0, 0, 0, 0, 0, 0, 0)
+        return done.is_set()
+
+    wait_until(answered, v.cfg.confirm_s + 5.0, "finish() to return", poll_s=0.005)
+    worker.join(5.0)
+    return events
+
+
 @pytest.mark.parametrize(("left", "leave_mode", "expect"), [
     (True, "RTL", "rtl"), (True, "hold", "hold"), (False, "RTL", "hold")])
 def test_finish_returns_home_after_a_leave_and_holds_otherwise(
@@ -739,15 +809,39 @@ def test_finish_returns_home_after_a_leave_and_holds_otherwise(
     lat, lon = 37.70001, -121.79990
     link.position(lat, lon)
     link.settle(lambda: v.position[0] > 5.0, "the next fix")
-    v.finish(left)
-    link.settle(lambda: bool(link.commands(mav.MAV_CMD_DO_SET_MODE))
-                or len(link.sent("SET_POSITION_TARGET_GLOBAL_INT")) == 2, "the last command")
+    events = finish_answered(link, left)
+    done = [e for e in events if e["event"] in ("rtl", "hold", "rtl_failed", "hold_failed")]
+    assert [e["event"] for e in done] == [expect] and done[0]["confirmed"] is True
+    assert done[0]["sends"] == 1 and done[0]["waited_s"] < 1.0  # answered at once: no resend
     if expect == "rtl":
         assert link.commands(mav.MAV_CMD_DO_SET_MODE)[0].param2 == COPTER["RTL"]
+        assert done[0]["by"] == "heartbeat"
+        assert not [e for e in events if e["event"] == "overridden"]  # our own RTL
     else:
         hold = link.sent("SET_POSITION_TARGET_GLOBAL_INT")[-1]
         assert (hold.lat_int, hold.lon_int) == (round(lat * 1e7), round(lon * 1e7))
-        assert not link.commands(mav.MAV_CMD_DO_SET_MODE)
+        assert not link.commands(mav.MAV_CMD_DO_SET_MODE) and done[0]["by"] == "echo"
+
+
+@pytest.mark.parametrize(("left", "expect"), [(True, "rtl_failed"), (False, "hold_failed")])
+def test_an_unconfirmed_finish_is_resent_then_recorded_as_failed(link: Link, left: bool,
+                                                                 expect: str) -> None:
+    link.vehicle = v = replace_cfg(link.vehicle, confirm_s=1.2)
+    locked(link, COPTER["GUIDED"])
+    v.goto((20.0, 0.0))
+    link.settle(lambda: len(link.sent("SET_POSITION_TARGET_GLOBAL_INT")) == 1, "flying")
+    t0 = time.monotonic()
+    events = finish_answered(link, left, answer=False)
+    took = time.monotonic() - t0
+    names = [e["event"] for e in events]
+    assert expect in names and expect[:-len("_failed")] not in names  # never recorded as done
+    failed = events[names.index(expect)]
+    assert failed["confirmed"] is False and failed["sends"] == 3  # at 0, 0.5 and 1.0 s
+    assert 1.2 <= took < 4.0
+    link.settle(lambda: True, "what was in flight")
+    sent = (link.commands(mav.MAV_CMD_DO_SET_MODE) if left
+            else link.sent("SET_POSITION_TARGET_GLOBAL_INT")[1:])
+    assert len(sent) == 3
 
 
 def test_finish_leaves_a_vehicle_the_pilot_took_alone(link: Link) -> None:
