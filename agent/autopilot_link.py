@@ -30,6 +30,7 @@ Record = Callable[[str, dict[str, Any]], None]
 
 OUR_COMPONENT = mav.MAV_COMP_ID_ONBOARD_COMPUTER  # 191: a companion computer
 ECHO_TOLERANCE = 5  # degE7 (~0.5 m): ArduPilot echoes the target rounded through its own frame
+MAX_TEXTS = 64  # distinct STATUSTEXTs remembered for logging each once
 # heartbeats from these are not an autopilot we could fly (ground stations, companions, ...)
 NOT_AUTOPILOTS = frozenset({mav.MAV_TYPE_GCS, mav.MAV_TYPE_ONBOARD_CONTROLLER, mav.MAV_TYPE_GIMBAL,
                             mav.MAV_TYPE_ADSB, mav.MAV_TYPE_CAMERA, mav.MAV_TYPE_ANTENNA_TRACKER})
@@ -130,16 +131,30 @@ class AutopilotLink:
     _fix_stale: bool = field(init=False, default=False)
     _streams_at: float = field(init=False, default=-math.inf)  # when we last asked for them
     _last_hb_tx: float = field(init=False, default=-math.inf)
-    _sent_target_at: float = field(init=False, default=-math.inf)
+    _next_target_at: float = field(init=False, default=-math.inf)  # when the target is due
     _target_sends: int = field(init=False, default=0)  # of the current target
     _confirmed: bool = field(init=False, default=False)  # the autopilot echoed it
     _sent_cmd_at: float = field(init=False, default=-math.inf)
+    _waiting: bool = field(init=False, default=False)  # said once: waiting for the takeoff
+    # the takeoff attempts of agent.mavlink._takeoff
+    _attempt: int = field(init=False, default=0)
+    _attempt_live: bool = field(init=False, default=False)
+    _attempt_until: float = field(init=False, default=0.0)
+    _retry_at: float = field(init=False, default=-math.inf)
+    _takeoff_sent: bool = field(init=False, default=False)
+    _takeoff_acked: bool = field(init=False, default=False)
+    _gave_up: bool = field(init=False, default=False)
+    _acks_at_start: tuple[int, int, int] = field(init=False, default=(0, 0, 0))
     _refused: set[int] = field(init=False, default_factory=set)  # refused, not yet accepted
     _accepted: dict[int, int] = field(init=False, default_factory=dict)  # command -> accepted acks
+    _denied: dict[int, int] = field(init=False, default_factory=dict)  # command -> refusals
+    _landed_state: int | None = field(init=False, default=None)  # EXTENDED_SYS_STATE, if sent
+    _texts: dict[str, int] = field(init=False, default_factory=dict)  # STATUSTEXT -> times seen
+    _unsent: list[tuple[str, dict[str, Any]]] = field(init=False, default_factory=list)
     _finishing: bool = field(init=False, default=False)  # finish(): our own mode change follows
 
     def __post_init__(self) -> None:
-        self._airborne = self.cfg.takeoff_alt_m == 0.0  # the operator's job then
+        self._airborne = False  # seen flying (or climbed to takeoff_alt_m) since the start
 
     # ---- what the autopilot tells us -------------------------------------------------
 
@@ -240,7 +255,7 @@ class AutopilotLink:
         return True
 
     def _resend_target(self) -> None:
-        self._sent_target_at, self._target_sends, self._confirmed = -math.inf, 0, False
+        self._next_target_at, self._target_sends, self._confirmed = -math.inf, 0, False
 
     def _on_battery(self, m: Any, now: float) -> bool:
         if m.get_type() == "BATTERY_STATUS" and int(m.id) != 0:
@@ -260,6 +275,7 @@ class AutopilotLink:
                 self._accepted[cmd] = self._accepted.get(cmd, 0) + 1
             return True
         self.counters.denied += 1
+        self._denied[cmd] = self._denied.get(cmd, 0) + 1
         if cmd not in self._refused:  # a mode change is retried each second: say it once
             self._refused.add(cmd)
             log.warning("MAVLink: command %d refused (result %d)", cmd, result)
@@ -267,7 +283,21 @@ class AutopilotLink:
         return True
 
     def _on_text(self, m: Any, now: float) -> bool:
-        log.info("autopilot: %s", str(m.text).rstrip("\x00")[:200])
+        # ArduPilot repeats its PreArm reasons every 30 s and at each refused ARM: each text
+        # is logged once at INFO, its repeats at DEBUG (the count at close)
+        text = str(m.text).rstrip("\x00")[:200]
+        seen = self._texts.get(text, 0)
+        if seen == 0 and len(self._texts) >= MAX_TEXTS:
+            self._texts.clear()
+        self._texts[text] = seen + 1
+        log.log(logging.INFO if seen == 0 else logging.DEBUG, "autopilot: %s", text)
+        return True
+
+    def _on_extended_state(self, m: Any, now: float) -> bool:
+        state = int(m.landed_state)
+        if not 0 <= state <= 4:
+            return False
+        self._landed_state = state
         return True
 
     # ---- commands ---------------------------------------------------------------------
@@ -279,6 +309,8 @@ class AutopilotLink:
         for msg_id in (mav.MAVLINK_MSG_ID_GLOBAL_POSITION_INT, mav.MAVLINK_MSG_ID_SYS_STATUS,
                        mav.MAVLINK_MSG_ID_BATTERY_STATUS):
             self._command(mav.MAV_CMD_SET_MESSAGE_INTERVAL, msg_id, interval_us)
+        # the land detector (landed_state): 1 Hz tells flying from standing on the ground
+        self._command(mav.MAV_CMD_SET_MESSAGE_INTERVAL, mav.MAVLINK_MSG_ID_EXTENDED_SYS_STATE, 1e6)
         # the target echo only confirms a send: 2 Hz is enough
         self._command(mav.MAV_CMD_SET_MESSAGE_INTERVAL,
                       mav.MAVLINK_MSG_ID_POSITION_TARGET_GLOBAL_INT, 5e5)
@@ -311,8 +343,18 @@ class AutopilotLink:
             log.debug("MAVLink send failed: %s", e)
 
     def _event(self, name: str, **fields: Any) -> None:
-        if self.on_event is not None:
-            self.on_event("mavlink", {"event": name, **fields})
+        if self.on_event is None:  # before the history is attached (connect): kept for it
+            self._unsent.append((name, fields))
+            return
+        self.on_event("mavlink", {"event": name, **fields})
+
+    def attach(self, on_event: Record) -> None:
+        """Record events from now on with `on_event`, first those that came before it
+        (`connected` happens in `connect`, before the history exists)."""
+        self.on_event = on_event
+        unsent, self._unsent = self._unsent, []
+        for name, fields in unsent:
+            self._event(name, **fields)
 
     def close(self) -> None:
         """Close the link (pymavlink's TCP close raises once a reconnect has failed)."""
@@ -330,4 +372,5 @@ _HANDLERS: dict[str, Callable[[AutopilotLink, Any, float], bool]] = {
     "COMMAND_ACK": AutopilotLink._on_ack,
     "POSITION_TARGET_GLOBAL_INT": AutopilotLink._on_target,
     "STATUSTEXT": AutopilotLink._on_text,
+    "EXTENDED_SYS_STATE": AutopilotLink._on_extended_state,
 }

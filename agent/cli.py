@@ -164,7 +164,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 2
     runtime = _runtime(args, setup, vehicle, start)
     if mavlink is not None:
-        mavlink.on_event = runtime.record
+        mavlink.attach(runtime.record)  # with the `connected` event of the start
         runtime.record("mavlink", {
             "event": "ready", "url": args.mavlink, "sysid": mavlink.target_system,
             "type": mavlink.mav_type, "mode": mavlink.mode_name(mavlink.mode),

@@ -10,6 +10,7 @@ from collections.abc import Callable
 
 from agent.autopilot_link import AutopilotLink, MavlinkError, Point, Record, open_link
 from agent.config import MavlinkConfig
+from agent.flight_rules import airborne, backoff_s
 from planner.fileio import from_enu
 
 os.environ.setdefault("MAVLINK20", "1")  # as agent.autopilot_link (imported above) already set it
@@ -26,6 +27,15 @@ RESEND_S = 1.0  # repeat a pending mode/arm/takeoff command or an unconfirmed ta
 # leg again from rest (S-curves; ArduPilot#17795, and its autotest sends targets once), so an
 # unconfirmed one (a lost packet, or firmware that does not echo) is repeated only this often.
 TARGET_SENDS = 3
+# the operator-less takeoff (mavlink_takeoff_alt_m > 0): bounded, backed-off attempts; SITL
+# refused 30-37 ARMs a start at one a second before (issue #26)
+TAKEOFF_ATTEMPTS = 5
+TAKEOFF_BACKOFF_S, TAKEOFF_BACKOFF_CAP_S = 2.0, 30.0  # 2, 4, 8, 16 s between attempts
+ARM_WAIT_S = 3.0  # an ARM not seen in the HEARTBEAT by then failed
+ACK_WAIT_S = 3.0  # a NAV_TAKEOFF without COMMAND_ACK by then failed
+MIN_CLIMB_MPS = 0.5  # an accepted takeoff climbs at least this fast, else the attempt failed
+# an unconfirmed target after TARGET_SENDS: again after 5, 10, 20, 30, 30, ... s
+SLOW_RESEND_S, SLOW_RESEND_CAP_S = 5.0, 30.0
 MAX_PER_POLL = 1000  # messages read per poll: bounds one step even if a flood arrives
 # position only: ignore velocity, acceleration, yaw and yaw rate (POSITION_TARGET_TYPEMASK)
 POSITION_ONLY = (mav.POSITION_TARGET_TYPEMASK_VX_IGNORE | mav.POSITION_TARGET_TYPEMASK_VY_IGNORE
@@ -136,11 +146,24 @@ class MavlinkVehicle(AutopilotLink):
     # ---- commands: what goto asked for ---------------------------------------------------
 
     def _drive(self, now: float) -> None:
-        # what goto asked for, one step at a time: GUIDED, then (if configured) arm and take
-        # off, then the position target; a pending command is repeated every RESEND_S, an
-        # unconfirmed target up to TARGET_SENDS times
+        # what goto asked for, one step at a time: (with takeoff_alt_m 0) wait until the
+        # operator has it flying, GUIDED, then (if configured) arm and take off, then the
+        # position target; see _takeoff and _send_due_target for the retry schedules
         if not self._active or self.target_system == 0 or self.lost:
             return
+        if self.cfg.takeoff_alt_m == 0.0 and not self._airborne:
+            # never GUIDED on a landed copter: ArduCopter refuses its targets, and the
+            # operator's takeoff (in GUIDED, or LOITER then handed over) comes first
+            if not airborne(self.armed, self._rel_alt_m, self._landed_state):
+                if not self._waiting:
+                    self._waiting = True
+                    log.info("MAVLink: on the ground: waiting for the operator's takeoff")
+                    self._event("waiting_takeoff", armed=self.armed,
+                                alt_m=round(self._rel_alt_m, 2))
+                return
+            self._airborne = True
+            log.info("MAVLink: airborne at %.1f m", self._rel_alt_m)
+            self._event("airborne", alt_m=round(self._rel_alt_m, 2))
         guided = self.modes.get("GUIDED")
         if self.mode != guided:
             if not self.guided_once and now - self._sent_cmd_at >= RESEND_S:
@@ -149,25 +172,92 @@ class MavlinkVehicle(AutopilotLink):
             return
         self.guided_once = True  # ours from now on, until a pilot or a failsafe switches away
         if not self._airborne:
-            if self._rel_alt_m >= 0.9 * self.cfg.takeoff_alt_m and self.armed:
+            if self.armed and self._rel_alt_m >= 0.9 * self.cfg.takeoff_alt_m:
                 self._airborne = True
-                self._event("airborne", alt_m=round(self._rel_alt_m, 2))
+                log.info("MAVLink: airborne at %.1f m (takeoff attempt %d)", self._rel_alt_m,
+                         self._attempt)
+                self._event("airborne", alt_m=round(self._rel_alt_m, 2), attempt=self._attempt)
             else:
-                if now - self._sent_cmd_at >= RESEND_S:
-                    self._sent_cmd_at = now
-                    if not self.armed:
-                        self._command(mav.MAV_CMD_COMPONENT_ARM_DISARM, 1)
-                    else:
-                        self._command(mav.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, math.nan, 0, 0,
-                                      self.cfg.takeoff_alt_m)
+                self._takeoff(now)
                 return
-        if (self._target_ll is not None and not self._confirmed
-                and self._target_sends < TARGET_SENDS and now - self._sent_target_at >= RESEND_S):
-            self._sent_target_at = now
-            self._target_sends += 1
-            if self._target_sends == TARGET_SENDS:
-                self.counters.unconfirmed += 1  # never echoed: old firmware, or a lossy link
-            self._send_target(self._target_ll)
+        self._send_due_target(now)
+
+    def _takeoff(self, now: float) -> None:
+        # An attempt: ARM (if disarmed), then NAV_TAKEOFF once, then the climb; it fails on a
+        # refused ARM or takeoff, no ARM within ARM_WAIT_S, no ack of the takeoff within
+        # ACK_WAIT_S, a disarm, or no climb in time. Failed attempts are retried after
+        # backoff_s(TAKEOFF_BACKOFF_S, TAKEOFF_BACKOFF_CAP_S), at most TAKEOFF_ATTEMPTS.
+        if self._gave_up:
+            return
+        if self._attempt_live:
+            why = self._attempt_failure(now)
+            if why is None:
+                if self.armed and not self._takeoff_sent:
+                    self._takeoff_sent, self._attempt_until = True, now + ACK_WAIT_S
+                    log.info("MAVLink: armed: NAV_TAKEOFF to %.1f m", self.cfg.takeoff_alt_m)
+                    self._command(mav.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, math.nan, 0, 0,
+                                  self.cfg.takeoff_alt_m)
+                return
+            self._attempt_live = False
+            if self._attempt >= TAKEOFF_ATTEMPTS:
+                self._gave_up = True
+                log.warning("MAVLink: takeoff failed %d times (last: %s): giving up",
+                            self._attempt, why)
+                self._event("takeoff_failed", attempts=self._attempt, reason=why)
+                return
+            wait = backoff_s(self._attempt, TAKEOFF_BACKOFF_S, TAKEOFF_BACKOFF_CAP_S)
+            self._retry_at = now + wait
+            log.info("MAVLink: takeoff attempt %d failed (%s): again in %.0f s",
+                     self._attempt, why, wait)
+            self._event("takeoff_retry", attempt=self._attempt, reason=why, in_s=wait)
+            return
+        if now < self._retry_at:
+            return
+        self._attempt += 1
+        self._attempt_live, self._takeoff_sent, self._takeoff_acked = True, False, False
+        self._acks_at_start = (self._denied.get(mav.MAV_CMD_COMPONENT_ARM_DISARM, 0),
+                               self._denied.get(mav.MAV_CMD_NAV_TAKEOFF, 0),
+                               self._accepted.get(mav.MAV_CMD_NAV_TAKEOFF, 0))
+        self._attempt_until = now + ARM_WAIT_S
+        if not self.armed:
+            log.info("MAVLink: takeoff attempt %d: arming", self._attempt)
+            self._command(mav.MAV_CMD_COMPONENT_ARM_DISARM, 1)
+        else:
+            self._takeoff(now)  # armed already: the takeoff at once
+
+    def _attempt_failure(self, now: float) -> str | None:
+        arm_no, takeoff_no, takeoff_ok = self._acks_at_start
+        if self._denied.get(mav.MAV_CMD_COMPONENT_ARM_DISARM, 0) > arm_no:
+            return "arm refused"
+        if self._denied.get(mav.MAV_CMD_NAV_TAKEOFF, 0) > takeoff_no:
+            return "takeoff refused"
+        if not self._takeoff_sent:
+            return "not armed" if now >= self._attempt_until else None
+        if not self.armed:
+            return "disarmed"
+        if not self._takeoff_acked and self._accepted.get(mav.MAV_CMD_NAV_TAKEOFF, 0) > takeoff_ok:
+            self._takeoff_acked = True  # climbing: at least MIN_CLIMB_MPS, and some slack
+            self._attempt_until = now + self.cfg.takeoff_alt_m / MIN_CLIMB_MPS + ACK_WAIT_S
+            log.info("MAVLink: takeoff accepted: climbing")
+        if now >= self._attempt_until:
+            return "no climb" if self._takeoff_acked else "no takeoff ack"
+        return None
+
+    def _send_due_target(self, now: float) -> None:
+        # sent once; repeated RESEND_S apart while unconfirmed up to TARGET_SENDS, then
+        # (firmware without the echo, or a target refused while landed) backed off from
+        # SLOW_RESEND_S to SLOW_RESEND_CAP_S, so an unconfirmed target is never given up
+        if self._target_ll is None or self._confirmed or now < self._next_target_at:
+            return
+        self._target_sends += 1
+        n = self._target_sends
+        if n == TARGET_SENDS:
+            self.counters.unconfirmed += 1  # never echoed: old firmware, or a lossy link
+            log.info("MAVLink: target not echoed after %d sends: re-sending from every %.0f s",
+                     n, SLOW_RESEND_S)
+        self._next_target_at = now + (RESEND_S if n < TARGET_SENDS else backoff_s(
+            n - TARGET_SENDS + 1, SLOW_RESEND_S, SLOW_RESEND_CAP_S))
+        self._send_target(self._target_ll)
 
     def _send_target(self, target: tuple[int, int]) -> None:
         lat, lon = target

@@ -5,7 +5,9 @@ sim_harness.autopilot --connect udpout:127.0.0.1:14550 --home 37.7,-121.8`. It a
 DO_SET_MODE / SET_MODE, ARM, NAV_TAKEOFF and SET_MESSAGE_INTERVAL with COMMAND_ACK, flies
 toward each SET_POSITION_TARGET_GLOBAL_INT (in GUIDED, armed) at a fixed speed, flies home and
 lands in RTL, streams HEARTBEAT, GLOBAL_POSITION_INT, SYS_STATUS, BATTERY_STATUS and (in
-GUIDED) the POSITION_TARGET_GLOBAL_INT echo, drains its battery, and writes what it did as JSON
+GUIDED) the POSITION_TARGET_GLOBAL_INT echo and EXTENDED_SYS_STATE (its land detector), lands
+and disarms in LAND, plays `--script` acts of an operator (takeoff, mode switches, disarm, a
+lost fix) at set times, drains its battery, and writes what it did as JSON
 lines (`--log`): target, target_again (a repeated one), reached, mode, ...
 
 `--input-lag S` handles each received message S seconds after it arrived, and what is still
@@ -38,7 +40,7 @@ from pymavlink.dialects.v20 import ardupilotmega as mav
 from planner.fileio import from_enu, to_enu
 
 COPTER = mavutil.mode_mapping_byname(mav.MAV_TYPE_QUADROTOR)  # ArduCopter's mode numbers
-GUIDED, RTL = COPTER["GUIDED"], COPTER["RTL"]
+GUIDED, RTL, LAND = COPTER["GUIDED"], COPTER["RTL"], COPTER["LAND"]
 
 
 @dataclass
@@ -72,6 +74,11 @@ class FakeCopter:
             self.alt_m += max(-self.climb_mps * dt_s, min(self.climb_mps * dt_s, dz))
         if self.mode == RTL:
             self.target = (0.0, 0.0)
+        if self.mode == LAND:
+            self.target, self.target_alt_m = None, 0.0
+        if self.mode == LAND and self.alt_m <= 0.0:
+            self.armed = False
+            return "landed"
         if self.target is None:
             return None
         dx, dy = self.target[0] - self.x, self.target[1] - self.y
@@ -110,6 +117,8 @@ class Autopilot:
         self.input_lag_s = input_lag_s
         self.pending: collections.deque[tuple[float, Any]] = collections.deque()  # (due, msg)
         self.sock: Any = None
+        self.script: list[tuple[float, str, str]] = []  # (at s after start, action, argument)
+        self.fix = True  # False: GLOBAL_POSITION_INT says "no position" (lat = lon = 0)
         if url.startswith("udpout:") and input_lag_s > 0:
             # connected: a datagram to a closed port comes back as ECONNREFUSED on recv
             self.sock = self.conn.port
@@ -191,7 +200,8 @@ class Autopilot:
                mav.MAVLINK_MSG_ID_GLOBAL_POSITION_INT: c.intervals_s.get(33, 0.25),
                mav.MAVLINK_MSG_ID_SYS_STATUS: c.intervals_s.get(1, 0.5),
                mav.MAVLINK_MSG_ID_BATTERY_STATUS: c.intervals_s.get(147, 0.5),
-               mav.MAVLINK_MSG_ID_POSITION_TARGET_GLOBAL_INT: c.intervals_s.get(87, 1.0)}
+               mav.MAVLINK_MSG_ID_POSITION_TARGET_GLOBAL_INT: c.intervals_s.get(87, 1.0),
+               mav.MAVLINK_MSG_ID_EXTENDED_SYS_STATE: c.intervals_s.get(245, 1.0)}
         for msg_id, interval in due.items():
             if now - self.sent.get(msg_id, -math.inf) < interval:
                 continue
@@ -202,8 +212,12 @@ class Autopilot:
                     mav.MAV_MODE_FLAG_SAFETY_ARMED if c.armed else 0)
                 self.conn.mav.heartbeat_send(mav.MAV_TYPE_QUADROTOR, mav.MAV_AUTOPILOT_ARDUPILOTMEGA,
                                              base, c.mode, mav.MAV_STATE_ACTIVE)
+            elif msg_id == mav.MAVLINK_MSG_ID_EXTENDED_SYS_STATE:
+                flying = c.armed and c.alt_m > 0.1
+                self.conn.mav.extended_sys_state_send(
+                    0, mav.MAV_LANDED_STATE_IN_AIR if flying else mav.MAV_LANDED_STATE_ON_GROUND)
             elif msg_id == mav.MAVLINK_MSG_ID_GLOBAL_POSITION_INT:
-                lat, lon = from_enu(c.x, c.y, c.home)
+                lat, lon = from_enu(c.x, c.y, c.home) if self.fix else (0.0, 0.0)
                 alt_mm = round(c.alt_m * 1000)
                 self.conn.mav.global_position_int_send(
                     int(now * 1000) & 0xFFFFFFFF, round(lat * 1e7), round(lon * 1e7), alt_mm,
@@ -219,6 +233,24 @@ class Autopilot:
             else:
                 self.conn.mav.battery_status_send(0, 0, 0, 2000, [3700] * 4 + [65535] * 6, 1000,
                                                   -1, -1, pct)
+
+    def act(self, action: str, arg: str) -> None:
+        """A scripted act of the operator or the vehicle (--script T:ACTION[:ARG])."""
+        c = self.c
+        self.record("script", action=action, arg=arg)
+        if action == "takeoff":  # the operator: GUIDED, arm, take off to ARG m
+            self.set_mode(GUIDED)
+            c.armed, c.target_alt_m = True, float(arg)
+        elif action == "mode":
+            self.set_mode(COPTER[arg])
+        elif action == "disarm":
+            c.armed = False
+        elif action == "nofix":
+            self.fix = False
+        elif action == "fix":
+            self.fix = True
+        else:
+            raise ValueError(f"unknown script action {action!r}")
 
     def receive(self, now: float) -> None:
         """Queue what arrived (due after the input lag); handle what is due."""
@@ -245,10 +277,13 @@ class Autopilot:
                 self.handle(m)
 
     def run(self, rate_hz: float, deadline: float, stop: list[bool]) -> None:
-        last = time.monotonic()
+        last = start = time.monotonic()
+        script = sorted(self.script)
         while not stop and time.monotonic() < deadline:
             self.receive(time.monotonic())
             now = time.monotonic()
+            while script and script[0][0] <= now - start:
+                self.act(*script.pop(0)[1:])
             event = self.c.fly(now - last)
             last = now
             if event is not None:
@@ -282,6 +317,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     p.add_argument("--input-lag", type=float, default=0.0,
                    help="handle each message this long after it arrived; drop the rest when "
                         "the companion closes (s)")
+    p.add_argument("--script", action="append", default=[], metavar="T:ACTION[:ARG]",
+                   help="at T s after the start: takeoff:ALT (the operator: GUIDED, arm, climb), "
+                        "mode:NAME (a pilot's switch), disarm, nofix, fix")
     p.add_argument("--log", type=Path, help="JSON-lines log of what it did")
     p.add_argument("--timeout", type=float, default=120.0, help="exit after this long (s)")
     args = p.parse_args(argv)
@@ -299,6 +337,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     signal.signal(signal.SIGTERM, on_signal)
     signal.signal(signal.SIGINT, on_signal)
     ap = Autopilot(args.connect, c, args.sysid, log, args.input_lag)
+    for item in args.script:
+        t, action, *arg = item.split(":", 2)
+        ap.script.append((float(t), action, arg[0] if arg else ""))
     ap.record("start", mode=args.mode)
     ap.run(args.rate, time.monotonic() + args.timeout, stop)
     ap.record("stop")

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import itertools
 import json
+import logging
 import math
 import os
 import socket
@@ -174,7 +175,8 @@ def test_locks_onto_the_autopilot_not_a_ground_station(link: Link) -> None:
     assert (hb.get_srcSystem(), hb.get_srcComponent()) == (1, mav.MAV_COMP_ID_ONBOARD_COMPUTER)
     assert hb.type == mav.MAV_TYPE_ONBOARD_CONTROLLER
     wanted = {int(m.param1): m.param2 for m in link.commands(mav.MAV_CMD_SET_MESSAGE_INTERVAL)}
-    assert wanted == {33: 1e5, 1: 1e5, 147: 1e5, 87: 5e5}  # 10 Hz each, the target echo 2 Hz
+    # 10 Hz each, the target echo 2 Hz, the land detector (EXTENDED_SYS_STATE) 1 Hz
+    assert wanted == {33: 1e5, 1: 1e5, 147: 1e5, 87: 5e5, 245: 1e6}
 
 
 def test_position_and_battery_in_the_local_frame(link: Link) -> None:
@@ -323,6 +325,137 @@ def test_takeoff_only_when_configured(link: Link) -> None:
     assert not link.sent("SET_POSITION_TARGET_GLOBAL_INT")  # not while climbing
     link.position(*ORIGIN, rel_alt_m=11.5)
     link.settle(lambda: bool(link.sent("SET_POSITION_TARGET_GLOBAL_INT")), "the target, airborne")
+
+
+def run_clock(link: Link, seconds: float, answer: Callable[[Any], None] | None = None,
+              step_s: float = 0.25, tick: Callable[[], None] | None = None
+              ) -> list[tuple[float, Any]]:
+    """Step the test's clock `seconds` in `step_s` steps, polling the vehicle at each; what
+    the autopilot end received, with the clock when it did (`answer` replies to each, `tick`
+    runs before each poll)."""
+    got: list[tuple[float, Any]] = []
+    end = link.clock.t + seconds
+    while link.clock.t < end:
+        link.clock.t += step_s
+        if tick is not None:
+            tick()
+        link.vehicle.poll()
+        while (m := link.ap.recv_msg()) is not None:  # loopback: queued when sendto returned
+            link.got.append(m)
+            got.append((link.clock.t, m))
+            if answer is not None:
+                answer(m)
+    return got
+
+
+def is_command(m: Any, command: int) -> bool:
+    return bool(m.get_type() == "COMMAND_LONG" and m.command == command)
+
+
+def test_refused_arms_are_retried_backed_off_then_given_up(link: Link) -> None:
+    # SITL refused 30-37 ARMs a start, one a second (PreArm checks): now 5 attempts, 2-16 s apart
+    events: list[dict[str, Any]] = []
+    link.vehicle = v = replace_cfg(link.vehicle, takeoff_alt_m=12.0)
+    v.on_event = lambda kind, fields: events.append(fields)
+    link.heartbeat(COPTER["GUIDED"], armed=False)
+    link.position(*ORIGIN, rel_alt_m=0.0)
+    link.settle(lambda: v.target_system == 1 and v.has_fix, "lock-on")
+    v.goto((10.0, 0.0))
+
+    def refuse(m: Any) -> None:
+        if is_command(m, mav.MAV_CMD_COMPONENT_ARM_DISARM):
+            link.send("command_ack", mav.MAV_CMD_COMPONENT_ARM_DISARM, mav.MAV_RESULT_FAILED)
+        link.heartbeat(COPTER["GUIDED"], armed=False)  # keep the link alive
+
+    got = run_clock(link, 120.0, refuse)
+    arms = [t for t, m in got if is_command(m, mav.MAV_CMD_COMPONENT_ARM_DISARM)]
+    total = len(link.commands(mav.MAV_CMD_COMPONENT_ARM_DISARM))
+    assert total == 5, total  # the old code: one a second, 120
+    gaps = [round(b - a, 2) for a, b in itertools.pairwise(arms)]
+    assert gaps == sorted(gaps) and gaps[-1] >= 16.0, gaps  # backed off: 2, 4, 8, 16 s (+ a step)
+    names = [e["event"] for e in events]
+    assert names.count("denied") == 1 and names.count("takeoff_failed") == 1
+    assert names.count("takeoff_retry") == 4
+    assert not link.commands(mav.MAV_CMD_NAV_TAKEOFF) and not link.sent("SET_POSITION_TARGET_GLOBAL_INT")
+
+
+def test_takeoff_is_sent_once_and_not_repeated_while_climbing(link: Link) -> None:
+    link.vehicle = v = replace_cfg(link.vehicle, takeoff_alt_m=12.0)
+    events: list[dict[str, Any]] = []
+    v.on_event = lambda kind, fields: events.append(fields)
+    link.heartbeat(COPTER["GUIDED"], armed=True)
+    link.position(*ORIGIN, rel_alt_m=0.0)
+    link.settle(lambda: v.target_system == 1 and v.has_fix and v.armed, "lock-on, armed")
+    v.goto((10.0, 0.0))
+    alt = [0.0]
+
+    def ack(m: Any) -> None:
+        if is_command(m, mav.MAV_CMD_NAV_TAKEOFF):
+            link.send("command_ack", mav.MAV_CMD_NAV_TAKEOFF, mav.MAV_RESULT_ACCEPTED)
+
+    def climb() -> None:
+        alt[0] = min(12.0, alt[0] + 0.25) if link.commands(mav.MAV_CMD_NAV_TAKEOFF) else 0.0
+        link.heartbeat(COPTER["GUIDED"], armed=True)
+        link.position(*ORIGIN, rel_alt_m=alt[0])  # 1 m/s: 11 s to 90 % of 12 m
+
+    run_clock(link, 14.0, ack, tick=climb)
+    assert len(link.commands(mav.MAV_CMD_NAV_TAKEOFF)) == 1  # the old code: one a second
+    assert link.sent("SET_POSITION_TARGET_GLOBAL_INT")  # airborne at 10.8 m: the target
+    airborne = [e for e in events if e["event"] == "airborne"]
+    assert len(airborne) == 1 and airborne[0]["attempt"] == 1
+    assert not [e for e in events if e["event"] in ("takeoff_retry", "denied")]
+
+
+def test_a_landed_copter_is_not_taken_into_guided_without_a_takeoff_alt(link: Link) -> None:
+    # started before the operator's takeoff: no GUIDED, no target (ArduCopter refuses both
+    # landed, and the old code then never sent the target again), until it flies
+    events: list[dict[str, Any]] = []
+    v = link.vehicle
+    v.on_event = lambda kind, fields: events.append(fields)
+    locked(link, COPTER["LOITER"], armed=False)
+    v.goto((10.0, 0.0))
+
+    def on_ground() -> None:
+        link.heartbeat(COPTER["LOITER"], armed=False)
+        link.position(*ORIGIN, rel_alt_m=0.0)
+
+    run_clock(link, 10.0, tick=on_ground)
+    assert not link.commands(mav.MAV_CMD_DO_SET_MODE) and not link.sent("SET_POSITION_TARGET_GLOBAL_INT")
+    assert [e["event"] for e in events].count("waiting_takeoff") == 1
+
+    def flying() -> None:  # the operator took off in LOITER: armed, land detector in air
+        link.heartbeat(COPTER["GUIDED"] if link.commands(mav.MAV_CMD_DO_SET_MODE) else COPTER["LOITER"])
+        link.send("extended_sys_state", 0, mav.MAV_LANDED_STATE_IN_AIR)
+        link.position(*ORIGIN, rel_alt_m=8.0)
+
+    run_clock(link, 3.0, tick=flying)
+    assert link.commands(mav.MAV_CMD_DO_SET_MODE)[0].param2 == COPTER["GUIDED"]
+    assert link.sent("SET_POSITION_TARGET_GLOBAL_INT")
+    assert [e["event"] for e in events].count("airborne") == 1
+
+
+def test_an_unconfirmed_target_is_resent_backed_off_and_never_given_up(link: Link) -> None:
+    link.vehicle = v = replace_cfg(link.vehicle, link_timeout_s=1000.0)
+    locked(link, COPTER["GUIDED"])
+    v.goto((30.0, 0.0))
+    t0 = link.clock.t
+    got = run_clock(link, 80.0)
+    sends = [round(t - t0) for t, m in got if m.get_type() == "SET_POSITION_TARGET_GLOBAL_INT"]
+    # the first at goto (t0, read at the first step); then 1 s apart, then 5, 10, 20, 30 s
+    assert sends == [0, 1, 2, 7, 17, 37, 67], sends  # the old code: 3 sends, then never again
+    assert v.counters.unconfirmed == 1  # counted once per target
+
+
+def test_autopilot_texts_are_logged_once_each(link: Link, caplog: pytest.LogCaptureFixture) -> None:
+    locked(link)
+    caplog.set_level(logging.DEBUG, logger="agent.mavlink")
+    for _ in range(5):
+        link.send("statustext", mav.MAV_SEVERITY_CRITICAL, b"PreArm: Need 3D Fix")
+    link.send("statustext", mav.MAV_SEVERITY_INFO, b"EKF3 IMU0 is using GPS")
+    link.settle(lambda: link.vehicle.counters.received >= 8, "the texts")
+    info = [r.getMessage() for r in caplog.records if r.levelno == logging.INFO
+            and r.getMessage().startswith("autopilot:")]
+    assert info == ["autopilot: PreArm: Need 3D Fix", "autopilot: EKF3 IMU0 is using GPS"]
 
 
 def replace_cfg(v: MavlinkVehicle, **values: Any) -> MavlinkVehicle:
@@ -504,6 +637,8 @@ def test_the_agent_flies_its_planned_path_through_the_autopilot(flight: Flight) 
     wait_until(loop_done, 25.0, "the autopilot to reach every sensor and one more")
     ready = mavlink_events(agent, "ready")
     assert ready and ready[0]["mode"] == "GUIDED" and ready[0]["sysid"] == 1
+    connected = mavlink_events(agent, "connected")  # happens before the history is attached
+    assert len(connected) == 1 and connected[0]["sysid"] == 1
     plans: dict[str, PlanRecord] = {}
     with flight.fleet.observe() as obs:
         wait_until(lambda: obs.status("uav-0") is not None, 5.0, "a status")
@@ -635,6 +770,23 @@ def test_low_battery_rtl_reaches_a_slow_autopilot_before_the_link_closes(flight:
                "the autopilot in RTL")
     rtl = mavlink_events(agent, "rtl")
     assert rtl and rtl[0]["confirmed"] is True and 0.4 <= rtl[0]["waited_s"] <= 3.0
+
+
+@pytest.mark.integration
+@pytest.mark.serial
+def test_started_on_the_ground_the_agent_waits_for_the_operators_takeoff(flight: Flight) -> None:
+    # default takeoff alt 0, the copter landed and disarmed in LOITER; the operator takes off
+    # (GUIDED, arm, climb to 30 m) 7 s later. On SITL the old agent took GUIDED on the ground,
+    # its target was refused and never sent again: the copter hovered over home 45 s
+    ap = flight.autopilots.spawn(flight.port, "--home", "37.70015,-121.799775", "--mode",
+                                 "LOITER", "--speed", "40", "--climb", "10", "--reach", "3.0",
+                                 "--script", "7:takeoff:30")
+    agent = flight.agent()
+    wait_until(lambda: bool(ap.events("reached")), 25.0, "a sensor reached after the takeoff")
+    takeoff = ap.events("script")[0]["t"]
+    assert all(e["t"] >= takeoff for e in ap.events("mode")), ap.events("mode")  # no GUIDED landed
+    assert not ap.events("target_refused")
+    assert mavlink_events(agent, "waiting_takeoff") and mavlink_events(agent, "airborne")
 
 
 def test_bad_mavlink_flags_exit_2_with_one_line(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:

@@ -1,0 +1,84 @@
+"""The pure rules of the MAVLink vehicle (agent/flight_rules.py): retry schedules, flying,
+health. Laws with hypothesis, and a few cases by hand."""
+
+from __future__ import annotations
+
+import math
+
+from hypothesis import given
+from hypothesis import strategies as st
+
+from agent.flight_rules import (
+    AIRBORNE_ALT_M,
+    IN_AIR,
+    LANDED_UNDEFINED,
+    ON_GROUND,
+    airborne,
+    backoff_s,
+    schedule_s,
+    since,
+    unhealthy,
+)
+
+attempts = st.integers(1, 200)
+bases = st.floats(0.01, 100.0)
+
+
+def test_backoff_by_hand() -> None:
+    assert [backoff_s(n, 2.0, 30.0) for n in range(0, 7)] == [0.0, 2.0, 4.0, 8.0, 16.0, 30.0, 30.0]
+    assert schedule_s(4, 2.0, 30.0) == 30.0  # the takeoff's waits: 2 + 4 + 8 + 16
+
+
+@given(attempts, bases, st.floats(1.0, 1000.0))
+def test_backoff_grows_from_the_base_and_never_passes_the_cap(n: int, base: float, factor: float) -> None:
+    cap = base * factor
+    b = backoff_s(n, base, cap)
+    assert base <= b <= cap
+    assert backoff_s(n + 1, base, cap) >= b  # never shorter than the one before
+    assert backoff_s(n + 1, base, cap) <= 2 * b  # at most doubles
+
+
+@given(attempts, bases, st.floats(1.0, 1000.0))
+def test_a_schedule_is_bounded_by_its_attempts_times_the_cap(n: int, base: float, factor: float) -> None:
+    cap = base * factor
+    assert n * base * (1 - 1e-12) <= schedule_s(n, base, cap) <= n * cap * (1 + 1e-12)
+
+
+@given(st.floats(-100.0, 1000.0) | st.just(math.nan), st.sampled_from([None, 0, 1, 2, 3, 4]))
+def test_never_airborne_disarmed(alt: float, landed: int | None) -> None:
+    assert not airborne(False, alt, landed)
+
+
+def test_airborne_by_the_land_detector_else_by_height() -> None:
+    assert airborne(True, 0.0, IN_AIR)  # the land detector wins over a barometer at 0
+    assert not airborne(True, 50.0, ON_GROUND)  # on a hill above home
+    assert airborne(True, AIRBORNE_ALT_M, None) and airborne(True, 30.0, LANDED_UNDEFINED)
+    assert not airborne(True, 1.0, None) and not airborne(True, math.nan, None)
+
+
+conditions = st.dictionaries(st.sampled_from(["landed", "disarmed", "overridden", "no_fix"]),
+                             st.booleans())
+
+
+@given(conditions, conditions, st.floats(0.0, 1e6), st.floats(0.0, 100.0))
+def test_since_keeps_the_start_of_what_still_holds(a: dict[str, bool], b: dict[str, bool],
+                                                   t0: float, dt: float) -> None:
+    first = since({}, a, t0)
+    assert first == {k: t0 for k, v in a.items() if v}
+    second = since(first, b, t0 + dt)
+    for k, v in b.items():
+        assert (k in second) == v
+        if v:
+            assert second[k] == (t0 if a.get(k) else t0 + dt)
+
+
+@given(st.dictionaries(st.sampled_from(["landed", "disarmed", "overridden"]), st.floats(0.0, 100.0)),
+       st.floats(0.0, 200.0), st.floats(0.0, 50.0))
+def test_unhealthy_once_a_condition_held_its_limit_and_stays_so(
+        started: dict[str, float], now: float, later: float) -> None:
+    limits = {"landed": 5.0, "disarmed": 2.0, "overridden": 10.0}
+    verdict = unhealthy(started, now, limits)
+    expect = [k for k in limits if k in started and now - started[k] >= limits[k]]
+    assert verdict == (expect[0] if expect else None)
+    if verdict is not None:  # time only makes it worse while the conditions hold
+        assert unhealthy(started, now + later, limits) is not None
