@@ -145,6 +145,8 @@ class AutopilotLink:
     _takeoff_acked: bool = field(init=False, default=False)
     _gave_up: bool = field(init=False, default=False)
     _acks_at_start: tuple[int, int, int] = field(init=False, default=(0, 0, 0))
+    _bad_since: dict[str, float] = field(init=False, default_factory=dict)  # health conditions
+    _unhealthy: str | None = field(init=False, default=None)  # why it left the fleet
     _refused: set[int] = field(init=False, default_factory=set)  # refused, not yet accepted
     _accepted: dict[int, int] = field(init=False, default_factory=dict)  # command -> accepted acks
     _denied: dict[int, int] = field(init=False, default_factory=dict)  # command -> refusals

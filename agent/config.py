@@ -37,6 +37,14 @@ class MavlinkConfig:
     leave_mode: str = "RTL"
     # MAVLink system id of the autopilot to fly; 0: the first autopilot heard.
     sysid: int = 0
+    # A target counts as reached only this near its altitude too (m): a copter landed (or
+    # still climbing) under a sensor has not visited it.
+    accept_alt_m: float = 2.0
+    # Health is membership: once flown, a vehicle landed, disarmed or without a position fix
+    # for this long (s) leaves the fleet (exception 1); flown by a pilot (not GUIDED) for
+    # override_limit_s: a pilot's brief correction does not cost the fleet a UAV.
+    unhealthy_after_s: float = 5.0
+    override_limit_s: float = 30.0
     # At the agent's end the RTL or hold is re-sent until the autopilot confirms it (mode in
     # its HEARTBEAT, COMMAND_ACK, target echo), at most this long (s), before the link closes.
     confirm_s: float = 3.0
@@ -45,7 +53,8 @@ class MavlinkConfig:
         if self.leave_mode not in ("RTL", "hold"):
             raise ValueError(f"Expected leave_mode 'RTL' or 'hold', got {self.leave_mode!r}")
         _check_numbers(self, {"sysid": (0, 255)}, positive=(
-            "alt_m", "accept_m", "link_timeout_s", "connect_timeout_s", "stream_hz", "confirm_s"),
+            "alt_m", "accept_m", "link_timeout_s", "connect_timeout_s", "stream_hz", "confirm_s",
+            "accept_alt_m", "unhealthy_after_s", "override_limit_s"),
             non_negative=("takeoff_alt_m",), skip=("leave_mode",))
         if not 0.0 <= self.battery_reserve < 1.0:
             raise ValueError(f"Expected battery_reserve in [0, 1), got {self.battery_reserve}")

@@ -102,11 +102,13 @@ class PlanComputed:
 
 @dataclass(frozen=True, slots=True)
 class VehicleStepped:
-    """One vehicle step: where it is, its fuel fraction, whether it reached its target."""
+    """One vehicle step: where it is, its fuel fraction, whether it reached its target, and
+    why it can no longer serve the fleet (None: it can)."""
 
     position: Point
     fuel: float
     arrived: bool = False
+    unhealthy: str | None = None
 
 
 @dataclass(frozen=True, slots=True)

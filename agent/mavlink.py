@@ -10,7 +10,8 @@ from collections.abc import Callable
 
 from agent.autopilot_link import AutopilotLink, MavlinkError, Point, Record, open_link
 from agent.config import MavlinkConfig
-from agent.flight_rules import airborne, backoff_s
+from agent.flight_rules import airborne, backoff_s, since
+from agent.flight_rules import unhealthy as first_unhealthy
 from planner.fileio import from_enu
 
 os.environ.setdefault("MAVLINK20", "1")  # as agent.autopilot_link (imported above) already set it
@@ -82,17 +83,52 @@ class MavlinkVehicle(AutopilotLink):
         self._resend_target()  # at once, not at the next step
         self._drive(self.clock())
 
+    @property
+    def unhealthy(self) -> str | None:
+        """Why this vehicle can no longer serve the fleet, once (see `health`), else None."""
+        return self._unhealthy
+
     def step(self, dt_s: float) -> bool:
-        """Read what arrived, send what is due; True once when within the acceptance radius."""
+        """Read what arrived, send what is due; True once when within the acceptance radius
+        and near the target altitude. Judges the vehicle's health."""
         self.poll()
+        self.health(self.clock())
         if (self.lost or self._fix_stale or self._target is None or self._arrived
-                or not self.has_fix):
+                or not self.has_fix or self._unhealthy is not None):
             return False
         dx, dy = self._target[0] - self._pos[0], self._target[1] - self._pos[1]
-        if math.sqrt(dx * dx + dy * dy) <= self.cfg.accept_m:
+        if (math.sqrt(dx * dx + dy * dy) <= self.cfg.accept_m
+                and abs(self._rel_alt_m - self.cfg.alt_m) <= self.cfg.accept_alt_m):
             self._arrived = True
             return True
         return False
+
+    def health(self, now: float) -> str | None:
+        """Health is membership (issue #26): once the vehicle flew, landed, disarmed or without
+        a position fix for `[mavlink] unhealthy_after_s`, or flown by someone else (not
+        GUIDED) for `override_limit_s`, it is unhealthy for good (the agent leaves the
+        fleet); a takeoff given up is at once. Logged and recorded (`unhealthy`) once."""
+        if self._unhealthy is not None:
+            return self._unhealthy
+        flying = airborne(self.armed, self._rel_alt_m, self._landed_state)
+        flown = self._airborne
+        self._bad_since = since(self._bad_since, {
+            "disarmed": flown and not self.armed and not self.lost,
+            "landed": flown and not flying and not self.lost,
+            "no_fix": not self.lost and (self._fix_stale or not self.has_fix),
+            "overridden": self.overridden and not self.lost,
+        }, now)
+        limit = self.cfg.unhealthy_after_s
+        reason = "takeoff_failed" if self._gave_up else first_unhealthy(self._bad_since, now, {
+            "disarmed": limit, "landed": limit, "no_fix": limit,
+            "overridden": self.cfg.override_limit_s})
+        if reason is not None:
+            self._unhealthy = reason
+            held = round(now - self._bad_since.get(reason, now), 3)
+            log.warning("MAVLink: vehicle %s for %.1f s: leaving the fleet", reason, held)
+            self._event("unhealthy", reason=reason, for_s=held, armed=self.armed,
+                        alt_m=round(self._rel_alt_m, 2), mode=self.mode_name(self.mode))
+        return reason
 
     # ---- each step: read the link, send our heartbeat, notice silence, drive --------------
 
@@ -293,7 +329,10 @@ class MavlinkVehicle(AutopilotLink):
         CONFIRM_RESEND_S within `[mavlink] confirm_s`, and recorded as done only once
         confirmed (`rtl`, `hold`), else as `rtl_failed` / `hold_failed`.
         """
-        if self.target_system != 0 and not self.lost and self.guided_once and not self.overridden:
+        if self._unhealthy is not None:  # landed, disarmed, a pilot's, no fix: leave it be
+            log.info("MAVLink: vehicle %s: no RTL or hold at the end", self._unhealthy)
+        elif (self.target_system != 0 and not self.lost and self.guided_once
+              and not self.overridden):
             self._finishing = True  # our own RTL is no pilot's override
             if left and self.cfg.leave_mode == "RTL" and "RTL" in self.modes:
                 self._finish_rtl()

@@ -173,8 +173,10 @@ class Node:
                 return self._timer(name, now)
             case ev.PlanComputed():
                 return self._computed(e, now)
-            case ev.VehicleStepped(position, fuel, arrived):
+            case ev.VehicleStepped(position, fuel, arrived, unhealthy):
                 out, low = self.servicing.stepped(position, fuel, arrived)
+                if unhealthy is not None:  # health is membership (issue #26)
+                    return self._leave(now, f"vehicle {unhealthy}")
                 return out + (self._leave(now, "low fuel") if low else [])
             case ev.FieldReplied(sensor, readings):
                 return self.servicing.replied(sensor, readings)

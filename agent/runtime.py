@@ -225,7 +225,8 @@ class Runtime:
                 arrived = self.vehicle.step(now - last_step)
                 last_step = now
                 self.dispatch(ev.VehicleStepped(self.vehicle.position,
-                                                min(1.0, max(0.0, self.vehicle.fuel)), arrived))
+                                                min(1.0, max(0.0, self.vehicle.fuel)), arrived,
+                                                self.vehicle.unhealthy))
 
     def _priority(self, item: Inbound | ev.PlanComputed) -> int:
         if isinstance(item, TokenIn | ev.PlanComputed):

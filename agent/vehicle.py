@@ -20,6 +20,10 @@ class Vehicle(Protocol):
     def fuel(self) -> float:
         """Fuel left as a fraction of a full tank, in [0, 1]."""
 
+    @property
+    def unhealthy(self) -> str | None:
+        """Why the vehicle can no longer serve the fleet (landed, disarmed, ...), or None."""
+
     def goto(self, target: Point | None) -> None:
         """Fly to `target`; None: hold position."""
 
@@ -61,6 +65,10 @@ class SimVehicle:
     @property
     def target(self) -> Point | None:
         return self._target
+
+    @property
+    def unhealthy(self) -> str | None:
+        return None  # the simulation only runs out of fuel
 
     def goto(self, target: Point | None) -> None:
         self._target = target

@@ -446,6 +446,104 @@ def test_an_unconfirmed_target_is_resent_backed_off_and_never_given_up(link: Lin
     assert v.counters.unconfirmed == 1  # counted once per target
 
 
+def test_arrival_needs_the_target_altitude(link: Link) -> None:
+    locked(link, COPTER["GUIDED"])
+    v = link.vehicle
+    v.goto((10.0, 0.0))
+    lat, lon = from_enu(10.0, 0.0, ORIGIN)
+    link.position(lat, lon, rel_alt_m=0.5)  # on the ground under the target (or climbing)
+    link.settle(lambda: v.position[0] > 9.0, "the fix under the target")
+    assert not v.step(0.25)  # the old code: an arrival, a visit from the ground
+    link.position(lat, lon, rel_alt_m=31.5)  # within accept_alt_m (2 m) of 30 m
+    link.settle(lambda: v.step(0.25), "the arrival at altitude")
+
+
+def flown(link: Link, **cfg: Any) -> list[dict[str, Any]]:
+    """A vehicle flying in GUIDED at 30 m towards a target; its events from now on."""
+    events: list[dict[str, Any]] = []
+    link.vehicle = v = replace_cfg(link.vehicle, **cfg)
+    v.on_event = lambda kind, fields: events.append(fields)
+    locked(link, COPTER["GUIDED"])
+    v.goto((10.0, 0.0))
+    run_clock(link, 0.5)
+    assert v.guided_once and v._airborne and v.unhealthy is None
+    return events
+
+
+def steps(link: Link, seconds: float, tick: Callable[[], None]) -> None:
+    """Step the vehicle as the runtime does (its health is judged in step)."""
+    def both() -> None:
+        tick()
+        link.vehicle.step(0.25)
+
+    run_clock(link, seconds, tick=both)
+
+
+@pytest.mark.parametrize(("armed", "alt", "landed_state", "expect"), [
+    (False, 0.0, mav.MAV_LANDED_STATE_ON_GROUND, "disarmed"),
+    (True, 0.0, mav.MAV_LANDED_STATE_ON_GROUND, "landed"),  # armed on the ground
+    (True, 0.5, None, "landed"),  # no land detector: under 2 m above home
+])
+def test_a_vehicle_on_the_ground_after_flying_is_unhealthy_for_good(
+        link: Link, armed: bool, alt: float, landed_state: int | None, expect: str) -> None:
+    events = flown(link)
+    v = link.vehicle
+
+    def ground() -> None:
+        link.heartbeat(COPTER["GUIDED"], armed=armed)
+        if landed_state is not None:
+            link.send("extended_sys_state", 0, landed_state)
+        link.position(*ORIGIN, rel_alt_m=alt)
+
+    steps(link, 4.5, ground)
+    assert v.unhealthy is None  # under unhealthy_after_s (5 s)
+    steps(link, 1.5, ground)
+    assert v.unhealthy == expect  # the old code: in the fleet, holding its sensors, for ever
+    def flying() -> None:
+        link.heartbeat(COPTER["GUIDED"])
+        link.position(*ORIGIN)
+
+    steps(link, 2.0, flying)
+    assert v.unhealthy == expect  # flying again does not undo it: the agent has left
+    assert [e["event"] for e in events].count("unhealthy") == 1
+
+
+def test_a_pilot_flying_it_for_long_and_a_lost_fix_are_unhealthy(link: Link) -> None:
+    flown(link)
+    v = link.vehicle
+
+    def pilot() -> None:
+        link.heartbeat(COPTER["LOITER"])
+        link.position(*ORIGIN)
+
+    steps(link, 29.0, pilot)
+    assert v.overridden and v.unhealthy is None  # a pilot's correction: still in the fleet
+    steps(link, 2.0, pilot)
+    assert v.unhealthy == "overridden"
+
+
+def test_no_position_fix_is_unhealthy(link: Link) -> None:
+    flown(link)
+    v = link.vehicle
+    steps(link, 7.5, lambda: link.heartbeat(COPTER["GUIDED"]))  # heartbeats, no positions
+    assert v.unhealthy is None  # stale after 3 s, then 5 s of it
+    steps(link, 1.0, lambda: link.heartbeat(COPTER["GUIDED"]))
+    assert v.unhealthy == "no_fix"
+
+
+def test_on_the_ground_before_the_first_flight_is_not_unhealthy(link: Link) -> None:
+    v = link.vehicle
+    locked(link, COPTER["LOITER"], armed=False)
+    v.goto((10.0, 0.0))
+
+    def ground() -> None:
+        link.heartbeat(COPTER["LOITER"], armed=False)
+        link.position(*ORIGIN, rel_alt_m=0.0)
+
+    steps(link, 20.0, ground)
+    assert v.unhealthy is None  # waiting for the operator's takeoff (re-entry: not yet)
+
+
 def test_autopilot_texts_are_logged_once_each(link: Link, caplog: pytest.LogCaptureFixture) -> None:
     locked(link)
     caplog.set_level(logging.DEBUG, logger="agent.mavlink")
@@ -787,6 +885,26 @@ def test_started_on_the_ground_the_agent_waits_for_the_operators_takeoff(flight:
     assert all(e["t"] >= takeoff for e in ap.events("mode")), ap.events("mode")  # no GUIDED landed
     assert not ap.events("target_refused")
     assert mavlink_events(agent, "waiting_takeoff") and mavlink_events(agent, "airborne")
+
+
+@pytest.mark.integration
+@pytest.mark.serial
+def test_a_vehicle_that_lands_leaves_the_fleet(flight: Flight) -> None:
+    # the pilot switches to LAND 3 s in: it descends at 15 m/s, lands and disarms; 2 s later
+    # the agent leaves the fleet (exception 1) and commands nothing more
+    ap = flight.autopilot("--climb", "15", "--script", "3:mode:LAND")
+    agent = flight.agent(unhealthy_after_s=2.0)
+    wait_until(lambda: agent.proc.poll() is not None, 25.0, "the agent to leave and exit")
+    assert agent.proc.returncode == 0, agent.stderr.read_text()
+    leave = [h for h in agent.history_lines() if h["kind"] == "leave"]
+    assert leave and leave[0]["reason"] in ("vehicle landed", "vehicle disarmed"), leave
+    bad = mavlink_events(agent, "unhealthy")
+    assert len(bad) == 1 and bad[0]["for_s"] >= 2.0 and bad[0]["alt_m"] <= 0.1
+    assert ap.events("landed")
+    landed_at = ap.events("landed")[0]["t"]
+    # no RTL or hold after the leave, and no target once it was down
+    assert not [e for e in ap.events() if e["t"] >= landed_at and e["event"] in ("mode", "target")]
+    assert agent.history_lines()[-1]["left"] is True
 
 
 def test_bad_mavlink_flags_exit_2_with_one_line(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:

@@ -239,6 +239,17 @@ def test_reaching_the_fuel_reserve_leaves_the_fleet_once() -> None:
                    for e in n.handle(ev.VehicleStepped((0.0, 0.0), reserve / 2), 3.0))
 
 
+def test_an_unhealthy_vehicle_leaves_the_fleet_once_and_visits_nothing() -> None:
+    # health is membership (issue #26): a landed, disarmed or overridden vehicle leaves
+    n = flying(["s01", "s02"])
+    out = n.handle(ev.VehicleStepped(FIELD["s01"], 0.9, arrived=True, unhealthy="landed"), 1.0)
+    assert [e.reason for e in out if isinstance(e, ev.Leave)] == ["vehicle landed"]
+    assert not [e for e in out if isinstance(e, ev.QueryField)]  # no visit from the ground
+    assert ev.Goto(None) in out and n.status_view().state == "leaving"
+    assert not any(isinstance(e, ev.Leave)
+                   for e in n.handle(ev.VehicleStepped((0.0, 0.0), 0.9, unhealthy="landed"), 2.0))
+
+
 def test_a_backlog_longer_than_the_wire_cap_is_forwarded_in_batches_oldest_first() -> None:
     n = Node("uav-0", FAST, initial_state(FIELD), incarnation=1)
     backlog = tuple(Reading(i, i, 0.0) for i in range(MAX_READINGS + 5))
