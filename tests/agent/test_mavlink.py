@@ -4,10 +4,12 @@ from __future__ import annotations
 
 import itertools
 import json
+import logging
 import math
 import os
 import socket
 import subprocess
+import threading
 import time
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
@@ -173,7 +175,8 @@ def test_locks_onto_the_autopilot_not_a_ground_station(link: Link) -> None:
     assert (hb.get_srcSystem(), hb.get_srcComponent()) == (1, mav.MAV_COMP_ID_ONBOARD_COMPUTER)
     assert hb.type == mav.MAV_TYPE_ONBOARD_CONTROLLER
     wanted = {int(m.param1): m.param2 for m in link.commands(mav.MAV_CMD_SET_MESSAGE_INTERVAL)}
-    assert wanted == {33: 1e5, 1: 1e5, 147: 1e5, 87: 5e5}  # 10 Hz each, the target echo 2 Hz
+    # 10 Hz each, the target echo 2 Hz, the land detector (EXTENDED_SYS_STATE) 1 Hz
+    assert wanted == {33: 1e5, 1: 1e5, 147: 1e5, 87: 5e5, 245: 1e6}
 
 
 def test_position_and_battery_in_the_local_frame(link: Link) -> None:
@@ -322,6 +325,235 @@ def test_takeoff_only_when_configured(link: Link) -> None:
     assert not link.sent("SET_POSITION_TARGET_GLOBAL_INT")  # not while climbing
     link.position(*ORIGIN, rel_alt_m=11.5)
     link.settle(lambda: bool(link.sent("SET_POSITION_TARGET_GLOBAL_INT")), "the target, airborne")
+
+
+def run_clock(link: Link, seconds: float, answer: Callable[[Any], None] | None = None,
+              step_s: float = 0.25, tick: Callable[[], None] | None = None
+              ) -> list[tuple[float, Any]]:
+    """Step the test's clock `seconds` in `step_s` steps, polling the vehicle at each; what
+    the autopilot end received, with the clock when it did (`answer` replies to each, `tick`
+    runs before each poll)."""
+    got: list[tuple[float, Any]] = []
+    end = link.clock.t + seconds
+    while link.clock.t < end:
+        link.clock.t += step_s
+        if tick is not None:
+            tick()
+        link.vehicle.poll()
+        while (m := link.ap.recv_msg()) is not None:  # loopback: queued when sendto returned
+            link.got.append(m)
+            got.append((link.clock.t, m))
+            if answer is not None:
+                answer(m)
+    return got
+
+
+def is_command(m: Any, command: int) -> bool:
+    return bool(m.get_type() == "COMMAND_LONG" and m.command == command)
+
+
+def test_refused_arms_are_retried_backed_off_then_given_up(link: Link) -> None:
+    # SITL refused 30-37 ARMs a start, one a second (PreArm checks): now 5 attempts, 2-16 s apart
+    events: list[dict[str, Any]] = []
+    link.vehicle = v = replace_cfg(link.vehicle, takeoff_alt_m=12.0)
+    v.on_event = lambda kind, fields: events.append(fields)
+    link.heartbeat(COPTER["GUIDED"], armed=False)
+    link.position(*ORIGIN, rel_alt_m=0.0)
+    link.settle(lambda: v.target_system == 1 and v.has_fix, "lock-on")
+    v.goto((10.0, 0.0))
+
+    def refuse(m: Any) -> None:
+        if is_command(m, mav.MAV_CMD_COMPONENT_ARM_DISARM):
+            link.send("command_ack", mav.MAV_CMD_COMPONENT_ARM_DISARM, mav.MAV_RESULT_FAILED)
+        link.heartbeat(COPTER["GUIDED"], armed=False)  # keep the link alive
+
+    got = run_clock(link, 120.0, refuse)
+    arms = [t for t, m in got if is_command(m, mav.MAV_CMD_COMPONENT_ARM_DISARM)]
+    total = len(link.commands(mav.MAV_CMD_COMPONENT_ARM_DISARM))
+    assert total == 5, total  # the old code: one a second, 120
+    gaps = [round(b - a, 2) for a, b in itertools.pairwise(arms)]
+    assert gaps == sorted(gaps) and gaps[-1] >= 16.0, gaps  # backed off: 2, 4, 8, 16 s (+ a step)
+    names = [e["event"] for e in events]
+    assert names.count("denied") == 1 and names.count("takeoff_failed") == 1
+    assert names.count("takeoff_retry") == 4
+    assert not link.commands(mav.MAV_CMD_NAV_TAKEOFF) and not link.sent("SET_POSITION_TARGET_GLOBAL_INT")
+
+
+def test_takeoff_is_sent_once_and_not_repeated_while_climbing(link: Link) -> None:
+    link.vehicle = v = replace_cfg(link.vehicle, takeoff_alt_m=12.0)
+    events: list[dict[str, Any]] = []
+    v.on_event = lambda kind, fields: events.append(fields)
+    link.heartbeat(COPTER["GUIDED"], armed=True)
+    link.position(*ORIGIN, rel_alt_m=0.0)
+    link.settle(lambda: v.target_system == 1 and v.has_fix and v.armed, "lock-on, armed")
+    v.goto((10.0, 0.0))
+    alt = [0.0]
+
+    def ack(m: Any) -> None:
+        if is_command(m, mav.MAV_CMD_NAV_TAKEOFF):
+            link.send("command_ack", mav.MAV_CMD_NAV_TAKEOFF, mav.MAV_RESULT_ACCEPTED)
+
+    def climb() -> None:
+        alt[0] = min(12.0, alt[0] + 0.25) if link.commands(mav.MAV_CMD_NAV_TAKEOFF) else 0.0
+        link.heartbeat(COPTER["GUIDED"], armed=True)
+        link.position(*ORIGIN, rel_alt_m=alt[0])  # 1 m/s: 11 s to 90 % of 12 m
+
+    run_clock(link, 14.0, ack, tick=climb)
+    assert len(link.commands(mav.MAV_CMD_NAV_TAKEOFF)) == 1  # the old code: one a second
+    assert link.sent("SET_POSITION_TARGET_GLOBAL_INT")  # airborne at 10.8 m: the target
+    airborne = [e for e in events if e["event"] == "airborne"]
+    assert len(airborne) == 1 and airborne[0]["attempt"] == 1
+    assert not [e for e in events if e["event"] in ("takeoff_retry", "denied")]
+
+
+def test_a_landed_copter_is_not_taken_into_guided_without_a_takeoff_alt(link: Link) -> None:
+    # started before the operator's takeoff: no GUIDED, no target (ArduCopter refuses both
+    # landed, and the old code then never sent the target again), until it flies
+    events: list[dict[str, Any]] = []
+    v = link.vehicle
+    v.on_event = lambda kind, fields: events.append(fields)
+    locked(link, COPTER["LOITER"], armed=False)
+    v.goto((10.0, 0.0))
+
+    def on_ground() -> None:
+        link.heartbeat(COPTER["LOITER"], armed=False)
+        link.position(*ORIGIN, rel_alt_m=0.0)
+
+    run_clock(link, 10.0, tick=on_ground)
+    assert not link.commands(mav.MAV_CMD_DO_SET_MODE) and not link.sent("SET_POSITION_TARGET_GLOBAL_INT")
+    assert [e["event"] for e in events].count("waiting_takeoff") == 1
+
+    def flying() -> None:  # the operator took off in LOITER: armed, land detector in air
+        link.heartbeat(COPTER["GUIDED"] if link.commands(mav.MAV_CMD_DO_SET_MODE) else COPTER["LOITER"])
+        link.send("extended_sys_state", 0, mav.MAV_LANDED_STATE_IN_AIR)
+        link.position(*ORIGIN, rel_alt_m=8.0)
+
+    run_clock(link, 3.0, tick=flying)
+    assert link.commands(mav.MAV_CMD_DO_SET_MODE)[0].param2 == COPTER["GUIDED"]
+    assert link.sent("SET_POSITION_TARGET_GLOBAL_INT")
+    assert [e["event"] for e in events].count("airborne") == 1
+
+
+def test_an_unconfirmed_target_is_resent_backed_off_and_never_given_up(link: Link) -> None:
+    link.vehicle = v = replace_cfg(link.vehicle, link_timeout_s=1000.0)
+    locked(link, COPTER["GUIDED"])
+    v.goto((30.0, 0.0))
+    t0 = link.clock.t
+    got = run_clock(link, 80.0)
+    sends = [round(t - t0) for t, m in got if m.get_type() == "SET_POSITION_TARGET_GLOBAL_INT"]
+    # the first at goto (t0, read at the first step); then 1 s apart, then 5, 10, 20, 30 s
+    assert sends == [0, 1, 2, 7, 17, 37, 67], sends  # the old code: 3 sends, then never again
+    assert v.counters.unconfirmed == 1  # counted once per target
+
+
+def test_arrival_needs_the_target_altitude(link: Link) -> None:
+    locked(link, COPTER["GUIDED"])
+    v = link.vehicle
+    v.goto((10.0, 0.0))
+    lat, lon = from_enu(10.0, 0.0, ORIGIN)
+    link.position(lat, lon, rel_alt_m=0.5)  # on the ground under the target (or climbing)
+    link.settle(lambda: v.position[0] > 9.0, "the fix under the target")
+    assert not v.step(0.25)  # the old code: an arrival, a visit from the ground
+    link.position(lat, lon, rel_alt_m=31.5)  # within accept_alt_m (2 m) of 30 m
+    link.settle(lambda: v.step(0.25), "the arrival at altitude")
+
+
+def flown(link: Link, **cfg: Any) -> list[dict[str, Any]]:
+    """A vehicle flying in GUIDED at 30 m towards a target; its events from now on."""
+    events: list[dict[str, Any]] = []
+    link.vehicle = v = replace_cfg(link.vehicle, **cfg)
+    v.on_event = lambda kind, fields: events.append(fields)
+    locked(link, COPTER["GUIDED"])
+    v.goto((10.0, 0.0))
+    run_clock(link, 0.5)
+    assert v.guided_once and v._airborne and v.unhealthy is None
+    return events
+
+
+def steps(link: Link, seconds: float, tick: Callable[[], None]) -> None:
+    """Step the vehicle as the runtime does (its health is judged in step)."""
+    def both() -> None:
+        tick()
+        link.vehicle.step(0.25)
+
+    run_clock(link, seconds, tick=both)
+
+
+@pytest.mark.parametrize(("armed", "alt", "landed_state", "expect"), [
+    (False, 0.0, mav.MAV_LANDED_STATE_ON_GROUND, "disarmed"),
+    (True, 0.0, mav.MAV_LANDED_STATE_ON_GROUND, "landed"),  # armed on the ground
+    (True, 0.5, None, "landed"),  # no land detector: under 2 m above home
+])
+def test_a_vehicle_on_the_ground_after_flying_is_unhealthy_for_good(
+        link: Link, armed: bool, alt: float, landed_state: int | None, expect: str) -> None:
+    events = flown(link)
+    v = link.vehicle
+
+    def ground() -> None:
+        link.heartbeat(COPTER["GUIDED"], armed=armed)
+        if landed_state is not None:
+            link.send("extended_sys_state", 0, landed_state)
+        link.position(*ORIGIN, rel_alt_m=alt)
+
+    steps(link, 4.5, ground)
+    assert v.unhealthy is None  # under unhealthy_after_s (5 s)
+    steps(link, 1.5, ground)
+    assert v.unhealthy == expect  # the old code: in the fleet, holding its sensors, for ever
+    def flying() -> None:
+        link.heartbeat(COPTER["GUIDED"])
+        link.position(*ORIGIN)
+
+    steps(link, 2.0, flying)
+    assert v.unhealthy == expect  # flying again does not undo it: the agent has left
+    assert [e["event"] for e in events].count("unhealthy") == 1
+
+
+def test_a_pilot_flying_it_for_long_and_a_lost_fix_are_unhealthy(link: Link) -> None:
+    flown(link)
+    v = link.vehicle
+
+    def pilot() -> None:
+        link.heartbeat(COPTER["LOITER"])
+        link.position(*ORIGIN)
+
+    steps(link, 29.0, pilot)
+    assert v.overridden and v.unhealthy is None  # a pilot's correction: still in the fleet
+    steps(link, 2.0, pilot)
+    assert v.unhealthy == "overridden"
+
+
+def test_no_position_fix_is_unhealthy(link: Link) -> None:
+    flown(link)
+    v = link.vehicle
+    steps(link, 7.5, lambda: link.heartbeat(COPTER["GUIDED"]))  # heartbeats, no positions
+    assert v.unhealthy is None  # stale after 3 s, then 5 s of it
+    steps(link, 1.0, lambda: link.heartbeat(COPTER["GUIDED"]))
+    assert v.unhealthy == "no_fix"
+
+
+def test_on_the_ground_before_the_first_flight_is_not_unhealthy(link: Link) -> None:
+    v = link.vehicle
+    locked(link, COPTER["LOITER"], armed=False)
+    v.goto((10.0, 0.0))
+
+    def ground() -> None:
+        link.heartbeat(COPTER["LOITER"], armed=False)
+        link.position(*ORIGIN, rel_alt_m=0.0)
+
+    steps(link, 20.0, ground)
+    assert v.unhealthy is None  # waiting for the operator's takeoff (re-entry: not yet)
+
+
+def test_autopilot_texts_are_logged_once_each(link: Link, caplog: pytest.LogCaptureFixture) -> None:
+    locked(link)
+    caplog.set_level(logging.DEBUG, logger="agent.mavlink")
+    for _ in range(5):
+        link.send("statustext", mav.MAV_SEVERITY_CRITICAL, b"PreArm: Need 3D Fix")
+    link.send("statustext", mav.MAV_SEVERITY_INFO, b"EKF3 IMU0 is using GPS")
+    link.settle(lambda: link.vehicle.counters.received >= 8, "the texts")
+    info = [r.getMessage() for r in caplog.records if r.levelno == logging.INFO
+            and r.getMessage().startswith("autopilot:")]
+    assert info == ["autopilot: PreArm: Need 3D Fix", "autopilot: EKF3 IMU0 is using GPS"]
 
 
 def replace_cfg(v: MavlinkVehicle, **values: Any) -> MavlinkVehicle:
@@ -503,6 +735,8 @@ def test_the_agent_flies_its_planned_path_through_the_autopilot(flight: Flight) 
     wait_until(loop_done, 25.0, "the autopilot to reach every sensor and one more")
     ready = mavlink_events(agent, "ready")
     assert ready and ready[0]["mode"] == "GUIDED" and ready[0]["sysid"] == 1
+    connected = mavlink_events(agent, "connected")  # happens before the history is attached
+    assert len(connected) == 1 and connected[0]["sysid"] == 1
     plans: dict[str, PlanRecord] = {}
     with flight.fleet.observe() as obs:
         wait_until(lambda: obs.status("uav-0") is not None, 5.0, "a status")
@@ -597,6 +831,80 @@ def test_a_dead_autopilot_does_not_kill_the_agent(flight: Flight) -> None:
     stop = agent.history_lines()[-1]
     assert stop["kind"] == "stop" and stop["mavlink"]["link_lost"] == 1
     assert stop["mavlink"]["link_back"] == 1
+
+
+def ap_targets_since(ap: Any, t0: float) -> list[tuple[float, float]]:
+    return [(e["to_lat"], e["to_lon"]) for e in ap.events() if e["t"] >= t0
+            and e["event"] in ("target", "target_again")]
+
+
+@pytest.mark.integration
+@pytest.mark.serial
+def test_sigterm_hold_reaches_a_slow_autopilot_before_the_link_closes(flight: Flight) -> None:
+    # the autopilot handles what it receives 0.5 s late and drops what it had not handled when
+    # the companion closes: the hold must be confirmed (the target echo) before the close
+    ap = flight.autopilot("--input-lag", "0.5")
+    agent = flight.agent()
+    wait_until(lambda: bool(ap.events("reached")), 20.0, "the first sensor reached")
+    t0 = time.time()
+    assert flight.fleet.terminate("uav-0", timeout_s=12.0) == 0, agent.stderr.read_text()
+    holds = mavlink_events(agent, "hold")
+    assert holds and holds[0]["confirmed"] is True, agent.history_lines()[-5:]
+    hold = (holds[0]["lat"], holds[0]["lon"])
+    # the old finish() sent the hold and closed at once: the autopilot dropped it unread
+    assert hold in ap_targets_since(ap, t0), (hold, ap.events()[-10:])
+    assert 0.4 <= holds[0]["waited_s"] <= 3.0  # the lag, at most the configured wait
+    assert not mavlink_events(agent, "hold_failed")
+
+
+@pytest.mark.integration
+@pytest.mark.serial
+def test_low_battery_rtl_reaches_a_slow_autopilot_before_the_link_closes(flight: Flight) -> None:
+    ap = flight.autopilot("--battery", "32", "--drain", "2.5", "--input-lag", "0.5")
+    agent = flight.agent()
+    wait_until(lambda: agent.proc.poll() is not None, 25.0, "the agent to leave and exit")
+    assert agent.proc.returncode == 0, agent.stderr.read_text()
+    wait_until(lambda: any(e.get("mode") == "RTL" for e in ap.events("mode")), 5.0,
+               "the autopilot in RTL")
+    rtl = mavlink_events(agent, "rtl")
+    assert rtl and rtl[0]["confirmed"] is True and 0.4 <= rtl[0]["waited_s"] <= 3.0
+
+
+@pytest.mark.integration
+@pytest.mark.serial
+def test_started_on_the_ground_the_agent_waits_for_the_operators_takeoff(flight: Flight) -> None:
+    # default takeoff alt 0, the copter landed and disarmed in LOITER; the operator takes off
+    # (GUIDED, arm, climb to 30 m) 7 s later. On SITL the old agent took GUIDED on the ground,
+    # its target was refused and never sent again: the copter hovered over home 45 s
+    ap = flight.autopilots.spawn(flight.port, "--home", "37.70015,-121.799775", "--mode",
+                                 "LOITER", "--speed", "40", "--climb", "10", "--reach", "3.0",
+                                 "--script", "7:takeoff:30")
+    agent = flight.agent()
+    wait_until(lambda: bool(ap.events("reached")), 25.0, "a sensor reached after the takeoff")
+    takeoff = ap.events("script")[0]["t"]
+    assert all(e["t"] >= takeoff for e in ap.events("mode")), ap.events("mode")  # no GUIDED landed
+    assert not ap.events("target_refused")
+    assert mavlink_events(agent, "waiting_takeoff") and mavlink_events(agent, "airborne")
+
+
+@pytest.mark.integration
+@pytest.mark.serial
+def test_a_vehicle_that_lands_leaves_the_fleet(flight: Flight) -> None:
+    # the pilot switches to LAND 3 s in: it descends at 15 m/s, lands and disarms; 2 s later
+    # the agent leaves the fleet (exception 1) and commands nothing more
+    ap = flight.autopilot("--climb", "15", "--script", "3:mode:LAND")
+    agent = flight.agent(unhealthy_after_s=2.0)
+    wait_until(lambda: agent.proc.poll() is not None, 25.0, "the agent to leave and exit")
+    assert agent.proc.returncode == 0, agent.stderr.read_text()
+    leave = [h for h in agent.history_lines() if h["kind"] == "leave"]
+    assert leave and leave[0]["reason"] in ("vehicle landed", "vehicle disarmed"), leave
+    bad = mavlink_events(agent, "unhealthy")
+    assert len(bad) == 1 and bad[0]["for_s"] >= 2.0 and bad[0]["alt_m"] <= 0.1
+    assert ap.events("landed")
+    landed_at = ap.events("landed")[0]["t"]
+    # no RTL or hold after the leave, and no target once it was down
+    assert not [e for e in ap.events() if e["t"] >= landed_at and e["event"] in ("mode", "target")]
+    assert agent.history_lines()[-1]["left"] is True
 
 
 def test_bad_mavlink_flags_exit_2_with_one_line(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
@@ -728,6 +1036,38 @@ def test_positions_that_stop_are_stale_and_asked_for_again(link: Link) -> None:
     assert events.count("fix_stale") == 1
 
 
+def finish_answered(link: Link, left: bool, answer: bool = True) -> list[dict[str, Any]]:
+    """v.finish(left) on a thread while the autopilot end answers its RTL (the HEARTBEAT's
+    mode) or its hold (the target echo), or stays silent; the vehicle's events."""
+    v = link.vehicle
+    events: list[dict[str, Any]] = []
+    v.on_event = lambda kind, fields: events.append(fields)
+    done = threading.Event()
+
+    def run() -> None:
+        v.finish(left)
+        done.set()
+
+    worker = threading.Thread(target=run, daemon=True)
+    worker.start()
+
+    def answered() -> bool:
+        while (m := link.ap.recv_msg()) is not None:
+            link.got.append(m)
+            if not answer:
+                continue
+            if m.get_type() == "COMMAND_LONG" and m.command == mav.MAV_CMD_DO_SET_MODE:
+                link.heartbeat(int(m.param2))
+            elif m.get_type() == "SET_POSITION_TARGET_GLOBAL_INT":
+                link.send("position_target_global_int", 0, 6, 0xFF8, m.lat_int, m.lon_int,
+                          m.alt, 0, 0, 0, 0, 0, 0, 0, 0)
+        return done.is_set()
+
+    wait_until(answered, v.cfg.confirm_s + 5.0, "finish() to return", poll_s=0.005)
+    worker.join(5.0)
+    return events
+
+
 @pytest.mark.parametrize(("left", "leave_mode", "expect"), [
     (True, "RTL", "rtl"), (True, "hold", "hold"), (False, "RTL", "hold")])
 def test_finish_returns_home_after_a_leave_and_holds_otherwise(
@@ -739,15 +1079,39 @@ def test_finish_returns_home_after_a_leave_and_holds_otherwise(
     lat, lon = 37.70001, -121.79990
     link.position(lat, lon)
     link.settle(lambda: v.position[0] > 5.0, "the next fix")
-    v.finish(left)
-    link.settle(lambda: bool(link.commands(mav.MAV_CMD_DO_SET_MODE))
-                or len(link.sent("SET_POSITION_TARGET_GLOBAL_INT")) == 2, "the last command")
+    events = finish_answered(link, left)
+    done = [e for e in events if e["event"] in ("rtl", "hold", "rtl_failed", "hold_failed")]
+    assert [e["event"] for e in done] == [expect] and done[0]["confirmed"] is True
+    assert done[0]["sends"] == 1 and done[0]["waited_s"] < 1.0  # answered at once: no resend
     if expect == "rtl":
         assert link.commands(mav.MAV_CMD_DO_SET_MODE)[0].param2 == COPTER["RTL"]
+        assert done[0]["by"] == "heartbeat"
+        assert not [e for e in events if e["event"] == "overridden"]  # our own RTL
     else:
         hold = link.sent("SET_POSITION_TARGET_GLOBAL_INT")[-1]
         assert (hold.lat_int, hold.lon_int) == (round(lat * 1e7), round(lon * 1e7))
-        assert not link.commands(mav.MAV_CMD_DO_SET_MODE)
+        assert not link.commands(mav.MAV_CMD_DO_SET_MODE) and done[0]["by"] == "echo"
+
+
+@pytest.mark.parametrize(("left", "expect"), [(True, "rtl_failed"), (False, "hold_failed")])
+def test_an_unconfirmed_finish_is_resent_then_recorded_as_failed(link: Link, left: bool,
+                                                                 expect: str) -> None:
+    link.vehicle = v = replace_cfg(link.vehicle, confirm_s=1.2)
+    locked(link, COPTER["GUIDED"])
+    v.goto((20.0, 0.0))
+    link.settle(lambda: len(link.sent("SET_POSITION_TARGET_GLOBAL_INT")) == 1, "flying")
+    t0 = time.monotonic()
+    events = finish_answered(link, left, answer=False)
+    took = time.monotonic() - t0
+    names = [e["event"] for e in events]
+    assert expect in names and expect[:-len("_failed")] not in names  # never recorded as done
+    failed = events[names.index(expect)]
+    assert failed["confirmed"] is False and failed["sends"] == 3  # at 0, 0.5 and 1.0 s
+    assert 1.2 <= took < 4.0
+    link.settle(lambda: True, "what was in flight")
+    sent = (link.commands(mav.MAV_CMD_DO_SET_MODE) if left
+            else link.sent("SET_POSITION_TARGET_GLOBAL_INT")[1:])
+    assert len(sent) == 3
 
 
 def test_finish_leaves_a_vehicle_the_pilot_took_alone(link: Link) -> None:
