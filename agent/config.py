@@ -107,6 +107,12 @@ class AgentConfig:
     keep_alive: int = 4
     # ~2 Hz status: heartbeat and anti-entropy trigger at a negligible cost.
     status_interval_s: float = 0.5
+    # The whole fleet's periodic statuses per second: a UAV sends one every
+    # max(status_interval_s, live UAVs / status_fleet_hz) s (status_period_s), so each UAV
+    # receives about this many a second however large the fleet (every UAV at 2 Hz up to 16
+    # UAVs), and status_timeout_s stretches by the same factor. Failure detection does not
+    # depend on it (the liveliness lease does). 0: status_interval_s whatever the size.
+    status_fleet_hz: float = 32.0
     # A UAV whose token is still present but whose status stopped this long ago is dropped:
     # the second signal, well past any lease so it never races the liveliness DELETE, and
     # 10 heartbeats so that 30 % in-agent loss (--sim-control) drops one in ~10^5 windows.
@@ -198,7 +204,7 @@ class AgentConfig:
             "step_s", "visit_radius_m", "anti_entropy_interval_s", "candidate_ttl_s",
             "plan_rate_hz", "ops_max_age_s", "refine_quiet_s"),
             non_negative=("settle_s", "rank_delay_s", "initial_settle_s", "fuel_reserve_s",
-                          "penalty_s", "status_min_gap_s", "area_margin",
+                          "penalty_s", "status_min_gap_s", "status_fleet_hz", "area_margin",
                           "area_margin_min_m", "refine_min_gain", "refine_moved_share"))
         if self.plan_cost_bound < 1.0:
             raise ValueError(f"Expected plan_cost_bound >= 1, got {self.plan_cost_bound}")
@@ -210,6 +216,16 @@ class AgentConfig:
     @property
     def lease_s(self) -> float:
         return self.lease_ms / 1000.0
+
+    def status_period_s(self, live: int) -> float:
+        """Seconds between this UAV's periodic statuses in a fleet of `live` UAVs."""
+        if self.status_fleet_hz <= 0:
+            return self.status_interval_s
+        return max(self.status_interval_s, live / self.status_fleet_hz)
+
+    def status_timeout_for(self, live: int) -> float:
+        """status_timeout_s stretched as the status period is (the same number of beats)."""
+        return self.status_timeout_s * self.status_period_s(live) / self.status_interval_s
 
     def with_values(self, **values: Any) -> AgentConfig:
         """A copy with some fields replaced (validated again)."""

@@ -157,7 +157,10 @@ class Node:
                 return self._started(now)
             case ev.UavAlive(uav):
                 if self.members.token_appeared(uav, now):
-                    return [ev.Record("uav_alive", {"peer": uav}), ev.Log(f"{uav} alive")]
+                    # a status soon, so the newcomer counts us live without waiting out
+                    # our period (seconds in a large fleet: a heal or a join)
+                    return [ev.Record("uav_alive", {"peer": uav}), ev.Log(f"{uav} alive"),
+                            *self._status_soon(now)]
                 return []
             case ev.UavLost(uav):
                 if self.members.token_vanished(uav):
@@ -274,7 +277,7 @@ class Node:
                 return []
             self.last_status_at = now
             return [ev.PublishStatus(),
-                    ev.SetTimer(STATUS, now + self.cfg.status_interval_s)]
+                    ev.SetTimer(STATUS, now + self.cfg.status_period_s(len(self.view)))]
         if name == STATUS_SOON:
             self.last_status_at = now
             return [ev.PublishStatus()]
@@ -459,6 +462,7 @@ class Node:
         if view != self.view:
             self.view = view
             self.changed_at = now
+            self.members.status_timeout_s = self.cfg.status_timeout_for(len(view))
         out: Effects = []
         job = self.job
         if job is not None and job.refine is not None and not self._current(self._job_key, job):

@@ -373,6 +373,8 @@ class Runtime:
     def _view_digest(self, live: tuple[str, ...]) -> str:
         if live != self._view_of:  # once per change of the view, not per heartbeat
             self._view_of, self._view = live, view_digest(live)
+            # the watchdog stands in for beats at the node's period for this fleet size
+            self.heartbeat.interval_s = self.cfg.status_period_s(len(live))
         return self._view
 
     def _refreshed(self, last: Status, seq: int) -> Status:

@@ -94,6 +94,35 @@ def test_replan_timer_is_settle_plus_rank_delay() -> None:
     assert step(n, ev.TimerFired(REPLAN), 12.0) == []
 
 
+def test_the_status_period_grows_with_the_fleet_and_a_newcomer_hears_us_at_once() -> None:
+    from agent.node import STATUS
+
+    assert FAST.status_period_s(16) == FAST.status_interval_s  # 2 Hz each up to 16 UAVs
+    assert FAST.status_period_s(64) == pytest.approx(2.0)  # then 32 statuses/s fleet-wide
+    assert FAST.with_values(status_fleet_hz=0).status_period_s(64) == FAST.status_interval_s
+    n = Node("uav-00", FAST, initial_state(FIELD), incarnation=1)
+    n.handle(ev.Started(), 0.0)
+    peers = [f"uav-{i:02d}" for i in range(1, 64)]
+    for u in peers:
+        out = step(n, ev.UavAlive(u), 0.0)
+        step(n, ev.StatusReceived(u, 1, "active", None, n.state_digest()), 0.0)
+    assert len(n.view) == 64
+    # the timeout stretches with the period: 10 missed beats, not 10 x 0.5 s
+    assert n.members.status_timeout_s == pytest.approx(FAST.status_timeout_s * 4)
+    out = step(n, ev.TimerFired(STATUS), 1.0)
+    timers = [e for e in out if isinstance(e, ev.SetTimer) and e.name == STATUS]
+    assert [t.at_s for t in timers] == [pytest.approx(3.0)]
+    # a peer whose token appears gets a status within status_min_gap_s, not a period later
+    out = step(n, ev.UavAlive("uav-64"), 1.5)
+    assert any(isinstance(e, ev.PublishStatus) for e in out)
+    # at 10 s without a beat from uav-01 it is still live (timeout 20 s), at 21.1 s it is not
+    for t in (10.0, 21.1):
+        for u in peers[1:]:
+            step(n, ev.StatusReceived(u, 1, "active", n.plan_key(), n.state_digest()), t)
+        step(n, ev.TimerFired("tick"), t)
+        assert ("uav-01" in n.view) is (t < 20.0)
+
+
 def test_adopts_only_higher_plans() -> None:
     n = Node("uav-0", FAST, initial_state(FIELD), incarnation=1)
     n.handle(ev.Started(), 0.0)
