@@ -18,8 +18,10 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import re
 import signal
 import statistics
+import subprocess
 import sys
 import tempfile
 import time
@@ -31,6 +33,7 @@ REPO = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(REPO))
 
 from planner.fileio import read_sensors  # noqa: E402
+from shared_state.wire import encode  # noqa: E402
 from sim_harness.fleet import Fleet  # noqa: E402
 from sim_harness.observer import Observer  # noqa: E402
 from sim_harness.spawn import AgentProc  # noqa: E402
@@ -136,6 +139,36 @@ def trial(fleet: Fleet, obs: Observer, sensors: list[str], victim: str, sig: int
     return out
 
 
+def tcp_received() -> dict[tuple[int, str], int]:
+    """Bytes received so far on every established TCP socket, by (pid, addresses): the
+    kernel's own count (tcp_info bytes_received via `ss`), zenoh's framing and keep-alives
+    included."""
+    out = subprocess.run(["ss", "-tinpH", "state", "established"], capture_output=True,
+                         text=True, timeout=30, check=False).stdout
+    got: dict[tuple[int, str], int] = {}
+    sock: tuple[int, str] | None = None
+    for line in out.splitlines():
+        pid = re.search(r"pid=(\d+)", line)
+        if pid is not None:
+            sock = (int(pid.group(1)), " ".join(line.split()[:4]))
+            continue
+        rx = re.search(r"bytes_received:(\d+)", line)
+        if rx is not None and sock is not None:
+            got[sock] = int(rx.group(1))
+            sock = None
+    return got
+
+
+def received_per_s(before: Mapping[tuple[int, str], int], after: Mapping[tuple[int, str], int],
+                   pids: Mapping[str, int], seconds: float) -> dict[str, float]:
+    """Bytes per second each agent received over TCP between two `tcp_received` snapshots."""
+    by_pid = {pid: 0 for pid in pids.values()}
+    for (pid, key), n in after.items():
+        if pid in by_pid:
+            by_pid[pid] += n - before.get((pid, key), 0)
+    return {u: by_pid[pid] / seconds for u, pid in pids.items()}
+
+
 def obs_messages(obs: Observer) -> int:
     """Statuses the observer has seen so far (every agent's heartbeats)."""
     return len(obs.events(("status",)))
@@ -189,9 +222,10 @@ def main(argv: list[str] | None = None) -> int:
             time.sleep(2.0)
             pids = {u: a.proc.pid for u, a in fleet.agents.items()}
             c0, w0 = {u: cpu_ticks(pid) for u, pid in pids.items()}, time.monotonic()
-            m0 = obs_messages(obs)
+            m0, rx0 = obs_messages(obs), tcp_received()
             time.sleep(args.idle_s)
             c1, w1 = {u: cpu_ticks(pid) for u, pid in pids.items()}, time.monotonic()
+            rx = received_per_s(rx0, tcp_received(), pids, w1 - w0)
             cpu = [100.0 * (c1[u] - c0[u]) / TICK / (w1 - w0) for u in pids]
             rss = [rss_mb(pid) for pid in pids.values()]
             pss = [pss_mb(pid) for pid in pids.values()]
@@ -200,7 +234,11 @@ def main(argv: list[str] | None = None) -> int:
                 "cpu_pct_max": max(cpu), "rss_mb_mean": statistics.fmean(rss),
                 "rss_mb_max": max(rss), "pss_mb_mean": statistics.fmean(pss),
                 "pss_mb_max": max(pss),
-                "status_per_s_fleet": (obs_messages(obs) - m0) / (w1 - w0)}
+                "status_per_s_fleet": (obs_messages(obs) - m0) / (w1 - w0),
+                "rx_bytes_per_s_mean": statistics.fmean(rx.values()),
+                "rx_bytes_per_s_max": max(rx.values()),
+                "status_bytes_mean": statistics.fmean(
+                    len(encode(st)) for u in pids if (st := obs.status(u)) is not None)}
             kills = []
             for i in range(args.trials):
                 victim = f"uav-{(i * 5 + 3) % args.agents}"
