@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import json
 import logging
 import math
 import os
@@ -18,7 +19,10 @@ from typing import TYPE_CHECKING, Any, NoReturn
 from agent.bookkeeping import open_history
 from agent.config import PRESETS, AgentConfig, load_toml
 from agent.credentials import tls_from
+from agent.sd_notify import Notifier
 from agent.tuning import before_numpy, freeze_heap, limit_arenas, reexec_optimized
+from agent.zenoh_config import EMPTY, ZenohSettings, leaves, settings
+from agent.zenoh_config import load as load_zenoh
 from shared_state.keys import Keys
 from shared_state.plan import ID_RE
 
@@ -28,6 +32,7 @@ if TYPE_CHECKING:
     from agent.vehicle import Vehicle
     from agent.zenoh_transport import SessionSpec
 
+log = logging.getLogger("agent.cli")
 CLOSE_DEADLINE_S = 0.6  # SIGTERM -> exit within 1 s even when close() hangs (docs/zenoh-notes.md 4)
 
 
@@ -60,6 +65,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--listen", action="append", default=[], help="zenoh listen endpoint")
     p.add_argument("--connect", action="append", default=[], help="zenoh connect endpoint")
     p.add_argument("--config", type=Path, help="agent.toml ([agent] keys of AgentConfig)")
+    p.add_argument("--zenoh-config", type=Path, metavar="FILE",
+                   help="zenoh settings (JSON5) merged into the mesh session's config, over "
+                        "the TOML's [zenoh]; the fleet's own keys are refused (docs/DEPLOY.md)")
     p.add_argument("--preset", choices=sorted(PRESETS), help="config preset (default: default)")
     p.add_argument("--index", type=int, help="fleet index: fixed zenoh id ordered like it")
     p.add_argument("--lease-ms", type=int, help="zenoh lease (the same on every UAV)")
@@ -152,6 +160,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     before_numpy()
     try:
         setup = checked(args)
+        notifier = Notifier.from_env()  # systemd's Type=notify (a no-op without NOTIFY_SOCKET)
     except ImportError as e:
         return _fail(f"--vehicle mavlink needs pymavlink (pip install 'uavfleet[mavlink]'): {e}")
     except (OSError, ValueError) as e:
@@ -159,6 +168,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     logging.basicConfig(
         stream=sys.stderr, level=args.log_level.upper(),
         format=f"%(asctime)s {args.id} %(levelname)s %(name)s: %(message)s")
+    log_zenoh(setup.zenoh)
+    log_notify(notifier, setup.cfg)
     trim = limit_arenas()
     from agent.zenoh_transport import SessionError, ZenohTransport, close_within, open_session
 
@@ -194,11 +205,14 @@ def main(argv: Sequence[str] | None = None) -> int:
                                (keys.of("field", ""), keys.of("data", "")))
     freeze_heap()
     runtime.trim = trim
+    runtime.notifier = notifier if notifier.enabled else None
     if trim is not None:
         trim()
     try:
         runtime.run(transport)
     finally:
+        # at once: with a vehicle the RTL or hold below may take up to [mavlink] confirm_s
+        notifier.stopping("left the fleet" if runtime.left else "stopping")
         c = runtime.counters
         extra: dict[str, Any] = {}
         if mavlink is not None:
@@ -211,6 +225,19 @@ def main(argv: Sequence[str] | None = None) -> int:
     logging.shutdown()
     sys.stderr.flush()
     os._exit(0)
+
+
+def log_notify(notifier: Notifier, cfg: AgentConfig) -> None:
+    """One line when systemd supervises us; a warning if its watchdog is too tight to feed."""
+    if not notifier.enabled:
+        return
+    wd = notifier.watchdog_s
+    log.info("systemd notify socket %s, watchdog %s", notifier.name,
+             f"{wd:g} s" if wd is not None else "off")
+    # WATCHDOG=1 goes out with each of the loop's heartbeats; a loop step may add step_s
+    if wd is not None and wd < 2 * (cfg.status_interval_s + cfg.step_s):
+        log.warning("WatchdogSec=%g s is under two heartbeats (%.2f s): systemd may stop a "
+                    "healthy agent", wd, 2 * (cfg.status_interval_s + cfg.step_s))
 
 
 def _fail(message: str) -> int:
@@ -228,16 +255,18 @@ class Setup:
     frame: tuple[float, float] | None  # the (lat, lon) of the sensors' frame, for the plans
     session: SessionSpec
     field: SessionSpec | None
+    zenoh: ZenohSettings = EMPTY  # passed through to the mesh session (logged at start)
 
 
 def checked(args: argparse.Namespace) -> Setup:
     """The flags, the config file and the sensors file checked (ValueError or OSError)."""
-    from agent.zenoh_transport import SessionSpec, TlsSpec, fleet_salt
+    from agent.zenoh_transport import SessionSpec, TlsSpec, fleet_salt, make_config
 
     if not ID_RE.match(args.id) or not ID_RE.match(args.fleet):
         raise ValueError(f"bad --id or --fleet (must match {ID_RE.pattern})")
     cfg = config_from(args)
     tls = tls_from(args)
+    zenoh = zenoh_settings(args)
     sensors, file_origin = read_field(args.sensors)
     origin: tuple[float, float] | None = None
     if args.vehicle == "mavlink":
@@ -254,14 +283,36 @@ def checked(args: argparse.Namespace) -> Setup:
     spec = SessionSpec(listen=tuple(args.listen), connect=tuple(args.connect), index=args.index,
                        salt=fleet_salt(args.fleet), lease_ms=cfg.lease_ms,
                        keep_alive=cfg.keep_alive, multicast=args.multicast, tls=tls_spec,
-                       site=args.site)
+                       site=args.site, zenoh=zenoh.to_json())
+    make_config(spec)  # a key zenoh refuses: exit 2 now, before any link or session opens
     # the field/data link is a separate radio network (client mode): it stays plain tcp
     field = (SessionSpec(connect=(args.field_connect,), mode="client")
              if args.field_connect else None)
     history = open_history(args.history)  # a folder we cannot write: exit 2 now, not later
     if history is not None:
         history.close()
-    return Setup(cfg, sensors, origin, origin or file_origin, spec, field)
+    return Setup(cfg, sensors, origin, origin or file_origin, spec, field, zenoh)
+
+
+def zenoh_settings(args: argparse.Namespace) -> ZenohSettings:
+    """The TOML's `[zenoh]` table, then the --zenoh-config file over it (checked, ValueError)."""
+    found = EMPTY
+    if args.config is not None:
+        _, doc = load_toml(args.config)
+        if "zenoh" in doc:
+            found = settings(doc["zenoh"], f"the [zenoh] table of {args.config}")
+    if args.zenoh_config is not None:
+        found = found.merged(load_zenoh(args.zenoh_config))
+    return found
+
+
+def log_zenoh(zs: ZenohSettings) -> None:
+    """One line naming the zenoh settings passed through, and which of the agent's own they replace."""
+    if not zs.doc:
+        return
+    given = ", ".join(f"{p}={json.dumps(v)}" for p, v in leaves(zs.doc))
+    tuned = f" (replacing the agent's own {', '.join(zs.tuned)})" if zs.tuned else ""
+    log.info("zenoh settings passed through: %s%s", given, tuned)
 
 
 def _vehicle(args: argparse.Namespace, setup: Setup

@@ -15,6 +15,7 @@ import signal
 import sys
 import threading
 from collections.abc import Sequence
+from pathlib import Path
 from types import FrameType
 from typing import TYPE_CHECKING, NoReturn
 
@@ -43,12 +44,15 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--lease-ms", type=int, default=1000,
                    help="link lease in ms (default 1000, the agents' lease)")
     p.add_argument("--keep-alive", type=int, default=4, help="keep-alives per lease (default 4)")
+    p.add_argument("--zenoh-config", type=Path, metavar="FILE",
+                   help="zenoh settings (JSON5) merged into the router's config; the fleet's "
+                        "own keys (mode, endpoints, scouting, lease, TLS, ACL) are refused")
     return p
 
 
 def spec_from(args: argparse.Namespace) -> SessionSpec:
     """The SessionSpec of the router (ValueError on a bad flag)."""
-    from agent.zenoh_transport import SessionSpec
+    from agent.zenoh_transport import SessionSpec, make_config
 
     if not ID_RE.match(args.id):
         raise ValueError(f"bad --id (must match {ID_RE.pattern})")
@@ -56,8 +60,13 @@ def spec_from(args: argparse.Namespace) -> SessionSpec:
         raise ValueError(f"--lease-ms must be in [100, 600000], got {args.lease_ms}")
     if not 1 <= args.keep_alive <= 100:
         raise ValueError(f"--keep-alive must be in [1, 100], got {args.keep_alive}")
-    return SessionSpec(listen=tuple(args.listen), connect=tuple(args.connect), mode="router",
-                       lease_ms=args.lease_ms, keep_alive=args.keep_alive)
+    from agent.zenoh_config import load
+
+    zenoh = load(args.zenoh_config).to_json() if args.zenoh_config is not None else ""
+    spec = SessionSpec(listen=tuple(args.listen), connect=tuple(args.connect), mode="router",
+                       lease_ms=args.lease_ms, keep_alive=args.keep_alive, zenoh=zenoh)
+    make_config(spec)  # a key zenoh refuses: one line and exit 2, nothing opened
+    return spec
 
 
 def main(argv: Sequence[str] | None = None) -> int:

@@ -10,6 +10,7 @@ import hashlib
 import json
 import logging
 import os
+import re
 import threading
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
@@ -135,6 +136,9 @@ class SessionSpec:
     # and reaches the others only through its router (`connect`), never by dialling another
     # site's router or peers that gossip names to it
     site: bool = False
+    # zenoh settings passed through (agent.zenoh_config.ZenohSettings.to_json(): checked,
+    # canonical JSON), applied last, key by key (docs/DEPLOY.md, "zenoh settings")
+    zenoh: str = ""
 
     def __post_init__(self) -> None:
         if self.mode not in ("peer", "client", "router"):
@@ -212,7 +216,69 @@ def make_config(spec: SessionSpec, zid: str | None = None) -> Any:
             "connect_private_key": t.key, "connect_certificate": t.cert,
             "enable_mtls": True, "verify_name_on_connect": True}))
         c.insert_json5("access_control", json.dumps(acl_config(t.fleet, t.peers)))
+    if spec.zenoh:
+        apply_settings(c, json.loads(spec.zenoh))
     return c
+
+
+def apply_settings(c: Any, doc: dict[str, Any]) -> None:
+    """Insert zenoh settings into the Config `c` key by key (ValueError: a bad key or value).
+
+    Every leaf goes in with `insert_json5`, so the builder's other keys stay. Where zenoh takes
+    only a whole object (free-form `metadata`, mode-dependent values, `connect/retry`), the
+    object is inserted whole, merged over the value the config holds.
+    """
+    try:
+        _apply(c, doc, "")
+    except _UnknownKey as e:
+        raise ValueError(f"unknown zenoh key {e.path}") from None
+
+
+class _UnknownKey(Exception):
+    """zenoh knows no key at this path (the parent may take the object whole)."""
+
+    def __init__(self, path: str) -> None:
+        super().__init__(path)
+        self.path = path
+
+
+def _apply(c: Any, doc: dict[str, Any], path: str) -> None:
+    for k in sorted(doc):
+        sub, v = f"{path}/{k}" if path else k, doc[k]
+        if isinstance(v, dict) and v:
+            try:
+                _apply(c, v, sub)
+            except _UnknownKey:
+                try:
+                    current = json.loads(c.get_json(sub))
+                except zenoh.ZError:
+                    raise _UnknownKey(sub) from None
+                _insert(c, sub, _merged(current, v), shown=None)
+        else:
+            _insert(c, sub, v, shown=json.dumps(v))
+
+
+def _insert(c: Any, path: str, value: Any, shown: str | None) -> None:
+    try:
+        c.insert_json5(path, json.dumps(value))
+    except zenoh.ZError as e:
+        if "unknown key" in str(e):
+            raise _UnknownKey(path) from None
+        what = f"{path} = {shown}" if shown is not None else path
+        raise ValueError(f"bad zenoh setting {what}: {_reason(e)}") from None
+
+
+def _merged(current: Any, v: Any) -> Any:
+    if isinstance(current, dict) and isinstance(v, dict):
+        return {**current, **{k: _merged(current.get(k), x) for k, x in v.items()}}
+    return v
+
+
+def _reason(e: Exception) -> str:
+    # zenoh's message wraps the parser's in Rust debug syntax and ends with a source location
+    text = str(e).splitlines()[0] if str(e) else type(e).__name__
+    m = re.search(r'msg: "((?:[^"\\]|\\.)*)"', text)
+    return m.group(1) if m else re.sub(r" at /\S+:\d+\.?$", "", text)
 
 
 def payload_bytes(z: Any) -> bytes:
