@@ -20,15 +20,18 @@ class Heartbeat:
     `1.5 x interval_s` (a long plan, a flood of messages, a handler that failed) the watchdog
     thread repeats the last status with a fresh seq, time, position and fuel, so peers never
     mistake a busy UAV for a dead one (they drop a UAV whose statuses stop). One lock orders
-    both senders, so seq numbers go out strictly increasing.
+    both senders, so seq numbers go out strictly increasing. `on_beat` runs after each of the
+    loop's own beats, never the watchdog's: it is the proof that the loop is healthy (the
+    systemd watchdog is fed from it, agent/sd_notify.py).
     """
 
     def __init__(self, send: Callable[[Status], None], interval_s: float,
-                 fresh: Callable[[Status, int], Status], clock: Callable[[], float] = time.monotonic
-                 ) -> None:
+                 fresh: Callable[[Status, int], Status], clock: Callable[[], float] = time.monotonic,
+                 on_beat: Callable[[], object] | None = None) -> None:
         if not interval_s > 0:
             raise ValueError(f"Expected interval_s > 0, got {interval_s}")
         self._send, self._fresh, self._clock = send, fresh, clock
+        self.on_beat = on_beat
         self.interval_s = interval_s
         self._lock = threading.Lock()
         self._last: Status | None = None
@@ -45,6 +48,8 @@ class Heartbeat:
             status = build(self._seq)
             self._send(status)
             self._last, self._last_at = status, self._clock()
+        if self.on_beat is not None:
+            self.on_beat()
 
     def start(self) -> None:
         """Start the watchdog thread (a daemon: it never holds the process up)."""

@@ -22,6 +22,7 @@ from agent.heartbeat import Heartbeat, refreshed
 from agent.inbound import Decoder
 from agent.node import Node
 from agent.planning import Planner
+from agent.sd_notify import Notifier
 from agent.transport import (
     FaultFilter,
     FilteredTransport,
@@ -105,7 +106,7 @@ class Runtime:
         self.stop = threading.Event()
         self.left = False
         self.heartbeat = Heartbeat(lambda st: self._put("status", st), cfg.status_interval_s,
-                                   self._refreshed)
+                                   self._refreshed, on_beat=self._beaten)
         self.filter: FilteredTransport | None = None
         self._filtered: Callable[[Inbound], None] | None = None
         self.transport: Transport | None = None
@@ -114,6 +115,9 @@ class Runtime:
         # returns freed heap to the OS (set by the CLI to glibc's malloc_trim): run once a
         # while after a plan is adopted, when the planner's temporaries are garbage
         self.trim: Callable[[], object] | None = None
+        # systemd's notify socket (set by the CLI when $NOTIFY_SOCKET names one): READY=1
+        # once joined, WATCHDOG=1 from the loop's own heartbeats, STOPPING=1 from the CLI
+        self.notifier: Notifier | None = None
 
     # ---- wiring ------------------------------------------------------------------------
 
@@ -167,6 +171,8 @@ class Runtime:
         """Run until stopped (signal, leave) on the thread that owns `transport`."""
         self.attach(transport)
         self.worker.start()
+        if self.notifier is not None:  # the session is open, the token declared: we serve
+            self.notifier.ready(f"{self.me} joined fleet {self.keys.fleet}")
         self.dispatch(ev.Started())
         self.heartbeat.start()
         try:
@@ -238,6 +244,13 @@ class Runtime:
                 self.dispatch(ev.VehicleStepped(self.vehicle.position,
                                                 min(1.0, max(0.0, self.vehicle.fuel)), arrived,
                                                 self.vehicle.unhealthy))
+
+    def _beaten(self) -> None:
+        # the loop sent its own status (its 2 Hz timer fired and it ran the effect): alive.
+        # A loop stuck in a handler stops this while the heartbeat watchdog keeps the fleet's
+        # statuses going, and systemd restarts the agent after WatchdogSec
+        if self.notifier is not None:
+            self.notifier.watchdog()
 
     def _priority(self, item: Inbound | ev.PlanComputed) -> int:
         if isinstance(item, TokenIn | ev.PlanComputed):
