@@ -34,7 +34,7 @@ def abstract_name() -> Iterator[str]:
 
 def _messages(sock: socket.socket) -> list[dict[str, str]]:
     """Every datagram waiting on `sock`, each as its KEY=VALUE fields."""
-    out = []
+    out: list[dict[str, str]] = []
     while True:
         try:
             data = sock.recv(4096)
