@@ -21,7 +21,7 @@ from agent.router import spec_from as router_spec
 from agent.zenoh_config import PROTECTED, parse_json5, settings
 from agent.zenoh_transport import SessionSpec, make_config, open_session
 from sim_harness.spawn import AgentSpec, Children, free_port, spawn_agent, wait_tcp, write_config
-from tests.conftest import FIELD124, wait_until
+from tests.conftest import FIELD124, REPO, wait_until
 
 # the style of zenoh's DEFAULT_CONFIG.json5: comments, bare keys, single quotes, trailing commas
 ZENOH_STYLE = """{
@@ -214,3 +214,29 @@ def test_a_real_agent_runs_with_its_file_and_toml_zenoh_settings(tmp_path: Path)
         assert agent.child.stop(10.0) == 0
     finally:
         children.close()
+
+
+def _blocks(text: str, lang: str) -> list[str]:
+    parts = text.split("```" + lang + "\n")[1:]
+    return [p.split("```", 1)[0] for p in parts]
+
+
+def test_the_deploy_guides_examples_are_what_the_agent_takes(tmp_path: Path) -> None:
+    import shlex
+    import tomllib
+
+    from agent.cli import build_parser
+
+    guide = (REPO / "docs" / "DEPLOY.md").read_text()
+    toml = next(b for b in _blocks(guide, "toml") if "[zenoh" in b)
+    zs = settings(tomllib.loads(toml)["zenoh"], "DEPLOY.md")
+    assert zs.tuned == ("transport/link/tx/batch_size",)
+    make_config(SessionSpec(zenoh=zs.to_json()))
+    json5 = next(b for b in _blocks(guide, "json5"))
+    make_config(SessionSpec(zenoh=settings(parse_json5(json5, "DEPLOY.md"), "DEPLOY.md").to_json()))
+    env = next(ln for ln in guide.splitlines() if ln.startswith("UAV_ARGS="))
+    args = build_parser().parse_args(["--config", "agent.toml", *shlex.split(env[9:])])
+    assert (args.id, args.index, args.vehicle, args.mavlink) == (
+        "uav-3", 3, "mavlink", "udpin:127.0.0.1:14600")
+    unit = (REPO / "deploy" / "uav-agent.service").read_text()
+    assert "$UAV_ARGS" in unit and "EnvironmentFile=/etc/uavfleet/agent.env" in unit
