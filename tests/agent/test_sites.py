@@ -99,3 +99,44 @@ def test_sites_agree_survive_a_cut_backhaul_and_heal(sites: Sites) -> None:
     print(f"sites: first plan {first:.2f} s, cut -> each side {split:.2f} s, "
           f"heal -> one plan {healed:.2f} s, kill -9 -> {killed:.2f} s, "
           f"router killed -> each side {alone:.2f} s")
+
+
+def test_site_peers_given_only_their_router_keep_their_mesh_when_it_dies() -> None:
+    """No root needed: one router and two `--site` peers on loopback, each peer given only the
+    router's endpoint. They learn each other through the router's gossip and link directly,
+    so once the router is closed a put and a token still go from one to the other."""
+    from agent.zenoh_transport import open_session
+    from sim_harness.spawn import free_port
+    from tests.conftest import wait_until
+
+    router_ep = f"tcp/127.0.0.1:{free_port()}"
+    router = open_session(SessionSpec(listen=(router_ep,), mode="router"))
+    a = open_session(SessionSpec(listen=(f"tcp/127.0.0.1:{free_port()}",), connect=(router_ep,),
+                                 site=True, index=1))
+    b = open_session(SessionSpec(listen=(f"tcp/127.0.0.1:{free_port()}",), connect=(router_ep,),
+                                 site=True, index=2))
+    got: list[bytes] = []
+    sub = a.declare_subscriber("site/b", lambda s: got.append(bytes(s.payload.to_bytes())))
+    token = b.liveliness().declare_token("site/alive/b")
+    try:
+        wait_until(lambda: str(b.zid()) in {str(z) for z in a.info.peers_zid()}, 20.0,
+                   "a direct link between the two site peers (learnt by gossip)")
+        router.close()
+
+        def heard() -> bool:
+            b.put("site/b", b"after")
+            return b"after" in got
+
+        wait_until(heard, 10.0, "a put from b reaching a with the router gone")
+
+        def token_seen() -> bool:  # a first query after a change can miss replies: ask again
+            return [str(r.ok.key_expr) for r in a.liveliness().get("site/alive/*", timeout=1.0)
+                    if r.ok is not None] == ["site/alive/b"]
+
+        wait_until(token_seen, 10.0, "b's token at a with the router gone")
+    finally:
+        token.undeclare()
+        sub.undeclare()
+        for s in (b, a, router):
+            if not s.is_closed():
+                s.close()
