@@ -19,6 +19,7 @@ from pathlib import Path
 from types import FrameType
 from typing import TYPE_CHECKING, NoReturn
 
+from agent.sd_notify import Notifier
 from shared_state.plan import ID_RE
 
 if TYPE_CHECKING:
@@ -86,14 +87,21 @@ def main(argv: Sequence[str] | None = None) -> int:
     signal.signal(signal.SIGTERM, on_signal)
     signal.signal(signal.SIGINT, on_signal)
     try:
+        notifier = Notifier.from_env()  # systemd's Type=notify (nothing without NOTIFY_SOCKET)
+    except ValueError as e:
+        sys.stderr.write(f"uav-router: error: {e}\n")
+        return 2
+    try:
         session = open_session(spec)
     except SessionError as e:
         sys.stderr.write(f"uav-router: error: cannot open the router session: {e}\n")
         return 2
     # one line for the operator (and for launchers that wait for it)
     print(f"uav-router {args.id} listening on {' '.join(spec.listen)}", flush=True)
+    notifier.ready(f"{args.id} routing on {' '.join(spec.listen)}")
     while not stop.wait(0.5):
-        pass
+        notifier.watchdog()  # zenoh routes on its own threads; this says the process lives
+    notifier.stopping("stopping")
     close_within([session], CLOSE_DEADLINE_S)
     return 0
 

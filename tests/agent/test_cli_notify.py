@@ -16,7 +16,15 @@ from agent.config import FAST
 from agent.heartbeat import Heartbeat
 from agent.sd_notify import Notifier, address
 from shared_state.messages import EMPTY_VIEW, Status
-from sim_harness.spawn import AgentSpec, Children, free_port, spawn_agent, wait_tcp, write_config
+from sim_harness.spawn import (
+    AgentSpec,
+    Children,
+    free_port,
+    python_module,
+    spawn_agent,
+    wait_tcp,
+    write_config,
+)
 from tests.conftest import FIELD124, REPO, wait_until
 
 
@@ -140,6 +148,44 @@ def test_a_real_agent_is_ready_once_joined_feeds_the_watchdog_and_says_stopping(
     finally:
         children.close()
         sock.close()
+
+
+@pytest.mark.integration
+def test_a_real_router_is_ready_once_listening_and_says_stopping(
+        tmp_path: Path, abstract_name: str) -> None:
+    sock = _bound(abstract_name)
+    children = Children(tmp_path / "logs", timeout_s=60.0)
+    ep = f"tcp/127.0.0.1:{free_port()}"
+    try:
+        router = children.spawn("router", python_module("agent.router", "--listen", ep),
+                                pipe=False, env={"PYTHONPATH": str(REPO),
+                                                 "NOTIFY_SOCKET": abstract_name})
+        got: list[dict[str, str]] = []
+
+        def seen(key: str, n: int = 1) -> bool:
+            got.extend(_messages(sock))
+            return sum(key in m for m in got) >= n
+
+        wait_until(lambda: seen("READY"), 30.0, "READY=1 from the router")
+        assert wait_tcp(ep, 0.0) and got[0] == {"READY": "1", "STATUS": f"router routing on {ep}"}
+        wait_until(lambda: seen("WATCHDOG", 2), 10.0, "two WATCHDOG=1 from the router")
+        router.signal(signal.SIGTERM)
+        wait_until(lambda: seen("STOPPING"), 10.0, "STOPPING=1 after SIGTERM")
+        wait_until(lambda: not router.alive(), 10.0, "the router's exit")
+        assert router.popen.returncode == 0
+    finally:
+        children.close()
+        sock.close()
+
+
+@pytest.mark.parametrize("name", ["uav-agent", "uav-router"])
+def test_the_unit_files_are_type_notify_with_a_watchdog(name: str) -> None:
+    unit = (REPO / "deploy" / f"{name}.service").read_text()
+    lines = {ln.split("=", 1)[0]: ln.split("=", 1)[1] for ln in unit.splitlines()
+             if "=" in ln and not ln.startswith("#")}
+    assert lines["Type"] == "notify" and lines["Restart"] == "on-failure"
+    assert lines["NotifyAccess"] == "main" and float(lines["WatchdogSec"].rstrip("s")) >= 2.0
+    assert lines["ExecStart"].startswith(f"/opt/uavfleet/venv/bin/{name} ")
 
 
 def test_the_unit_file_is_type_notify_with_a_watchdog_and_the_agents_config() -> None:
