@@ -12,6 +12,7 @@ builder sets (buffers, batch sizes, re-dial periods) may be overridden; the call
 from __future__ import annotations
 
 import json
+import math
 import re
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass
@@ -70,6 +71,8 @@ def settings(doc: Any, source: str) -> ZenohSettings:
         raise ValueError(f"Expected a table of zenoh settings in {source}, got {type(doc).__name__}")
     nested = _nest(doc, source, 0)
     found = leaves(nested)
+    for path, v in found:
+        _check_value(v, path, source)
     for path, _ in found:
         for key, instead in PROTECTED.items():
             if path == key or path.startswith(key + "/") or key.startswith(path + "/"):
@@ -94,6 +97,21 @@ def leaves(doc: Mapping[str, Any], prefix: str = "") -> list[tuple[str, Any]]:
 
 
 _KEY_RE = re.compile(r"^[A-Za-z0-9_-]+$")
+
+
+def _check_value(v: Any, path: str, source: str) -> None:
+    """A JSON value (a TOML date or a NaN is not one): ValueError naming the key."""
+    if isinstance(v, list):
+        for item in v:
+            _check_value(item, path, source)
+    elif isinstance(v, dict):
+        for k, item in v.items():
+            _check_value(item, f"{path}/{k}", source)
+    elif isinstance(v, float) and not math.isfinite(v):
+        raise ValueError(f"Expected a finite number for zenoh key {path} in {source}, got {v}")
+    elif not (v is None or isinstance(v, str | int | float | bool)):
+        raise ValueError(f"Expected a JSON value for zenoh key {path} in {source}, "
+                         f"got {type(v).__name__}")
 
 
 def _nest(doc: Mapping[str, Any], source: str, depth: int) -> dict[str, Any]:

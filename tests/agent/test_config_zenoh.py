@@ -7,6 +7,7 @@ its admin space (turned on by the TOML table) answers a query with the metadata 
 
 from __future__ import annotations
 
+import datetime
 import json
 from pathlib import Path
 from typing import Any
@@ -81,6 +82,10 @@ def test_settings_nest_paths_and_name_the_builders_keys_they_replace() -> None:
         settings({"transport//link": 1}, "d")
     with pytest.raises(ValueError, match="Expected a table of zenoh settings"):
         settings([1], "e")
+    with pytest.raises(ValueError, match="Expected a JSON value for zenoh key metadata/at"):
+        settings({"metadata": {"at": datetime.date(2026, 1, 1)}}, "f")  # a TOML date
+    with pytest.raises(ValueError, match="Expected a finite number for zenoh key qos/x"):
+        settings({"qos": {"x": [1.0, float("nan")]}}, "g")
 
 
 def _config(doc: dict[str, Any], **spec: Any) -> Any:
