@@ -203,7 +203,7 @@ class Children:
                 popen = subprocess.Popen(
                     cmd, stdin=subprocess.PIPE if pipe else subprocess.DEVNULL,
                     stdout=subprocess.PIPE if pipe else out, stderr=out,
-                    env={**os.environ, **(env or {})}, start_new_session=True,
+                    env={**inherited_env(), **(env or {})}, start_new_session=True,
                     preexec_fn=die_with_parent)
             child = Child(name, popen, log_path)
             self.all[name] = child
@@ -216,6 +216,16 @@ class Children:
             self._closed.set()
             every = list(self._every)
         stop_all(every, timeout_s)
+
+
+# systemd's notify variables name the supervisor of *this* process: a child that inherited them
+# would report READY/STOPPING for it (agent/sd_notify.py). Passed only when given explicitly.
+NOT_INHERITED = ("NOTIFY_SOCKET", "WATCHDOG_USEC", "WATCHDOG_PID")
+
+
+def inherited_env() -> dict[str, str]:
+    """This process's environment for a child, without systemd's notify variables."""
+    return {k: v for k, v in os.environ.items() if k not in NOT_INHERITED}
 
 
 def python_module(module: str, *args: str) -> list[str]:

@@ -178,6 +178,15 @@ def test_a_real_router_is_ready_once_listening_and_says_stopping(
         sock.close()
 
 
+def test_spawned_children_do_not_inherit_the_notify_socket(monkeypatch: pytest.MonkeyPatch) -> None:
+    from sim_harness.spawn import inherited_env
+
+    monkeypatch.setenv("NOTIFY_SOCKET", "@the-harness-own")
+    monkeypatch.setenv("WATCHDOG_USEC", "1000000")
+    env = inherited_env()
+    assert "NOTIFY_SOCKET" not in env and "WATCHDOG_USEC" not in env and "PATH" in env
+
+
 @pytest.mark.parametrize("name", ["uav-agent", "uav-router"])
 def test_the_unit_files_are_type_notify_with_a_watchdog(name: str) -> None:
     unit = (REPO / "deploy" / f"{name}.service").read_text()
