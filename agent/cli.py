@@ -169,7 +169,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         stream=sys.stderr, level=args.log_level.upper(),
         format=f"%(asctime)s {args.id} %(levelname)s %(name)s: %(message)s")
     log_zenoh(setup.zenoh)
-    log_notify(notifier, setup.cfg)
+    log_notify(notifier)
     trim = limit_arenas()
     from agent.zenoh_transport import SessionError, ZenohTransport, close_within, open_session
 
@@ -227,17 +227,13 @@ def main(argv: Sequence[str] | None = None) -> int:
     os._exit(0)
 
 
-def log_notify(notifier: Notifier, cfg: AgentConfig) -> None:
-    """One line when systemd supervises us; a warning if its watchdog is too tight to feed."""
+def log_notify(notifier: Notifier) -> None:
+    """One line when systemd supervises us (the runtime checks WatchdogSec against its beats)."""
     if not notifier.enabled:
         return
     wd = notifier.watchdog_s
     log.info("systemd notify socket %s, watchdog %s", notifier.name,
              f"{wd:g} s" if wd is not None else "off")
-    # WATCHDOG=1 goes out with each of the loop's heartbeats; a loop step may add step_s
-    if wd is not None and wd < 2 * (cfg.status_interval_s + cfg.step_s):
-        log.warning("WatchdogSec=%g s is under two heartbeats (%.2f s): systemd may stop a "
-                    "healthy agent", wd, 2 * (cfg.status_interval_s + cfg.step_s))
 
 
 def _fail(message: str) -> int:

@@ -118,6 +118,7 @@ class Runtime:
         # systemd's notify socket (set by the CLI when $NOTIFY_SOCKET names one): READY=1
         # once joined, WATCHDOG=1 from the loop's own heartbeats, STOPPING=1 from the CLI
         self.notifier: Notifier | None = None
+        self._watchdog_checked = 0.0  # the heartbeat period WatchdogSec was last checked for
 
     # ---- wiring ------------------------------------------------------------------------
 
@@ -246,11 +247,21 @@ class Runtime:
                                                 self.vehicle.unhealthy))
 
     def _beaten(self) -> None:
-        # the loop sent its own status (its 2 Hz timer fired and it ran the effect): alive.
-        # A loop stuck in a handler stops this while the heartbeat watchdog keeps the fleet's
-        # statuses going, and systemd restarts the agent after WatchdogSec
-        if self.notifier is not None:
-            self.notifier.watchdog()
+        # the loop sent its own status (its heartbeat timer fired and it ran the effect):
+        # alive. A loop stuck in a handler stops this while the heartbeat watchdog keeps the
+        # fleet's statuses going, and systemd restarts the agent after WatchdogSec
+        n = self.notifier
+        if n is None:
+            return
+        n.watchdog()
+        period = self.heartbeat.interval_s
+        if n.watchdog_s is not None and period != self._watchdog_checked:
+            self._watchdog_checked = period  # once per heartbeat period, not per beat
+            need = 2 * (period + self.cfg.step_s)
+            if n.watchdog_s < need:
+                log.warning("WatchdogSec=%g s is under two heartbeats (%.2f s at a %.2f s "
+                            "period): systemd may stop a healthy agent", n.watchdog_s, need,
+                            period)
 
     def _priority(self, item: Inbound | ev.PlanComputed) -> int:
         if isinstance(item, TokenIn | ev.PlanComputed):

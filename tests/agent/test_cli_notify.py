@@ -120,7 +120,7 @@ def test_a_real_agent_is_ready_once_joined_feeds_the_watchdog_and_says_stopping(
     try:
         agent = spawn_agent(children, AgentSpec(
             "uav-0", 0, "sdn", FIELD124, write_config(FAST, tmp_path / "agent.toml"), ep,
-            service=False), env={"NOTIFY_SOCKET": abstract_name, "WATCHDOG_USEC": "5000000"})
+            service=False), env={"NOTIFY_SOCKET": abstract_name, "WATCHDOG_USEC": "1000000"})
         got: list[dict[str, str]] = []
 
         def seen(key: str, n: int = 1) -> bool:
@@ -142,7 +142,9 @@ def test_a_real_agent_is_ready_once_joined_feeds_the_watchdog_and_says_stopping(
         wait_until(lambda: not agent.alive(), 10.0, "the agent's exit")
         assert agent.proc.returncode == 0
         log = agent.stderr.read_text()
-        assert "systemd notify socket " + abstract_name + ", watchdog 5 s" in log
+        assert "systemd notify socket " + abstract_name + ", watchdog 1 s" in log
+        # 1 s is under two heartbeats and a vehicle step (2 x (0.5 + 0.25) s): said once
+        assert log.count("WatchdogSec=1 s is under two heartbeats (1.50 s at a 0.50 s") == 1
         print(f"sd_notify: READY {ready_s:.2f} s after spawn, "
               f"{sum('WATCHDOG' in m for m in got)} WATCHDOG=1 before SIGTERM")
     finally:
