@@ -148,6 +148,10 @@ def _read_geojson(text: str, name: str, origin: Point | None,
     skipped: dict[str, int] = {}
     for i, f in enumerate(features):
         geom = f.get("geometry") if isinstance(f, dict) else None
+        if isinstance(f, dict) and "geometry" in f and geom is None:
+            # RFC 7946 3.2: an unlocated feature (what uav-plan export writes for an empty path)
+            skipped["without geometry"] = skipped.get("without geometry", 0) + 1
+            continue
         if not isinstance(f, dict) or not isinstance(geom, dict) \
                 or not isinstance(geom.get("type"), str):
             raise InputError(f"Expected feature {i} to be a Point")

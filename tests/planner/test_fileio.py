@@ -79,13 +79,16 @@ def test_geojson_ids_at_the_top_level_or_in_properties(tmp_path: Path) -> None:
         {"type": "Feature", "geometry": {"type": "LineString",
                                          "coordinates": [[-122.0, 37.0], [-122.0, 37.001]]},
          "properties": {"uav": "uav-0"}},
+        # RFC 7946 3.2: an unlocated feature, as uav-plan export writes an empty path
+        {"type": "Feature", "geometry": None, "properties": {"uav": "uav-1"}},
     ]}
     f = tmp_path / "f.geojson"
     f.write_text(json.dumps(doc))
     got = read_field(f, origin=ORIGIN)
     for s, p in expected_metres().items():
         assert got.sensors[s] == pytest.approx(p, abs=1e-6)
-    assert got.notes == ("ignored the features of 'f.geojson' that are not Points (1 LineString)",)
+    assert got.notes == ("ignored the features of 'f.geojson' that are not Points "
+                         "(1 LineString, 1 without geometry)",)
 
 
 def kml(placemarks: str, ns: str = ' xmlns="http://www.opengis.net/kml/2.2"') -> str:
