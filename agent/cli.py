@@ -98,15 +98,18 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def read_sensors(path: Path) -> dict[str, tuple[float, float]]:
-    """Sensors from a file, with the planner's reader (CSV, GeoJSON, TSPLIB)."""
+    """Sensors from a file, with the planner's reader (CSV, GeoJSON, KML, TSPLIB)."""
     return read_field(path)[0]
 
 
-def read_field(path: Path) -> tuple[dict[str, tuple[float, float]], tuple[float, float] | None]:
-    """Sensors from a file and the (lat, lon) origin of its local frame (None: metres given)."""
-    from planner.fileio import read_sensors as planner_read
+def read_field(path: Path) -> tuple[dict[str, tuple[float, float]], tuple[float, float] | None,
+                                    tuple[str, ...]]:
+    """Sensors from a file, the (lat, lon) origin of its local frame (None: metres given) and
+    the reader's notes (columns or features it ignored)."""
+    from planner.fileio import read_field as planner_read
 
-    return planner_read(path)
+    f = planner_read(path)
+    return f.sensors, f.origin, f.notes
 
 
 def mavlink_origin(args: argparse.Namespace,
@@ -159,6 +162,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     logging.basicConfig(
         stream=sys.stderr, level=args.log_level.upper(),
         format=f"%(asctime)s {args.id} %(levelname)s %(name)s: %(message)s")
+    for note in setup.notes:
+        logging.getLogger(__name__).info("note: %s", note)
     trim = limit_arenas()
     from agent.zenoh_transport import SessionError, ZenohTransport, close_within, open_session
 
@@ -228,6 +233,7 @@ class Setup:
     frame: tuple[float, float] | None  # the (lat, lon) of the sensors' frame, for the plans
     session: SessionSpec
     field: SessionSpec | None
+    notes: tuple[str, ...] = ()  # from the sensor file's reader, logged once logging is set up
 
 
 def checked(args: argparse.Namespace) -> Setup:
@@ -238,7 +244,7 @@ def checked(args: argparse.Namespace) -> Setup:
         raise ValueError(f"bad --id or --fleet (must match {ID_RE.pattern})")
     cfg = config_from(args)
     tls = tls_from(args)
-    sensors, file_origin = read_field(args.sensors)
+    sensors, file_origin, notes = read_field(args.sensors)
     origin: tuple[float, float] | None = None
     if args.vehicle == "mavlink":
         if not args.mavlink:
@@ -261,7 +267,7 @@ def checked(args: argparse.Namespace) -> Setup:
     history = open_history(args.history)  # a folder we cannot write: exit 2 now, not later
     if history is not None:
         history.close()
-    return Setup(cfg, sensors, origin, origin or file_origin, spec, field)
+    return Setup(cfg, sensors, origin, origin or file_origin, spec, field, notes)
 
 
 def _vehicle(args: argparse.Namespace, setup: Setup

@@ -11,8 +11,8 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import NoReturn
 
+from planner.fileio import read_field
 from sim_harness.checkers import check_all, exit_code, measure_all, verdict
-from sim_harness.field import load_field
 from sim_harness.proc import read_jsonl
 from sim_harness.run import RunResult, print_progress, run_scenario
 from sim_harness.scenario import Fault, Scenario, ScenarioError, load_scenario, random_scenario
@@ -106,7 +106,9 @@ def main(argv: Sequence[str] | None = None) -> int:
             sc = load_scenario(a.scenario)
         else:
             sc = random_scenario(a.seed, a.faults, a.uavs, a.sensors)
-        load_field(sc.field_path(), sc.sensors)  # a bad field file: one line now, not mid-run
+        # a bad field file: one line now, not mid-run; the reader's notes come after the run,
+        # so that bad input is still exactly one line (as uav-plan does)
+        notes = read_field(sc.field_path()).notes
     except (OSError, ScenarioError, ValueError) as e:
         sys.stderr.write(f"uav-sim: error: {e}\n")
         return 2
@@ -124,6 +126,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     except (PermissionError, FileExistsError) as e:
         sys.stderr.write(f"uav-sim: error: {e}\n")
         return 2
+    for note in notes:
+        sys.stderr.write(f"uav-sim: note: {note}\n")
     print(f"{sc.name}: {len(sc.faults)} faults, {time.monotonic() - t0:.1f} s")
     report(res)
     return exit_code(res.valid)

@@ -6,6 +6,7 @@ import json
 import math
 import subprocess
 import sys
+from collections.abc import Callable
 from pathlib import Path
 
 import pytest
@@ -37,10 +38,19 @@ def geojson(path: Path, n: int) -> Path:
     return path
 
 
-def test_the_harness_projects_a_field_in_degrees_and_keeps_the_origin(tmp_path: Path) -> None:
+def kml(path: Path, n: int) -> Path:
+    marks = "".join(f"<Placemark><name>{s}</name><Point><coordinates>{lon:.9f},{lat:.9f},0"
+                    "</coordinates></Point></Placemark>" for s, _, _, lat, lon in first_sensors(n))
+    path.write_text(f'<kml xmlns="http://www.opengis.net/kml/2.2"><Document>{marks}</Document></kml>')
+    return path
+
+
+@pytest.mark.parametrize("write", [geojson, kml])
+def test_the_harness_projects_a_field_in_degrees_and_keeps_the_origin(
+        tmp_path: Path, write: Callable[[Path, int], Path]) -> None:
     rows, origin = load_field(latlon_csv(tmp_path / "f.csv", 5))
     assert origin is not None
-    again, same = load_field(geojson(tmp_path / "f.geojson", 5))
+    again, same = load_field(write(tmp_path / f"f.{write.__name__}", 5))
     assert same == pytest.approx(origin, abs=1e-8)  # the CSV has 9 decimals
     assert [r[0] for r in rows] == [r[0] for r in again] == [s[0] for s in first_sensors(5)]
     for (_, x, y), (_, gx, gy) in zip(rows, again, strict=True):
@@ -71,6 +81,8 @@ def test_uav_sim_runs_a_lat_lon_csv_field(tmp_path: Path) -> None:
     out = tmp_path / "out"
     r = uav_sim_run(scenario(tmp_path / "latlon.toml", field, kill), out)
     assert r.returncode == 0, r.stdout + r.stderr
+    # the reader's note, once, as uav-plan prints it
+    assert r.stderr.count("uav-sim: note: ignored the CSV column alt of 'latlon.csv'") == 1, r.stderr
     results = json.loads((out / "results.json").read_text())
     assert results["scenario"]["sensors"] == 12 and results["summary"]["valid"] is True
     assert "timeline.png" in results["figures"]  # drawn with latitude/longitude ticks
@@ -91,3 +103,14 @@ def test_a_bad_field_file_exits_2_with_one_line(tmp_path: Path) -> None:
     r = uav_sim_run(scenario(tmp_path / "bad.toml", bad), tmp_path / "out")
     assert r.returncode == 2 and r.stderr.count("\n") == 1, r.stderr
     assert "appears twice" in r.stderr and not (tmp_path / "out").exists()
+
+
+def test_the_agent_reads_the_same_field_and_keeps_the_readers_note(tmp_path: Path) -> None:
+    from agent.cli import build_parser, checked
+
+    field = latlon_csv(tmp_path / "latlon.csv", 5)
+    setup = checked(build_parser().parse_args(["--id", "uav-0", "--fleet", "f", "--sensors",
+                                               str(field)]))
+    rows, origin = load_field(field)
+    assert setup.sensors == {s: (x, y) for s, x, y in rows} and setup.frame == origin
+    assert setup.notes == ("ignored the CSV column alt of 'latlon.csv'",)  # logged at start
