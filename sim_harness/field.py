@@ -16,13 +16,14 @@ import logging
 import math
 import queue
 import struct
+import sys
 import time
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 from agent.zenoh_transport import SessionSpec, close_within, open_session, payload_bytes
-from planner.fileio import read_sensors
+from planner.fileio import InputError, read_field
 from shared_state.keys import Keys
 from shared_state.links import Beacon, FieldQuery, FieldReply, Reading
 from shared_state.wire import DecodeError, decode, encode
@@ -36,9 +37,13 @@ MAX_REPLY = 5000  # readings per reply: well under FieldReply's 1 MiB cap
 def load_field(path: Path, only: int = 0) -> tuple[list[tuple[str, float, float]], tuple[float, float] | None]:
     """Sensors (id, x, y metres) of any file uav-plan reads, sorted by id (the first `only` if
     > 0), and the (lat, lon) origin of a file in degrees (planner.fileio projects it)."""
-    sensors, origin = read_sensors(path)
+    f = read_field(path)
+    return _rows(f.sensors, only), f.origin
+
+
+def _rows(sensors: dict[str, tuple[float, float]], only: int) -> list[tuple[str, float, float]]:
     rows = sorted((sid, x, y) for sid, (x, y) in sensors.items())
-    return (rows[:only] if only > 0 else rows), origin
+    return rows[:only] if only > 0 else rows
 
 
 def load_sensors(path: Path, only: int = 0) -> list[tuple[str, float, float]]:
@@ -120,11 +125,18 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--interval", type=float, default=0.5)
     ap.add_argument("--history", type=Path, required=True)
     a = ap.parse_args(argv)
+    try:  # started by hand beside real autopilots, a bad file is one line too, not a traceback
+        read = read_field(a.sensors)
+    except InputError as e:
+        sys.stderr.write(f"uav-sim-field: {e}\n")
+        return 2
     logging.basicConfig(level=logging.INFO, format="field %(levelname)s %(message)s")
+    for note in read.notes:
+        log.info("note: %s", note)
     hist = JsonLines(a.history)
     field = Field(a.interval)
     now = time.time()
-    for sid, x, y in load_sensors(a.sensors, a.only):
+    for sid, x, y in _rows(read.sensors, a.only):
         field.add(sid, x, y, now, new=False)
     keys = Keys(a.fleet)
     cmds = command_queue()

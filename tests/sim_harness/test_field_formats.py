@@ -114,3 +114,14 @@ def test_the_agent_reads_the_same_field_and_keeps_the_readers_note(tmp_path: Pat
     rows, origin = load_field(field)
     assert setup.sensors == {s: (x, y) for s, x, y in rows} and setup.frame == origin
     assert setup.notes == ("ignored the CSV column alt of 'latlon.csv'",)  # logged at start
+
+
+def test_the_field_started_by_hand_refuses_a_bad_file_in_one_line(tmp_path: Path) -> None:
+    bad = tmp_path / "bad.geojson"
+    bad.write_text('{"type": "FeatureCollection", "features": [{"type": "Feature"}]}')
+    r = subprocess.run([sys.executable, "-m", "sim_harness.field", "--fleet", "f", "--sensors",
+                        str(bad), "--listen", "tcp/127.0.0.1:0", "--history",
+                        str(tmp_path / "field.jsonl")],
+                       capture_output=True, text=True, timeout=60, cwd=REPO, stdin=subprocess.DEVNULL)
+    assert r.returncode == 2 and r.stderr == "uav-sim-field: Expected feature 0 to be a Point\n"
+    assert not (tmp_path / "field.jsonl").exists()
