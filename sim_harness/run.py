@@ -390,8 +390,11 @@ def run_scenario(sc: Scenario, out: Path, progress: Progress | None = None,
     if draw:
         from sim_harness.figures import draw_run
         figures = draw_run(history, run.sensors, out, run.origin)
+    # origin: the (lat, lon) of the metres in sensors.csv and in the plans, for a field in
+    # degrees (uav-plan export --origin), else null
     results = {"scenario": {"name": sc.name, "uavs": sc.uavs, "sensors": len(run.sensors),
-                            "netns": run.net.netns,
+                            "netns": run.net.netns, "field": str(sc.field_path()),
+                            "origin": list(run.origin) if run.origin is not None else None,
                             "faults": [f.to_map() for f in sc.faults]},
                "summary": summary, "checks": [c.to_map() for c in checks],
                "measures": [m.to_map() for m in measures], "figures": figures}

@@ -11,9 +11,11 @@ from pathlib import Path
 
 import pytest
 
-from planner.fileio import from_enu, read_sensors
+from planner.fileio import from_enu, read_sensors, to_enu
 from sim_harness.field import load_field
+from sim_harness.proc import read_jsonl
 from tests.conftest import FIELD124, REPO
+from tests.planner.test_export import QGC_SCHEMA, violations
 
 ORIGIN = (46.5, 6.6)
 
@@ -86,6 +88,31 @@ def test_uav_sim_runs_a_lat_lon_csv_field(tmp_path: Path) -> None:
     results = json.loads((out / "results.json").read_text())
     assert results["scenario"]["sensors"] == 12 and results["summary"]["valid"] is True
     assert "timeline.png" in results["figures"]  # drawn with latitude/longitude ticks
+    # the survivors' plan becomes one QGroundControl mission per UAV that QGC's schema accepts
+    plan_file = newest_plan(out, tmp_path / "fleet-plan.json")
+    lat0, lon0 = results["scenario"]["origin"]
+    r = export(plan_file, "qgc", out / "sensors.csv", (lat0, lon0), tmp_path / "fleet.plan")
+    assert r.returncode == 0, r.stderr
+    missions = sorted(tmp_path.glob("fleet-*.plan"))
+    assert [m.name for m in missions] == ["fleet-uav-0.plan", "fleet-uav-1.plan"]  # uav-2 died
+    for m in missions:
+        assert violations(json.loads(m.read_text()), QGC_SCHEMA) == []
+
+
+def newest_plan(out: Path, path: Path) -> Path:
+    """The newest plan the run's observer saw (by the plan order), written to `path`."""
+    records = [e["record"] for e in read_jsonl(out / "history.jsonl")
+               if e.get("kind") == "plan" and "record" in e]
+    path.write_text(json.dumps(max(records, key=lambda m: (m["epoch"], m["digest"]))))
+    return path
+
+
+def export(plan_file: Path, fmt: str, sensors: Path, origin: tuple[float, float],
+           out: Path) -> subprocess.CompletedProcess[str]:
+    return subprocess.run([sys.executable, "-m", "planner.cli", "export", str(plan_file),
+                           "--format", fmt, "--sensors", str(sensors),
+                           f"--origin={origin[0]!r},{origin[1]!r}", "--out", str(out)],
+                          capture_output=True, text=True, timeout=60, cwd=REPO)
 
 
 @pytest.mark.integration
@@ -94,7 +121,22 @@ def test_uav_sim_runs_a_geojson_field(tmp_path: Path) -> None:
     out = tmp_path / "out"
     r = uav_sim_run(scenario(tmp_path / "geo.toml", field), out, "--no-figures")
     assert r.returncode == 0, r.stdout + r.stderr
-    assert json.loads((out / "results.json").read_text())["scenario"]["sensors"] == 12
+    results = json.loads((out / "results.json").read_text())
+    assert results["scenario"]["sensors"] == 12
+    # The fleet's plan goes back to the map: the newest plan the observer saw, exported with
+    # the run's sensors.csv (metres) and origin, puts every sensor where the field file has it.
+    plan_file = newest_plan(out, tmp_path / "fleet-plan.json")
+    lat0, lon0 = results["scenario"]["origin"]
+    r = export(plan_file, "geojson", out / "sensors.csv", (lat0, lon0), tmp_path / "fleet.geojson")
+    assert r.returncode == 0, r.stderr
+    doc = json.loads((tmp_path / "fleet.geojson").read_text())
+    got = {f["properties"]["id"]: f["geometry"]["coordinates"] for f in doc["features"]
+           if f["geometry"] and f["geometry"]["type"] == "Point"}
+    want = {s: (lat, lon) for s, _, _, lat, lon in first_sensors(12)}
+    assert sorted(got) == sorted(want)
+    worst = max(math.dist(to_enu(lat, lon, (lat0, lon0)), to_enu(*want[s], (lat0, lon0)))
+                for s, (lon, lat) in got.items())
+    assert worst < 0.005, f"{worst * 1000:.2f} mm"
 
 
 def test_a_bad_field_file_exits_2_with_one_line(tmp_path: Path) -> None:
