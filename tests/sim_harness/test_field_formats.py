@@ -14,6 +14,7 @@ import pytest
 from planner.fileio import from_enu, read_sensors, to_enu
 from sim_harness.field import load_field
 from sim_harness.proc import read_jsonl
+from sim_harness.scenario import load_scenario
 from tests.conftest import FIELD124, REPO
 from tests.planner.test_export import QGC_SCHEMA, violations
 
@@ -167,3 +168,16 @@ def test_the_field_started_by_hand_refuses_a_bad_file_in_one_line(tmp_path: Path
                        capture_output=True, text=True, timeout=60, cwd=REPO, stdin=subprocess.DEVNULL)
     assert r.returncode == 2 and r.stderr == "uav-sim-field: Expected feature 0 to be a Point\n"
     assert not (tmp_path / "field.jsonl").exists()
+
+
+def test_the_shipped_lat_lon_field_is_field124_in_degrees() -> None:
+    sc = load_scenario(REPO / "scenarios" / "latlon.toml")
+    rows, origin = load_field(sc.field_path())
+    assert origin == pytest.approx((37.6906, -121.7063), abs=1e-3)  # its mean: Livermore
+    metres, _ = read_sensors(FIELD124)
+    assert [r[0] for r in rows] == sorted(metres)
+    # the same field: every distance from s000 as in field124, to 1 mm over 10 km (0.13 mm
+    # measured: a tangent plane at the mean, not at the centre the file was made around)
+    (_, x0, y0), want0 = rows[0], metres[rows[0][0]]
+    worst = max(abs(math.dist((x, y), (x0, y0)) - math.dist(metres[s], want0)) for s, x, y in rows)
+    assert worst < 0.001, f"{worst * 1000:.2f} mm"
