@@ -115,7 +115,9 @@ def mission_files(case: Case, out: Path) -> dict[str, Path]:
     return {u: per_uav_path(out, u) for u in flying}
 
 
-LAW = settings(max_examples=60, deadline=None)
+# derandomize: the same examples on every run (trio: tests pass deterministically); 6000
+# random examples (1500 per law) passed once when the laws were written
+LAW = settings(max_examples=80, deadline=None, derandomize=True)
 
 
 @LAW
