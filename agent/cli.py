@@ -106,15 +106,18 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def read_sensors(path: Path) -> dict[str, tuple[float, float]]:
-    """Sensors from a file, with the planner's reader (CSV, GeoJSON, TSPLIB)."""
+    """Sensors from a file, with the planner's reader (CSV, GeoJSON, KML, TSPLIB)."""
     return read_field(path)[0]
 
 
-def read_field(path: Path) -> tuple[dict[str, tuple[float, float]], tuple[float, float] | None]:
-    """Sensors from a file and the (lat, lon) origin of its local frame (None: metres given)."""
-    from planner.fileio import read_sensors as planner_read
+def read_field(path: Path) -> tuple[dict[str, tuple[float, float]], tuple[float, float] | None,
+                                    tuple[str, ...]]:
+    """Sensors from a file, the (lat, lon) origin of its local frame (None: metres given) and
+    the reader's notes (columns or features it ignored)."""
+    from planner.fileio import read_field as planner_read
 
-    return planner_read(path)
+    f = planner_read(path)
+    return f.sensors, f.origin, f.notes
 
 
 def mavlink_origin(args: argparse.Namespace,
@@ -170,6 +173,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         format=f"%(asctime)s {args.id} %(levelname)s %(name)s: %(message)s")
     log_zenoh(setup.zenoh)
     log_notify(notifier)
+    for note in setup.notes:
+        logging.getLogger(__name__).info("note: %s", note)
     trim = limit_arenas()
     from agent.zenoh_transport import SessionError, ZenohTransport, close_within, open_session
 
@@ -252,6 +257,7 @@ class Setup:
     session: SessionSpec
     field: SessionSpec | None
     zenoh: ZenohSettings = EMPTY  # passed through to the mesh session (logged at start)
+    notes: tuple[str, ...] = ()  # from the sensor file's reader, logged once logging is set up
 
 
 def checked(args: argparse.Namespace) -> Setup:
@@ -263,7 +269,7 @@ def checked(args: argparse.Namespace) -> Setup:
     cfg = config_from(args)
     tls = tls_from(args)
     zenoh = zenoh_settings(args)
-    sensors, file_origin = read_field(args.sensors)
+    sensors, file_origin, notes = read_field(args.sensors)
     origin: tuple[float, float] | None = None
     if args.vehicle == "mavlink":
         if not args.mavlink:
@@ -287,7 +293,7 @@ def checked(args: argparse.Namespace) -> Setup:
     history = open_history(args.history)  # a folder we cannot write: exit 2 now, not later
     if history is not None:
         history.close()
-    return Setup(cfg, sensors, origin, origin or file_origin, spec, field, zenoh)
+    return Setup(cfg, sensors, origin, origin or file_origin, spec, field, zenoh, notes)
 
 
 def zenoh_settings(args: argparse.Namespace) -> ZenohSettings:
