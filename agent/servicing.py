@@ -9,7 +9,7 @@ the ground station's acknowledgement comes back to it, so a UAV lost mid-path lo
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 
 from agent.events import Effect, ForwardData, Goto, Point, QueryField
@@ -18,20 +18,55 @@ from shared_state.links import MAX_READINGS, Reading
 
 @dataclass
 class PathFollower:
-    """Flies a closed path of sensors: start at the nearest one, then loop in path order."""
+    """Flies a closed path of sensors in a loop, from a start chosen by `follow`."""
 
     sensors: tuple[str, ...] = ()
     points: tuple[Point, ...] = ()
     index: int = -1
+    step: int = 1  # +1: in the path's order; -1: the same closed path the other way round
 
-    def follow(self, sensors: Sequence[str], points: Sequence[Point], at: Point) -> str | None:
-        """Switch to a new path; return the sensor to fly to first (the nearest), or None."""
+    def follow(self, sensors: Sequence[str], points: Sequence[Point], at: Point,
+               served: Mapping[str, int] | None = None, visits: int = 0) -> str | None:
+        """Switch to a new path; return the sensor to fly to first, or None (no path).
+
+        `served` maps a sensor to the number of the visit that last serviced it, `visits`
+        is the number of visits so far. After a replan the flight goes on where it was
+        (issue #26 item 8: the nearest sensor may be the one just serviced, a U-turn):
+        - the sensor serviced last is on the new path: fly to its neighbour on the path,
+          the one serviced longer ago (never counts as longest), then the nearer, then the
+          next in path order; the loop goes on in that direction;
+        - else the nearest sensor not serviced within the last lap (the path's length in
+          visits), or when every one was, the one serviced longest ago; the loop goes on
+          towards its neighbour serviced longer ago.
+        Deterministic: ties go to the lower index and the path's order.
+        """
         self.sensors, self.points = tuple(sensors), tuple(points)
-        if not self.points:
-            self.index = -1
+        n = len(self.points)
+        if n == 0:
+            self.index, self.step = -1, 1
             return None
+        seen = served or {}
         d = [math.hypot(p[0] - at[0], p[1] - at[1]) for p in self.points]  # no underflow of squares
-        self.index = min(range(len(d)), key=lambda i: (d[i], i))
+
+        def age(i: int) -> float:  # visits since sensor i was serviced (never: infinite)
+            v = seen.get(self.sensors[i])
+            return math.inf if v is None else float(visits - v)
+
+        last = next((i for i in range(n) if age(i) == 0.0), None) if visits > 0 else None
+        if last is None or n == 1:
+            fresh = [i for i in range(n) if age(i) >= n]
+            if fresh:
+                self.index = min(fresh, key=lambda i: (d[i], i))
+            else:
+                self.index = min(range(n), key=lambda i: (-age(i), d[i], i))
+            ahead, back = (self.index + 1) % n, (self.index - 1) % n
+            self.step = -1 if age(back) > age(ahead) else 1
+            return self.sensors[self.index]
+        ahead, back = (last + 1) % n, (last - 1) % n
+        if (-age(back), d[back]) < (-age(ahead), d[ahead]):
+            self.index, self.step = back, -1
+        else:
+            self.index, self.step = ahead, 1
         return self.sensors[self.index]
 
     def current(self) -> tuple[str, Point] | None:
@@ -41,10 +76,10 @@ class PathFollower:
         return self.sensors[self.index], self.points[self.index]
 
     def advance(self) -> tuple[str, Point] | None:
-        """The next sensor on the closed path (wrapping to the first)."""
+        """The next sensor on the closed path (wrapping around), in the flown direction."""
         if self.index < 0:
             return None
-        self.index = (self.index + 1) % len(self.points)
+        self.index = (self.index + self.step) % len(self.points)
         return self.sensors[self.index], self.points[self.index]
 
 
@@ -62,10 +97,13 @@ class Servicing:
     acks: dict[str, int] = field(default_factory=dict)  # ground ack to carry to the sensor
     held: dict[str, dict[int, Reading]] = field(default_factory=dict)  # not yet acked
     fuel_low: bool = False
+    visits: int = 0  # arrivals so far
+    served: dict[str, int] = field(default_factory=dict)  # sensor -> the visit that serviced it
 
     def follow(self, sensors: Sequence[str], points: Sequence[Point]) -> list[Effect]:
-        """Fly this closed path from its sensor nearest to us (an empty path: hold)."""
-        first = self.follower.follow(sensors, points, self.position)
+        """Fly this closed path, going on from the sensor serviced last (see
+        PathFollower.follow); an empty path: hold."""
+        first = self.follower.follow(sensors, points, self.position, self.served, self.visits)
         cur = self.follower.current()
         return [Goto(cur[1] if cur is not None and first is not None else None)]
 
@@ -76,6 +114,8 @@ class Servicing:
         out: list[Effect] = []
         cur = self.follower.current()
         if arrived and cur is not None:
+            self.visits += 1
+            self.served[cur[0]] = self.visits
             if self.service:
                 out.append(QueryField(cur[0], self.acks.get(cur[0], -1)))
             nxt = self.follower.advance()

@@ -486,3 +486,29 @@ def test_the_last_uav_refines_a_quiet_plan_and_everyone_adopts_it_within_the_lim
     settled(c)
     after = c.nodes["uav-0"].adopted
     assert after is not None and "uav-1" not in after.uavs()
+
+
+def test_after_a_replan_the_uav_goes_on_instead_of_back_to_the_sensor_just_serviced() -> None:
+    # issue #26 item 8: the new path starts at the sensor nearest to the UAV, which a moment
+    # after an arrival is the sensor it has just serviced: a U-turn (15 s lost on SITL)
+    sensors = ["s01", "s02", "s03", "s04", "s05"]
+    n = flying(sensors)
+    cur = n.servicing.follower.current()
+    assert cur is not None
+    done, at = cur
+    out = n.handle(ev.VehicleStepped(at, 0.9, arrived=True), 1.0)
+    (nxt,) = [e.target for e in out if isinstance(e, ev.Goto)]
+    assert nxt is not None and nxt != at
+    # a few metres on towards the next sensor: the one just serviced is still the nearest
+    here = (at[0] + 0.02 * (nxt[0] - at[0]), at[1] + 0.02 * (nxt[1] - at[1]))
+    n.handle(ev.VehicleStepped(here, 0.9), 1.1)
+    out = step(n, ev.BeaconReceived("new-1", 1200.0, 1100.0), 1.2)
+    (replan,) = [e.at_s for e in out if isinstance(e, ev.SetTimer) and e.name == REPLAN]
+    out = step(n, ev.TimerFired(REPLAN), replan)
+    assert n.adopted is not None and n.adopted.epoch == 1
+    goto = [e.target for e in out if isinstance(e, ev.Goto)]
+    assert goto and goto[-1] != at, "a U-turn to the sensor serviced a moment ago"
+    path = n.adopted.paths[0].sensors
+    target = next(s for s in path if FIELD.get(s) == goto[-1])
+    i = path.index(done)
+    assert target in (path[(i + 1) % len(path)], path[i - 1]), "goes on along the closed path"

@@ -74,3 +74,43 @@ def test_timers_replace_by_name_and_fire_in_order() -> None:
     assert t.next_at() == 1.0
     assert t.pop_due(4.0) == ["a", "b"]
     assert t.next_at() is None
+
+
+def lap(f: PathFollower, n: int) -> list[str]:
+    out = []
+    for _ in range(n):
+        nxt = f.advance()
+        assert nxt is not None
+        out.append(nxt[0])
+    return out
+
+
+def test_follower_goes_on_after_the_sensor_serviced_last_in_either_direction() -> None:
+    # a square a-b-c-d: c serviced last (visit 3, after a and b), the UAV a metre past c
+    ids, points = ["a", "b", "c", "d"], [(0.0, 0.0), (10.0, 0.0), (10.0, 10.0), (0.0, 10.0)]
+    served = {"a": 1, "b": 2, "c": 3}
+    at = (9.0, 10.0)
+    f = PathFollower()
+    assert f.follow(ids, points, at, served, 3) == "d", "not c again (the nearest)"
+    assert lap(f, 4) == ["a", "b", "c", "d"]
+    # the same closed path listed the other way round: on to d, never back to b
+    f = PathFollower()
+    assert f.follow(ids[::-1], points[::-1], at, served, 3) == "d"
+    assert lap(f, 4) == ["a", "b", "c", "d"]
+    # a new sensor e inserted after c: e (never serviced) comes before d
+    f = PathFollower()
+    assert f.follow(["a", "b", "c", "e", "d"], [*points[:3], (5.0, 15.0), points[3]], at,
+                    served, 3) == "e"
+
+
+def test_follower_off_its_old_path_skips_sensors_serviced_within_the_last_lap() -> None:
+    ids, points = ["p", "q", "r"], [(0.0, 0.0), (1.0, 0.0), (50.0, 0.0)]
+    # z (not on this path) was serviced last; p a lap ago at most, q and r never
+    f = PathFollower()
+    assert f.follow(ids, points, (0.0, 0.0), {"p": 5, "z": 6}, 6) == "q"
+    # every one serviced within the lap: the one serviced longest ago
+    f = PathFollower()
+    assert f.follow(ids, points, (0.0, 0.0), {"p": 5, "q": 4, "r": 3, "z": 6}, 6) == "r"
+    # the only sensor, just serviced: it is the path
+    f = PathFollower()
+    assert f.follow(["p"], [(0.0, 0.0)], (0.0, 0.0), {"p": 6}, 6) == "p"
