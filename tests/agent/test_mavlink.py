@@ -752,6 +752,8 @@ def test_the_agent_flies_its_planned_path_through_the_autopilot(flight: Flight) 
         assert st is not None and st.fuel == 1.0 and st.state == "active"
     path = plan.paths[0].sensors
     assert sorted(path) == sensors
+    # the published plan places itself on a map: the lat/lon field's origin (issue #26 item 7)
+    assert plan.origin is not None and plan.origin == pytest.approx(flight.origin, abs=1e-12)
     # every arrival is the sensor after the previous one on the closed path, and each
     # target the agent commanded is a sensor (within the 3 m acceptance radius)
     reached = [flight.sensor_at(e) for e in ap.events("reached")]
@@ -1140,3 +1142,31 @@ def test_finish_leaves_a_vehicle_the_pilot_took_alone(link: Link) -> None:
     finally:
         marker.close()
     assert [m.get_srcSystem() for m in link.got[n:]] == [99]  # finish() sent nothing
+
+
+@pytest.mark.parametrize(("field", "flags", "expect"), [
+    (FIELD, ["--vehicle", "mavlink", "--mavlink", "udpin:127.0.0.1:14550"], (37.70015, -121.799775)),
+    ("id,x,y\na,0,0\nb,40,30\n", ["--vehicle", "mavlink", "--mavlink", "udpin:127.0.0.1:14550",
+                                  "--mavlink-origin", "37.71,-121.81"], (37.71, -121.81)),
+    (FIELD, [], (37.70015, -121.799775)),  # the centre; a simulated vehicle over a lat/lon field
+    ("id,x,y\na,0,0\nb,40,30\n", [], None),  # metres, no frame: nothing to place
+])
+def test_the_plans_an_agent_makes_carry_the_fields_origin(
+        tmp_path: Path, field: str, flags: list[str], expect: tuple[float, float] | None) -> None:
+    # issue #26 item 7: PaperPlanner.first passed no origin, so an outside tool could not put
+    # a MAVLink fleet's plan on a map; adapt and refine keep the parent's
+    from agent.cli import build_parser, checked
+    from agent.planning import PaperPlanner
+
+    path = tmp_path / "field.csv"
+    path.write_text(field, encoding="utf-8")
+    args = build_parser().parse_args(["--id", "uav-0", "--fleet", "f", "--sensors", str(path),
+                                      *flags])
+    setup = checked(args)
+    assert setup.frame == (pytest.approx(expect) if expect is not None else None)
+    planner = PaperPlanner(origin=setup.frame)
+    first = planner.first(setup.sensors, ["uav-0", "uav-1"])
+    assert first.origin == setup.frame
+    assert planner.adapt(first, setup.sensors, ["uav-0"]).origin == setup.frame
+    assert PaperPlanner().adapt(first, setup.sensors, ["uav-1"]).origin == setup.frame
+    assert planner.refine(first, setup.sensors, ["uav-0", "uav-1"], 8).origin == setup.frame
