@@ -124,6 +124,10 @@ class AutopilotLink:
     _target: Point | None = field(init=False, default=None)
     _target_ll: tuple[int, int] | None = field(init=False, default=None)  # degE7 commanded
     _arrived: bool = field(init=False, default=False)
+    # the layer (agent.mavlink.set_layer): its altitude above home, and the horizontal target
+    # held back while the vehicle climbs or descends to it where it is
+    _layer_alt_m: float = field(init=False, default=math.nan)
+    _leg_ll: tuple[int, int] | None = field(init=False, default=None)
     _airborne: bool = field(init=False, default=False)
     _active: bool = field(init=False, default=False)  # goto was called: we want GUIDED
     _last_hb_rx: float | None = field(init=False, default=None)
@@ -157,6 +161,7 @@ class AutopilotLink:
 
     def __post_init__(self) -> None:
         self._airborne = False  # seen flying (or climbed to takeoff_alt_m) since the start
+        self._layer_alt_m = self.cfg.alt_m  # layer 0 until a plan ranks this UAV
 
     # ---- what the autopilot tells us -------------------------------------------------
 

@@ -91,7 +91,12 @@ def build_parser() -> argparse.ArgumentParser:
                    "udpout:HOST:PORT, tcp:HOST:PORT or a serial DEVICE[,BAUD]")
     p.add_argument("--mavlink-origin", type=_point, metavar="LAT,LON",
                    help="lat/lon of the local frame's origin (sensor files in metres only)")
-    p.add_argument("--mavlink-alt", type=float, help="flight altitude above home (m)")
+    p.add_argument("--mavlink-alt", type=float,
+                   help="altitude above home of the lowest layer (m), default 30")
+    p.add_argument("--mavlink-alt-step", type=float,
+                   help="between two UAVs' layers (m), default 5; 0: one altitude for all")
+    p.add_argument("--mavlink-alt-max", type=float,
+                   help="no layer above this (m above home), default 120")
     p.add_argument("--mavlink-takeoff-alt", type=float,
                    help="arm and take off to this height (m); default 0: already airborne")
     return p
@@ -133,7 +138,8 @@ def config_from(args: argparse.Namespace) -> AgentConfig:
         cfg, _ = load_toml(args.config, cfg)
     flags = {"lease_ms": args.lease_ms, "time_scale": args.time_scale, "speed_mps": args.speed,
              "fuel_s": args.fuel}
-    mav = {"alt_m": args.mavlink_alt, "takeoff_alt_m": args.mavlink_takeoff_alt}
+    mav = {"alt_m": args.mavlink_alt, "takeoff_alt_m": args.mavlink_takeoff_alt,
+           "alt_step_m": args.mavlink_alt_step, "alt_max_m": args.mavlink_alt_max}
     cfg = cfg.with_values(**{k: v for k, v in flags.items() if v is not None})
     cfg = cfg.with_values(mavlink=cfg.mavlink.with_values(
         **{k: v for k, v in mav.items() if v is not None}))

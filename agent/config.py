@@ -13,9 +13,15 @@ from typing import Any, TypeVar
 class MavlinkConfig:
     """The autopilot link of `--vehicle mavlink` (agent/mavlink.py; `[mavlink]` in the TOML)."""
 
-    # Flight altitude above home (m) of every position target: clear of trees and masts,
-    # under the usual 120 m ceiling; the planner's frame is 2-D, so one altitude for all.
+    # Altitude above home (m) of the lowest layer: clear of trees and masts. Each UAV flies
+    # its own layer (deconfliction, issue #26): alt_m + alt_step_m x its rank in the adopted
+    # plan (the index of its path), the ranks past alt_max_m wrapping round to alt_m.
     alt_m: float = 30.0
+    # 5 m between layers: twice a copter's vertical hold error in wind plus the barometers'
+    # drift between two vehicles (~1-2 m each); 0 puts every UAV at alt_m (no layers).
+    alt_step_m: float = 5.0
+    # No layer above this (m above home): the usual 120 m (400 ft) ceiling for small UAS.
+    alt_max_m: float = 120.0
     # > 0: arm and take off to this height (m) when the first path starts; 0: the operator
     # has the vehicle airborne (in GUIDED) before the agent flies it, the safe default.
     takeoff_alt_m: float = 0.0
@@ -53,9 +59,11 @@ class MavlinkConfig:
         if self.leave_mode not in ("RTL", "hold"):
             raise ValueError(f"Expected leave_mode 'RTL' or 'hold', got {self.leave_mode!r}")
         _check_numbers(self, {"sysid": (0, 255)}, positive=(
-            "alt_m", "accept_m", "link_timeout_s", "connect_timeout_s", "stream_hz", "confirm_s",
+            "alt_m", "alt_max_m", "accept_m", "link_timeout_s", "connect_timeout_s", "stream_hz", "confirm_s",
             "accept_alt_m", "unhealthy_after_s", "override_limit_s"),
-            non_negative=("takeoff_alt_m",), skip=("leave_mode",))
+            non_negative=("takeoff_alt_m", "alt_step_m"), skip=("leave_mode",))
+        if self.alt_max_m < self.alt_m:
+            raise ValueError(f"Expected alt_max_m >= alt_m, got {self.alt_max_m} < {self.alt_m}")
         if not 0.0 <= self.battery_reserve < 1.0:
             raise ValueError(f"Expected battery_reserve in [0, 1), got {self.battery_reserve}")
 

@@ -5,7 +5,7 @@ an argument, so each rule has unit tests (tests/agent/test_flight_rules.py)."""
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 
 # MAV_LANDED_STATE (EXTENDED_SYS_STATE.landed_state)
 LANDED_UNDEFINED, ON_GROUND, IN_AIR, TAKEOFF, LANDING = 0, 1, 2, 3, 4
@@ -53,3 +53,22 @@ def unhealthy(started: Mapping[str, float], now: float, limits: Mapping[str, flo
         if t is not None and now - t >= limit:
             return name
     return None
+
+
+def rank(uavs: Sequence[str], me: str) -> int | None:
+    """This UAV's rank in a plan: the index of its path in the plan's order (sorted by UAV
+    id), alike in every agent that holds the plan; None when the plan has no path for it."""
+    return uavs.index(me) if me in uavs else None
+
+
+def layer_alt_m(rank: int, base_m: float, step_m: float, max_m: float) -> tuple[int, float]:
+    """The layer of the UAV of `rank` and its altitude (m above home): base + step x layer,
+    the layers being those from base up to max; ranks past the highest wrap round (with more
+    UAVs than layers two UAVs share one, the lowest ranks apart)."""
+    if rank < 0:
+        raise ValueError(f"Expected rank >= 0, got {rank}")
+    if step_m <= 0.0:
+        return 0, base_m
+    layers = math.floor((max_m - base_m) / step_m + 1e-9) + 1
+    layer = rank % max(1, layers)
+    return layer, base_m + step_m * layer

@@ -10,7 +10,7 @@ from collections.abc import Callable
 
 from agent.autopilot_link import AutopilotLink, MavlinkError, Point, Record, open_link
 from agent.config import MavlinkConfig
-from agent.flight_rules import airborne, backoff_s, since
+from agent.flight_rules import airborne, backoff_s, layer_alt_m, since
 from agent.flight_rules import unhealthy as first_unhealthy
 from planner.fileio import from_enu
 
@@ -47,7 +47,7 @@ POSITION_ONLY = (mav.POSITION_TARGET_TYPEMASK_VX_IGNORE | mav.POSITION_TARGET_TY
 
 
 class MavlinkVehicle(AutopilotLink):
-    """`Vehicle` over a MAVLink connection: GUIDED position targets at a fixed altitude.
+    """`Vehicle` over a MAVLink connection: GUIDED position targets at this UAV's layer.
 
     Single-threaded: the agent's loop calls `step` at 4 Hz, which reads every queued message
     without blocking, sends our heartbeat at 1 Hz and (re)sends what is pending. Position
@@ -72,9 +72,12 @@ class MavlinkVehicle(AutopilotLink):
         return self._latlon is not None
 
     def goto(self, target: Point | None) -> None:
-        """Fly to `target` (local m) at the configured altitude; None: hold where we are now."""
+        """Fly to `target` (local m) at this UAV's layer; None: hold where we are now. Off
+        the layer by more than accept_alt_m, the vehicle first climbs or descends where it
+        is, then flies the horizontal leg (see _to_layer)."""
+        self._read()  # the latest fix: a vertical move is commanded where the vehicle is now
         self._active = True
-        self._target, self._arrived = target, False
+        self._target, self._arrived, self._leg_ll = target, False, None
         if target is not None:
             lat, lon = from_enu(target[0], target[1], self.origin)
             self._target_ll = (round(lat * 1e7), round(lon * 1e7))
@@ -82,6 +85,22 @@ class MavlinkVehicle(AutopilotLink):
             self._target_ll = self._latlon  # None without a fix: nothing to hold yet
         self._resend_target()  # at once, not at the next step
         self._drive(self.clock())
+
+    def set_layer(self, rank: int) -> float:
+        """Fly at the layer of `rank` (flight_rules.layer_alt_m) from the next goto on; its
+        altitude above home. The runtime calls it on each adopted plan, before the goto."""
+        cfg = self.cfg
+        layer, alt = layer_alt_m(rank, cfg.alt_m, cfg.alt_step_m, cfg.alt_max_m)
+        if alt != self._layer_alt_m:
+            log.info("MAVLink: layer %d (rank %d): %.1f m above home, was %.1f m", layer, rank,
+                     alt, self._layer_alt_m)
+            self._layer_alt_m = alt
+        return alt
+
+    @property
+    def layer_alt_m(self) -> float:
+        """The altitude (m above home) of this UAV's layer."""
+        return self._layer_alt_m
 
     @property
     def unhealthy(self) -> str | None:
@@ -98,7 +117,7 @@ class MavlinkVehicle(AutopilotLink):
             return False
         dx, dy = self._target[0] - self._pos[0], self._target[1] - self._pos[1]
         if (math.sqrt(dx * dx + dy * dy) <= self.cfg.accept_m
-                and abs(self._rel_alt_m - self.cfg.alt_m) <= self.cfg.accept_alt_m):
+                and abs(self._rel_alt_m - self._layer_alt_m) <= self.cfg.accept_alt_m):
             self._arrived = True
             return True
         return False
@@ -216,7 +235,31 @@ class MavlinkVehicle(AutopilotLink):
             else:
                 self._takeoff(now)
                 return
+        self._to_layer()
         self._send_due_target(now)
+
+    def _to_layer(self) -> None:
+        # deconfliction by layers: a target not yet sent while the vehicle is off its layer
+        # becomes a vertical move where the vehicle is (the leg is held back); once within
+        # accept_alt_m of the layer the leg goes out. A copter crossing other layers on a
+        # slant would pass through the other UAVs' altitudes over their paths.
+        tolerance = self.cfg.accept_alt_m
+        off = abs(self._rel_alt_m - self._layer_alt_m) > tolerance
+        if self._leg_ll is not None:
+            if not off:
+                self._target_ll, self._leg_ll = self._leg_ll, None
+                self._resend_target()
+                self._event("layer_reached", alt_m=round(self._rel_alt_m, 2),
+                            layer_alt_m=self._layer_alt_m)
+            return
+        here = self._latlon
+        if (off and self._target_ll is not None and here is not None and self._target_sends == 0
+                and not self._confirmed and self._target_ll != here):
+            self._leg_ll, self._target_ll = self._target_ll, here
+            self._resend_target()
+            log.info("MAVLink: %.1f m above home, the layer is at %.1f m: vertical move first",
+                     self._rel_alt_m, self._layer_alt_m)
+            self._event("to_layer", alt_m=round(self._rel_alt_m, 2), layer_alt_m=self._layer_alt_m)
 
     def _takeoff(self, now: float) -> None:
         # An attempt: ARM (if disarmed), then NAV_TAKEOFF once, then the climb; it fails on a
@@ -300,7 +343,7 @@ class MavlinkVehicle(AutopilotLink):
         self._send(self.conn.mav.set_position_target_global_int_send,
                    int(self.clock() * 1000) & 0xFFFFFFFF, self.target_system,
                    self.target_component, mav.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT, POSITION_ONLY,
-                   lat, lon, self.cfg.alt_m, 0, 0, 0, 0, 0, 0, 0, 0)
+                   lat, lon, self._layer_alt_m, 0, 0, 0, 0, 0, 0, 0, 0)
 
     # ---- start and end ----------------------------------------------------------------
 
@@ -358,6 +401,7 @@ class MavlinkVehicle(AutopilotLink):
     def _finish_hold(self) -> None:
         self._active = True
         self._target, self._arrived, self._target_ll = None, False, self._latlon
+        self._leg_ll = None  # hold here, at the layer
         self._resend_target()
         hold = self._target_ll
         if hold is None:

@@ -18,6 +18,7 @@ from agent import events as ev
 from agent.bookkeeping import Counters, Timers
 from agent.budget import Bucket, Budgets
 from agent.config import AgentConfig
+from agent.flight_rules import rank
 from agent.heartbeat import Heartbeat, refreshed
 from agent.inbound import Decoder
 from agent.node import Node
@@ -47,6 +48,7 @@ from shared_state.messages import (
     Status,
     view_digest,
 )
+from shared_state.plan import PlanRecord
 
 log = logging.getLogger(__name__)
 TRIM, TRIM_AFTER_S = "_trim", 1.0  # a runtime timer (not the node's): malloc_trim after adopting
@@ -104,6 +106,7 @@ class Runtime:
         self.tags = itertools.count(1)
         self.stop = threading.Event()
         self.left = False
+        self._layer_alt_m: float | None = None  # the vehicle's layer, once a plan set it
         self.heartbeat = Heartbeat(lambda st: self._put("status", st), cfg.status_interval_s,
                                    self._refreshed)
         self.filter: FilteredTransport | None = None
@@ -415,9 +418,10 @@ class Runtime:
                 self.worker.submit(job)
             case ev.StopRefinement(ticket):
                 self.worker.stop_refinement(ticket)
-            case ev.Adopt():
+            case ev.Adopt(plan):
                 if self.trim is not None:
                     self.timers.set(TRIM, now + TRIM_AFTER_S)
+                self._layer(plan)
             case ev.Goto(target):
                 self.vehicle.goto(target)
             case ev.SetTimer(name, at_s):
@@ -432,6 +436,17 @@ class Runtime:
                 self._exit_at = now + EXIT_AFTER_LEAVE_S
             case _:
                 assert_never(e)
+
+    def _layer(self, plan: PlanRecord) -> None:
+        # deconfliction by altitude layers (issue #26): the rank is the index of our path in
+        # the plan, alike in every agent holding it; the node's Goto follows this effect
+        r = rank(plan.uavs(), self.me)
+        if r is None:
+            return
+        alt = self.vehicle.set_layer(r)
+        if alt is not None and alt != self._layer_alt_m:
+            self._layer_alt_m = alt
+            self.record("layer", {"epoch": plan.epoch, "rank": r, "alt_m": alt})
 
     def _reply_with(self, handle: object, kind: str, payload: bytes | None) -> None:
         if payload is not None:

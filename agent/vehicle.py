@@ -27,6 +27,10 @@ class Vehicle(Protocol):
     def goto(self, target: Point | None) -> None:
         """Fly to `target`; None: hold position."""
 
+    def set_layer(self, rank: int) -> float | None:
+        """Fly at the altitude layer of `rank` (this UAV's place in the adopted plan) from the
+        next goto on; that altitude (m above home), or None for a vehicle without one."""
+
     def step(self, dt_s: float) -> bool:
         """Advance `dt_s` wall seconds; True when the target was reached in this step."""
 
@@ -72,6 +76,9 @@ class SimVehicle:
 
     def goto(self, target: Point | None) -> None:
         self._target = target
+
+    def set_layer(self, rank: int) -> float | None:
+        return None  # the simulation is 2-D: no altitude to separate UAVs by
 
     def step(self, dt_s: float) -> bool:
         """Advance `dt_s` wall seconds; True when the target is reached during this step."""

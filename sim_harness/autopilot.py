@@ -187,8 +187,8 @@ class Autopilot:
                 return
             x, y = to_enu(m.lat_int / 1e7, m.lon_int / 1e7, c.home)
             again = (m.lat_int, m.lon_int) == c.target_int  # ArduCopter restarts the leg
-            if not again:
-                c.reached = False
+            if not again:  # a target where it is already (a climb in place) is no arrival
+                c.reached = math.hypot(x - c.x, y - c.y) <= c.reach_m
             self.record("target_again" if again else "target", to_lat=m.lat_int / 1e7,
                         to_lon=m.lon_int / 1e7, to_alt=float(m.alt))
             c.target, c.target_alt_m = (x, y), float(m.alt)

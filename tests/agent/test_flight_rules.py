@@ -15,6 +15,8 @@ from agent.flight_rules import (
     ON_GROUND,
     airborne,
     backoff_s,
+    layer_alt_m,
+    rank,
     schedule_s,
     since,
     unhealthy,
@@ -82,3 +84,31 @@ def test_unhealthy_once_a_condition_held_its_limit_and_stays_so(
     assert verdict == (expect[0] if expect else None)
     if verdict is not None:  # time only makes it worse while the conditions hold
         assert unhealthy(started, now + later, limits) is not None
+
+
+def test_the_rank_is_the_index_of_the_uavs_path_in_the_plan() -> None:
+    uavs = ("uav-0", "uav-2", "uav-7")  # a plan's paths, sorted by UAV id
+    assert [rank(uavs, u) for u in uavs] == [0, 1, 2]
+    assert rank(uavs, "uav-1") is None  # no path for it in this plan
+
+
+def test_layers_by_hand() -> None:
+    assert layer_alt_m(0, 30.0, 5.0, 120.0) == (0, 30.0)
+    assert layer_alt_m(3, 30.0, 5.0, 120.0) == (3, 45.0)
+    assert layer_alt_m(18, 30.0, 5.0, 120.0) == (18, 120.0)  # 19 layers: 30, 35, ..., 120
+    assert layer_alt_m(19, 30.0, 5.0, 120.0) == (0, 30.0)  # past the ceiling: round again
+    assert layer_alt_m(4, 30.0, 0.0, 120.0) == (0, 30.0)  # no step: one altitude for all
+    assert layer_alt_m(2, 30.0, 5.0, 30.0) == (0, 30.0)  # no room: one layer
+
+
+@given(st.integers(0, 500), st.floats(1.0, 100.0), st.floats(0.5, 50.0), st.floats(0.0, 200.0))
+def test_layers_stay_in_the_band_and_distinct_ranks_fly_apart(
+        r: int, base: float, step: float, room: float) -> None:
+    layer, alt = layer_alt_m(r, base, step, base + room)
+    assert base <= alt <= base + room + 1e-6
+    layers = math.floor(room / step + 1e-9) + 1
+    # any two ranks closer than the number of layers are on different layers, step apart
+    other = r + 1
+    if layers > 1:
+        layer2, alt2 = layer_alt_m(other, base, step, base + room)
+        assert layer2 != layer and abs(alt2 - alt) >= step - 1e-6

@@ -458,6 +458,48 @@ def test_arrival_needs_the_target_altitude(link: Link) -> None:
     link.settle(lambda: v.step(0.25), "the arrival at altitude")
 
 
+def test_off_its_layer_the_vehicle_climbs_where_it_is_before_the_leg(link: Link) -> None:
+    # deconfliction by layers (issue #26 item 3): rank 2 flies at 30 + 2 x 5 = 40 m; at 30 m
+    # it first climbs where it is, and the leg to the target goes out once within 2 m of 40
+    locked(link, COPTER["GUIDED"])
+    v = link.vehicle
+    assert v.set_layer(2) == 40.0 and v.layer_alt_m == 40.0
+    v.goto((50.0, 20.0))
+    def legs() -> list[Any]:  # the targets, each once (an unechoed one is re-sent 1 s apart)
+        out: list[Any] = []
+        for m in link.sent("SET_POSITION_TARGET_GLOBAL_INT"):
+            if not out or (m.lat_int, m.lon_int) != (out[-1].lat_int, out[-1].lon_int):
+                out.append(m)
+        return out
+
+    link.settle(lambda: bool(legs()), "the first target")
+    (climb,) = legs()
+    assert climb.alt == 40.0
+    assert to_enu(climb.lat_int / 1e7, climb.lon_int / 1e7, ORIGIN) == pytest.approx(
+        (0.0, 0.0), abs=0.02), "a vertical move where the vehicle is"
+    link.position(*ORIGIN, rel_alt_m=37.0)  # climbing: 3 m short of the layer
+    run_clock(link, 2.0)
+    assert len(legs()) == 1, "no leg before the layer"
+    link.position(*ORIGIN, rel_alt_m=38.5)
+    link.settle(lambda: len(legs()) == 2, "the leg")
+    leg = legs()[1]
+    assert leg.alt == 40.0
+    assert to_enu(leg.lat_int / 1e7, leg.lon_int / 1e7, ORIGIN) == pytest.approx(
+        (50.0, 20.0), abs=0.02)
+    lat, lon = from_enu(50.0, 20.0, ORIGIN)
+    link.position(lat, lon, rel_alt_m=31.0)  # over the target at the old altitude: not there
+    link.settle(lambda: v.position[0] > 49.0, "the fix over the target")
+    assert not v.step(0.25)
+    link.position(lat, lon, rel_alt_m=40.5)
+    link.settle(lambda: v.step(0.25), "the arrival at the layer")
+    # on the layer already, the next leg goes out at once, without a vertical move
+    v.goto((0.0, 0.0))
+    link.settle(lambda: len(legs()) == 3, "the next leg")
+    nxt = legs()[2]
+    assert to_enu(nxt.lat_int / 1e7, nxt.lon_int / 1e7, ORIGIN) == pytest.approx(
+        (0.0, 0.0), abs=0.02) and nxt.alt == 40.0
+
+
 def flown(link: Link, **cfg: Any) -> list[dict[str, Any]]:
     """A vehicle flying in GUIDED at 30 m towards a target; its events from now on."""
     events: list[dict[str, Any]] = []
@@ -682,15 +724,15 @@ class Flight:
     origin: tuple[float, float]
     workdir: Path
 
-    def agent(self, **mavlink: float) -> AgentProc:
-        return self.fleet.spawn(0, cfg=mavlink_config(**mavlink), extra=(
-            "--vehicle", "mavlink", "--mavlink", f"udpin:127.0.0.1:{self.port}"))
+    def agent(self, index: int = 0, port: int | None = None, **mavlink: float) -> AgentProc:
+        return self.fleet.spawn(index, cfg=mavlink_config(**mavlink), extra=(
+            "--vehicle", "mavlink", "--mavlink", f"udpin:127.0.0.1:{port or self.port}"))
 
-    def autopilot(self, *args: str) -> Autopilot:
+    def autopilot(self, *args: str, port: int | None = None) -> Autopilot:
         # home in the field's middle, airborne at 30 m, in GUIDED: what the operator hands over
-        return self.autopilots.spawn(self.port, "--home", "37.70015,-121.799775", "--alt", "30",
-                                     "--armed", "--mode", "GUIDED", "--speed", "40", "--reach",
-                                     "3.0", *args)
+        return self.autopilots.spawn(port or self.port, "--home", "37.70015,-121.799775",
+                                     "--alt", "30", "--armed", "--mode", "GUIDED", "--speed",
+                                     "40", "--reach", "3.0", *args)
 
     def sensor_at(self, event: dict[str, Any]) -> str | None:
         """The sensor within 3.5 m of where an autopilot event happened, if one."""
@@ -833,6 +875,54 @@ def test_a_dead_autopilot_does_not_kill_the_agent(flight: Flight) -> None:
     stop = agent.history_lines()[-1]
     assert stop["kind"] == "stop" and stop["mavlink"]["link_lost"] == 1
     assert stop["mavlink"]["link_back"] == 1
+
+
+def moved_vertically_first(flight: Flight, ap: Autopilot, alt: float, since: float = 0.0) -> None:
+    """The first target at `alt` after `since` is where the copter was (a vertical move), and
+    the next (the leg) came once the copter was within 2 m of `alt`."""
+    targets = [e for e in ap.events("target") if e["t"] >= since and e["to_alt"] == alt]
+    assert len(targets) >= 2, targets
+    climb, leg = targets[0], targets[1]
+    here = to_enu(climb["lat"], climb["lon"], flight.origin)
+    there = to_enu(climb["to_lat"], climb["to_lon"], flight.origin)
+    # where the latest fix put it: 40 m/s x the 0.1 s between fixes
+    assert math.dist(here, there) < 6.0, (climb, "not a vertical move where it was")
+    assert abs(climb["alt"] - alt) > 2.0, climb
+    assert abs(leg["alt"] - alt) <= 2.1, (leg, "the leg before the layer was reached")
+    assert flight.sensor_at({"lat": leg["to_lat"], "lon": leg["to_lon"]}) is not None, leg
+
+
+@pytest.mark.integration
+@pytest.mark.serial
+def test_two_uavs_fly_their_own_layers_and_change_layer_vertically_first(flight: Flight) -> None:
+    # issue #26 item 3: on SITL a survivor came within 0.1 m (3-D) of a dead UAV's copter,
+    # every UAV flew at 30 m. Now uav-0 (rank 0) flies at 30 m, uav-1 (rank 1) at 35 m; once
+    # uav-0 is gone uav-1 is rank 0 and descends to 30 m where it is, then flies on
+    port1 = free_udp_port()
+    ap0, ap1 = flight.autopilot(), flight.autopilot(port=port1)
+    a0 = flight.agent(0)
+    a1 = flight.agent(1, port=port1)
+
+    def both_reached() -> bool:
+        assert a0.alive() and a1.alive(), a1.stderr.read_text()
+        return all(any(flight.sensor_at(e) for e in ap.events("reached")) for ap in (ap0, ap1))
+
+    wait_until(both_reached, 25.0, "both copters at a sensor")
+    wait_until(lambda: len([e for e in ap1.events("target") if e["to_alt"] == 35.0]) >= 2,
+               10.0, "uav-1's leg at its layer")
+    assert {e["to_alt"] for e in ap0.events("target")} == {30.0}
+    assert {e["to_alt"] for e in ap1.events("target")} == {35.0}
+    moved_vertically_first(flight, ap1, 35.0)
+    layers = [(h["rank"], h["alt_m"]) for h in a1.history_lines() if h["kind"] == "layer"]
+    assert layers == [(1, 35.0)], layers
+    killed = time.time()
+    flight.fleet.kill("uav-0")
+    wait_until(lambda: len([e for e in ap1.events("target")
+                            if e["t"] >= killed and e["to_alt"] == 30.0]) >= 2,
+               15.0, "uav-1 on layer 0 after uav-0 died")
+    moved_vertically_first(flight, ap1, 30.0, since=killed)
+    layers = [(h["rank"], h["alt_m"]) for h in a1.history_lines() if h["kind"] == "layer"]
+    assert layers == [(1, 35.0), (0, 30.0)], layers
 
 
 def ap_targets_since(ap: Any, t0: float) -> list[tuple[float, float]]:
