@@ -31,6 +31,7 @@ Record = Callable[[str, dict[str, Any]], None]
 OUR_COMPONENT = mav.MAV_COMP_ID_ONBOARD_COMPUTER  # 191: a companion computer
 ECHO_TOLERANCE = 5  # degE7 (~0.5 m): ArduPilot echoes the target rounded through its own frame
 MAX_TEXTS = 64  # distinct STATUSTEXTs remembered for logging each once
+MAX_PARAMS = 64  # PARAM_VALUEs kept (a ground station's full parameter download is not ours)
 # heartbeats from these are not an autopilot we could fly (ground stations, companions, ...)
 NOT_AUTOPILOTS = frozenset({mav.MAV_TYPE_GCS, mav.MAV_TYPE_ONBOARD_CONTROLLER, mav.MAV_TYPE_GIMBAL,
                             mav.MAV_TYPE_ADSB, mav.MAV_TYPE_CAMERA, mav.MAV_TYPE_ANTENNA_TRACKER})
@@ -158,6 +159,8 @@ class AutopilotLink:
     _texts: dict[str, int] = field(init=False, default_factory=dict)  # STATUSTEXT -> times seen
     _unsent: list[tuple[str, dict[str, Any]]] = field(init=False, default_factory=list)
     _finishing: bool = field(init=False, default=False)  # finish(): our own mode change follows
+    # PARAM_VALUEs received: name -> (value, MAV_PARAM_TYPE) (agent/failsafe.py asks for them)
+    params: dict[str, tuple[float, int]] = field(init=False, default_factory=dict)
 
     def __post_init__(self) -> None:
         self._airborne = False  # seen flying (or climbed to takeoff_alt_m) since the start
@@ -300,6 +303,15 @@ class AutopilotLink:
         log.log(logging.INFO if seen == 0 else logging.DEBUG, "autopilot: %s", text)
         return True
 
+    def _on_param(self, m: Any, now: float) -> bool:
+        name = str(m.param_id).rstrip("\x00")[:16]
+        value, kind = float(m.param_value), int(m.param_type)
+        if not name or not math.isfinite(value):
+            return False
+        if name in self.params or len(self.params) < MAX_PARAMS:  # a full dump is not for us
+            self.params[name] = (value, kind)
+        return True
+
     def _on_extended_state(self, m: Any, now: float) -> bool:
         state = int(m.landed_state)
         if not 0 <= state <= 4:
@@ -337,6 +349,21 @@ class AutopilotLink:
             return False
         self._command(mav.MAV_CMD_DO_SET_MODE, mav.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, number)
         return True
+
+    def request_param(self, name: str) -> None:
+        """PARAM_REQUEST_READ of one parameter by name (the answer lands in `params`)."""
+        self._send(self.conn.mav.param_request_read_send, self.target_system,
+                   self.target_component, name.encode("ascii"), -1)
+
+    def set_param(self, name: str, value: float, kind: int) -> None:
+        """PARAM_SET of one parameter (`kind`: the MAV_PARAM_TYPE its PARAM_VALUE gave);
+        ArduPilot answers with the PARAM_VALUE it now holds."""
+        self._send(self.conn.mav.param_set_send, self.target_system, self.target_component,
+                   name.encode("ascii"), value, kind)
+
+    def record(self, name: str, **fields: Any) -> None:
+        """A `mavlink` history line (kept until the history is attached)."""
+        self._event(name, **fields)
 
     def _command(self, command: int, *params: float) -> None:
         p = [float(x) for x in params] + [0.0] * (7 - len(params))
@@ -380,4 +407,5 @@ _HANDLERS: dict[str, Callable[[AutopilotLink, Any, float], bool]] = {
     "POSITION_TARGET_GLOBAL_INT": AutopilotLink._on_target,
     "STATUSTEXT": AutopilotLink._on_text,
     "EXTENDED_SYS_STATE": AutopilotLink._on_extended_state,
+    "PARAM_VALUE": AutopilotLink._on_param,
 }

@@ -97,6 +97,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="between two UAVs' layers (m), default 5; 0: one altitude for all")
     p.add_argument("--mavlink-alt-max", type=float,
                    help="no layer above this (m above home), default 120")
+    p.add_argument("--mavlink-set-failsafe", action="store_true", default=None,
+                   help="set ArduPilot's GCS failsafe to act when this agent's heartbeat stops "
+                        "(FS_GCS_ENABLE, MAV_GCS_SYSID / SYSID_MYGCS); default: check and warn")
     p.add_argument("--mavlink-takeoff-alt", type=float,
                    help="arm and take off to this height (m); default 0: already airborne")
     return p
@@ -139,7 +142,8 @@ def config_from(args: argparse.Namespace) -> AgentConfig:
     flags = {"lease_ms": args.lease_ms, "time_scale": args.time_scale, "speed_mps": args.speed,
              "fuel_s": args.fuel}
     mav = {"alt_m": args.mavlink_alt, "takeoff_alt_m": args.mavlink_takeoff_alt,
-           "alt_step_m": args.mavlink_alt_step, "alt_max_m": args.mavlink_alt_max}
+           "alt_step_m": args.mavlink_alt_step, "alt_max_m": args.mavlink_alt_max,
+           "set_failsafe": args.mavlink_set_failsafe}
     cfg = cfg.with_values(**{k: v for k, v in flags.items() if v is not None})
     cfg = cfg.with_values(mavlink=cfg.mavlink.with_values(
         **{k: v for k, v in mav.items() if v is not None}))
@@ -287,6 +291,9 @@ def _vehicle(args: argparse.Namespace, setup: Setup
     except MavlinkError as e:
         _fail(str(e))
         return None, None, start
+    from agent.failsafe import check
+
+    check(mavlink, setup.cfg.mavlink.set_failsafe)  # bounded by [mavlink] param_timeout_s
     return mavlink, mavlink, mavlink.position
 
 

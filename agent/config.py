@@ -8,6 +8,11 @@ from dataclasses import dataclass, field, fields, replace
 from pathlib import Path
 from typing import Any, TypeVar
 
+# FS_GCS_ENABLE values that act on a lost heartbeat in GUIDED (ArduCopter; 2, "continue in
+# AUTO", is deprecated, 0 is off)
+FAILSAFE_ACTIONS = {1: "RTL", 3: "SmartRTL or RTL", 4: "SmartRTL or Land", 5: "Land",
+                    6: "DO_LAND_START or RTL", 7: "Brake or Land"}
+
 
 @dataclass(frozen=True, slots=True)
 class MavlinkConfig:
@@ -54,14 +59,30 @@ class MavlinkConfig:
     # At the agent's end the RTL or hold is re-sent until the autopilot confirms it (mode in
     # its HEARTBEAT, COMMAND_ACK, target echo), at most this long (s), before the link closes.
     confirm_s: float = 3.0
+    # A dead agent must not leave its copter hovering (issue #26): at start the agent reads
+    # ArduPilot's GCS failsafe (FS_GCS_ENABLE, FS_GCS_TIMEOUT and the GCS sysid it watches,
+    # MAV_GCS_SYSID or SYSID_MYGCS) and warns if it would not fire when this companion's
+    # heartbeat stops; with set_failsafe (opt-in: it changes the autopilot's parameters) it
+    # sets them, FS_GCS_ENABLE to failsafe_action (1: RTL; 3 SmartRTL or RTL, 4 SmartRTL or
+    # Land, 5 Land, 6 DO_LAND_START or RTL, 7 Brake or Land), each confirmed by PARAM_VALUE.
+    set_failsafe: bool = False
+    failsafe_action: int = 1
+    # The wait for the PARAM_VALUE answers at start (s): ArduPilot answers in milliseconds,
+    # a name it does not have (SYSID_MYGCS on 4.7, MAV_GCS_SYSID before) never.
+    param_timeout_s: float = 3.0
 
     def __post_init__(self) -> None:
         if self.leave_mode not in ("RTL", "hold"):
             raise ValueError(f"Expected leave_mode 'RTL' or 'hold', got {self.leave_mode!r}")
-        _check_numbers(self, {"sysid": (0, 255)}, positive=(
+        if not isinstance(self.set_failsafe, bool):
+            raise ValueError(f"Expected set_failsafe true or false, got {self.set_failsafe!r}")
+        if self.failsafe_action not in FAILSAFE_ACTIONS:
+            raise ValueError(f"Expected failsafe_action one of {sorted(FAILSAFE_ACTIONS)}, "
+                             f"got {self.failsafe_action!r}")
+        _check_numbers(self, {"sysid": (0, 255), "failsafe_action": (1, 7)}, positive=(
             "alt_m", "alt_max_m", "accept_m", "link_timeout_s", "connect_timeout_s", "stream_hz", "confirm_s",
-            "accept_alt_m", "unhealthy_after_s", "override_limit_s"),
-            non_negative=("takeoff_alt_m", "alt_step_m"), skip=("leave_mode",))
+            "accept_alt_m", "unhealthy_after_s", "override_limit_s", "param_timeout_s"),
+            non_negative=("takeoff_alt_m", "alt_step_m"), skip=("leave_mode", "set_failsafe"))
         if self.alt_max_m < self.alt_m:
             raise ValueError(f"Expected alt_max_m >= alt_m, got {self.alt_max_m} < {self.alt_m}")
         if not 0.0 <= self.battery_reserve < 1.0:

@@ -72,3 +72,56 @@ def layer_alt_m(rank: int, base_m: float, step_m: float, max_m: float) -> tuple[
     layers = math.floor((max_m - base_m) / step_m + 1e-9) + 1
     layer = rank % max(1, layers)
     return layer, base_m + step_m * layer
+
+
+# ArduCopter's GCS failsafe (ArduCopter/events.cpp failsafe_gcs_check): FS_GCS_ENABLE != 0
+# acts once no HEARTBEAT came for FS_GCS_TIMEOUT s from the system id named by MAV_GCS_SYSID
+# (4.7 and later) or SYSID_MYGCS (before), once one had come. Our heartbeat carries the
+# vehicle's own system id, so it watches this companion only when that parameter names it.
+FS_ENABLE, FS_TIMEOUT = "FS_GCS_ENABLE", "FS_GCS_TIMEOUT"
+GCS_SYSID_NAMES = ("MAV_GCS_SYSID", "SYSID_MYGCS")
+
+
+def gcs_sysid(params: Mapping[str, float]) -> tuple[str, float] | None:
+    """The GCS sysid parameter the autopilot has (its name and value), or None."""
+    return next(((n, params[n]) for n in GCS_SYSID_NAMES if n in params), None)
+
+
+def failsafe_problems(params: Mapping[str, float], sysid: int, min_timeout_s: float = 2.0
+                      ) -> list[str]:
+    """Why the autopilot would not act (or would act falsely) when this companion's
+    heartbeat (system id `sysid`) stops, from the parameters read (a name missing: not
+    answered); empty: it would. A timeout under `min_timeout_s` (two of our 1 Hz heartbeats)
+    fires between two heartbeats of a live agent."""
+    out: list[str] = []
+    enable = params.get(FS_ENABLE)
+    if enable is None:
+        out.append(f"{FS_ENABLE} unknown (not answered)")
+    elif round(enable) == 0:
+        out.append(f"{FS_ENABLE}=0 (off)")
+    timeout = params.get(FS_TIMEOUT)
+    if timeout is not None and timeout < min_timeout_s:
+        out.append(f"{FS_TIMEOUT}={timeout:g} s: under {min_timeout_s:g} s it fires between "
+                   "two heartbeats of a live agent")
+    watched = gcs_sysid(params)
+    if watched is None:
+        out.append(f"{' / '.join(GCS_SYSID_NAMES)} unknown (not answered)")
+    elif round(watched[1]) != sysid:
+        out.append(f"{watched[0]}={round(watched[1])}: the failsafe watches that system's "
+                   f"heartbeat, not this companion's (sysid {sysid})")
+    return out
+
+
+def failsafe_settings(params: Mapping[str, float], sysid: int, action: int
+                      ) -> dict[str, float]:
+    """The PARAM_SETs that make the autopilot act on this companion's silence: FS_GCS_ENABLE
+    to `action` if it is off (an action chosen already is kept), the GCS sysid parameter it
+    has to `sysid`. Only parameters the autopilot answered for are set."""
+    out: dict[str, float] = {}
+    enable = params.get(FS_ENABLE)
+    if enable is not None and round(enable) == 0:
+        out[FS_ENABLE] = float(action)
+    watched = gcs_sysid(params)
+    if watched is not None and round(watched[1]) != sysid:
+        out[watched[0]] = float(sysid)
+    return out

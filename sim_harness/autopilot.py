@@ -41,6 +41,15 @@ from planner.fileio import from_enu, to_enu
 
 COPTER = mavutil.mode_mapping_byname(mav.MAV_TYPE_QUADROTOR)  # ArduCopter's mode numbers
 GUIDED, RTL, LAND = COPTER["GUIDED"], COPTER["RTL"], COPTER["LAND"]
+# the parameters it has (ArduCopter 4.7's names and defaults; --param changes or removes one)
+# and their MAV_PARAM_TYPE; names it does not have are not answered, as ArduPilot
+PARAMS: dict[str, tuple[float, int]] = {
+    "FS_GCS_ENABLE": (0.0, mav.MAV_PARAM_TYPE_INT8),
+    "FS_GCS_TIMEOUT": (5.0, mav.MAV_PARAM_TYPE_REAL32),
+    "MAV_GCS_SYSID": (255.0, mav.MAV_PARAM_TYPE_INT16),
+    "SYSID_MYGCS": (255.0, mav.MAV_PARAM_TYPE_INT16),  # before 4.7; removed by default below
+}
+DEFAULT_PARAMS = ("FS_GCS_ENABLE", "FS_GCS_TIMEOUT", "MAV_GCS_SYSID")
 
 
 @dataclass
@@ -119,6 +128,9 @@ class Autopilot:
         self.sock: Any = None
         self.script: list[tuple[float, str, str]] = []  # (at s after start, action, argument)
         self.fix = True  # False: GLOBAL_POSITION_INT says "no position" (lat = lon = 0)
+        self.params: dict[str, tuple[float, int]] = {n: PARAMS[n] for n in DEFAULT_PARAMS}
+        self.gcs_seen: float | None = None  # the last HEARTBEAT from the GCS sysid it watches
+        self.gcs_failsafe = False
         if url.startswith("udpout:") and input_lag_s > 0:
             # connected: a datagram to a closed port comes back as ECONNREFUSED on recv
             self.sock = self.conn.port
@@ -157,6 +169,22 @@ class Autopilot:
             if src not in self.companions:
                 self.companions.add(src)
                 self.record("companion", sysid=src[0], compid=src[1], type=int(m.type))
+            if src[0] == self.gcs_sysid():  # ArduPilot's GCS_MAVLINK::handle_heartbeat
+                self.gcs_seen = time.monotonic()
+        elif kind == "PARAM_REQUEST_READ":
+            name = str(m.param_id).rstrip("\x00")
+            if m.param_index >= 0:
+                names = sorted(self.params)
+                name = names[m.param_index] if m.param_index < len(names) else ""
+            if name in self.params:
+                self.send_param(name)
+            self.record("param_read", name=name, known=name in self.params)
+        elif kind == "PARAM_SET":
+            name = str(m.param_id).rstrip("\x00")
+            if name in self.params and math.isfinite(m.param_value):
+                self.params[name] = (float(m.param_value), self.params[name][1])
+                self.record("param_set", name=name, value=float(m.param_value))
+                self.send_param(name)
         elif kind == "SET_MODE":
             self.set_mode(int(m.custom_mode))
         elif kind == "COMMAND_LONG":
@@ -193,6 +221,36 @@ class Autopilot:
                         to_lon=m.lon_int / 1e7, to_alt=float(m.alt))
             c.target, c.target_alt_m = (x, y), float(m.alt)
             c.target_int = (int(m.lat_int), int(m.lon_int))
+
+    def send_param(self, name: str) -> None:
+        names = sorted(self.params)
+        value, kind = self.params[name]
+        self.conn.mav.param_value_send(name.encode("ascii"), value, kind, len(names),
+                                       names.index(name))
+
+    def gcs_sysid(self) -> int:
+        """The system id whose heartbeat the GCS failsafe watches."""
+        for name in ("MAV_GCS_SYSID", "SYSID_MYGCS"):
+            if name in self.params:
+                return round(self.params[name][0])
+        return 255
+
+    def failsafe(self, now: float) -> None:
+        """ArduCopter's failsafe_gcs_check: FS_GCS_ENABLE acts once the watched heartbeat,
+        seen at least once, stopped for FS_GCS_TIMEOUT s (here: RTL, or LAND for 4, 5, 7)."""
+        enable = round(self.params.get("FS_GCS_ENABLE", (0.0, 0))[0])
+        timeout = self.params.get("FS_GCS_TIMEOUT", (5.0, 0))[0]
+        if enable == 0 or self.gcs_seen is None:
+            return
+        silent = now - self.gcs_seen > timeout
+        if silent and not self.gcs_failsafe:
+            self.gcs_failsafe = True
+            self.record("failsafe_gcs", action=enable, silent_s=round(now - self.gcs_seen, 3))
+            if self.c.armed:
+                self.set_mode(LAND if enable in (4, 5, 7) else RTL)
+        elif not silent and self.gcs_failsafe:
+            self.gcs_failsafe = False
+            self.record("failsafe_gcs_off")
 
     def telemetry(self, now: float) -> None:
         c = self.c
@@ -284,6 +342,7 @@ class Autopilot:
             now = time.monotonic()
             while script and script[0][0] <= now - start:
                 self.act(*script.pop(0)[1:])
+            self.failsafe(now)
             event = self.c.fly(now - last)
             last = now
             if event is not None:
@@ -320,6 +379,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     p.add_argument("--script", action="append", default=[], metavar="T:ACTION[:ARG]",
                    help="at T s after the start: takeoff:ALT (the operator: GUIDED, arm, climb), "
                         "mode:NAME (a pilot's switch), disarm, nofix, fix")
+    p.add_argument("--param", action="append", default=[], metavar="NAME=VALUE",
+                   help="a parameter's value (NAME= removes it; SYSID_MYGCS=255 with "
+                        "MAV_GCS_SYSID= is a firmware before 4.7); default FS_GCS_ENABLE=0, "
+                        "FS_GCS_TIMEOUT=5, MAV_GCS_SYSID=255")
     p.add_argument("--log", type=Path, help="JSON-lines log of what it did")
     p.add_argument("--timeout", type=float, default=120.0, help="exit after this long (s)")
     args = p.parse_args(argv)
@@ -337,6 +400,14 @@ def main(argv: Sequence[str] | None = None) -> int:
     signal.signal(signal.SIGTERM, on_signal)
     signal.signal(signal.SIGINT, on_signal)
     ap = Autopilot(args.connect, c, args.sysid, log, args.input_lag)
+    for item in args.param:
+        name, _, value = item.partition("=")
+        if name not in PARAMS:
+            p.error(f"unknown parameter {name!r} (known: {', '.join(sorted(PARAMS))})")
+        if value:
+            ap.params[name] = (float(value), PARAMS[name][1])
+        else:
+            ap.params.pop(name, None)
     for item in args.script:
         t, action, *arg = item.split(":", 2)
         ap.script.append((float(t), action, arg[0] if arg else ""))

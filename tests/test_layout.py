@@ -14,6 +14,7 @@ PACKAGES = ("shared_state", "planner", "agent", "sim_harness")  # each may impor
 PURE_PACKAGES = ("planner", "shared_state")
 PURE_MODULES = ("agent/node.py", "agent/membership.py", "agent/servicing.py", "agent/events.py",
                 "agent/verify.py", "agent/admission.py", "agent/budget.py", "agent/ctl/core.py",
+                "agent/flight_rules.py",
                 "sim_harness/checkers.py")
 # The planner's thin shell (PyVRP keeps its I/O in read.py and cli.py the same way).
 SHELL = {"planner/cli.py", "planner/fileio.py", "planner/draw.py"}

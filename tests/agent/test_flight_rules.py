@@ -15,6 +15,8 @@ from agent.flight_rules import (
     ON_GROUND,
     airborne,
     backoff_s,
+    failsafe_problems,
+    failsafe_settings,
     layer_alt_m,
     rank,
     schedule_s,
@@ -112,3 +114,21 @@ def test_layers_stay_in_the_band_and_distinct_ranks_fly_apart(
     if layers > 1:
         layer2, alt2 = layer_alt_m(other, base, step, base + room)
         assert layer2 != layer and abs(alt2 - alt) >= step - 1e-6
+
+
+def test_the_failsafe_watches_this_companion_only_when_on_and_naming_its_sysid() -> None:
+    on = {"FS_GCS_ENABLE": 1.0, "FS_GCS_TIMEOUT": 5.0, "MAV_GCS_SYSID": 1.0}
+    assert failsafe_problems(on, 1) == [] and failsafe_settings(on, 1, 1) == {}
+    # ArduCopter's defaults: off, and watching a ground station's sysid 255
+    default = {"FS_GCS_ENABLE": 0.0, "FS_GCS_TIMEOUT": 5.0, "MAV_GCS_SYSID": 255.0}
+    problems = failsafe_problems(default, 1)
+    assert len(problems) == 2 and "FS_GCS_ENABLE=0" in problems[0] and "255" in problems[1]
+    assert failsafe_settings(default, 1, 5) == {"FS_GCS_ENABLE": 5.0, "MAV_GCS_SYSID": 1.0}
+    # firmware before 4.7 names it SYSID_MYGCS; an action chosen already is kept
+    old = {"FS_GCS_ENABLE": 3.0, "SYSID_MYGCS": 255.0}
+    assert failsafe_settings(old, 1, 1) == {"SYSID_MYGCS": 1.0}
+    # a timeout shorter than two of our heartbeats fires while the agent lives
+    (short,) = failsafe_problems({**on, "FS_GCS_TIMEOUT": 1.0}, 1)
+    assert "FS_GCS_TIMEOUT=1" in short
+    # nothing answered: unknown, and nothing to set blindly
+    assert len(failsafe_problems({}, 1)) == 2 and failsafe_settings({}, 1, 1) == {}

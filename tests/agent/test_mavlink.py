@@ -925,6 +925,52 @@ def test_two_uavs_fly_their_own_layers_and_change_layer_vertically_first(flight:
     assert layers == [(1, 35.0), (0, 30.0)], layers
 
 
+@pytest.mark.integration
+@pytest.mark.serial
+def test_an_autopilot_without_a_failsafe_for_a_dead_agent_is_warned_about(flight: Flight) -> None:
+    # issue #26 item 2: ArduCopter's defaults (FS_GCS_ENABLE 0, MAV_GCS_SYSID 255): a dead
+    # agent leaves the copter hovering; the agent says so once and changes nothing
+    ap = flight.autopilot()
+    agent = flight.agent()
+    wait_until(lambda: bool(mavlink_events(agent, "failsafe")), 20.0, "the failsafe check")
+    (fs,) = mavlink_events(agent, "failsafe")
+    assert fs["ok"] is False and fs["set"] == [] and len(fs["problems"]) == 2, fs
+    assert fs["params"] == {"FS_GCS_ENABLE": 0, "FS_GCS_TIMEOUT": 5, "MAV_GCS_SYSID": 255}
+    warned = [line for line in agent.stderr.read_text().splitlines() if "dead agent" in line]
+    assert len(warned) == 1 and "FS_GCS_ENABLE=0" in warned[0] and "WARNING" in warned[0]
+    assert not ap.events("param_set")
+    wait_until(lambda: bool(ap.events("reached")), 20.0, "the path flown all the same")
+
+
+@pytest.mark.integration
+@pytest.mark.serial
+@pytest.mark.parametrize("firmware", [(), ("--param", "MAV_GCS_SYSID=", "--param",
+                                           "SYSID_MYGCS=255")], ids=["4.7", "before-4.7"])
+def test_set_failsafe_makes_the_autopilot_return_home_when_the_agent_dies(
+        flight: Flight, firmware: tuple[str, ...]) -> None:
+    ap = flight.autopilot("--param", "FS_GCS_TIMEOUT=2", *firmware)
+    agent = flight.fleet.spawn(0, cfg=mavlink_config(), extra=(
+        "--vehicle", "mavlink", "--mavlink", f"udpin:127.0.0.1:{flight.port}",
+        "--mavlink-set-failsafe"))
+    wait_until(lambda: bool(ap.events("reached")), 20.0, "the first sensor reached")
+    (fs,) = mavlink_events(agent, "failsafe")
+    name = "SYSID_MYGCS" if firmware else "MAV_GCS_SYSID"
+    assert fs["ok"] is True and fs["set"] == sorted(["FS_GCS_ENABLE", name]), fs
+    assert fs["params"]["FS_GCS_ENABLE"] == 1 and fs["params"][name] == 1
+    assert {(e["name"], e["value"]) for e in ap.events("param_set")} == {
+        ("FS_GCS_ENABLE", 1.0), (name, 1.0)}
+    assert not [line for line in agent.stderr.read_text().splitlines() if "WARNING" in line]
+    assert not ap.events("failsafe_gcs"), "the agent's heartbeat keeps the failsafe quiet"
+    killed = time.time()
+    flight.fleet.kill("uav-0")
+    wait_until(lambda: any(e.get("mode") == "RTL" for e in ap.events("mode")), 10.0,
+               "the autopilot's failsafe RTL after the agent died")
+    (fired,) = ap.events("failsafe_gcs")
+    # FS_GCS_TIMEOUT (2 s) after the last heartbeat (1-1.25 s apart): 0.75-2 s after the
+    # kill, and slack for a loaded machine
+    assert 0.7 <= fired["t"] - killed <= 4.0, fired["t"] - killed
+
+
 def ap_targets_since(ap: Any, t0: float) -> list[tuple[float, float]]:
     return [(e["to_lat"], e["to_lon"]) for e in ap.events() if e["t"] >= t0
             and e["event"] in ("target", "target_again")]
