@@ -907,22 +907,26 @@ def test_two_uavs_fly_their_own_layers_and_change_layer_vertically_first(flight:
         assert a0.alive() and a1.alive(), a1.stderr.read_text()
         return all(any(flight.sensor_at(e) for e in ap.events("reached")) for ap in (ap0, ap1))
 
+    def layers() -> list[dict[str, Any]]:
+        return [h for h in a1.history_lines() if h["kind"] == "layer"]
+
     wait_until(both_reached, 25.0, "both copters at a sensor")
     wait_until(lambda: len([e for e in ap1.events("target") if e["to_alt"] == 35.0]) >= 2,
                10.0, "uav-1's leg at its layer")
+    # (had uav-1 planned alone before it heard uav-0, it was rank 0 for that plan)
+    two = next(h for h in layers() if h["rank"] == 1)
+    assert two["alt_m"] == 35.0 and layers()[-1] == two, layers()
     assert {e["to_alt"] for e in ap0.events("target")} == {30.0}
-    assert {e["to_alt"] for e in ap1.events("target")} == {35.0}
-    moved_vertically_first(flight, ap1, 35.0)
-    layers = [(h["rank"], h["alt_m"]) for h in a1.history_lines() if h["kind"] == "layer"]
-    assert layers == [(1, 35.0)], layers
+    assert {e["to_alt"] for e in ap1.events("target") if e["t"] >= two["t"]} == {35.0}
+    moved_vertically_first(flight, ap1, 35.0, since=two["t"])
     killed = time.time()
     flight.fleet.kill("uav-0")
     wait_until(lambda: len([e for e in ap1.events("target")
                             if e["t"] >= killed and e["to_alt"] == 30.0]) >= 2,
                15.0, "uav-1 on layer 0 after uav-0 died")
     moved_vertically_first(flight, ap1, 30.0, since=killed)
-    layers = [(h["rank"], h["alt_m"]) for h in a1.history_lines() if h["kind"] == "layer"]
-    assert layers == [(1, 35.0), (0, 30.0)], layers
+    after = [(h["rank"], h["alt_m"]) for h in layers() if h["t"] >= killed]
+    assert after == [(0, 30.0)], layers()
 
 
 @pytest.mark.integration
