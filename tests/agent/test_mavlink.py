@@ -1054,6 +1054,8 @@ def test_bad_mavlink_flags_exit_2_with_one_line(tmp_path: Path, capsys: pytest.C
     geo.write_text(FIELD, encoding="utf-8")
     xy = tmp_path / "xy.csv"
     xy.write_text("id,x,y\na,0,0\nb,10,0\n", encoding="utf-8")
+    bad_action = tmp_path / "agent.toml"
+    bad_action.write_text("[mavlink]\nfailsafe_action = 2\n", encoding="utf-8")  # deprecated
     base = ["--id", "uav-0", "--fleet", "f"]
     cases = [
         (["--sensors", str(geo), "--vehicle", "mavlink"], "needs --mavlink URL"),
@@ -1065,6 +1067,12 @@ def test_bad_mavlink_flags_exit_2_with_one_line(tmp_path: Path, capsys: pytest.C
           "--mavlink-origin", "37.7,-121.8"], "fixes the origin"),
         (["--sensors", str(geo), "--vehicle", "mavlink", "--mavlink", "udpin:127.0.0.1:9",
           "--mavlink-alt", "-5"], "Expected alt_m > 0"),
+        (["--sensors", str(geo), "--vehicle", "mavlink", "--mavlink", "udpin:127.0.0.1:9",
+          "--mavlink-alt-step", "-1"], "Expected alt_step_m >= 0"),
+        (["--sensors", str(geo), "--vehicle", "mavlink", "--mavlink", "udpin:127.0.0.1:9",
+          "--mavlink-alt", "50", "--mavlink-alt-max", "40"], "Expected alt_max_m >= alt_m"),
+        (["--sensors", str(geo), "--vehicle", "mavlink", "--mavlink", "udpin:127.0.0.1:9",
+          "--config", str(bad_action)], "Expected failsafe_action one of"),
     ]
     for args, message in cases:
         assert main([*base, *args]) == 2
