@@ -164,7 +164,7 @@ class AutopilotLink:
 
     def __post_init__(self) -> None:
         self._airborne = False  # seen flying (or climbed to takeoff_alt_m) since the start
-        self._layer_alt_m = self.cfg.alt_m  # layer 0 until a plan ranks this UAV
+        self._layer_alt_m = self.cfg.alt_m  # layer 0 until a plan gives this UAV its own
 
     # ---- what the autopilot tells us -------------------------------------------------
 

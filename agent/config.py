@@ -19,8 +19,8 @@ class MavlinkConfig:
     """The autopilot link of `--vehicle mavlink` (agent/mavlink.py; `[mavlink]` in the TOML)."""
 
     # Altitude above home (m) of the lowest layer: clear of trees and masts. Each UAV flies
-    # its own layer (deconfliction, issue #26): alt_m + alt_step_m x its rank in the adopted
-    # plan (the index of its path), the ranks past alt_max_m wrapping round to alt_m.
+    # its own layer (deconfliction, issue #26): alt_m + alt_step_m x its layer, the number
+    # its id ends in (or its rank in the plan) modulo the layers up to alt_max_m.
     alt_m: float = 30.0
     # 5 m between layers: twice a copter's vertical hold error in wind plus the barometers'
     # drift between two vehicles (~1-2 m each); 0 puts every UAV at alt_m (no layers).

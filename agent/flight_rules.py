@@ -5,6 +5,7 @@ an argument, so each rule has unit tests (tests/agent/test_flight_rules.py)."""
 from __future__ import annotations
 
 import math
+import re
 from collections.abc import Mapping, Sequence
 
 # MAV_LANDED_STATE (EXTENDED_SYS_STATE.landed_state)
@@ -12,6 +13,7 @@ LANDED_UNDEFINED, ON_GROUND, IN_AIR, TAKEOFF, LANDING = 0, 1, 2, 3, 4
 # Without EXTENDED_SYS_STATE: armed and this high above home (m) counts as flying: over the
 # barometer's drift of a copter standing on the ground (~1 m), under any flight altitude.
 AIRBORNE_ALT_M = 2.0
+ID_NUMBER = re.compile(r"(\d{1,9})$")  # the number a UAV id ends in (uav-7), for its layer
 
 
 def backoff_s(attempt: int, base_s: float, cap_s: float) -> float:
@@ -61,17 +63,39 @@ def rank(uavs: Sequence[str], me: str) -> int | None:
     return uavs.index(me) if me in uavs else None
 
 
-def layer_alt_m(rank: int, base_m: float, step_m: float, max_m: float) -> tuple[int, float]:
-    """The layer of the UAV of `rank` and its altitude (m above home): base + step x layer,
-    the layers being those from base up to max; ranks past the highest wrap round (with more
-    UAVs than layers two UAVs share one, the lowest ranks apart)."""
-    if rank < 0:
-        raise ValueError(f"Expected rank >= 0, got {rank}")
-    if step_m <= 0.0:
-        return 0, base_m
-    layers = math.floor((max_m - base_m) / step_m + 1e-9) + 1
-    layer = rank % max(1, layers)
-    return layer, base_m + step_m * layer
+def layer_count(base_m: float, step_m: float, max_m: float) -> int:
+    """How many layers fit from base up to max, step apart (one without a step)."""
+    if step_m <= 0.0 or max_m < base_m:
+        return 1
+    return math.floor((max_m - base_m) / step_m + 1e-9) + 1
+
+
+def layer(uavs: Sequence[str], me: str, count: int) -> int | None:
+    """This UAV's layer (0 .. count - 1) in a plan with these UAVs, alike in every agent that
+    holds the plan; None when the plan has no path for it.
+
+    The number its id ends in (uav-7: 7) modulo `count`, when those of all the plan's UAVs
+    are distinct: a UAV then keeps its layer while others leave or join, so the layer of a
+    dead UAV's copter, still hovering, is taken by no one. Else (an id without a number, two
+    alike modulo `count`) its rank modulo `count`, which moves when a lower id leaves.
+    """
+    if count < 1:
+        raise ValueError(f"Expected count >= 1, got {count}")
+    r = rank(uavs, me)
+    if r is None:
+        return None
+    numbers = [ID_NUMBER.search(u) for u in uavs]
+    slots = [int(m.group(1)) % count for m in numbers if m is not None]
+    if len(slots) == len(uavs) and len(set(slots)) == len(slots):
+        return slots[r]
+    return r % count
+
+
+def layer_alt_m(layer: int, base_m: float, step_m: float) -> float:
+    """The altitude (m above home) of a layer: base + step x layer."""
+    if layer < 0:
+        raise ValueError(f"Expected layer >= 0, got {layer}")
+    return base_m + max(0.0, step_m) * layer
 
 
 # ArduCopter's GCS failsafe (ArduCopter/events.cpp failsafe_gcs_check): FS_GCS_ENABLE != 0

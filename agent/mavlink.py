@@ -10,7 +10,7 @@ from collections.abc import Callable
 
 from agent.autopilot_link import AutopilotLink, MavlinkError, Point, Record, open_link
 from agent.config import MavlinkConfig
-from agent.flight_rules import airborne, backoff_s, layer_alt_m, since
+from agent.flight_rules import airborne, backoff_s, layer_alt_m, layer_count, since
 from agent.flight_rules import unhealthy as first_unhealthy
 from planner.fileio import from_enu
 
@@ -86,14 +86,16 @@ class MavlinkVehicle(AutopilotLink):
         self._resend_target()  # at once, not at the next step
         self._drive(self.clock())
 
-    def set_layer(self, rank: int) -> float:
-        """Fly at the layer of `rank` (flight_rules.layer_alt_m) from the next goto on; its
-        altitude above home. The runtime calls it on each adopted plan, before the goto."""
+    def set_layer(self, layer: int) -> float:
+        """Fly at `layer` (0: `[mavlink] alt_m`, each next one `alt_step_m` higher, at most
+        `alt_max_m`; agent/flight_rules.py `layer`) from the next goto on; its altitude above
+        home. The runtime calls it on each adopted plan, before the goto."""
         cfg = self.cfg
-        layer, alt = layer_alt_m(rank, cfg.alt_m, cfg.alt_step_m, cfg.alt_max_m)
+        layer %= layer_count(cfg.alt_m, cfg.alt_step_m, cfg.alt_max_m)
+        alt = layer_alt_m(layer, cfg.alt_m, cfg.alt_step_m)
         if alt != self._layer_alt_m:
-            log.info("MAVLink: layer %d (rank %d): %.1f m above home, was %.1f m", layer, rank,
-                     alt, self._layer_alt_m)
+            log.info("MAVLink: layer %d: %.1f m above home, was %.1f m", layer, alt,
+                     self._layer_alt_m)
             self._layer_alt_m = alt
         return alt
 

@@ -18,7 +18,7 @@ from agent import events as ev
 from agent.bookkeeping import Counters, Timers
 from agent.budget import Bucket, Budgets
 from agent.config import AgentConfig
-from agent.flight_rules import rank
+from agent.flight_rules import layer, layer_count
 from agent.heartbeat import Heartbeat, refreshed
 from agent.inbound import Decoder
 from agent.node import Node
@@ -438,15 +438,16 @@ class Runtime:
                 assert_never(e)
 
     def _layer(self, plan: PlanRecord) -> None:
-        # deconfliction by altitude layers (issue #26): the rank is the index of our path in
-        # the plan, alike in every agent holding it; the node's Goto follows this effect
-        r = rank(plan.uavs(), self.me)
-        if r is None:
+        # deconfliction by altitude layers (issue #26): our layer follows from the plan's
+        # UAV ids, alike in every agent holding it; the node's Goto follows this effect
+        m = self.cfg.mavlink
+        n = layer(plan.uavs(), self.me, layer_count(m.alt_m, m.alt_step_m, m.alt_max_m))
+        if n is None:
             return
-        alt = self.vehicle.set_layer(r)
+        alt = self.vehicle.set_layer(n)
         if alt is not None and alt != self._layer_alt_m:
             self._layer_alt_m = alt
-            self.record("layer", {"epoch": plan.epoch, "rank": r, "alt_m": alt})
+            self.record("layer", {"epoch": plan.epoch, "layer": n, "alt_m": alt})
 
     def _reply_with(self, handle: object, kind: str, payload: bytes | None) -> None:
         if payload is not None:

@@ -27,9 +27,9 @@ class Vehicle(Protocol):
     def goto(self, target: Point | None) -> None:
         """Fly to `target`; None: hold position."""
 
-    def set_layer(self, rank: int) -> float | None:
-        """Fly at the altitude layer of `rank` (this UAV's place in the adopted plan) from the
-        next goto on; that altitude (m above home), or None for a vehicle without one."""
+    def set_layer(self, layer: int) -> float | None:
+        """Fly at altitude layer `layer` (agent/flight_rules.py `layer`, from the adopted
+        plan) from the next goto on; its altitude (m above home), or None without one."""
 
     def step(self, dt_s: float) -> bool:
         """Advance `dt_s` wall seconds; True when the target was reached in this step."""
@@ -77,7 +77,7 @@ class SimVehicle:
     def goto(self, target: Point | None) -> None:
         self._target = target
 
-    def set_layer(self, rank: int) -> float | None:
+    def set_layer(self, layer: int) -> float | None:
         return None  # the simulation is 2-D: no altitude to separate UAVs by
 
     def step(self, dt_s: float) -> bool:

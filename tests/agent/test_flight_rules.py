@@ -17,7 +17,9 @@ from agent.flight_rules import (
     backoff_s,
     failsafe_problems,
     failsafe_settings,
+    layer,
     layer_alt_m,
+    layer_count,
     rank,
     schedule_s,
     since,
@@ -95,25 +97,34 @@ def test_the_rank_is_the_index_of_the_uavs_path_in_the_plan() -> None:
 
 
 def test_layers_by_hand() -> None:
-    assert layer_alt_m(0, 30.0, 5.0, 120.0) == (0, 30.0)
-    assert layer_alt_m(3, 30.0, 5.0, 120.0) == (3, 45.0)
-    assert layer_alt_m(18, 30.0, 5.0, 120.0) == (18, 120.0)  # 19 layers: 30, 35, ..., 120
-    assert layer_alt_m(19, 30.0, 5.0, 120.0) == (0, 30.0)  # past the ceiling: round again
-    assert layer_alt_m(4, 30.0, 0.0, 120.0) == (0, 30.0)  # no step: one altitude for all
-    assert layer_alt_m(2, 30.0, 5.0, 30.0) == (0, 30.0)  # no room: one layer
+    assert layer_count(30.0, 5.0, 120.0) == 19  # 30, 35, ..., 120
+    assert layer_count(30.0, 0.0, 120.0) == 1 and layer_count(30.0, 5.0, 30.0) == 1
+    assert layer_alt_m(0, 30.0, 5.0) == 30.0 and layer_alt_m(3, 30.0, 5.0) == 45.0
+    # numbered ids keep their layers when others leave or join: uav-1 stays on 1 after uav-0
+    # died, and the layer of uav-0's hovering copter is taken by no one
+    assert [layer(("uav-0", "uav-1", "uav-2"), u, 19) for u in ("uav-0", "uav-1", "uav-2")] \
+        == [0, 1, 2]
+    assert layer(("uav-1", "uav-2"), "uav-1", 19) == 1
+    assert layer(("uav-12", "uav-3"), "uav-3", 19) == 3
+    assert layer(("uav-20", "uav-3"), "uav-20", 19) == 1  # modulo the layers
+    # an id without a number, or two alike modulo the layers: the rank
+    assert layer(("uav-1", "uav-x"), "uav-1", 19) == 0
+    assert layer(("uav-1", "uav-x"), "uav-x", 19) == 1
+    assert layer(("uav-1", "uav-20"), "uav-20", 19) == 1  # 20 mod 19 == 1 == uav-1's
+    assert layer(("uav-0", "uav-1"), "uav-5", 19) is None  # no path for it
 
 
-@given(st.integers(0, 500), st.floats(1.0, 100.0), st.floats(0.5, 50.0), st.floats(0.0, 200.0))
-def test_layers_stay_in_the_band_and_distinct_ranks_fly_apart(
-        r: int, base: float, step: float, room: float) -> None:
-    layer, alt = layer_alt_m(r, base, step, base + room)
-    assert base <= alt <= base + room + 1e-6
-    layers = math.floor(room / step + 1e-9) + 1
-    # any two ranks closer than the number of layers are on different layers, step apart
-    other = r + 1
-    if layers > 1:
-        layer2, alt2 = layer_alt_m(other, base, step, base + room)
-        assert layer2 != layer and abs(alt2 - alt) >= step - 1e-6
+ids = st.lists(st.one_of(st.integers(0, 60).map(lambda n: f"uav-{n}"),
+                         st.sampled_from(["uav-a", "uav-b", "scout"])),
+               min_size=1, max_size=30, unique=True).map(sorted)
+
+
+@given(ids, st.integers(1, 40))
+def test_layers_are_distinct_while_there_are_enough(uavs: list[str], count: int) -> None:
+    got = [layer(uavs, u, count) for u in uavs]
+    assert all(g is not None and 0 <= g < count for g in got)
+    if len(uavs) <= count:
+        assert len(set(got)) == len(uavs), got
 
 
 def test_the_failsafe_watches_this_companion_only_when_on_and_naming_its_sysid() -> None:

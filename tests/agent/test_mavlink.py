@@ -724,8 +724,9 @@ class Flight:
     origin: tuple[float, float]
     workdir: Path
 
-    def agent(self, index: int = 0, port: int | None = None, **mavlink: float) -> AgentProc:
-        return self.fleet.spawn(index, cfg=mavlink_config(**mavlink), extra=(
+    def agent(self, index: int = 0, port: int | None = None, uav: str | None = None,
+              **mavlink: float) -> AgentProc:
+        return self.fleet.spawn(index, uav, cfg=mavlink_config(**mavlink), extra=(
             "--vehicle", "mavlink", "--mavlink", f"udpin:127.0.0.1:{port or self.port}"))
 
     def autopilot(self, *args: str, port: int | None = None) -> Autopilot:
@@ -894,39 +895,55 @@ def moved_vertically_first(flight: Flight, ap: Autopilot, alt: float, since: flo
 
 @pytest.mark.integration
 @pytest.mark.serial
-def test_two_uavs_fly_their_own_layers_and_change_layer_vertically_first(flight: Flight) -> None:
+def test_uavs_fly_their_own_layers_keep_them_and_change_layer_vertically_first(
+        flight: Flight) -> None:
     # issue #26 item 3: on SITL a survivor came within 0.1 m (3-D) of a dead UAV's copter,
-    # every UAV flew at 30 m. Now uav-0 (rank 0) flies at 30 m, uav-1 (rank 1) at 35 m; once
-    # uav-0 is gone uav-1 is rank 0 and descends to 30 m where it is, then flies on
-    port1 = free_udp_port()
+    # every UAV flew at 30 m. Now uav-0 flies at 30 m (layer 0), uav-1 at 35 m (layer 1),
+    # climbing where it is first; when uav-0 dies uav-1 stays at 35 m (uav-0's copter hovers
+    # at 30 m). uav-x (an id without a number) then makes the layers go by rank: uav-1 is
+    # rank 0 and descends to 30 m where it is, then flies on
+    port1, port2 = free_udp_port(), free_udp_port()
     ap0, ap1 = flight.autopilot(), flight.autopilot(port=port1)
     a0 = flight.agent(0)
     a1 = flight.agent(1, port=port1)
+
+    def layers() -> list[dict[str, Any]]:
+        return [h for h in a1.history_lines() if h["kind"] == "layer"]
 
     def both_reached() -> bool:
         assert a0.alive() and a1.alive(), a1.stderr.read_text()
         return all(any(flight.sensor_at(e) for e in ap.events("reached")) for ap in (ap0, ap1))
 
-    def layers() -> list[dict[str, Any]]:
-        return [h for h in a1.history_lines() if h["kind"] == "layer"]
-
     wait_until(both_reached, 25.0, "both copters at a sensor")
     wait_until(lambda: len([e for e in ap1.events("target") if e["to_alt"] == 35.0]) >= 2,
                10.0, "uav-1's leg at its layer")
-    # (had uav-1 planned alone before it heard uav-0, it was rank 0 for that plan)
-    two = next(h for h in layers() if h["rank"] == 1)
-    assert two["alt_m"] == 35.0 and layers()[-1] == two, layers()
+    assert [(h["layer"], h["alt_m"]) for h in layers()] == [(1, 35.0)], layers()
     assert {e["to_alt"] for e in ap0.events("target")} == {30.0}
-    assert {e["to_alt"] for e in ap1.events("target") if e["t"] >= two["t"]} == {35.0}
-    moved_vertically_first(flight, ap1, 35.0, since=two["t"])
+    assert {e["to_alt"] for e in ap1.events("target")} == {35.0}
+    moved_vertically_first(flight, ap1, 35.0)
     killed = time.time()
     flight.fleet.kill("uav-0")
+
+    def covers_all() -> bool:
+        adopts = [h for h in a1.history_lines() if h["kind"] == "adopt" and h["t"] >= killed]
+        return bool(adopts) and adopts[-1]["uavs"] == ["uav-1"]
+
+    wait_until(covers_all, 10.0, "uav-1 alone in the plan after uav-0 died")
+    wait_until(lambda: any(e["t"] >= killed for e in ap1.events("reached")), 10.0,
+               "uav-1 on to its next sensor")
+    assert len(layers()) == 1, layers()  # no layer change: uav-0's layer stays free
+    assert {e["to_alt"] for e in ap1.events("target")} == {35.0}
+    joined = time.time()
+    ap2 = flight.autopilot(port=port2)
+    ax = flight.agent(2, port=port2, uav="uav-x")
     wait_until(lambda: len([e for e in ap1.events("target")
-                            if e["t"] >= killed and e["to_alt"] == 30.0]) >= 2,
-               15.0, "uav-1 on layer 0 after uav-0 died")
-    moved_vertically_first(flight, ap1, 30.0, since=killed)
-    after = [(h["rank"], h["alt_m"]) for h in layers() if h["t"] >= killed]
-    assert after == [(0, 30.0)], layers()
+                            if e["t"] >= joined and e["to_alt"] == 30.0]) >= 2,
+               20.0, "uav-1 down on layer 0 once uav-x joined")
+    moved_vertically_first(flight, ap1, 30.0, since=joined)
+    assert [(h["layer"], h["alt_m"]) for h in layers()] == [(1, 35.0), (0, 30.0)], layers()
+    wait_until(lambda: any(e["to_alt"] == 35.0 for e in ap2.events("target")), 10.0,
+               "uav-x on layer 1")
+    assert ax.alive() and {e["to_alt"] for e in ap2.events("target")} == {35.0}
 
 
 @pytest.mark.integration
