@@ -18,6 +18,7 @@ from agent import events as ev
 from agent.bookkeeping import Counters, Timers
 from agent.budget import Bucket, Budgets
 from agent.config import AgentConfig
+from agent.flight_rules import layer, layer_count
 from agent.heartbeat import Heartbeat, refreshed
 from agent.inbound import Decoder
 from agent.node import Node
@@ -48,6 +49,7 @@ from shared_state.messages import (
     Status,
     view_digest,
 )
+from shared_state.plan import PlanRecord
 
 log = logging.getLogger(__name__)
 TRIM, TRIM_AFTER_S = "_trim", 1.0  # a runtime timer (not the node's): malloc_trim after adopting
@@ -105,6 +107,7 @@ class Runtime:
         self.tags = itertools.count(1)
         self.stop = threading.Event()
         self.left = False
+        self._layer_alt_m: float | None = None  # the vehicle's layer, once a plan set it
         self.heartbeat = Heartbeat(lambda st: self._put("status", st), cfg.status_interval_s,
                                    self._refreshed, on_beat=self._beaten)
         self.filter: FilteredTransport | None = None
@@ -441,9 +444,10 @@ class Runtime:
                 self.worker.submit(job)
             case ev.StopRefinement(ticket):
                 self.worker.stop_refinement(ticket)
-            case ev.Adopt():
+            case ev.Adopt(plan):
                 if self.trim is not None:
                     self.timers.set(TRIM, now + TRIM_AFTER_S)
+                self._layer(plan)
             case ev.Goto(target):
                 self.vehicle.goto(target)
             case ev.SetTimer(name, at_s):
@@ -458,6 +462,18 @@ class Runtime:
                 self._exit_at = now + EXIT_AFTER_LEAVE_S
             case _:
                 assert_never(e)
+
+    def _layer(self, plan: PlanRecord) -> None:
+        # deconfliction by altitude layers (issue #26): our layer follows from the plan's
+        # UAV ids, alike in every agent holding it; the node's Goto follows this effect
+        m = self.cfg.mavlink
+        n = layer(plan.uavs(), self.me, layer_count(m.alt_m, m.alt_step_m, m.alt_max_m))
+        if n is None:
+            return
+        alt = self.vehicle.set_layer(n)
+        if alt is not None and alt != self._layer_alt_m:
+            self._layer_alt_m = alt
+            self.record("layer", {"epoch": plan.epoch, "layer": n, "alt_m": alt})
 
     def _reply_with(self, handle: object, kind: str, payload: bytes | None) -> None:
         if payload is not None:

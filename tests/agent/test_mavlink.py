@@ -458,6 +458,48 @@ def test_arrival_needs_the_target_altitude(link: Link) -> None:
     link.settle(lambda: v.step(0.25), "the arrival at altitude")
 
 
+def test_off_its_layer_the_vehicle_climbs_where_it_is_before_the_leg(link: Link) -> None:
+    # deconfliction by layers (issue #26 item 3): rank 2 flies at 30 + 2 x 5 = 40 m; at 30 m
+    # it first climbs where it is, and the leg to the target goes out once within 2 m of 40
+    locked(link, COPTER["GUIDED"])
+    v = link.vehicle
+    assert v.set_layer(2) == 40.0 and v.layer_alt_m == 40.0
+    v.goto((50.0, 20.0))
+    def legs() -> list[Any]:  # the targets, each once (an unechoed one is re-sent 1 s apart)
+        out: list[Any] = []
+        for m in link.sent("SET_POSITION_TARGET_GLOBAL_INT"):
+            if not out or (m.lat_int, m.lon_int) != (out[-1].lat_int, out[-1].lon_int):
+                out.append(m)
+        return out
+
+    link.settle(lambda: bool(legs()), "the first target")
+    (climb,) = legs()
+    assert climb.alt == 40.0
+    assert to_enu(climb.lat_int / 1e7, climb.lon_int / 1e7, ORIGIN) == pytest.approx(
+        (0.0, 0.0), abs=0.02), "a vertical move where the vehicle is"
+    link.position(*ORIGIN, rel_alt_m=37.0)  # climbing: 3 m short of the layer
+    run_clock(link, 2.0)
+    assert len(legs()) == 1, "no leg before the layer"
+    link.position(*ORIGIN, rel_alt_m=38.5)
+    link.settle(lambda: len(legs()) == 2, "the leg")
+    leg = legs()[1]
+    assert leg.alt == 40.0
+    assert to_enu(leg.lat_int / 1e7, leg.lon_int / 1e7, ORIGIN) == pytest.approx(
+        (50.0, 20.0), abs=0.02)
+    lat, lon = from_enu(50.0, 20.0, ORIGIN)
+    link.position(lat, lon, rel_alt_m=31.0)  # over the target at the old altitude: not there
+    link.settle(lambda: v.position[0] > 49.0, "the fix over the target")
+    assert not v.step(0.25)
+    link.position(lat, lon, rel_alt_m=40.5)
+    link.settle(lambda: v.step(0.25), "the arrival at the layer")
+    # on the layer already, the next leg goes out at once, without a vertical move
+    v.goto((0.0, 0.0))
+    link.settle(lambda: len(legs()) == 3, "the next leg")
+    nxt = legs()[2]
+    assert to_enu(nxt.lat_int / 1e7, nxt.lon_int / 1e7, ORIGIN) == pytest.approx(
+        (0.0, 0.0), abs=0.02) and nxt.alt == 40.0
+
+
 def flown(link: Link, **cfg: Any) -> list[dict[str, Any]]:
     """A vehicle flying in GUIDED at 30 m towards a target; its events from now on."""
     events: list[dict[str, Any]] = []
@@ -682,15 +724,16 @@ class Flight:
     origin: tuple[float, float]
     workdir: Path
 
-    def agent(self, **mavlink: float) -> AgentProc:
-        return self.fleet.spawn(0, cfg=mavlink_config(**mavlink), extra=(
-            "--vehicle", "mavlink", "--mavlink", f"udpin:127.0.0.1:{self.port}"))
+    def agent(self, index: int = 0, port: int | None = None, uav: str | None = None,
+              **mavlink: float) -> AgentProc:
+        return self.fleet.spawn(index, uav, cfg=mavlink_config(**mavlink), extra=(
+            "--vehicle", "mavlink", "--mavlink", f"udpin:127.0.0.1:{port or self.port}"))
 
-    def autopilot(self, *args: str) -> Autopilot:
+    def autopilot(self, *args: str, port: int | None = None) -> Autopilot:
         # home in the field's middle, airborne at 30 m, in GUIDED: what the operator hands over
-        return self.autopilots.spawn(self.port, "--home", "37.70015,-121.799775", "--alt", "30",
-                                     "--armed", "--mode", "GUIDED", "--speed", "40", "--reach",
-                                     "3.0", *args)
+        return self.autopilots.spawn(port or self.port, "--home", "37.70015,-121.799775",
+                                     "--alt", "30", "--armed", "--mode", "GUIDED", "--speed",
+                                     "40", "--reach", "3.0", *args)
 
     def sensor_at(self, event: dict[str, Any]) -> str | None:
         """The sensor within 3.5 m of where an autopilot event happened, if one."""
@@ -752,6 +795,8 @@ def test_the_agent_flies_its_planned_path_through_the_autopilot(flight: Flight) 
         assert st is not None and st.fuel == 1.0 and st.state == "active"
     path = plan.paths[0].sensors
     assert sorted(path) == sensors
+    # the published plan places itself on a map: the lat/lon field's origin (issue #26 item 7)
+    assert plan.origin is not None and plan.origin == pytest.approx(flight.origin, abs=1e-12)
     # every arrival is the sensor after the previous one on the closed path, and each
     # target the agent commanded is a sensor (within the 3 m acceptance radius)
     reached = [flight.sensor_at(e) for e in ap.events("reached")]
@@ -833,6 +878,120 @@ def test_a_dead_autopilot_does_not_kill_the_agent(flight: Flight) -> None:
     assert stop["mavlink"]["link_back"] == 1
 
 
+def moved_vertically_first(flight: Flight, ap: Autopilot, alt: float, since: float = 0.0) -> None:
+    """The first target at `alt` after `since` is where the copter was (a vertical move), and
+    the next (the leg) came once the copter was within 2 m of `alt`."""
+    targets = [e for e in ap.events("target") if e["t"] >= since and e["to_alt"] == alt]
+    assert len(targets) >= 2, targets
+    climb, leg = targets[0], targets[1]
+    here = to_enu(climb["lat"], climb["lon"], flight.origin)
+    there = to_enu(climb["to_lat"], climb["to_lon"], flight.origin)
+    # where the latest fix put it: 40 m/s x the 0.1 s between fixes
+    assert math.dist(here, there) < 6.0, (climb, "not a vertical move where it was")
+    assert abs(climb["alt"] - alt) > 2.0, climb
+    assert abs(leg["alt"] - alt) <= 2.1, (leg, "the leg before the layer was reached")
+    assert flight.sensor_at({"lat": leg["to_lat"], "lon": leg["to_lon"]}) is not None, leg
+
+
+@pytest.mark.integration
+@pytest.mark.serial
+def test_uavs_fly_their_own_layers_keep_them_and_change_layer_vertically_first(
+        flight: Flight) -> None:
+    # issue #26 item 3: on SITL a survivor came within 0.1 m (3-D) of a dead UAV's copter,
+    # every UAV flew at 30 m. Now uav-0 flies at 30 m (layer 0), uav-1 at 35 m (layer 1),
+    # climbing where it is first; when uav-0 dies uav-1 stays at 35 m (uav-0's copter hovers
+    # at 30 m). uav-x (an id without a number) then makes the layers go by rank: uav-1 is
+    # rank 0 and descends to 30 m where it is, then flies on
+    port1, port2 = free_udp_port(), free_udp_port()
+    ap0, ap1 = flight.autopilot(), flight.autopilot(port=port1)
+    a0 = flight.agent(0)
+    a1 = flight.agent(1, port=port1)
+
+    def layers() -> list[dict[str, Any]]:
+        return [h for h in a1.history_lines() if h["kind"] == "layer"]
+
+    def both_reached() -> bool:
+        assert a0.alive() and a1.alive(), a1.stderr.read_text()
+        return all(any(flight.sensor_at(e) for e in ap.events("reached")) for ap in (ap0, ap1))
+
+    wait_until(both_reached, 25.0, "both copters at a sensor")
+    wait_until(lambda: len([e for e in ap1.events("target") if e["to_alt"] == 35.0]) >= 2,
+               10.0, "uav-1's leg at its layer")
+    assert [(h["layer"], h["alt_m"]) for h in layers()] == [(1, 35.0)], layers()
+    assert {e["to_alt"] for e in ap0.events("target")} == {30.0}
+    assert {e["to_alt"] for e in ap1.events("target")} == {35.0}
+    moved_vertically_first(flight, ap1, 35.0)
+    killed = time.time()
+    flight.fleet.kill("uav-0")
+
+    def covers_all() -> bool:
+        adopts = [h for h in a1.history_lines() if h["kind"] == "adopt" and h["t"] >= killed]
+        return bool(adopts) and adopts[-1]["uavs"] == ["uav-1"]
+
+    wait_until(covers_all, 10.0, "uav-1 alone in the plan after uav-0 died")
+    wait_until(lambda: any(e["t"] >= killed for e in ap1.events("reached")), 10.0,
+               "uav-1 on to its next sensor")
+    assert len(layers()) == 1, layers()  # no layer change: uav-0's layer stays free
+    assert {e["to_alt"] for e in ap1.events("target")} == {35.0}
+    joined = time.time()
+    ap2 = flight.autopilot(port=port2)
+    ax = flight.agent(2, port=port2, uav="uav-x")
+    wait_until(lambda: len([e for e in ap1.events("target")
+                            if e["t"] >= joined and e["to_alt"] == 30.0]) >= 2,
+               20.0, "uav-1 down on layer 0 once uav-x joined")
+    moved_vertically_first(flight, ap1, 30.0, since=joined)
+    assert [(h["layer"], h["alt_m"]) for h in layers()] == [(1, 35.0), (0, 30.0)], layers()
+    wait_until(lambda: any(e["to_alt"] == 35.0 for e in ap2.events("target")), 10.0,
+               "uav-x on layer 1")
+    assert ax.alive() and {e["to_alt"] for e in ap2.events("target")} == {35.0}
+
+
+@pytest.mark.integration
+@pytest.mark.serial
+def test_an_autopilot_without_a_failsafe_for_a_dead_agent_is_warned_about(flight: Flight) -> None:
+    # issue #26 item 2: ArduCopter's defaults (FS_GCS_ENABLE 0, MAV_GCS_SYSID 255): a dead
+    # agent leaves the copter hovering; the agent says so once and changes nothing
+    ap = flight.autopilot()
+    agent = flight.agent()
+    wait_until(lambda: bool(mavlink_events(agent, "failsafe")), 20.0, "the failsafe check")
+    (fs,) = mavlink_events(agent, "failsafe")
+    assert fs["ok"] is False and fs["set"] == [] and len(fs["problems"]) == 2, fs
+    assert fs["params"] == {"FS_GCS_ENABLE": 0, "FS_GCS_TIMEOUT": 5, "MAV_GCS_SYSID": 255}
+    warned = [line for line in agent.stderr.read_text().splitlines() if "dead agent" in line]
+    assert len(warned) == 1 and "FS_GCS_ENABLE=0" in warned[0] and "WARNING" in warned[0]
+    assert not ap.events("param_set")
+    wait_until(lambda: bool(ap.events("reached")), 20.0, "the path flown all the same")
+
+
+@pytest.mark.integration
+@pytest.mark.serial
+@pytest.mark.parametrize("firmware", [(), ("--param", "MAV_GCS_SYSID=", "--param",
+                                           "SYSID_MYGCS=255")], ids=["4.7", "before-4.7"])
+def test_set_failsafe_makes_the_autopilot_return_home_when_the_agent_dies(
+        flight: Flight, firmware: tuple[str, ...]) -> None:
+    ap = flight.autopilot("--param", "FS_GCS_TIMEOUT=2", *firmware)
+    agent = flight.fleet.spawn(0, cfg=mavlink_config(), extra=(
+        "--vehicle", "mavlink", "--mavlink", f"udpin:127.0.0.1:{flight.port}",
+        "--mavlink-set-failsafe"))
+    wait_until(lambda: bool(ap.events("reached")), 20.0, "the first sensor reached")
+    (fs,) = mavlink_events(agent, "failsafe")
+    name = "SYSID_MYGCS" if firmware else "MAV_GCS_SYSID"
+    assert fs["ok"] is True and fs["set"] == sorted(["FS_GCS_ENABLE", name]), fs
+    assert fs["params"]["FS_GCS_ENABLE"] == 1 and fs["params"][name] == 1
+    assert {(e["name"], e["value"]) for e in ap.events("param_set")} == {
+        ("FS_GCS_ENABLE", 1.0), (name, 1.0)}
+    assert not [line for line in agent.stderr.read_text().splitlines() if "WARNING" in line]
+    assert not ap.events("failsafe_gcs"), "the agent's heartbeat keeps the failsafe quiet"
+    killed = time.time()
+    flight.fleet.kill("uav-0")
+    wait_until(lambda: any(e.get("mode") == "RTL" for e in ap.events("mode")), 10.0,
+               "the autopilot's failsafe RTL after the agent died")
+    (fired,) = ap.events("failsafe_gcs")
+    # FS_GCS_TIMEOUT (2 s) after the last heartbeat (1-1.25 s apart): 0.75-2 s after the
+    # kill, and slack for a loaded machine
+    assert 0.7 <= fired["t"] - killed <= 4.0, fired["t"] - killed
+
+
 def ap_targets_since(ap: Any, t0: float) -> list[tuple[float, float]]:
     return [(e["to_lat"], e["to_lon"]) for e in ap.events() if e["t"] >= t0
             and e["event"] in ("target", "target_again")]
@@ -912,6 +1071,8 @@ def test_bad_mavlink_flags_exit_2_with_one_line(tmp_path: Path, capsys: pytest.C
     geo.write_text(FIELD, encoding="utf-8")
     xy = tmp_path / "xy.csv"
     xy.write_text("id,x,y\na,0,0\nb,10,0\n", encoding="utf-8")
+    bad_action = tmp_path / "agent.toml"
+    bad_action.write_text("[mavlink]\nfailsafe_action = 2\n", encoding="utf-8")  # deprecated
     base = ["--id", "uav-0", "--fleet", "f"]
     cases = [
         (["--sensors", str(geo), "--vehicle", "mavlink"], "needs --mavlink URL"),
@@ -923,6 +1084,12 @@ def test_bad_mavlink_flags_exit_2_with_one_line(tmp_path: Path, capsys: pytest.C
           "--mavlink-origin", "37.7,-121.8"], "fixes the origin"),
         (["--sensors", str(geo), "--vehicle", "mavlink", "--mavlink", "udpin:127.0.0.1:9",
           "--mavlink-alt", "-5"], "Expected alt_m > 0"),
+        (["--sensors", str(geo), "--vehicle", "mavlink", "--mavlink", "udpin:127.0.0.1:9",
+          "--mavlink-alt-step", "-1"], "Expected alt_step_m >= 0"),
+        (["--sensors", str(geo), "--vehicle", "mavlink", "--mavlink", "udpin:127.0.0.1:9",
+          "--mavlink-alt", "50", "--mavlink-alt-max", "40"], "Expected alt_max_m >= alt_m"),
+        (["--sensors", str(geo), "--vehicle", "mavlink", "--mavlink", "udpin:127.0.0.1:9",
+          "--config", str(bad_action)], "Expected failsafe_action one of"),
     ]
     for args, message in cases:
         assert main([*base, *args]) == 2
@@ -1140,3 +1307,31 @@ def test_finish_leaves_a_vehicle_the_pilot_took_alone(link: Link) -> None:
     finally:
         marker.close()
     assert [m.get_srcSystem() for m in link.got[n:]] == [99]  # finish() sent nothing
+
+
+@pytest.mark.parametrize(("field", "flags", "expect"), [
+    (FIELD, ["--vehicle", "mavlink", "--mavlink", "udpin:127.0.0.1:14550"], (37.70015, -121.799775)),
+    ("id,x,y\na,0,0\nb,40,30\n", ["--vehicle", "mavlink", "--mavlink", "udpin:127.0.0.1:14550",
+                                  "--mavlink-origin", "37.71,-121.81"], (37.71, -121.81)),
+    (FIELD, [], (37.70015, -121.799775)),  # the centre; a simulated vehicle over a lat/lon field
+    ("id,x,y\na,0,0\nb,40,30\n", [], None),  # metres, no frame: nothing to place
+])
+def test_the_plans_an_agent_makes_carry_the_fields_origin(
+        tmp_path: Path, field: str, flags: list[str], expect: tuple[float, float] | None) -> None:
+    # issue #26 item 7: PaperPlanner.first passed no origin, so an outside tool could not put
+    # a MAVLink fleet's plan on a map; adapt and refine keep the parent's
+    from agent.cli import build_parser, checked
+    from agent.planning import PaperPlanner
+
+    path = tmp_path / "field.csv"
+    path.write_text(field, encoding="utf-8")
+    args = build_parser().parse_args(["--id", "uav-0", "--fleet", "f", "--sensors", str(path),
+                                      *flags])
+    setup = checked(args)
+    assert setup.frame == (pytest.approx(expect) if expect is not None else None)
+    planner = PaperPlanner(origin=setup.frame)
+    first = planner.first(setup.sensors, ["uav-0", "uav-1"])
+    assert first.origin == setup.frame
+    assert planner.adapt(first, setup.sensors, ["uav-0"]).origin == setup.frame
+    assert PaperPlanner().adapt(first, setup.sensors, ["uav-1"]).origin == setup.frame
+    assert planner.refine(first, setup.sensors, ["uav-0", "uav-1"], 8).origin == setup.frame
