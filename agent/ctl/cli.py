@@ -6,11 +6,13 @@
     uav-ctl sensors add ID X,Y ... | ID LAT,LON ... --latlon | --file F
     uav-ctl sensors remove ID ...
     uav-ctl home UAV
+    uav-ctl view    [--http 127.0.0.1:8080] [--for S]       a live map in the browser
 each with --fleet NAME --connect ENDPOINT ... [--tls-ca --tls-cert --tls-key --tls-peers].
 
-Exit codes: 0 done (status: every live UAV holds the same plan); 1 the fleet disagrees, or a
-command was not reflected in an adopted plan before --timeout; 2 bad flags or input (nothing
-sent), or no agent reachable. Errors are one line on stderr, never a traceback.
+Exit codes: 0 done (status: every live UAV holds the same plan; view: stopped by --for,
+Ctrl-C or SIGTERM); 1 the fleet disagrees, or a command was not reflected in an adopted plan
+before --timeout; 2 bad flags or input (nothing sent), no agent reachable, or view's --http
+address cannot be bound. Errors are one line on stderr, never a traceback.
 """
 
 from __future__ import annotations
@@ -42,6 +44,7 @@ PROG = "uav-ctl"
 STATUS_WAIT_S = 2.0  # two heartbeats (0.5 s) and a margin: a live agent has reported by then
 OPS_TIMEOUT_S = 30.0
 FETCH_EVERY_S = 0.2  # plan contents named by a new status are asked for at most this often
+HTTP_DEFAULT = "127.0.0.1:8080"  # loopback: the map is for this machine unless asked otherwise
 OPERATOR_CN = "operator"  # the only certificate agents take ops from (agent/zenoh_transport.py)
 
 
@@ -81,6 +84,12 @@ def build_parser() -> argparse.ArgumentParser:
     w = sub.add_parser("watch", parents=[common], help="the table, refreshed, with events")
     w.add_argument("--for", dest="duration", type=_seconds, help="stop after S seconds")
     w.add_argument("--interval", type=_seconds, default=0.5, help="refresh period (s)")
+    v = sub.add_parser("view", parents=[common], help="a live map in the browser")
+    v.add_argument("--http", default=HTTP_DEFAULT, metavar="HOST:PORT",
+                   help=f"serve the page here, and only here (default {HTTP_DEFAULT}; port 0: any)")
+    v.add_argument("--for", dest="duration", type=_seconds, help="stop after S seconds")
+    v.add_argument("--wait", type=_seconds, default=STATUS_WAIT_S,
+                   help="wait this long for a first status before giving up (s)")
     pl = sub.add_parser("plan", parents=[common], help="the adopted plan (uav-plan/1 JSON)")
     pl.add_argument("--out", type=Path, help="write it here (default: stdout)")
     pl.add_argument("--wait", type=_seconds, default=STATUS_WAIT_S, help="wait for replies (s)")
@@ -153,6 +162,10 @@ def checked(args: argparse.Namespace) -> TlsSpec | None:
             raise CtlError(f"expected an endpoint like tcp/127.0.0.1:7447, got {ep!r}")
         if tls is not None and scheme != "tls":
             raise CtlError(f"expected tls/ endpoints with TLS on, got {ep!r}")
+    if args.cmd == "view":
+        from agent.ctl.view import parse_http
+
+        parse_http(args.http)
     if args.cmd == "sensors" and args.action == "add":
         if args.file is not None and args.items:
             raise CtlError("give either --file F or ID X,Y pairs, not both")
@@ -180,14 +193,14 @@ def gather(link: Link, wait_s: float) -> float:
     return t0
 
 
-def _unanswered(link: Link, t0: float) -> bool:
+def unanswered(link: Link, t0: float) -> bool:
     return not link.seen.tokens and not link.seen.since(t0)
 
 
 def cmd_status(link: Link, args: argparse.Namespace, out: TextIO) -> int:
     t0 = gather(link, args.wait)
-    if _unanswered(link, t0):
-        return _fail(f"no agent of fleet {args.fleet!r} answered within {args.wait:g} s")
+    if unanswered(link, t0):
+        return fail(f"no agent of fleet {args.fleet!r} answered within {args.wait:g} s")
     v = core.verdict(link.seen, t0)
     if args.json:
         out.write(json.dumps(core.status_map(link.seen, t0, args.fleet), indent=1) + "\n")
@@ -257,7 +270,7 @@ def cmd_plan(link: Link, args: argparse.Namespace, out: TextIO) -> int:
             sys.stderr.write(f"{PROG}: the fleet ({', '.join(sorted(link.seen.tokens))}) "
                              "has no plan yet\n")
             return 1
-        return _fail(f"no agent of fleet {args.fleet!r} answered a plan query within {args.wait:g} s")
+        return fail(f"no agent of fleet {args.fleet!r} answered a plan query within {args.wait:g} s")
     keys = {pm.plan.key for _, pm in plans}
     best = max((pm.plan for _, pm in plans), key=lambda p: p.key)
     if len(keys) > 1:
@@ -270,7 +283,7 @@ def cmd_plan(link: Link, args: argparse.Namespace, out: TextIO) -> int:
         try:
             args.out.write_text(text, encoding="utf-8")
         except OSError as e:
-            return _fail(f"cannot write {str(args.out)!r}: {e.strerror or e}")
+            return fail(f"cannot write {str(args.out)!r}: {e.strerror or e}")
     holders = sorted(u for u, pm in plans if pm.plan.key == best.key)
     n = sum(len(p.sensors) for p in best.paths)
     sys.stderr.write(f"{PROG} plan: epoch {best.epoch} {best.digest[:core.SHORT]}, "
@@ -281,7 +294,7 @@ def cmd_plan(link: Link, args: argparse.Namespace, out: TextIO) -> int:
 
 def _current(link: Link, args: argparse.Namespace, t0: float) -> PlanRecord:
     """The plan the live fleet holds (its highest), fetched; CtlError if there is none."""
-    if _unanswered(link, t0):
+    if unanswered(link, t0):
         raise _Unreachable(f"no agent of fleet {args.fleet!r} answered within {args.wait:g} s")
     key = core.highest(link.seen, link.seen.live() or None)
     if key is None:
@@ -329,10 +342,10 @@ def cmd_ops(link: Link, args: argparse.Namespace, out: TextIO, tls: bool) -> int
     try:
         cmd = build_command(link, args, t0)
     except _Unreachable as e:
-        return _fail(str(e))
+        return fail(str(e))
     sent_at = time.monotonic()
     if link.send(cmd, tls) == 0:
-        return _fail("the command could not be put on any session")
+        return fail("the command could not be put on any session")
     deadline = sent_at + args.timeout
     next_fetch = 0.0
     state = core.progress(link.seen, cmd, sent_at)
@@ -370,7 +383,7 @@ def _what(cmd: OpsCommand) -> str:
     return f"{cmd.uav} went home"
 
 
-def _fail(message: str) -> int:
+def fail(message: str) -> int:
     sys.stderr.write(f"{PROG}: error: {' '.join(message.split())}\n")
     return 2
 
@@ -381,19 +394,19 @@ def run(argv: Sequence[str] | None, out: TextIO) -> tuple[int, bool]:
     try:
         tls = checked(args)
     except CtlError as e:
-        return _fail(str(e)), True
+        return fail(str(e)), True
     from agent.ctl.link import Link
     from agent.zenoh_transport import ZError
 
     try:
         link = Link(args.fleet, args.connect, tls)
     except ZError as e:
-        return _fail(f"zenoh: {e}"), True
+        return fail(f"zenoh: {e}"), True
     closed = False
     try:
         code = _dispatch(link, args, tls, out)
     except ZError as e:  # a session failing mid-command: one line, not a traceback
-        code = _fail(f"zenoh: {str(e).splitlines()[0] if str(e) else type(e).__name__}")
+        code = fail(f"zenoh: {str(e).splitlines()[0] if str(e) else type(e).__name__}")
     finally:
         closed = link.close()
     return code, closed
@@ -401,17 +414,21 @@ def run(argv: Sequence[str] | None, out: TextIO) -> tuple[int, bool]:
 
 def _dispatch(link: Link, args: argparse.Namespace, tls: TlsSpec | None, out: TextIO) -> int:
     if not link.sessions:
-        return _fail(f"no agent reachable at {', '.join(link.unreachable)}")
+        return fail(f"no agent reachable at {', '.join(link.unreachable)}")
     if args.cmd == "status":
         return cmd_status(link, args, out)
     if args.cmd == "watch":
         return cmd_watch(link, args, out)
     if args.cmd == "plan":
         return cmd_plan(link, args, out)
+    if args.cmd == "view":
+        from agent.ctl.view import serve
+
+        return serve(link, args, out)
     try:
         return cmd_ops(link, args, out, tls is not None)
     except CtlError as e:
-        return _fail(str(e))
+        return fail(str(e))
 
 
 def main(argv: Sequence[str] | None = None) -> int:

@@ -28,7 +28,9 @@ from agent.zenoh_transport import (
 )
 from shared_state.keys import Keys
 from shared_state.links import OpsCommand
-from shared_state.messages import PlanMsg, Status
+from shared_state.merge import merge_all
+from shared_state.messages import PlanMsg, StateReply, Status
+from shared_state.model import FleetState
 from shared_state.wire import DecodeError, decode, encode
 
 CLOSE_DEADLINE_S = 1.0  # a client just cut off can block in close(): exit anyway (zenoh#2675)
@@ -155,6 +157,30 @@ class Link:
                     continue
                 out[ident] = pm
         return sorted(out.items())
+
+    def state(self, timeout_s: float = QUERY_TIMEOUT_S) -> FleetState | None:
+        """The union (the CRDT join) of the full replicated state of every UAV that answers
+        `state/*` through any session (sensor positions, removals); None if none answered."""
+        pending = []
+        for s in self.sessions:
+            with contextlib.suppress(ZError):
+                pending.append(s.get(self.keys.any("state"), timeout=timeout_s))
+        got: list[FleetState] = []
+        for replies in pending:
+            for r in replies:
+                if r.ok is None:
+                    continue
+                ident = self.keys.split(str(r.ok.key_expr))[1]
+                try:
+                    sr = decode(payload_bytes(r.ok.payload), StateReply)
+                except DecodeError:
+                    self.bad += 1
+                    continue
+                if sr.sender != ident:
+                    self.bad += 1
+                    continue
+                got.append(sr.state)
+        return merge_all(got) if got else None
 
     # --- what we say ---------------------------------------------------------------------
     def send(self, cmd: OpsCommand, tls: bool) -> int:
