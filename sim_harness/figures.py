@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import itertools
 import math
+import textwrap
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
@@ -18,6 +19,7 @@ from planner.record import from_record
 from shared_state.plan import PlanError, PlanRecord, plan_from_map
 from sim_harness.checkers import CHANGE_KINDS, FleetView, convergence_times
 
+TIMELINE_TITLE_CHARS = 100  # a title line at fontsize 10 across the timeline's 11 inches
 FAULT_KINDS = (*[k for k in CHANGE_KINDS if k != "run"], "partition")
 # what a change is called in titles and labels: (one, several)
 _WORDS = {"uav_down": ("{} down", "{n} UAVs down"), "uav_up": ("{} up", "{n} UAVs up"),
@@ -158,8 +160,9 @@ def _agreement(events: Sequence[Mapping[str, Any]], t0: float,
     return ts, live, agree
 
 
-def draw_timeline(history: Sequence[Mapping[str, Any]], path: Path) -> None:
-    """Agreement over time above each UAV's adopted plan epoch; faults and recoveries marked."""
+def figure_timeline(history: Sequence[Mapping[str, Any]]) -> Any:
+    """The timeline figure: agreement over time above each UAV's adopted plan epoch, faults
+    and recoveries marked, a legend, units on the axes. The caller closes it."""
     import matplotlib
     from matplotlib.colors import BoundaryNorm
     from matplotlib.lines import Line2D
@@ -208,7 +211,9 @@ def draw_timeline(history: Sequence[Mapping[str, Any]], path: Path) -> None:
         borderaxespad=0.0)
     scenario = next((str(e.get("scenario")) for e in events if e["kind"] == "run"
                      and e.get("scenario")), "run")
-    top.set_title(f"{scenario}: agreement and the plan each UAV holds", fontsize=10, pad=20)
+    # wrapped to the figure's 11 inches: a long scenario name must not run off the page
+    top.set_title(textwrap.fill(f"{scenario}: agreement and the plan each UAV holds",
+                                TIMELINE_TITLE_CHARS), fontsize=10, pad=20)
     # one row per UAV, coloured by the epoch it holds: a discrete colorbar instead of a legend
     cmap = matplotlib.colormaps["viridis"].resampled(max(2, len(epochs)))
     norm = BoundaryNorm([e - 0.5 for e in epochs] + [epochs[-1] + 0.5], cmap.N)
@@ -231,8 +236,14 @@ def draw_timeline(history: Sequence[Mapping[str, Any]], path: Path) -> None:
                        ticks=epochs if len(epochs) <= 12 else None)
     bar.set_label("adopted plan epoch", fontsize=8)
     bar.ax.tick_params(labelsize=7)
+    return fig
+
+
+def draw_timeline(history: Sequence[Mapping[str, Any]], path: Path) -> None:
+    """Write the timeline figure as a PNG."""
+    fig = figure_timeline(history)
     fig.savefig(path, bbox_inches="tight")
-    plt.close(fig)
+    _pyplot().close(fig)
 
 
 def draw_run(history: Sequence[Mapping[str, Any]], sensors: Sequence[tuple[str, float, float]],

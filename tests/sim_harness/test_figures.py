@@ -23,6 +23,7 @@ from sim_harness.figures import (
     describe,
     draw_run,
     draw_timeline,
+    figure_timeline,
 )
 
 GRID = {f"s{i:02d}": (float(i % 6) * 100.0, float(i // 6) * 100.0) for i in range(24)}
@@ -107,3 +108,39 @@ def test_draw_run_writes_every_figure_in_degrees_too(tmp_path: Path) -> None:
     names = draw_run(history(4), rows, tmp_path, origin=(46.5, 6.6))
     assert names == ["plan-initial.png", "change-01.png", "change-02.png", "timeline.png"]
     assert all(png_size(tmp_path / n)[0] > 500 for n in names)
+
+
+@pytest.mark.parametrize(("k", "labels"), [(16, 16), (64, 32)])
+def test_the_timeline_has_a_legend_units_and_readable_rows(k: int, labels: int) -> None:
+    import matplotlib.pyplot as plt
+
+    fig = figure_timeline(history(k))
+    try:
+        top, rows = fig.axes[0], fig.axes[1]
+        assert [t.get_text() for t in top.get_legend().get_texts()] == [
+            "UAVs alive", "UAVs holding the newest plan", "fault (labelled)", "fault to agreement"]
+        assert top.get_ylabel() == "UAVs"
+        assert rows.get_xlabel() == "time since the run started (s)"
+        assert rows.get_ylabel() == "UAV (x: down)"
+        assert fig.axes[2].get_ylabel() == "adopted plan epoch"  # the colorbar, not a legend
+        ticks = [t.get_text() for t in rows.get_yticklabels()]
+        assert len(ticks) == labels and ticks[0] == "uav-0"  # at 64, every second UAV named
+        assert all(t.get_fontsize() >= 5.5 for t in rows.get_yticklabels())
+    finally:
+        plt.close(fig)
+
+
+def test_a_long_scenario_name_wraps_inside_the_timeline() -> None:
+    import matplotlib.pyplot as plt
+
+    h = history(4)
+    h[0] = {**h[0], "scenario": "a-scenario-with-a-rather-long-name " * 4}
+    fig = figure_timeline(h)
+    try:
+        fig.canvas.draw()
+        title = fig.axes[0].title
+        assert "\n" in title.get_text()
+        box = title.get_window_extent()
+        assert box.x0 >= 0 and box.x1 <= fig.bbox.width  # on the page, not cut off
+    finally:
+        plt.close(fig)
