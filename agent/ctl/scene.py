@@ -238,10 +238,10 @@ class Tracker:
                 if held is not None else None})
         # each UAV's path in the plan it holds itself (in a partition each side its own);
         # the paths of the adopted plan's UAVs we do not hear, from that plan
-        paths = []
-        for u in sorted({p.uav for p in plan.paths} if plan is not None else set(),
-                        key=_natural) + sorted(set(live) - set(plan.uavs() if plan else ()),
-                                               key=_natural):
+        adopted = list(plan.uavs()) if plan is not None else []
+        outside = [u for u in live if u not in adopted]  # e.g. the other side of a partition
+        paths: list[dict[str, Any]] = []
+        for u in sorted(adopted, key=_natural) + sorted(outside, key=_natural):
             st = statuses.get(u)
             own = seen.plans.get(st.plan[1]) if st is not None and st.plan is not None else None
             src = own if own is not None and u in own.uavs() else plan

@@ -14,6 +14,7 @@ from __future__ import annotations
 import argparse
 import json
 import logging
+import socket
 import threading
 import time
 from http import HTTPStatus
@@ -120,7 +121,7 @@ def handler(hub: Hub) -> type[BaseHTTPRequestHandler]:
 
         def _stream(self) -> None:
             self._head(HTTPStatus.OK, "text/event-stream", None)
-            version = -1
+            version = 0  # the placeholder: the first scene is published before we listen
             try:
                 self.wfile.write(b"retry: 1000\n\n")
                 while True:
@@ -140,6 +141,17 @@ def handler(hub: Hub) -> type[BaseHTTPRequestHandler]:
     return Handler
 
 
+class _Server(ThreadingHTTPServer):
+    """A ThreadingHTTPServer that binds an IPv6 address too (`--http [::1]:8080`)."""
+
+    daemon_threads = True  # an open SSE stream does not hold up the exit
+
+    def __init__(self, address: tuple[str, int], handler: type[BaseHTTPRequestHandler]) -> None:
+        if ":" in address[0]:
+            self.address_family = socket.AF_INET6
+        super().__init__(address, handler)
+
+
 def serve(link: Link, args: argparse.Namespace, out: TextIO) -> int:
     """Run the map until --for elapses or Ctrl-C / SIGTERM (exit 0); 2 if --http cannot bind."""
     from agent.ctl.cli import fail, gather, unanswered
@@ -150,10 +162,18 @@ def serve(link: Link, args: argparse.Namespace, out: TextIO) -> int:
         return fail(f"no agent of fleet {args.fleet!r} answered within {args.wait:g} s")
     hub = Hub()
     try:
-        server = ThreadingHTTPServer((host, port), handler(hub))
+        server = _Server((host, port), handler(hub))
     except OSError as e:
         return fail(f"cannot listen on --http {args.http}: {e.strerror or e}")
-    server.daemon_threads = True
+    tracker = Tracker(args.fleet)
+    link.fetch_plans()
+    state = link.state(STATE_TIMEOUT_S)
+    asked = set(link.seen.plans)
+    last: dict[str, Any] | None = tracker.step(link.seen, state, time.monotonic(),
+                                               int(time.time() * 1000))
+    hub.publish(json.dumps(last, separators=(",", ":")).encode())
+    next_state = time.monotonic() + STATE_EVERY_S
+    next_fetch = 0.0
     thread = threading.Thread(target=server.serve_forever, kwargs={"poll_interval": 0.2},
                               name="view-http", daemon=True)
     thread.start()
@@ -161,12 +181,6 @@ def serve(link: Link, args: argparse.Namespace, out: TextIO) -> int:
     shown = f"[{host}]" if ":" in host else host
     out.write(f"uav-ctl view: http://{shown}:{bound}/ (fleet {args.fleet}; Ctrl-C stops)\n")
     out.flush()
-    tracker = Tracker(args.fleet)
-    state = link.state(STATE_TIMEOUT_S)
-    asked = {d for d in link.seen.plans}
-    next_state = time.monotonic() + STATE_EVERY_S
-    next_fetch = 0.0
-    last: dict[str, Any] | None = None
     end = None if args.duration is None else time.monotonic() + args.duration
     try:
         while end is None or time.monotonic() < end:

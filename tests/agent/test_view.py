@@ -5,9 +5,11 @@ from __future__ import annotations
 
 import json
 import re
+import socket
 import subprocess
 import sys
 import tomllib
+import urllib.error
 import urllib.request
 from collections.abc import Iterator, Sequence
 from pathlib import Path
@@ -206,9 +208,10 @@ def test_the_page_is_package_data_and_loads_nothing_from_elsewhere() -> None:
 # --- the page in a real browser, against real agents ------------------------------------------
 
 
-@pytest.fixture
-def fleet4(tmp_path: Path) -> Iterator[Fleet]:
-    f = Fleet(tmp_path / "fleet", FIELD124, timeout_s=120.0)
+@pytest.fixture(scope="module")
+def fleet4(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Fleet]:
+    """Four agents on field124 on one plan, shared in file order (the last test kills uav-3)."""
+    f = Fleet(tmp_path_factory.mktemp("view-fleet"), FIELD124, timeout_s=150.0)
     try:
         f.start(4)
         wait_until(lambda: ctl("status", "--fleet", f.name, "--connect", f.endpoints()[0],
@@ -252,6 +255,43 @@ def shown(b: Browser) -> dict[str, str]:
     """What the page says it shows (the attributes view.js writes on <body>)."""
     value = b.evaluate("JSON.stringify(Object.assign({}, document.body.dataset))")
     return json.loads(value) if isinstance(value, str) else {}
+
+
+@pytest.mark.integration
+def test_the_server_pushes_scenes_and_serves_only_its_assets(fleet4: Fleet, tmp_path: Path) -> None:
+    view = View(fleet4, tmp_path / "view.log")
+    try:
+        with urllib.request.urlopen(view.url + "events", timeout=10.0) as r:
+            assert r.headers["Content-Type"] == "text/event-stream"
+            first = next(line for line in r if line.startswith(b"data: "))
+        pushed = json.loads(first[len(b"data: "):])
+        assert pushed["format"] == "uav-view/1" and pushed["fleet"] == fleet4.name
+        wait_until(lambda: len(json.loads(urllib.request.urlopen(
+            view.url + "scene.json", timeout=5.0).read())["paths"]) == 4, 10.0,
+            "/scene.json: a path per UAV", poll_s=0.1)
+        for path, ctype in (("", "text/html"), ("view.js", "text/javascript"),
+                            ("view.css", "text/css")):
+            with urllib.request.urlopen(view.url + path, timeout=5.0) as r:
+                assert r.headers["Content-Type"].startswith(ctype)
+                assert r.headers["Content-Security-Policy"] == CSP
+        with pytest.raises(urllib.error.HTTPError) as e:
+            urllib.request.urlopen(view.url + "../pyproject.toml", timeout=5.0)
+        assert e.value.code == 404
+    finally:
+        assert view.close() == 0
+
+
+@pytest.mark.integration
+def test_an_address_in_use_exits_2_with_one_line(fleet4: Fleet) -> None:
+    with socket.socket() as busy:
+        busy.bind(("127.0.0.1", 0))
+        busy.listen()
+        port = busy.getsockname()[1]
+        r = ctl("view", "--fleet", fleet4.name, "--connect", fleet4.endpoints()[0],
+                "--http", f"127.0.0.1:{port}")
+    assert r.returncode == 2 and r.stdout == ""
+    assert r.stderr.startswith(f"uav-ctl: error: cannot listen on --http 127.0.0.1:{port}: ")
+    assert r.stderr.count("\n") == 1
 
 
 @pytest.mark.integration
