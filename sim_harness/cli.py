@@ -33,6 +33,9 @@ def demo_scenario(netns: str = "off") -> Scenario:
         ))
 
 
+VIEW_DEFAULT = "127.0.0.1:8080"  # uav-ctl view's default: loopback only
+
+
 class _Parser(argparse.ArgumentParser):
     def error(self, message: str) -> NoReturn:
         # Bad arguments: one clear line, exit 2 (DESIGN.md 3), never a traceback.
@@ -60,6 +63,9 @@ def build_parser() -> argparse.ArgumentParser:
                        help="partitions by network namespaces (root) or in-agent filters")
         q.add_argument("--no-figures", action="store_true", help="skip the PNG figures")
         q.add_argument("--quiet", action="store_true", help="no live progress")
+        q.add_argument("--view", nargs="?", const=VIEW_DEFAULT, metavar="HOST:PORT",
+                       help=f"serve the live map of the run's fleet (uav-ctl view) here "
+                            f"(default {VIEW_DEFAULT})")
     return p
 
 
@@ -107,6 +113,10 @@ def main(argv: Sequence[str] | None = None) -> int:
         else:
             sc = random_scenario(a.seed, a.faults, a.uavs, a.sensors)
         load_field(sc.field_path(), sc.sensors)  # a bad field file: one line now, not mid-run
+        if a.view is not None:
+            from agent.ctl.view import parse_http
+
+            parse_http(a.view, "--view")  # CtlError is a ValueError: one line, exit 2
     except (OSError, ScenarioError, ValueError) as e:
         sys.stderr.write(f"uav-sim: error: {e}\n")
         return 2
@@ -120,7 +130,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     signal.signal(signal.SIGTERM, lambda signum, frame: sys.exit(128 + signum))
     t0 = time.monotonic()
     try:
-        res = run_scenario(sc, out, None if a.quiet else print_progress, draw=not a.no_figures)
+        res = run_scenario(sc, out, None if a.quiet else print_progress, draw=not a.no_figures,
+                           view=a.view)
     except (PermissionError, FileExistsError) as e:
         sys.stderr.write(f"uav-sim: error: {e}\n")
         return 2

@@ -35,6 +35,7 @@ from sim_harness.spawn import (
     python_module,
     spawn_agent,
     stop_all,
+    wait_tcp,
     write_config,
 )
 
@@ -109,8 +110,10 @@ class RunResult:
 class Run:
     """The processes and the truth of one scenario run."""
 
-    def __init__(self, sc: Scenario, out: Path, progress: Progress | None = None) -> None:
+    def __init__(self, sc: Scenario, out: Path, progress: Progress | None = None,
+                 view: str | None = None) -> None:
         self.sc, self.out = sc, out
+        self.view_http = view  # HOST:PORT of a live map (uav-ctl view), or None
         self.progress = progress or (lambda line: None)
         self.fleet = f"{sc.name}-{int(time.time() * 1000) % 10**9}"
         self.rng = random.Random(sc.seed)  # explicit seed: new sensors, loss seeds
@@ -176,6 +179,26 @@ class Run:
             self.tails.append(Tail(self.out / "observer.jsonl"))
         for a in self.agents.values():
             self.watch(a)
+        if self.view_http is not None:
+            self.start_view(self.view_http)
+
+    def start_view(self, http: str) -> None:
+        """`uav-ctl view` on the run's fleet: a client of three agents (first, middle, last,
+        so one fault does not cut it off), like the observer outside the namespaces."""
+        if self.net.netns:
+            self.progress("--view: not with network namespaces (the map's clients would "
+                          "live outside them)")
+            return
+        agents = sorted(self.agents.values(), key=lambda a: a.index)
+        picks = [agents[i].endpoint for i in sorted({0, len(agents) // 2, len(agents) - 1})]
+        for ep in picks:  # its client sessions need listening agents (they do not retry)
+            wait_tcp(ep, 20.0)
+        connect = [arg for ep in picks for arg in ("--connect", ep)]
+        self.kids.spawn("view", python_module(
+            "agent.ctl", "view", "--fleet", self.fleet, *connect, "--http", http,
+            "--wait", str(self.sc.converge_timeout_s)), pipe=False)
+        where = "its address" if http.endswith(":0") else f"http://{http}/"
+        self.progress(f"live map (uav-ctl view): {where} in logs/view.log")
 
     def start_point(self, index: int) -> tuple[float, float]:
         """UAVs take off near the field's centre, spread a little so they are distinct."""
@@ -322,7 +345,8 @@ class Run:
         # sessions fast while its UAVs live, and agents forward readings until they exit.
         for a in self.agents.values():
             a.child.signal(signal.SIGCONT)  # a paused agent must answer the final state query
-        stop_all([self.observers[name] for name in sorted(self.observers)], 8.0)
+        view = [self.kids.all["view"]] if "view" in self.kids.all else []
+        stop_all([self.observers[name] for name in sorted(self.observers)] + view, 8.0)
         stop_all([a.child for a in sorted(self.agents.values(), key=lambda a: a.index)], 5.0)
         last = [self.kids.all[name] for name in ("ground", "field") if name in self.kids.all]
         stop_all([c for c in self.kids.all.values() if c not in last], 5.0)  # the hostile peer
@@ -372,12 +396,13 @@ def summarise(sc: Scenario, history: list[dict[str, Any]], checks: list[Check]) 
 
 
 def run_scenario(sc: Scenario, out: Path, progress: Progress | None = None,
-                 draw: bool = True) -> RunResult:
-    """Run `sc` with its results in `out`: history.jsonl, results.json, logs/, figures."""
+                 draw: bool = True, view: str | None = None) -> RunResult:
+    """Run `sc` with its results in `out`: history.jsonl, results.json, logs/, figures;
+    with `view` (HOST:PORT) the live map of its fleet served there while it runs."""
     if out.exists() and any(out.iterdir()):
         raise FileExistsError(f"Expected an empty or new results directory, got {out}")
     out.mkdir(parents=True, exist_ok=True)
-    run = Run(sc, out, progress)
+    run = Run(sc, out, progress, view)
     try:
         run.execute()
         history = run.finish()

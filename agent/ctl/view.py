@@ -45,13 +45,13 @@ ASSETS = {  # path -> (file in agent/ctl/static, content type)
 CSP = "default-src 'self'; img-src 'self' data:; style-src 'self'; script-src 'self'"
 
 
-def parse_http(text: str) -> tuple[str, int]:
-    """`HOST:PORT` (or `[v6]:PORT`) -> (host, port); CtlError on anything else."""
+def parse_http(text: str, flag: str = "--http") -> tuple[str, int]:
+    """`HOST:PORT` (or `[v6]:PORT`) -> (host, port); CtlError naming `flag` otherwise."""
     host, sep, port = text.rpartition(":")
     if host.startswith("[") and host.endswith("]"):
         host = host[1:-1]
     if not sep or not host or not port.isdigit() or not 0 <= int(port) <= 65535:
-        raise CtlError(f"expected --http HOST:PORT (e.g. 127.0.0.1:8080), got {text!r}")
+        raise CtlError(f"expected {flag} HOST:PORT (e.g. 127.0.0.1:8080), got {text!r}")
     return host, int(port)
 
 

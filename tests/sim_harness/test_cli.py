@@ -41,6 +41,10 @@ def test_bad_input_exits_2_with_one_line(tmp_path: Path, capsys: pytest.CaptureF
     with pytest.raises(SystemExit) as e:
         main(["nonsense"])
     assert e.value.code == 2
+    capsys.readouterr()
+    assert main(["demo", "--view", "8080"]) == 2  # not HOST:PORT: refused before any process
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "expected --view HOST:PORT" in err, err
 
 
 def test_the_demo_is_the_papers_sequence_on_field124() -> None:

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import math
+import re
 import subprocess
 import sys
 from pathlib import Path
@@ -80,9 +81,14 @@ def test_uav_sim_runs_a_lat_lon_csv_field(tmp_path: Path) -> None:
 def test_uav_sim_runs_a_geojson_field(tmp_path: Path) -> None:
     field = geojson(tmp_path / "field.geojson", 12)
     out = tmp_path / "out"
-    r = uav_sim_run(scenario(tmp_path / "geo.toml", field), out, "--no-figures")
+    # with the live map of the run's fleet (uav-ctl view) on any free loopback port
+    r = uav_sim_run(scenario(tmp_path / "geo.toml", field), out, "--no-figures",
+                    "--view", "127.0.0.1:0")
     assert r.returncode == 0, r.stdout + r.stderr
     assert json.loads((out / "results.json").read_text())["scenario"]["sensors"] == 12
+    view_log = (out / "logs" / "view.log").read_text()
+    assert re.match(r"uav-ctl view: http://127\.0\.0\.1:\d+/ ", view_log), view_log
+    assert "error" not in view_log and "Traceback" not in view_log
 
 
 def test_a_bad_field_file_exits_2_with_one_line(tmp_path: Path) -> None:
