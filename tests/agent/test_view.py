@@ -295,10 +295,11 @@ def test_an_address_in_use_exits_2_with_one_line(fleet4: Fleet) -> None:
 
 
 @pytest.mark.integration
+@pytest.mark.skipif(chromium() is None,
+                    reason="no Chromium installed (Debian: apt-get install chromium; .ci/run does)")
 def test_the_page_shows_the_fleet_live_in_headless_chromium(fleet4: Fleet, tmp_path: Path) -> None:
     exe = chromium()
-    if exe is None:
-        pytest.skip("no Chromium installed (Debian: apt-get install chromium)")
+    assert exe is not None
     view = View(fleet4, tmp_path / "view.log")
     try:
         with urllib.request.urlopen(view.url, timeout=5.0) as r:
