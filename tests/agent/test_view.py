@@ -8,6 +8,7 @@ import re
 import socket
 import subprocess
 import sys
+import threading
 import tomllib
 import urllib.error
 import urllib.request
@@ -174,6 +175,33 @@ def test_http_flag_parsing() -> None:
     for bad in ("8080", "127.0.0.1:", ":80", "127.0.0.1:70000", "127.0.0.1:http"):
         with pytest.raises(CtlError, match="HOST:PORT"):
             parse_http(bad)
+
+
+def test_an_sse_stream_gets_the_newest_scene_then_each_new_one() -> None:
+    from agent.ctl.view import Hub, _Server, handler
+
+    hub = Hub()
+    hub.publish(b'{"epoch":1}')
+    server = _Server(("127.0.0.1", 0), handler(hub))
+    thread = threading.Thread(target=server.serve_forever, kwargs={"poll_interval": 0.05},
+                              daemon=True)
+    thread.start()
+    try:
+        url = f"http://127.0.0.1:{server.server_address[1]}/"
+        with urllib.request.urlopen(url + "events", timeout=10.0) as r:
+            data = (line for line in r if line.startswith(b"data: "))
+            assert next(data) == b'data: {"epoch":1}\n'  # the newest, at once
+            hub.publish(b'{"epoch":2}')
+            assert next(data) == b'data: {"epoch":2}\n'  # pushed, not asked for
+            hub.close()
+            assert list(data) == []  # the stream ends when the view stops
+        with urllib.request.urlopen(url + "scene.json", timeout=5.0) as r:
+            assert r.read() == b'{"epoch":2}'
+    finally:
+        hub.close()
+        server.shutdown()
+        server.server_close()
+        thread.join(timeout=5.0)
 
 
 def ctl(*argv: str, timeout_s: float = VIEW_TIMEOUT_S) -> subprocess.CompletedProcess[str]:
