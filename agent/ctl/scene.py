@@ -206,8 +206,10 @@ class Tracker:
             if self.split_since is None:
                 self.split_since = now
             if not self.split_told and now - self.split_since >= SPLIT_S:
+                # both sides adapt the same parent: often the same epoch, other digests
                 self._event(wall_ms, "partition", "two plans coexist: " + " | ".join(
-                    f"epoch {g['epoch']}: {_names(g['uavs'])}" for g in planned))
+                    f"epoch {g['epoch']} {g['digest'][:SHORT]}: {_names(g['uavs'])}"
+                    for g in planned))
                 self.split_told = True
         else:
             if self.split_told:
@@ -249,6 +251,7 @@ class Tracker:
                 continue
             length = next(p.length for p in src.paths if p.uav == u)
             paths.append({"uav": u, "colour": uav_colour(u), "epoch": src.epoch,
+                          "digest": src.digest,
                           "length_m": round(length, 1), "points": path_points(src, u, at)})
         sensors = sensor_marks(state, planned, self.baseline) if state is not None else []
         pts = [[s["x"], s["y"]] for s in sensors]

@@ -14,6 +14,7 @@ import urllib.error
 import urllib.request
 from collections.abc import Iterator, Sequence
 from pathlib import Path
+from typing import Any
 
 import pytest
 
@@ -21,6 +22,7 @@ from agent.ctl import scene
 from agent.ctl.core import CtlError, Seen
 from agent.ctl.scene import Tracker
 from agent.ctl.view import ASSETS, CSP, asset, parse_http
+from shared_state.links import SimControl
 from shared_state.messages import Status, view_digest
 from shared_state.model import FleetState, Hlc, SensorRecord
 from shared_state.plan import PathRecord, PlanRecord
@@ -135,7 +137,8 @@ def test_a_lost_uav_and_a_partition_are_events_and_sides() -> None:
     assert s["partition"] is False
     assert t.step(split, field(SQUARE), 1.0 + scene.SPLIT_S, 4000)["partition"] is True
     assert t.events[-1]["kind"] == "partition"
-    assert t.events[-1]["text"] == "two plans coexist: epoch 3: uav-1, uav-2 | epoch 2: uav-0"
+    assert t.events[-1]["text"] == (f"two plans coexist: epoch 3 {right.digest[:8]}: uav-1, "
+                                    f"uav-2 | epoch 2 {left.digest[:8]}: uav-0")
     # uav-0 dies: its token goes; the others heal onto one plan
     healed = seen_of([status("uav-0", left, seq=2), status("uav-1", right, seq=3),
                       status("uav-2", right, seq=3)], [old, left, right],
@@ -239,7 +242,8 @@ def test_the_page_is_package_data_and_loads_nothing_from_elsewhere() -> None:
 @pytest.fixture(scope="module")
 def fleet4(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Fleet]:
     """Four agents on field124 on one plan, shared in file order (the last test kills uav-3)."""
-    f = Fleet(tmp_path_factory.mktemp("view-fleet"), FIELD124, timeout_s=150.0)
+    f = Fleet(tmp_path_factory.mktemp("view-fleet"), FIELD124, timeout_s=150.0,
+              sim_control=True)  # the partition test blocks sides in the agents
     try:
         f.start(4)
         wait_until(lambda: ctl("status", "--fleet", f.name, "--connect", f.endpoints()[0],
@@ -322,6 +326,41 @@ def test_an_address_in_use_exits_2_with_one_line(fleet4: Fleet) -> None:
     assert r.stderr.count("\n") == 1
 
 
+def scene_of(view: View) -> dict[str, Any]:
+    with urllib.request.urlopen(view.url + "scene.json", timeout=5.0) as r:
+        out: dict[str, Any] = json.loads(r.read())
+        return out
+
+
+@pytest.mark.integration
+def test_a_partition_shows_both_sides_then_heals(fleet4: Fleet, tmp_path: Path) -> None:
+    a, b = ["uav-0", "uav-1"], ["uav-2", "uav-3"]
+    view = View(fleet4, tmp_path / "view.log")
+    try:
+        with fleet4.observe() as obs:
+            for side, other in ((a, b), (b, a)):
+                for u in side:
+                    obs.sim(u, SimControl(blocked=tuple(other)))
+            # the map's client still hears both sides (the filters are in the agents)
+            wait_until(lambda: scene_of(view)["partition"], 20.0,
+                       "the scene: two plans held for 2 s, a partition", poll_s=0.1)
+            s = scene_of(view)
+            assert sorted(sorted(g["uavs"]) for g in s["sides"]) == [a, b]
+            assert {p["uav"]: p["epoch"] for p in s["paths"]}.keys() == set(a + b)
+            # each side its own plan (often the same epoch: both adapt the same parent)
+            assert len({p["digest"] for p in s["paths"]}) == 2
+            told = [e["text"] for e in s["events"] if e["kind"] == "partition"]
+            assert len(told) == 1 and told[0].startswith("two plans coexist: epoch ")
+            for u in a + b:
+                obs.sim(u, SimControl())
+            wait_until(lambda: (h := scene_of(view))["sides"] == [] and h["agreed"], 20.0,
+                       "the scene: one plan again", poll_s=0.1)
+            healed = [e["text"] for e in scene_of(view)["events"] if e["kind"] == "healed"]
+            assert healed and healed[0].startswith("one plan again: epoch "), healed
+    finally:
+        assert view.close() == 0
+
+
 @pytest.mark.integration
 @pytest.mark.skipif(chromium() is None,
                     reason="no Chromium installed (Debian: apt-get install chromium; .ci/run does)")
@@ -334,11 +373,13 @@ def test_the_page_shows_the_fleet_live_in_headless_chromium(fleet4: Fleet, tmp_p
             assert r.headers["Content-Security-Policy"] == CSP
         with Browser(exe, tmp_path / "chromium-profile", timeout_s=45.0) as b:
             b.open(view.url)
+            # (after the partition test the fleet may still be refining: wait for agreement)
             wait_until(lambda: (s := shown(b)).get("uavs") == "4" and s.get("paths") == "4"
-                       and s.get("epoch") != "" and s.get("sensors") == "124", 15.0,
-                       "the page: 4 UAVs, a path each, an epoch, 124 sensors", poll_s=0.1)
+                       and s.get("epoch") != "" and s.get("sensors") == "124"
+                       and s.get("agreed") == "true", 20.0,
+                       "the page: 4 UAVs on one plan, a path each, 124 sensors", poll_s=0.1)
             first = shown(b)
-            assert first["state"] == "live" and first["agreed"] == "true"
+            assert first["state"] == "live"
             paths = b.evaluate("[...document.querySelectorAll('#map polygon.path')]"
                                ".map(p => [p.dataset.uav, p.getAttribute('stroke'),"
                                " p.points.numberOfItems])")

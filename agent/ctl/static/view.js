@@ -49,9 +49,10 @@
     for (const p of scene.paths) {
       if (p.points.length === 0) continue;
       const pts = p.points.map((q) => `${q[0]},${-q[1]}`).join(" ");
-      const cls = p.epoch === scene.epoch ? "path" : "path other";
+      const cls = p.digest === scene.digest ? "path" : "path other";
       const poly = el("polygon", { points: pts, stroke: p.colour, class: cls, "data-uav": p.uav,
-                                   "data-epoch": p.epoch }, paths);
+                                   "data-epoch": p.epoch,
+                                   "data-digest": p.digest }, paths);
       el("title", {}, poly, `${p.uav}: epoch ${p.epoch}, ${p.points.length} sensors, ` +
          `${Math.round(p.length_m)} m`);
       drawn += 1;
