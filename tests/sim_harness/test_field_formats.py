@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import math
+import re
 import subprocess
 import sys
 from collections.abc import Callable
@@ -120,7 +121,9 @@ def export(plan_file: Path, fmt: str, sensors: Path, origin: tuple[float, float]
 def test_uav_sim_runs_a_geojson_field(tmp_path: Path) -> None:
     field = geojson(tmp_path / "field.geojson", 12)
     out = tmp_path / "out"
-    r = uav_sim_run(scenario(tmp_path / "geo.toml", field), out, "--no-figures")
+    # with the live map of the run's fleet (uav-ctl view) on any free loopback port
+    r = uav_sim_run(scenario(tmp_path / "geo.toml", field), out, "--no-figures",
+                    "--view", "127.0.0.1:0")
     assert r.returncode == 0, r.stdout + r.stderr
     results = json.loads((out / "results.json").read_text())
     assert results["scenario"]["sensors"] == 12
@@ -138,6 +141,9 @@ def test_uav_sim_runs_a_geojson_field(tmp_path: Path) -> None:
     worst = max(math.dist(to_enu(lat, lon, (lat0, lon0)), to_enu(*want[s], (lat0, lon0)))
                 for s, (lon, lat) in got.items())
     assert worst < 0.005, f"{worst * 1000:.2f} mm"
+    view_log = (out / "logs" / "view.log").read_text()
+    assert re.match(r"uav-ctl view: http://127\.0\.0\.1:\d+/ ", view_log), view_log
+    assert "error" not in view_log and "Traceback" not in view_log
 
 
 def test_a_bad_field_file_exits_2_with_one_line(tmp_path: Path) -> None:
