@@ -209,12 +209,14 @@ def main(argv: list[str] | None = None) -> int:
     result: dict[str, Any] = {"agents": args.agents, "sensors": len(sensors),
                               "machine_cpus": os.cpu_count()}
     with tempfile.TemporaryDirectory() as tmp, \
-            Fleet(args.workdir or Path(tmp), FIELD, timeout_s=900.0) as fleet:
+            Fleet(args.workdir or Path(tmp), FIELD, timeout_s=900.0,
+                  rx_workers=min(32, max(16, args.agents // 2))) as fleet:
         fleet.start(args.agents)
         t0 = time.monotonic()  # before the observer: it waits for every agent to listen
         obs = fleet.observe()
         try:
-            first = wait_converged(obs, fleet.live(), sensors, 0.0, 60.0, None)
+            first = wait_converged(obs, fleet.live(), sensors, 0.0, max(60.0, 3.0 * args.agents),
+                                   None)
             result["initial_convergence_s"] = time.monotonic() - t0 if first else None
             # idle footprint: a converged fleet doing nothing but heartbeats (the refiner's
             # search after the first plan is over)

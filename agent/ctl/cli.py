@@ -31,6 +31,7 @@ from pathlib import Path
 from types import FrameType
 from typing import TYPE_CHECKING, NoReturn, TextIO
 
+from agent.config import DEFAULT
 from agent.ctl import core
 from agent.ctl.core import CtlError, Seen
 from shared_state.links import OpsCommand
@@ -179,6 +180,14 @@ def checked(args: argparse.Namespace) -> TlsSpec | None:
 # --- gathering ---------------------------------------------------------------------------
 
 
+def listen_s(wait_s: float, seen: Seen) -> float:
+    """How long to gather statuses: `wait_s`, or two status periods of the fleet's size if
+    longer (above 16 UAVs each beats every N/32 s, AgentConfig.status_period_s, and a large
+    fleet would never be seen whole in 2 s)."""
+    n = max((st.live_n for _, st in seen.statuses.values()), default=0)
+    return max(wait_s, 2.0 * DEFAULT.status_period_s(n) + 0.5)
+
+
 def gather(link: Link, wait_s: float) -> float:
     """Listen until every live UAV (a token) reported a status, at most `wait_s`; then fetch
     the contents of the plans they named. The time listening started (statuses since it)."""
@@ -189,6 +198,7 @@ def gather(link: Link, wait_s: float) -> float:
         live = link.seen.live()
         if live and all(u in link.seen.since(t0) for u in live):
             break
+        deadline = t0 + listen_s(wait_s, link.seen)
     link.fetch_plans()
     return t0
 

@@ -120,6 +120,16 @@ def test_a_uav_counted_live_but_not_nameable_is_still_missing() -> None:
     assert stale.named() == set() and stale.unnamed() == 1
 
 
+def test_status_listens_two_periods_of_a_large_fleet() -> None:
+    from agent.ctl.cli import listen_s
+
+    small = seen_of({"uav-0": status("uav-0", live=[f"uav-{i}" for i in range(16)])})
+    assert listen_s(2.0, small) == 2.0  # 2 Hz each: two beats fit in the default wait
+    big = seen_of({"uav-0": status("uav-0", live=[f"uav-{i}" for i in range(64)])})
+    assert listen_s(2.0, big) == 4.5  # every 2 s at 64 UAVs: two periods and a margin
+    assert listen_s(10.0, big) == 10.0
+
+
 def test_watch_events_name_entries_losses_and_new_epochs() -> None:
     before = seen_of({"uav-0": status("uav-0"), "uav-1": status("uav-1")})
     after = seen_of({"uav-0": status("uav-0", (2, HEX_B)), "uav-2": status("uav-2", (2, HEX_B))},
