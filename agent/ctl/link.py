@@ -13,8 +13,8 @@ from __future__ import annotations
 import contextlib
 import queue
 import time
-from collections.abc import Sequence
-from typing import Any
+from collections.abc import Callable, Sequence
+from typing import Any, TypeVar
 
 from agent.ctl.core import Seen
 from agent.zenoh_transport import (
@@ -32,6 +32,8 @@ from shared_state.merge import merge_all
 from shared_state.messages import PlanMsg, StateReply, Status
 from shared_state.model import FleetState
 from shared_state.wire import DecodeError, decode, encode
+
+M = TypeVar("M", PlanMsg, StateReply)
 
 CLOSE_DEADLINE_S = 1.0  # a client just cut off can block in close(): exit anyway (zenoh#2675)
 QUERY_TIMEOUT_S = 2.0
@@ -137,50 +139,40 @@ class Link:
 
     def plans(self, timeout_s: float = QUERY_TIMEOUT_S) -> list[tuple[str, PlanMsg]]:
         """(uav, its adopted plan) from `plan/*` through every session, asked all at once."""
-        pending = []
-        for s in self.sessions:
-            with contextlib.suppress(ZError):
-                pending.append(s.get(self.keys.any("plan"), timeout=timeout_s))
-        out: dict[str, PlanMsg] = {}
-        for replies in pending:
-            for r in replies:
-                if r.ok is None:
-                    continue
-                ident = self.keys.split(str(r.ok.key_expr))[1]
-                try:
-                    pm = decode(payload_bytes(r.ok.payload), PlanMsg)
-                except DecodeError:
-                    self.bad += 1
-                    continue
-                if pm.proposer != ident:
-                    self.bad += 1
-                    continue
-                out[ident] = pm
+        out = dict(self._answers("plan", PlanMsg, lambda pm: pm.proposer, timeout_s))
         return sorted(out.items())
 
     def state(self, timeout_s: float = QUERY_TIMEOUT_S) -> FleetState | None:
         """The union (the CRDT join) of the full replicated state of every UAV that answers
         `state/*` through any session (sensor positions, removals); None if none answered."""
+        got = [sr.state for _, sr in
+               self._answers("state", StateReply, lambda sr: sr.sender, timeout_s)]
+        return merge_all(got) if got else None
+
+    def _answers(self, part: str, kind: type[M], speaker: Callable[[M], str],
+                 timeout_s: float) -> list[tuple[str, M]]:
+        """(uav, reply) to `<part>/*` through every session at once; a reply that does not
+        decode as `kind` or speaks for another UAV than its key's is counted and dropped."""
         pending = []
         for s in self.sessions:
             with contextlib.suppress(ZError):
-                pending.append(s.get(self.keys.any("state"), timeout=timeout_s))
-        got: list[FleetState] = []
+                pending.append(s.get(self.keys.any(part), timeout=timeout_s))
+        out: list[tuple[str, M]] = []
         for replies in pending:
             for r in replies:
                 if r.ok is None:
                     continue
                 ident = self.keys.split(str(r.ok.key_expr))[1]
                 try:
-                    sr = decode(payload_bytes(r.ok.payload), StateReply)
+                    msg = decode(payload_bytes(r.ok.payload), kind)
                 except DecodeError:
                     self.bad += 1
                     continue
-                if sr.sender != ident:
+                if speaker(msg) != ident:
                     self.bad += 1
                     continue
-                got.append(sr.state)
-        return merge_all(got) if got else None
+                out.append((ident, msg))
+        return out
 
     # --- what we say ---------------------------------------------------------------------
     def send(self, cmd: OpsCommand, tls: bool) -> int:
