@@ -280,6 +280,35 @@ def check_messages(history: Iterable[Event]) -> Check:
     })
 
 
+def _transitions(history: Iterable[Event]) -> tuple[list[tuple[PlanKey, int, float]],
+                                                    list[tuple[int, bool]]]:
+    """The converged plans in order, (plan, changes seen so far, time), and per transition
+    between two of them (sensors moved, whether it is a refinement: same UAVs and sensors)."""
+    fleet = FleetView()
+    converged: list[tuple[PlanKey, int, float]] = []
+    changes = 0
+    for e in _ordered(history):
+        fleet.apply(e)
+        changes += e["kind"] in CHANGE_KINDS
+        key = fleet.converged()
+        if key is not None and (not converged or converged[-1][0] != key):
+            converged.append((key, changes, float(e["t"])))
+    steps: list[tuple[int, bool]] = []
+    for (a, _, _), (b, _, _) in itertools.pairwise(converged):
+        pa = {s: u for u, ss in fleet.plans[a[1]].items() for s in ss}
+        pb = {s: u for u, ss in fleet.plans[b[1]].items() for s in ss}
+        n = sum(1 for s in sorted(set(pa) & set(pb)) if pa[s] != pb[s])
+        steps.append((n, set(pa) == set(pb) and set(fleet.plans[a[1]]) == set(fleet.plans[b[1]])))
+    return converged, steps
+
+
+def refinements(history: Iterable[Event]) -> list[tuple[float, int, int]]:
+    """(time the fleet converged on it, epoch, sensors moved) of every refinement plan."""
+    converged, steps = _transitions(history)
+    return [(t, key[0], n) for (key, _, t), (n, same) in zip(converged[1:], steps, strict=True)
+            if same]
+
+
 def check_churn(history: Iterable[Event], max_refinements: int = 3) -> Check:
     """How many sensors changed UAV between consecutive converged plans, split by cause.
 
@@ -288,25 +317,13 @@ def check_churn(history: Iterable[Event], max_refinements: int = 3) -> Check:
     no exception plan between them, may be at most `max_refinements` (the agents'
     refine_max_epochs); churn is reported for the exceptions and for the refinements apart.
     """
-    fleet = FleetView()
-    converged: list[tuple[PlanKey, int]] = []  # (plan, changes seen so far)
-    changes = 0
-    for e in _ordered(history):
-        fleet.apply(e)
-        changes += e["kind"] in CHANGE_KINDS
-        key = fleet.converged()
-        if key is not None and (not converged or converged[-1][0] != key):
-            converged.append((key, changes))
+    converged, steps = _transitions(history)
     if not converged:
         return Check("churn", None, {"reason": "never converged"})
     moves: list[int] = []
     refined: list[int] = []
     run, most, last = 0, 0, -1  # refinements in a row since the last change or exception plan
-    for (a, _), (b, at) in itertools.pairwise(converged):
-        pa = {s: u for u, ss in fleet.plans[a[1]].items() for s in ss}
-        pb = {s: u for u, ss in fleet.plans[b[1]].items() for s in ss}
-        n = sum(1 for s in sorted(set(pa) & set(pb)) if pa[s] != pb[s])
-        same = set(pa) == set(pb) and set(fleet.plans[a[1]]) == set(fleet.plans[b[1]])
+    for (_, at, _), (n, same) in zip(converged[1:], steps, strict=True):
         (refined if same else moves).append(n)
         run = 0 if not same or at != last else run
         run, last = run + same, at
@@ -314,7 +331,7 @@ def check_churn(history: Iterable[Event], max_refinements: int = 3) -> Check:
     return Check("churn", most <= max_refinements, {
         "transitions": moves, "total": sum(moves), "refinements": refined,
         "refinement_churn": sum(refined), "most_refinements_per_change": most,
-        "plans": [[e, d] for (e, d), _ in converged]})
+        "plans": [[e, d] for (e, d), _, _ in converged]})
 
 
 def check_revisits(history: Iterable[Event]) -> Check:

@@ -17,7 +17,7 @@ from typing import Any
 from planner.draw import DrawError, draw_pair, draw_plan, natural_key
 from planner.record import from_record
 from shared_state.plan import PlanError, PlanRecord, plan_from_map
-from sim_harness.checkers import CHANGE_KINDS, FleetView, convergence_times
+from sim_harness.checkers import CHANGE_KINDS, FleetView, convergence_times, refinements
 
 TIMELINE_TITLE_CHARS = 100  # a title line at fontsize 10 across the timeline's 11 inches
 FAULT_KINDS = (*[k for k in CHANGE_KINDS if k != "run"], "partition")
@@ -202,13 +202,25 @@ def figure_timeline(history: Sequence[Mapping[str, Any]]) -> Any:
                      fontsize=6.5, color="darkred", annotation_clip=False,
                      bbox={"boxstyle": "square,pad=0.1", "fc": "white", "ec": "none",
                            "alpha": 0.75})
-    top.legend(handles=[
+    # the fleet improving its plan with no exception (agreed refinement epochs)
+    refined = refinements(events)
+    for t, epoch, moved in refined:
+        for axis in (top, ax):
+            axis.axvline(t - t0, color="tab:green", lw=0.9, ls=":")
+        top.annotate(f"epoch {epoch}: {moved} moved", (t - t0, 0.03),
+                     xycoords=("data", "axes fraction"), rotation=90, fontsize=6,
+                     color="darkgreen", ha="right", va="bottom", annotation_clip=False)
+    handles = [
         Line2D([], [], color="grey", lw=1.2, label="UAVs alive"),
         Line2D([], [], color="tab:blue", lw=1.6, label="UAVs holding the newest plan"),
         Line2D([], [], color="red", lw=0.8, ls="--", label="fault (labelled)"),
         Patch(color="orange", alpha=0.3, label="fault to agreement"),
-    ], fontsize=7, loc="lower left", bbox_to_anchor=(0.0, 1.02), ncol=4, frameon=False,
-        borderaxespad=0.0)
+    ]
+    if refined:
+        handles.append(Line2D([], [], color="tab:green", lw=0.9, ls=":",
+                              label="refinement (sensors moved)"))
+    top.legend(handles=handles, fontsize=7, loc="lower left", bbox_to_anchor=(0.0, 1.02),
+               ncol=len(handles), frameon=False, borderaxespad=0.0)
     scenario = next((str(e.get("scenario")) for e in events if e["kind"] == "run"
                      and e.get("scenario")), "run")
     # wrapped to the figure's 11 inches: a long scenario name must not run off the page

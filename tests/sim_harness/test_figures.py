@@ -144,3 +144,32 @@ def test_a_long_scenario_name_wraps_inside_the_timeline() -> None:
         assert box.x0 >= 0 and box.x1 <= fig.bbox.width  # on the page, not cut off
     finally:
         plt.close(fig)
+
+
+def test_refinements_are_marked_on_the_timeline() -> None:
+    import matplotlib.pyplot as plt
+
+    from planner import PlannerParams
+    from sim_harness.checkers import refinements
+
+    h = history(4)
+    last = next(e for e in reversed(h) if e["kind"] == "plan")
+    grid2 = {**GRID, "new": (250.0, 450.0)}
+    better = to_record(plan(grid2, ["uav-1", "uav-2", "uav-3"], PlannerParams()), epoch=3,
+                       parent=last["digest"])
+    m = better.to_map()
+    for i, u in enumerate(["uav-1", "uav-2", "uav-3"]):  # no fault before it: a refinement
+        h.append({"t": 107.0 + 0.01 * i, "kind": "plan", "uav": u, "epoch": 3,
+                  "digest": better.digest, "record": m,
+                  "paths": {p["uav"]: p["sensors"] for p in m["paths"]}})
+    got = refinements(h)
+    assert [(round(t, 2), e) for t, e, _ in got] == [(107.02, 3)]
+    assert refinements(history(4)) == []  # plans after faults are not refinements
+    fig = figure_timeline(h)
+    try:
+        top = fig.axes[0]
+        labels = [t.get_text() for t in top.get_legend().get_texts()]
+        assert labels[-1] == "refinement (sensors moved)"
+        assert any(t.get_text() == f"epoch 3: {got[0][2]} moved" for t in top.texts)
+    finally:
+        plt.close(fig)
