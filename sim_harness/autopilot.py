@@ -2,13 +2,18 @@
 
 For tests and demos of `uav-agent --vehicle mavlink` without SITL: `python -m
 sim_harness.autopilot --connect udpout:127.0.0.1:14550 --home 37.7,-121.8`. It answers
-DO_SET_MODE / SET_MODE, ARM, NAV_TAKEOFF and SET_MESSAGE_INTERVAL with COMMAND_ACK, flies
+DO_SET_MODE / SET_MODE, ARM, NAV_TAKEOFF, BATTERY_RESET and SET_MESSAGE_INTERVAL with
+COMMAND_ACK, flies
 toward each SET_POSITION_TARGET_GLOBAL_INT (in GUIDED, armed) at a fixed speed, flies home and
 lands in RTL, streams HEARTBEAT, GLOBAL_POSITION_INT, SYS_STATUS, BATTERY_STATUS and (in
 GUIDED) the POSITION_TARGET_GLOBAL_INT echo and EXTENDED_SYS_STATE (its land detector), lands
 and disarms in LAND, plays `--script` acts of an operator (takeoff, mode switches, disarm, a
 lost fix) at set times, drains its battery, and writes what it did as JSON
-lines (`--log`): target, target_again (a repeated one), reached, mode, ...
+lines (`--log`): target, target_again (a repeated one), reached, mode, ... With `--track S`
+it also writes a `pos` line every S seconds (what a run's separation check reads), and with
+`--stdin-control` it says `{"ready": true}` on stdout and obeys JSON lines on stdin (the
+harness's faults): `{"cmd": "mode", "mode": "LOITER"}` (a pilot's switch), `{"cmd":
+"battery", "pct": 20, "drain_pct_s": 0}`, `{"cmd": "stop"}`; EOF stops it too.
 
 `--input-lag S` handles each received message S seconds after it arrived, and what is still
 unhandled when the companion's port closes (the ICMP port-unreachable of our next datagram)
@@ -23,6 +28,7 @@ import collections
 import json
 import math
 import os
+import queue
 import signal
 import sys
 import time
@@ -38,6 +44,7 @@ from pymavlink import mavutil
 from pymavlink.dialects.v20 import ardupilotmega as mav
 
 from planner.fileio import from_enu, to_enu
+from sim_harness.proc import command_queue, ready
 
 COPTER = mavutil.mode_mapping_byname(mav.MAV_TYPE_QUADROTOR)  # ArduCopter's mode numbers
 GUIDED, RTL, LAND = COPTER["GUIDED"], COPTER["RTL"], COPTER["LAND"]
@@ -131,6 +138,9 @@ class Autopilot:
         self.params: dict[str, tuple[float, int]] = {n: PARAMS[n] for n in DEFAULT_PARAMS}
         self.gcs_seen: float | None = None  # the last HEARTBEAT from the GCS sysid it watches
         self.gcs_failsafe = False
+        self.track_s = 0.0  # > 0: a `pos` line this often
+        self.tracked = -math.inf
+        self.control: queue.Queue[dict[str, Any]] | None = None  # --stdin-control commands
         if url.startswith("udpout:") and input_lag_s > 0:
             # connected: a datagram to a closed port comes back as ECONNREFUSED on recv
             self.sock = self.conn.port
@@ -202,6 +212,10 @@ class Autopilot:
                     c.target_alt_m = float(m.param7)
                     self.record("takeoff", to=c.target_alt_m)
                 self.ack(cmd, mav.MAV_RESULT_ACCEPTED if ok else mav.MAV_RESULT_DENIED)
+            elif cmd == mav.MAV_CMD_BATTERY_RESET and 0.0 <= m.param2 <= 100.0:
+                c.battery_pct = float(m.param2)  # ArduPilot: the remaining capacity, in %
+                self.record("battery_reset", pct=c.battery_pct)
+                self.ack(cmd, mav.MAV_RESULT_ACCEPTED)
             elif cmd == mav.MAV_CMD_SET_MESSAGE_INTERVAL:
                 if m.param2 > 0:
                     c.intervals_s[int(m.param1)] = m.param2 / 1e6
@@ -310,6 +324,24 @@ class Autopilot:
         else:
             raise ValueError(f"unknown script action {action!r}")
 
+    def command(self, cmd: dict[str, Any], stop: list[bool]) -> None:
+        """One control command of the harness (--stdin-control): a fault, or stop."""
+        name = cmd.get("cmd")
+        if name == "stop":
+            stop.append(True)
+        elif name == "mode" and cmd.get("mode") in COPTER:
+            self.record("control", cmd="mode", mode=cmd["mode"])
+            self.set_mode(COPTER[str(cmd["mode"])])
+        elif name == "battery":
+            pct, drain = cmd.get("pct"), cmd.get("drain_pct_s")
+            if isinstance(pct, int | float) and math.isfinite(pct):
+                self.c.battery_pct = min(100.0, max(0.0, float(pct)))
+            if isinstance(drain, int | float) and math.isfinite(drain) and drain >= 0:
+                self.c.drain_pct_s = float(drain)
+            self.record("control", cmd="battery", pct=pct, drain_pct_s=drain)
+        else:
+            self.record("control_refused", cmd=str(name))
+
     def receive(self, now: float) -> None:
         """Queue what arrived (due after the input lag); handle what is due."""
         if self.sock is None:
@@ -342,11 +374,17 @@ class Autopilot:
             now = time.monotonic()
             while script and script[0][0] <= now - start:
                 self.act(*script.pop(0)[1:])
+            while self.control is not None and not self.control.empty():
+                self.command(self.control.get_nowait(), stop)
             self.failsafe(now)
             event = self.c.fly(now - last)
             last = now
             if event is not None:
                 self.record(event)
+            if self.track_s > 0 and now - self.tracked >= self.track_s:
+                self.tracked = now
+                self.record("pos", mode=next(k for k, v in sorted(COPTER.items())
+                                             if v == self.c.mode), armed=self.c.armed)
             self.telemetry(now)
             time.sleep(1.0 / rate_hz)  # the simulator's tick (a process, not a test)
 
@@ -384,6 +422,10 @@ def main(argv: Sequence[str] | None = None) -> int:
                         "MAV_GCS_SYSID= is a firmware before 4.7); default FS_GCS_ENABLE=0, "
                         "FS_GCS_TIMEOUT=5, MAV_GCS_SYSID=255")
     p.add_argument("--log", type=Path, help="JSON-lines log of what it did")
+    p.add_argument("--track", type=float, default=0.0, metavar="S",
+                   help="log a `pos` line every S seconds (0: none)")
+    p.add_argument("--stdin-control", action="store_true",
+                   help="print a ready line, obey JSON commands on stdin (mode, battery, stop)")
     p.add_argument("--timeout", type=float, default=120.0, help="exit after this long (s)")
     args = p.parse_args(argv)
     c = FakeCopter(args.home, args.speed, args.climb, mode=COPTER[args.mode], armed=args.armed,
@@ -397,9 +439,14 @@ def main(argv: Sequence[str] | None = None) -> int:
     def on_signal(signum: int, frame: FrameType | None) -> None:
         stop.append(True)
 
+    if args.track < 0 or not math.isfinite(args.track):
+        p.error(f"Expected --track >= 0, got {args.track}")
     signal.signal(signal.SIGTERM, on_signal)
     signal.signal(signal.SIGINT, on_signal)
     ap = Autopilot(args.connect, c, args.sysid, log, args.input_lag)
+    ap.track_s = args.track
+    if args.stdin_control:
+        ap.control = command_queue()  # SIGTERM, SIGINT and EOF enqueue a stop
     for item in args.param:
         name, _, value = item.partition("=")
         if name not in PARAMS:
@@ -412,6 +459,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         t, action, *arg = item.split(":", 2)
         ap.script.append((float(t), action, arg[0] if arg else ""))
     ap.record("start", mode=args.mode)
+    if args.stdin_control:
+        ready(sysid=args.sysid)
     ap.run(args.rate, time.monotonic() + args.timeout, stop)
     ap.record("stop")
     return 0
