@@ -9,7 +9,11 @@ A history is a list of event maps, each with a wall time `t` (seconds) and a `ki
   carries `paths`, uav -> sensors, and `source` "put" or "query"), `gossip` (uav), `alive`
   (uav, state put/delete);
 - written by the field and the ground station: `visit` (sensor, uav), `field_final` (sensors:
-  id -> {produced: n, held: [seq]}), `ground_final` (delivered: id -> [seq]).
+  id -> {produced: n, held: [seq]}), `ground_final` (delivered: id -> [seq]);
+- with MAVLink vehicles, from each UAV's autopilot (the run's `run` event says `vehicle`
+  "mavlink" and `min_separation_m`): `position` (uav, x, y: m in the run's frame, z: m above
+  home), `autopilot` (uav, event: target, reached, mode, ...; a target names the `sensor` it
+  is at, or null).
 
 Every checker returns a `Check` whose `valid` is True, False or None (unknown), like maelstrom.
 """
@@ -369,6 +373,128 @@ def check_partition_sides(history: Iterable[Event]) -> Check:
     return Check("partition_sides", not never, detail)
 
 
+AIRBORNE_M = 1.0  # a copter lower than this (m above home) is on the ground: not a conflict
+TRACK_GAP_S = 1.0  # positions further apart in time than this are a gap, not a straight line
+
+
+def _closest_on_segment(p0: Sequence[float], p1: Sequence[float]) -> float:
+    """The least norm of p0 + s (p1 - p0) for s in [0, 1]: the closest approach of two
+    copters flying straight between two samples (their relative position p0, then p1)."""
+    d = [b - a for a, b in zip(p0, p1, strict=True)]
+    dd = sum(v * v for v in d)
+    s = 0.0 if dd == 0.0 else min(1.0, max(0.0, -sum(a * v for a, v in zip(p0, d, strict=True)) / dd))
+    return math.sqrt(sum((a + s * v) ** 2 for a, v in zip(p0, d, strict=True)))
+
+
+def _at(track: Sequence[tuple[float, float, float, float]], i: int, t: float
+        ) -> tuple[float, float, float] | None:
+    """The position at `t` on the segment from sample i to i + 1 (linear), None in a gap."""
+    ta, xa, ya, za = track[i]
+    tb, xb, yb, zb = track[i + 1]
+    if tb - ta > TRACK_GAP_S:
+        return None
+    f = 0.0 if tb == ta else (t - ta) / (tb - ta)
+    return (xa + f * (xb - xa), ya + f * (yb - ya), za + f * (zb - za))
+
+
+def closest_approach(a: Sequence[tuple[float, float, float, float]],
+                     b: Sequence[tuple[float, float, float, float]]) -> tuple[float, float] | None:
+    """The least 3-D distance between two tracks of (t, x, y, z) while both are airborne, and
+    when. Each track is a straight line between its samples (samples more than TRACK_GAP_S
+    apart are a gap), so between two consecutive sample times of either track the relative
+    position is a straight line too and its minimum is exact. None: never both airborne."""
+    if len(a) < 2 or len(b) < 2:
+        return None
+    lo, hi = max(a[0][0], b[0][0]), min(a[-1][0], b[-1][0])
+    times = sorted({s[0] for s in (*a, *b) if lo <= s[0] <= hi})
+    best: tuple[float, float] | None = None
+    prev: tuple[float, float, float] | None = None  # the relative position at the last time
+    ia = ib = 0
+    for t in times:
+        while ia < len(a) - 2 and a[ia + 1][0] < t:
+            ia += 1
+        while ib < len(b) - 2 and b[ib + 1][0] < t:
+            ib += 1
+        pa, pb = _at(a, ia, t), _at(b, ib, t)
+        if pa is None or pb is None or min(pa[2], pb[2]) < AIRBORNE_M:
+            prev = None
+            continue
+        rel = (pb[0] - pa[0], pb[1] - pa[1], pb[2] - pa[2])
+        d = math.sqrt(sum(v * v for v in rel)) if prev is None else _closest_on_segment(prev, rel)
+        if best is None or d < best[0] - 1e-12:
+            best = (d, t)
+        prev = rel
+    return best
+
+
+def check_separation(history: Iterable[Event]) -> Check:
+    """Over the run, two airborne copters were never closer (3-D) than the run's
+    `min_separation_m`: the altitude layers' promise, from the autopilots' positions."""
+    events = _ordered(history)
+    run = next((e for e in events if e["kind"] == "run"), {})
+    limit = float(run.get("min_separation_m", 0.0))
+    tracks: dict[str, list[tuple[float, float, float, float]]] = {}
+    for e in events:
+        if e["kind"] == "position":
+            tracks.setdefault(e["uav"], []).append(
+                (float(e["t"]), float(e["x"]), float(e["y"]), float(e["z"])))
+    if len(tracks) < 2:
+        return Check("separation", None, {"reason": "fewer than two copters tracked",
+                                          "copters": sorted(tracks), "limit_m": limit})
+    pairs: dict[str, float] = {}
+    best: tuple[float, float, str, str] | None = None
+    for u, v in itertools.combinations(sorted(tracks), 2):
+        if len(tracks[u]) < 2 or len(tracks[v]) < 2:
+            continue
+        c = closest_approach(tracks[u], tracks[v])
+        if c is None:
+            continue
+        pairs[f"{u}|{v}"] = round(c[0], 3)
+        if best is None or c[0] < best[0]:
+            best = (c[0], c[1], u, v)
+    detail: dict[str, Any] = {"limit_m": limit, "copters": sorted(tracks), "pairs": pairs,
+                              "samples": sum(len(t) for t in tracks.values())}
+    if best is None:
+        return Check("separation", None, {**detail, "reason": "no two copters airborne at once"})
+    detail.update(min_m=round(best[0], 3), t=round(best[1], 3), pair=[best[2], best[3]])
+    return Check("separation", best[0] >= limit, detail)
+
+
+def check_kill_targets(history: Iterable[Event]) -> Check:
+    """After each kill -9: how soon a survivor holding a plan without the dead UAV had its
+    autopilot sent a new target, and one at a sensor of the dead UAV's path (in the plan it
+    held when killed); informative."""
+    fleet = FleetView()
+    kills: list[dict[str, Any]] = []
+    for e in _ordered(history):
+        fleet.apply(e)
+        t = float(e["t"])
+        if e["kind"] == "uav_down" and e.get("how") == "kill9":
+            key = fleet.latest.get(e["uav"])
+            path = fleet.plans.get(key[1], {}).get(e["uav"], ()) if key is not None else ()
+            kills.append({"uav": e["uav"], "t": t, "orphans": set(path),
+                          "first_target_s": None, "orphan_target_s": None, "by": None})
+        elif e["kind"] == "autopilot" and e.get("event") == "target":
+            held = fleet.latest.get(e["uav"])
+            paths = fleet.plans.get(held[1]) if held is not None else None
+            for k in kills:
+                # a survivor, flying a plan without the dead UAV (reported to the observer)
+                if e["uav"] == k["uav"] or e["uav"] not in fleet.uavs or paths is None \
+                        or k["uav"] in paths:
+                    continue
+                if k["first_target_s"] is None:
+                    k["first_target_s"] = round(t - k["t"], 4)
+                if k["orphan_target_s"] is None and e.get("sensor") in k["orphans"]:
+                    k["orphan_target_s"], k["by"] = round(t - k["t"], 4), e["uav"]
+    if not kills:
+        return Check("kill_to_new_target", None, {"reason": "no kill -9 of a tracked UAV"})
+    out = [{"uav": k["uav"], "first_target_s": k["first_target_s"],
+            "orphan_target_s": k["orphan_target_s"], "by": k["by"],
+            "orphans": sorted(k["orphans"])} for k in kills]
+    return Check("kill_to_new_target", all(k["orphan_target_s"] is not None for k in out),
+                 {"kills": out})
+
+
 CHECKERS = (check_agreement, check_coverage, check_nothing_lost, check_convergence,
             check_messages, check_churn, check_revisits)
 # Informative, not part of the verdict: a side too short-lived (a split shorter than a
@@ -376,11 +502,19 @@ CHECKERS = (check_agreement, check_coverage, check_nothing_lost, check_convergen
 MEASURES = (check_partition_sides,)
 
 
+def flies_copters(history: Iterable[Event]) -> bool:
+    """The run flew MAVLink vehicles (its `run` event says so, or autopilots were tracked)."""
+    return any(e["kind"] == "position" or (e["kind"] == "run" and e.get("vehicle") == "mavlink")
+               for e in history)
+
+
 def check_all(history: Sequence[Event]) -> list[Check]:
-    """Every checker over one history (the verdict's checks)."""
-    return [c(history) for c in CHECKERS]
+    """Every checker over one history (the verdict's checks; with copters, separation too)."""
+    extra = (check_separation,) if flies_copters(history) else ()
+    return [c(history) for c in (*CHECKERS, *extra)]
 
 
 def measure_all(history: Sequence[Event]) -> list[Check]:
     """The informative measures over one history (reported, not part of the verdict)."""
-    return [m(history) for m in MEASURES]
+    extra = (check_kill_targets,) if flies_copters(history) else ()
+    return [m(history) for m in (*MEASURES, *extra)]

@@ -14,12 +14,15 @@ from sim_harness.checkers import (
     check_churn,
     check_convergence,
     check_coverage,
+    check_kill_targets,
     check_messages,
     check_nothing_lost,
     check_partition_sides,
     check_revisits,
+    check_separation,
     convergence_times,
     exit_code,
+    measure_all,
     quantile,
     verdict,
 )
@@ -259,3 +262,94 @@ def test_nothing_lost_iff_every_reading_is_delivered_or_held(
         produced: int, held: set[int], delivered: set[int]) -> None:
     c = check_nothing_lost(finals(produced, sorted(held), sorted(delivered)))
     assert c.valid is all(q in held or q in delivered for q in range(1, produced + 1))
+
+
+# ---- copters: minimum 3-D separation, kill -9 to a new target ------------------------------
+
+def pos(t: float, uav: str, x: float, y: float, z: float) -> dict[str, Any]:
+    return {"t": t, "kind": "position", "uav": uav, "x": x, "y": y, "z": z}
+
+
+def mav_run(limit: float = 3.0) -> dict[str, Any]:
+    return {**run(), "vehicle": "mavlink", "min_separation_m": limit}
+
+
+def track(uav: str, points: list[tuple[float, float, float, float]]) -> list[dict[str, Any]]:
+    return [pos(t, uav, x, y, z) for t, x, y, z in points]
+
+
+# (case, track of uav-0, track of uav-1, least distance, valid at a 3 m limit)
+SEPARATION_CASES = [
+    ("hovering 10 m apart", [(0, 0, 0, 30), (1, 0, 0, 30)], [(0, 10, 0, 30), (1, 10, 0, 30)],
+     10.0, True),
+    # crossing at the same point between two samples: the exact minimum, not the samples'
+    ("crossing at one altitude", [(0, -10, 0, 30), (1, 10, 0, 30)],
+     [(0, 0, -10, 30), (1, 0, 10, 30)], 0.0, False),
+    ("crossing one layer apart", [(0, -10, 0, 30), (1, 10, 0, 30)],
+     [(0, 0, -10, 35), (1, 0, 10, 35)], 5.0, True),
+    # samples not aligned: uav-1 sampled at 0.5 s only in the middle, still a straight line
+    ("unaligned samples", [(0, -10, 0, 30), (1, 10, 0, 30)],
+     [(0, 0, -10, 34), (0.5, 0, 0, 34), (1, 0, 10, 34)], 4.0, True),
+    # one copter landed under the other's path: on the ground is not a conflict
+    ("landed below", [(0, 0, 0, 0.0), (1, 0, 0, 0.0)], [(0, -5, 0, 30), (1, 5, 0, 30)],
+     None, None),
+    # a gap longer than TRACK_GAP_S is not a straight line: no distance is claimed in it
+    ("gap in a track", [(0, -10, 0, 30), (5, 10, 0, 30)], [(0, 0, -10, 30), (5, 0, 10, 30)],
+     None, None),
+]
+
+
+@pytest.mark.parametrize(("case", "a", "b", "least", "valid"), SEPARATION_CASES,
+                         ids=[c[0] for c in SEPARATION_CASES])
+def test_separation_table(case: str, a: list[tuple[float, float, float, float]],
+                          b: list[tuple[float, float, float, float]], least: float | None,
+                          valid: bool | None) -> None:
+    c = check_separation([mav_run(), *track("uav-0", a), *track("uav-1", b)])
+    assert c.valid is valid, c.detail
+    if least is None:
+        assert "min_m" not in c.detail
+    else:
+        assert c.detail["min_m"] == pytest.approx(least, abs=1e-6)
+        assert c.detail["pair"] == ["uav-0", "uav-1"] and c.detail["limit_m"] == 3.0
+
+
+def test_separation_is_the_least_over_every_pair_and_the_limit_comes_from_the_run() -> None:
+    h = [mav_run(limit=6.0), *track("uav-0", [(0, 0, 0, 30), (1, 0, 0, 30)]),
+         *track("uav-1", [(0, 0, 0, 35), (1, 0, 0, 35)]),
+         *track("uav-2", [(0, 0, 0, 45), (1, 0, 0, 45)])]
+    c = check_separation(h)
+    assert (c.valid, c.detail["min_m"], c.detail["pair"]) == (False, 5.0, ["uav-0", "uav-1"])
+    assert c.detail["pairs"] == {"uav-0|uav-1": 5.0, "uav-0|uav-2": 15.0, "uav-1|uav-2": 10.0}
+
+
+def test_separation_unknown_with_fewer_than_two_copters() -> None:
+    c = check_separation([mav_run(), *track("uav-0", [(0, 0, 0, 30), (1, 0, 0, 30)])])
+    assert c.valid is None and c.detail["reason"] == "fewer than two copters tracked"
+
+
+def test_separation_and_kill_targets_judge_only_runs_with_copters() -> None:
+    sim = check_all(converged_two())
+    assert "separation" not in [c.name for c in sim]
+    assert "kill_to_new_target" not in [m.name for m in measure_all(converged_two())]
+    h = [mav_run(), *converged_two()[1:]]
+    assert check_all(h)[-1].name == "separation" and check_all(h)[-1].valid is None
+
+
+def target(t: float, uav: str, sensor: str | None) -> dict[str, Any]:
+    return {"t": t, "kind": "autopilot", "event": "target", "uav": uav, "sensor": sensor}
+
+
+def test_kill_to_new_target_times_the_first_target_and_the_first_at_an_orphan() -> None:
+    h = [mav_run(), *converged_two()[1:], target(1.5, "uav-0", "a"),
+         {"t": 2.0, "kind": "uav_down", "uav": "uav-1", "how": "kill9"},
+         target(2.1, "uav-0", "c"),  # before uav-0 holds a plan without uav-1: not counted
+         target(2.15, "uav-1", "c"),  # the dead UAV's own autopilot: not a survivor
+         plan(2.2, "uav-0", 2, "e2", P2),
+         target(2.4, "uav-0", "b"), target(3.0, "uav-0", "d")]
+    m = check_kill_targets(h)
+    assert m.valid is True
+    assert m.detail["kills"] == [{"uav": "uav-1", "first_target_s": 0.4, "orphan_target_s": 1.0,
+                                  "by": "uav-0", "orphans": ["c", "d"]}]
+    no_orphan = check_kill_targets(h[:-1])
+    assert no_orphan.valid is False and no_orphan.detail["kills"][0]["orphan_target_s"] is None
+    assert check_kill_targets(converged_two()).valid is None
