@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import os
 import shutil
 import signal
 import sys
@@ -33,6 +34,19 @@ def demo_scenario(netns: str = "off") -> Scenario:
         ))
 
 
+def with_vehicle(sc: Scenario, vehicle: str | None, sitl: Path | None) -> Scenario:
+    """The scenario with --vehicle and --sitl applied (--sitl implies mavlink)."""
+    from dataclasses import replace
+
+    if sitl is not None:
+        if not (sitl.is_file() and os.access(sitl, os.X_OK)):
+            raise ValueError(f"Expected --sitl to name an executable arducopter, got {sitl}")
+        if vehicle == "sim":
+            raise ValueError("Expected --vehicle mavlink (or none) with --sitl, got sim")
+        return replace(sc, vehicle="mavlink", sitl=str(sitl.resolve()))
+    return replace(sc, vehicle=vehicle or sc.vehicle, sitl="" if vehicle == "sim" else sc.sitl)
+
+
 VIEW_DEFAULT = "127.0.0.1:8080"  # uav-ctl view's default: loopback only
 
 
@@ -50,6 +64,12 @@ def build_parser() -> argparse.ArgumentParser:
     d = sub.add_parser("demo", help="the embedded default scenario (field124, 16 UAVs)")
     r = sub.add_parser("run", help="run a scenario TOML file")
     r.add_argument("scenario", type=Path)
+    r.add_argument("--vehicle", choices=("sim", "mavlink"),
+                   help="the scenario's vehicle: sim (simulated kinematics) or mavlink (a fake "
+                        "autopilot per UAV over MAVLink/UDP, or SITL with --sitl)")
+    r.add_argument("--sitl", type=Path, metavar="PATH",
+                   help="an arducopter SITL binary: one instance per UAV, each in its own "
+                        "network namespace (root); implies --vehicle mavlink")
     x = sub.add_parser("random", help="a seeded random fault schedule (soak runs)")
     x.add_argument("--seed", type=int, required=True)
     x.add_argument("--faults", type=int, default=4)
@@ -76,7 +96,8 @@ def report(res: RunResult) -> None:
         brief = {k: v for k, v in c.detail.items()
                  if k in ("p50_s", "p90_s", "max_s", "initial_s", "produced", "delivered",
                           "held", "lost", "mean", "total", "plans", "errors", "never_converged",
-                          "p50_mean_interval_s", "unvisited", "reason")}
+                          "p50_mean_interval_s", "unvisited", "reason", "min_m", "pair",
+                          "limit_m")}
         print(f"  {mark} {c.name:20} {brief}")
     for c in res.checks:
         if c.name == "convergence":
@@ -84,7 +105,8 @@ def report(res: RunResult) -> None:
                 print(f"           {kind:11} {target:10} -> one covering plan in {lat:.3f} s")
     for m in res.measures:
         if m.valid is not None:
-            print(f"  (measure) {m.name:18} {m.valid} {m.detail.get('partitions')}")
+            print(f"  (measure) {m.name:18} {m.valid} "
+                  f"{m.detail.get('partitions', m.detail.get('kills'))}")
     verdict = {True: "VALID", False: "INVALID", None: "UNKNOWN"}[res.valid]
     print(f"{verdict}: results in {res.out}")
 
@@ -112,6 +134,8 @@ def main(argv: Sequence[str] | None = None) -> int:
             sc = load_scenario(a.scenario)
         else:
             sc = random_scenario(a.seed, a.faults, a.uavs, a.sensors)
+        if a.cmd == "run" and (a.vehicle is not None or a.sitl is not None):
+            sc = with_vehicle(sc, a.vehicle, a.sitl)
         # a bad field file: one line now, not mid-run; the reader's notes come after the run,
         # so that bad input is still exactly one line (as uav-plan does)
         notes = read_field(sc.field_path()).notes

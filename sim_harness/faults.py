@@ -14,6 +14,7 @@ from sim_harness.spawn import Child, python_module
 
 if TYPE_CHECKING:
     from sim_harness.run import Run
+    from sim_harness.vehicles import Autopilot
 
 Undo = list[tuple[float, Callable[[], None]]]
 
@@ -77,6 +78,8 @@ class FaultInjector:
                         "uav": a.uav}})
                 a.live = False
                 self.run.note("uav_down", uav=a.uav, how="leave")
+        elif f.kind in ("pilot_mode", "battery"):
+            self.autopilot_fault(f, undo, now)
         elif f.kind == "join":
             index = self.run.next_index
             self.run.next_index += 1
@@ -133,6 +136,34 @@ class FaultInjector:
             self.groups = None
             self.apply_groups()
             self.run.note("heal")
+
+    def autopilot_fault(self, f: Fault, undo: Undo, now: float) -> None:
+        """A pilot's mode switch (back to GUIDED after `duration_s`, if > 0), or the battery
+        set to `pct` (and drained at `drain_pct_s`): its agent leaves the fleet at its reserve."""
+        ap = self.run.autopilots.get(f.target)
+        a = self.run.agents.get(f.target)
+        if ap is None or a is None or not a.child.alive():
+            return
+        if f.kind == "pilot_mode":
+            ap.pilot_mode(str(f.args.get("mode", "LOITER")))
+            self.run.note("pilot", uav=f.target, mode=str(f.args.get("mode", "LOITER")))
+            duration = float(f.args.get("duration_s", 3.0))
+            if duration > 0:
+                def back(ap: Autopilot = ap) -> None:
+                    ap.pilot_mode("GUIDED")
+                    self.run.note("pilot", uav=ap.uav, mode="GUIDED")
+                undo.append((now + duration, back))
+            return
+        pct = f.args.get("pct")
+        drain = f.args.get("drain_pct_s")
+        ap.battery(None if pct is None else float(pct), None if drain is None else float(drain))
+        from sim_harness.run import agent_config  # run imports this module
+
+        reserve = 100.0 * agent_config(self.run.sc).mavlink.battery_reserve
+        if pct is not None and float(pct) <= reserve and a.live:
+            # under the reserve: the agent leaves (exception 1) at its next step and RTLs
+            a.live = False
+            self.run.note("uav_down", uav=a.uav, how="battery")
 
     def apply_groups(self) -> None:
         """Split (or join) the mesh: bridges under netns, SimControl blocked lists otherwise."""

@@ -38,19 +38,35 @@ from sim_harness.spawn import (
     wait_tcp,
     write_config,
 )
+from sim_harness.vehicles import (
+    DEFAULT_ORIGIN,
+    Autopilot,
+    autopilot_events,
+    home_of,
+    layer_altitude_m,
+    spawn_fake,
+    spawn_sitl,
+)
 
 log = logging.getLogger(__name__)
 Progress = Callable[[str], None]
 STABLE_S = 1.5
 SIM_RESEND_S = 1.0  # the fleet must hold one covering plan this long before recovery ends early
+BASE_OFFSET_M = 40.0  # MAVLink copters' homes: this far south of the southernmost sensor
 HARD_MARGIN_S = 120.0  # the watchdog's limit: the scenario's own phases plus this for the rest
 
 
 def agent_config(sc: Scenario) -> AgentConfig:
     """The config of every agent of a run: the fast preset with the scenario's timing."""
     # fuel never runs out in a scenario: leaving is a scheduled fault
-    return FAST.with_values(lease_ms=sc.lease_ms, time_scale=sc.time_scale,
-                            speed_mps=sc.speed_mps, fuel_s=1e9)
+    cfg = FAST.with_values(lease_ms=sc.lease_ms, time_scale=sc.time_scale,
+                           speed_mps=sc.speed_mps, fuel_s=1e9)
+    if sc.sitl:
+        # SITL starts on the ground: the agent arms and takes off itself, once the EKF has
+        # a GPS fix (tens of seconds after the start)
+        return cfg.with_values(mavlink=cfg.mavlink.with_values(
+            takeoff_alt_m=10.0, connect_timeout_s=sc.converge_timeout_s))
+    return cfg
 
 
 class Tail:
@@ -117,8 +133,8 @@ class Run:
         self.progress = progress or (lambda line: None)
         self.fleet = f"{sc.name}-{int(time.time() * 1000) % 10**9}"
         self.rng = random.Random(sc.seed)  # explicit seed: new sensors, loss seeds
-        self.kids = Children(out / "logs", timeout_s=sc.converge_timeout_s + sc.duration_s()
-                             + HARD_MARGIN_S)
+        self.kids_timeout_s = sc.converge_timeout_s + sc.duration_s() + HARD_MARGIN_S
+        self.kids = Children(out / "logs", timeout_s=self.kids_timeout_s)
         self.agent_config = out / "agent.toml"
         self.truth = JsonLines(out / "truth.jsonl")
         self.agents: dict[str, Agent] = {}
@@ -137,9 +153,15 @@ class Run:
         self.t_start = time.time()
         self.last_line, self.last_print = "", 0.0
         self.conv_since: float | None = None  # the fleet has been converged since then
-        use_netns = sc.netns == "on" or (sc.netns == "auto" and is_root())
+        use_netns = sc.netns == "on" or (sc.netns == "auto" and is_root()) or bool(sc.sitl)
         if sc.netns == "on" and not is_root():
             raise PermissionError("Expected root for netns = \"on\"")
+        if sc.sitl and not is_root():
+            # SITL binds its ports on every interface: one namespace per instance
+            raise PermissionError("Expected root for sitl (a network namespace per SITL)")
+        self.autopilots: dict[str, Autopilot] = {}
+        # the autopilots' place on Earth: the field's own origin, or LLNL for one in metres
+        self.geo_origin = self.origin if self.origin is not None else DEFAULT_ORIGIN
         # Last: nothing after this may fail before run_scenario's finally owns the namespaces.
         self.net: LoopbackNet | NetnsNet = NetnsNet() if use_netns else LoopbackNet()
         self.faults = FaultInjector(self)
@@ -165,7 +187,8 @@ class Run:
         g.wait_ready(30)
         self.phase_mark("converge")
         self.truth.write("run", uavs=self.sc.uav_ids(), sensors=[s[0] for s in self.sensors],
-                         scenario=self.sc.name, netns=self.net.netns)
+                         scenario=self.sc.name, netns=self.net.netns, vehicle=self.sc.vehicle,
+                         sitl=bool(self.sc.sitl), min_separation_m=self.sc.min_separation_m)
         self.view.apply({"t": time.time(), "kind": "run", "uavs": self.sc.uav_ids(),
                          "sensors": [s[0] for s in self.sensors]})
         for i, uav in enumerate(self.sc.uav_ids()):
@@ -205,17 +228,51 @@ class Run:
         xs = [s[1] for s in self.sensors]
         ys = [s[2] for s in self.sensors]
         cx, cy = (min(xs) + max(xs)) / 2, (min(ys) + max(ys)) / 2
+        if self.sc.vehicle == "mavlink":
+            # copters take off from a base off the field's south edge, 10 m apart: a copter
+            # landing there (RTL, failsafe) descends through the lower layers, so not where
+            # paths run
+            return (cx + 10.0 * index, min(ys) - BASE_OFFSET_M)
         return (cx + 10.0 * index, cy)
+
+    def spawn_autopilot(self, uav: str, index: int) -> Autopilot:
+        """The UAV's autopilot in the agent's namespace: the fake one airborne at the UAV's
+        layer over its start point, or SITL on the ground there."""
+        home = home_of(self.start_point(index), self.geo_origin)
+        ns = self.net.ns_of(index)
+        timeout_s = self.kids_timeout_s
+        if self.sc.sitl:
+            ap = spawn_sitl(self.kids, Path(self.sc.sitl), uav, index, home,
+                            self.out / "sitl" / uav, timeout_s, ns)
+        else:
+            alt = layer_altitude_m(uav, sorted({*self.agents, uav}),
+                                   agent_config(self.sc).mavlink)
+            ap = spawn_fake(self.kids, uav, home, alt, self.sc.speed_mps,
+                            self.out / "autopilots" / f"{uav}.jsonl", timeout_s, ns)
+        self.autopilots[uav] = ap
+        return ap
 
     def spawn_agent(self, uav: str, index: int) -> Agent:
         endpoint = self.net.add_uav(index)
+        extra: tuple[str, ...] = ()
+        ap = None
+        if self.sc.vehicle == "mavlink":
+            (self.out / "autopilots").mkdir(parents=True, exist_ok=True)
+            ap = self.spawn_autopilot(uav, index)
+            lat, lon = self.geo_origin
+            # the agents read sensors.csv in metres: the frame's origin is given; the GCS
+            # failsafe is set to watch the agent, so a killed agent's copter returns home
+            extra = ("--vehicle", "mavlink", "--mavlink", ap.url,
+                     f"--mavlink-origin={lat:.9f},{lon:.9f}", "--mavlink-set-failsafe")
         spec = AgentSpec(uav, index, self.fleet, self.sensor_file, self.agent_config, endpoint,
                          connect=lower_peers((a.proc for a in self.agents.values()), index),
                          history=self.out / "agents" / f"{uav}.jsonl",
-                         start=self.start_point(index), field_connect=self.net.field_endpoint,
-                         sim_control=True)
+                         start=None if ap is not None else self.start_point(index),
+                         field_connect=self.net.field_endpoint, sim_control=True, extra=extra)
         a = Agent(spawn_agent(self.kids, spec, netns=self.net.ns_of(index)))
         self.agents[uav] = a
+        if ap is not None and ap.sitl is not None:
+            ap.control.wait_ready(self.sc.converge_timeout_s)  # SITL runs once the agent dialled
         self.sim[uav] = {"loss": 0.0, "delay_ms": 0, "seed": self.rng.randrange(2**31),
                          "blocked": []}
         return a
@@ -360,6 +417,8 @@ class Run:
         parts = ["truth.jsonl", "field.jsonl", "ground.jsonl",
                  *sorted(p.name for p in self.out.glob("observer*.jsonl"))]
         history = [e for p in parts for e in read_jsonl(self.out / p)]
+        for uav, ap in sorted(self.autopilots.items()):  # positions, targets, modes
+            history += autopilot_events(uav, read_jsonl(ap.log), self.geo_origin, self.sensors)
         history.sort(key=lambda e: float(e["t"]))
         with (self.out / "history.jsonl").open("w") as f:
             for e in history:
@@ -377,7 +436,12 @@ def summarise(sc: Scenario, history: list[dict[str, Any]], checks: list[Check]) 
     by = {c.name: c for c in checks}
     conv = by["convergence"].detail
     lost = by["nothing_lost"].detail
-    return {
+    copters: dict[str, Any] = {}
+    if "separation" in by:
+        kills = next((m for m in measure_all(history) if m.name == "kill_to_new_target"), None)
+        copters = {"min_separation_m": by["separation"].detail.get("min_m"),
+                   "kill9_to_new_target": kills.detail.get("kills") if kills else None}
+    return {**copters,
         "scenario": sc.name, "valid": verdict(checks),
         "checks": {c.name: c.valid for c in checks},
         "convergence_p50_s": conv.get("p50_s"), "convergence_max_s": conv.get("max_s"),
@@ -418,6 +482,7 @@ def run_scenario(sc: Scenario, out: Path, progress: Progress | None = None,
     # origin: the (lat, lon) of the metres in sensors.csv and in the plans, for a field in
     # degrees (uav-plan export --origin), else null
     results = {"scenario": {"name": sc.name, "uavs": sc.uavs, "sensors": len(run.sensors),
+                            "vehicle": sc.vehicle, "sitl": sc.sitl or None,
                             "netns": run.net.netns, "field": str(sc.field_path()),
                             "origin": list(run.origin) if run.origin is not None else None,
                             "faults": [f.to_map() for f in sc.faults]},

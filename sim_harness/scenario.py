@@ -13,10 +13,15 @@ from shared_state.plan import ID_RE
 
 FAULT_KINDS = (
     "kill9", "sigstop", "sigcont", "leave", "join", "sensors_die", "sensors_add",
-    "loss", "delay", "hostile", "partition", "heal",
+    "loss", "delay", "hostile", "partition", "heal", "pilot_mode", "battery",
 )
 # Faults aimed at one UAV process; the others take a list, a group split or nothing.
-UAV_FAULTS = ("kill9", "sigstop", "sigcont", "leave")
+UAV_FAULTS = ("kill9", "sigstop", "sigcont", "leave", "pilot_mode", "battery")
+# Faults done to a UAV's autopilot (its pilot, its battery): MAVLink vehicles only.
+AUTOPILOT_FAULTS = ("pilot_mode", "battery")
+VEHICLES = ("sim", "mavlink")
+# what a pilot's switch may select (ArduCopter's names; GUIDED is the agent's own)
+PILOT_MODES = ("LOITER", "ALT_HOLD", "POSHOLD", "BRAKE", "STABILIZE", "RTL", "LAND")
 HOSTILE_MODES = ("malformed", "oversized", "replay", "spoof")
 DATA_DIR = Path(__file__).resolve().parent / "data"
 
@@ -41,6 +46,15 @@ class Fault:
             raise ScenarioError(f"Expected fault kind in {FAULT_KINDS}, got {self.kind!r}")
         if self.kind in (*UAV_FAULTS, "join") and not ID_RE.match(self.target):
             raise ScenarioError(f"Expected a UAV id as target of {self.kind}, got {self.target!r}")
+        if self.kind == "pilot_mode" and self.args.get("mode", "LOITER") not in PILOT_MODES:
+            raise ScenarioError(f"Expected pilot_mode mode in {PILOT_MODES}, got "
+                                f"{self.args.get('mode')!r}")
+        for key, lo, hi in (("pct", 0.0, 100.0), ("drain_pct_s", 0.0, 100.0),
+                            ("duration_s", 0.0, 3600.0)):
+            v = self.args.get(key, lo)
+            if self.kind in AUTOPILOT_FAULTS and (
+                    isinstance(v, bool) or not isinstance(v, int | float) or not lo <= v <= hi):
+                raise ScenarioError(f"Expected {self.kind} {key} in [{lo:g}, {hi:g}], got {v!r}")
 
     def to_map(self) -> dict[str, Any]:
         """The record as a plain map (history and results carry exactly this)."""
@@ -63,6 +77,14 @@ class Scenario:
     lease_ms: int = 1000
     seed: int = 0
     netns: str = "auto"  # auto: namespaces when root; on: require root; off: in-agent filters
+    # sim: simulated kinematics; mavlink: every agent flies an autopilot over MAVLink (the fake
+    # one of sim_harness.autopilot, or ArduCopter SITL with `sitl`), in real time: time_scale
+    # does not apply and speed_mps is the fake autopilot's speed
+    vehicle: str = "sim"
+    sitl: str = ""  # a path to an arducopter SITL binary: one instance per UAV (netns, root)
+    # the separation check's limit: two airborne copters never closer than this (3-D, m);
+    # the layers are 5 m apart, so a pass means no one left its layer near another copter
+    min_separation_m: float = 3.0
     faults: tuple[Fault, ...] = ()
 
     def __post_init__(self) -> None:
@@ -81,6 +103,18 @@ class Scenario:
             raise ScenarioError(f"Expected netns auto, on or off, got {self.netns!r}")
         if list(self.faults) != sorted(self.faults, key=lambda f: f.t_s):
             raise ScenarioError("Expected faults sorted by t_s")
+        if self.vehicle not in VEHICLES:
+            raise ScenarioError(f"Expected vehicle in {VEHICLES}, got {self.vehicle!r}")
+        if not isinstance(self.sitl, str):
+            raise ScenarioError(f"Expected sitl a path string, got {self.sitl!r}")
+        if self.sitl and self.vehicle != "mavlink":
+            raise ScenarioError("Expected vehicle = \"mavlink\" with sitl")
+        if not 0.0 <= self.min_separation_m < 1000.0:
+            raise ScenarioError(f"Expected min_separation_m in [0, 1000), got {self.min_separation_m}")
+        wrong = sorted({f.kind for f in self.faults if f.kind in AUTOPILOT_FAULTS}
+                       if self.vehicle != "mavlink" else set())
+        if wrong:
+            raise ScenarioError(f"Expected vehicle = \"mavlink\" for faults {wrong}")
 
     def uav_ids(self) -> list[str]:
         """The initial fleet: uav-0 .. uav-(n-1)."""

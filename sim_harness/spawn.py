@@ -190,8 +190,10 @@ class Children:
             self.close()
 
     def spawn(self, name: str, argv: Sequence[str], *, pipe: bool = True,
-              netns: str | None = None, env: dict[str, str] | None = None) -> Child:
-        """Start `argv` (inside network namespace `netns` if given), logging to log_dir/name.log."""
+              netns: str | None = None, env: dict[str, str] | None = None,
+              cwd: Path | None = None) -> Child:
+        """Start `argv` (inside network namespace `netns` if given, in `cwd`), logging to
+        log_dir/name.log."""
         cmd = list(argv)
         if netns is not None:
             cmd = ["ip", "netns", "exec", netns, *cmd]
@@ -203,7 +205,7 @@ class Children:
                 popen = subprocess.Popen(
                     cmd, stdin=subprocess.PIPE if pipe else subprocess.DEVNULL,
                     stdout=subprocess.PIPE if pipe else out, stderr=out,
-                    env={**inherited_env(), **(env or {})}, start_new_session=True,
+                    env={**inherited_env(), **(env or {})}, start_new_session=True, cwd=cwd,
                     preexec_fn=die_with_parent)
             child = Child(name, popen, log_path)
             self.all[name] = child

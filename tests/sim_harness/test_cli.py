@@ -52,3 +52,19 @@ def test_the_demo_is_the_papers_sequence_on_field124() -> None:
     assert (sc.uavs, sc.field, sc.sensors) == (16, "field124", 0)
     assert [f.kind for f in sc.faults] == ["leave", "join", "sensors_die", "sensors_add"]
     assert sc.faults[0].target == "uav-10"
+
+
+def test_bad_vehicle_flags_exit_2_with_one_line(tmp_path: Path,
+                                                capsys: pytest.CaptureFixture[str]) -> None:
+    scenarios = Path(__file__).resolve().parents[2] / "scenarios"
+    cases = [
+        (["--sitl", str(tmp_path / "arducopter")], "Expected --sitl to name an executable"),
+        # the mavlink scenario's pilot_mode and battery faults need autopilots
+        (["--vehicle", "sim"], "Expected vehicle = \"mavlink\" for faults"),
+    ]
+    for flags, message in cases:
+        assert main(["run", str(scenarios / "mavlink.toml"), "--out", str(tmp_path / "o"),
+                     *flags]) == 2
+        err = capsys.readouterr().err
+        assert err.startswith("uav-sim: error:") and err.count("\n") == 1 and message in err, err
+    assert not (tmp_path / "o").exists()  # refused before any process or file

@@ -54,6 +54,18 @@ def test_parse_sorts_faults_and_fills_defaults() -> None:
     ('name = "x"\nuavs = 2\n[[fault]]\nt_s = 1\nkind = "kill9"', "Expected a UAV id as target of kill9"),
     ('name = "x"\nuavs = 2\n[[fault]]\nt_s = -1\nkind = "heal"', "Expected fault t_s in [0, 3600), got -1.0"),
     ('name = "x"\nuavs = 2\n[[fault]]\nt_s = "soon"\nkind = "heal"', "Expected a number for fault t_s"),
+    ('name = "x"\nuavs = 2\nvehicle = "boat"', "Expected vehicle in ('sim', 'mavlink'), got 'boat'"),
+    ('name = "x"\nuavs = 2\nsitl = "/bin/arducopter"', 'Expected vehicle = "mavlink" with sitl'),
+    ('name = "x"\nuavs = 2\nvehicle = "mavlink"\nsitl = 3', "Expected sitl a path string, got 3"),
+    ('name = "x"\nuavs = 2\nmin_separation_m = -1.0', "Expected min_separation_m in [0, 1000), got -1.0"),
+    ('name = "x"\nuavs = 2\n[[fault]]\nt_s = 1\nkind = "battery"\ntarget = "uav-1"',
+     'Expected vehicle = "mavlink" for faults [\'battery\']'),
+    ('name = "x"\nuavs = 2\nvehicle = "mavlink"\n[[fault]]\nt_s = 1\nkind = "pilot_mode"\n'
+     'target = "uav-1"\nargs = { mode = "GUIDED" }', "Expected pilot_mode mode in"),
+    ('name = "x"\nuavs = 2\nvehicle = "mavlink"\n[[fault]]\nt_s = 1\nkind = "battery"\n'
+     'target = "uav-1"\nargs = { pct = 120 }', "Expected battery pct in [0, 100], got 120"),
+    ('name = "x"\nuavs = 2\nvehicle = "mavlink"\n[[fault]]\nt_s = 1\nkind = "battery"',
+     "Expected a UAV id as target of battery"),
 ])
 def test_bad_scenarios_are_rejected(doc: str, message: str) -> None:
     with pytest.raises(ScenarioError, match=re.escape(message)):
@@ -88,3 +100,10 @@ def test_random_schedules_are_seeded_and_keep_two_uavs(seed: int, n: int) -> Non
         assert len(live) >= 2
     partitions = [f for f in a.faults if f.kind == "partition"]
     assert len(partitions) == len([f for f in a.faults if f.kind == "heal"]) <= 1
+
+
+def test_the_mavlink_scenario_flies_autopilots_with_a_separation_limit() -> None:
+    s = load_scenario(SCENARIOS / "mavlink.toml")
+    assert (s.vehicle, s.sitl, s.min_separation_m) == ("mavlink", "", 3.0)
+    assert [f.kind for f in s.faults] == ["kill9", "pilot_mode", "battery"]
+    assert len(s.field_path().read_text().splitlines()) == 1 + 16  # a header, 16 sensors
