@@ -43,7 +43,8 @@ def test_a_mavlink_fleet_survives_its_faults_and_keeps_its_copters_apart(tmp_pat
     sep = by["separation"].detail
     # four copters tracked; each flies its own layer (30, 35, 40, 45 m), so two airborne
     # copters are at least one layer step (5 m) apart; at most their start spacing (10 m
-    # apart over the base, one layer up: 11.2 m). Measured: 10.06 m (uav-1, uav-2), twice
+    # apart over the base, one layer up: 11.2 m). Measured: 10.06 m, uav-1 leaving the base
+    # past uav-2 still waiting there, twice
     assert sep["copters"] == ["uav-0", "uav-1", "uav-2", "uav-3"]
     assert 4.9 <= sep["min_m"] <= 12.0, sep
     assert res.summary["min_separation_m"] == sep["min_m"]
