@@ -26,6 +26,10 @@ TRACK_S = 0.1  # a position every 0.1 s: 3 m apart at 30 m/s, interpolated by th
 SENSOR_NEAR_M = 5.0  # a commanded target this near a sensor is a target to that sensor
 SITL_PORT = 5760  # SERIAL0 (the agent's link; SITL waits for it before it starts)
 SITL_TRACK_PORT = 5762  # SERIAL1, MAVLink by default: the tracker's link
+# The fake's GCS failsafe timeout: a killed agent's copter leaves 2 s after its last
+# heartbeat, within every run's fault phase (ArduCopter's default is 5 s; under 2 s it would
+# fire between two heartbeats of a live agent)
+FS_GCS_TIMEOUT_S = 2.0
 # A field given in metres still needs a place on Earth for the autopilots: LLNL, Livermore
 DEFAULT_ORIGIN = (37.6879, -121.7060)
 
@@ -79,7 +83,7 @@ def spawn_fake(kids: Children, uav: str, home: tuple[float, float], alt_m: float
         "--home", f"{home[0]:.9f},{home[1]:.9f}", "--alt", f"{alt_m:g}", "--armed",
         "--mode", "GUIDED", "--speed", f"{speed_mps:g}", "--reach", "1.0",
         "--track", str(TRACK_S), "--stdin-control", "--log", str(log),
-        "--timeout", f"{timeout_s:.0f}")
+        "--timeout", f"{timeout_s:.0f}", "--param", f"FS_GCS_TIMEOUT={FS_GCS_TIMEOUT_S:g}")
     child = kids.spawn(f"autopilot-{uav}", argv, netns=netns, env={"PYTHONPATH": str(REPO)})
     child.wait_ready(30)
     return Autopilot(uav, child, log, f"udpin:127.0.0.1:{port}")
