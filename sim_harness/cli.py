@@ -158,7 +158,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     try:
         res = run_scenario(sc, out, None if a.quiet else print_progress, draw=not a.no_figures,
                            view=a.view)
-    except (PermissionError, FileExistsError) as e:
+    except (PermissionError, FileExistsError, TimeoutError) as e:
+        # TimeoutError: a child never said ready (an autopilot or SITL that did not answer)
         sys.stderr.write(f"uav-sim: error: {e}\n")
         return 2
     for note in notes:

@@ -16,6 +16,7 @@ import argparse
 import json
 import math
 import os
+import queue
 import sys
 import time
 from collections.abc import Sequence
@@ -40,7 +41,8 @@ class Tracker:
     def __init__(self, url: str, log: IO[str]) -> None:
         self.conn = mavutil.mavlink_connection(url, source_system=GCS_SYSID,
                                                source_component=mav.MAV_COMP_ID_MISSIONPLANNER,
-                                               dialect="ardupilotmega", autoreconnect=True)
+                                               dialect="ardupilotmega", autoreconnect=True,
+                                               retries=0)  # one dial: connect() loops
         self.log = log
         self.sysid: int | None = None
         self.fix: tuple[float, float, float] | None = None  # lat, lon, alt above home
@@ -113,14 +115,16 @@ class Tracker:
             self.record("control_refused", cmd=str(cmd.get("cmd")))
 
 
-def connect(url: str, log: IO[str], until: float) -> Tracker | None:
-    """The tracker's link, dialled again until `until` (monotonic): SITL binds its second
-    port only once the agent has connected to its first."""
+def connect(url: str, log: IO[str], until: float,
+            control: queue.Queue[dict[str, Any]]) -> Tracker | None:
+    """The tracker's link, dialled again until `until` (monotonic) or a stop command: SITL
+    binds its second port only once the agent has connected to its first."""
     while True:
         try:
             return Tracker(url, log)
         except OSError:
-            if time.monotonic() >= until:
+            stopped = not control.empty() and control.get_nowait().get("cmd") == "stop"
+            if stopped or time.monotonic() >= until:
                 return None
             time.sleep(0.5)  # a dial every half second (a process, not a test)
 
@@ -140,7 +144,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     deadline = time.monotonic() + args.timeout
     with args.log.open("a", encoding="utf-8") as log:
         until = min(deadline, time.monotonic() + READY_TIMEOUT_S)
-        t = connect(args.connect, log, until)
+        t = connect(args.connect, log, until, control)
         if t is None:
             sys.stderr.write(f"mavtrack: error: could not connect to {args.connect}\n")
             return 2

@@ -33,9 +33,12 @@ def _why_skip() -> str | None:
 
 
 REASON = _why_skip()
-pytestmark = [pytest.mark.sitl, pytest.mark.integration, pytest.mark.serial,
-              pytest.mark.skipif(REASON is not None, reason=REASON or ""),
-              pytest.mark.timeout(900)]
+pytestmark = [pytest.mark.integration, pytest.mark.serial, pytest.mark.timeout(900)]
+
+
+def needs_sitl(test: Any) -> Any:
+    """Marks a test `sitl` and skips it with the reason when SITL cannot be flown."""
+    return pytest.mark.sitl(pytest.mark.skipif(REASON is not None, reason=REASON or "")(test))
 
 
 def sitl_scenario(name: str, uavs: int, faults: tuple[Fault, ...] = (),
@@ -56,6 +59,7 @@ def agent_mavlink(res: RunResult, uav: str, event: str) -> list[dict[str, Any]]:
             if h["kind"] == "mavlink" and h.get("event") == event]
 
 
+@needs_sitl
 def test_one_agent_flies_a_lap(tmp_path: Path) -> None:
     res = run_scenario(sitl_scenario("sitl-lap", 1), tmp_path / "lap", draw=False)
     by = {c.name: c for c in res.checks}
@@ -63,6 +67,7 @@ def test_one_agent_flies_a_lap(tmp_path: Path) -> None:
     assert by["coverage"].valid is True and by["nothing_lost"].valid is True, explain(res)
 
 
+@needs_sitl
 def test_three_agents_kill9_one_survivors_cover_its_sensors(tmp_path: Path) -> None:
     sc = sitl_scenario("sitl-kill", 3, (Fault(20.0, "kill9", "uav-2"),))
     res = run_scenario(sc, tmp_path / "kill", draw=False)
@@ -72,6 +77,7 @@ def test_three_agents_kill9_one_survivors_cover_its_sensors(tmp_path: Path) -> N
     assert res.summary["min_separation_m"] >= sc.min_separation_m
 
 
+@needs_sitl
 def test_low_battery_leaves_and_rtls(tmp_path: Path) -> None:
     sc = sitl_scenario("sitl-battery", 2, (Fault(10.0, "battery", "uav-1", {"pct": 20.0}),),
                        recovery_s=60.0)
@@ -83,9 +89,30 @@ def test_low_battery_leaves_and_rtls(tmp_path: Path) -> None:
     assert "RTL" in modes, modes
 
 
+@needs_sitl
 def test_sigterm_holds(tmp_path: Path) -> None:
     # the run ends every agent with SIGTERM: each holds where it is, confirmed by the echo
     res = run_scenario(sitl_scenario("sitl-hold", 1, recovery_s=10.0), tmp_path / "hold",
                        draw=False)
     assert agent_mavlink(res, "uav-0", "hold"), "the hold was confirmed before the link closed"
     assert not agent_mavlink(res, "uav-0", "hold_failed")
+
+
+@pytest.mark.skipif(not is_root(), reason="SITL instances need a network namespace each (root)")
+def test_a_sitl_that_never_answers_is_one_line_and_exit_2(
+        tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    # runs without SITL: /bin/true stands in for a binary that exits at once. The plumbing
+    # (a namespace per UAV, SITL in its work directory, the tracker, the agent dialling
+    # tcp:5760) runs, the tracker never gets a heartbeat, and the run ends with one line
+    from sim_harness.cli import main
+    from sim_harness.net import leftover_namespaces
+
+    scenario = tmp_path / "sitl.toml"
+    scenario.write_text('name = "sitl-none"\nuavs = 1\nvehicle = "mavlink"\n'
+                        'field = "grid16-latlon"\nsensors = 4\nconverge_timeout_s = 3.0\n')
+    assert main(["run", str(scenario), "--sitl", "/bin/true", "--out", str(tmp_path / "o"),
+                 "--quiet", "--no-figures"]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "track-uav-0 not ready after 3 s" in err, err
+    assert (tmp_path / "o" / "sitl" / "uav-0").is_dir()
+    assert not leftover_namespaces(f"uf{os.getpid()}-"), "every namespace was deleted"
