@@ -11,7 +11,7 @@ import signal
 import sys
 import time
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from types import FrameType
 from typing import TYPE_CHECKING, Any, NoReturn
@@ -88,6 +88,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--log-level", default="INFO", type=str.upper,
                    choices=("DEBUG", "INFO", "WARNING", "ERROR", "CRITICAL"),
                    help="stderr log level")
+    p.add_argument("--pki", metavar="DIR", help="mutual TLS and the ACL from a uav-pki folder: "
+                   "DIR/ca.pem, DIR/<id>.pem, DIR/<id>.key (and the roster's UAV ids)")
     p.add_argument("--tls-ca", help="fleet CA certificate (PEM): mutual TLS and the ACL on")
     p.add_argument("--tls-cert", help="this UAV's certificate (PEM, CN = its id)")
     p.add_argument("--tls-key", help="this UAV's private key (PEM)")
@@ -297,9 +299,16 @@ def checked(args: argparse.Namespace) -> Setup:
                        keep_alive=cfg.keep_alive, multicast=args.multicast, tls=tls_spec,
                        site=args.site, zenoh=zenoh.to_json())
     make_config(spec)  # a key zenoh refuses: exit 2 now, before any link or session opens
-    # the field/data link is a separate radio network (client mode): it stays plain tcp
-    field = (SessionSpec(connect=(args.field_connect,), mode="client")
-             if args.field_connect else None)
+    # the field/data link is a separate radio network (client mode); with TLS on it is
+    # mutual TLS too, with the same certificate and the field network's ACL
+    field = None
+    if args.field_connect:
+        if tls_spec is not None and not args.field_connect.startswith("tls/"):
+            raise ValueError(f"--field-connect must be a tls/ endpoint with TLS on, got "
+                             f"{args.field_connect!r} (the field network is mutual TLS too)")
+        field = SessionSpec(connect=(args.field_connect,), mode="client",
+                            tls=None if tls_spec is None else replace(tls_spec, network="field"))
+        make_config(field)
     history = open_history(args.history)  # a folder we cannot write: exit 2 now, not later
     if history is not None:
         history.close()

@@ -31,7 +31,11 @@ ZError = zenoh.ZError
 
 # Certificate common names of the non-UAV principals the ACL knows (agent/README.md, Security)
 OPERATOR_CN = "operator"  # may put on ops/** and sim/**, and read everything
-FIELD_CN = "field"  # the sensor field and ground station on the mesh: field/** and data/**
+OBSERVER_CN = "observer"  # may read everything (uav-ctl status, watch, view; the harness)
+FIELD_CN = "field"  # the sensor field: field/** (and data/** on the mesh)
+GROUND_CN = "ground"  # the ground station: data/** replies and ack/** on the field network
+RESERVED_CNS = (OPERATOR_CN, OBSERVER_CN, FIELD_CN, GROUND_CN)  # agent.pki.ROLES
+NETWORKS = ("mesh", "field")  # the fleet's mesh, the --field-connect radio network
 ACL_MESSAGES = ("put", "delete", "declare_subscriber", "query", "reply", "declare_queryable",
                 "liveliness_token", "declare_liveliness_subscriber", "liveliness_query")
 
@@ -42,6 +46,8 @@ class TlsSpec:
 
     `peers` are the UAV ids (= certificate CNs) allowed to speak for themselves in `fleet`:
     zenoh ACL rules cannot say "the sender's own CN", so one subject per id is generated.
+    `network` "field" is the field network's ACL instead (`field_acl_config`), which needs
+    no UAV ids: every fleet certificate may query there, and only roles write.
     """
 
     ca: str
@@ -49,18 +55,21 @@ class TlsSpec:
     key: str
     fleet: str
     peers: tuple[str, ...]
+    network: str = "mesh"
 
     def __post_init__(self) -> None:
         for name in ("ca", "cert", "key", "fleet"):
             if not getattr(self, name):
                 raise ValueError(f"Expected a non-empty TLS {name}, got {getattr(self, name)!r}")
-        if not self.peers:
+        if self.network not in NETWORKS:
+            raise ValueError(f"Expected a TLS network in {NETWORKS}, got {self.network!r}")
+        if not self.peers and self.network == "mesh":
             raise ValueError("Expected at least one TLS peer id, got none")
         # the UAV id syntax: no key-expression wildcard can slip into a rule
         bad = sorted(p for p in self.peers if not ID_RE.match(p))
         if bad:
             raise ValueError(f"Expected TLS peer ids like uav-3, got {', '.join(bad)}")
-        reserved = sorted({OPERATOR_CN, FIELD_CN} & set(self.peers))
+        reserved = sorted(set(RESERVED_CNS) & set(self.peers))
         if reserved:
             raise ValueError(f"Expected UAV ids other than {', '.join(reserved)}, got them")
 
@@ -90,10 +99,12 @@ def acl_config(fleet: str, peers: Sequence[str]) -> dict[str, Any]:
     ]
     subjects: list[dict[str, Any]] = [
         {"id": "operator", "cert_common_names": [OPERATOR_CN]},
+        {"id": "observer", "cert_common_names": [OBSERVER_CN]},
         {"id": "field", "cert_common_names": [FIELD_CN]},
     ]
     policies: list[dict[str, Any]] = [
         {"rules": ["fleet-read", "fleet-egress", "operator-input"], "subjects": ["operator"]},
+        {"rules": ["fleet-read", "fleet-egress"], "subjects": ["observer"]},
         {"rules": ["fleet-read", "fleet-egress", "field-input"], "subjects": ["field"]},
     ]
     # subject and rule ids are positional: a UAV id may hold characters an ACL id should not
@@ -112,6 +123,51 @@ def acl_config(fleet: str, peers: Sequence[str]) -> dict[str, Any]:
         policies.append({"rules": ["fleet-read", "fleet-egress", f"own-put-{i}",
                                    f"own-token-{i}", f"own-serve-{i}"],
                          "subjects": [f"uav-{i}"]})
+    return {"enabled": True, "default_permission": "deny", "rules": rules,
+            "subjects": subjects, "policies": policies}
+
+
+def field_acl_config(fleet: str) -> dict[str, Any]:
+    """The `access_control` block of the field network (the field, the ground station, the
+    agents' --field-connect sessions): default deny, and the roles' rights by CN.
+
+    - every fleet certificate (any link: TLS admits only those the fleet CA signed) may
+      subscribe and query: a UAV asks a sensor (`field/<sensor>`) and forwards readings to
+      the ground station (`data/<sensor>`);
+    - `ground` alone may serve and reply on `data/**` (acks) and put on `ack/**`: the
+      acknowledgements the field believes before a sensor drops a reading;
+    - `field` alone may serve, reply and put on `field/**` (readings, beacons) and `vouch/**`
+      (the readings it handed out, which the ground station stores only if vouched for).
+      The field process is the network's hub (everyone dials it), so at the ground and the
+      agents it also relays the ground's queryables and replies on `data/**`: there the
+      field's own ingress check, on the link of the real sender, is the one that counts.
+    """
+    k = Keys(fleet)
+    relayed = [k.of("data", "**")]
+    rules: list[dict[str, Any]] = [
+        {"id": "field-read", "flows": ["ingress"], "permission": "allow",
+         "messages": ["declare_subscriber", "query"], "key_exprs": [k.everything]},
+        {"id": "field-egress", "flows": ["egress"], "permission": "allow",
+         "messages": list(ACL_MESSAGES), "key_exprs": [k.everything]},
+        {"id": "sensor-output", "flows": ["ingress"], "permission": "allow",
+         "messages": ["put", "delete", "declare_queryable", "reply"],
+         "key_exprs": [k.of("field", "**"), k.of("vouch", "**")]},
+        {"id": "hub-relay", "flows": ["ingress"], "permission": "allow",
+         "messages": ["declare_queryable", "reply"], "key_exprs": relayed},
+        {"id": "ground-output", "flows": ["ingress"], "permission": "allow",
+         "messages": ["declare_queryable", "reply", "put"],
+         "key_exprs": [k.of("data", "**"), k.of("ack", "**")]},
+    ]
+    subjects: list[dict[str, Any]] = [
+        {"id": "member", "link_protocols": ["tls"]},
+        {"id": "field", "cert_common_names": [FIELD_CN]},
+        {"id": "ground", "cert_common_names": [GROUND_CN]},
+    ]
+    policies: list[dict[str, Any]] = [
+        {"rules": ["field-read", "field-egress"], "subjects": ["member"]},
+        {"rules": ["sensor-output", "hub-relay"], "subjects": ["field"]},
+        {"rules": ["ground-output"], "subjects": ["ground"]},
+    ]
     return {"enabled": True, "default_permission": "deny", "rules": rules,
             "subjects": subjects, "policies": policies}
 
@@ -215,7 +271,8 @@ def make_config(spec: SessionSpec, zid: str | None = None) -> Any:
             "listen_private_key": t.key, "listen_certificate": t.cert,
             "connect_private_key": t.key, "connect_certificate": t.cert,
             "enable_mtls": True, "verify_name_on_connect": True}))
-        c.insert_json5("access_control", json.dumps(acl_config(t.fleet, t.peers)))
+        acl = acl_config(t.fleet, t.peers) if t.network == "mesh" else field_acl_config(t.fleet)
+        c.insert_json5("access_control", json.dumps(acl))
     if spec.zenoh:
         apply_settings(c, json.loads(spec.zenoh))
     return c
@@ -279,6 +336,11 @@ def _reason(e: Exception) -> str:
     text = str(e).splitlines()[0] if str(e) else type(e).__name__
     m = re.search(r'msg: "((?:[^"\\]|\\.)*)"', text)
     return m.group(1) if m else re.sub(r" at /\S+:\d+\.?$", "", text)
+
+
+def put_blocking(session: Any, key: str, payload: bytes) -> None:
+    """A put that waits for room in a full TX queue rather than drop (acks, vouchers)."""
+    session.put(key, payload, congestion_control=zenoh.CongestionControl.BLOCK)
 
 
 def payload_bytes(z: Any) -> bytes:

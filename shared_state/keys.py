@@ -9,7 +9,9 @@ from shared_state.plan import ID_RE
 
 ROOT = "uavfleet"
 # Key kinds under uavfleet/<fleet>/, each followed by one id chunk (ops by a sub-path).
-KINDS = ("alive", "status", "gossip", "plan", "state", "ops", "field", "data", "sim")
+# `ack` and `vouch` exist only on the field network under TLS (docs/PROTOCOL.md 10.1).
+KINDS = ("alive", "status", "gossip", "plan", "state", "ops", "field", "data", "sim", "ack",
+         "vouch")
 UAV_KINDS = ("alive", "status", "gossip", "plan", "state", "sim")  # the id is a UAV's
 
 

@@ -7,7 +7,9 @@
     uav-ctl sensors remove ID ...
     uav-ctl home UAV
     uav-ctl view    [--http 127.0.0.1:8080] [--for S]       a live map in the browser
-each with --fleet NAME --connect ENDPOINT ... [--tls-ca --tls-cert --tls-key --tls-peers].
+each with --fleet NAME --connect ENDPOINT ... [--pki DIR | --tls-ca --tls-cert --tls-key]
+[--tls-peers]. `--pki DIR` takes DIR/ca.pem and, to command, DIR/operator.pem/.key; to watch,
+DIR/observer.pem/.key when DIR has them (else the operator's).
 
 Exit codes: 0 done (status: every live UAV holds the same plan; view: stopped by --for,
 Ctrl-C or SIGTERM); 1 the fleet disagrees, or a command was not reflected in an adopted plan
@@ -71,6 +73,9 @@ def build_parser() -> argparse.ArgumentParser:
     common.add_argument("--fleet", required=True, help="fleet name (keys under uavfleet/<fleet>/)")
     common.add_argument("--connect", action="append", required=True, metavar="ENDPOINT",
                         help="an agent's listen endpoint, repeatable (with TLS: every agent's)")
+    common.add_argument("--pki", type=Path, metavar="DIR",
+                        help="a uav-pki folder: ca.pem, operator.pem/.key (commands) or "
+                             "observer.pem/.key (the rest), the roster's UAV ids")
     common.add_argument("--tls-ca", help="fleet CA certificate (PEM)")
     common.add_argument("--tls-cert", help="this tool's certificate (PEM; CN operator to command)")
     common.add_argument("--tls-key", help="its private key (PEM)")
@@ -119,9 +124,13 @@ def tls_spec(args: argparse.Namespace, commanding: bool) -> TlsSpec | None:
     from agent.zenoh_transport import TlsSpec
 
     files = {n: getattr(args, f"tls_{n}") for n in ("ca", "cert", "key")}
+    if args.pki is not None:
+        if any(files.values()):
+            raise CtlError("give --pki DIR or --tls-ca/--tls-cert/--tls-key, not both")
+        return pki_spec(args, commanding)
     if not any(files.values()):
         if args.tls_peers is not None:
-            raise CtlError("--tls-peers needs --tls-ca, --tls-cert and --tls-key")
+            raise CtlError("--tls-peers needs --pki DIR or --tls-ca, --tls-cert and --tls-key")
         return None
     missing = [f"--tls-{n}" for n, v in files.items() if not v]
     if missing:
@@ -147,6 +156,21 @@ def tls_spec(args: argparse.Namespace, commanding: bool) -> TlsSpec | None:
     try:
         return TlsSpec(files["ca"], files["cert"], files["key"], args.fleet,
                        parse_peers(args.tls_peers))
+    except ValueError as e:
+        raise CtlError(str(e)) from None
+
+
+def pki_spec(args: argparse.Namespace, commanding: bool) -> TlsSpec:
+    """`--pki DIR`: the operator's certificate to command, else the observer's if DIR has it."""
+    from agent.credentials import pki_options
+    from agent.zenoh_transport import OBSERVER_CN, TlsSpec
+
+    me = OPERATOR_CN
+    if not commanding and (args.pki / f"{OBSERVER_CN}.pem").exists():
+        me = OBSERVER_CN
+    try:
+        o = pki_options(args.pki, me, args.tls_peers)
+        return TlsSpec(o.ca, o.cert, o.key, args.fleet, o.peers)
     except ValueError as e:
         raise CtlError(str(e)) from None
 

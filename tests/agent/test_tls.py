@@ -312,7 +312,7 @@ def test_acl_lets_each_uav_write_only_its_own_keys() -> None:
     acl = acl_config("f", ["uav-1", "uav-0"])
     rules = {r["id"]: r for r in acl["rules"]}
     by_cn = {tuple(s["cert_common_names"]): s["id"] for s in acl["subjects"]}
-    assert sorted(by_cn) == [("field",), ("operator",), ("uav-0",), ("uav-1",)]
+    assert sorted(by_cn) == [("field",), ("observer",), ("operator",), ("uav-0",), ("uav-1",)]
     for pol in acl["policies"]:
         (subject,) = pol["subjects"]
         cn = next(c for c, sid in by_cn.items() if sid == subject)[0]
@@ -325,6 +325,8 @@ def test_acl_lets_each_uav_write_only_its_own_keys() -> None:
                               ("status", "gossip", "plan", "state", "alive")}
         elif cn == "operator":
             assert writes == {"uavfleet/f/ops/**", "uavfleet/f/sim/**"}
+        elif cn == "observer":
+            assert writes == set(), "an observer only reads"
         else:
             assert writes == {"uavfleet/f/field/**", "uavfleet/f/data/**"}
 
