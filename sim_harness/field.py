@@ -6,6 +6,12 @@ reading), answers a UAV's FieldQuery with its unacknowledged readings after drop
 to the UAV's `ack_upto`, records each visit, beacons while it is new and unvisited, and stops
 answering when it dies (commands on stdin). At the end it writes what each sensor produced and
 still holds, for the nothing-lost checker.
+
+With `--pki DIR` the field network is mutual TLS with its ACL (agent.zenoh_transport,
+`field_acl_config`): only this process (CN `field`) may answer or beacon on `field/**`, and a
+sensor believes an ack only as far as the ground station (CN `ground`) itself acknowledged it
+on `ack/<sensor>`: a UAV's `ack_upto` beyond that deletes nothing. Each reply is also put on
+`vouch/<sensor>`, so the ground station stores only readings this field handed out.
 """
 
 from __future__ import annotations
@@ -22,10 +28,17 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from agent.zenoh_transport import SessionSpec, close_within, open_session, payload_bytes
+from agent.credentials import field_network_tls
+from agent.zenoh_transport import (
+    SessionSpec,
+    close_within,
+    open_session,
+    payload_bytes,
+    put_blocking,
+)
 from planner.fileio import InputError, read_field
 from shared_state.keys import Keys
-from shared_state.links import Beacon, FieldQuery, FieldReply, Reading
+from shared_state.links import Beacon, DataAck, FieldQuery, FieldReply, Reading
 from shared_state.wire import DecodeError, decode, encode
 from sim_harness.proc import JsonLines, command_queue, ready
 
@@ -70,6 +83,7 @@ class SimSensor:
     died_s: float | None = None
     acked: int = 0
     visits: int = 0
+    ground_upto: int = 0  # the ground station's own ack (believed with ground_acks only)
 
     def produced(self, now: float) -> int:
         end = now if self.died_s is None else min(now, self.died_s)
@@ -86,9 +100,19 @@ class SimSensor:
 class Field:
     """The field's state and its answers; the process loop does the zenoh calls."""
 
-    def __init__(self, interval_s: float) -> None:
+    def __init__(self, interval_s: float, ground_acks: bool = False) -> None:
         self.interval_s = interval_s
         self.sensors: dict[str, SimSensor] = {}
+        # True: a query's ack_upto drops readings only as far as the ground station's own
+        # ack (under TLS, where that ack is known to come from the ground's identity)
+        self.ground_acks = ground_acks
+        self.unbacked_acks = 0  # queries whose ack_upto went beyond the ground's ack
+
+    def ground_acked(self, ack: DataAck) -> None:
+        """The ground station stored every reading of `ack.sensor` up to `ack.upto`."""
+        s = self.sensors.get(ack.sensor)
+        if s is not None:
+            s.ground_upto = max(s.ground_upto, ack.upto)
 
     def add(self, sid: str, x: float, y: float, now: float, new: bool) -> None:
         if sid not in self.sensors:
@@ -104,7 +128,11 @@ class Field:
         s = self.sensors.get(sid)
         if s is None or s.died_s is not None:
             return None
-        s.acked = max(s.acked, min(q.ack_upto, s.produced(now)))
+        upto = q.ack_upto
+        if self.ground_acks and upto > s.ground_upto:
+            self.unbacked_acks += 1
+            upto = s.ground_upto
+        s.acked = max(s.acked, min(upto, s.produced(now)))
         s.visits += 1
         held = s.held(now)
         return FieldReply(sid, s.x, s.y, tuple(s.reading(i) for i in held[:MAX_REPLY]))
@@ -124,25 +152,31 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--listen", required=True)
     ap.add_argument("--interval", type=float, default=0.5)
     ap.add_argument("--history", type=Path, required=True)
+    ap.add_argument("--pki", type=Path, metavar="DIR",
+                    help="mutual TLS + the field network's ACL: ca.pem, field.pem, field.key")
     a = ap.parse_args(argv)
     try:  # started by hand beside real autopilots, a bad file is one line too, not a traceback
         read = read_field(a.sensors)
-    except InputError as e:
-        sys.stderr.write(f"uav-sim-field: {e}\n")
+        tls = field_network_tls(a.pki, "field", a.fleet) if a.pki is not None else None
+        spec = SessionSpec(listen=(a.listen,), tls=tls)
+    except (InputError, ValueError) as e:
+        sys.stderr.write(f"uav-sim-field: error: {e}\n")
         return 2
     logging.basicConfig(level=logging.INFO, format="field %(levelname)s %(message)s")
     for note in read.notes:
         log.info("note: %s", note)
     hist = JsonLines(a.history)
-    field = Field(a.interval)
+    field = Field(a.interval, ground_acks=tls is not None)
     now = time.time()
     for sid, x, y in _rows(read.sensors, a.only):
         field.add(sid, x, y, now, new=False)
     keys = Keys(a.fleet)
     cmds = command_queue()
-    session = open_session(SessionSpec(listen=(a.listen,)))
+    session = open_session(spec)
     try:
         qbl = session.declare_queryable(keys.any("field"), lambda q: cmds.put({"cmd": "query", "q": q}))
+        acks = (session.declare_subscriber(
+            keys.any("ack"), lambda s: cmds.put({"cmd": "ack", "s": s})) if tls else None)
         ready(listen=a.listen)
         next_beacon = 0.0
         while True:
@@ -163,9 +197,19 @@ def main(argv: list[str] | None = None) -> int:
                     continue
                 reply = field.answer(sid, fq, now)
                 if reply is not None:
+                    if tls is not None and reply.readings:  # before the reply: it arrives first
+                        put_blocking(session, keys.of("vouch", sid), encode(reply))
                     q.reply(q.key_expr, encode(reply))
                     hist.write("visit", sensor=sid, uav=fq.uav, readings=len(reply.readings))
                 q.drop()  # end the query now (a dead sensor's silence is the end of it too)
+            elif cmd["cmd"] == "ack":
+                sample = cmd["s"]
+                try:
+                    ack = decode(payload_bytes(sample.payload), DataAck)
+                except DecodeError:
+                    continue
+                if str(sample.key_expr) == keys.of("ack", ack.sensor):
+                    field.ground_acked(ack)
             elif cmd["cmd"] == "die":
                 for sid in cmd["sensors"]:
                     field.kill(sid, now)
@@ -178,8 +222,11 @@ def main(argv: list[str] | None = None) -> int:
                     if s.new and s.visits == 0 and s.died_s is None:
                         session.put(keys.of("field", s.id), encode(Beacon(s.id, s.x, s.y)))
         qbl.undeclare()
+        if acks is not None:
+            acks.undeclare()
     finally:
-        hist.write("field_final", sensors=field.final(time.time()))
+        hist.write("field_final", sensors=field.final(time.time()),
+                   unbacked_acks=field.unbacked_acks)
         hist.close()
         close_within([session])
     return 0

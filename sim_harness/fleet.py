@@ -42,6 +42,7 @@ class Fleet:
     # ca.pem and <uav>.pem / <uav>.key for every agent spawned; None keeps plain tcp/
     tls: Path | None = None
     tls_peers: str = "uav-{0..31}"  # the ACL's UAV ids (--tls-peers)
+    pki: bool = False  # True: agents get `--pki <tls>` instead of the three --tls-* files
     agents: dict[str, AgentProc] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
@@ -59,7 +60,8 @@ class Fleet:
         listen = old.endpoint if old is not None else f"{scheme}/127.0.0.1:{free_port()}"
         config = self.config if cfg is None else write_config(cfg, self.workdir / f"{uav}.toml")
         tls = None if self.tls is None else AgentTls(
-            self.tls / "ca.pem", self.tls / f"{uav}.pem", self.tls / f"{uav}.key", self.tls_peers)
+            self.tls / "ca.pem", self.tls / f"{uav}.pem", self.tls / f"{uav}.key", self.tls_peers,
+            pki=self.tls if self.pki else None)
         spec = AgentSpec(uav, index, self.name, self.sensors, config, listen,
                          connect=lower_peers(self.agents.values(), index),
                          history=self.workdir / f"{uav}.jsonl", sim_control=self.sim_control,

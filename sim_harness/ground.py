@@ -4,6 +4,11 @@ A queryable on `uavfleet/<fleet>/data/*` takes a DataMsg, appends each new (sens
 store of framed records (fsynced before the ack goes out, so an ack always means stored),
 and replies DataAck(sensor, upto) with the highest seq up to which it holds every reading:
 the sensor drops exactly those, so a gap (a lost forward) is never acknowledged away.
+
+With `--pki DIR` (mutual TLS, CN `ground`, the field network's ACL) it stores a reading only
+if the field vouched for it (`vouch/<sensor>`, a put only CN `field` may make): a reading a
+UAV made up is counted (`unvouched`) and not stored. Each ack is also put on `ack/<sensor>`,
+the only acknowledgement the field believes under TLS.
 """
 
 from __future__ import annotations
@@ -14,14 +19,22 @@ import json
 import logging
 import os
 import queue
+import sys
 import zlib
 from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
-from agent.zenoh_transport import SessionSpec, close_within, open_session, payload_bytes
+from agent.credentials import field_network_tls
+from agent.zenoh_transport import (
+    SessionSpec,
+    close_within,
+    open_session,
+    payload_bytes,
+    put_blocking,
+)
 from shared_state.keys import Keys
-from shared_state.links import DataAck, DataMsg
+from shared_state.links import MAX_READINGS, DataAck, DataMsg, FieldReply, Reading
 from shared_state.wire import DecodeError, decode, encode
 from sim_harness.proc import JsonLines, command_queue, ready
 
@@ -110,6 +123,36 @@ class Store:
         self._f.close()
 
 
+class Vouchers:
+    """The readings the field handed out and the ground station has not stored yet."""
+
+    def __init__(self, cap: int = 2 * MAX_READINGS) -> None:
+        self.cap = cap  # per sensor: the oldest go first (the field vouches again next visit)
+        self.by_sensor: dict[str, dict[int, Reading]] = {}
+        self.unvouched = 0  # readings offered that the field never handed out
+
+    def vouch(self, reply: FieldReply) -> None:
+        held = self.by_sensor.setdefault(reply.sensor, {})
+        for r in reply.readings:
+            held[r.seq] = r
+        if len(held) > self.cap:
+            for seq in sorted(held)[: len(held) - self.cap]:
+                del held[seq]
+
+    def screened(self, msg: DataMsg, stored: set[int]) -> DataMsg:
+        """`msg` with only the readings the field vouched for (the same seq, time, value), or
+        already `stored` (a duplicate from a second UAV: the store keeps the first)."""
+        held = self.by_sensor.get(msg.sensor, {})
+        good = tuple(r for r in msg.readings if r.seq in stored or held.get(r.seq) == r)
+        self.unvouched += len(msg.readings) - len(good)
+        return msg if len(good) == len(msg.readings) else DataMsg(msg.sensor, msg.uav, good)
+
+    def stored(self, sensor: str, upto: int) -> None:
+        held = self.by_sensor.get(sensor, {})
+        for seq in [q for q in held if q <= upto]:
+            del held[seq]
+
+
 def _frame(rec: dict[str, Any]) -> bytes:
     body = json.dumps(rec, sort_keys=True).encode()
     return f"{zlib.crc32(body):08x} {len(body)} ".encode() + body + b"\n"
@@ -150,16 +193,27 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--connect", required=True, help="the field network's endpoint")
     ap.add_argument("--store", type=Path, required=True)
     ap.add_argument("--history", type=Path, required=True)
+    ap.add_argument("--pki", type=Path, metavar="DIR",
+                    help="mutual TLS + the field network's ACL: ca.pem, ground.pem, ground.key")
     a = ap.parse_args(argv)
+    try:
+        tls = field_network_tls(a.pki, "ground", a.fleet) if a.pki is not None else None
+        spec = SessionSpec(connect=(a.connect,), tls=tls)
+    except ValueError as e:
+        sys.stderr.write(f"uav-sim-ground: error: {e}\n")
+        return 2
     logging.basicConfig(level=logging.INFO, format="ground %(levelname)s %(message)s")
     store = Store(a.store)
     hist = JsonLines(a.history)
     keys = Keys(a.fleet)
     cmds = command_queue()
-    session = open_session(SessionSpec(connect=(a.connect,)))
+    session = open_session(spec)
     bad = 0
+    vouchers = Vouchers() if tls is not None else None
     try:
         qbl = session.declare_queryable(keys.any("data"), lambda q: cmds.put({"cmd": "query", "q": q}))
+        vouches = (session.declare_subscriber(
+            keys.any("vouch"), lambda s: cmds.put({"cmd": "vouch", "s": s})) if tls else None)
         ready()
         while True:
             try:
@@ -168,6 +222,16 @@ def main(argv: list[str] | None = None) -> int:
                 continue
             if cmd["cmd"] == "stop":
                 break
+            if cmd["cmd"] == "vouch" and vouchers is not None:
+                sample = cmd["s"]
+                try:
+                    reply = decode(payload_bytes(sample.payload), FieldReply)
+                except DecodeError:
+                    bad += 1
+                    continue
+                if str(sample.key_expr) == keys.of("vouch", reply.sensor):
+                    vouchers.vouch(reply)
+                continue
             if cmd["cmd"] == "query":
                 q = cmd["q"]
                 try:
@@ -180,17 +244,26 @@ def main(argv: list[str] | None = None) -> int:
                     bad += 1  # readings must travel on their own sensor's key
                     q.drop()
                     continue
+                if vouchers is not None:
+                    msg = vouchers.screened(msg, store.seqs.get(msg.sensor, set()))
                 try:
                     ack = store.receive(msg)
                 except StoreError as e:
                     log.error("%s", e)  # no ack: the UAV keeps the readings and retries
                     q.drop()
                     continue
+                if vouchers is not None:
+                    vouchers.stored(ack.sensor, ack.upto)
+                    # the field believes this, not the UAV's word: it goes out before the reply
+                    put_blocking(session, keys.of("ack", ack.sensor), encode(ack))
                 q.reply(q.key_expr, encode(ack))
                 q.drop()
         qbl.undeclare()
+        if vouches is not None:
+            vouches.undeclare()
     finally:
-        hist.write("ground_final", delivered=store.final(), duplicates=store.duplicates, bad=bad)
+        hist.write("ground_final", delivered=store.final(), duplicates=store.duplicates, bad=bad,
+                   unvouched=vouchers.unvouched if vouchers is not None else 0)
         hist.close()
         store.close()
         close_within([session])

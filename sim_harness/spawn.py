@@ -241,6 +241,7 @@ class AgentTls:
     cert: Path
     key: Path
     peers: str  # --tls-peers, e.g. "uav-{0..31}"
+    pki: Path | None = None  # given: `--pki DIR` (a uav-pki folder) instead of the three files
 
 
 @dataclass(frozen=True, slots=True)
@@ -290,8 +291,11 @@ def agent_argv(spec: AgentSpec) -> list[str]:
         argv.append("--no-service")
     if spec.tls is not None:
         t = spec.tls
-        argv += ["--tls-ca", str(t.ca), "--tls-cert", str(t.cert), "--tls-key", str(t.key),
-                 "--tls-peers", t.peers]
+        if t.pki is not None:  # no peers: the roster of the folder
+            argv += ["--pki", str(t.pki), *(["--tls-peers", t.peers] if t.peers else [])]
+        else:
+            argv += ["--tls-ca", str(t.ca), "--tls-cert", str(t.cert), "--tls-key", str(t.key),
+                     "--tls-peers", t.peers]
     return argv + list(spec.extra)
 
 
