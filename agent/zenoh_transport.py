@@ -12,7 +12,7 @@ import logging
 import os
 import re
 import threading
-from collections.abc import Iterable, Sequence
+from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass
 from typing import Any, Protocol
 
@@ -336,6 +336,13 @@ def _reason(e: Exception) -> str:
     text = str(e).splitlines()[0] if str(e) else type(e).__name__
     m = re.search(r'msg: "((?:[^"\\]|\\.)*)"', text)
     return m.group(1) if m else re.sub(r" at /\S+:\d+\.?$", "", text)
+
+
+def in_order(fn: Callable[[Any], None]) -> Any:
+    """A zenoh handler running `fn` on the receiving thread (it must only enqueue): items of
+    one link reach `fn` in their order, where a plain callable gets a thread per handler
+    and two handlers' items can swap (a voucher behind the forward it vouches for)."""
+    return zenoh.handlers.Callback(fn, indirect=False)
 
 
 def put_blocking(session: Any, key: str, payload: bytes) -> None:

@@ -32,6 +32,7 @@ from agent.credentials import field_network_tls
 from agent.zenoh_transport import (
     SessionSpec,
     close_within,
+    in_order,
     open_session,
     payload_bytes,
     put_blocking,
@@ -174,9 +175,11 @@ def main(argv: list[str] | None = None) -> int:
     cmds = command_queue()
     session = open_session(spec)
     try:
-        qbl = session.declare_queryable(keys.any("field"), lambda q: cmds.put({"cmd": "query", "q": q}))
+        qbl = session.declare_queryable(keys.any("field"),
+                                        in_order(lambda q: cmds.put({"cmd": "query", "q": q})))
         acks = (session.declare_subscriber(
-            keys.any("ack"), lambda s: cmds.put({"cmd": "ack", "s": s})) if tls else None)
+            keys.any("ack"), in_order(lambda s: cmds.put({"cmd": "ack", "s": s})))
+            if tls else None)
         ready(listen=a.listen)
         next_beacon = 0.0
         while True:

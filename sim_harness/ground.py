@@ -29,6 +29,7 @@ from agent.credentials import field_network_tls
 from agent.zenoh_transport import (
     SessionSpec,
     close_within,
+    in_order,
     open_session,
     payload_bytes,
     put_blocking,
@@ -211,9 +212,13 @@ def main(argv: list[str] | None = None) -> int:
     bad = 0
     vouchers = Vouchers() if tls is not None else None
     try:
-        qbl = session.declare_queryable(keys.any("data"), lambda q: cmds.put({"cmd": "query", "q": q}))
+        # in_order: a voucher is put before the reply that lets a UAV forward its readings,
+        # so on the one link from the field it arrives first; handled in that order too
+        qbl = session.declare_queryable(keys.any("data"),
+                                        in_order(lambda q: cmds.put({"cmd": "query", "q": q})))
         vouches = (session.declare_subscriber(
-            keys.any("vouch"), lambda s: cmds.put({"cmd": "vouch", "s": s})) if tls else None)
+            keys.any("vouch"), in_order(lambda s: cmds.put({"cmd": "vouch", "s": s})))
+            if tls else None)
         ready()
         while True:
             try:
