@@ -61,6 +61,9 @@ def build_parser() -> argparse.ArgumentParser:
         q.add_argument("--out", type=Path, help="results directory (default results/<name>-<time>)")
         q.add_argument("--netns", choices=("auto", "on", "off"),
                        help="partitions by network namespaces (root) or in-agent filters")
+        q.add_argument("--tls", action="store_true",
+                       help="a throwaway fleet CA in the results folder; every session mutual "
+                            "TLS (loopback only, no network namespaces)")
         q.add_argument("--no-figures", action="store_true", help="skip the PNG figures")
         q.add_argument("--quiet", action="store_true", help="no live progress")
         q.add_argument("--view", nargs="?", const=VIEW_DEFAULT, metavar="HOST:PORT",
@@ -122,6 +125,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     except (OSError, ScenarioError, ValueError) as e:
         sys.stderr.write(f"uav-sim: error: {e}\n")
         return 2
+    if a.tls and (a.netns == "on" or (a.netns is None and sc.netns == "on")):
+        sys.stderr.write("uav-sim: error: --tls runs on loopback: give --netns off\n")
+        return 2
     if a.netns is not None and a.cmd != "demo":
         from dataclasses import replace
         sc = replace(sc, netns=a.netns)
@@ -133,7 +139,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     t0 = time.monotonic()
     try:
         res = run_scenario(sc, out, None if a.quiet else print_progress, draw=not a.no_figures,
-                           view=a.view)
+                           view=a.view, tls=a.tls)
     except (PermissionError, FileExistsError) as e:
         sys.stderr.write(f"uav-sim: error: {e}\n")
         return 2

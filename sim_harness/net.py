@@ -44,12 +44,13 @@ class LoopbackNet:
 
     netns = False
 
-    def __init__(self) -> None:
-        self.field_endpoint = f"tcp/127.0.0.1:{free_port()}"
+    def __init__(self, scheme: str = "tcp") -> None:
+        self.scheme = scheme  # "tls": every endpoint mutual TLS (uav-sim --tls)
+        self.field_endpoint = f"{scheme}/127.0.0.1:{free_port()}"
 
     def add_uav(self, index: int) -> str:
         """The listen endpoint of the agent with this fleet index."""
-        return f"tcp/127.0.0.1:{free_port()}"
+        return f"{self.scheme}/127.0.0.1:{free_port()}"
 
     def ns_of(self, index: int) -> str | None:
         return None

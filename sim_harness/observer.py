@@ -18,6 +18,7 @@ import contextlib
 import logging
 import math
 import queue
+import sys
 import threading
 import time
 from collections.abc import Callable, Collection, Mapping, Sequence
@@ -385,12 +386,24 @@ def main(argv: Sequence[str] | None = None) -> int:
     ap.add_argument("--fleet", required=True)
     ap.add_argument("--history", type=Path, required=True)
     ap.add_argument("--watch", action="append", default=[], metavar="UAV=ENDPOINT")
+    ap.add_argument("--pki", type=Path, metavar="DIR",
+                    help="mutual TLS with DIR/operator.pem (it relays the harness's commands)")
     a = ap.parse_args(argv)
+    tls: TlsSpec | None = None
+    if a.pki is not None:
+        from agent.credentials import pki_options
+
+        try:
+            o = pki_options(a.pki, "operator", None)
+        except ValueError as e:
+            sys.stderr.write(f"uav-sim-observer: error: {e}\n")
+            return 2
+        tls = TlsSpec(o.ca, o.cert, o.key, a.fleet, o.peers)
     logging.basicConfig(level=logging.INFO, format="observer %(levelname)s %(message)s")
     hist = JsonLines(a.history)
     cmds = command_queue()
     # wall time: the history merges with the harness's, the field's and the ground's
-    obs = Observer(a.fleet, clock=time.time, history=hist, worker=False)
+    obs = Observer(a.fleet, clock=time.time, history=hist, worker=False, tls=tls)
     # UAVs to watch once they listen: tried every turn of the loop, so that commands (a stop
     # above all) and samples never wait for an agent that is still starting
     pending = {uav: (endpoint, time.monotonic() + WATCH_TIMEOUT_S)

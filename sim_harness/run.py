@@ -29,6 +29,7 @@ from sim_harness.scenario import Scenario
 from sim_harness.spawn import (
     AgentProc,
     AgentSpec,
+    AgentTls,
     Child,
     Children,
     lower_peers,
@@ -111,8 +112,11 @@ class Run:
     """The processes and the truth of one scenario run."""
 
     def __init__(self, sc: Scenario, out: Path, progress: Progress | None = None,
-                 view: str | None = None) -> None:
+                 view: str | None = None, tls: bool = False) -> None:
         self.sc, self.out = sc, out
+        # uav-sim --tls: a throwaway fleet CA and certificates in the run folder, and every
+        # session (agents, field, ground station, observer, view) mutual TLS on loopback
+        self.pki = out / "pki" if tls else None
         self.view_http = view  # HOST:PORT of a live map (uav-ctl view), or None
         self.progress = progress or (lambda line: None)
         self.fleet = f"{sc.name}-{int(time.time() * 1000) % 10**9}"
@@ -137,17 +141,24 @@ class Run:
         self.t_start = time.time()
         self.last_line, self.last_print = "", 0.0
         self.conv_since: float | None = None  # the fleet has been converged since then
-        use_netns = sc.netns == "on" or (sc.netns == "auto" and is_root())
+        use_netns = self.pki is None and (sc.netns == "on" or (sc.netns == "auto" and is_root()))
         if sc.netns == "on" and not is_root():
             raise PermissionError("Expected root for netns = \"on\"")
         # Last: nothing after this may fail before run_scenario's finally owns the namespaces.
-        self.net: LoopbackNet | NetnsNet = NetnsNet() if use_netns else LoopbackNet()
+        self.net: LoopbackNet | NetnsNet = (
+            NetnsNet() if use_netns else LoopbackNet("tcp" if self.pki is None else "tls"))
         self.faults = FaultInjector(self)
 
     # --- processes ---------------------------------------------------------------------
     def start(self) -> None:
         self.out.mkdir(parents=True, exist_ok=True)
         write_config(agent_config(self.sc), self.agent_config)
+        if self.pki is not None:
+            from agent.pki import ROLES, make_fleet
+
+            joins = [f.target for f in self.sc.faults if f.kind == "join"]
+            make_fleet(self.pki, [*self.sc.uav_ids(), *joins, *ROLES], days=2)
+        tls = ["--pki", str(self.pki)] if self.pki is not None else []
         with self.sensor_file.open("w", newline="") as fh:
             w = csv.writer(fh)
             w.writerow(["id", "x", "y"])
@@ -156,12 +167,12 @@ class Run:
         f = self.kids.spawn("field", python_module(
             "sim_harness.field", "--fleet", self.fleet, "--sensors", str(self.sensor_file),
             "--listen", self.net.field_endpoint, "--interval", str(self.sc.reading_interval_s),
-            "--history", str(self.out / "field.jsonl")), netns=fns)
+            "--history", str(self.out / "field.jsonl"), *tls), netns=fns)
         f.wait_ready(30)
         g = self.kids.spawn("ground", python_module(
             "sim_harness.ground", "--fleet", self.fleet, "--connect", self.net.field_endpoint,
             "--store", str(self.out / "ground-store.log"),
-            "--history", str(self.out / "ground.jsonl")), netns=fns)
+            "--history", str(self.out / "ground.jsonl"), *tls), netns=fns)
         g.wait_ready(30)
         self.phase_mark("converge")
         self.truth.write("run", uavs=self.sc.uav_ids(), sensors=[s[0] for s in self.sensors],
@@ -173,7 +184,7 @@ class Run:
         if not self.net.netns:
             obs = self.kids.spawn("observer", python_module(
                 "sim_harness.observer", "--fleet", self.fleet,
-                "--history", str(self.out / "observer.jsonl")))
+                "--history", str(self.out / "observer.jsonl"), *tls))
             obs.wait_ready(30)
             self.observers["*"] = obs
             self.tails.append(Tail(self.out / "observer.jsonl"))
@@ -196,7 +207,8 @@ class Run:
         connect = [arg for ep in picks for arg in ("--connect", ep)]
         self.kids.spawn("view", python_module(
             "agent.ctl", "view", "--fleet", self.fleet, *connect, "--http", http,
-            "--wait", str(self.sc.converge_timeout_s)), pipe=False)
+            "--wait", str(self.sc.converge_timeout_s),
+            *(["--pki", str(self.pki)] if self.pki is not None else [])), pipe=False)
         where = "its address" if http.endswith(":0") else f"http://{http}/"
         self.progress(f"live map (uav-ctl view): {where} in logs/view.log")
 
@@ -213,7 +225,9 @@ class Run:
                          connect=lower_peers((a.proc for a in self.agents.values()), index),
                          history=self.out / "agents" / f"{uav}.jsonl",
                          start=self.start_point(index), field_connect=self.net.field_endpoint,
-                         sim_control=True)
+                         sim_control=True, tls=None if self.pki is None else AgentTls(
+                             self.pki / "ca.pem", self.pki / f"{uav}.pem",
+                             self.pki / f"{uav}.key", "", pki=self.pki))
         a = Agent(spawn_agent(self.kids, spec, netns=self.net.ns_of(index)))
         self.agents[uav] = a
         self.sim[uav] = {"loss": 0.0, "delay_ms": 0, "seed": self.rng.randrange(2**31),
@@ -396,13 +410,13 @@ def summarise(sc: Scenario, history: list[dict[str, Any]], checks: list[Check]) 
 
 
 def run_scenario(sc: Scenario, out: Path, progress: Progress | None = None,
-                 draw: bool = True, view: str | None = None) -> RunResult:
+                 draw: bool = True, view: str | None = None, tls: bool = False) -> RunResult:
     """Run `sc` with its results in `out`: history.jsonl, results.json, logs/, figures;
     with `view` (HOST:PORT) the live map of its fleet served there while it runs."""
     if out.exists() and any(out.iterdir()):
         raise FileExistsError(f"Expected an empty or new results directory, got {out}")
     out.mkdir(parents=True, exist_ok=True)
-    run = Run(sc, out, progress, view)
+    run = Run(sc, out, progress, view, tls)
     try:
         run.execute()
         history = run.finish()
@@ -418,7 +432,7 @@ def run_scenario(sc: Scenario, out: Path, progress: Progress | None = None,
     # origin: the (lat, lon) of the metres in sensors.csv and in the plans, for a field in
     # degrees (uav-plan export --origin), else null
     results = {"scenario": {"name": sc.name, "uavs": sc.uavs, "sensors": len(run.sensors),
-                            "netns": run.net.netns, "field": str(sc.field_path()),
+                            "netns": run.net.netns, "tls": tls, "field": str(sc.field_path()),
                             "origin": list(run.origin) if run.origin is not None else None,
                             "faults": [f.to_map() for f in sc.faults]},
                "summary": summary, "checks": [c.to_map() for c in checks],
