@@ -161,7 +161,7 @@ def main(argv: list[str] | None = None) -> int:
         tls = field_network_tls(a.pki, "field", a.fleet) if a.pki is not None else None
         spec = SessionSpec(listen=(a.listen,), tls=tls)
     except (InputError, ValueError) as e:
-        sys.stderr.write(f"uav-sim-field: error: {e}\n")
+        sys.stderr.write(f"uav-sim-field: {e}\n")
         return 2
     logging.basicConfig(level=logging.INFO, format="field %(levelname)s %(message)s")
     for note in read.notes:

@@ -201,7 +201,7 @@ def main(argv: list[str] | None = None) -> int:
         tls = field_network_tls(a.pki, "ground", a.fleet) if a.pki is not None else None
         spec = SessionSpec(connect=(a.connect,), tls=tls)
     except ValueError as e:
-        sys.stderr.write(f"uav-sim-ground: error: {e}\n")
+        sys.stderr.write(f"uav-sim-ground: {e}\n")
         return 2
     logging.basicConfig(level=logging.INFO, format="ground %(levelname)s %(message)s")
     store = Store(a.store)

@@ -56,7 +56,7 @@ def pki(tmp_path_factory: pytest.TempPathFactory) -> Path:
     """One fleet's folder, made by the console script's main."""
     d = tmp_path_factory.mktemp("pki")
     assert pki_main([str(d), "--uavs", "uav-{0..2}", "--uavs", "uav-9", "--operator",
-                     "--observer", "--field", "--ground", "--days", "2"]) == 0
+                     "--observer", "--field", "--ground", "--router", "--days", "2"]) == 0
     return d
 
 
@@ -153,7 +153,7 @@ def test_pki_flag_refuses_missing_and_mismatched_files_in_one_line(
                           (other_ca, f"cannot read {module}.pem")):
             assert main(["--fleet", FLEET, *extra, "--history", str(tmp_path / "h"),
                          "--pki", str(d)]) == 2
-            one_line(capsys, f"{prog}: error:", needle)
+            one_line(capsys, f"{prog}: --pki", needle)
     assert ctl_main(["status", "--fleet", FLEET, "--connect", "tls/127.0.0.1:9",
                      "--pki", str(tmp_path / "empty")]) == 2
     one_line(capsys, "uav-ctl: error:", "cannot read ca.pem")
