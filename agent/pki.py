@@ -6,7 +6,7 @@ for every member and DIR/roster.txt ("<role> <cn>" per line). An existing CA in 
 so members can be added later; the roster keeps the earlier lines.
 
 The CN is the member's id and tells its role, which the ACLs key on: the reserved CNs
-`operator`, `observer`, `field` and `ground` are those roles, any other CN is a UAV. The role
+`operator`, `observer`, `field`, `ground` and `router` are those roles, any other CN is a UAV. The role
 is also written as the subject's OU (`/OU=uav/CN=uav-3`) so that people and tools can read it
 (`openssl x509 -noout -subject`). Each certificate has serverAuth + clientAuth (every UAV is
 both a TLS server and client) and the SAN DNS:localhost, IP:127.0.0.1 plus any `--san`
@@ -29,7 +29,7 @@ from typing import NoReturn
 CN_RE = re.compile(r"^[A-Za-z0-9_.:-]{1,64}$")  # the UAV id syntax; safe in a file name too
 DEFAULT_SAN = ("DNS:localhost", "IP:127.0.0.1")
 # the non-UAV roles; each is also the one CN of that role (zenoh ACLs match exact CNs only)
-ROLES = ("operator", "observer", "field", "ground")
+ROLES = ("operator", "observer", "field", "ground", "router")
 ROSTER = "roster.txt"
 
 

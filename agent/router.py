@@ -45,6 +45,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--lease-ms", type=int, default=1000,
                    help="link lease in ms (default 1000, the agents' lease)")
     p.add_argument("--keep-alive", type=int, default=4, help="keep-alives per lease (default 4)")
+    p.add_argument("--pki", type=Path, metavar="DIR",
+                   help="mutual TLS and the fleet's ACL: DIR/ca.pem, DIR/router.pem/.key, the "
+                        "roster's UAV ids (needs --fleet; tls/ endpoints only)")
+    p.add_argument("--fleet", help="the fleet whose ACL the router enforces (with --pki)")
+    p.add_argument("--tls-peers", help="the ACL's UAV ids instead of the roster's, e.g. uav-{0..15}")
     p.add_argument("--zenoh-config", type=Path, metavar="FILE",
                    help="zenoh settings (JSON5) merged into the router's config; the fleet's "
                         "own keys (mode, endpoints, scouting, lease, TLS, ACL) are refused")
@@ -64,8 +69,19 @@ def spec_from(args: argparse.Namespace) -> SessionSpec:
     from agent.zenoh_config import load
 
     zenoh = load(args.zenoh_config).to_json() if args.zenoh_config is not None else ""
+    tls = None
+    if args.pki is not None:
+        from agent.credentials import pki_options
+        from agent.zenoh_transport import ROUTER_CN, TlsSpec
+
+        if args.fleet is None or not ID_RE.match(args.fleet):
+            raise ValueError(f"--pki needs --fleet NAME (matching {ID_RE.pattern})")
+        o = pki_options(args.pki, ROUTER_CN, args.tls_peers)
+        tls = TlsSpec(o.ca, o.cert, o.key, args.fleet, o.peers)
+    elif args.fleet is not None or args.tls_peers is not None:
+        raise ValueError("--fleet and --tls-peers go with --pki DIR")
     spec = SessionSpec(listen=tuple(args.listen), connect=tuple(args.connect), mode="router",
-                       lease_ms=args.lease_ms, keep_alive=args.keep_alive, zenoh=zenoh)
+                       lease_ms=args.lease_ms, keep_alive=args.keep_alive, zenoh=zenoh, tls=tls)
     make_config(spec)  # a key zenoh refuses: one line and exit 2, nothing opened
     return spec
 

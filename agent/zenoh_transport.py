@@ -34,7 +34,8 @@ OPERATOR_CN = "operator"  # may put on ops/** and sim/**, and read everything
 OBSERVER_CN = "observer"  # may read everything (uav-ctl status, watch, view; the harness)
 FIELD_CN = "field"  # the sensor field: field/** (and data/** on the mesh)
 GROUND_CN = "ground"  # the ground station: data/** replies and ack/** on the field network
-RESERVED_CNS = (OPERATOR_CN, OBSERVER_CN, FIELD_CN, GROUND_CN)  # agent.pki.ROLES
+ROUTER_CN = "router"  # a site's uav-router: relays everything (it checks its own ingress)
+RESERVED_CNS = (OPERATOR_CN, OBSERVER_CN, FIELD_CN, GROUND_CN, ROUTER_CN)  # agent.pki.ROLES
 NETWORKS = ("mesh", "field")  # the fleet's mesh, the --field-connect radio network
 ACL_MESSAGES = ("put", "delete", "declare_subscriber", "query", "reply", "declare_queryable",
                 "liveliness_token", "declare_liveliness_subscriber", "liveliness_query")
@@ -97,15 +98,21 @@ def acl_config(fleet: str, peers: Sequence[str]) -> dict[str, Any]:
          "messages": ["put", "delete", "reply", "declare_queryable"],
          "key_exprs": [k.of("field", "**"), k.of("data", "**")]},
     ]
+    # a router forwards what other members sent: it runs this same ACL on its own ingress,
+    # so whatever reaches it was checked on the link of the real sender
+    rules.append({"id": "router-relay", "flows": ["ingress"], "permission": "allow",
+                  "messages": list(ACL_MESSAGES), "key_exprs": [k.everything]})
     subjects: list[dict[str, Any]] = [
         {"id": "operator", "cert_common_names": [OPERATOR_CN]},
         {"id": "observer", "cert_common_names": [OBSERVER_CN]},
         {"id": "field", "cert_common_names": [FIELD_CN]},
+        {"id": "router", "cert_common_names": [ROUTER_CN]},
     ]
     policies: list[dict[str, Any]] = [
         {"rules": ["fleet-read", "fleet-egress", "operator-input"], "subjects": ["operator"]},
         {"rules": ["fleet-read", "fleet-egress"], "subjects": ["observer"]},
         {"rules": ["fleet-read", "fleet-egress", "field-input"], "subjects": ["field"]},
+        {"rules": ["fleet-egress", "router-relay"], "subjects": ["router"]},
     ]
     # subject and rule ids are positional: a UAV id may hold characters an ACL id should not
     for i, uav in enumerate(sorted(set(peers))):

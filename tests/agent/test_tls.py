@@ -312,7 +312,8 @@ def test_acl_lets_each_uav_write_only_its_own_keys() -> None:
     acl = acl_config("f", ["uav-1", "uav-0"])
     rules = {r["id"]: r for r in acl["rules"]}
     by_cn = {tuple(s["cert_common_names"]): s["id"] for s in acl["subjects"]}
-    assert sorted(by_cn) == [("field",), ("observer",), ("operator",), ("uav-0",), ("uav-1",)]
+    assert sorted(by_cn) == [("field",), ("observer",), ("operator",), ("router",), ("uav-0",),
+                             ("uav-1",)]
     for pol in acl["policies"]:
         (subject,) = pol["subjects"]
         cn = next(c for c, sid in by_cn.items() if sid == subject)[0]
@@ -327,6 +328,8 @@ def test_acl_lets_each_uav_write_only_its_own_keys() -> None:
             assert writes == {"uavfleet/f/ops/**", "uavfleet/f/sim/**"}
         elif cn == "observer":
             assert writes == set(), "an observer only reads"
+        elif cn == "router":  # it relays; its own ingress runs this same ACL
+            assert writes == {"uavfleet/f/**"}
         else:
             assert writes == {"uavfleet/f/field/**", "uavfleet/f/data/**"}
 
@@ -340,3 +343,62 @@ def test_pki_reuses_its_ca_and_fails_cleanly_without_openssl(
     assert (tmp_path / "uav-1.pem").exists() and not (tmp_path / "uav-1.csr").exists()
     monkeypatch.setenv("PATH", str(tmp_path / "empty"))
     assert pki_main([str(tmp_path / "other"), "uav-0"]) == 2
+
+
+@pytest.mark.integration
+def test_routers_with_pki_relay_between_sites_over_mutual_tls(tmp_path: Path,
+                                                               sensor_ids: list[str]) -> None:
+    """Two sites of one UAV each, joined only by two `uav-router --pki`: the agents' ACL lets
+    CN router relay, the routers run the same ACL on their own ingress."""
+    from agent.config import FAST
+    from sim_harness.spawn import (
+        AgentSpec,
+        AgentTls,
+        Children,
+        free_port,
+        python_module,
+        spawn_agent,
+        wait_tcp,
+        write_config,
+    )
+
+    d = tmp_path / "pki"
+    make_fleet(d, ["uav-0", "uav-1", "observer", "router"])
+    name = f"r{time.monotonic_ns() % 10**9}"
+    routers = [f"tls/127.0.0.1:{free_port()}" for _ in range(2)]
+    kids = Children(tmp_path / "logs", timeout_s=120.0)
+    try:
+        for i, ep in enumerate(routers):
+            kids.spawn(f"router-{i}", python_module(
+                "agent.router", "--listen", ep, "--pki", str(d), "--fleet", name,
+                "--id", f"router-{i}", *(["--connect", routers[0]] if i else [])), pipe=False)
+            assert wait_tcp(ep, 20.0), f"router-{i} listening"
+        config = write_config(FAST, tmp_path / "agent.toml")
+        watch = {}
+        for i, router in enumerate(routers):
+            uav = f"uav-{i}"
+            spec = AgentSpec(uav, i, name, FIELD124, config, f"tls/127.0.0.1:{free_port()}",
+                             connect=(router,), history=tmp_path / f"{uav}.jsonl",
+                             tls=AgentTls(d / "ca.pem", d / f"{uav}.pem", d / f"{uav}.key", "",
+                                          pki=d), extra=("--site",))
+            watch[uav] = spawn_agent(kids, spec).endpoint
+        obs_tls = TlsSpec(str(d / "ca.pem"), str(d / "observer.pem"), str(d / "observer.key"),
+                          name, ("uav-0", "uav-1"))
+        with Observer(name, watch, tls=obs_tls) as o:
+            plan = converged(o, ("uav-0", "uav-1"), sensor_ids, 45.0,
+                             what="two sites over TLS routers")
+            assert {p.uav for p in plan.paths} == {"uav-0", "uav-1"}
+    finally:
+        kids.close()
+
+
+def test_router_pki_flags_are_checked_with_one_line(tmp_path: Path,
+                                                    capsys: pytest.CaptureFixture[str]) -> None:
+    from agent.router import main as router_main
+
+    for argv, needle in ((["--pki", str(tmp_path)], "--pki needs --fleet"),
+                         (["--pki", str(tmp_path), "--fleet", "f"], "cannot read ca.pem"),
+                         (["--fleet", "f"], "go with --pki")):
+        assert router_main(["--listen", "tls/127.0.0.1:7447", *argv]) == 2
+        err = capsys.readouterr().err
+        assert err.startswith("uav-router: error: ") and err.count("\n") == 1 and needle in err
