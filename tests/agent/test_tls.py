@@ -402,3 +402,17 @@ def test_router_pki_flags_are_checked_with_one_line(tmp_path: Path,
         assert router_main(["--listen", "tls/127.0.0.1:7447", *argv]) == 2
         err = capsys.readouterr().err
         assert err.startswith("uav-router: error: ") and err.count("\n") == 1 and needle in err
+
+
+def test_pki_folder_from_the_flag_or_the_tls_table(pki: tuple[Path, Path], tmp_path: Path) -> None:
+    d = pki[0]
+    got = tls_from(_args("--pki", str(d)))
+    assert got is not None and got.peers == UAVS, "the roster's UAV ids"
+    assert (got.ca, got.cert, got.key) == (str(d / "ca.pem"), str(d / "uav-1.pem"),
+                                           str(d / "uav-1.key"))
+    toml = tmp_path / "agent.toml"
+    toml.write_text(f'[tls]\npki = "{d}"\npeers = "uav-{{1..4}}"\n', encoding="utf-8")
+    got = tls_from(_args("--config", str(toml)))
+    assert got is not None and got.peers == ("uav-1", "uav-2", "uav-3", "uav-4")
+    with pytest.raises(ValueError, match="not both"):
+        tls_from(_args("--config", str(toml), "--tls-ca", str(d / "ca.pem")))
