@@ -473,6 +473,13 @@ def open_session(spec: SessionSpec, zid: str | None = None) -> Any:
         raise SessionError(str(e).splitlines()[0] if str(e) else "zenoh.open failed") from None
 
 
+def open_config(c: Any) -> Any:
+    """Open a session on a config `make_config` built and the caller amended (the harness's
+    attackers); zenoh.ZError (ZError here) when zenoh refuses, e.g. no link for a client."""
+    zenoh.init_log_from_env_or("error")
+    return zenoh.open(c)
+
+
 class Closeable(Protocol):
     """A zenoh session, or a Transport that closes its sessions."""
 

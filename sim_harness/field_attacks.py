@@ -25,6 +25,7 @@ from agent.zenoh_transport import (
     ZError,
     close_within,
     make_config,
+    open_config,
     open_session,
     payload_bytes,
     put_blocking,
@@ -43,14 +44,11 @@ def open_without_certificate(endpoint: str, ca: str | None = None) -> Any:
     """A client session dialling `endpoint` with no client certificate (TLS trusting `ca`
     for a `tls/` endpoint, else whatever the endpoint's scheme says, e.g. plain `tcp/`).
     ZError when it gets no link (a client's open fails then)."""
-    import zenoh
-
     c = make_config(SessionSpec(connect=(endpoint,), mode="client", gossip=False))
     if ca is not None:
         c.insert_json5("transport/link/tls", json.dumps(
             {"root_ca_certificate": ca, "verify_name_on_connect": True}))
-    zenoh.init_log_from_env_or("error")
-    return zenoh.open(c)
+    return open_config(c)
 
 
 class FieldAttacker:
