@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import re
+from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -108,12 +109,7 @@ def tls_from(args: argparse.Namespace) -> TlsOptions | None:
     missing = [f"--tls-{n}" for n in ("ca", "cert", "key") if n not in files]
     if missing:
         raise ValueError(f"--tls-ca, --tls-cert and --tls-key go together; missing {', '.join(missing)}")
-    for name, path in files.items():
-        try:
-            with open(path, "rb") as fh:
-                fh.read(1)
-        except OSError as e:
-            raise ValueError(f"cannot read --tls-{name} {path}: {e.strerror or e}") from None
+    check_readable(files)
     if peers_raw is None:
         raise ValueError("--tls-peers (or [tls] peers) is required with TLS: the ACL's UAV ids")
     peers = tuple(sorted({*parse_peers(peers_raw), args.id}))
@@ -142,3 +138,14 @@ def field_network_tls(directory: Path, me: str, fleet: str) -> TlsSpec:
     pair = member_files(directory, me)
     return TlsSpec(str(directory / "ca.pem"), str(pair.cert), str(pair.key), fleet, (),
                    network="field")
+
+
+def check_readable(files: Mapping[str, str]) -> None:
+    """Every TLS file (flag suffix -> path) can be opened and read; ValueError naming the
+    flag and the reason if one cannot."""
+    for name, path in files.items():
+        try:
+            with open(path, "rb") as fh:
+                fh.read(1)
+        except OSError as e:
+            raise ValueError(f"cannot read --tls-{name} {path}: {e.strerror or e}") from None

@@ -121,7 +121,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 def tls_spec(args: argparse.Namespace, commanding: bool) -> TlsSpec | None:
     """The TLS of our sessions, or None: all three files or none, and the ACL's UAV ids."""
-    from agent.credentials import parse_peers
+    from agent.credentials import check_readable, parse_peers
     from agent.zenoh_transport import TlsSpec
 
     files = {n: getattr(args, f"tls_{n}") for n in ("ca", "cert", "key")}
@@ -136,12 +136,10 @@ def tls_spec(args: argparse.Namespace, commanding: bool) -> TlsSpec | None:
     missing = [f"--tls-{n}" for n, v in files.items() if not v]
     if missing:
         raise CtlError(f"--tls-ca, --tls-cert and --tls-key go together; missing {', '.join(missing)}")
-    for name, path in files.items():
-        try:
-            with open(path, "rb") as fh:
-                fh.read(1)
-        except OSError as e:
-            raise CtlError(f"cannot read --tls-{name} {path}: {e.strerror or e}") from None
+    try:
+        check_readable({n: str(v) for n, v in files.items()})
+    except ValueError as e:
+        raise CtlError(str(e)) from None
     if args.tls_peers is None:
         raise CtlError("--tls-peers is required with TLS: the UAV ids of the fleet's ACL")
     if commanding:
