@@ -307,10 +307,26 @@ def _transitions(history: Iterable[Event]) -> tuple[list[tuple[PlanKey, int, flo
 
 
 def refinements(history: Iterable[Event]) -> list[tuple[float, int, int]]:
-    """(time the fleet converged on it, epoch, sensors moved) of every refinement plan."""
-    converged, steps = _transitions(history)
-    return [(t, key[0], n) for (key, _, t), (n, same) in zip(converged[1:], steps, strict=True)
-            if same]
+    """(first adoption, epoch, sensors moved) of every refinement plan a UAV adopted: a plan
+    whose parent, as its record says, has the same sensors and the same UAVs (the fleet
+    improving its plan with no exception), whether or not the fleet converged on either."""
+    records: dict[str, Mapping[str, Any]] = {}
+    out: list[tuple[float, int, int]] = []
+    for e in _ordered(history):
+        rec = e.get("record") if e["kind"] == "plan" else None
+        if not isinstance(rec, Mapping) or e.get("digest") in records:
+            continue
+        records[str(e["digest"])] = rec
+        parent = records.get(str(rec.get("parent")))
+        if parent is None:
+            continue
+        held = {s: p["uav"] for p in parent["paths"] for s in p["sensors"]}
+        now = {s: p["uav"] for p in rec["paths"] for s in p["sensors"]}
+        if set(held) == set(now) and ({p["uav"] for p in parent["paths"]}
+                                      == {p["uav"] for p in rec["paths"]}):
+            out.append((float(e["t"]), int(rec["epoch"]),
+                        sum(1 for s in sorted(now) if held[s] != now[s])))
+    return out
 
 
 def check_churn(history: Iterable[Event], max_refinements: int = 3) -> Check:

@@ -163,7 +163,7 @@ def test_refinements_are_marked_on_the_timeline() -> None:
                   "digest": better.digest, "record": m,
                   "paths": {p["uav"]: p["sensors"] for p in m["paths"]}})
     got = refinements(h)
-    assert [(round(t, 2), e) for t, e, _ in got] == [(107.02, 3)]
+    assert [(round(t, 2), e) for t, e, _ in got] == [(107.0, 3)]  # its first adoption
     assert refinements(history(4)) == []  # plans after faults are not refinements
     fig = figure_timeline(h)
     try:
