@@ -34,6 +34,7 @@ from shared_state.sync import delta_since, latest_stamp, state_digest, version_v
 
 EMPTY_ROWS: Any = FleetState().uavs
 REPLAN, STATUS, STATUS_SOON, REFINE = "replan", "status", "status_soon", "refine"
+GREET = "greet"  # a status for peers whose token just appeared
 MAX_CANDIDATES = 16  # plans held while our view catches up (the highest are kept)
 MAX_OPS_SEEN = 4096  # operator op ids remembered (a replay of one of them is refused)
 Effects = list[ev.Effect]
@@ -100,6 +101,7 @@ class Node:
         self.area = Area.around(((r.x, r.y) for r in state.sensors.values() if r.present),
                                 cfg.area_margin, cfg.area_margin_min_m)
         self.last_status_at = float("-inf")
+        self.greeted_at = float("-inf")  # the last status sent for newly appeared peers
         self._resolved_key: Any = None  # the inputs the held plans were last decided on
 
     # ---- derived view ------------------------------------------------------------------
@@ -157,10 +159,8 @@ class Node:
                 return self._started(now)
             case ev.UavAlive(uav):
                 if self.members.token_appeared(uav, now):
-                    # a status soon, so the newcomer counts us live without waiting out
-                    # our period (seconds in a large fleet: a heal or a join)
                     return [ev.Record("uav_alive", {"peer": uav}), ev.Log(f"{uav} alive"),
-                            *self._status_soon(now)]
+                            *self._greet(now)]
                 return []
             case ev.UavLost(uav):
                 if self.members.token_vanished(uav):
@@ -280,6 +280,9 @@ class Node:
                     ev.SetTimer(STATUS, now + self.cfg.status_period_s(len(self.view)))]
         if name == STATUS_SOON:
             self.last_status_at = now
+            return [ev.PublishStatus()]
+        if name == GREET:
+            self.last_status_at = self.greeted_at = now
             return [ev.PublishStatus()]
         if name == REPLAN and self.replan_at is not None and now >= self.replan_at - 1e-6:
             self.replan_at = None
@@ -619,6 +622,19 @@ class Node:
             self.last_status_at = now
             return [ev.PublishStatus()]
         return [ev.SetTimer(STATUS_SOON, self.last_status_at + self.cfg.status_min_gap_s)]
+
+
+    def _greet(self, now: float) -> Effects:
+        """A status soon after a peer's token appears, so a joiner or a healed side counts us
+        live without waiting out our period (seconds in a large fleet); at most one per
+        status_interval_s however many tokens come (a heal brings hundreds) and however
+        often a member flaps its own. Its own timer: it never postpones an adoption's."""
+        due = max(now, self.last_status_at + self.cfg.status_min_gap_s,
+                  self.greeted_at + self.cfg.status_interval_s)
+        if due <= now + 1e-9:
+            self.last_status_at = self.greeted_at = now
+            return [ev.PublishStatus()]
+        return [ev.SetTimer(GREET, due)]
 
 
 def _exc_map(exc: Exceptions, cap: int = 50) -> dict[str, Any]:

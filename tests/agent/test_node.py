@@ -95,7 +95,7 @@ def test_replan_timer_is_settle_plus_rank_delay() -> None:
 
 
 def test_the_status_period_grows_with_the_fleet_and_a_newcomer_hears_us_at_once() -> None:
-    from agent.node import STATUS
+    from agent.node import GREET, STATUS
 
     assert FAST.status_period_s(16) == FAST.status_interval_s  # 2 Hz each up to 16 UAVs
     assert FAST.status_period_s(64) == pytest.approx(2.0)  # then 32 statuses/s fleet-wide
@@ -115,6 +115,15 @@ def test_the_status_period_grows_with_the_fleet_and_a_newcomer_hears_us_at_once(
     # a peer whose token appears gets a status within status_min_gap_s, not a period later
     out = step(n, ev.UavAlive("uav-64"), 1.5)
     assert any(isinstance(e, ev.PublishStatus) for e in out)
+    # a member flapping its token gets at most one such status per status_interval_s
+    greets = []
+    for k in range(20):
+        t = 1.51 + 0.01 * k
+        step(n, ev.UavLost("uav-64"), t)
+        out = step(n, ev.UavAlive("uav-64"), t)
+        assert not any(isinstance(e, ev.PublishStatus) for e in out)
+        greets += [e.at_s for e in out if isinstance(e, ev.SetTimer) and e.name == GREET]
+    assert greets and all(g == pytest.approx(1.5 + FAST.status_interval_s) for g in greets)
     # at 10 s without a beat from uav-01 it is still live (timeout 20 s), at 21.1 s it is not
     for t in (10.0, 21.1):
         for u in peers[1:]:
