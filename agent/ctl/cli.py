@@ -205,8 +205,10 @@ def checked(args: argparse.Namespace) -> TlsSpec | None:
 def listen_s(wait_s: float, seen: Seen) -> float:
     """How long to gather statuses: `wait_s`, or two status periods of the fleet's size if
     longer (above 16 UAVs each beats every N/32 s, AgentConfig.status_period_s, and a large
-    fleet would never be seen whole in 2 s)."""
-    n = max((st.live_n for _, st in seen.statuses.values()), default=0)
+    fleet would never be seen whole in 2 s). The size is the median of what the UAVs report,
+    so one member that lies about it (up to 10,000) cannot hold the command for minutes."""
+    sizes = sorted(st.live_n for _, st in seen.statuses.values())
+    n = sizes[(len(sizes) - 1) // 2] if sizes else 0
     return max(wait_s, 2.0 * DEFAULT.status_period_s(n) + 0.5)
 
 

@@ -128,6 +128,11 @@ def test_status_listens_two_periods_of_a_large_fleet() -> None:
     big = seen_of({"uav-0": status("uav-0", live=[f"uav-{i}" for i in range(64)])})
     assert listen_s(2.0, big) == 4.5  # every 2 s at 64 UAVs: two periods and a margin
     assert listen_s(10.0, big) == 10.0
+    liar = Status("uav-9", 1, 1, 1000, 0.0, 0.0, 1.0, "active", None, HEX_B, live_n=10_000,
+                  view=HEX_A)
+    one_liar = seen_of({"uav-0": status("uav-0", live=["uav-1"]),
+                        "uav-1": status("uav-1", live=["uav-0"]), "uav-9": liar})
+    assert listen_s(2.0, one_liar) == 2.0  # the median size, 2: not 625 s for one claim
 
 
 def test_watch_events_name_entries_losses_and_new_epochs() -> None:
