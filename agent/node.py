@@ -149,9 +149,19 @@ class Node:
 
     # ---- the one entry point -----------------------------------------------------------
 
-    def handle(self, event: ev.Event, now_s: float) -> Effects:
-        """Apply one event at local time `now_s`; return what the runtime must do."""
-        return self._on(event, now_s) + self._check(now_s)
+    def handle(self, event: ev.Event, now_s: float, check: bool = True) -> Effects:
+        """Apply one event at local time `now_s`; return what the runtime must do.
+
+        `check` False leaves out the check of the view against the plan (replan, refine,
+        resolve held plans), for a runtime that applies a batch of events and then calls
+        `check` once: the check is level-triggered, so the effects are the same, and a
+        flood of small changes costs one pass over the view instead of one per item."""
+        out = self._on(event, now_s)
+        return out + self._check(now_s) if check else out
+
+    def check(self, now_s: float) -> Effects:
+        """The check `handle(..., check=False)` left out."""
+        return self._check(now_s)
 
     def _on(self, e: ev.Event, now: float) -> Effects:
         match e:
@@ -204,6 +214,8 @@ class Node:
                 return self._write_sensor(new, now, "sensor_new")
             case ev.OpsReceived():
                 return self._ops(e, now)
+            case ev.Withdraw(reason):
+                return self._leave(now, reason)
             case ev.PlanQueried(handle):
                 return [ev.ReplyPlan(handle, self.adopted)]
             case ev.StateQueried(handle, vv):

@@ -12,7 +12,8 @@ import threading
 import time
 from collections import deque
 from collections.abc import Callable
-from typing import IO, Any, assert_never
+from pathlib import Path
+from typing import IO, TYPE_CHECKING, Any, assert_never
 
 from agent import events as ev
 from agent.bookkeeping import Counters, Timers
@@ -37,7 +38,7 @@ from agent.transport import (
 from agent.vehicle import Vehicle
 from agent.worker import PlanWorker
 from shared_state import wire
-from shared_state.keys import Keys
+from shared_state.keys import CRL_ID, Keys
 from shared_state.links import DataMsg, FieldQuery, SimControl
 from shared_state.messages import (
     EMPTY_VIEW,
@@ -50,6 +51,9 @@ from shared_state.messages import (
     view_digest,
 )
 from shared_state.plan import PlanRecord
+
+if TYPE_CHECKING:
+    from agent.signed import SignedTransport
 
 log = logging.getLogger(__name__)
 TRIM, TRIM_AFTER_S = "_trim", 1.0  # a runtime timer (not the node's): malloc_trim after adopting
@@ -69,7 +73,11 @@ GATES: dict[str, tuple[float, float, float, float]] = {  # kind: per id (rate, b
     "plan": (10.0, 20.0, 100.0, 200.0),
     "ops": (20.0, 50.0, 50.0, 100.0),
     "field": (5.0, 10.0, 200.0, 400.0),
+    "crl": (2.0, 5.0, 10.0, 20.0),  # a CRL is relayed once per taker and per joiner
 }
+CRL_POLL = "_crl_poll"  # a runtime timer: DIR/crl.pem of --pki DIR read again when changed
+CRL_POLL_S = 1.0
+CRL_RELAY_MIN_S = 1.0  # our CRL goes out to a new peer at most this often
 QUERY_GATE = (200.0, 400.0)  # queries of our plan and state queryables (one key: ours)
 
 
@@ -122,6 +130,12 @@ class Runtime:
         # once joined, WATCHDOG=1 from the loop's own heartbeats, STOPPING=1 from the CLI
         self.notifier: Notifier | None = None
         self._watchdog_checked = 0.0  # the heartbeat period WatchdogSec was last checked for
+        # under TLS (set by the CLI): the signing transport, and the CRL file of --pki DIR
+        self.signed: SignedTransport | None = None
+        self.crl_file: Path | None = None
+        self._crl_mtime: float | None = None
+        self._crl_sent_at = -1e9
+        self._batching = False  # inside a batch of inbound items: the node checks after it
 
     # ---- wiring ------------------------------------------------------------------------
 
@@ -153,6 +167,11 @@ class Runtime:
             transport.subscribe(k.any(kind))
         if self.sim_control:
             transport.subscribe(k.of("sim", self.me))
+        if self.signed is not None:
+            transport.subscribe(k.any("crl"))
+            transport.declare_queryable(k.of("cert", self.me))  # for tools that missed it
+            if self.crl_file is not None:
+                self._poll_crl()
         transport.declare_queryable(k.of("plan", self.me))
         transport.declare_queryable(k.of("state", self.me))
         transport.declare_token(k.of("alive", self.me))
@@ -219,11 +238,17 @@ class Runtime:
                 # plans and membership first: after a replan every adopter's status floods
                 # the queues of agents that have not yet seen the plan itself
                 batch.sort(key=self._priority)
-                for it in batch:
-                    if isinstance(it, ev.PlanComputed):
-                        self.dispatch(it)
-                    else:
-                        self.receive(it)
+                # the node checks its view against its plan once per batch, not per item
+                self._batching = True
+                try:
+                    for it in batch:
+                        if isinstance(it, ev.PlanComputed):
+                            self.dispatch(it)
+                        else:
+                            self.receive(it)
+                finally:
+                    self._batching = False
+                self._check()
             now = self.clock()
             if self._delayed_fns:
                 ready = [f for t, f in self._delayed_fns if t <= now]
@@ -235,6 +260,8 @@ class Runtime:
                 if name == TRIM:
                     if self.trim is not None:
                         self.trim()
+                elif name == CRL_POLL:
+                    self._poll_crl()
                 else:
                     self.dispatch(ev.TimerFired(name))
             if self._exit_at is not None and now >= self._exit_at:
@@ -281,15 +308,28 @@ class Runtime:
         """
         now = self.clock()
         try:
-            effects = self.node.handle(event, now)
+            effects = self.node.handle(event, now, check=not self._batching)
         except Exception:  # one bad event must not kill the UAV: log it, count it, go on
             self._failed("handling " + type(event).__name__)
             return
+        self._execute_all(effects, now, type(event).__name__)
+
+    def _execute_all(self, effects: list[ev.Effect], now: float, of: str) -> None:
         for effect in effects:
             try:
                 self.execute(effect, now)
             except Exception:
-                self._failed(f"executing {type(effect).__name__} of {type(event).__name__}")
+                self._failed(f"executing {type(effect).__name__} of {of}")
+
+    def _check(self) -> None:
+        """The node's check once after a batch (Node.handle(check=False))."""
+        now = self.clock()
+        try:
+            effects = self.node.check(now)
+        except Exception:
+            self._failed("checking after a batch")
+            return
+        self._execute_all(effects, now, "a batch")
 
     def _failed(self, what: str) -> None:
         self.counters.errors += 1
@@ -340,8 +380,17 @@ class Runtime:
         if isinstance(item, TokenIn):
             if kind == "alive" and ident:
                 self.dispatch(ev.UavAlive(ident) if item.alive else ev.UavLost(ident))
+                if item.alive and ident != self.me:
+                    self._relay_crl()  # a joiner or a healed side may not hold our CRL
+            return
+        if kind == "crl":
+            if isinstance(item, SampleIn):
+                self.take_crl(item.payload, "fleet")
             return
         if isinstance(item, QueryIn):
+            if kind == "cert" and self.signed is not None:
+                self._answer(item.handle, item.key, self.signed.signer.identity.der)
+                return
             event = self.decoder.query_event(kind, item.handle, item.payload)
             if event is None:
                 self._answer(item.handle, item.key, None)
@@ -361,6 +410,59 @@ class Runtime:
                                                    frozenset(sc.blocked)))
                 self.record("sim_control", {"loss": sc.loss, "delay_ms": sc.delay_ms,
                                             "blocked": list(sc.blocked)})
+
+    # ---- revocation (agent.identity) ---------------------------------------------------
+
+    def take_crl(self, data: bytes, source: str) -> bool:
+        """Apply a CRL (from the fleet or our --pki folder) if it is the CA's and newer: its
+        newly revoked members are lost to the node at once, our own revocation is a leave;
+        then relay it. Whether it was taken."""
+        if self.signed is None:
+            return False
+        try:
+            gone = self.signed.verifier.apply_crl(data)
+        except (ValueError, TypeError) as e:  # IdentityError: not the CA's, expired, junk
+            self.counters.bad += 1
+            log.warning("refused a CRL from %s: %s", source, e)
+            return False
+        if gone is None:
+            return False
+        number = self.signed.verifier.crl_number
+        log.warning("CRL %d from %s: revoked %s", number, source, ", ".join(gone) or "none we know")
+        self.record("crl", {"number": number, "source": source, "revoked": gone})
+        for uav in self.signed.revoke_ids(gone):
+            if uav == self.me:
+                self.dispatch(ev.Withdraw("certificate revoked"))
+            else:
+                self.dispatch(ev.UavLost(uav))
+        self._crl_sent_at = -1e9
+        self._relay_crl()
+        return True
+
+    def _relay_crl(self) -> None:
+        s = self.signed
+        now = self.clock()
+        if s is None or s.verifier.crl_der is None or now - self._crl_sent_at < CRL_RELAY_MIN_S:
+            return
+        self._crl_sent_at = now
+        assert self.transport is not None
+        self.counters.count_sent("crl")
+        self.transport.put(self.keys.of("crl", CRL_ID), s.verifier.crl_der)
+
+    def _poll_crl(self) -> None:
+        self.timers.set(CRL_POLL, self.clock() + CRL_POLL_S)
+        path = self.crl_file
+        if path is None:
+            return
+        try:
+            mtime = path.stat().st_mtime
+            if mtime == self._crl_mtime:
+                return
+            data = path.read_bytes()
+        except OSError:
+            return  # no CRL yet (or being replaced): the next poll looks again
+        self._crl_mtime = mtime
+        self.take_crl(data, str(path))
 
     def _reply(self, r: ReplyIn) -> None:
         entry = self.queries.get(r.tag)

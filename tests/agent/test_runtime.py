@@ -132,12 +132,12 @@ def test_a_blocked_loop_keeps_its_heartbeat_and_an_item_that_raises_is_dropped()
     release = threading.Event()
     real = rt.node.handle
 
-    def handle(event: ev.Event, now: float) -> list[ev.Effect]:
+    def handle(event: ev.Event, now: float, check: bool = True) -> list[ev.Effect]:
         if isinstance(event, ev.OpsReceived) and event.remove == ("stall",):
             release.wait(30.0)  # a planner run that takes long: the loop is stuck here
         if isinstance(event, ev.OpsReceived) and event.remove == ("boom",):
             raise RuntimeError("a bug on some input")
-        return real(event, now)
+        return real(event, now, check)
 
     rt.node.handle = handle  # type: ignore[method-assign,assignment]
     try:
