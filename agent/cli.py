@@ -10,7 +10,7 @@ import os
 import signal
 import sys
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, replace
 from pathlib import Path
 from types import FrameType
@@ -19,6 +19,7 @@ from typing import TYPE_CHECKING, Any, NoReturn
 from agent.bookkeeping import open_history
 from agent.config import PRESETS, AgentConfig, load_toml
 from agent.credentials import tls_from
+from agent.pki import CRL as CRL_FILE
 from agent.sd_notify import Notifier
 from agent.tuning import before_numpy, freeze_heap, limit_arenas, reexec_optimized
 from agent.zenoh_config import EMPTY, ZenohSettings, leaves, settings
@@ -29,6 +30,7 @@ from shared_state.plan import ID_RE
 if TYPE_CHECKING:
     from agent.mavlink import MavlinkVehicle
     from agent.runtime import Runtime
+    from agent.transport import Transport
     from agent.vehicle import Vehicle
     from agent.zenoh_transport import SessionSpec
 
@@ -218,8 +220,32 @@ def main(argv: Sequence[str] | None = None) -> int:
         sys.stderr.write(f"uav-agent: error: cannot open the field session: {e}\n")
         os._exit(2)
     keys = Keys(args.fleet)
-    transport = ZenohTransport(session, runtime.enqueue, field,
-                               (keys.of("field", ""), keys.of("data", "")))
+    tls = setup.session.tls
+    deliver: Callable[[Any], None] = runtime.enqueue
+    signed = None
+    if tls is not None:  # every fleet message signed and checked end to end (agent.identity)
+        from agent.identity import Identity, Signer, Verifier
+        from agent.signed import SignedTransport
+
+        try:
+            signed = SignedTransport(Signer(Identity.load(tls.cert, tls.key)),
+                                     Verifier.load(tls.ca, keys), keys)
+        except ValueError as e:  # IdentityError: checked at start already, so hardly ever
+            close_within([session, *([field] if field is not None else [])], CLOSE_DEADLINE_S)
+            sys.stderr.write(f"uav-agent: error: {e}\n")
+            os._exit(2)
+        left_s = signed.signer.identity.member.not_after - time.time()
+        if left_s < 86400:
+            log.warning("our certificate expires in %.1f h: peers refuse our messages from "
+                        "then on (renew it with uav-pki)", left_s / 3600)
+        deliver = signed.wrap(runtime.enqueue)
+        runtime.signed = signed
+        runtime.crl_file = Path(tls.ca).with_name(CRL_FILE)
+    zt = ZenohTransport(session, deliver, field, (keys.of("field", ""), keys.of("data", "")))
+    transport: Transport = zt
+    if signed is not None:
+        signed.bind(zt)
+        transport = signed
     freeze_heap()
     runtime.trim = trim
     runtime.notifier = notifier if notifier.enabled else None
@@ -232,6 +258,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         notifier.stopping("left the fleet" if runtime.left else "stopping")
         c = runtime.counters
         extra: dict[str, Any] = {}
+        if signed is not None:  # envelopes refused by the signature check, by reason
+            extra["refused"] = vars(signed.verifier.refused).copy()
         if mavlink is not None:
             mavlink.finish(runtime.left)  # RTL after a leave, else hold; then close the link
             extra["mavlink"] = mavlink.counters.as_map()

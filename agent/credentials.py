@@ -58,14 +58,13 @@ def roster_uavs(directory: Path) -> tuple[str, ...]:
 
 
 def pki_options(directory: Path, me: str, peers: str | None) -> TlsOptions:
-    """`--pki DIR`: ca.pem and <me>.pem / <me>.key from DIR, checked; the ACL's UAV ids from
-    `peers` (--tls-peers) or else the roster uav-pki wrote in DIR (ValueError)."""
+    """`--pki DIR`: ca.pem and <me>.pem / <me>.key from DIR, checked (ValueError). `peers`
+    (--tls-peers) or the roster uav-pki wrote in DIR are informational only: admission is by
+    certificate (agent.identity)."""
     from agent.pki import member_files
 
     pair = member_files(directory, me)
     ids = parse_peers(peers) if peers is not None else roster_uavs(directory)
-    if not ids:
-        raise ValueError(f"--pki {directory}: no roster.txt listing UAVs; give --tls-peers IDS")
     return TlsOptions(str(directory / "ca.pem"), str(pair.cert), str(pair.key), ids)
 
 
@@ -110,9 +109,7 @@ def tls_from(args: argparse.Namespace) -> TlsOptions | None:
     if missing:
         raise ValueError(f"--tls-ca, --tls-cert and --tls-key go together; missing {', '.join(missing)}")
     check_readable(files)
-    if peers_raw is None:
-        raise ValueError("--tls-peers (or [tls] peers) is required with TLS: the ACL's UAV ids")
-    peers = tuple(sorted({*parse_peers(peers_raw), args.id}))
+    peers = tuple(sorted({*parse_peers(peers_raw or ""), args.id}))
     _check_cn(Path(files["cert"]), args.id)
     return TlsOptions(files["ca"], files["cert"], files["key"], peers)
 

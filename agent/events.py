@@ -56,6 +56,13 @@ class UavLost:
 
 
 @dataclass(frozen=True, slots=True)
+class Withdraw:
+    """This UAV must leave the fleet (its certificate was revoked): leave gracefully."""
+
+    reason: str
+
+
+@dataclass(frozen=True, slots=True)
 class StatusReceived:
     """A peer's heartbeat: its life (incarnation), state, adopted plan and view digest."""
 
@@ -172,7 +179,7 @@ class StateQueried:
 
 Event = (Started | UavAlive | UavLost | StatusReceived | PlanReceived | StateReceived
          | TimerFired | PlanComputed | VehicleStepped | FieldReplied | FieldSilent | DataAcked
-         | BeaconReceived | OpsReceived | PlanQueried | StateQueried)
+         | BeaconReceived | OpsReceived | PlanQueried | StateQueried | Withdraw)
 
 # ---- effects -------------------------------------------------------------------------------
 

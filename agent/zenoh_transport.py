@@ -45,17 +45,17 @@ ACL_MESSAGES = ("put", "delete", "declare_subscriber", "query", "reply", "declar
 class TlsSpec:
     """Mutual TLS with a fleet CA and the zenoh ACL of DESIGN.md 7 (docs/zenoh-notes.md 9).
 
-    `peers` are the UAV ids (= certificate CNs) allowed to speak for themselves in `fleet`:
-    zenoh ACL rules cannot say "the sender's own CN", so one subject per id is generated.
-    `network` "field" is the field network's ACL instead (`field_acl_config`), which needs
-    no UAV ids: every fleet certificate may query there, and only roles write.
+    Admission is by certificate: any member the fleet CA signed links, and the ACL grants by
+    role (`acl_config`); `peers` (UAV ids) is kept for older callers and unused. `network`
+    "field" is the field network's ACL instead (`field_acl_config`): every fleet certificate
+    may query there, and only roles write.
     """
 
     ca: str
     cert: str
     key: str
     fleet: str
-    peers: tuple[str, ...]
+    peers: tuple[str, ...] = ()
     network: str = "mesh"
 
     def __post_init__(self) -> None:
@@ -64,8 +64,6 @@ class TlsSpec:
                 raise ValueError(f"Expected a non-empty TLS {name}, got {getattr(self, name)!r}")
         if self.network not in NETWORKS:
             raise ValueError(f"Expected a TLS network in {NETWORKS}, got {self.network!r}")
-        if not self.peers and self.network == "mesh":
-            raise ValueError("Expected at least one TLS peer id, got none")
         # the UAV id syntax: no key-expression wildcard can slip into a rule
         bad = sorted(p for p in self.peers if not ID_RE.match(p))
         if bad:
@@ -75,16 +73,22 @@ class TlsSpec:
             raise ValueError(f"Expected UAV ids other than {', '.join(reserved)}, got them")
 
 
-def acl_config(fleet: str, peers: Sequence[str]) -> dict[str, Any]:
-    """The zenoh `access_control` block: default deny; each UAV puts only under its own id.
+def acl_config(fleet: str, peers: Sequence[str] = ()) -> dict[str, Any]:
+    """The zenoh `access_control` block of the mesh: default deny; rights by role.
 
-    Every UAV id in `peers` (its certificate CN) may put, delete, declare a queryable,
-    reply and hold a liveliness token only on its own keys; everyone in the fleet (UAVs,
-    the operator, the field) may subscribe and query anything under `uavfleet/<fleet>/`;
-    the operator may also put on ops/** and sim/**; the field may put, reply and declare
-    queryables on field/** and data/**. This peer sends anything under the prefix to all.
+    zenoh admits only certificates the fleet CA signed (mutual TLS), and its ACL can key only
+    on CNs fixed when the session opens. So the ACL grants by role, and who speaks for which
+    UAV is checked per message by its signature (agent.identity): any member may put on the
+    UAV kinds (`status/`, `gossip/`, `plan/`, `state/`), hold an `alive/` token, serve
+    `plan/` and `state/`, and put a CRL (signed by the CA, so anyone may relay it); everyone
+    may subscribe and query under `uavfleet/<fleet>/`; only CN operator may put on ops/** and
+    sim/**, only CN field on field/** and data/**; CN router relays everything. A UAV
+    enrolled after the fleet started needs no new ACL. `peers` is accepted and ignored (the
+    UAV ids of older configurations).
     """
+    del peers
     k = Keys(fleet)
+    uav_kinds = ("status", "gossip", "plan", "state")
     rules: list[dict[str, Any]] = [
         {"id": "fleet-read", "flows": ["ingress"], "permission": "allow",
          "messages": ["declare_subscriber", "declare_liveliness_subscriber", "liveliness_query",
@@ -92,44 +96,37 @@ def acl_config(fleet: str, peers: Sequence[str]) -> dict[str, Any]:
          "key_exprs": [k.everything]},
         {"id": "fleet-egress", "flows": ["egress"], "permission": "allow",
          "messages": list(ACL_MESSAGES), "key_exprs": [k.everything]},
+        {"id": "member-put", "flows": ["ingress"], "permission": "allow",
+         "messages": ["put", "delete"],
+         "key_exprs": [*(k.any(kind) for kind in uav_kinds), k.any("crl")]},
+        {"id": "member-token", "flows": ["ingress"], "permission": "allow",
+         "messages": ["liveliness_token"], "key_exprs": [k.any("alive")]},
+        {"id": "member-serve", "flows": ["ingress"], "permission": "allow",
+         "messages": ["declare_queryable", "reply"],
+         "key_exprs": [k.any("plan"), k.any("state"), k.any("cert")]},
         {"id": "operator-input", "flows": ["ingress"], "permission": "allow",
          "messages": ["put", "delete"], "key_exprs": [k.of("ops", "**"), k.of("sim", "**")]},
         {"id": "field-input", "flows": ["ingress"], "permission": "allow",
          "messages": ["put", "delete", "reply", "declare_queryable"],
          "key_exprs": [k.of("field", "**"), k.of("data", "**")]},
+        # a router forwards what other members sent: it runs this same ACL on its own
+        # ingress, and what it relays is signed by its real sender
+        {"id": "router-relay", "flows": ["ingress"], "permission": "allow",
+         "messages": list(ACL_MESSAGES), "key_exprs": [k.everything]},
     ]
-    # a router forwards what other members sent: it runs this same ACL on its own ingress,
-    # so whatever reaches it was checked on the link of the real sender
-    rules.append({"id": "router-relay", "flows": ["ingress"], "permission": "allow",
-                  "messages": list(ACL_MESSAGES), "key_exprs": [k.everything]})
     subjects: list[dict[str, Any]] = [
+        {"id": "member", "link_protocols": ["tls"]},
         {"id": "operator", "cert_common_names": [OPERATOR_CN]},
-        {"id": "observer", "cert_common_names": [OBSERVER_CN]},
         {"id": "field", "cert_common_names": [FIELD_CN]},
         {"id": "router", "cert_common_names": [ROUTER_CN]},
     ]
     policies: list[dict[str, Any]] = [
-        {"rules": ["fleet-read", "fleet-egress", "operator-input"], "subjects": ["operator"]},
-        {"rules": ["fleet-read", "fleet-egress"], "subjects": ["observer"]},
-        {"rules": ["fleet-read", "fleet-egress", "field-input"], "subjects": ["field"]},
-        {"rules": ["fleet-egress", "router-relay"], "subjects": ["router"]},
+        {"rules": ["fleet-read", "fleet-egress", "member-put", "member-token", "member-serve"],
+         "subjects": ["member"]},
+        {"rules": ["operator-input"], "subjects": ["operator"]},
+        {"rules": ["field-input"], "subjects": ["field"]},
+        {"rules": ["router-relay"], "subjects": ["router"]},
     ]
-    # subject and rule ids are positional: a UAV id may hold characters an ACL id should not
-    for i, uav in enumerate(sorted(set(peers))):
-        own = [k.of(kind, uav) for kind in ("status", "gossip", "plan", "state")]
-        served = [k.of("plan", uav), k.of("state", uav)]
-        rules += [
-            {"id": f"own-put-{i}", "flows": ["ingress"], "permission": "allow",
-             "messages": ["put", "delete"], "key_exprs": own},
-            {"id": f"own-token-{i}", "flows": ["ingress"], "permission": "allow",
-             "messages": ["liveliness_token"], "key_exprs": [k.of("alive", uav)]},
-            {"id": f"own-serve-{i}", "flows": ["ingress"], "permission": "allow",
-             "messages": ["declare_queryable", "reply"], "key_exprs": served},
-        ]
-        subjects.append({"id": f"uav-{i}", "cert_common_names": [uav]})
-        policies.append({"rules": ["fleet-read", "fleet-egress", f"own-put-{i}",
-                                   f"own-token-{i}", f"own-serve-{i}"],
-                         "subjects": [f"uav-{i}"]})
     return {"enabled": True, "default_permission": "deny", "rules": rules,
             "subjects": subjects, "policies": policies}
 

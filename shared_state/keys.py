@@ -9,9 +9,12 @@ from shared_state.plan import ID_RE
 
 ROOT = "uavfleet"
 # Key kinds under uavfleet/<fleet>/, each followed by one id chunk (ops by a sub-path).
-# `ack` and `vouch` exist only on the field network under TLS (docs/PROTOCOL.md 10.1).
+# `ack` and `vouch` exist only on the field network under TLS (docs/PROTOCOL.md 10.1);
+# `crl/<CRL_ID>` carries the fleet CA's revocation list and `cert/<id>` serves a member's
+# certificate under TLS (docs/PROTOCOL.md 10.1).
 KINDS = ("alive", "status", "gossip", "plan", "state", "ops", "field", "data", "sim", "ack",
-         "vouch")
+         "vouch", "crl", "cert")
+CRL_ID = "current"
 UAV_KINDS = ("alive", "status", "gossip", "plan", "state", "sim")  # the id is a UAV's
 
 

@@ -15,6 +15,7 @@ import time
 from collections.abc import Sequence
 
 from agent.credentials import parse_peers
+from agent.identity import Opener, Sealer
 from agent.verify import path_length
 from agent.zenoh_transport import SessionSpec, TlsSpec, close_within, open_session
 from shared_state import wire
@@ -35,6 +36,10 @@ class Liar:
         self.uav, self.keys = uav, Keys(fleet)
         self.incarnation = int(time.time() * 1000)
         self.session = open_session(SessionSpec(connect=tuple(connect), tls=tls))
+        # a member signs with its (stolen) certificate: what it sends passes the signature
+        # check and meets the fleet's other defences
+        self.sealer = Sealer.of(self.keys, tls.cert if tls else None, tls.key if tls else None)
+        self.opener = Opener.of(self.keys, tls.ca if tls else None)
         self._token = self.session.liveliness().declare_token(self.keys.of("alive", uav))
         self.plan: tuple[int, str] | None = None  # what its heartbeats say it adopted
         self.digest = EMPTY_DIGEST
@@ -60,15 +65,18 @@ class Liar:
 
     def put_raw(self, key: str, payload: bytes) -> None:
         self.sent += 1
-        self.session.put(key, payload)
+        self.session.put(key, self.sealer.seal(key, payload))
 
     def plans(self) -> list[PlanRecord]:
         """The plans the fleet's UAVs hold now (their plan queryables)."""
         out = []
         for r in self.session.get(self.keys.any("plan"), timeout=1.0):
             if r.ok is not None:
+                body = self.opener.open(str(r.ok.key_expr), bytes(r.ok.payload.to_bytes()),
+                                        reply=True)
                 with contextlib.suppress(wire.DecodeError):
-                    out.append(wire.decode(bytes(r.ok.payload.to_bytes()), PlanMsg).plan)
+                    if body is not None:
+                        out.append(wire.decode(body, PlanMsg).plan)
         return out
 
     def close(self) -> None:

@@ -26,6 +26,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, TypeVar
 
+from agent.identity import Opener, Sealer
 from agent.zenoh_transport import (
     SessionSpec,
     TlsSpec,
@@ -79,6 +80,12 @@ class Observer:
         self.keys = Keys(fleet)
         self.prefix = self.keys.prefix
         self.tls, self.clock, self.history = tls, clock, history
+        # under TLS every UAV's payload is a signed envelope (agent.identity): checked here
+        # like an agent checks it; our own operator commands go out signed
+        self.opener = Opener.of(self.keys, tls.ca if tls is not None else None)
+        self.sealer = Sealer.of(self.keys, tls.cert if tls is not None else None,
+                                tls.key if tls is not None else None)
+        self.refused = 0  # envelopes that failed the check (forged, replayed, revoked)
         self.inbox: queue.Queue[tuple[float, str, str, Any]] = queue.Queue()
         self.jobs: queue.Queue[tuple[str, str] | None] = queue.Queue()
         self.lock = threading.Lock()  # guards everything below: the loop writes, callers read
@@ -143,7 +150,11 @@ class Observer:
                 except ZError:
                     continue
                 for r in replies:
-                    if r.ok is not None:
+                    if r.ok is None:
+                        continue
+                    if part == "cert":
+                        self.opener.learn(uav, payload_bytes(r.ok.payload))
+                    else:
                         self.inbox.put((self.clock(), f"{part}_reply", uav, r.ok))
 
     def _work(self) -> None:
@@ -172,6 +183,17 @@ class Observer:
 
     def decode(self, t: float, part: str, uav: str, data: bytes) -> None:
         """Decode one payload of `uav`'s `part` key (or a `<part>_reply`) into its report."""
+        body = self.opener.open(self.keys.of(part.removesuffix("_reply"), uav), data,
+                                reply=part.endswith("_reply"))
+        if body is None:
+            if uav in self.opener.wanted:
+                self.opener.wanted.discard(uav)
+                self.jobs.put(("cert", uav))  # its certificate, from its cert/ queryable
+            with self.lock:
+                self.refused += 1
+            self._report(t, "observer_refused", {"uav": uav, "part": part})
+            return
+        data = body
         try:
             if part == "status":
                 self._status(t, uav, decode(data, Status))
@@ -313,8 +335,11 @@ class Observer:
         """The replies of `query(part, uav)` decoded as `kind` (the others counted as bad)."""
         out = []
         for u, data in self.query(part, uav):
+            body = self.opener.open(self.keys.of(part, u), data, reply=True)
             try:
-                out.append((u, decode(data, kind)))
+                if body is None:
+                    raise DecodeError(f"a {part} reply of {u} that failed its signature check")
+                out.append((u, decode(body, kind)))
             except DecodeError:
                 with self.lock:
                     self.bad += 1
@@ -356,7 +381,8 @@ class Observer:
 
     def ops(self, cmd: OpsCommand, via: str | None = None) -> None:
         """Operator input on `ops/<op>` (an agent ignores ops on keys with its own id)."""
-        self.put_key(self.keys.of("ops", cmd.op), encode(cmd), via)
+        key = self.keys.of("ops", cmd.op)
+        self.put_key(key, self.sealer.seal(key, encode(cmd)), via)
 
     def sim(self, uav: str, ctl: SimControl) -> None:
         """In-agent fault filters of `uav` (agents run with --sim-control)."""
@@ -428,7 +454,8 @@ def main(argv: Sequence[str] | None = None) -> int:
                 obs.sim(cmd["uav"], SimControl(**cmd["msg"]))
             elif cmd["cmd"] == "ops":
                 # operator input travels on the operator's own key, never on a UAV's
-                obs.put_key(obs.keys.of("ops", "harness"), encode(OpsCommand(**cmd["msg"])),
+                key = obs.keys.of("ops", "harness")
+                obs.put_key(key, obs.sealer.seal(key, encode(OpsCommand(**cmd["msg"]))),
                             cmd["uav"])
         obs.drain()
         obs.final_state()

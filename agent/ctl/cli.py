@@ -6,9 +6,10 @@
     uav-ctl sensors add ID X,Y ... | ID LAT,LON ... --latlon | --file F
     uav-ctl sensors remove ID ...
     uav-ctl home UAV
+    uav-ctl revoke CN ... | --crl FILE                      revoke members at run time (TLS)
     uav-ctl view    [--http 127.0.0.1:8080] [--for S]       a live map in the browser
-each with --fleet NAME --connect ENDPOINT ... [--pki DIR | --tls-ca --tls-cert --tls-key]
-[--tls-peers]. `--pki DIR` takes DIR/ca.pem and, to command, DIR/operator.pem/.key; to watch,
+each with --fleet NAME --connect ENDPOINT ... [--pki DIR | --tls-ca --tls-cert --tls-key].
+`--pki DIR` takes DIR/ca.pem and, to command, DIR/operator.pem/.key; to watch,
 DIR/observer.pem/.key when DIR has them (else the operator's).
 
 Exit codes: 0 done (status: every live UAV holds the same plan; view: stopped by --for,
@@ -110,7 +111,13 @@ def build_parser() -> argparse.ArgumentParser:
     rem.add_argument("items", nargs="+", metavar="ID")
     home = sub.add_parser("home", parents=[common], help="order one UAV home")
     home.add_argument("uav")
-    for q in (add, rem, home):
+    rev = sub.add_parser("revoke", parents=[common],
+                         help="revoke members' certificates at run time (a CRL)")
+    rev.add_argument("ids", nargs="*", metavar="CN",
+                     help="members to revoke (needs DIR/ca.key: the CA's folder); none: "
+                          "publish DIR/crl.pem or --crl as it is")
+    rev.add_argument("--crl", type=Path, help="publish this CRL file (PEM or DER)")
+    for q in (add, rem, home, rev):
         q.add_argument("--json", action="store_true", help="the adopted epoch as JSON")
         q.add_argument("--timeout", type=_seconds, default=OPS_TIMEOUT_S,
                        help=f"wait this long for a plan that reflects it (default {OPS_TIMEOUT_S:g} s)")
@@ -140,8 +147,6 @@ def tls_spec(args: argparse.Namespace, commanding: bool) -> TlsSpec | None:
         check_readable({n: str(v) for n, v in files.items()})
     except ValueError as e:
         raise CtlError(str(e)) from None
-    if args.tls_peers is None:
-        raise CtlError("--tls-peers is required with TLS: the UAV ids of the fleet's ACL")
     if commanding:
         from agent.pki import PkiError, cert_cn
 
@@ -154,7 +159,7 @@ def tls_spec(args: argparse.Namespace, commanding: bool) -> TlsSpec | None:
                            f"{OPERATOR_CN!r}")
     try:
         return TlsSpec(files["ca"], files["cert"], files["key"], args.fleet,
-                       parse_peers(args.tls_peers))
+                       parse_peers(args.tls_peers or ""))
     except ValueError as e:
         raise CtlError(str(e)) from None
 
@@ -178,7 +183,14 @@ def checked(args: argparse.Namespace) -> TlsSpec | None:
     """Everything the flags alone decide, before any session is opened (CtlError)."""
     if not ID_RE.match(args.fleet):
         raise CtlError(f"bad --fleet {args.fleet!r} (must match {ID_RE.pattern})")
-    tls = tls_spec(args, commanding=args.cmd in ("sensors", "home"))
+    tls = tls_spec(args, commanding=args.cmd in ("sensors", "home", "revoke"))
+    if args.cmd == "revoke":
+        if tls is None:
+            raise CtlError("revoke needs TLS (--pki DIR): without it nothing is signed to revoke")
+        if args.crl is not None and args.ids:
+            raise CtlError("give members to revoke or --crl FILE, not both")
+        if args.crl is None and not args.ids and args.pki is None:
+            raise CtlError("give members to revoke (with --pki DIR) or --crl FILE")
     for ep in args.connect:
         scheme, sep, rest = ep.partition("/")
         if not sep or not rest or scheme not in ("tcp", "tls", "udp", "quic", "ws", "unixsock-stream"):
@@ -409,6 +421,57 @@ def cmd_ops(link: Link, args: argparse.Namespace, out: TextIO, tls: bool) -> int
     return 0
 
 
+def revocation_list(args: argparse.Namespace) -> bytes:
+    """The CRL to publish: made now in the CA's --pki folder for the ids given, else the
+    folder's crl.pem or --crl (CtlError)."""
+    from agent import pki
+
+    try:
+        if args.ids:
+            path: Path = pki.revoke(args.pki, args.ids)
+        else:
+            path = args.crl if args.crl is not None else args.pki / pki.CRL
+        return path.read_bytes()
+    except (OSError, ValueError, pki.PkiError) as e:
+        raise CtlError(str(e)) from None
+
+
+def cmd_revoke(link: Link, args: argparse.Namespace, out: TextIO) -> int:
+    """Publish a CRL, then wait until every member still live holds a plan without the
+    revoked ones (0), or --timeout (1)."""
+    data = revocation_list(args)
+    try:
+        link.take_crl(data)
+    except ValueError as e:
+        raise CtlError(f"not a CRL of this fleet's CA: {e}") from None
+    gather(link, args.wait)
+    sent_at = time.monotonic()
+    if link.publish_crl() == 0:
+        return fail("the CRL could not be put on any session")
+    revoked = set(link.revoked_cns) | set(args.ids)
+    deadline = sent_at + args.timeout
+    line = "no status yet"
+    while time.monotonic() < deadline:
+        link.pump(0.05)
+        link.fetch_plans()
+        done, line = core.without(link.seen, revoked, sent_at)
+        if done is not None:
+            epoch, digest = done
+            took = time.monotonic() - sent_at
+            if args.json:
+                out.write(json.dumps({"revoked": sorted(revoked), "epoch": epoch,
+                                      "digest": digest, "seconds": round(took, 3),
+                                      "crl": link.crl_number}) + "\n")
+            else:
+                out.write(f"epoch {epoch} {digest[:core.SHORT]}: without "
+                          f"{', '.join(sorted(revoked))} (CRL {link.crl_number}; {line} in "
+                          f"{took:.1f} s)\n")
+            return 0
+    sys.stderr.write(f"{PROG}: timed out after {args.timeout:g} s (revoke "
+                     f"{', '.join(sorted(revoked))}): {line}\n")
+    return 1
+
+
 def _what(cmd: OpsCommand) -> str:
     if cmd.action == "add_sensors":
         return "added " + ", ".join(s.id for s in cmd.sensors)
@@ -460,6 +523,8 @@ def _dispatch(link: Link, args: argparse.Namespace, tls: TlsSpec | None, out: Te
 
         return serve(link, args, out)
     try:
+        if args.cmd == "revoke":
+            return cmd_revoke(link, args, out)
         return cmd_ops(link, args, out, tls is not None)
     except CtlError as e:
         return fail(str(e))

@@ -395,3 +395,23 @@ def op_id(prefix: str, token: str) -> str:
 
 def plural(n: int, word: str) -> str:
     return f"{n} {word}{'' if n == 1 else 's'}"
+
+
+def without(seen: Seen, revoked: set[str], since: float) -> tuple[tuple[int, str] | None, str]:
+    """Whether every UAV heard since `since`, the revoked ones aside, holds one plan (fetched)
+    that has none of `revoked`: ((epoch, digest), line) when so, else (None, what is missing)."""
+    recent = {u: st for u, (t, st) in seen.statuses.items() if t >= since and u not in revoked}
+    if not recent:
+        return None, "no status since the CRL went out"
+    keys = {st.plan for st in recent.values()}
+    if len(keys) != 1 or None in keys:
+        return None, f"{len(recent)} UAVs on {len(keys)} plans"
+    (key,) = keys
+    assert key is not None
+    plan = seen.plans.get(key[1])
+    if plan is None:
+        return None, f"plan {key[0]} not fetched yet"
+    still = sorted(set(plan.uavs()) & revoked)
+    if still:
+        return None, f"plan {key[0]} still has {', '.join(still)}"
+    return key, f"{len(recent)} UAVs adopted it"

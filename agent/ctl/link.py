@@ -17,6 +17,7 @@ from collections.abc import Callable, Sequence
 from typing import Any, TypeVar
 
 from agent.ctl.core import Seen
+from agent.identity import Opener, Sealer
 from agent.zenoh_transport import (
     SessionError,
     SessionSpec,
@@ -51,6 +52,12 @@ class Link:
         self.sessions: list[Any] = []
         self.unreachable: list[str] = []  # endpoints no session could be opened to
         self.bad = 0  # payloads that failed to decode (or spoke for another UAV)
+        # under TLS every UAV's payload is a signed envelope (agent.identity), checked here
+        # as an agent checks it (a copy heard through a second session is a replay: dropped)
+        self.opener = Opener.of(self.keys, tls.ca if tls is not None else None)
+        self._crl: bytes | None = None
+        self.sealer = Sealer.of(self.keys, tls.cert if tls is not None else None,
+                                tls.key if tls is not None else None)
         self._tokens: list[set[str]] = []  # per session: a UAV is live if any session says so
         self._entities: list[Any] = []
         self._closed: bool | None = None
@@ -105,7 +112,20 @@ class Link:
                 n += 1
                 item = self.inbox.get_nowait()
         except queue.Empty:
+            self._fetch_certs()
             return n
+
+    def _fetch_certs(self) -> None:
+        """Ask `cert/<id>` of every UAV whose status named a certificate we lack (a status
+        carries its certificate only now and then)."""
+        wanted = sorted(self.opener.wanted)
+        self.opener.wanted.clear()
+        for ident in wanted:
+            for s in self.sessions:
+                with contextlib.suppress(ZError):
+                    for r in s.get(self.keys.of("cert", ident), timeout=QUERY_TIMEOUT_S):
+                        if r.ok is not None:
+                            self.opener.learn(ident, payload_bytes(r.ok.payload))
 
     def _handle(self, t: float, part: str, i: int, smp: Any) -> None:
         kind, ident = self.keys.split(str(smp.key_expr))
@@ -118,8 +138,11 @@ class Link:
                 self._tokens[i].discard(ident)
             self.seen.tokens = set().union(*self._tokens)
             return
+        body = self.opener.open(str(smp.key_expr), payload_bytes(smp.payload))
+        if body is None:
+            return
         try:
-            st = decode(payload_bytes(smp.payload), Status)
+            st = decode(body, Status)
         except DecodeError:
             self.bad += 1
             return
@@ -162,9 +185,13 @@ class Link:
             for r in replies:
                 if r.ok is None:
                     continue
-                ident = self.keys.split(str(r.ok.key_expr))[1]
+                key = str(r.ok.key_expr)
+                ident = self.keys.split(key)[1]
+                body = self.opener.open(key, payload_bytes(r.ok.payload), reply=True)
+                if body is None:
+                    continue
                 try:
-                    msg = decode(payload_bytes(r.ok.payload), kind)
+                    msg = decode(body, kind)
                 except DecodeError:
                     self.bad += 1
                     continue
@@ -180,12 +207,54 @@ class Link:
         or with TLS through every session (an agent forwards no operator put: its ACL keys
         on the sender's certificate). Agents drop a repeat of an op id, so extra copies are
         harmless. The number of sessions it was put through."""
-        key, payload = self.keys.of("ops", cmd.op), encode(cmd)
+        key = self.keys.of("ops", cmd.op)
+        payload = self.sealer.seal(key, encode(cmd))
         targets = self.sessions if tls else self.sessions[:1]
         sent = 0
         for s in targets:
             try:
                 s.put(key, payload)
+                sent += 1
+            except ZError:
+                continue
+        return sent
+
+    # --- revocation ----------------------------------------------------------------------
+    def take_crl(self, data: bytes) -> list[str]:
+        """Check a CRL against the fleet CA and apply it to what we read (ValueError if it
+        is not the CA's): statuses of revoked members are dropped from now on."""
+        v = self.opener.verifier
+        if v is None:
+            raise ValueError("no TLS: nothing to revoke")
+        gone = v.apply_crl(data)
+        self._crl = v.crl_der
+        for cn in gone or []:
+            self.seen.statuses.pop(cn, None)
+        return gone or []
+
+    @property
+    def revoked_cns(self) -> list[str]:
+        """The members whose certificates we have seen and the CRL revokes."""
+        v = self.opener.verifier
+        if v is None:
+            return []
+        return sorted({m.cn for m in v.members() if v.is_revoked(m)})
+
+    @property
+    def crl_number(self) -> int:
+        v = self.opener.verifier
+        return -1 if v is None else v.crl_number
+
+    def publish_crl(self) -> int:
+        """Put the CRL we hold on `crl/<id>` through every session; how many took it."""
+        from shared_state.keys import CRL_ID
+
+        if self._crl is None:
+            return 0
+        sent = 0
+        for s in self.sessions:
+            try:
+                s.put(self.keys.of("crl", CRL_ID), self._crl)
                 sent += 1
             except ZError:
                 continue

@@ -251,19 +251,23 @@ def test_bad_flags_exit_2_with_one_line(argv: list[str], msg: str,
     assert len(err.splitlines()) == 1 and err.startswith("uav-ctl: error:") and msg in err
 
 
-def test_tls_flags_need_tls_endpoints_and_peers(tmp_path: Path) -> None:
+def test_tls_flags_need_tls_endpoints_and_no_peer_list(tmp_path: Path) -> None:
     for name in ("ca", "cert", "key"):
         (tmp_path / f"{name}.pem").write_text("x")
     tls = ["--tls-ca", str(tmp_path / "ca.pem"), "--tls-cert", str(tmp_path / "cert.pem"),
            "--tls-key", str(tmp_path / "key.pem")]
     p = build_parser()
-    with pytest.raises(CtlError, match="--tls-peers is required"):
+    with pytest.raises(CtlError, match="tls/ endpoints"):
         checked(p.parse_args(["status", *BASE, *tls]))
     with pytest.raises(CtlError, match="tls/ endpoints"):
         checked(p.parse_args(["status", *BASE, *tls, "--tls-peers", "uav-{0..3}"]))
     spec = checked(p.parse_args(["status", "--fleet", "demo", "--connect", "tls/127.0.0.1:1",
                                  *tls, "--tls-peers", "uav-{0..3}"]))
     assert spec is not None and spec.peers == ("uav-0", "uav-1", "uav-2", "uav-3")
+    # admission is by certificate: no list of UAV ids is needed
+    spec = checked(p.parse_args(["status", "--fleet", "demo", "--connect", "tls/127.0.0.1:1",
+                                 *tls]))
+    assert spec is not None and spec.peers == ()
 
 
 def test_the_console_script_is_agent_ctl_main() -> None:
@@ -484,10 +488,10 @@ def tls_flags(f: Fleet, cn: str = "operator", n: int = 3) -> list[str]:
 def test_tls_status_and_a_command_through_every_agents_session(tls_fleet: Fleet) -> None:
     wait_until(lambda: ctl("status", *tls_flags(tls_fleet)).returncode == 0, 60.0,
                "uav-ctl status over TLS: three agents on one plan", poll_s=0.1)
-    # one endpoint: its agent forwards nothing of the others (the ACL), which are named live
-    # in its status but cannot be heard: not a verdict of agreement
+    # one endpoint: its agent forwards the others' statuses, each still signed by its sender
+    # (agent.identity), so the whole fleet is heard and checked through it
     one = ctl("status", *tls_flags(tls_fleet, n=1))
-    assert one.returncode == 1 and "not heard" in one.stdout
+    assert one.returncode == 0 and "uav-2" in one.stdout, one.stdout
     as_uav = ctl("sensors", "add", "t1", "10,10", *tls_flags(tls_fleet, "uav-0"))
     if shutil.which("openssl"):
         assert as_uav.returncode == 2 and "CN 'uav-0'" in as_uav.stderr

@@ -15,6 +15,7 @@ from hypothesis import strategies as st
 
 from agent.cli import build_parser, main
 from agent.credentials import parse_peers, tls_from
+from agent.identity import Identity, Signer
 from agent.pki import main as pki_main
 from agent.pki import make_ca, make_cert, make_fleet
 from agent.zenoh_transport import SessionSpec, TlsSpec, acl_config, make_config, open_session
@@ -61,6 +62,11 @@ def sensor_ids() -> list[str]:
     from planner.fileio import read_sensors
 
     return sorted(read_sensors(FIELD124)[0])
+
+
+def sealed(d: Path, cn: str, key: str, payload: bytes) -> bytes:
+    """`payload` signed for `key` with member `cn`'s certificate in folder `d`."""
+    return Signer(Identity.load(d / f"{cn}.pem", d / f"{cn}.key")).seal(key, payload, True)
 
 
 def outside(f: Fleet, tls: TlsSpec) -> Any:
@@ -112,7 +118,9 @@ def test_peer_with_a_rogue_ca_cert_cannot_connect_or_inject(
             rogue.put(obs.prefix + "plan/uav-1", wire.encode(PlanMsg("uav-1", forged)))
             if len(list(honest.info.peers_zid())) < len(UAVS):
                 return False
-            honest.put(obs.prefix + "plan/uav-2", wire.encode(PlanMsg("uav-2", control)))
+            key = obs.prefix + "plan/uav-2"
+            honest.put(key, sealed(pki[0], "uav-2", key,
+                                   wire.encode(PlanMsg("uav-2", control))))
             return reported(obs, control.key, since)
 
         wait_until(control_adopted, 20.0, "the honest session's plan adopted", poll_s=0.1)
@@ -126,7 +134,7 @@ def test_peer_with_a_rogue_ca_cert_cannot_connect_or_inject(
 
 @pytest.mark.integration
 def test_valid_cert_cannot_publish_under_another_uavs_id(
-        tls_fleet: Fleet, obs: Observer, sensor_ids: list[str]) -> None:
+        tls_fleet: Fleet, obs: Observer, pki: tuple[Path, Path], sensor_ids: list[str]) -> None:
     plan = converged(obs, UAVS, sensor_ids, 30.0)
     # a session holding uav-2's genuine certificate speaks for uav-1 and a made-up uav-9
     spoof = outside(tls_fleet, tls_fleet.tls_spec("uav-2"))
@@ -140,12 +148,17 @@ def test_valid_cert_cannot_publish_under_another_uavs_id(
         forged = dataclasses.replace(plan, epoch=plan.epoch + 200, digest="")
         control = dataclasses.replace(plan, epoch=plan.epoch + 100, digest="")
         since = time.monotonic()
+        # the ACL admits any member's token and puts on UAV keys: the signature decides
         token = spoof.liveliness().declare_token(obs.prefix + "alive/uav-9")
-        spoof.put(obs.prefix + "status/uav-1", wire.encode(forged_status))
-        spoof.put(obs.prefix + "plan/uav-1", wire.encode(PlanMsg("uav-1", forged)))
+        for key, body in (("status/uav-1", wire.encode(forged_status)),
+                          ("plan/uav-1", wire.encode(PlanMsg("uav-1", forged)))):
+            k = obs.prefix + key
+            spoof.put(k, body)  # unsigned: not an envelope
+            spoof.put(k, sealed(pki[0], "uav-2", k, body))  # uav-2's signature on uav-1's key
         # the same link, after the forgeries: its own key is allowed, and a lower epoch, so
         # its adoption proves the higher forged plan never arrived
-        spoof.put(obs.prefix + "plan/uav-2", wire.encode(PlanMsg("uav-2", control)))
+        k = obs.prefix + "plan/uav-2"
+        spoof.put(k, sealed(pki[0], "uav-2", k, wire.encode(PlanMsg("uav-2", control))))
         wait_until(lambda: reported(obs, control.key, since), 10.0,
                    "uav-2's own plan adopted by every agent")
         assert forged.digest not in adopted_digests(tls_fleet)
@@ -162,7 +175,7 @@ def test_valid_cert_cannot_publish_under_another_uavs_id(
 
 
 @pytest.mark.integration
-def test_only_the_operator_may_send_ops(tls_fleet: Fleet, obs: Observer,
+def test_only_the_operator_may_send_ops(tls_fleet: Fleet, obs: Observer, pki: tuple[Path, Path],
                                         sensor_ids: list[str]) -> None:
     plan = converged(obs, UAVS, sensor_ids, 30.0)
     uav0 = outside(tls_fleet, tls_fleet.tls_spec("uav-0"))
@@ -170,9 +183,11 @@ def test_only_the_operator_may_send_ops(tls_fleet: Fleet, obs: Observer,
         wait_until(lambda: len(list(uav0.info.peers_zid())) == len(UAVS), 10.0,
                    "the uav-0 session linked to every agent")
         control = dataclasses.replace(plan, epoch=plan.epoch + 100, digest="")
-        uav0.put(obs.prefix + "ops/op-spoof",
-                 wire.encode(OpsCommand("op-spoof", "go_home", uav="uav-1", time_ms=now_ms())))
-        uav0.put(obs.prefix + "plan/uav-0", wire.encode(PlanMsg("uav-0", control)))
+        k = obs.prefix + "ops/op-spoof"
+        uav0.put(k, sealed(pki[0], "uav-0", k, wire.encode(
+            OpsCommand("op-spoof", "go_home", uav="uav-1", time_ms=now_ms()))))
+        k = obs.prefix + "plan/uav-0"
+        uav0.put(k, sealed(pki[0], "uav-0", k, wire.encode(PlanMsg("uav-0", control))))
         # uav-1 handles messages of one link in order: the plan's adoption comes after the ops
         wait_until(lambda: any(h.get("digest") == control.digest and h["kind"] == "adopt"
                                for h in tls_fleet.agents["uav-1"].history_lines()),
@@ -232,7 +247,6 @@ def test_tls_flags_give_options_with_own_id(files: dict[str, str]) -> None:
 
 @pytest.mark.parametrize(("drop", "extra", "message"), [
     ("key", ["--tls-peers", "uav-0"], "go together; missing --tls-key"),
-    ("", [], "--tls-peers .*is required"),
 ])
 def test_tls_flag_errors(files: dict[str, str], drop: str, extra: list[str],
                          message: str) -> None:
@@ -290,7 +304,7 @@ def test_session_spec_with_tls_takes_only_tls_endpoints(files: dict[str, str]) -
         SessionSpec(listen=("tcp/127.0.0.1:7447",), tls=tls)
     SessionSpec(listen=("tls/127.0.0.1:7447",), connect=("tls/127.0.0.1:7448",), tls=tls)
     SessionSpec(listen=("tcp/127.0.0.1:7447",))  # without TLS: as before
-    for peers in ((), ("operator",), ("uav*",)):
+    for peers in (("operator",), ("uav*",)):
         with pytest.raises(ValueError, match="Expected"):
             TlsSpec(files["ca"], files["cert"], files["key"], "f", peers)
 
@@ -308,41 +322,44 @@ def test_make_config_with_tls(files: dict[str, str]) -> None:
     assert json.loads(plain.get_json("access_control"))["enabled"] is False
 
 
-def test_acl_lets_each_uav_write_only_its_own_keys() -> None:
+def test_acl_grants_by_role_not_by_a_list_of_ids() -> None:
+    """Any member may write the UAV kinds (its signature decides whose they are); only the
+    operator writes ops, only the field field/data, the router relays; nothing names a UAV."""
     acl = acl_config("f", ["uav-1", "uav-0"])
+    assert acl == acl_config("f")  # the ids are ignored
     rules = {r["id"]: r for r in acl["rules"]}
-    by_cn = {tuple(s["cert_common_names"]): s["id"] for s in acl["subjects"]}
-    assert sorted(by_cn) == [("field",), ("observer",), ("operator",), ("router",), ("uav-0",),
-                             ("uav-1",)]
-    for pol in acl["policies"]:
-        (subject,) = pol["subjects"]
-        cn = next(c for c, sid in by_cn.items() if sid == subject)[0]
-        writes = {k for rid in pol["rules"] for k in rules[rid]["key_exprs"]
-                  if rules[rid]["flows"] == ["ingress"]
-                  and set(rules[rid]["messages"]) & {"put", "delete", "reply",
-                                                      "liveliness_token", "declare_queryable"}}
-        if cn.startswith("uav-"):
-            assert writes == {f"uavfleet/f/{k}/{cn}" for k in
-                              ("status", "gossip", "plan", "state", "alive")}
-        elif cn == "operator":
-            assert writes == {"uavfleet/f/ops/**", "uavfleet/f/sim/**"}
-        elif cn == "observer":
-            assert writes == set(), "an observer only reads"
-        elif cn == "router":  # it relays; its own ingress runs this same ACL
-            assert writes == {"uavfleet/f/**"}
-        else:
-            assert writes == {"uavfleet/f/field/**", "uavfleet/f/data/**"}
+    subjects = {s["id"]: s for s in acl["subjects"]}
+    assert subjects["member"] == {"id": "member", "link_protocols": ["tls"]}
+    assert sorted(c for s in acl["subjects"] for c in s.get("cert_common_names", [])) == \
+        ["field", "operator", "router"]
+
+    def writes(subject: str) -> set[str]:
+        return {k for pol in acl["policies"] if subject in pol["subjects"] for rid in pol["rules"]
+                for k in rules[rid]["key_exprs"] if rules[rid]["flows"] == ["ingress"]
+                and set(rules[rid]["messages"]) & {"put", "delete", "reply", "liveliness_token",
+                                                    "declare_queryable"}}
+
+    assert writes("member") == {f"uavfleet/f/{k}/*" for k in
+                                ("status", "gossip", "plan", "state", "alive", "crl", "cert")}
+    assert writes("operator") == {"uavfleet/f/ops/**", "uavfleet/f/sim/**"}
+    assert writes("field") == {"uavfleet/f/field/**", "uavfleet/f/data/**"}
+    assert writes("router") == {"uavfleet/f/**"}
 
 
-def test_pki_reuses_its_ca_and_fails_cleanly_without_openssl(
-        tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+def test_pki_reuses_its_ca_and_refuses_bad_input_with_one_line(
+        tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     make_fleet(tmp_path, ["uav-0"])
     ca = (tmp_path / "ca.pem").read_bytes()
     make_fleet(tmp_path, ["uav-1"])
     assert (tmp_path / "ca.pem").read_bytes() == ca
-    assert (tmp_path / "uav-1.pem").exists() and not (tmp_path / "uav-1.csr").exists()
-    monkeypatch.setenv("PATH", str(tmp_path / "empty"))
-    assert pki_main([str(tmp_path / "other"), "uav-0"]) == 2
+    assert (tmp_path / "uav-1.pem").exists()
+    assert oct((tmp_path / "uav-1.key").stat().st_mode & 0o777) == "0o600"
+    capsys.readouterr()
+    for argv in ([str(tmp_path), "uav 0"], [str(tmp_path), "--revoke", "uav-7"],
+                 [str(tmp_path / "other"), "--uavs", "operator"]):
+        assert pki_main(argv) == 2, argv
+        err = capsys.readouterr().err
+        assert err.startswith("uav-pki: error: ") and err.count("\n") == 1, err
 
 
 @pytest.mark.integration

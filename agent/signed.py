@@ -1,0 +1,133 @@
+"""A Transport that signs what it sends and checks what it receives (agent.identity).
+
+Wraps the zenoh transport under TLS. Outbound, every put and reply on a signed kind
+(status, gossip, plan, state, ops) is sealed; statuses carry our certificate for the first
+few seconds, every few beats after, and right after a peer's token appears (so a joiner or a
+healed side learns it at once); plans and replies always carry it. Inbound, every sample and
+reply of a signed kind is opened and delivered with its plain body, or counted and dropped;
+CRLs (`crl/<fleet>`) pass through for the runtime to apply. A revoked member's tokens are
+dropped, and `revoke_ids` reports it gone to the node at once.
+"""
+
+from __future__ import annotations
+
+import threading
+
+from agent.identity import SIGNED_KINDS, Signer, Verifier
+from agent.transport import Deliver, Inbound, QueryIn, ReplyIn, SampleIn, TokenIn, Transport
+from shared_state.keys import Keys
+
+CERT_FIRST = 10  # statuses that carry our certificate after start
+CERT_EVERY = 8  # then one status in this many carries it
+
+
+class SignedTransport:
+    """Signs outbound payloads of the signed kinds and verifies inbound ones."""
+
+    def __init__(self, signer: Signer, verifier: Verifier, keys: Keys) -> None:
+        self.signer, self.verifier, self.keys = signer, verifier, keys
+        self._inner: Transport | None = None
+        self._statuses = 0
+        self._urgent = threading.Lock()
+        self._greet = threading.Event()  # a peer appeared: our next status carries the cert
+        self.revoked_ids: set[str] = set()  # CNs whose certificates the CRL revoked
+        self.deliver: Deliver | None = None
+
+    @property
+    def inner(self) -> Transport:
+        if self._inner is None:
+            raise RuntimeError("SignedTransport used before bind()")
+        return self._inner
+
+    def bind(self, inner: Transport) -> None:
+        """The transport underneath (made with `wrap`'s deliver, so it comes after us)."""
+        self._inner = inner
+
+    # ---- inbound -------------------------------------------------------------------
+
+    def wrap(self, deliver: Deliver) -> Deliver:
+        """The inbound side: items reach `deliver` verified and unwrapped, or not at all."""
+        self.deliver = deliver
+
+        def checked(item: Inbound) -> None:
+            out = self.check(item)
+            if out is not None:
+                deliver(out)
+
+        return checked
+
+    def check(self, item: Inbound) -> Inbound | None:
+        """`item` with a verified body, or None when it is refused."""
+        if isinstance(item, TokenIn):
+            kind, ident = self.keys.split(item.key)
+            if kind == "alive" and ident in self.revoked_ids:
+                return None
+            if item.alive:
+                self._greet.set()
+            return item
+        if isinstance(item, QueryIn):
+            return item  # queries are reads; what we answer is signed
+        kind, _ = self.keys.split(item.key)
+        if kind not in SIGNED_KINDS or item.payload is None:
+            return item
+        opened = self.verifier.open(item.key, item.payload, isinstance(item, ReplyIn))
+        if opened is None:
+            return None
+        if isinstance(item, SampleIn):
+            return SampleIn(item.key, opened.body)
+        return ReplyIn(item.tag, item.key, opened.body, item.done)
+
+    def revoke_ids(self, ids: list[str]) -> list[str]:
+        """Mark `ids` revoked: their tokens are dropped from now on; the ones not already
+        revoked, for the caller to report lost."""
+        new = sorted(set(ids) - self.revoked_ids)
+        self.revoked_ids.update(new)
+        return new
+
+    # ---- outbound ------------------------------------------------------------------
+
+    def _seal(self, key: str, payload: bytes, reply: bool = False) -> bytes:
+        kind, _ = self.keys.split(key)
+        if kind not in SIGNED_KINDS:
+            return payload
+        with_cert = True
+        if kind == "gossip":
+            with_cert = False
+        elif kind == "status":
+            self._statuses += 1
+            with_cert = (self._statuses <= CERT_FIRST or self._statuses % CERT_EVERY == 0
+                         or self._greet.is_set())
+            self._greet.clear()
+        return self.signer.seal(key, payload, with_cert, reply)
+
+    def put(self, key: str, payload: bytes, *, block: bool = False, urgent: bool = False) -> None:
+        if urgent:  # statuses go out from the loop and the watchdog: keep seq in send order
+            with self._urgent:
+                self.inner.put(key, self._seal(key, payload), block=block, urgent=urgent)
+            return
+        self.inner.put(key, self._seal(key, payload), block=block, urgent=urgent)
+
+    def reply(self, handle: object, key: str, payload: bytes | None) -> None:
+        self.inner.reply(handle, key,
+                         None if payload is None else self._seal(key, payload, reply=True))
+
+    def subscribe(self, keyexpr: str) -> None:
+        self.inner.subscribe(keyexpr)
+
+    def subscribe_tokens(self, keyexpr: str) -> None:
+        self.inner.subscribe_tokens(keyexpr)
+
+    def declare_queryable(self, keyexpr: str) -> None:
+        self.inner.declare_queryable(keyexpr)
+
+    def declare_token(self, key: str) -> None:
+        self.inner.declare_token(key)
+
+    def undeclare_token(self) -> None:
+        self.inner.undeclare_token()
+
+    def query(self, selector: str, payload: bytes | None, tag: int, timeout_s: float) -> None:
+        self.inner.query(selector, payload, tag, timeout_s)
+
+    def close(self) -> None:
+        self.inner.close()
