@@ -10,7 +10,7 @@ import os
 import signal
 import sys
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Sequence
 from dataclasses import dataclass, replace
 from pathlib import Path
 from types import FrameType
@@ -221,7 +221,6 @@ def main(argv: Sequence[str] | None = None) -> int:
         os._exit(2)
     keys = Keys(args.fleet)
     tls = setup.session.tls
-    deliver: Callable[[Any], None] = runtime.enqueue
     signed = None
     if tls is not None:  # every fleet message signed and checked end to end (agent.identity)
         from agent.identity import Identity, Signer, Verifier
@@ -238,10 +237,10 @@ def main(argv: Sequence[str] | None = None) -> int:
         if left_s < 86400:
             log.warning("our certificate expires in %.1f h: peers refuse our messages from "
                         "then on (renew it with uav-pki)", left_s / 3600)
-        deliver = signed.wrap(runtime.enqueue)
-        runtime.signed = signed
+        runtime.signed = signed  # the runtime checks each item between its rate gates
         runtime.crl_file = Path(tls.ca).with_name(CRL_FILE)
-    zt = ZenohTransport(session, deliver, field, (keys.of("field", ""), keys.of("data", "")))
+    zt = ZenohTransport(session, runtime.enqueue, field,
+                        (keys.of("field", ""), keys.of("data", "")))
     transport: Transport = zt
     if signed is not None:
         signed.bind(zt)

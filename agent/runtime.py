@@ -143,9 +143,24 @@ class Runtime:
         """The only thing zenoh callbacks do (docs/zenoh-notes.md 5): hand the item to our loop."""
         if isinstance(item, SampleIn | QueryIn):
             with self._gate_lock:  # callbacks run on several zenoh threads at once
-                admitted = self.inbox.qsize() < MAX_INBOX and self._admitted(item)
+                admitted = self.inbox.qsize() < MAX_INBOX and self._admitted(item, total=True)
                 if not admitted:
                     self.counters.dropped += 1  # a flood, dropped before any work
+            if not admitted:
+                return
+        if self.signed is not None and item is not None:
+            # the signature check, after the kind's total gate (a flood costs at most that
+            # many checks a second) and before the per-id gate (so a forger on another
+            # UAV's key cannot spend that UAV's budget)
+            checked = self.signed.check(item)
+            if checked is None:
+                return
+            item = checked
+        if isinstance(item, SampleIn):
+            with self._gate_lock:
+                admitted = self._admitted(item, total=False)
+                if not admitted:
+                    self.counters.dropped += 1
             if not admitted:
                 return
         if isinstance(item, SampleIn) and item.key.startswith(self._status_prefix):
@@ -359,18 +374,19 @@ class Runtime:
                 log.exception("dropped an inbound %s (%d bad so far)", type(item).__name__,
                               self.counters.bad)
 
-    def _admitted(self, item: SampleIn | QueryIn) -> bool:
-        """Whether the rate gate of this item's kind (and key id) has room for one more
-        (on the zenoh thread that delivers it, under the gate's lock)."""
+    def _admitted(self, item: SampleIn | QueryIn, total: bool) -> bool:
+        """Whether the rate gate of this item's kind (`total`: all ids of it together; else
+        its key id's) has room for one more (on the zenoh thread that delivers it, under
+        the gate's lock). Queries pass one gate of their own, with the total."""
         now = self.clock()
         if isinstance(item, QueryIn):
-            return self.query_gate.take(now)
+            return self.query_gate.take(now) if total else True
         kind, ident = self.keys.split(item.key)
         gate = self.gates.get(kind)
         if gate is None:
             return True
-        per_id, total = gate
-        return total.take(now) and per_id.take(ident, now)
+        per_id, everyone = gate
+        return everyone.take(now) if total else per_id.take(ident, now)
 
     def _receive(self, item: Inbound) -> None:
         if isinstance(item, ReplyIn):

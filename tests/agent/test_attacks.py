@@ -18,7 +18,7 @@ import pytest
 
 from shared_state import wire
 from shared_state.links import Beacon, OpsCommand, SensorSpec
-from shared_state.messages import Gossip, Message, PlanMsg, StateQuery
+from shared_state.messages import Gossip, Message, PlanMsg, StateQuery, StateReply
 from shared_state.model import FleetState
 from shared_state.plan import MAX_EPOCH, PlanRecord
 from sim_harness.attacks import Liar, fake_uavs, forged_row, gossip, new_sensors, skewed, tombstones
@@ -189,6 +189,20 @@ def flown(obs: Observer, uavs: list[str]) -> PlanRecord:
     return got[0]
 
 
+def state_of(obs: Observer, uav: str, timeout_s: float) -> StateReply:
+    """`uav`'s full state from its queryable, asked again until one reply comes."""
+    got: list[StateReply] = []
+
+    def answered() -> bool:
+        reply = obs.states(uav).get(uav)
+        if reply is not None:
+            got.append(reply)
+        return reply is not None
+
+    wait_until(answered, timeout_s, f"the state of {uav}", poll_s=0.2)
+    return got[-1]
+
+
 def fair(plan: PlanRecord, reference: PlanRecord) -> float:
     """The longest path of `plan` over the longest of `reference` (the planner's own)."""
     return max(p.length for p in plan.paths) / max(p.length for p in reference.paths)
@@ -240,8 +254,9 @@ def test_a_member_that_lies_cannot_kill_freeze_or_steer_the_fleet(
     measures["fake_sensors_planned"] = sum(1 for s in on_paths if s.startswith("fake"))
     measures["sensors_removed"] = len(set(field124_ids) - on_paths)
     for u in survivors:
-        reply = obs.states(u).get(u)
-        assert reply is not None and not any(k.startswith("ghost") for k in reply.state.uavs)
+        # a 1 MB state reply can miss one query's deadline on a busy machine: ask again
+        reply = state_of(obs, u, 15.0)
+        assert not any(k.startswith("ghost") for k in reply.state.uavs)
     plans = obs.plans()
     assert "uav-1" in plans["uav-0"].uavs(), "the forged row did not drop uav-1"
 
