@@ -97,6 +97,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--tls-key", help="this UAV's private key (PEM)")
     p.add_argument("--tls-peers", help="UAV ids the ACL lets speak for themselves: "
                    "uav-0,uav-1 or uav-{0..15} (this UAV's id is always added)")
+    p.add_argument("--insecure", action="store_true",
+                   help="run without TLS (plain tcp/, no ACL; or [agent] insecure = true): any "
+                        "peer on the network then joins and steers the fleet")
     p.add_argument("--vehicle", choices=("sim", "mavlink"), default="sim",
                    help="sim: simulated kinematics; mavlink: a real autopilot (--mavlink URL)")
     p.add_argument("--mavlink", metavar="URL", help="MAVLink connection: udpin:HOST:PORT, "
@@ -302,12 +305,24 @@ class Setup:
 
 def checked(args: argparse.Namespace) -> Setup:
     """The flags, the config file and the sensors file checked (ValueError or OSError)."""
+    from agent.config import toml_insecure
+    from agent.insecure import decide, warning
     from agent.zenoh_transport import SessionSpec, TlsSpec, fleet_salt, make_config
 
     if not ID_RE.match(args.id) or not ID_RE.match(args.fleet):
         raise ValueError(f"bad --id or --fleet (must match {ID_RE.pattern})")
     cfg = config_from(args)
-    tls = tls_from(args)
+    # secure unless told otherwise (agent/insecure.py): credentials, or --insecure, not both
+    insecure = args.insecure or (args.config is not None and toml_insecure(args.config))
+    if insecure:  # any TLS flag or [tls] table with it is refused before its files are read
+        given = [f for f in ("pki", "tls_ca", "tls_cert", "tls_key", "tls_peers")
+                 if getattr(args, f) is not None]
+        decide(bool(given) or (args.config is not None and "tls" in load_toml(args.config)[1]),
+               True, flags="--pki, --tls-* or [tls]")
+        tls = None
+    else:
+        tls = tls_from(args)
+        decide(tls is not None, False)
     zenoh = zenoh_settings(args)
     sensors, file_origin, notes = read_field(args.sensors)
     origin: tuple[float, float] | None = None
@@ -340,6 +355,13 @@ def checked(args: argparse.Namespace) -> Setup:
     history = open_history(args.history)  # a folder we cannot write: exit 2 now, not later
     if history is not None:
         history.close()
+    if insecure:
+        # the first line of the log, once every check passed (bad input stays one line);
+        # main() sets up the same logging right after, and its basicConfig is then a no-op
+        logging.basicConfig(
+            stream=sys.stderr, level=args.log_level.upper(),
+            format=f"%(asctime)s {args.id} %(levelname)s %(name)s: %(message)s")
+        log.warning("%s", warning())
     return Setup(cfg, sensors, origin, origin or file_origin, spec, field, zenoh, notes)
 
 

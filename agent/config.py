@@ -279,6 +279,8 @@ def load_toml(path: Path, base: AgentConfig = DEFAULT) -> tuple[AgentConfig, dic
         if not isinstance(table, dict):
             raise ValueError(f"Expected an [{name}] table in {path}, got {type(table).__name__}")
     preset = section.pop("preset", None)
+    insecure_of(section, path)  # `insecure = true`: the agent's choice, not an AgentConfig field
+    section.pop("insecure", None)
     if preset is not None:
         if preset not in PRESETS:
             raise ValueError(f"Expected preset one of {sorted(PRESETS)}, got {preset!r}")
@@ -287,6 +289,23 @@ def load_toml(path: Path, base: AgentConfig = DEFAULT) -> tuple[AgentConfig, dic
         raise ValueError("Expected the autopilot's keys in a [mavlink] table, not in [agent]")
     cfg = base.with_values(**section)
     return cfg.with_values(mavlink=cfg.mavlink.with_values(**mavlink)), doc
+
+
+def insecure_of(section: dict[str, Any], path: Path) -> bool:
+    """`[agent] insecure = true` (a TOML bool; ValueError otherwise): run without TLS, as
+    `uav-agent --insecure` does (agent/insecure.py)."""
+    v = section.get("insecure", False)
+    if not isinstance(v, bool):
+        raise ValueError(f"Expected [agent] insecure true or false in {path}, got {v!r}")
+    return v
+
+
+def toml_insecure(path: Path) -> bool:
+    """Whether the agent TOML at `path` says `[agent] insecure = true` (ValueError: not a
+    bool)."""
+    with path.open("rb") as fh:
+        section = tomllib.load(fh).get("agent", {})
+    return isinstance(section, dict) and insecure_of(section, path)
 
 
 def to_toml(cfg: AgentConfig) -> str:

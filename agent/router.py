@@ -50,6 +50,9 @@ def build_parser() -> argparse.ArgumentParser:
                         "roster's UAV ids (needs --fleet; tls/ endpoints only)")
     p.add_argument("--fleet", help="the fleet whose ACL the router enforces (with --pki)")
     p.add_argument("--tls-peers", help="the ACL's UAV ids instead of the roster's, e.g. uav-{0..15}")
+    p.add_argument("--insecure", action="store_true",
+                   help="route without TLS (plain tcp/, no ACL): any peer on the network then "
+                        "joins and steers the fleet")
     p.add_argument("--zenoh-config", type=Path, metavar="FILE",
                    help="zenoh settings (JSON5) merged into the router's config; the fleet's "
                         "own keys (mode, endpoints, scouting, lease, TLS, ACL) are refused")
@@ -69,6 +72,10 @@ def spec_from(args: argparse.Namespace) -> SessionSpec:
     from agent.zenoh_config import load
 
     zenoh = load(args.zenoh_config).to_json() if args.zenoh_config is not None else ""
+    from agent.insecure import decide
+
+    if args.insecure:  # refused before any file is read
+        decide(args.pki is not None, True)
     tls = None
     if args.pki is not None:
         from agent.credentials import pki_options
@@ -80,6 +87,7 @@ def spec_from(args: argparse.Namespace) -> SessionSpec:
         tls = TlsSpec(o.ca, o.cert, o.key, args.fleet, o.peers)
     elif args.fleet is not None or args.tls_peers is not None:
         raise ValueError("--fleet and --tls-peers go with --pki DIR")
+    decide(tls is not None, args.insecure)  # secure unless told otherwise
     spec = SessionSpec(listen=tuple(args.listen), connect=tuple(args.connect), mode="router",
                        lease_ms=args.lease_ms, keep_alive=args.keep_alive, zenoh=zenoh, tls=tls)
     make_config(spec)  # a key zenoh refuses: one line and exit 2, nothing opened
@@ -93,6 +101,11 @@ def main(argv: Sequence[str] | None = None) -> int:
     except ValueError as e:
         sys.stderr.write(f"uav-router: error: {e}\n")
         return 2
+    if args.insecure:
+        from agent.insecure import warning
+
+        sys.stderr.write(f"uav-router {args.id} WARNING: {warning()}\n")
+        sys.stderr.flush()
     from agent.zenoh_transport import SessionError, close_within, open_session
 
     stop = threading.Event()

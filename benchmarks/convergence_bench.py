@@ -210,7 +210,7 @@ def main(argv: list[str] | None = None) -> int:
                               "machine_cpus": os.cpu_count()}
     with tempfile.TemporaryDirectory() as tmp, \
             Fleet(args.workdir or Path(tmp), FIELD, timeout_s=900.0,
-                  rx_workers=min(32, max(16, args.agents // 2))) as fleet:
+                  rx_workers=min(32, max(16, args.agents // 2)), insecure=True) as fleet:
         fleet.start(args.agents)
         t0 = time.monotonic()  # before the observer: it waits for every agent to listen
         obs = fleet.observe()

@@ -138,7 +138,8 @@ def bench_sites(sites: int, per_site: int, trials: int, workdir: Path) -> dict[s
     try:
         t0 = time.monotonic()
         fleet = start_sites(net, children, workdir, per_site, FAST, field,
-                            f"sites{os.getpid()}", rx_workers=max(16, per_site + 8))
+                            f"sites{os.getpid()}", rx_workers=max(16, per_site + 8),
+                            insecure=True)
         out["spawn_s"] = round(time.monotonic() - t0, 2)
         everyone = sorted(fleet.agents)
         first = wait_for(fleet.agreeing(everyone), 120.0)

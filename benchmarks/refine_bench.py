@@ -73,7 +73,7 @@ def run_case(case: str, watch_s: float, workdir: Path) -> dict[str, Any]:
     c_default, t_default = default_cost(sensors, uavs)
     out: dict[str, Any] = {"case": case, "sensors": len(sensors), "uavs": len(uavs),
                            "default_plan_s": round(t_default, 3)}
-    f = Fleet(workdir / case.replace(":", "-"), path, timeout_s=watch_s + 120.0)
+    f = Fleet(workdir / case.replace(":", "-"), path, timeout_s=watch_s + 120.0, insecure=True)
     try:
         f.start(len(uavs))
         t_last = time.monotonic()

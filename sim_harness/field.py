@@ -7,6 +7,7 @@ to the UAV's `ack_upto`, records each visit, beacons while it is new and unvisit
 answering when it dies (commands on stdin). At the end it writes what each sensor produced and
 still holds, for the nothing-lost checker.
 
+It needs `--pki DIR` or `--insecure` (plain tcp/, which lets any peer answer for a sensor).
 With `--pki DIR` the field network is mutual TLS with its ACL (agent.zenoh_transport,
 `field_acl_config`): only this process (CN `field`) may answer or beacon on `field/**`, and a
 sensor believes an ack only as far as the ground station (CN `ground`) itself acknowledged it
@@ -29,6 +30,7 @@ from pathlib import Path
 from typing import Any
 
 from agent.credentials import field_network_tls
+from agent.insecure import FIELD_RISK, decide, warning
 from agent.zenoh_transport import (
     SessionSpec,
     close_within,
@@ -155,8 +157,11 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--history", type=Path, required=True)
     ap.add_argument("--pki", type=Path, metavar="DIR",
                     help="mutual TLS + the field network's ACL: ca.pem, field.pem, field.key")
+    ap.add_argument("--insecure", action="store_true",
+                    help="without TLS (plain tcp/): any peer may answer for a sensor")
     a = ap.parse_args(argv)
     try:  # started by hand beside real autopilots, a bad file is one line too, not a traceback
+        decide(a.pki is not None, a.insecure, FIELD_RISK)  # secure unless told otherwise
         read = read_field(a.sensors)
         tls = field_network_tls(a.pki, "field", a.fleet) if a.pki is not None else None
         spec = SessionSpec(listen=(a.listen,), tls=tls)
@@ -164,6 +169,8 @@ def main(argv: list[str] | None = None) -> int:
         sys.stderr.write(f"uav-sim-field: {e}\n")
         return 2
     logging.basicConfig(level=logging.INFO, format="field %(levelname)s %(message)s")
+    if a.insecure:
+        log.warning("%s", warning(FIELD_RISK))
     for note in read.notes:
         log.info("note: %s", note)
     hist = JsonLines(a.history)

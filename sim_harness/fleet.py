@@ -43,9 +43,15 @@ class Fleet:
     tls: Path | None = None
     tls_peers: str = "uav-{0..31}"  # the ACL's UAV ids (--tls-peers)
     pki: bool = False  # True: agents get `--pki <tls>` instead of the three --tls-* files
+    # without tls the agents refuse to start unless the fleet says so: insecure=True runs
+    # them with --insecure (plain tcp/, no ACL)
+    insecure: bool = False
     agents: dict[str, AgentProc] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
+        if (self.tls is None) != self.insecure:
+            raise ValueError("Expected a Fleet with tls=<pki directory> or insecure=True, not "
+                             f"{'both' if self.insecure else 'neither'}")
         self.children = Children(self.workdir, timeout_s=self.timeout_s)
         self.config = write_config(self.cfg, self.workdir / "agent.toml")
 
@@ -65,7 +71,8 @@ class Fleet:
         spec = AgentSpec(uav, index, self.name, self.sensors, config, listen,
                          connect=lower_peers(self.agents.values(), index),
                          history=self.workdir / f"{uav}.jsonl", sim_control=self.sim_control,
-                         service=self.service, tls=tls, extra=tuple(extra))
+                         service=self.service, tls=tls, insecure=self.insecure,
+                         extra=tuple(extra))
         a = spawn_agent(self.children, spec, env=env, rx_workers=self.rx_workers)
         self.agents[uav] = a
         return a

@@ -5,6 +5,7 @@ store of framed records (fsynced before the ack goes out, so an ack always means
 and replies DataAck(sensor, upto) with the highest seq up to which it holds every reading:
 the sensor drops exactly those, so a gap (a lost forward) is never acknowledged away.
 
+It needs `--pki DIR` or `--insecure` (plain tcp/: any peer's readings are stored).
 With `--pki DIR` (mutual TLS, CN `ground`, the field network's ACL) it stores a reading only
 if the field vouched for it (`vouch/<sensor>`, a put only CN `field` may make): a reading a
 UAV made up is counted (`unvouched`) and not stored. Each ack is also put on `ack/<sensor>`,
@@ -26,6 +27,7 @@ from pathlib import Path
 from typing import Any
 
 from agent.credentials import field_network_tls
+from agent.insecure import GROUND_RISK, decide, warning
 from agent.zenoh_transport import (
     SessionSpec,
     close_within,
@@ -196,14 +198,19 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--history", type=Path, required=True)
     ap.add_argument("--pki", type=Path, metavar="DIR",
                     help="mutual TLS + the field network's ACL: ca.pem, ground.pem, ground.key")
+    ap.add_argument("--insecure", action="store_true",
+                    help="without TLS (plain tcp/): any peer's readings are stored")
     a = ap.parse_args(argv)
     try:
+        decide(a.pki is not None, a.insecure, GROUND_RISK)  # secure unless told otherwise
         tls = field_network_tls(a.pki, "ground", a.fleet) if a.pki is not None else None
         spec = SessionSpec(connect=(a.connect,), tls=tls)
     except ValueError as e:
         sys.stderr.write(f"uav-sim-ground: {e}\n")
         return 2
     logging.basicConfig(level=logging.INFO, format="ground %(levelname)s %(message)s")
+    if a.insecure:
+        log.warning("%s", warning(GROUND_RISK))
     store = Store(a.store)
     hist = JsonLines(a.history)
     keys = Keys(a.fleet)

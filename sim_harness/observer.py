@@ -414,8 +414,16 @@ def main(argv: Sequence[str] | None = None) -> int:
     ap.add_argument("--watch", action="append", default=[], metavar="UAV=ENDPOINT")
     ap.add_argument("--pki", type=Path, metavar="DIR",
                     help="mutual TLS with DIR/operator.pem (it relays the harness's commands)")
+    ap.add_argument("--insecure", action="store_true", help="without TLS (plain tcp/)")
     a = ap.parse_args(argv)
     tls: TlsSpec | None = None
+    from agent.insecure import TOOL_RISK, decide, warning
+
+    try:
+        decide(a.pki is not None, a.insecure, TOOL_RISK)  # secure unless told otherwise
+    except ValueError as e:
+        sys.stderr.write(f"uav-sim-observer: error: {e}\n")
+        return 2
     if a.pki is not None:
         from agent.credentials import pki_options
 
@@ -426,6 +434,8 @@ def main(argv: Sequence[str] | None = None) -> int:
             return 2
         tls = TlsSpec(o.ca, o.cert, o.key, a.fleet, o.peers)
     logging.basicConfig(level=logging.INFO, format="observer %(levelname)s %(message)s")
+    if a.insecure:
+        logging.getLogger(__name__).warning("%s", warning(TOOL_RISK))
     hist = JsonLines(a.history)
     cmds = command_queue()
     # wall time: the history merges with the harness's, the field's and the ground's

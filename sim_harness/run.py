@@ -133,6 +133,8 @@ class Run:
         # uav-sim --tls: a throwaway fleet CA and certificates in the run folder, and every
         # session (agents, field, ground station, observer, view) mutual TLS on loopback
         self.pki = out / "pki" if tls else None
+        # the flags of every process that opens a fleet session: without TLS, --insecure
+        self.cred = ["--pki", str(self.pki)] if self.pki is not None else ["--insecure"]
         self.view_http = view  # HOST:PORT of a live map (uav-ctl view), or None
         self.progress = progress or (lambda line: None)
         self.fleet = f"{sc.name}-{int(time.time() * 1000) % 10**9}"
@@ -181,7 +183,6 @@ class Run:
 
             joins = [f.target for f in self.sc.faults if f.kind == "join"]
             make_fleet(self.pki, [*self.sc.uav_ids(), *joins, *ROLES], days=2)
-        tls = ["--pki", str(self.pki)] if self.pki is not None else []
         with self.sensor_file.open("w", newline="") as fh:
             w = csv.writer(fh)
             w.writerow(["id", "x", "y"])
@@ -190,12 +191,12 @@ class Run:
         f = self.kids.spawn("field", python_module(
             "sim_harness.field", "--fleet", self.fleet, "--sensors", str(self.sensor_file),
             "--listen", self.net.field_endpoint, "--interval", str(self.sc.reading_interval_s),
-            "--history", str(self.out / "field.jsonl"), *tls), netns=fns)
+            "--history", str(self.out / "field.jsonl"), *self.cred), netns=fns)
         f.wait_ready(30)
         g = self.kids.spawn("ground", python_module(
             "sim_harness.ground", "--fleet", self.fleet, "--connect", self.net.field_endpoint,
             "--store", str(self.out / "ground-store.log"),
-            "--history", str(self.out / "ground.jsonl"), *tls), netns=fns)
+            "--history", str(self.out / "ground.jsonl"), *self.cred), netns=fns)
         g.wait_ready(30)
         self.phase_mark("converge")
         self.truth.write("run", uavs=self.sc.uav_ids(), sensors=[s[0] for s in self.sensors],
@@ -208,7 +209,7 @@ class Run:
         if not self.net.netns:
             obs = self.kids.spawn("observer", python_module(
                 "sim_harness.observer", "--fleet", self.fleet,
-                "--history", str(self.out / "observer.jsonl"), *tls))
+                "--history", str(self.out / "observer.jsonl"), *self.cred))
             obs.wait_ready(30)
             self.observers["*"] = obs
             self.tails.append(Tail(self.out / "observer.jsonl"))
@@ -232,7 +233,7 @@ class Run:
         self.kids.spawn("view", python_module(
             "agent.ctl", "view", "--fleet", self.fleet, *connect, "--http", http,
             "--wait", str(self.sc.converge_timeout_s),
-            *(["--pki", str(self.pki)] if self.pki is not None else [])), pipe=False)
+            *self.cred), pipe=False)
         where = "its address" if http.endswith(":0") else f"http://{http}/"
         self.progress(f"live map (uav-ctl view): {where} in logs/view.log")
 
@@ -284,7 +285,8 @@ class Run:
                          field_connect=self.net.field_endpoint, sim_control=True, extra=extra,
                          tls=None if self.pki is None else AgentTls(
                              self.pki / "ca.pem", self.pki / f"{uav}.pem",
-                             self.pki / f"{uav}.key", "", pki=self.pki))
+                             self.pki / f"{uav}.key", "", pki=self.pki),
+                         insecure=self.pki is None)
         a = Agent(spawn_agent(self.kids, spec, netns=self.net.ns_of(index)))
         self.agents[uav] = a
         if ap is not None and ap.sitl is not None:
@@ -298,7 +300,7 @@ class Run:
             obs = self.kids.spawn(f"observer-{a.uav}", python_module(
                 "sim_harness.observer", "--fleet", self.fleet,
                 "--history", str(self.out / f"observer-{a.uav}.jsonl"),
-                "--watch", f"{a.uav}={a.endpoint}"), netns=self.net.ns_of(a.index))
+                "--watch", f"{a.uav}={a.endpoint}", *self.cred), netns=self.net.ns_of(a.index))
             self.observers[a.uav] = obs
             self.tails.append(Tail(self.out / f"observer-{a.uav}.jsonl"))
         else:

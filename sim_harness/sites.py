@@ -84,16 +84,23 @@ def wait_for(pred: Callable[[], bool], timeout_s: float) -> float | None:
 
 
 def start_sites(net: SitesNet, children: Children, workdir: Path, per_site: int,
-                cfg: AgentConfig, sensors: Path, fleet: str, rx_workers: int = 16) -> Sites:
+                cfg: AgentConfig, sensors: Path, fleet: str, rx_workers: int = 16, *,
+                insecure: bool) -> Sites:
     """A router and `per_site` agents in each site of `net` (agent i of site s is
-    uav-<s * per_site + i>); each router dials the lower sites' routers."""
+    uav-<s * per_site + i>); each router dials the lower sites' routers.
+
+    Plain tcp/ only, and the caller says so (`insecure=True`: every router and agent runs
+    `--insecure`): these sites measure routing and cuts; routers over mutual TLS are tested
+    on loopback (tests/agent/test_tls.py)."""
+    if not insecure:
+        raise ValueError("Expected insecure=True: start_sites runs plain tcp/ only")
     config = write_config(cfg, workdir / "agent.toml")
     agents: dict[str, AgentProc] = {}
     site_of: dict[str, int] = {}
     for s in range(net.sites):
         local = f"tcp/127.0.0.1:{free_port()}"
         argv = python_module("agent.router", "--id", f"router-{s}", "--listen", local,
-                             "--listen", net.backhaul_endpoint(s))
+                             "--listen", net.backhaul_endpoint(s), "--insecure")
         for other in range(s):
             argv += ["--connect", net.backhaul_endpoint(other)]
         children.spawn(f"router-{s}", argv, pipe=False, netns=net.ns_of(s))
@@ -103,7 +110,8 @@ def start_sites(net: SitesNet, children: Children, workdir: Path, per_site: int,
             uav = f"uav-{index}"
             listen = f"tcp/127.0.0.1:{free_port()}"
             spec = AgentSpec(uav, index, fleet, sensors, config, listen, connect=(local, *mine),
-                             history=workdir / f"{uav}.jsonl", service=False, extra=("--site",))
+                             history=workdir / f"{uav}.jsonl", service=False, insecure=True,
+                             extra=("--site",))
             agents[uav] = spawn_agent(children, spec, netns=net.ns_of(s), rx_workers=rx_workers)
             site_of[uav] = s
             mine.append(listen)

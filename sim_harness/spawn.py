@@ -263,6 +263,9 @@ class AgentSpec:
     sim_control: bool = False
     service: bool = True  # False: --no-service, when no sensor field is running
     tls: AgentTls | None = None
+    # no tls: the agent refuses to start unless this says --insecure (plain tcp/, no ACL);
+    # every spec without tls must choose it
+    insecure: bool = False
     extra: tuple[str, ...] = ()  # further flags, last: they override the ones above
 
 
@@ -274,7 +277,11 @@ def write_config(cfg: AgentConfig, path: Path) -> Path:
 
 
 def agent_argv(spec: AgentSpec) -> list[str]:
-    """The uav-agent command line of `spec` (the flags of agent/cli.py)."""
+    """The uav-agent command line of `spec` (the flags of agent/cli.py); ValueError unless
+    the spec has exactly one of tls and insecure."""
+    if (spec.tls is None) != spec.insecure:
+        raise ValueError(f"Expected an AgentSpec with tls or insecure=True, not "
+                         f"{'both' if spec.insecure else 'neither'} ({spec.uav})")
     argv = python_module(AGENT_MODULE, "--id", spec.uav, "--fleet", spec.fleet,
                          "--sensors", str(spec.sensors), "--config", str(spec.config),
                          "--listen", spec.listen, "--index", str(spec.index))
@@ -291,6 +298,8 @@ def agent_argv(spec: AgentSpec) -> list[str]:
         argv.append("--sim-control")
     if not spec.service:
         argv.append("--no-service")
+    if spec.insecure:
+        argv.append("--insecure")
     if spec.tls is not None:
         t = spec.tls
         if t.pki is not None:  # no peers: the roster of the folder

@@ -8,9 +8,10 @@
     uav-ctl home UAV
     uav-ctl revoke CN ... | --crl FILE                      revoke members at run time (TLS)
     uav-ctl view    [--http 127.0.0.1:8080] [--for S]       a live map in the browser
-each with --fleet NAME --connect ENDPOINT ... [--pki DIR | --tls-ca --tls-cert --tls-key].
-`--pki DIR` takes DIR/ca.pem and, to command, DIR/operator.pem/.key; to watch,
-DIR/observer.pem/.key when DIR has them (else the operator's).
+each with --fleet NAME --connect ENDPOINT ... and one of --pki DIR, --tls-ca --tls-cert
+--tls-key or --insecure (without credentials it refuses to start). `--pki DIR` takes
+DIR/ca.pem and, to command, DIR/operator.pem/.key; to watch, DIR/observer.pem/.key when DIR
+has them (else the operator's). `--insecure` talks plain tcp/ to a fleet that runs so.
 
 Exit codes: 0 done (status: every live UAV holds the same plan; view: stopped by --for,
 Ctrl-C or SIGTERM); 1 the fleet disagrees, or a command was not reflected in an adopted plan
@@ -82,6 +83,9 @@ def build_parser() -> argparse.ArgumentParser:
     common.add_argument("--tls-cert", help="this tool's certificate (PEM; CN operator to command)")
     common.add_argument("--tls-key", help="its private key (PEM)")
     common.add_argument("--tls-peers", help="the UAV ids of the fleet's ACL, e.g. uav-{0..15}")
+    common.add_argument("--insecure", action="store_true",
+                        help="talk to agents without TLS (plain tcp/): only to a fleet that "
+                             "runs --insecure itself")
     p = _Parser(prog=PROG, description="The operator's command line of a uavfleet.")
     sub = p.add_subparsers(dest="cmd", required=True, metavar="COMMAND", parser_class=_Parser)
     st = sub.add_parser("status", parents=[common], help="the fleet as one table")
@@ -183,6 +187,14 @@ def checked(args: argparse.Namespace) -> TlsSpec | None:
     """Everything the flags alone decide, before any session is opened (CtlError)."""
     if not ID_RE.match(args.fleet):
         raise CtlError(f"bad --fleet {args.fleet!r} (must match {ID_RE.pattern})")
+    from agent.insecure import TOOL_RISK, decide
+
+    given = [f for f in ("pki", "tls_ca", "tls_cert", "tls_key", "tls_peers")
+             if getattr(args, f) is not None]
+    try:  # secure unless told otherwise: credentials or --insecure, not both, nor neither
+        decide(bool(given), args.insecure, TOOL_RISK, flags="--pki or --tls-*")
+    except ValueError as e:
+        raise CtlError(str(e)) from None
     tls = tls_spec(args, commanding=args.cmd in ("sensors", "home", "revoke"))
     if args.cmd == "revoke":
         if tls is None:
@@ -492,6 +504,10 @@ def run(argv: Sequence[str] | None, out: TextIO) -> tuple[int, bool]:
         tls = checked(args)
     except CtlError as e:
         return fail(str(e)), True
+    if args.insecure:
+        from agent.insecure import TOOL_RISK, warning
+
+        sys.stderr.write(f"{PROG}: WARNING: {warning(TOOL_RISK)}\n")
     from agent.ctl.link import Link
     from agent.zenoh_transport import ZError
 

@@ -23,7 +23,7 @@ def field124_ids() -> list[str]:
 @pytest.fixture
 def fleet(tmp_path: Path) -> Iterator[Fleet]:
     """An empty fleet on field124; every agent it spawns is killed and reaped at the end."""
-    f = Fleet(tmp_path / "fleet", FIELD124, timeout_s=200.0)
+    f = Fleet(tmp_path / "fleet", FIELD124, timeout_s=200.0, insecure=True)
     try:
         yield f
     finally:
@@ -33,7 +33,7 @@ def fleet(tmp_path: Path) -> Iterator[Fleet]:
 @pytest.fixture
 def sim_fleet(tmp_path: Path) -> Iterator[Fleet]:
     """Like `fleet`, with --sim-control on every agent (in-agent faults)."""
-    f = Fleet(tmp_path / "fleet", FIELD124, timeout_s=200.0, sim_control=True)
+    f = Fleet(tmp_path / "fleet", FIELD124, timeout_s=200.0, sim_control=True, insecure=True)
     try:
         yield f
     finally:

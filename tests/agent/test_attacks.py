@@ -132,7 +132,7 @@ def lied_to(request: pytest.FixtureRequest, tmp_path: Path,
         tls_dir = tmp_path / "pki"
         make_fleet(tls_dir, [*HONEST, LIAR, "operator"])
     f = Fleet(tmp_path / "fleet", FIELD124, timeout_s=240.0, tls=tls_dir,
-              tls_peers="uav-{0..9}")
+              tls_peers="uav-{0..9}", insecure=tls_dir is None)
     measures: dict[str, Any] = {"mode": request.param}
     try:
         f.start(len(HONEST))

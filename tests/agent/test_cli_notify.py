@@ -120,7 +120,8 @@ def test_a_real_agent_is_ready_once_joined_feeds_the_watchdog_and_says_stopping(
     try:
         agent = spawn_agent(children, AgentSpec(
             "uav-0", 0, "sdn", FIELD124, write_config(FAST, tmp_path / "agent.toml"), ep,
-            service=False), env={"NOTIFY_SOCKET": abstract_name, "WATCHDOG_USEC": "1000000"})
+            service=False, insecure=True),
+            env={"NOTIFY_SOCKET": abstract_name, "WATCHDOG_USEC": "1000000"})
         got: list[dict[str, str]] = []
 
         def seen(key: str, n: int = 1) -> bool:
@@ -159,7 +160,8 @@ def test_a_real_router_is_ready_once_listening_and_says_stopping(
     children = Children(tmp_path / "logs", timeout_s=60.0)
     ep = f"tcp/127.0.0.1:{free_port()}"
     try:
-        router = children.spawn("router", python_module("agent.router", "--listen", ep),
+        router = children.spawn("router", python_module("agent.router", "--listen", ep,
+                                                         "--insecure"),
                                 pipe=False, env={"PYTHONPATH": str(REPO),
                                                  "NOTIFY_SOCKET": abstract_name})
         got: list[dict[str, str]] = []

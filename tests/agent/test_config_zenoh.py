@@ -127,7 +127,7 @@ def test_a_key_or_value_zenoh_refuses_is_one_line(doc: dict[str, Any], what: str
 
 def _agent_argv(tmp_path: Path, port: int, *extra: str) -> list[str]:
     return ["--id", "uav-0", "--fleet", "zc", "--sensors", str(FIELD124), "--no-service",
-            "--listen", f"tcp/127.0.0.1:{port}", *extra]
+            "--listen", f"tcp/127.0.0.1:{port}", "--insecure", *extra]
 
 
 def test_bad_zenoh_settings_exit_2_with_one_line_and_nothing_started(
@@ -156,7 +156,8 @@ def test_bad_zenoh_settings_exit_2_with_one_line_and_nothing_started(
                        ("{transport: {unicast: {bogus: 1}}}", "unknown field `bogus`")):
         f = tmp_path / "r.json5"
         f.write_text(text)
-        assert router_main(["--listen", f"tcp/127.0.0.1:{port}", "--zenoh-config", str(f)]) == 2
+        assert router_main(["--listen", f"tcp/127.0.0.1:{port}", "--zenoh-config", str(f),
+                            "--insecure"]) == 2
         err = capsys.readouterr().err
         assert err.startswith("uav-router: error: ") and err.count("\n") == 1 and what in err, err
         assert not wait_tcp(f"tcp/127.0.0.1:{port}", 0.0)
@@ -184,7 +185,8 @@ def test_a_router_session_serves_the_settings_of_its_file(tmp_path: Path) -> Non
     f.write_text("{metadata: {name: 'router-a'}, "
                  "adminspace: {enabled: true, permissions: {read: true}}}")
     ep = f"tcp/127.0.0.1:{free_port()}"
-    spec = router_spec(router_parser().parse_args(["--listen", ep, "--zenoh-config", str(f)]))
+    spec = router_spec(router_parser().parse_args(["--listen", ep, "--zenoh-config", str(f),
+                                                  "--insecure"]))
     assert (spec.mode, spec.lease_ms) == ("router", 1000)
     router = open_session(spec)
     try:
@@ -205,7 +207,7 @@ def test_a_real_agent_runs_with_its_file_and_toml_zenoh_settings(tmp_path: Path)
     children = Children(tmp_path / "logs", timeout_s=90.0)
     try:
         agent = spawn_agent(children, AgentSpec(
-            "uav-0", 0, "zc", FIELD124, config, ep, service=False,
+            "uav-0", 0, "zc", FIELD124, config, ep, service=False, insecure=True,
             extra=("--zenoh-config", str(zfile))))
         assert wait_tcp(ep, 30.0), agent.stderr.read_text()
         record = _admin(ep, 30.0)

@@ -16,6 +16,7 @@ import pytest
 from agent.ctl import core
 from agent.ctl.cli import build_parser, checked
 from agent.ctl.core import CtlError, Seen
+from agent.insecure import TOOL_RISK, warning
 from planner.fileio import plan_json, read_plan, read_sensors
 from planner.geodesy import from_enu
 from shared_state.links import SensorSpec
@@ -26,6 +27,7 @@ from sim_harness.spawn import free_port
 from tests.conftest import FIELD124, wait_until
 
 HEX_A, HEX_B = "a" * 32, "b" * 32
+WARNING = f"uav-ctl: WARNING: {warning(TOOL_RISK)}\n"  # the first line of every --insecure run
 CTL_TIMEOUT_S = 60.0  # hard limit of every uav-ctl process a test runs
 
 
@@ -223,7 +225,8 @@ def test_progress_waits_for_every_live_uav_on_a_reflecting_plan() -> None:
 # --- flags: one line, exit 2, nothing opened ----------------------------------------------
 
 
-BASE = ["--fleet", "demo", "--connect", "tcp/127.0.0.1:7447"]
+NO_CREDENTIALS = ["--fleet", "demo", "--connect", "tcp/127.0.0.1:7447"]
+BASE = [*NO_CREDENTIALS, "--insecure"]
 
 
 @pytest.mark.parametrize(("argv", "msg"), [
@@ -234,9 +237,12 @@ BASE = ["--fleet", "demo", "--connect", "tcp/127.0.0.1:7447"]
     (["sensors", "add", "n1", "x,1", *BASE], "numbers"),
     (["sensors", "add", "n1", "1,2", "--file", "f.csv", *BASE], "not both"),
     (["status", "--fleet", "a/b", "--connect", "tcp/127.0.0.1:1"], "bad --fleet"),
-    (["status", "--fleet", "demo", "--connect", "127.0.0.1:1"], "endpoint"),
-    (["status", *BASE, "--tls-ca", "ca.pem"], "go together"),
-    (["status", *BASE, "--tls-peers", "uav-0"], "--tls-peers needs"),
+    (["status", "--fleet", "demo", "--connect", "127.0.0.1:1", "--insecure"], "endpoint"),
+    (["status", *NO_CREDENTIALS, "--tls-ca", "ca.pem"], "go together"),
+    (["status", *NO_CREDENTIALS, "--tls-peers", "uav-0"], "--tls-peers needs"),
+    (["status", *NO_CREDENTIALS], "no credentials: make a fleet's with 'uav-pki DIR"),
+    (["home", "uav-1", *BASE, "--pki", "pki"], "--insecure with --pki or --tls-*"),
+    (["status", *BASE, "--tls-ca", "ca.pem"], "not both"),
 ])
 def test_bad_flags_exit_2_with_one_line(argv: list[str], msg: str,
                                         capsys: pytest.CaptureFixture[str]) -> None:
@@ -258,9 +264,9 @@ def test_tls_flags_need_tls_endpoints_and_no_peer_list(tmp_path: Path) -> None:
            "--tls-key", str(tmp_path / "key.pem")]
     p = build_parser()
     with pytest.raises(CtlError, match="tls/ endpoints"):
-        checked(p.parse_args(["status", *BASE, *tls]))
+        checked(p.parse_args(["status", *NO_CREDENTIALS, *tls]))
     with pytest.raises(CtlError, match="tls/ endpoints"):
-        checked(p.parse_args(["status", *BASE, *tls, "--tls-peers", "uav-{0..3}"]))
+        checked(p.parse_args(["status", *NO_CREDENTIALS, *tls, "--tls-peers", "uav-{0..3}"]))
     spec = checked(p.parse_args(["status", "--fleet", "demo", "--connect", "tls/127.0.0.1:1",
                                  *tls, "--tls-peers", "uav-{0..3}"]))
     assert spec is not None and spec.peers == ("uav-0", "uav-1", "uav-2", "uav-3")
@@ -293,7 +299,7 @@ def ctl(*argv: str, timeout_s: float = CTL_TIMEOUT_S) -> subprocess.CompletedPro
 def fleet4(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Fleet]:
     """Four agents on field124 that agree on a first plan; shared by the tests below (in file
     order: the last one sends a UAV home)."""
-    f = Fleet(tmp_path_factory.mktemp("ctl-fleet"), FIELD124, timeout_s=200.0)
+    f = Fleet(tmp_path_factory.mktemp("ctl-fleet"), FIELD124, timeout_s=200.0, insecure=True)
     try:
         f.start(4)
         wait_until(lambda: ctl("status", *on(f)).returncode == 0, 60.0,
@@ -304,8 +310,16 @@ def fleet4(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Fleet]:
 
 
 def on(f: Fleet, n: int = 2) -> list[str]:
-    """--fleet and --connect flags for the first `n` agents (without TLS one is enough)."""
-    return ["--fleet", f.name, *[a for ep in f.endpoints()[:n] for a in ("--connect", ep)]]
+    """--fleet and --connect flags for the first `n` agents (without TLS one is enough), and
+    --insecure for a fleet without TLS."""
+    return ["--fleet", f.name, *[a for ep in f.endpoints()[:n] for a in ("--connect", ep)],
+            *(["--insecure"] if f.tls is None else [])]
+
+
+def after_warning(r: subprocess.CompletedProcess[str]) -> str:
+    """stderr of an --insecure run after its warning line (which must come first)."""
+    assert r.stderr.startswith(WARNING), r.stderr
+    return r.stderr.removeprefix(WARNING)
 
 
 def one_line_json(r: subprocess.CompletedProcess[str]) -> dict[str, object]:
@@ -395,11 +409,12 @@ def test_sensors_from_a_file_latlon_refused_and_a_timeout_says_what_is_missing(
     assert added["action"] == "add_sensors"
     # field124 is in metres: its plans have no origin to project degrees with
     latlon = ctl("sensors", "add", "g1", "37.7,-121.8", "--latlon", *on(fleet4))
-    assert latlon.returncode == 2 and latlon.stderr.count("\n") == 1 and "origin" in latlon.stderr
+    assert latlon.returncode == 2 and after_warning(latlon).count("\n") == 1
+    assert "origin" in latlon.stderr
     # too short a wait: exit 1, one line naming what the fleet's plan still lacks
     late = ctl("sensors", "remove", "f1", "f2", "--timeout", "0.001", *on(fleet4))
     assert late.returncode == 1, late.stderr
-    assert late.stderr.count("\n") == 1 and "timed out" in late.stderr
+    assert after_warning(late).count("\n") == 1 and "timed out" in late.stderr
     # what the plan(s) held lack; or, caught mid-replan, which UAVs hold which epoch
     assert "f1 still on" in late.stderr or "UAVs disagree" in late.stderr, late.stderr
     # the command was sent all the same: the fleet carries it out
@@ -426,7 +441,7 @@ def test_watch_exits_0_on_ctrl_c(fleet4: Fleet) -> None:
         assert first.split()[:2] == ["UAV", "STATE"]
         proc.send_signal(signal.SIGINT)
         assert proc.wait(timeout=10.0) == 0
-        assert proc.stderr is not None and proc.stderr.read() == ""
+        assert proc.stderr is not None and proc.stderr.read() == WARNING
     finally:
         if proc.poll() is None:
             proc.kill()
@@ -439,7 +454,8 @@ def test_watch_exits_0_on_ctrl_c(fleet4: Fleet) -> None:
 @pytest.mark.integration
 def test_home_sends_one_uav_home_and_the_plan_drops_it(fleet4: Fleet) -> None:
     bad = ctl("home", "uav-9", *on(fleet4))
-    assert bad.returncode == 2 and bad.stderr.count("\n") == 1 and "unknown UAV" in bad.stderr
+    assert bad.returncode == 2 and after_warning(bad).count("\n") == 1
+    assert "unknown UAV" in bad.stderr
     r = ctl("home", "uav-3", "--json", *on(fleet4))
     doc = one_line_json(r)
     wait_until(lambda: not fleet4.agents["uav-3"].alive(), 10.0, "uav-3's process exits")
@@ -452,12 +468,15 @@ def test_home_sends_one_uav_home_and_the_plan_drops_it(fleet4: Fleet) -> None:
 @pytest.mark.integration
 def test_an_unreachable_fleet_exits_2_with_one_line(fleet4: Fleet) -> None:
     port = free_port()
-    r = ctl("status", "--fleet", "nobody", "--connect", f"tcp/127.0.0.1:{port}")
-    assert r.returncode == 2 and r.stderr == f"uav-ctl: error: no agent reachable at tcp/127.0.0.1:{port}\n"
+    r = ctl("status", "--fleet", "nobody", "--connect", f"tcp/127.0.0.1:{port}", "--insecure")
+    assert r.returncode == 2
+    assert r.stderr == f"{WARNING}uav-ctl: error: no agent reachable at tcp/127.0.0.1:{port}\n"
     # an agent listens there, but of another fleet: nobody answers
-    other = ctl("status", "--fleet", "nobody", "--connect", fleet4.endpoints()[0], "--wait", "0.5")
+    other = ctl("status", "--fleet", "nobody", "--connect", fleet4.endpoints()[0], "--wait", "0.5",
+                "--insecure")
     assert other.returncode == 2
-    assert other.stderr == "uav-ctl: error: no agent of fleet 'nobody' answered within 0.5 s\n"
+    assert other.stderr == (f"{WARNING}uav-ctl: error: no agent of fleet 'nobody' answered "
+                            "within 0.5 s\n")
 
 
 # --- TLS: the operator's certificate, one session per agent ----------------------------------

@@ -166,14 +166,14 @@ def test_bad_flags_exit_2_with_one_line(tmp_path: Path,
     far.write_text("id,x,y\na,0,0\nb,1e9,0\n")  # beyond the wire's coordinate bound
     nested = tmp_path / "nested.geojson"
     nested.write_text("[" * 100_000 + "]" * 100_000)
-    base = ["--id", "u", "--fleet", "f", "--sensors", str(FIELD124)]
+    base = ["--id", "u", "--fleet", "f", "--sensors", str(FIELD124), "--insecure"]
     for args in (["--id", "uav-0"], ["--id", "bad id!", "--fleet", "f", "--sensors", str(FIELD124)],
-                 ["--id", "u", "--fleet", "f", "--sensors", "/nonexistent.csv"],
+                 ["--id", "u", "--fleet", "f", "--sensors", "/nonexistent.csv", "--insecure"],
                  [*base, "--start", "1,x"], [*base, "--lease-ms", "5"],
                  [*base, "--config", str(bad_toml)], [*base, "--config", str(unknown_toml)],
                  [*base, "--connect", "nope"], [*base, "--log-level", "BOGUS"],
-                 ["--id", "u", "--fleet", "f", "--sensors", str(far)],
-                 ["--id", "u", "--fleet", "f", "--sensors", str(nested)],
+                 ["--id", "u", "--fleet", "f", "--sensors", str(far), "--insecure"],
+                 ["--id", "u", "--fleet", "f", "--sensors", str(nested), "--insecure"],
                  [*base, "--history", str(tmp_path / "file.csv" / "sub" / "h.jsonl")],
                  [*base, "--config", str(tmp_path / "missing.toml")]):
         if args[-1].endswith("h.jsonl"):
@@ -195,11 +195,14 @@ def test_a_listen_endpoint_in_use_exits_2_with_one_line() -> None:
         busy.listen()
         port = busy.getsockname()[1]
         r = subprocess.run([sys.executable, "-m", "agent", "--id", "u", "--fleet", "f",
-                            "--sensors", str(FIELD124), "--listen", f"tcp/127.0.0.1:{port}"],
+                            "--sensors", str(FIELD124), "--listen", f"tcp/127.0.0.1:{port}",
+                            "--insecure"],
                            capture_output=True, env={**os.environ, "PYTHONPATH": str(REPO)},
                            timeout=30, text=True)
-    assert r.returncode == 2 and len(r.stderr.strip().splitlines()) == 1, r.stderr
-    assert "cannot open the zenoh session" in r.stderr
+    # --insecure's warning, then the one line of the error
+    lines = r.stderr.strip().splitlines()
+    assert r.returncode == 2 and len(lines) == 2 and "WARNING" in lines[0], r.stderr
+    assert lines[1].startswith("uav-agent: error: cannot open the zenoh session"), r.stderr
 
 
 def test_partition_by_filter_then_heal_merges_into_one_plan(

@@ -750,7 +750,7 @@ def flight(tmp_path: Path) -> Iterator[Flight]:
     field_csv.write_text(FIELD, encoding="utf-8")
     sensors, origin = read_sensors(field_csv)
     assert origin is not None
-    fleet = Fleet(tmp_path / "fleet", field_csv, timeout_s=60.0)
+    fleet = Fleet(tmp_path / "fleet", field_csv, timeout_s=60.0, insecure=True)
     aps = Autopilots(tmp_path)
     try:
         yield Flight(fleet, aps, free_udp_port(), sensors, origin, tmp_path)
@@ -1073,7 +1073,7 @@ def test_bad_mavlink_flags_exit_2_with_one_line(tmp_path: Path, capsys: pytest.C
     xy.write_text("id,x,y\na,0,0\nb,10,0\n", encoding="utf-8")
     bad_action = tmp_path / "agent.toml"
     bad_action.write_text("[mavlink]\nfailsafe_action = 2\n", encoding="utf-8")  # deprecated
-    base = ["--id", "uav-0", "--fleet", "f"]
+    base = ["--id", "uav-0", "--fleet", "f", "--insecure"]
     cases = [
         (["--sensors", str(geo), "--vehicle", "mavlink"], "needs --mavlink URL"),
         (["--sensors", str(geo), "--mavlink", "udpin:127.0.0.1:9"], "needs --vehicle mavlink"),
@@ -1106,7 +1106,7 @@ def test_no_autopilot_exits_2_after_the_connect_timeout(tmp_path: Path,
     port = free_udp_port()
     assert main(["--id", "uav-0", "--fleet", "f", "--sensors", str(xy), "--config", str(cfg),
                  "--vehicle", "mavlink", "--mavlink", f"udpin:127.0.0.1:{port}",
-                 "--mavlink-origin", "37.7,-121.8"]) == 2
+                 "--mavlink-origin", "37.7,-121.8", "--insecure"]) == 2
     err = capsys.readouterr().err
     assert f"udpin:127.0.0.1:{port}: no autopilot HEARTBEAT within 0.3 s" in err
 
@@ -1326,7 +1326,7 @@ def test_the_plans_an_agent_makes_carry_the_fields_origin(
     path = tmp_path / "field.csv"
     path.write_text(field, encoding="utf-8")
     args = build_parser().parse_args(["--id", "uav-0", "--fleet", "f", "--sensors", str(path),
-                                      *flags])
+                                      "--insecure", *flags])
     setup = checked(args)
     assert setup.frame == (pytest.approx(expect) if expect is not None else None)
     planner = PaperPlanner(origin=setup.frame)

@@ -88,7 +88,8 @@ class TinyField:
 def test_store_and_forward_lost_and_new_sensors(tmp_path: Path) -> None:
     csv = tmp_path / "square.csv"
     csv.write_text("id,x,y\n" + "".join(f"{k},{x},{y}\n" for k, (x, y) in SQUARE.items()))
-    with Fleet(tmp_path / "fleet", csv, timeout_s=120.0, service=True) as fleet:
+    with Fleet(tmp_path / "fleet", csv, timeout_s=120.0, service=True,
+                   insecure=True) as fleet:
         uav = fleet.spawn(0, extra=["--start", "0,0"])
         # the sensors and the ground station: a peer of the agent, outside the observer
         radio = open_session(SessionSpec(connect=(uav.endpoint,)))
@@ -131,7 +132,8 @@ def test_field_connect_services_the_field_over_a_second_session(tmp_path: Path) 
     # the sensors' radio network: a separate zenoh session the mesh knows nothing about
     radio = open_session(SessionSpec(listen=(f"tcp/127.0.0.1:{port}",)))
     try:
-        with Fleet(tmp_path / "fleet", csv, timeout_s=120.0, service=True) as fleet:
+        with Fleet(tmp_path / "fleet", csv, timeout_s=120.0, service=True,
+                   insecure=True) as fleet:
             fleet.spawn(0, extra=["--start", "0,0", "--field-connect", f"tcp/127.0.0.1:{port}"])
             fld = TinyField(radio, f"uavfleet/{fleet.name}/")
             try:

@@ -32,9 +32,11 @@ needs_root = pytest.mark.skipif(not is_root(), reason="network namespaces need r
 
 
 def test_router_flags_are_checked_with_one_line(capsys: pytest.CaptureFixture[str]) -> None:
-    for argv in (["--listen", "tcp/127.0.0.1:7447", "--lease-ms", "5"],
-                 ["--listen", "tcp/127.0.0.1:7447", "--id", "bad id"],
-                 ["--listen", "127.0.0.1:7447"],  # not an endpoint
+    for argv in (["--listen", "tcp/127.0.0.1:7447", "--lease-ms", "5", "--insecure"],
+                 ["--listen", "tcp/127.0.0.1:7447", "--id", "bad id", "--insecure"],
+                 ["--listen", "127.0.0.1:7447", "--insecure"],  # not an endpoint
+                 ["--listen", "tcp/127.0.0.1:7447"],  # no credentials (nor --insecure)
+                 ["--listen", "tcp/127.0.0.1:7447", "--insecure", "--pki", "pki"],  # both
                  []):  # --listen is required
         with pytest.raises(SystemExit) as e:
             code = router_main(argv)
@@ -45,7 +47,7 @@ def test_router_flags_are_checked_with_one_line(capsys: pytest.CaptureFixture[st
 
 
 def test_a_router_session_has_the_fleet_lease_and_a_site_peer_never_dials_routers() -> None:
-    spec = spec_from(build_parser().parse_args(["--listen", "tcp/127.0.0.1:7447"]))
+    spec = spec_from(build_parser().parse_args(["--listen", "tcp/127.0.0.1:7447", "--insecure"]))
     assert (spec.mode, spec.lease_ms, spec.keep_alive, spec.multicast) == ("router", 1000, 4,
                                                                            False)
     router = json.loads(make_config(spec).get_json("scouting/gossip/autoconnect"))
@@ -62,7 +64,7 @@ def sites(tmp_path: Path) -> Iterator[Sites]:
     children = Children(tmp_path / "logs", timeout_s=150.0)
     try:
         yield start_sites(net, children, tmp_path, PER_SITE, FAST, FIELD124,
-                          f"sites{time.monotonic_ns() % 10**9}")
+                          f"sites{time.monotonic_ns() % 10**9}", insecure=True)
     finally:
         children.close()
         net.close()

@@ -22,6 +22,7 @@ from agent.ctl import scene
 from agent.ctl.core import CtlError, Seen
 from agent.ctl.scene import Tracker
 from agent.ctl.view import ASSETS, CSP, asset, parse_http
+from agent.insecure import TOOL_RISK, warning
 from shared_state.links import SimControl
 from shared_state.messages import Status, view_digest
 from shared_state.model import FleetState, Hlc, SensorRecord
@@ -208,8 +209,12 @@ def test_an_sse_stream_gets_the_newest_scene_then_each_new_one() -> None:
 
 
 def ctl(*argv: str, timeout_s: float = VIEW_TIMEOUT_S) -> subprocess.CompletedProcess[str]:
-    return subprocess.run([sys.executable, "-m", "agent.ctl", *argv], capture_output=True,
-                          text=True, timeout=timeout_s, check=False)
+    """`uav-ctl` on a fleet without TLS (--insecure: its warning is stderr's first line)."""
+    return subprocess.run([sys.executable, "-m", "agent.ctl", *argv, "--insecure"],
+                          capture_output=True, text=True, timeout=timeout_s, check=False)
+
+
+WARNING = f"uav-ctl: WARNING: {warning(TOOL_RISK)}\n"
 
 
 def test_bad_http_flag_and_unreachable_fleet_exit_2_with_one_line() -> None:
@@ -219,7 +224,7 @@ def test_bad_http_flag_and_unreachable_fleet_exit_2_with_one_line() -> None:
     gone = ctl("view", "--fleet", "demo", "--connect", f"tcp/127.0.0.1:{port}",
                "--http", "127.0.0.1:0")
     assert gone.returncode == 2
-    assert gone.stderr == f"uav-ctl: error: no agent reachable at tcp/127.0.0.1:{port}\n"
+    assert gone.stderr == f"{WARNING}uav-ctl: error: no agent reachable at tcp/127.0.0.1:{port}\n"
     assert gone.stdout == ""  # nothing was served
 
 
@@ -243,7 +248,7 @@ def test_the_page_is_package_data_and_loads_nothing_from_elsewhere() -> None:
 def fleet4(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Fleet]:
     """Four agents on field124 on one plan, shared in file order (the last test kills uav-3)."""
     f = Fleet(tmp_path_factory.mktemp("view-fleet"), FIELD124, timeout_s=150.0,
-              sim_control=True)  # the partition test blocks sides in the agents
+              sim_control=True, insecure=True)  # the partition test blocks sides in the agents
     try:
         f.start(4)
         wait_until(lambda: ctl("status", "--fleet", f.name, "--connect", f.endpoints()[0],
@@ -261,7 +266,8 @@ class View:
         self.err = open(log, "w")  # noqa: SIM115
         self.proc = subprocess.Popen(
             [sys.executable, "-m", "agent.ctl", "view", "--fleet", f.name, "--connect",
-             f.endpoints()[0], "--http", "127.0.0.1:0", "--for", str(VIEW_TIMEOUT_S)],
+             f.endpoints()[0], "--http", "127.0.0.1:0", "--for", str(VIEW_TIMEOUT_S),
+             "--insecure"],
             stdout=subprocess.PIPE, stderr=self.err, text=True)
         assert self.proc.stdout is not None
         line = self.proc.stdout.readline()  # printed once it listens
@@ -322,8 +328,9 @@ def test_an_address_in_use_exits_2_with_one_line(fleet4: Fleet) -> None:
         r = ctl("view", "--fleet", fleet4.name, "--connect", fleet4.endpoints()[0],
                 "--http", f"127.0.0.1:{port}")
     assert r.returncode == 2 and r.stdout == ""
-    assert r.stderr.startswith(f"uav-ctl: error: cannot listen on --http 127.0.0.1:{port}: ")
-    assert r.stderr.count("\n") == 1
+    assert r.stderr.startswith(
+        f"{WARNING}uav-ctl: error: cannot listen on --http 127.0.0.1:{port}: ")
+    assert r.stderr.count("\n") == 2
 
 
 def scene_of(view: View) -> dict[str, Any]:

@@ -159,7 +159,7 @@ def test_the_agent_reads_the_same_field_and_keeps_the_readers_note(tmp_path: Pat
 
     field = latlon_csv(tmp_path / "latlon.csv", 5)
     setup = checked(build_parser().parse_args(["--id", "uav-0", "--fleet", "f", "--sensors",
-                                               str(field)]))
+                                               str(field), "--insecure"]))
     rows, origin = load_field(field)
     assert setup.sensors == {s: (x, y) for s, x, y in rows} and setup.frame == origin
     assert setup.notes == ("ignored the CSV column alt of 'latlon.csv'",)  # logged at start
@@ -170,7 +170,7 @@ def test_the_field_started_by_hand_refuses_a_bad_file_in_one_line(tmp_path: Path
     bad.write_text('{"type": "FeatureCollection", "features": [{"type": "Feature"}]}')
     r = subprocess.run([sys.executable, "-m", "sim_harness.field", "--fleet", "f", "--sensors",
                         str(bad), "--listen", "tcp/127.0.0.1:0", "--history",
-                        str(tmp_path / "field.jsonl")],
+                        str(tmp_path / "field.jsonl"), "--insecure"],
                        capture_output=True, text=True, timeout=60, cwd=REPO, stdin=subprocess.DEVNULL)
     assert r.returncode == 2 and r.stderr == "uav-sim-field: Expected feature 0 to be a Point\n"
     assert not (tmp_path / "field.jsonl").exists()

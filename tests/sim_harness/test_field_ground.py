@@ -29,11 +29,13 @@ def test_readings_are_kept_until_acked_and_nothing_is_lost(tmp_path: Path) -> No
     try:
         field = kids.spawn("field", python_module(
             "sim_harness.field", "--fleet", "t", "--sensors", str(FIELD124), "--only", "3",
-            "--listen", ep, "--interval", "0.05", "--history", str(tmp_path / "field.jsonl")))
+            "--listen", ep, "--interval", "0.05", "--history", str(tmp_path / "field.jsonl"),
+            "--insecure"))
         field.wait_ready(20)
         ground = kids.spawn("ground", python_module(
             "sim_harness.ground", "--fleet", "t", "--connect", ep,
-            "--store", str(tmp_path / "store.jsonl"), "--history", str(tmp_path / "ground.jsonl")))
+            "--store", str(tmp_path / "store.jsonl"), "--history", str(tmp_path / "ground.jsonl"),
+            "--insecure"))
         ground.wait_ready(20)
         with open_session(SessionSpec(connect=(ep,), mode="client", gossip=False)) as uav:
             def visit(ack: int) -> FieldReply:
@@ -85,11 +87,13 @@ def test_deeply_nested_queries_kill_neither_the_field_nor_the_ground(tmp_path: P
     try:
         field = kids.spawn("field", python_module(
             "sim_harness.field", "--fleet", "t", "--sensors", str(FIELD124), "--only", "2",
-            "--listen", ep, "--interval", "0.05", "--history", str(tmp_path / "field.jsonl")))
+            "--listen", ep, "--interval", "0.05", "--history", str(tmp_path / "field.jsonl"),
+            "--insecure"))
         field.wait_ready(20)
         ground = kids.spawn("ground", python_module(
             "sim_harness.ground", "--fleet", "t", "--connect", ep,
-            "--store", str(tmp_path / "store.jsonl"), "--history", str(tmp_path / "ground.jsonl")))
+            "--store", str(tmp_path / "store.jsonl"), "--history", str(tmp_path / "ground.jsonl"),
+            "--insecure"))
         ground.wait_ready(20)
         with open_session(SessionSpec(connect=(ep,), mode="client", gossip=False)) as uav:
             for key, msg in (("field/s000", FieldQuery("uav-0", -1)),

@@ -185,7 +185,7 @@ def test_field_acl_gives_writes_to_roles_and_queries_to_every_member() -> None:
 
 def spawn_field(kids: Children, tmp: Path, ep: str, sensors: Path, pki: Path | None,
                 interval_s: float, only: int = 0, fleet: str = FLEET) -> tuple[Child, Child]:
-    tls = ["--pki", str(pki)] if pki is not None else []
+    tls = ["--pki", str(pki)] if pki is not None else ["--insecure"]
     field = kids.spawn("field", python_module(
         "sim_harness.field", "--fleet", fleet, "--sensors", str(sensors), "--only", str(only),
         "--listen", ep, "--interval", str(interval_s), "--history", str(tmp / "field.jsonl"),
@@ -304,7 +304,7 @@ def test_readings_lost_and_forged_under_field_attacks(mode: str, pki: Path,
     ep = f"{'tls' if tls else 'tcp'}/127.0.0.1:{free_port()}"
     fleet = Fleet(tmp_path / "fleet", csv, cfg=FAST.with_values(speed_mps=100.0),
                   timeout_s=150.0, service=True, tls=pki if tls else None,
-                  tls_peers="uav-{0..15}", pki=True)
+                  tls_peers="uav-{0..15}", pki=True, insecure=not tls)
     name = fleet.name
     attackers: list[FieldAttacker] = []
     rounds = refused = 0
