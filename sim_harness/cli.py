@@ -81,9 +81,11 @@ def build_parser() -> argparse.ArgumentParser:
         q.add_argument("--out", type=Path, help="results directory (default results/<name>-<time>)")
         q.add_argument("--netns", choices=("auto", "on", "off"),
                        help="partitions by network namespaces (root) or in-agent filters")
+        q.add_argument("--insecure", action="store_true",
+                       help="every session plain tcp/ (each process --insecure); by default a "
+                            "throwaway fleet CA in the results folder and mutual TLS everywhere")
         q.add_argument("--tls", action="store_true",
-                       help="a throwaway fleet CA in the results folder; every session mutual "
-                            "TLS (loopback only, no network namespaces)")
+                       help="the default now (accepted for one release; refused with --insecure)")
         q.add_argument("--no-figures", action="store_true", help="skip the PNG figures")
         q.add_argument("--quiet", action="store_true", help="no live progress")
         q.add_argument("--view", nargs="?", const=VIEW_DEFAULT, metavar="HOST:PORT",
@@ -149,11 +151,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     except (OSError, ScenarioError, ValueError) as e:
         sys.stderr.write(f"uav-sim: error: {e}\n")
         return 2
-    if a.tls and (a.netns == "on" or (a.netns is None and sc.netns == "on")):
-        sys.stderr.write("uav-sim: error: --tls runs on loopback: give --netns off\n")
-        return 2
-    if a.tls and sc.sitl:
-        sys.stderr.write("uav-sim: error: --tls runs on loopback; SITL runs in namespaces\n")
+    if a.tls and a.insecure:
+        sys.stderr.write("uav-sim: error: --tls and --insecure: TLS is the default, give "
+                         "--insecure alone to run without it\n")
         return 2
     if a.netns is not None and a.cmd != "demo":
         from dataclasses import replace
@@ -164,9 +164,13 @@ def main(argv: Sequence[str] | None = None) -> int:
     # SIGTERM unwinds like Ctrl-C, so every child is reaped and every namespace deleted.
     signal.signal(signal.SIGTERM, lambda signum, frame: sys.exit(128 + signum))
     t0 = time.monotonic()
+    if a.insecure:
+        from agent.insecure import warning
+
+        sys.stderr.write(f"uav-sim: WARNING: {warning()}\n")
     try:
         res = run_scenario(sc, out, None if a.quiet else print_progress, draw=not a.no_figures,
-                           view=a.view, tls=a.tls)
+                           view=a.view, tls=not a.insecure)
     except (PermissionError, FileExistsError, TimeoutError) as e:
         # TimeoutError: a child never said ready (an autopilot or SITL that did not answer)
         sys.stderr.write(f"uav-sim: error: {e}\n")

@@ -193,7 +193,10 @@ class FaultInjector:
             "--duration", str(float(f.args.get("duration_s", 2.0))),
             "--seed", str(self.run.rng.randrange(2**31)),
             "--victims", ",".join(a.uav for a in live),
-            *[x for a in live for x in ("--connect", a.endpoint)])
+            *[x for a in live for x in ("--connect", a.endpoint)],
+            # over TLS an outsider gets no link: the hostile peer is a member whose
+            # certificate was stolen (CN hostile-0, from the run's CA; sim_harness/hostile.py)
+            *(["--pki", str(self.run.pki)] if self.run.pki is not None else []))
         ns = self.run.net.ns_of(live[0].index) if self.run.net.netns and live else None
         self.hostile = self.run.kids.spawn("hostile", argv, pipe=False, netns=ns)
         hostile = self.hostile

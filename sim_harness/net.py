@@ -1,9 +1,11 @@
 """Where the processes of a run live: loopback with in-agent partitions, or network namespaces.
 
 Namespaces (root only): every agent in its own namespace with `eth0` on a mesh bridge and
-`eth1` on a field bridge. The mesh bridges (br0, and br1 for the split side) live in one
-namespace, the field bridge with the field and ground station in another that is never
-partitioned. A partition moves the split side's bridge ports to br1; heal moves them back.
+`eth1` on a field bridge; with `scheme="tls"` every endpoint is mutual TLS, and `san()` names
+the addresses the run's certificates must carry. The mesh bridges (br0, and br1 for the split
+side) live in one namespace, the field bridge with the field and ground station in another
+that is never partitioned. A partition moves the split side's bridge ports to br1; heal moves
+them back.
 Every name carries the pid, and `close()` deletes every namespace it made, also on failure.
 """
 
@@ -18,6 +20,7 @@ from collections.abc import Sequence
 from sim_harness.spawn import free_port
 
 _PROBED: list[bool] = []
+LOOPBACK_SAN = ("DNS:localhost", "IP:127.0.0.1")  # agent.pki's default subjectAltNames
 
 
 def is_root() -> bool:
@@ -45,8 +48,12 @@ class LoopbackNet:
     netns = False
 
     def __init__(self, scheme: str = "tcp") -> None:
-        self.scheme = scheme  # "tls": every endpoint mutual TLS (uav-sim --tls)
+        self.scheme = scheme  # "tls": every endpoint mutual TLS (uav-sim's default)
         self.field_endpoint = f"{scheme}/127.0.0.1:{free_port()}"
+
+    def san(self, agents: int) -> tuple[str, ...]:
+        """The subjectAltNames every certificate of the run needs: where it is dialled."""
+        return LOOPBACK_SAN
 
     def add_uav(self, index: int) -> str:
         """The listen endpoint of the agent with this fleet index."""
@@ -72,7 +79,9 @@ class NetnsNet:
 
     netns = True
 
-    def __init__(self, tag: str | None = None) -> None:
+    def __init__(self, tag: str | None = None, scheme: str = "tcp") -> None:
+        if scheme not in ("tcp", "tls"):
+            raise ValueError(f"Expected scheme tcp or tls, got {scheme!r}")
         if not is_root():
             raise PermissionError("Expected root to create network namespaces")
         self.tag = tag or f"uf{os.getpid()}"
@@ -95,7 +104,17 @@ class NetnsNet:
         except (subprocess.CalledProcessError, subprocess.TimeoutExpired):
             self.close()
             raise
-        self.field_endpoint = f"tcp/10.99.0.1:{free_port()}"
+        self.scheme = scheme  # "tls": every endpoint mutual TLS (uav-sim's default)
+        self.field_endpoint = f"{scheme}/10.99.0.1:{free_port()}"
+
+    def san(self, agents: int) -> tuple[str, ...]:
+        """The subjectAltNames of every certificate of a run of up to `agents` agents: zenoh
+        checks the dialled address against the server's SAN (verify_name_on_connect), and
+        here peers dial agents at 10.98.0.<index + 1> and the ground and agents the field at
+        10.99.0.1. One list for all members: the ACL keys on the CN, not the address."""
+        if not 0 <= agents <= 250:
+            raise ValueError(f"Expected 0 to 250 agents, got {agents}")
+        return (*LOOPBACK_SAN, "IP:10.99.0.1", *(f"IP:10.98.0.{i + 1}" for i in range(agents)))
 
     def ns_of(self, index: int) -> str:
         return f"{self.tag}-u{index}"
@@ -119,7 +138,7 @@ class NetnsNet:
         _ip("-n", ns, "addr", "add", f"10.99.1.{index + 1}/16", "dev", "eth1")
         for dev in ("lo", "eth0", "eth1"):
             _ip("-n", ns, "link", "set", dev, "up")
-        return f"tcp/10.98.0.{index + 1}:{self.port}"
+        return f"{self.scheme}/10.98.0.{index + 1}:{self.port}"
 
     def partition(self, side: Sequence[int]) -> None:
         """Move the ports of `side` to the second bridge: the two sides cannot reach each other."""

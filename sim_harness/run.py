@@ -128,12 +128,13 @@ class Run:
     """The processes and the truth of one scenario run."""
 
     def __init__(self, sc: Scenario, out: Path, progress: Progress | None = None,
-                 view: str | None = None, tls: bool = False) -> None:
+                 view: str | None = None, tls: bool = True) -> None:
         self.sc, self.out = sc, out
-        # uav-sim --tls: a throwaway fleet CA and certificates in the run folder, and every
-        # session (agents, field, ground station, observer, view) mutual TLS on loopback
+        # secure by default: a throwaway fleet CA and certificates in the run folder, and every
+        # session (agents, field, ground station, observers, view) mutual TLS, on loopback or
+        # in the namespaces; tls=False (uav-sim --insecure): plain tcp/, every process --insecure
         self.pki = out / "pki" if tls else None
-        # the flags of every process that opens a fleet session: without TLS, --insecure
+        # the flags of every process that opens a fleet session
         self.cred = ["--pki", str(self.pki)] if self.pki is not None else ["--insecure"]
         self.view_http = view  # HOST:PORT of a live map (uav-ctl view), or None
         self.progress = progress or (lambda line: None)
@@ -159,8 +160,7 @@ class Run:
         self.t_start = time.time()
         self.last_line, self.last_print = "", 0.0
         self.conv_since: float | None = None  # the fleet has been converged since then
-        use_netns = bool(sc.sitl) or (self.pki is None and (
-            sc.netns == "on" or (sc.netns == "auto" and is_root())))
+        use_netns = bool(sc.sitl) or sc.netns == "on" or (sc.netns == "auto" and is_root())
         if sc.netns == "on" and not is_root():
             raise PermissionError("Expected root for netns = \"on\"")
         if sc.sitl and not is_root():
@@ -170,8 +170,9 @@ class Run:
         # the autopilots' place on Earth: the field's own origin, or LLNL for one in metres
         self.geo_origin = self.origin if self.origin is not None else DEFAULT_ORIGIN
         # Last: nothing after this may fail before run_scenario's finally owns the namespaces.
+        scheme = "tcp" if self.pki is None else "tls"
         self.net: LoopbackNet | NetnsNet = (
-            NetnsNet() if use_netns else LoopbackNet("tcp" if self.pki is None else "tls"))
+            NetnsNet(scheme=scheme) if use_netns else LoopbackNet(scheme))
         self.faults = FaultInjector(self)
 
     # --- processes ---------------------------------------------------------------------
@@ -180,9 +181,14 @@ class Run:
         write_config(agent_config(self.sc), self.agent_config)
         if self.pki is not None:
             from agent.pki import ROLES, make_fleet
+            from sim_harness.hostile import HOSTILE_ID
 
             joins = [f.target for f in self.sc.faults if f.kind == "join"]
-            make_fleet(self.pki, [*self.sc.uav_ids(), *joins, *ROLES], days=2)
+            # the hostile peer's stolen certificate, when the scenario has one
+            hostile = [HOSTILE_ID] if any(f.kind == "hostile" for f in self.sc.faults) else []
+            # each join takes the next index: its address is in the SAN list too
+            make_fleet(self.pki, [*self.sc.uav_ids(), *joins, *hostile, *ROLES], days=2,
+                       san=self.net.san(self.sc.uavs + len(joins)))
         with self.sensor_file.open("w", newline="") as fh:
             w = csv.writer(fh)
             w.writerow(["id", "x", "y"])
@@ -478,9 +484,10 @@ def summarise(sc: Scenario, history: list[dict[str, Any]], checks: list[Check]) 
 
 
 def run_scenario(sc: Scenario, out: Path, progress: Progress | None = None,
-                 draw: bool = True, view: str | None = None, tls: bool = False) -> RunResult:
+                 draw: bool = True, view: str | None = None, tls: bool = True) -> RunResult:
     """Run `sc` with its results in `out`: history.jsonl, results.json, logs/, figures;
-    with `view` (HOST:PORT) the live map of its fleet served there while it runs."""
+    with `view` (HOST:PORT) the live map of its fleet served there while it runs. Every
+    session is mutual TLS with a throwaway CA in `out`/pki unless tls=False (--insecure)."""
     if out.exists() and any(out.iterdir()):
         raise FileExistsError(f"Expected an empty or new results directory, got {out}")
     out.mkdir(parents=True, exist_ok=True)

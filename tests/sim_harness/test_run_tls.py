@@ -1,4 +1,5 @@
-"""`uav-sim ... --tls`: a scenario run with a throwaway CA, every session mutual TLS."""
+"""A scenario run is mutual TLS by default: a throwaway CA in the run folder, every session
+over it (`uav-sim --insecure` opts out: tests/sim_harness/test_secure_default.py)."""
 
 from __future__ import annotations
 
@@ -10,7 +11,7 @@ from pathlib import Path
 import pytest
 
 from agent.pki import read_roster
-from sim_harness.cli import main
+from sim_harness.cli import build_parser
 from sim_harness.proc import read_jsonl
 from sim_harness.run import run_scenario
 from sim_harness.scenario import load_scenario
@@ -22,7 +23,7 @@ pytestmark = pytest.mark.skipif(shutil.which("openssl") is None, reason="needs t
 @pytest.mark.integration
 def test_kill_scenario_over_mutual_tls_recovers_and_loses_nothing(tmp_path: Path) -> None:
     sc = replace(load_scenario(SCENARIOS / "kill.toml"), netns="off", time_scale=TIME_SCALE)
-    res = run_scenario(sc, tmp_path / "kill", draw=False, tls=True)
+    res = run_scenario(sc, tmp_path / "kill", draw=False)  # the default: TLS
     assert res.valid is True, explain(res)
     assert res.summary["readings"]["lost"] == 0 and res.summary["readings"]["delivered"] > 0
     roster = read_roster(res.out / "pki")
@@ -36,10 +37,8 @@ def test_kill_scenario_over_mutual_tls_recovers_and_loses_nothing(tmp_path: Path
     assert field["unbacked_acks"] == 0 and ground["unvouched"] == 0
 
 
-def test_tls_with_network_namespaces_is_refused_in_one_line(
-        tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
-    assert main(["run", str(SCENARIOS / "kill.toml"), "--tls", "--netns", "on",
-                 "--out", str(tmp_path / "x")]) == 2
-    err = capsys.readouterr().err
-    assert err.count("\n") == 1 and "--tls runs on loopback" in err
-    assert not (tmp_path / "x").exists()
+def test_tls_is_still_accepted_and_means_the_default() -> None:
+    for cmd in (["demo"], ["run", "x.toml"], ["random", "--seed", "1"]):
+        a = build_parser().parse_args([*cmd, "--tls"])
+        assert a.tls and not a.insecure
+        assert build_parser().parse_args([*cmd, "--insecure"]).insecure
