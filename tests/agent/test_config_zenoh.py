@@ -245,5 +245,6 @@ def test_the_deploy_guides_examples_are_what_the_agent_takes(tmp_path: Path) -> 
     args = build_parser().parse_args(["--config", "agent.toml", *shlex.split(env[9:])])
     assert (args.id, args.index, args.vehicle, args.mavlink) == (
         "uav-3", 3, "mavlink", "udpin:127.0.0.1:14600")
+    assert args.pki == "/etc/uavfleet/pki" and not args.insecure  # the guide runs over TLS
     unit = (REPO / "deploy" / "uav-agent.service").read_text()
     assert "$UAV_ARGS" in unit and "EnvironmentFile=/etc/uavfleet/agent.env" in unit
