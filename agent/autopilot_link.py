@@ -122,6 +122,9 @@ class AutopilotLink:
     _latlon: tuple[int, int] | None = field(init=False, default=None)  # degE7, latest fix
     _rel_alt_m: float = field(init=False, default=0.0)
     _battery: float | None = field(init=False, default=None)
+    # SYS_STATUS's MAV_SYS_STATUS_PREARM_CHECK: True passing (or armed), False failing, None
+    # not reported (ArduPilot before 4.0, or arming checks disabled)
+    _prearm_ok: bool | None = field(init=False, default=None)
     _target: Point | None = field(init=False, default=None)
     _target_ll: tuple[int, int] | None = field(init=False, default=None)  # degE7 commanded
     _arrived: bool = field(init=False, default=False)
@@ -149,6 +152,8 @@ class AutopilotLink:
     _takeoff_sent: bool = field(init=False, default=False)
     _takeoff_acked: bool = field(init=False, default=False)
     _gave_up: bool = field(init=False, default=False)
+    _prearm_since: float | None = field(init=False, default=None)  # waiting for pre-arm since
+    _prearm_waited_s: float = field(init=False, default=0.0)  # the waits that ended
     _acks_at_start: tuple[int, int, int] = field(init=False, default=(0, 0, 0))
     _bad_since: dict[str, float] = field(init=False, default_factory=dict)  # health conditions
     _unhealthy: str | None = field(init=False, default=None)  # why it left the fleet
@@ -266,6 +271,15 @@ class AutopilotLink:
 
     def _resend_target(self) -> None:
         self._next_target_at, self._target_sends, self._confirmed = -math.inf, 0, False
+
+    def _on_sys_status(self, m: Any, now: float) -> bool:
+        # ArduPilot reports its pre-arm checks here (present and enabled while any arming
+        # check is on; healthy while they pass or it is armed): SITL fails them for 30-45 s
+        # after its start, until the EKF uses GPS (issue #26)
+        bit = mav.MAV_SYS_STATUS_PREARM_CHECK
+        present = int(m.onboard_control_sensors_present) & int(m.onboard_control_sensors_enabled)
+        self._prearm_ok = bool(int(m.onboard_control_sensors_health) & bit) if present & bit else None
+        return self._on_battery(m, now)
 
     def _on_battery(self, m: Any, now: float) -> bool:
         if m.get_type() == "BATTERY_STATUS" and int(m.id) != 0:
@@ -401,7 +415,7 @@ class AutopilotLink:
 _HANDLERS: dict[str, Callable[[AutopilotLink, Any, float], bool]] = {
     "HEARTBEAT": AutopilotLink._on_heartbeat,
     "GLOBAL_POSITION_INT": AutopilotLink._on_position,
-    "SYS_STATUS": AutopilotLink._on_battery,
+    "SYS_STATUS": AutopilotLink._on_sys_status,
     "BATTERY_STATUS": AutopilotLink._on_battery,
     "COMMAND_ACK": AutopilotLink._on_ack,
     "POSITION_TARGET_GLOBAL_INT": AutopilotLink._on_target,

@@ -33,6 +33,11 @@ TARGET_SENDS = 3
 TAKEOFF_ATTEMPTS = 5
 TAKEOFF_BACKOFF_S, TAKEOFF_BACKOFF_CAP_S = 2.0, 30.0  # 2, 4, 8, 16 s between attempts
 ARM_WAIT_S = 3.0  # an ARM not seen in the HEARTBEAT by then failed
+# While the autopilot says its pre-arm checks fail (SYS_STATUS), no attempt starts: ArduCopter
+# SITL fails them for 30-45 s after its start (no position estimate until its EKF uses GPS),
+# as long as the 5 attempts last; a cold GPS on a real copter may take minutes. After this
+# long the attempts start anyway (and fail, and give up, as above).
+PREARM_WAIT_S = 180.0
 ACK_WAIT_S = 3.0  # a NAV_TAKEOFF without COMMAND_ACK by then failed
 MIN_CLIMB_MPS = 0.5  # an accepted takeoff climbs at least this fast, else the attempt failed
 # an unconfirmed target after TARGET_SENDS: again after 5, 10, 20, 30, 30, ... s
@@ -292,7 +297,7 @@ class MavlinkVehicle(AutopilotLink):
                      self._attempt, why, wait)
             self._event("takeoff_retry", attempt=self._attempt, reason=why, in_s=wait)
             return
-        if now < self._retry_at:
+        if now < self._retry_at or self._waiting_prearm(now):
             return
         self._attempt += 1
         self._attempt_live, self._takeoff_sent, self._takeoff_acked = True, False, False
@@ -305,6 +310,26 @@ class MavlinkVehicle(AutopilotLink):
             self._command(mav.MAV_CMD_COMPONENT_ARM_DISARM, 1)
         else:
             self._takeoff(now)  # armed already: the takeoff at once
+
+    def _waiting_prearm(self, now: float) -> bool:
+        # True while a disarmed autopilot reports failing pre-arm checks, PREARM_WAIT_S at
+        # most over the whole takeoff; each wait is recorded at its start and its end
+        failing = not self.armed and self._prearm_ok is False
+        if failing and self._prearm_since is None and self._prearm_waited_s < PREARM_WAIT_S:
+            self._prearm_since = now
+            log.info("MAVLink: the autopilot's pre-arm checks fail: waiting before arming")
+            self._event("waiting_prearm", attempt=self._attempt)
+        if self._prearm_since is None:
+            return False
+        waited = now - self._prearm_since
+        if failing and self._prearm_waited_s + waited < PREARM_WAIT_S:
+            return True
+        self._prearm_waited_s += waited
+        self._prearm_since = None
+        how = "timeout" if failing else "passed"
+        log.info("MAVLink: pre-arm checks %s after %.1f s", how, waited)
+        self._event("prearm", result=how, waited_s=round(waited, 3))
+        return False
 
     def _attempt_failure(self, now: float) -> str | None:
         arm_no, takeoff_no, takeoff_ok = self._acks_at_start

@@ -379,6 +379,74 @@ def test_refused_arms_are_retried_backed_off_then_given_up(link: Link) -> None:
     assert not link.commands(mav.MAV_CMD_NAV_TAKEOFF) and not link.sent("SET_POSITION_TARGET_GLOBAL_INT")
 
 
+def sys_status(link: Link, prearm_ok: bool, pct: int = 90) -> None:
+    """SYS_STATUS as ArduPilot sends it: pre-arm checks present, enabled, healthy or not."""
+    bit = mav.MAV_SYS_STATUS_PREARM_CHECK
+    link.send("sys_status", bit, bit, bit if prearm_ok else 0, 500, 12000, 1000, pct,
+              0, 0, 0, 0, 0, 0)
+
+
+def test_no_arm_while_the_autopilot_says_its_prearm_checks_fail(link: Link) -> None:
+    # ArduCopter SITL fails its pre-arm checks for 30-45 s after its start (no position
+    # estimate before its EKF uses GPS): the 5 attempts (2-16 s apart) were spent by then
+    events: list[dict[str, Any]] = []
+    link.vehicle = v = replace_cfg(link.vehicle, takeoff_alt_m=12.0)
+    v.on_event = lambda kind, fields: events.append(fields)
+    link.heartbeat(COPTER["GUIDED"], armed=False)
+    link.position(*ORIGIN, rel_alt_m=0.0)
+    sys_status(link, prearm_ok=False)
+    link.settle(lambda: v.target_system == 1 and v.has_fix and v._prearm_ok is False, "lock-on")
+    v.goto((10.0, 0.0))
+    ready = [False]
+
+    def refuse_until_ready(m: Any) -> None:
+        if is_command(m, mav.MAV_CMD_COMPONENT_ARM_DISARM) and not ready[0]:
+            link.send("command_ack", mav.MAV_CMD_COMPONENT_ARM_DISARM, mav.MAV_RESULT_FAILED)
+
+    def tick() -> None:
+        link.heartbeat(COPTER["GUIDED"], armed=False)  # keep the link alive
+        sys_status(link, prearm_ok=ready[0])
+
+    got = run_clock(link, 60.0, refuse_until_ready, tick=tick)
+    assert not [m for _, m in got if is_command(m, mav.MAV_CMD_COMPONENT_ARM_DISARM)]
+    assert [e["event"] for e in events if "prearm" in e["event"]] == ["waiting_prearm"]
+    ready[0] = True  # the EKF uses GPS: the checks pass, the first attempt arms
+    got = run_clock(link, 3.0, refuse_until_ready, tick=tick)
+    assert len([m for _, m in got if is_command(m, mav.MAV_CMD_COMPONENT_ARM_DISARM)]) == 1
+    done = [e for e in events if e["event"] == "prearm"]
+    assert len(done) == 1 and done[0]["result"] == "passed" and done[0]["waited_s"] >= 60.0
+    assert not [e for e in events if e["event"] in ("takeoff_retry", "takeoff_failed")]
+
+
+def test_the_prearm_wait_is_bounded(link: Link) -> None:
+    # an autopilot whose checks never pass: after PREARM_WAIT_S the attempts run and give up
+    from agent.mavlink import PREARM_WAIT_S
+
+    events: list[dict[str, Any]] = []
+    link.vehicle = v = replace_cfg(link.vehicle, takeoff_alt_m=12.0)
+    v.on_event = lambda kind, fields: events.append(fields)
+    link.heartbeat(COPTER["GUIDED"], armed=False)
+    link.position(*ORIGIN, rel_alt_m=0.0)
+    sys_status(link, prearm_ok=False)
+    link.settle(lambda: v.target_system == 1 and v._prearm_ok is False, "lock-on")
+    v.goto((10.0, 0.0))
+
+    def refuse(m: Any) -> None:
+        if is_command(m, mav.MAV_CMD_COMPONENT_ARM_DISARM):
+            link.send("command_ack", mav.MAV_CMD_COMPONENT_ARM_DISARM, mav.MAV_RESULT_FAILED)
+
+    def tick() -> None:
+        link.heartbeat(COPTER["GUIDED"], armed=False)
+        sys_status(link, prearm_ok=False)
+
+    got = run_clock(link, PREARM_WAIT_S + 60.0, refuse, step_s=0.5, tick=tick)
+    arms = [t for t, m in got if is_command(m, mav.MAV_CMD_COMPONENT_ARM_DISARM)]
+    assert len(arms) == 5 and arms[0] - got[0][0] >= PREARM_WAIT_S - 1.0, arms
+    names = [e["event"] for e in events]
+    assert names.count("waiting_prearm") == 1 and names.count("takeoff_failed") == 1
+    assert [e["result"] for e in events if e["event"] == "prearm"] == ["timeout"]
+
+
 def test_takeoff_is_sent_once_and_not_repeated_while_climbing(link: Link) -> None:
     link.vehicle = v = replace_cfg(link.vehicle, takeoff_alt_m=12.0)
     events: list[dict[str, Any]] = []
