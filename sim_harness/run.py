@@ -43,6 +43,7 @@ from sim_harness.vehicles import (
     DEFAULT_ORIGIN,
     Autopilot,
     autopilot_events,
+    flying,
     home_of,
     layer_altitude_m,
     spawn_fake,
@@ -55,6 +56,11 @@ STABLE_S = 1.5
 SIM_RESEND_S = 1.0  # the fleet must hold one covering plan this long before recovery ends early
 BASE_OFFSET_M = 40.0  # MAVLink copters' homes: this far south of the southernmost sensor
 HARD_MARGIN_S = 120.0  # the watchdog's limit: the scenario's own phases plus this for the rest
+
+
+def takeoff_alt_m(sc: Scenario) -> float:
+    """How high the agents take their copters off (m above home; 0: they start flying)."""
+    return agent_config(sc).mavlink.takeoff_alt_m
 
 
 def agent_config(sc: Scenario) -> AgentConfig:
@@ -165,6 +171,8 @@ class Run:
             # SITL binds its ports on every interface: one namespace per instance
             raise PermissionError("Expected root for sitl (a network namespace per SITL)")
         self.autopilots: dict[str, Autopilot] = {}
+        self.ap_tails: dict[str, Tail] = {}  # each autopilot's log, for `copters_flying`
+        self.ap_pos: dict[str, dict[str, Any]] = {}  # the latest `pos` line of each
         # the autopilots' place on Earth: the field's own origin, or LLNL for one in metres
         self.geo_origin = self.origin if self.origin is not None else DEFAULT_ORIGIN
         # Last: nothing after this may fail before run_scenario's finally owns the namespaces.
@@ -263,6 +271,7 @@ class Run:
             ap = spawn_fake(self.kids, uav, home, alt, self.sc.speed_mps,
                             self.out / "autopilots" / f"{uav}.jsonl", timeout_s, ns)
         self.autopilots[uav] = ap
+        self.ap_tails[uav] = Tail(ap.log)
         return ap
 
     def spawn_agent(self, uav: str, index: int) -> Agent:
@@ -325,6 +334,19 @@ class Run:
                 if e.get("kind") in ("status", "plan"):
                     self.view.apply(e)
 
+    def copters_flying(self) -> bool:
+        """Every live agent's copter is armed and up at its takeoff height (SITL's start on
+        the ground; the fake autopilots start flying)."""
+        alt = 0.9 * takeoff_alt_m(self.sc)  # the agent's own airborne rule (agent/mavlink.py)
+        if alt <= 0.0:
+            return True
+        for uav, tail in sorted(self.ap_tails.items()):
+            pos = [r for r in tail.read() if r.get("event") == "pos"]
+            if pos:
+                self.ap_pos[uav] = pos[-1]
+        return all(flying([self.ap_pos.get(uav, {})], alt)
+                   for uav, a in sorted(self.agents.items()) if a.live)
+
     def all_visited(self) -> bool:
         """Every sensor alive now was visited at least once (revisits can be measured)."""
         self.visited.update(e["sensor"] for e in self.field_tail.read() if e.get("kind") == "visit")
@@ -349,10 +371,13 @@ class Run:
                 f"plan epoch {epochs[-1] if epochs else '-':>3}  {agree}")
 
     def wait(self, until: float, stop_when_converged: bool = False) -> bool:
-        """Poll until wall time `until` (or convergence); print progress when it changes."""
+        """Poll until wall time `until` (or convergence, and every copter flying); print
+        progress when it changes."""
         while True:
             now = time.time()
             conv = self.converged_now()
+            if stop_when_converged and conv and not self.copters_flying():
+                conv = False  # faults are timed from a fleet that agrees and flies
             line = self.line()
             if line != self.last_line or now - self.last_print >= 5.0:
                 self.progress(f"{now - self.t_start:6.1f} s {line}")
@@ -378,7 +403,8 @@ class Run:
         self.start()
         t_conv = time.time() + self.sc.converge_timeout_s
         if not self.wait(t_conv, stop_when_converged=True):
-            self.progress(f"not converged after {self.sc.converge_timeout_s:.0f} s")
+            flies = "" if self.copters_flying() else " (or not every copter flying)"
+            self.progress(f"not converged after {self.sc.converge_timeout_s:.0f} s{flies}")
         self.phase_mark("faults")
         t0 = time.time()
         undo: list[tuple[float, Callable[[], None]]] = []

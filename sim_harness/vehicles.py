@@ -154,6 +154,16 @@ def autopilot_events(uav: str, records: Iterable[dict[str, Any]], origin: tuple[
     return out
 
 
+def flying(records: Iterable[dict[str, Any]], min_alt_m: float) -> bool:
+    """The autopilot's latest `pos` line says armed and at least `min_alt_m` above home."""
+    last = None
+    for r in records:
+        if r.get("event") == "pos":
+            last = r
+    return (last is not None and bool(last.get("armed"))
+            and float(last.get("alt", math.nan)) >= min_alt_m)
+
+
 def home_of(start: tuple[float, float], origin: tuple[float, float]) -> tuple[float, float]:
     """The (lat, lon) of a start point in the run's frame."""
     return from_enu(start[0], start[1], origin)

@@ -76,6 +76,25 @@ def test_the_sitl_tracker_drives_an_autopilot_over_mavlink(kids: Children, tmp_p
     assert track.stop(5.0) == 0
 
 
+def test_a_copter_on_the_ground_flies_once_armed_and_up_at_its_takeoff_height(
+        kids: Children, tmp_path: Path) -> None:
+    # SITL's copters start on the ground and take 40-60 s to fly: a run's faults are timed
+    # from a fleet that agrees and flies (Run.copters_flying), not from its first agreement
+    from sim_harness.vehicles import flying
+
+    log = tmp_path / "ap.jsonl"
+    kids.spawn("autopilot", python_module(
+        "sim_harness.autopilot", "--connect", f"udpout:127.0.0.1:{free_udp_port()}",
+        "--home", HOME, "--track", "0.05", "--script", "1:takeoff:12", "--log", str(log),
+        "--timeout", "30"), env={"PYTHONPATH": str(REPO)})
+    wait_until(lambda: len(logged(log, "pos")) >= 3, 10.0, "three pos lines")
+    assert not flying(logged(log, "pos")[:3], 10.8)  # on the ground, disarmed
+    wait_until(lambda: flying(read_jsonl(log), 10.8), 10.0, "the copter up at 10.8 m")
+    assert logged(log, "script", action="takeoff")
+    assert not flying([{"event": "pos", "armed": False, "alt": 30.0}], 10.8)  # falling
+    assert not flying([{"event": "start"}], 10.8)  # no position yet
+
+
 def test_autopilot_logs_become_position_and_autopilot_events() -> None:
     from agent.config import MavlinkConfig
     from planner.fileio import from_enu
