@@ -61,7 +61,12 @@ def agent_mavlink(res: RunResult, uav: str, event: str) -> list[dict[str, Any]]:
 
 @needs_sitl
 def test_one_agent_flies_a_lap(tmp_path: Path) -> None:
-    res = run_scenario(sitl_scenario("sitl-lap", 1), tmp_path / "lap", draw=False)
+    # a lap of the 12 sensors is 12 legs of 50-85 m, each from rest to rest at WPNAV_SPEED
+    # 10 m/s and WPNAV_ACCEL 2.5 m/s2 (d / v + v / a: 8-13 s a leg): the 12th sensor was
+    # visited 136 s after the takeoff (the first at 18 s, after the climb to 30 m), more than
+    # the 120 s this test gave; the run ends as soon as every sensor was visited
+    res = run_scenario(sitl_scenario("sitl-lap", 1, recovery_s=180.0), tmp_path / "lap",
+                       draw=False)
     by = {c.name: c for c in res.checks}
     assert by["revisits"].valid is True, explain(res)  # every sensor of its path visited
     assert by["coverage"].valid is True and by["nothing_lost"].valid is True, explain(res)
@@ -79,8 +84,11 @@ def test_three_agents_kill9_one_survivors_cover_its_sensors(tmp_path: Path) -> N
 
 @needs_sitl
 def test_low_battery_leaves_and_rtls(tmp_path: Path) -> None:
+    # after the leave uav-0 alone visits the 10-11 sensors not yet visited, 8-13 s a leg as
+    # in the lap: 108 s measured, more than the 60 s this test gave (even at 10 m/s without
+    # a stop, 10 legs of 68 m take 68 s); the run ends once every sensor was visited
     sc = sitl_scenario("sitl-battery", 2, (Fault(10.0, "battery", "uav-1", {"pct": 20.0}),),
-                       recovery_s=60.0)
+                       recovery_s=180.0)
     res = run_scenario(sc, tmp_path / "battery", draw=False)
     assert res.valid is True, explain(res)
     assert agent_mavlink(res, "uav-1", "rtl"), "the RTL was confirmed before the link closed"
