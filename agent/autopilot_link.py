@@ -31,6 +31,9 @@ Record = Callable[[str, dict[str, Any]], None]
 OUR_COMPONENT = mav.MAV_COMP_ID_ONBOARD_COMPUTER  # 191: a companion computer
 ECHO_TOLERANCE = 5  # degE7 (~0.5 m): ArduPilot echoes the target rounded through its own frame
 MAX_TEXTS = 64  # distinct STATUSTEXTs remembered for logging each once
+# the old stream request waits this long for an accepted SET_MESSAGE_INTERVAL (ArduPilot
+# answers in milliseconds; firmware before 4.0 never)
+LEGACY_WAIT_S = 1.0
 MAX_PARAMS = 64  # PARAM_VALUEs kept (a ground station's full parameter download is not ours)
 # heartbeats from these are not an autopilot we could fly (ground stations, companions, ...)
 NOT_AUTOPILOTS = frozenset({mav.MAV_TYPE_GCS, mav.MAV_TYPE_ONBOARD_CONTROLLER, mav.MAV_TYPE_GIMBAL,
@@ -138,6 +141,8 @@ class AutopilotLink:
     _fix_rx: float | None = field(init=False, default=None)  # when the latest fix came
     _fix_stale: bool = field(init=False, default=False)
     _streams_at: float = field(init=False, default=-math.inf)  # when we last asked for them
+    _legacy_at: float | None = field(init=False, default=None)  # see legacy_streams
+    _interval_acks: int = field(init=False, default=0)  # accepted intervals before that ask
     _last_hb_tx: float = field(init=False, default=-math.inf)
     _next_target_at: float = field(init=False, default=-math.inf)  # when the target is due
     _target_sends: int = field(init=False, default=0)  # of the current target
@@ -336,7 +341,8 @@ class AutopilotLink:
     # ---- commands ---------------------------------------------------------------------
 
     def request_streams(self) -> None:
-        """Ask for position and battery at mavlink_stream_hz (and the old stream request)."""
+        """Ask for position and battery at mavlink_stream_hz (SET_MESSAGE_INTERVAL; the old
+        stream request follows in `legacy_streams` if no interval was accepted)."""
         self._streams_at = self.clock()
         interval_us = 1e6 / self.cfg.stream_hz
         for msg_id in (mav.MAVLINK_MSG_ID_GLOBAL_POSITION_INT, mav.MAVLINK_MSG_ID_SYS_STATUS,
@@ -347,9 +353,22 @@ class AutopilotLink:
         # the target echo only confirms a send: 2 Hz is enough
         self._command(mav.MAV_CMD_SET_MESSAGE_INTERVAL,
                       mav.MAVLINK_MSG_ID_POSITION_TARGET_GLOBAL_INT, 5e5)
+        self._legacy_at = self._streams_at + LEGACY_WAIT_S
+        self._interval_acks = self._accepted.get(mav.MAV_CMD_SET_MESSAGE_INTERVAL, 0)
+
+    def legacy_streams(self, now: float) -> None:
+        """REQUEST_DATA_STREAM (ArduPilot before 4.0 only knows it), LEGACY_WAIT_S after a
+        request_streams whose SET_MESSAGE_INTERVALs were not accepted. Not otherwise: it sets
+        whole groups of messages to the rate (EXTENDED_STATUS at 10 Hz adds POWER_STATUS,
+        MEMINFO, GPS_RAW_INT, NAV_CONTROLLER_OUTPUT and MISSION_CURRENT at 10 Hz each:
+        2.7 kB/s from ArduCopter SITL instead of 0.6)."""
+        if self._legacy_at is None or now < self._legacy_at:
+            return
+        self._legacy_at = None
+        if self._accepted.get(mav.MAV_CMD_SET_MESSAGE_INTERVAL, 0) > self._interval_acks:
+            return
         rate = max(1, round(self.cfg.stream_hz))
         for stream in (mav.MAV_DATA_STREAM_POSITION, mav.MAV_DATA_STREAM_EXTENDED_STATUS):
-            # ArduPilot before 4.0 only knows REQUEST_DATA_STREAM
             self._send(self.conn.mav.request_data_stream_send, self.target_system,
                        self.target_component, stream, rate, 1)
 

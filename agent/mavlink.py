@@ -186,6 +186,7 @@ class MavlinkVehicle(AutopilotLink):
             if now - self._streams_at >= timeout:
                 self.request_streams()
         if not self.lost:
+            self.legacy_streams(now)
             self._drive(now)
 
     def _read(self) -> None:

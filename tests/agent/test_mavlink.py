@@ -179,6 +179,30 @@ def test_locks_onto_the_autopilot_not_a_ground_station(link: Link) -> None:
     assert wanted == {33: 1e5, 1: 1e5, 147: 1e5, 87: 5e5, 245: 1e6}
 
 
+@pytest.mark.parametrize("answer", [mav.MAV_RESULT_ACCEPTED, mav.MAV_RESULT_UNSUPPORTED, None])
+def test_the_old_stream_request_only_for_firmware_without_message_intervals(
+        link: Link, answer: int | None) -> None:
+    # REQUEST_DATA_STREAM sets whole groups to 10 Hz: ArduCopter SITL then sent 82 messages
+    # (2.7 kB) a second, POWER_STATUS, MEMINFO, GPS_RAW_INT, ... none of them ours
+    def reply(m: Any) -> None:
+        if is_command(m, mav.MAV_CMD_SET_MESSAGE_INTERVAL) and answer is not None:
+            link.send("command_ack", mav.MAV_CMD_SET_MESSAGE_INTERVAL, answer)
+        link.heartbeat()  # keep the link alive
+
+    locked(link)  # the lock-on asks for the streams
+    for m in link.commands(mav.MAV_CMD_SET_MESSAGE_INTERVAL):
+        reply(m)
+    run_clock(link, 3.0, reply)
+    assert len(link.commands(mav.MAV_CMD_SET_MESSAGE_INTERVAL)) == 5
+    old = link.sent("REQUEST_DATA_STREAM")
+    if answer == mav.MAV_RESULT_ACCEPTED:
+        assert not old
+    else:  # ArduPilot before 4.0: the old request, once
+        assert sorted(m.req_stream_id for m in old) == [
+            mav.MAV_DATA_STREAM_EXTENDED_STATUS, mav.MAV_DATA_STREAM_POSITION]
+        assert {m.req_message_rate for m in old} == {10}
+
+
 def test_position_and_battery_in_the_local_frame(link: Link) -> None:
     locked(link)
     v = link.vehicle
