@@ -980,7 +980,9 @@ def test_set_failsafe_makes_the_autopilot_return_home_when_the_agent_dies(
     assert fs["params"]["FS_GCS_ENABLE"] == 1 and fs["params"][name] == 1
     assert {(e["name"], e["value"]) for e in ap.events("param_set")} == {
         ("FS_GCS_ENABLE", 1.0), (name, 1.0)}
-    assert not [line for line in agent.stderr.read_text().splitlines() if "WARNING" in line]
+    # no failsafe warning (the first line is --insecure's: this fleet runs without TLS)
+    assert not [line for line in agent.stderr.read_text().splitlines()
+                if "WARNING" in line and "--insecure" not in line]
     assert not ap.events("failsafe_gcs"), "the agent's heartbeat keeps the failsafe quiet"
     killed = time.time()
     flight.fleet.kill("uav-0")
