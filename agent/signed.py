@@ -14,34 +14,37 @@ from __future__ import annotations
 import threading
 
 from agent.identity import SIGNED_KINDS, Signer, Verifier
-from agent.transport import Deliver, Inbound, QueryIn, ReplyIn, SampleIn, TokenIn, Transport
+from agent.transport import (
+    Deliver,
+    Forwarding,
+    Inbound,
+    QueryIn,
+    ReplyIn,
+    SampleIn,
+    TokenIn,
+    Transport,
+)
 from shared_state.keys import Keys
 
 CERT_FIRST = 10  # statuses that carry our certificate after start
 CERT_EVERY = 8  # then one status in this many carries it
 
 
-class SignedTransport:
+class SignedTransport(Forwarding):
     """Signs outbound payloads of the signed kinds and verifies inbound ones."""
 
     def __init__(self, signer: Signer, verifier: Verifier, keys: Keys) -> None:
         self.signer, self.verifier, self.keys = signer, verifier, keys
-        self._inner: Transport | None = None
         self._statuses = 0
         self._urgent = threading.Lock()
         self._greet = threading.Event()  # a peer appeared: our next status carries the cert
         self.revoked_ids: set[str] = set()  # CNs whose certificates the CRL revoked
         self.deliver: Deliver | None = None
 
-    @property
-    def inner(self) -> Transport:
-        if self._inner is None:
-            raise RuntimeError("SignedTransport used before bind()")
-        return self._inner
-
     def bind(self, inner: Transport) -> None:
-        """The transport underneath (made with `wrap`'s deliver, so it comes after us)."""
-        self._inner = inner
+        """The transport underneath (made after us: it delivers to the runtime, which calls
+        `check`)."""
+        self.inner = inner
 
     # ---- inbound -------------------------------------------------------------------
 
@@ -110,24 +113,3 @@ class SignedTransport:
     def reply(self, handle: object, key: str, payload: bytes | None) -> None:
         self.inner.reply(handle, key,
                          None if payload is None else self._seal(key, payload, reply=True))
-
-    def subscribe(self, keyexpr: str) -> None:
-        self.inner.subscribe(keyexpr)
-
-    def subscribe_tokens(self, keyexpr: str) -> None:
-        self.inner.subscribe_tokens(keyexpr)
-
-    def declare_queryable(self, keyexpr: str) -> None:
-        self.inner.declare_queryable(keyexpr)
-
-    def declare_token(self, key: str) -> None:
-        self.inner.declare_token(key)
-
-    def undeclare_token(self) -> None:
-        self.inner.undeclare_token()
-
-    def query(self, selector: str, payload: bytes | None, tag: int, timeout_s: float) -> None:
-        self.inner.query(selector, payload, tag, timeout_s)
-
-    def close(self) -> None:
-        self.inner.close()

@@ -258,7 +258,41 @@ class FaultFilter:
         return self.loss > 0 and self.rng.random() < self.loss
 
 
-class FilteredTransport:
+class Forwarding:
+    """A Transport that hands every call to `inner`: the base of the wrappers below, which
+    override only what they change."""
+
+    inner: Transport
+
+    def subscribe(self, keyexpr: str) -> None:
+        self.inner.subscribe(keyexpr)
+
+    def subscribe_tokens(self, keyexpr: str) -> None:
+        self.inner.subscribe_tokens(keyexpr)
+
+    def declare_queryable(self, keyexpr: str) -> None:
+        self.inner.declare_queryable(keyexpr)
+
+    def declare_token(self, key: str) -> None:
+        self.inner.declare_token(key)
+
+    def undeclare_token(self) -> None:
+        self.inner.undeclare_token()
+
+    def put(self, key: str, payload: bytes, *, block: bool = False, urgent: bool = False) -> None:
+        self.inner.put(key, payload, block=block, urgent=urgent)
+
+    def query(self, selector: str, payload: bytes | None, tag: int, timeout_s: float) -> None:
+        self.inner.query(selector, payload, tag, timeout_s)
+
+    def reply(self, handle: object, key: str, payload: bytes | None) -> None:
+        self.inner.reply(handle, key, payload)
+
+    def close(self) -> None:
+        self.inner.close()
+
+
+class FilteredTransport(Forwarding):
     """A Transport wrapper that applies a FaultFilter to peers identified by `peer_of(key)`."""
 
     def __init__(self, inner: Transport, peer_of: Callable[[str], str | None],
@@ -311,25 +345,8 @@ class FilteredTransport:
         peer = self.peer_of(key)
         return peer is not None and peer in self.filter.blocked
 
-    def subscribe(self, keyexpr: str) -> None:
-        self.inner.subscribe(keyexpr)
-
-    def subscribe_tokens(self, keyexpr: str) -> None:
-        self.inner.subscribe_tokens(keyexpr)
-
-    def declare_queryable(self, keyexpr: str) -> None:
-        self.inner.declare_queryable(keyexpr)
-
-    def declare_token(self, key: str) -> None:
-        self.inner.declare_token(key)
-
-    def undeclare_token(self) -> None:
-        self.inner.undeclare_token()
-
-    def put(self, key: str, payload: bytes, *, block: bool = False, urgent: bool = False) -> None:
-        # SimControl faults apply to incoming messages (PROTOCOL 4.9): our puts go out, and
-        # blocked peers drop them on their side (a partition filters both ends)
-        self.inner.put(key, payload, block=block, urgent=urgent)
+    # SimControl faults apply to incoming messages (PROTOCOL 4.9): our puts go out, and
+    # blocked peers drop them on their side (a partition filters both ends)
 
     def query(self, selector: str, payload: bytes | None, tag: int, timeout_s: float) -> None:
         if self._out_blocked(selector.partition("?")[0]):
@@ -337,9 +354,3 @@ class FilteredTransport:
                 self.deliver(ReplyIn(tag, selector, None, done=True))
             return
         self.inner.query(selector, payload, tag, timeout_s)
-
-    def reply(self, handle: object, key: str, payload: bytes | None) -> None:
-        self.inner.reply(handle, key, payload)
-
-    def close(self) -> None:
-        self.inner.close()
