@@ -100,6 +100,8 @@ class Runtime:
         self.heartbeats: deque[Inbound] = deque(maxlen=MAX_HEARTBEATS)
         self._status_prefix = self.keys.of("status", "")
         self._plan_prefix = self.keys.of("plan", "")  # _priority runs on every inbound item
+        # keys of our own puts (zenoh hands them back to our subscribers): never checked
+        self._own_keys = frozenset(self.keys.of(k, self.me) for k in ("status", "gossip", "plan"))
         self.timers = Timers()
         self.counters = Counters()
         self._view_of: tuple[str, ...] = ()
@@ -149,6 +151,8 @@ class Runtime:
             if not admitted:
                 return
         if self.signed is not None and item is not None:
+            if isinstance(item, SampleIn) and item.key in self._own_keys:
+                return  # our own put, delivered back to us: the loop drops it anyway
             # the signature check, after the kind's total gate (a flood costs at most that
             # many checks a second) and before the per-id gate (so a forger on another
             # UAV's key cannot spend that UAV's budget)
