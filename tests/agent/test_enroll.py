@@ -66,6 +66,7 @@ def test_enrolled_uav_joins_and_revoked_uavs_leave_the_plan(tmp_path: Path) -> N
                                  *[x for ep in f.endpoints() for x in ("--connect", ep)]])
             assert code == 0, out.getvalue()
             got = json.loads(out.getvalue())
+            print("revoke", got)  # the measured time, for the record (pytest -s)
             assert got["revoked"] == ["uav-1"] and got["crl"] == 1
             assert got["seconds"] <= FAST.lease_ms / 1000 + 1.0, got
             rest = ["uav-0", "uav-2", "uav-3"]
