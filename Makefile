@@ -15,7 +15,7 @@ PIP := $(BIN)/python -m pip install --quiet
 # start recompiles numpy and scipy (this machine sets PYTHONDONTWRITEBYTECODE). pymavlink is
 # compiled too where an extra installed it.
 COMPILE_OO = site=$$($(BIN)/python -c 'import sysconfig; print(sysconfig.get_paths()["purelib"])'); \
-	dirs=; for pkg in numpy scipy msgpack zenoh pymavlink; do \
+	dirs=; for pkg in numpy scipy msgpack zenoh cryptography pymavlink; do \
 	  if [ -d "$$site/$$pkg" ]; then dirs="$$dirs $$site/$$pkg"; fi; done; \
 	$(BIN)/python -OO -m compileall -q -j 2 $$dirs > /dev/null
 
