@@ -25,8 +25,8 @@ certificate) until each side holds a covering plan of its own UAVs; and the heal
 until all hold one covering plan of all. `ratios` = tls / plain for each headline pooled,
 `round_ratios` the same within each round (its two modes ran back to back) and
 `round_ratios_median` their median; `signature_costs` what one status costs to seal and open
-in this process (`--costs` measures only that). Plain agents get `--insecure` when
-`uav-agent --help` lists it. Every agent is reaped (`Fleet.close` in a finally).
+in this process (`--costs` measures only that). Plain agents run `--insecure`
+(`Fleet(insecure=True)`). Every agent is reaped (`Fleet.close` in a finally).
 """
 
 from __future__ import annotations
@@ -36,12 +36,10 @@ import json
 import os
 import signal
 import statistics
-import subprocess
 import sys
 import tempfile
 import time
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -64,38 +62,17 @@ from convergence_bench import (  # noqa: E402
     wait_quiet,
 )
 
-from agent.config import AgentConfig  # noqa: E402
 from agent.pki import make_fleet  # noqa: E402
 from planner.fileio import read_sensors  # noqa: E402
 from shared_state.links import SimControl  # noqa: E402
 from sim_harness.fleet import Fleet  # noqa: E402
 from sim_harness.observer import Observer  # noqa: E402
-from sim_harness.spawn import AgentProc  # noqa: E402
 
 MODES = ("plain", "tls")
 TARGET_RATIO = 1.2  # issue #24: every TLS headline within 1.2 x plain
 KILL_TIMEOUT_S = 10.0
 SPLIT_TIMEOUT_S = 15.0
 RESEND_S = 1.0  # a SimControl lost with a link is repeated (idempotent), as sim_harness.faults does
-
-
-def insecure_flags() -> list[str]:
-    """`--insecure` if this uav-agent wants it to run without credentials, else nothing."""
-    out = subprocess.run([sys.executable, "-m", "agent", "--help"], capture_output=True,
-                         text=True, timeout=60, check=False,
-                         env={**os.environ, "PYTHONPATH": str(REPO)}).stdout
-    return ["--insecure"] if "--insecure" in out else []
-
-
-@dataclass
-class BenchFleet(Fleet):
-    """A Fleet whose every spawn, respawns included, gets `base_extra` (plain: --insecure)."""
-
-    base_extra: tuple[str, ...] = ()
-
-    def spawn(self, index: int, uav: str | None = None, extra: Sequence[str] = (),
-              env: dict[str, str] | None = None, cfg: AgentConfig | None = None) -> AgentProc:
-        return super().spawn(index, uav, [*self.base_extra, *extra], env, cfg)
 
 
 def thread_ticks(pid: int) -> dict[str, tuple[str, int]]:
@@ -269,10 +246,9 @@ def run_mode(mode: str, n: int, workdir: Path, pki: Path, sensors: list[str],
     """One fleet of `n` agents in `mode`: first plan, idle, kill -9 trials, partitions."""
     tls = mode == "tls"
     out: dict[str, Any] = {"mode": mode, "load_before": os.getloadavg()}
-    fleet = BenchFleet(workdir, FIELD, timeout_s=1800.0, rx_workers=min(32, max(16, n // 2)),
-                       sim_control=True, tls=pki if tls else None, pki=tls,
-                       tls_peers=f"uav-{{0..{n - 1}}}",
-                       base_extra=() if tls else tuple(plain_extra))
+    fleet = Fleet(workdir, FIELD, timeout_s=1800.0, rx_workers=min(32, max(16, n // 2)),
+                  sim_control=True, tls=pki if tls else None, pki=tls,
+                  tls_peers=f"uav-{{0..{n - 1}}}", insecure=not tls)
     obs = ctl = None
     kills: list[dict[str, Any]] = []
     splits: list[dict[str, Any]] = []
@@ -428,7 +404,7 @@ def main(argv: list[str] | None = None) -> int:
     # SIGTERM unwinds like Ctrl-C: every agent is reaped
     signal.signal(signal.SIGTERM, lambda signum, frame: sys.exit(128 + signum))
     sensors = sorted(read_sensors(FIELD)[0])
-    plain_extra = insecure_flags()
+    plain_extra = ["--insecure"]  # what Fleet(insecure=True) gives the plain agents
     result: dict[str, Any] = {
         "command": " ".join(["benchmarks/tls_bench.py",
                              *(argv if argv is not None else sys.argv[1:])]),
