@@ -12,6 +12,7 @@ import ctypes
 import json
 import logging
 import os
+import random
 import select
 import signal
 import socket
@@ -36,8 +37,35 @@ AGENT_MODULE = "agent.cli"
 RX_WORKERS = 16
 
 
+def _ephemeral_low() -> int:
+    """The lowest port the kernel hands to outgoing connections (ip_local_port_range)."""
+    try:
+        return int(Path("/proc/sys/net/ipv4/ip_local_port_range").read_text().split()[0])
+    except (OSError, ValueError, IndexError):
+        return 32768
+
+
+_PORTS = random.Random(os.getpid() ^ time.monotonic_ns())
+
+
 def free_port(host: str = "127.0.0.1") -> int:
-    """A TCP port on `host` that was free a moment ago (bind port 0: never a fixed port)."""
+    """A TCP port on `host` that was free a moment ago, never a fixed one.
+
+    Drawn below the kernel's ephemeral range, so that no outgoing connection of the many
+    processes a test runs takes it between this check and the listener's bind (a port from
+    bind(0) is an ephemeral one, and was seen taken so: "Address already in use"); bind(0)
+    when that range is full.
+    """
+    low = 10_000
+    high = _ephemeral_low()
+    for _ in range(200):
+        port = _PORTS.randrange(low, high) if high > low else 0
+        with socket.socket() as s:
+            try:
+                s.bind((host, port))
+            except OSError:
+                continue
+            return int(s.getsockname()[1])
     with socket.socket() as s:
         s.bind((host, 0))
         return int(s.getsockname()[1])
