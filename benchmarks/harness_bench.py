@@ -115,7 +115,8 @@ def bench_heal(trials: int, workdir: Path, uavs: int) -> dict[str, Any]:
             "within_1s": sum(1 for x in lats if x <= 1.0), "measured": len(lats)}
 
 
-def bench_sites(sites: int, per_site: int, trials: int, workdir: Path) -> dict[str, Any]:
+def bench_sites(sites: int, per_site: int, trials: int, workdir: Path,
+                wait_s: float = 30.0) -> dict[str, Any]:
     """Sites joined by uav-routers (netns, root): first plan, links, kill -9, cut and heal.
 
     Judged from the agents' histories (sim_harness/sites.py): agreement is every agent's
@@ -166,10 +167,10 @@ def bench_sites(sites: int, per_site: int, trials: int, workdir: Path) -> dict[s
             net.cut(site)
             mine = fleet.side(site)
             others = sorted(u for s in range(sites) if s != site for u in fleet.side(s))
-            cut = wait_for(fleet.agreeing(mine, others), 30.0)
+            cut = wait_for(fleet.agreeing(mine, others), wait_s)
             net.heal(site)
             live = sorted(u for u in everyone if fleet.agents[u].alive())
-            heal = wait_for(fleet.agreeing(live), 30.0)
+            heal = wait_for(fleet.agreeing(live), wait_s)
             cuts.append(cut)
             heals.append(heal)
         for k in range(trials):
@@ -177,7 +178,7 @@ def bench_sites(sites: int, per_site: int, trials: int, workdir: Path) -> dict[s
             victim = alive[k * 5 % len(alive)]
             fleet.agents[victim].signal(9)
             live = sorted(u for u in everyone if u != victim and fleet.agents[u].alive())
-            kills.append(wait_for(fleet.agreeing(live), 30.0))
+            kills.append(wait_for(fleet.agreeing(live), wait_s))
             everyone = live
         out["cut_each_side_s"] = cuts
         out["heal_to_one_plan_s"] = heals
@@ -235,6 +236,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--runs", type=int, default=50)
     ap.add_argument("--faults", type=int, default=4)
     ap.add_argument("--first-seed", type=int, default=100)
+    ap.add_argument("--wait", type=float, default=30.0,
+                    help="sites: how long a cut, heal or kill -9 may take to one plan (s)")
     ap.add_argument("--out", type=Path)
     ap.add_argument("--keep", type=Path, help="keep run directories here (default: a temp dir)")
     a = ap.parse_args(argv)
@@ -249,7 +252,7 @@ def main(argv: list[str] | None = None) -> int:
     elif a.part == "heal":
         result = bench_heal(a.trials, work, a.uavs if a.uavs != 32 else 6)
     elif a.part == "sites":
-        result = bench_sites(a.sites, a.per_site, a.trials, work)
+        result = bench_sites(a.sites, a.per_site, a.trials, work, a.wait)
     else:
         result = bench_soak(a.runs, a.first_seed, a.faults, work, out)
     result = {"part": a.part, "date": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()),
