@@ -4,8 +4,9 @@ Wraps the zenoh transport under TLS. Outbound, every put and reply on a signed k
 (status, gossip, plan, state, ops) is sealed; statuses carry our certificate for the first
 few seconds, every few beats after, and right after a peer's token appears (so a joiner or a
 healed side learns it at once); plans and replies always carry it. Inbound, every sample and
-reply of a signed kind is opened and delivered with its plain body, or counted and dropped;
-CRLs (`crl/<fleet>`) pass through for the runtime to apply. A revoked member's tokens are
+reply of a signed kind is opened by `check` (the runtime calls it between its rate gates)
+and handed on with its plain body, or counted and dropped; CRLs (`crl/current`) pass
+through for the runtime to apply. A revoked member's tokens are
 dropped, and `revoke_ids` reports it gone to the node at once.
 """
 
@@ -15,7 +16,6 @@ import threading
 
 from agent.identity import SIGNED_KINDS, Signer, Verifier
 from agent.transport import (
-    Deliver,
     Forwarding,
     Inbound,
     QueryIn,
@@ -39,7 +39,6 @@ class SignedTransport(Forwarding):
         self._urgent = threading.Lock()
         self._greet = threading.Event()  # a peer appeared: our next status carries the cert
         self.revoked_ids: set[str] = set()  # CNs whose certificates the CRL revoked
-        self.deliver: Deliver | None = None
 
     def bind(self, inner: Transport) -> None:
         """The transport underneath (made after us: it delivers to the runtime, which calls
@@ -47,17 +46,6 @@ class SignedTransport(Forwarding):
         self.inner = inner
 
     # ---- inbound -------------------------------------------------------------------
-
-    def wrap(self, deliver: Deliver) -> Deliver:
-        """The inbound side: items reach `deliver` verified and unwrapped, or not at all."""
-        self.deliver = deliver
-
-        def checked(item: Inbound) -> None:
-            out = self.check(item)
-            if out is not None:
-                deliver(out)
-
-        return checked
 
     def check(self, item: Inbound) -> Inbound | None:
         """`item` with a verified body, or None when it is refused."""

@@ -13,7 +13,7 @@ from hypothesis import strategies as st
 from agent.identity import Identity, IdentityError, Opener, Sealer, Signer, Verifier, kid_of
 from agent.pki import make_ca, make_cert, make_fleet, revoke
 from agent.signed import CERT_EVERY, CERT_FIRST, SignedTransport
-from agent.transport import MemoryNetwork, ReplyIn, SampleIn, TokenIn
+from agent.transport import Inbound, MemoryNetwork, ReplyIn, SampleIn, TokenIn
 from shared_state import envelope
 from shared_state.envelope import Envelope
 from shared_state.keys import Keys
@@ -159,8 +159,14 @@ def test_signed_transport_signs_out_checks_in_and_carries_the_cert_sometimes(pki
     got: list[object] = []
     a = SignedTransport(signer(pki, "uav-0"), verifier(pki), K)
     b = SignedTransport(signer(pki, "uav-1"), verifier(pki), K)
-    a.bind(net.connect("a", a.wrap(lambda item: None)))
-    b.bind(net.connect("b", b.wrap(got.append)))
+    a.bind(net.connect("a", lambda item: None))
+
+    def deliver(item: Inbound) -> None:  # what the runtime does: check, then take
+        out = b.check(item)
+        if out is not None:
+            got.append(out)
+
+    b.bind(net.connect("b", deliver))
     b.subscribe(K.any("status"))
     b.subscribe_tokens(K.any("alive"))
     for i in range(CERT_FIRST + 2 * CERT_EVERY):
