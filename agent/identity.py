@@ -225,9 +225,10 @@ class Verifier:
 
     # ---- certificates --------------------------------------------------------------
 
-    def learn(self, der: bytes) -> Member | None:
-        """The member of a certificate the fleet CA signed (cached), or None (counted)."""
-        kid = kid_of(der)
+    def learn(self, der: bytes, kid: bytes | None = None) -> Member | None:
+        """The member of a certificate the fleet CA signed (cached), or None (counted);
+        `kid` is its key id when the caller has already computed it."""
+        kid = kid_of(der) if kid is None else kid
         with self._lock:
             known = self._certs.get(kid)
             if known is not None:
@@ -273,7 +274,7 @@ class Verifier:
             if kid_of(env.cert) != env.kid:
                 self.refused.bad_cert += 1
                 return None
-            m = self.learn(env.cert)
+            m = self.learn(env.cert, env.kid)  # the kid was just checked to be the cert's
         else:
             with self._lock:
                 m = self._certs.get(env.kid)
