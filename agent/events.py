@@ -89,6 +89,8 @@ class StateReceived:
     state: FleetState
     source: str
     digest: str | None = None
+    # a state reply's witnesses (uav, proof): checked by the runtime, never by the node
+    witnesses: tuple[tuple[str, bytes], ...] = ()
 
 
 @dataclass(frozen=True, slots=True)

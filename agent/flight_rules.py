@@ -4,9 +4,13 @@ an argument, so each rule has unit tests (tests/agent/test_flight_rules.py)."""
 
 from __future__ import annotations
 
+import hashlib
 import math
 import re
 from collections.abc import Mapping, Sequence
+
+from shared_state.checks import MAX_TIME_MS
+from shared_state.model import UavRecord
 
 # MAV_LANDED_STATE (EXTENDED_SYS_STATE.landed_state)
 LANDED_UNDEFINED, ON_GROUND, IN_AIR, TAKEOFF, LANDING = 0, 1, 2, 3, 4
@@ -70,25 +74,61 @@ def layer_count(base_m: float, step_m: float, max_m: float) -> int:
     return math.floor((max_m - base_m) / step_m + 1e-9) + 1
 
 
-def layer(uavs: Sequence[str], me: str, count: int) -> int | None:
-    """This UAV's layer (0 .. count - 1) in a plan with these UAVs, alike in every agent that
-    holds the plan; None when the plan has no path for it.
+def preferred(uav: str, count: int) -> int:
+    """The layer a UAV asks for: the number its id ends in modulo `count` (uav-7: 7), or for
+    an id without one a hash of the id modulo `count` (the same in every process)."""
+    m = ID_NUMBER.search(uav)
+    if m is not None:
+        return int(m.group(1)) % count
+    return int.from_bytes(hashlib.blake2b(uav.encode(), digest_size=8).digest(), "big") % count
 
-    The number its id ends in (uav-7: 7) modulo `count`, when those of all the plan's UAVs
-    are distinct: a UAV then keeps its layer while others leave or join, so the layer of a
-    dead UAV's copter, still hovering, is taken by no one. Else (an id without a number, two
-    alike modulo `count`) its rank modulo `count`, which moves when a lower id leaves.
+
+def layers(uavs: Sequence[str], rows: Mapping[str, UavRecord], count: int
+           ) -> dict[str, int]:
+    """Each planned UAV's layer (0 .. count - 1) in a plan with these UAVs, given the view's
+    UAV rows; alike in every agent that holds the plan and the rows.
+
+    A row of a UAV the plan leaves out (dead, leaving, not yet planned; not "gone") is an
+    obstacle: its copter may still hover or fly home at its layer, so that layer is taken by
+    no one while the row is in the view (issue #26). Planned UAVs and obstacles take layers
+    in the order they started (their rows' incarnation, then id), so the layers of those
+    already flying never change when another dies (it stays where it was, an obstacle) or
+    joins (it comes last): each takes its `preferred` layer if free, else the next free one
+    above it (cyclically). When the planned UAVs and obstacles outnumber the
+    layers, the obstacles silent longest (oldest `time_ms`) give theirs up first; beyond
+    `count` planned UAVs, the ones left over share by rank (index in the plan) modulo `count`.
     """
     if count < 1:
         raise ValueError(f"Expected count >= 1, got {count}")
-    r = rank(uavs, me)
-    if r is None:
-        return None
-    numbers = [ID_NUMBER.search(u) for u in uavs]
-    slots = [int(m.group(1)) % count for m in numbers if m is not None]
-    if len(slots) == len(uavs) and len(set(slots)) == len(slots):
-        return slots[r]
-    return r % count
+    planned = set(uavs)
+    obstacles = sorted((r for u, r in rows.items() if u not in planned and r.status != "gone"),
+                       key=lambda r: (-r.time_ms, r.id))[:max(0, count - len(planned))]
+
+    def started(u: str) -> tuple[int, str]:  # a planned UAV without a row yet comes last
+        r = rows.get(u)
+        return (r.incarnation if r is not None else MAX_TIME_MS + 1, u)
+
+    taken: set[int] = set()
+    out: dict[str, int] = {}
+    rank = {u: i for i, u in enumerate(uavs)}
+    for u in sorted(planned | {r.id for r in obstacles}, key=started):
+        first = preferred(u, count)
+        want = next((n % count for n in range(first, first + count) if n % count not in taken),
+                    None)
+        if want is None:  # more planned UAVs than layers: the rest share
+            if u in planned:
+                out[u] = rank[u] % count
+            continue
+        taken.add(want)
+        if u in planned:
+            out[u] = want
+    return out
+
+
+def layer(uavs: Sequence[str], me: str, count: int,
+          rows: Mapping[str, UavRecord] | None = None) -> int | None:
+    """This UAV's layer (see `layers`); None when the plan has no path for it."""
+    return layers(uavs, rows if rows is not None else {}, count).get(me)
 
 
 def layer_alt_m(layer: int, base_m: float, step_m: float) -> float:

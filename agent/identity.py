@@ -26,7 +26,7 @@ import threading
 import time
 from collections import OrderedDict
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -70,6 +70,7 @@ class Member:
     not_before: float
     not_after: float
     public_key: Any = field(repr=False, compare=False)
+    der: bytes = field(default=b"", repr=False, compare=False)  # the certificate itself
 
 
 def _verify(public_key: Any, sig: bytes, data: bytes) -> bool:
@@ -117,7 +118,7 @@ def _member(cert: Any, der: bytes) -> Member:
         raise IdentityError(f"Expected OU {role} for CN {cn}, got {ous[0].value}")
     return Member(cn, role, cert.serial_number, kid_of(der),
                   cert.not_valid_before_utc.timestamp(), cert.not_valid_after_utc.timestamp(),
-                  cert.public_key())
+                  cert.public_key(), der)
 
 
 class Identity:
@@ -191,10 +192,17 @@ class Refused:
 
 @dataclass(frozen=True, slots=True)
 class Opened:
-    """A verified message: its body and the member that signed it."""
+    """A verified message: its body, the member that signed it, and the envelope itself."""
 
     body: bytes
     signer: Member
+    env: envelope.Envelope
+
+    def witness(self) -> bytes:
+        """The envelope with its signer's certificate attached: anyone may pass it on, and a
+        receiver that never heard the signer can still check it (`Verifier.open` with
+        `witness`)."""
+        return envelope.encode(replace(self.env, cert=self.signer.der))
 
 
 class Verifier:
@@ -259,12 +267,15 @@ class Verifier:
 
     # ---- messages ------------------------------------------------------------------
 
-    def open(self, key: str, data: bytes, reply: bool = False) -> Opened | None:
+    def open(self, key: str, data: bytes, reply: bool = False, witness: bool = False
+             ) -> Opened | None:
         """The verified body of an envelope put (or, `reply`, replied) on `key`, or None
         (counted). Puts must rise in sequence per key (a replayed status could keep a dead
         UAV alive); replies answer our own queries and may arrive out of order with the
         sender's puts on the same key, and an old one replayed is harmless (plans are
-        checked, state merges are idempotent)."""
+        checked, state merges are idempotent). A `witness` is a put its signer made in the
+        past, passed on by another (a dead UAV's last row, `Opened.witness`): checked like a
+        put but outside the sequence (its merge is by the row's own version)."""
         try:
             env = envelope.decode(data)
         except DecodeError:
@@ -297,8 +308,8 @@ class Verifier:
                        envelope.signed_bytes(key, env.seq, env.body, reply)):
             self.refused.bad_signature += 1
             return None
-        if reply:
-            return Opened(env.body, m)
+        if reply or witness:
+            return Opened(env.body, m, env)
         with self._lock:
             last = self._seqs.get((env.kid, key))
             if last is not None and env.seq <= last:
@@ -308,7 +319,7 @@ class Verifier:
             self._seqs.move_to_end((env.kid, key))
             while len(self._seqs) > MAX_SEQS:
                 self._seqs.popitem(last=False)
-        return Opened(env.body, m)
+        return Opened(env.body, m, env)
 
     # ---- revocation ----------------------------------------------------------------
 

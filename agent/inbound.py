@@ -79,7 +79,7 @@ class Decoder:
         elif kind == "state":
             sr = self.decode(payload, StateReply)
             if sr is not None and self.owned(sr.sender, replier):
-                return ev.StateReceived(sr.state, sr.sender, sr.digest)
+                return ev.StateReceived(sr.state, sr.sender, sr.digest, sr.witnesses)
         elif kind == "field":
             fr = self.decode(payload, FieldReply)
             if fr is not None and fr.sensor == target:

@@ -295,7 +295,7 @@ class Node:
             return [ev.PublishStatus()]
         if name == GREET:
             self.last_status_at = self.greeted_at = now
-            return [ev.PublishStatus()]
+            return [ev.PublishStatus(), self._own_row()]
         if name == REPLAN and self.replan_at is not None and now >= self.replan_at - 1e-6:
             self.replan_at = None
             return self._replan(now)
@@ -640,13 +640,19 @@ class Node:
         """A status soon after a peer's token appears, so a joiner or a healed side counts us
         live without waiting out our period (seconds in a large fleet); at most one per
         status_interval_s however many tokens come (a heal brings hundreds) and however
-        often a member flaps its own. Its own timer: it never postpones an adoption's."""
+        often a member flaps its own. Its own timer: it never postpones an adoption's. With
+        it goes our own row, signed by us: a put every peer keeps as the witness it passes on
+        in its state replies once we are dead (the joiner, who never heard us, learns our
+        row and keeps our layer free: agent/flight_rules.py `layers`)."""
         due = max(now, self.last_status_at + self.cfg.status_min_gap_s,
                   self.greeted_at + self.cfg.status_interval_s)
         if due <= now + 1e-9:
             self.last_status_at = self.greeted_at = now
-            return [ev.PublishStatus()]
+            return [ev.PublishStatus(), self._own_row()]
         return [ev.SetTimer(GREET, due)]
+
+    def _own_row(self) -> ev.PublishGossip:
+        return ev.PublishGossip(FleetState({}, {self.me: self.state.uavs[self.me]}))
 
 
 def _exc_map(exc: Exceptions, cap: int = 50) -> dict[str, Any]:

@@ -10,8 +10,9 @@ import logging
 import queue
 import threading
 import time
-from collections import deque
+from collections import OrderedDict, deque
 from collections.abc import Callable
+from dataclasses import replace
 from pathlib import Path
 from typing import IO, TYPE_CHECKING, Any, assert_never
 
@@ -35,7 +36,7 @@ from agent.transport import (
     TokenIn,
     Transport,
 )
-from agent.vehicle import Vehicle
+from agent.vehicle import Point, Vehicle
 from agent.worker import PlanWorker
 from shared_state import wire
 from shared_state.keys import CRL_ID, Keys
@@ -50,6 +51,7 @@ from shared_state.messages import (
     Status,
     view_digest,
 )
+from shared_state.model import FleetState
 from shared_state.plan import PlanRecord
 
 if TYPE_CHECKING:
@@ -63,6 +65,7 @@ LOG_EVERY = 1000  # after the first few, one log line per this many dropped item
 # it, samples and queries are dropped on arrival (counted); tokens and our own queries'
 # replies always go in. Heartbeats wait in a ring of their own (a newer one supersedes).
 MAX_INBOX = 20_000
+MAX_WITNESSES_HELD = 1024  # UAVs whose last signed row we can pass on (least recent dropped)
 MAX_HEARTBEATS = 4096
 # Samples and queries taken from one key id per second (a burst, then the rate), and from all
 # ids of a kind together: a flood is dropped before it is decoded. An honest UAV sends ~2
@@ -118,6 +121,10 @@ class Runtime:
         self.stop = threading.Event()
         self.left = False
         self._layer_alt_m: float | None = None  # the vehicle's layer, once a plan set it
+        self._layer_plan: PlanRecord | None = None  # the plan and view rows it was set from
+        self._layer_rows: object = None
+        self._goto: tuple[Point | None] | None = None  # the last target the node gave
+        self._witnesses: OrderedDict[str, bytes] = OrderedDict()  # uav -> its signed gossip
         self.heartbeat = Heartbeat(lambda st: self._put("status", st), cfg.status_interval_s,
                                    self._refreshed, on_beat=self._beaten)
         self.filter: FilteredTransport | None = None
@@ -289,6 +296,8 @@ class Runtime:
             # the 2 Hz status timer and the 4 Hz steps share wake-ups (the step uses the true
             # elapsed time, so the kinematics do not change)
             if now >= next_step or (fired and now >= next_step - step / 2):
+                if self._layer_plan is not None and self.node.state.uavs is not self._layer_rows:
+                    self._relayer()
                 arrived = self.vehicle.step(now - last_step)
                 last_step = now
                 self.dispatch(ev.VehicleStepped(self.vehicle.position,
@@ -422,6 +431,9 @@ class Runtime:
         if kind != "sim":
             event = self.decoder.sample_event(kind, ident, item.payload)
             if event is not None:
+                if isinstance(event, ev.StateReceived) and isinstance(item, SampleIn) \
+                        and item.proof is not None and ident in event.state.uavs:
+                    self._keep_witness(ident, item.proof)  # its own row, signed by it
                 self.dispatch(event)
         elif self.filter is not None:  # fault injection configures this runtime, not the node
             sc = self.decoder.decode(item.payload, SimControl)
@@ -496,8 +508,47 @@ class Runtime:
             return
         self.queries[r.tag] = (kind, target, True)
         event = self.decoder.reply_event(kind, target, self.keys.split(r.key)[1], r.payload)
+        if isinstance(event, ev.StateReceived) and event.witnesses:
+            self._take_witnesses(event.witnesses, event.source)
+            event = replace(event, witnesses=())
         if event is not None:
             self.dispatch(event)
+
+    # ---- witnesses: the rows of UAVs no longer live, for those who never heard them ----
+
+    def _keep_witness(self, uav: str, proof: bytes) -> None:
+        self._witnesses[uav] = proof
+        self._witnesses.move_to_end(uav)
+        while len(self._witnesses) > MAX_WITNESSES_HELD:
+            self._witnesses.popitem(last=False)
+
+    def _witnesses_for(self, now: float) -> tuple[tuple[str, bytes], ...]:
+        """What a full state reply passes on: the signed last rows of the UAVs we hold a row
+        of that are not live (dead, left: a joiner cannot hear them from themselves, and
+        their layers are obstacles, agent/flight_rules.py `layers`), newest first."""
+        live = set(self.node.live_uavs(now))
+        rows = self.node.state.uavs
+        out = [(u, w) for u, w in reversed(self._witnesses.items())
+               if u != self.me and u not in live and u in rows]
+        return tuple(out[:StateReply.MAX_WITNESSES])
+
+    def _take_witnesses(self, pairs: tuple[tuple[str, bytes], ...], source: str) -> None:
+        """Merge the rows a state reply's witnesses prove (each signed by its own UAV), for
+        UAVs we hold no row of; without signatures (--insecure) there are none to trust."""
+        if self.signed is None:
+            return
+        for uav, proof in pairs:
+            if uav == self.me or uav in self.node.state.uavs:
+                continue
+            body = self.signed.open_witness(uav, proof)
+            g = None if body is None else self.decoder.decode(body, Gossip)
+            if g is None or g.sender != uav or uav not in g.state.uavs:
+                self.counters.bad += 1
+                continue
+            self._keep_witness(uav, proof)
+            self.record("witness", {"peer": uav, "from": source,
+                                    "status": g.state.uavs[uav].status})
+            self.dispatch(ev.StateReceived(FleetState({}, {uav: g.state.uavs[uav]}), uav))
 
     # ---- effects -----------------------------------------------------------------------
 
@@ -560,8 +611,8 @@ class Runtime:
                 body = wire.encode(PlanMsg(self.me, plan)) if plan is not None else None
                 self._reply_with(handle, "plan", body)
             case ev.ReplyState(handle, state, full, digest):
-                self._reply_with(handle, "state",
-                                 wire.encode(StateReply(self.me, state, full, digest)))
+                self._reply_with(handle, "state", wire.encode(StateReply(
+                    self.me, state, full, digest, self._witnesses_for(now) if full else ())))
             case ev.Compute(job):
                 self.worker.submit(job)
             case ev.StopRefinement(ticket):
@@ -571,6 +622,7 @@ class Runtime:
                     self.timers.set(TRIM, now + TRIM_AFTER_S)
                 self._layer(plan)
             case ev.Goto(target):
+                self._goto = (target,)
                 self.vehicle.goto(target)
             case ev.SetTimer(name, at_s):
                 self.timers.set(name, at_s)
@@ -585,17 +637,31 @@ class Runtime:
             case _:
                 assert_never(e)
 
-    def _layer(self, plan: PlanRecord) -> None:
+    def _relayer(self) -> None:
+        # the view's rows changed under the plan we hold (a joiner learns of a dead UAV's row
+        # after its first plan): a layer that changed is flown at once, vertically first
+        assert self._layer_plan is not None
+        if self._layer(self._layer_plan) and self._goto is not None:
+            self.vehicle.goto(self._goto[0])
+
+    def _layer(self, plan: PlanRecord) -> bool:
         # deconfliction by altitude layers (issue #26): our layer follows from the plan's
-        # UAV ids, alike in every agent holding it; the node's Goto follows this effect
+        # UAV ids and the view's UAV rows (those left out are obstacles), alike in every
+        # agent holding both; the node's Goto follows this effect
         m = self.cfg.mavlink
-        n = layer(plan.uavs(), self.me, layer_count(m.alt_m, m.alt_step_m, m.alt_max_m))
+        self._layer_rows = rows = self.node.state.uavs
+        n = layer(plan.uavs(), self.me, layer_count(m.alt_m, m.alt_step_m, m.alt_max_m), rows)
         if n is None:
-            return
+            return False
         alt = self.vehicle.set_layer(n)
-        if alt is not None and alt != self._layer_alt_m:
-            self._layer_alt_m = alt
-            self.record("layer", {"epoch": plan.epoch, "layer": n, "alt_m": alt})
+        if alt is None:  # a vehicle without altitudes (the 2-D simulation)
+            return False
+        self._layer_plan = plan
+        if alt == self._layer_alt_m:
+            return False
+        self._layer_alt_m = alt
+        self.record("layer", {"epoch": plan.epoch, "layer": n, "alt_m": alt})
+        return True
 
     def _reply_with(self, handle: object, kind: str, payload: bytes | None) -> None:
         if payload is not None:

@@ -5,7 +5,8 @@ Wraps the zenoh transport under TLS. Outbound, every put and reply on a signed k
 few seconds, every few beats after, and right after a peer's token appears (so a joiner or a
 healed side learns it at once); plans and replies always carry it. Inbound, every sample and
 reply of a signed kind is opened by `check` (the runtime calls it between its rate gates)
-and handed on with its plain body, or counted and dropped; CRLs (`crl/current`) pass
+and handed on with its plain body (a gossip also with its proof, which state replies pass
+on so a joiner learns a dead UAV's row: `open_witness`), or counted and dropped; CRLs pass
 through for the runtime to apply. A revoked member's tokens are
 dropped, and `revoke_ids` reports it gone to the node at once.
 """
@@ -65,8 +66,15 @@ class SignedTransport(Forwarding):
         if opened is None:
             return None
         if isinstance(item, SampleIn):
-            return SampleIn(item.key, opened.body)
+            return SampleIn(item.key, opened.body, opened.witness() if kind == "gossip" else None)
         return ReplyIn(item.tag, item.key, opened.body, item.done)
+
+    def open_witness(self, uav: str, proof: bytes) -> bytes | None:
+        """The body of `uav`'s own gossip `proof` passed on by another (a state reply's
+        witness), or None (counted as the verifier's refusals): signed by `uav`'s certificate
+        (carried), which the CA signed, not revoked, not expired."""
+        opened = self.verifier.open(self.keys.of("gossip", uav), proof, witness=True)
+        return None if opened is None else opened.body
 
     def revoke_ids(self, ids: list[str]) -> list[str]:
         """Mark `ids` revoked: their tokens are dropped from now on; the ones not already

@@ -11,10 +11,12 @@ from typing import Protocol
 
 @dataclass(frozen=True, slots=True)
 class SampleIn:
-    """A put received on a subscribed key."""
+    """A put received on a subscribed key; `proof`, for a signed gossip, is its envelope
+    with the signer's certificate (what a state reply passes on as a witness)."""
 
     key: str
     payload: bytes
+    proof: bytes | None = None
 
 
 @dataclass(frozen=True, slots=True)

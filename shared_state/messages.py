@@ -54,6 +54,7 @@ class Message:
     VERSION: ClassVar[int] = 1
     MAX_BYTES: ClassVar[int]
     FIELDS: ClassVar[tuple[str, ...]]
+    OPTIONAL: ClassVar[tuple[str, ...]] = ()  # fields a sender may omit (then at their default)
 
     def to_map(self) -> dict[str, Any]:
         """The message's fields as a plain map (the codec adds "v" and "k")."""
@@ -247,31 +248,54 @@ class StateQuery(Message):
 
 @dataclass(frozen=True, slots=True)
 class StateReply(Message):
-    """The reply of a `state/<uav>` query: sender, state (full or a delta), full, digest.
+    """The reply of a `state/<uav>` query: sender, state (full or a delta), full, digest, and
+    optionally witnesses.
 
     `digest` is the state digest of the sender's FULL view, so the asker can tell whether
-    the delta brought it level (see the anti-entropy rule in docs/PROTOCOL.md).
+    the delta brought it level (see the anti-entropy rule in docs/PROTOCOL.md). `witnesses`
+    are (uav, proof) pairs: the last gossip of a UAV no longer live, signed by that UAV and
+    passed on by the sender, so a joiner learns the rows of UAVs it never heard (their
+    layers stay obstacles, agent/flight_rules.py); omitted on the wire when empty.
     """
 
     KIND: ClassVar[str] = "state"
     MAX_BYTES: ClassVar[int] = 8 * MIB
     FIELDS: ClassVar[tuple[str, ...]] = ("sender", "state", "full", "digest")
+    OPTIONAL: ClassVar[tuple[str, ...]] = ("witnesses",)
+    MAX_WITNESSES: ClassVar[int] = 64
+    MAX_PROOF_BYTES: ClassVar[int] = 16 * KIB
 
     sender: str
     state: FleetState
     full: bool
     digest: str
+    witnesses: tuple[tuple[str, bytes], ...] = ()
 
     def __post_init__(self) -> None:
         check_id(self.sender, "sender")
         _check_state(self.state, "state")
         check_bool(self.full, "full")
         check_hex(self.digest, "digest")
+        w = check_len(self.witnesses, "witnesses", self.MAX_WITNESSES)
+        for pair in w:
+            if len(check_len(pair, "witness", 2)) != 2:
+                raise ValueError("Expected a witness [uav, proof]")
+            uav, proof = pair
+            check_id(uav, "witness uav")
+            if not isinstance(proof, bytes) or not 1 <= len(proof) <= self.MAX_PROOF_BYTES:
+                raise ValueError(f"Expected a witness proof of 1..{self.MAX_PROOF_BYTES} bytes")
+        object.__setattr__(self, "witnesses", tuple((u, p) for u, p in w))
 
     def to_map(self) -> dict[str, Any]:
-        return {"sender": self.sender, "state": self.state.to_map(), "full": self.full,
-                "digest": self.digest}
+        m = {"sender": self.sender, "state": self.state.to_map(), "full": self.full,
+             "digest": self.digest}
+        if self.witnesses:
+            m["witnesses"] = [[u, p] for u, p in self.witnesses]
+        return m
 
     @classmethod
     def from_map(cls, m: Mapping[str, Any]) -> StateReply:
-        return cls(m["sender"], _state_from_map(m["state"]), m["full"], m["digest"])
+        if "witnesses" in m and not m["witnesses"]:
+            raise ValueError("Expected witnesses omitted when empty (one encoding per reply)")
+        return cls(m["sender"], _state_from_map(m["state"]), m["full"], m["digest"],
+                   m.get("witnesses", ()))

@@ -104,9 +104,9 @@ def _build(obj: Any, expected: type[Message] | None, size: int) -> Message:
     if size > cls.MAX_BYTES:
         raise DecodeError(f"Expected a {k} payload <= {cls.MAX_BYTES} bytes, got {size}")
     fields = {key: val for key, val in obj.items() if key not in ("v", "k")}
-    if set(fields) != set(cls.FIELDS):
+    if not set(cls.FIELDS) <= set(fields) <= set(cls.FIELDS) | set(cls.OPTIONAL):
         missing = sorted(set(cls.FIELDS) - set(fields))
-        extra = sorted(str(x) for x in set(fields) - set(cls.FIELDS))
+        extra = sorted(str(x) for x in set(fields) - set(cls.FIELDS) - set(cls.OPTIONAL))
         raise DecodeError(f"Expected {k} fields {list(cls.FIELDS)}, missing {missing}, extra {brief(extra)}")
     try:
         return cls.from_map(fields)

@@ -231,3 +231,31 @@ def test_kid_is_the_certificates_digest(pki: Path) -> None:
     ident = Identity.load(pki / "uav-0.pem", pki / "uav-0.key")
     assert ident.member.kid == kid_of(ident.der) and len(ident.member.kid) == 8
     assert ident.member.role == "uav" and ident.member.cn == "uav-0"
+
+
+def test_a_gossip_is_a_witness_anyone_may_pass_on_and_nobody_may_forge(pki: Path) -> None:
+    # uav-0 gossips its row; uav-1 keeps the proof; a joiner that never heard uav-0 (nor
+    # its certificate, which gossips do not carry) checks it when uav-1 passes it on
+    s0 = signer(pki, "uav-0")
+    heard = SignedTransport(signer(pki, "uav-1"), verifier(pki), K)
+    # uav-1 learnt uav-0's certificate from a status that carried it
+    assert heard.verifier.open(K.of("status", "uav-0"),
+                               s0.seal(K.of("status", "uav-0"), b"s", True)) is not None
+    key = K.of("gossip", "uav-0")
+    got = heard.check(SampleIn(key, s0.seal(key, b"row")))
+    assert isinstance(got, SampleIn) and got.payload == b"row" and got.proof is not None
+    joiner = SignedTransport(signer(pki, "uav-1"), verifier(pki), K)
+    assert joiner.open_witness("uav-0", got.proof) == b"row"
+    assert joiner.open_witness("uav-0", got.proof) == b"row"  # outside the put sequence
+    # for another UAV, tampered, or a put of another kind: refused and counted
+    assert joiner.open_witness("uav-1", got.proof) is None
+    env = envelope.decode(got.proof)
+    forged = envelope.encode(Envelope(b"other row", env.kid, env.seq, env.sig, env.cert))
+    assert joiner.open_witness("uav-0", forged) is None
+    status = s0.seal(K.of("status", "uav-0"), b"row", True)
+    assert joiner.open_witness("uav-0", status) is None
+    assert joiner.verifier.refused.not_allowed == 1
+    assert joiner.verifier.refused.bad_signature == 2
+    # a status carries no proof: only gossips (a UAV's own row) are witnesses
+    s = heard.check(SampleIn(K.of("status", "uav-0"), s0.seal(K.of("status", "uav-0"), b"x")))
+    assert isinstance(s, SampleIn) and s.proof is None

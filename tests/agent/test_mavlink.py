@@ -836,13 +836,29 @@ class Flight:
 
 @pytest.fixture
 def flight(tmp_path: Path) -> Iterator[Flight]:
+    yield from _flight(tmp_path, secure=False)
+
+
+@pytest.fixture
+def secure_flight(tmp_path: Path) -> Iterator[Flight]:
+    """A flight over mutual TLS with signed messages (the default of uav-sim)."""
+    yield from _flight(tmp_path, secure=True)
+
+
+def _flight(tmp_path: Path, secure: bool) -> Iterator[Flight]:
+    from agent.pki import make_fleet
     from planner.fileio import read_sensors
 
     field_csv = tmp_path / "field.csv"
     field_csv.write_text(FIELD, encoding="utf-8")
     sensors, origin = read_sensors(field_csv)
     assert origin is not None
-    fleet = Fleet(tmp_path / "fleet", field_csv, timeout_s=60.0, insecure=True)
+    if secure:
+        make_fleet(tmp_path / "pki", ["uav-0", "uav-1", "uav-19", "observer"])
+        fleet = Fleet(tmp_path / "fleet", field_csv, timeout_s=60.0, tls=tmp_path / "pki",
+                      pki=True)
+    else:
+        fleet = Fleet(tmp_path / "fleet", field_csv, timeout_s=60.0, insecure=True)
     aps = Autopilots(tmp_path)
     try:
         yield Flight(fleet, aps, free_udp_port(), sensors, origin, tmp_path)
@@ -987,13 +1003,16 @@ def moved_vertically_first(flight: Flight, ap: Autopilot, alt: float, since: flo
 
 @pytest.mark.integration
 @pytest.mark.serial
-def test_uavs_fly_their_own_layers_keep_them_and_change_layer_vertically_first(
-        flight: Flight) -> None:
+def test_uavs_fly_their_own_layers_and_a_dead_uavs_layer_stays_free(
+        secure_flight: Flight) -> None:
     # issue #26 item 3: on SITL a survivor came within 0.1 m (3-D) of a dead UAV's copter,
     # every UAV flew at 30 m. Now uav-0 flies at 30 m (layer 0), uav-1 at 35 m (layer 1),
     # climbing where it is first; when uav-0 dies uav-1 stays at 35 m (uav-0's copter hovers
-    # at 30 m). uav-x (an id without a number) then makes the layers go by rank: uav-1 is
-    # rank 0 and descends to 30 m where it is, then flies on
+    # at 30 m). uav-19 then joins: 19 mod 19 layers asks for layer 0, which uav-0's row in
+    # the view keeps as an obstacle (by the plan alone it went to 30 m, into uav-0's
+    # copter), so it flies at 40 m (layer 2) and uav-1 stays at 35 m. uav-19 never heard
+    # uav-0: it learns uav-0's row from uav-1's state reply, uav-0's own signed gossip
+    flight = secure_flight
     port1, port2 = free_udp_port(), free_udp_port()
     ap0, ap1 = flight.autopilot(), flight.autopilot(port=port1)
     a0 = flight.agent(0)
@@ -1027,15 +1046,29 @@ def test_uavs_fly_their_own_layers_keep_them_and_change_layer_vertically_first(
     assert {e["to_alt"] for e in ap1.events("target")} == {35.0}
     joined = time.time()
     ap2 = flight.autopilot(port=port2)
-    ax = flight.agent(2, port=port2, uav="uav-x")
-    wait_until(lambda: len([e for e in ap1.events("target")
-                            if e["t"] >= joined and e["to_alt"] == 30.0]) >= 2,
-               20.0, "uav-1 down on layer 0 once uav-x joined")
-    moved_vertically_first(flight, ap1, 30.0, since=joined)
-    assert [(h["layer"], h["alt_m"]) for h in layers()] == [(1, 35.0), (0, 30.0)], layers()
-    wait_until(lambda: any(e["to_alt"] == 35.0 for e in ap2.events("target")), 10.0,
-               "uav-x on layer 1")
-    assert ax.alive() and {e["to_alt"] for e in ap2.events("target")} == {35.0}
+    a19 = flight.agent(2, port=port2, uav="uav-19")
+
+    def both_planned() -> bool:
+        adopts = [h for h in a1.history_lines() if h["kind"] == "adopt" and h["t"] >= joined]
+        return bool(adopts) and adopts[-1]["uavs"] == ["uav-1", "uav-19"]
+
+    wait_until(both_planned, 20.0, "uav-1 and uav-19 in one plan")
+    wait_until(lambda: len([e for e in ap2.events("target") if e["to_alt"] == 40.0]) >= 2,
+               15.0, "uav-19's leg at layer 2")
+    moved_vertically_first(flight, ap2, 40.0)
+    witnessed = [h for h in a19.history_lines() if h["kind"] == "witness"]
+    assert [(h["peer"], h["from"]) for h in witnessed] == [("uav-0", "uav-1")], witnessed
+    # its first plan may come before uav-1's state reply (a layer 0 for that moment): then
+    # it goes to layer 2 at once, and no leg at 30 m goes out after the witness
+    lines = [(h["layer"], h["alt_m"]) for h in a19.history_lines() if h["kind"] == "layer"]
+    assert lines in ([(2, 40.0)], [(0, 30.0), (2, 40.0)]), lines
+    assert a19.alive()
+    assert not [e for e in ap2.events("target")
+                if e["t"] > witnessed[0]["t"] + 0.3 and e["to_alt"] != 40.0]
+    wait_until(lambda: any(e["t"] >= joined for e in ap1.events("target")), 10.0,
+               "uav-1 sent on after the join")
+    assert len(layers()) == 1, layers()  # uav-1 never left 35 m
+    assert {e["to_alt"] for e in ap1.events("target")} == {35.0}
 
 
 @pytest.mark.integration

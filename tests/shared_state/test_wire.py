@@ -186,6 +186,12 @@ MUTATIONS: list[tuple[str, str, dict[str, Any], str]] = [
      {"state": {"sensors": [["s2", 0.0, 0.0, True, 1, 0, "u", "u", 9]], "uavs": []}}, "at most 8"),
     ("state row with a bad stamp", "state",
      {"state": {"sensors": [["s2", 0.0, 0.0, True, -5, 0, "u", "u"]], "uavs": []}}, "wall_ms"),
+    ("witnesses present but empty", "state", {"witnesses": []}, "omitted when empty"),
+    ("too many witnesses", "state", {"witnesses": [["uav-1", b"x"]] * 65}, "at most 64"),
+    ("witness not a pair", "state", {"witnesses": [["uav-1"]]}, "witness \\[uav, proof\\]"),
+    ("witness proof not bytes", "state", {"witnesses": [["uav-1", "x"]]}, "proof of 1"),
+    ("witness proof too big", "state", {"witnesses": [["uav-1", b"x" * 16385]]}, "proof of 1"),
+    ("witness bad id", "state", {"witnesses": [["uav 1", b"x"]]}, "id matching"),
 ]
 
 
