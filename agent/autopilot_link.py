@@ -341,13 +341,20 @@ class AutopilotLink:
     # ---- commands ---------------------------------------------------------------------
 
     def request_streams(self) -> None:
-        """Ask for position and battery at mavlink_stream_hz (SET_MESSAGE_INTERVAL; the old
-        stream request follows in `legacy_streams` if no interval was accepted)."""
+        """Ask for position at mavlink_stream_hz, the battery and pre-arm state slower
+        (SET_MESSAGE_INTERVAL; the old stream request follows in `legacy_streams` if no
+        interval was accepted)."""
         self._streams_at = self.clock()
-        interval_us = 1e6 / self.cfg.stream_hz
-        for msg_id in (mav.MAVLINK_MSG_ID_GLOBAL_POSITION_INT, mav.MAVLINK_MSG_ID_SYS_STATUS,
-                       mav.MAVLINK_MSG_ID_BATTERY_STATUS):
-            self._command(mav.MAV_CMD_SET_MESSAGE_INTERVAL, msg_id, interval_us)
+        hz = self.cfg.stream_hz
+        self._command(mav.MAV_CMD_SET_MESSAGE_INTERVAL, mav.MAVLINK_MSG_ID_GLOBAL_POSITION_INT,
+                      1e6 / hz)
+        # a battery drains over minutes and the reserve has margin: SYS_STATUS (remaining
+        # charge, pre-arm checks) at 2 Hz, BATTERY_STATUS (per-battery detail) at 1 Hz, which
+        # saves ~0.6 kB/s of a 57,600 baud telemetry link against both at 10 Hz
+        self._command(mav.MAV_CMD_SET_MESSAGE_INTERVAL, mav.MAVLINK_MSG_ID_SYS_STATUS,
+                      1e6 / min(hz, 2.0))
+        self._command(mav.MAV_CMD_SET_MESSAGE_INTERVAL, mav.MAVLINK_MSG_ID_BATTERY_STATUS,
+                      1e6 / min(hz, 1.0))
         # the land detector (landed_state): 1 Hz tells flying from standing on the ground
         self._command(mav.MAV_CMD_SET_MESSAGE_INTERVAL, mav.MAVLINK_MSG_ID_EXTENDED_SYS_STATE, 1e6)
         # the target echo only confirms a send: 2 Hz is enough

@@ -175,8 +175,9 @@ def test_locks_onto_the_autopilot_not_a_ground_station(link: Link) -> None:
     assert (hb.get_srcSystem(), hb.get_srcComponent()) == (1, mav.MAV_COMP_ID_ONBOARD_COMPUTER)
     assert hb.type == mav.MAV_TYPE_ONBOARD_CONTROLLER
     wanted = {int(m.param1): m.param2 for m in link.commands(mav.MAV_CMD_SET_MESSAGE_INTERVAL)}
-    # 10 Hz each, the target echo 2 Hz, the land detector (EXTENDED_SYS_STATE) 1 Hz
-    assert wanted == {33: 1e5, 1: 1e5, 147: 1e5, 87: 5e5, 245: 1e6}
+    # position 10 Hz, SYS_STATUS and the target echo 2 Hz, BATTERY_STATUS and the land
+    # detector (EXTENDED_SYS_STATE) 1 Hz
+    assert wanted == {33: 1e5, 1: 5e5, 147: 1e6, 87: 5e5, 245: 1e6}
 
 
 @pytest.mark.parametrize("answer", [mav.MAV_RESULT_ACCEPTED, mav.MAV_RESULT_UNSUPPORTED, None])
