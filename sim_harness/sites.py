@@ -9,10 +9,11 @@ histories, since an outside observer cannot reach into the namespaces.
 
 from __future__ import annotations
 
+import json
 import subprocess
 import time
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 from agent.config import AgentConfig
@@ -34,14 +35,37 @@ class Sites:
     children: Children
     agents: dict[str, AgentProc]
     site_of: dict[str, int]
+    # per agent: bytes of its history read so far, and the last plan adopted in them
+    _read: dict[str, tuple[int, tuple[int, str, tuple[str, ...]] | None]] = field(
+        default_factory=dict, repr=False)
 
     def last_adopted(self, uav: str) -> tuple[int, str, tuple[str, ...]] | None:
-        """(epoch, digest, UAVs) of the last plan `uav` adopted, from its history."""
-        adopts = [h for h in self.agents[uav].history_lines() if h.get("kind") == "adopt"]
-        if not adopts:
+        """(epoch, digest, UAVs) of the last plan `uav` adopted, from its history.
+
+        Only the lines written since the last call are read: the predicates below poll
+        every agent every 20 ms, and parsing 100 whole histories each time cost the
+        observer about 0.1 s of CPU per poll, most of a core on a machine of two."""
+        offset, last = self._read.get(uav, (0, None))
+        path = self.agents[uav].history
+        if path is None:
             return None
-        a = adopts[-1]
-        return (a["epoch"], a["digest"], tuple(a["uavs"]))
+        try:
+            with path.open("rb") as fh:
+                fh.seek(offset)
+                chunk = fh.read()
+        except OSError:  # not written yet
+            return last
+        end = chunk.rfind(b"\n") + 1  # a line being written is read next time
+        for line in chunk[:end].splitlines():
+            if b'"kind": "adopt"' not in line:
+                continue
+            try:
+                a = json.loads(line)
+                last = (a["epoch"], a["digest"], tuple(a["uavs"]))
+            except (ValueError, KeyError, TypeError):  # a torn line from a kill
+                continue
+        self._read[uav] = (offset + end, last)
+        return last
 
     def agreed(self, uavs: list[str], planned: list[str]) -> bool:
         """Every agent of `uavs` holds the same plan, a plan for exactly `planned` (each
@@ -87,7 +111,8 @@ def start_sites(net: SitesNet, children: Children, workdir: Path, per_site: int,
                 cfg: AgentConfig, sensors: Path, fleet: str, rx_workers: int = 16, *,
                 insecure: bool) -> Sites:
     """A router and `per_site` agents in each site of `net` (agent i of site s is
-    uav-<s * per_site + i>); each router dials the lower sites' routers.
+    uav-<s * per_site + i>); each router dials the lower sites' routers. The routers run
+    the agents' lease and keep-alives (`cfg.lease_ms`, `cfg.keep_alive`).
 
     Plain tcp/ only, and the caller says so (`insecure=True`: every router and agent runs
     `--insecure`): these sites measure routing and cuts; routers over mutual TLS are tested
@@ -100,7 +125,8 @@ def start_sites(net: SitesNet, children: Children, workdir: Path, per_site: int,
     for s in range(net.sites):
         local = f"tcp/127.0.0.1:{free_port()}"
         argv = python_module("agent.router", "--id", f"router-{s}", "--listen", local,
-                             "--listen", net.backhaul_endpoint(s), "--insecure")
+                             "--listen", net.backhaul_endpoint(s), "--insecure",
+                             "--lease-ms", str(cfg.lease_ms), "--keep-alive", str(cfg.keep_alive))
         for other in range(s):
             argv += ["--connect", net.backhaul_endpoint(other)]
         children.spawn(f"router-{s}", argv, pipe=False, netns=net.ns_of(s))

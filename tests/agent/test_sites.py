@@ -15,6 +15,7 @@ import signal
 import time
 from collections.abc import Iterator
 from pathlib import Path
+from typing import Any, cast
 
 import pytest
 
@@ -24,7 +25,7 @@ from agent.router import main as router_main
 from agent.zenoh_transport import SessionSpec, make_config
 from sim_harness.net import SitesNet, is_root, leftover_namespaces
 from sim_harness.sites import Sites, start_sites, wait_for
-from sim_harness.spawn import Children
+from sim_harness.spawn import AgentProc, Child, Children
 from tests.conftest import FIELD124
 
 SITES, PER_SITE = 2, 2
@@ -56,6 +57,30 @@ def test_a_router_session_has_the_fleet_lease_and_a_site_peer_never_dials_router
     assert json.loads(peer.get_json("scouting/gossip/autoconnect"))["peer"] == ["peer"]
     with pytest.raises(ValueError, match="site member in peer mode"):
         SessionSpec(mode="client", site=True)
+
+
+def test_last_adopted_reads_only_new_complete_lines_of_a_history(tmp_path: Path) -> None:
+    """No root: the predicates poll every history every 20 ms, so each poll reads only what
+    was appended since (a torn last line waits for its end), and a missing file is no plan."""
+    path = tmp_path / "uav-0.jsonl"
+    agent = AgentProc("uav-0", 0, "tcp/127.0.0.1:1", cast(Child, None), path)
+    sites = Sites(cast(SitesNet, None), cast(Children, None), {"uav-0": agent}, {"uav-0": 0})
+
+    def line(**rec: Any) -> str:
+        return json.dumps(rec, sort_keys=True) + "\n"
+
+    assert sites.last_adopted("uav-0") is None  # not written yet
+    path.write_text(line(kind="start", t=1.0) +
+                    line(kind="adopt", epoch=0, digest="aa", uavs=["uav-0", "uav-1"], t=2.0))
+    assert sites.last_adopted("uav-0") == (0, "aa", ("uav-0", "uav-1"))
+    torn = line(kind="adopt", epoch=1, digest="bb", uavs=["uav-0"], t=3.0)
+    with path.open("a") as fh:
+        fh.write(line(kind="uav_lost", peer="uav-1", t=2.5) + torn[:20])
+    assert sites.last_adopted("uav-0") == (0, "aa", ("uav-0", "uav-1"))
+    with path.open("a") as fh:
+        fh.write(torn[20:])
+    assert sites.last_adopted("uav-0") == (1, "bb", ("uav-0",))
+    assert sites.agreed(["uav-0"], ["uav-0"])
 
 
 @pytest.fixture
