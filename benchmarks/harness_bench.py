@@ -4,6 +4,11 @@
     .venv/bin/python benchmarks/harness_bench.py heal --trials 3
     .venv/bin/python benchmarks/harness_bench.py soak --runs 50 [--first-seed 100]
     .venv/bin/python benchmarks/harness_bench.py sites --sites 4 --per-site 12 --trials 3
+    .venv/bin/python benchmarks/harness_bench.py sites --per-site 25 --lease-ms 3000 --first-wait 300 --wait 60
+
+sites runs the FAST preset by default; --lease-ms (agents and routers), --first-wait, --wait
+and --set KEY=VALUE (any agent config field) give it a slower time scale for fleets that
+saturate the machine, and the JSON's "settings" says which was run.
 
 Each part writes benchmarks/out/harness_<part>.json (or --out) and prints it. Nothing here is a
 timed test: the numbers come from the outside observer's history and from /proc.
@@ -19,13 +24,15 @@ import signal
 import sys
 import tempfile
 import time
-from dataclasses import replace
+import tomllib
+from dataclasses import dataclass, fields, replace
 from pathlib import Path
 from typing import Any
 
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
+from agent.config import FAST, AgentConfig  # noqa: E402
 from sim_harness.checkers import check_all, quantile  # noqa: E402
 from sim_harness.net import is_root  # noqa: E402
 from sim_harness.run import Run, run_scenario  # noqa: E402
@@ -115,8 +122,99 @@ def bench_heal(trials: int, workdir: Path, uavs: int) -> dict[str, Any]:
             "within_1s": sum(1 for x in lats if x <= 1.0), "measured": len(lats)}
 
 
+@dataclass(frozen=True)
+class SitesSettings:
+    """The time scale of a sites run. The defaults are the FAST preset's, as every sites
+    figure before this option; a slower one (a longer lease, more waiting) is what issue #25
+    allows when 100 Python agents saturate two cores."""
+
+    lease_ms: int = FAST.lease_ms  # the agents' and the routers' zenoh lease
+    first_wait_s: float = 120.0  # spawn -> one covering plan of every UAV
+    wait_s: float = 30.0  # a cut (each side), a heal or a kill -9 -> one plan
+    agent: tuple[tuple[str, Any], ...] = ()  # other AgentConfig fields (--set KEY=VALUE)
+
+    def config(self) -> AgentConfig:
+        """FAST with the lease and every --set applied (ValueError on a bad key or value)."""
+        return FAST.with_values(lease_ms=self.lease_ms, **dict(self.agent))
+
+    def record(self, uavs: int) -> dict[str, Any]:
+        """What the JSON says about the run's time scale: every agent field not FAST's."""
+        cfg = self.config()
+        changed = {f.name: getattr(cfg, f.name) for f in fields(cfg)
+                   if f.name != "mavlink" and getattr(cfg, f.name) != getattr(FAST, f.name)}
+        return {"preset": "fast", "agent_changed": changed, "lease_ms": cfg.lease_ms,
+                "keep_alive": cfg.keep_alive, "router_lease_ms": cfg.lease_ms,
+                "status_period_s": round(cfg.status_period_s(uavs), 3),
+                "first_wait_s": self.first_wait_s, "wait_s": self.wait_s}
+
+
+def parse_set(item: str) -> tuple[str, Any]:
+    """KEY=VALUE with VALUE in TOML syntax (0.5, 3, true, "x"): one AgentConfig field."""
+    key, sep, value = item.partition("=")
+    if not sep or not key.strip():
+        raise argparse.ArgumentTypeError(f"expected KEY=VALUE, got {item!r}")
+    try:
+        return key.strip(), tomllib.loads(f"v = {value.strip()}")["v"]
+    except tomllib.TOMLDecodeError as e:
+        raise argparse.ArgumentTypeError(f"bad value in {item!r}: {e}") from None
+
+
+def proc_age_s(pid: int) -> float | None:
+    """Seconds since the process started (None when it is gone)."""
+    try:
+        start = int(Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[19])
+        uptime = float(Path("/proc/uptime").read_text().split()[0])
+    except OSError:
+        return None
+    return uptime - start / TICK_S
+
+
+class CpuLedger:
+    """CPU seconds and seconds alive of each agent at its last reading (a killed agent keeps
+    the reading taken just before its kill), for CPU-seconds per agent-second."""
+
+    def __init__(self) -> None:
+        self.cpu: dict[str, float] = {}
+        self.age: dict[str, float] = {}
+
+    def read(self, pids: dict[str, int]) -> None:
+        for u, pid in pids.items():
+            if (c := proc_cpu_s(pid)) is not None and (a := proc_age_s(pid)) is not None:
+                self.cpu[u], self.age[u] = c, a
+
+    def snapshot(self) -> tuple[float, float]:
+        return sum(self.cpu.values()), sum(self.age.values())
+
+    @staticmethod
+    def rate(since: tuple[float, float], now: tuple[float, float]) -> float | None:
+        d_age = now[1] - since[1]
+        return round((now[0] - since[0]) / d_age, 5) if d_age > 0 else None
+
+
+def history_counts(paths: list[Path], t0: float, t1: float, spawned: float,
+                   kinds: tuple[str, ...] = ("uav_lost", "uav_alive", "replan", "adopt",
+                                             "plan_refused", "plan_stale")) -> dict[str, Any]:
+    """How many records of each kind the agents wrote in wall time [t0, t1), and when the
+    last agent's session came up (its `start` record) after `spawned` (the last spawn)."""
+    from sim_harness.proc import read_jsonl
+
+    counts = dict.fromkeys(kinds, 0)
+    starts: list[float] = []
+    for path in paths:
+        for rec in read_jsonl(path):
+            t = rec.get("t")
+            if not isinstance(t, int | float):
+                continue
+            if rec.get("kind") == "start":
+                starts.append(t)
+            if t0 <= t < t1 and rec.get("kind") in counts:
+                counts[rec["kind"]] += 1
+    return {"records": counts,
+            "last_start_after_spawn_s": round(max(starts) - spawned, 2) if starts else None}
+
+
 def bench_sites(sites: int, per_site: int, trials: int, workdir: Path,
-                wait_s: float = 30.0) -> dict[str, Any]:
+                settings: SitesSettings | None = None) -> dict[str, Any]:
     """Sites joined by uav-routers (netns, root): first plan, links, kill -9, cut and heal.
 
     Judged from the agents' histories (sim_harness/sites.py): agreement is every agent's
@@ -124,27 +222,42 @@ def bench_sites(sites: int, per_site: int, trials: int, workdir: Path,
     """
     from convergence_bench import wait_quiet  # a sibling script (mypy_path: benchmarks)
 
-    from agent.config import FAST
     from sim_harness.net import SitesNet
     from sim_harness.sites import start_sites, wait_for
     from sim_harness.spawn import Children
 
+    st = settings or SitesSettings()
+    cfg = st.config()
+    wait_s = st.wait_s
     field = ROOT / "sim_harness" / "data" / "field124.csv"
     if sites < 2:
         raise ValueError(f"Expected at least 2 sites, got {sites}")
     net = SitesNet(sites)
     n = sites * per_site
-    children = Children(workdir / "logs", timeout_s=600.0)
-    out: dict[str, Any] = {"sites": sites, "per_site": per_site, "uavs": n}
+    children = Children(workdir / "logs", timeout_s=600.0 + st.first_wait_s + 3 * wait_s * trials)
+    rx_workers = max(16, per_site + 8)
+    out: dict[str, Any] = {"sites": sites, "per_site": per_site, "uavs": n,
+                           "cores": os.cpu_count(), "rx_workers": rx_workers,
+                           "settings": st.record(n)}
+    ledger = CpuLedger()
+    load: dict[str, float] = {}
+    marks: dict[str, float] = {}  # wall times of the phases, for the histories' counts
+    fleet = None
     try:
-        t0 = time.monotonic()
-        fleet = start_sites(net, children, workdir, per_site, FAST, field,
-                            f"sites{os.getpid()}", rx_workers=max(16, per_site + 8),
-                            insecure=True)
+        t0, marks["spawn"] = time.monotonic(), time.time()
+        fleet = start_sites(net, children, workdir, per_site, cfg, field,
+                            f"sites{os.getpid()}", rx_workers=rx_workers, insecure=True)
         out["spawn_s"] = round(time.monotonic() - t0, 2)
+        marks["spawned"] = time.time()
         everyone = sorted(fleet.agents)
-        first = wait_for(fleet.agreeing(everyone), 120.0)
+        pids = {u: a.proc.pid for u, a in fleet.agents.items()}
+        first = wait_for(fleet.agreeing(everyone), st.first_wait_s)
+        marks["first_plan"] = time.time()
+        ledger.read(pids)
+        at_first = ledger.snapshot()
+        load["first_plan"] = os.getloadavg()[0]
         out["first_plan_after_spawn_s"] = None if first is None else round(first, 2)
+        out["cpu_s_per_agent_s"] = {"spawn_to_first_plan": CpuLedger.rate((0.0, 0.0), at_first)}
         if first is None:
             # what each agent held at the deadline: epoch, digest prefix, UAVs planned for
             out["stuck"] = {u: None if (h := fleet.last_adopted(u)) is None
@@ -152,13 +265,19 @@ def bench_sites(sites: int, per_site: int, trials: int, workdir: Path,
             return out
         out["links"] = fleet.links()
         out["quiet_wait_s"] = wait_quiet(fleet.agents, 90.0, calm=2)  # refinement over
-        pids = {u: a.proc.pid for u, a in fleet.agents.items()}
-        cpu0, w0 = {u: proc_cpu_s(pid) for u, pid in pids.items()}, time.monotonic()
+        ledger.read(pids)
+        s0, w0 = ledger.snapshot(), time.monotonic()
+        cpu0 = {u: proc_cpu_s(pid) for u, pid in pids.items()}
         time.sleep(10.0)
         cpu1, w1 = {u: proc_cpu_s(pid) for u, pid in pids.items()}, time.monotonic()
+        ledger.read(pids)
+        s1 = ledger.snapshot()
+        load["idle"] = os.getloadavg()[0]
+        marks["idle_end"] = time.time()
         out["idle_cpu_pct_per_agent"] = stats(
             [100.0 * (b - a) / (w1 - w0) for u in pids
              if (a := cpu0[u]) is not None and (b := cpu1[u]) is not None])
+        out["cpu_s_per_agent_s"]["idle"] = CpuLedger.rate(s0, s1)
         out["rss_mb_per_agent"] = stats(
             [r for r in (proc_rss_mb(p) for p in pids.values()) if r is not None])
         cuts, heals, kills = [], [], []
@@ -173,13 +292,18 @@ def bench_sites(sites: int, per_site: int, trials: int, workdir: Path,
             heal = wait_for(fleet.agreeing(live), wait_s)
             cuts.append(cut)
             heals.append(heal)
+        marks["cuts_end"] = time.time()
         for k in range(trials):
             alive = sorted(u for u in everyone if fleet.agents[u].alive())
             victim = alive[k * 5 % len(alive)]
+            ledger.read(pids)  # the victim's last reading
             fleet.agents[victim].signal(9)
             live = sorted(u for u in everyone if u != victim and fleet.agents[u].alive())
             kills.append(wait_for(fleet.agreeing(live), wait_s))
             everyone = live
+        ledger.read({u: pids[u] for u in everyone})
+        load["end"] = os.getloadavg()[0]
+        out["cpu_s_per_agent_s"]["faults"] = CpuLedger.rate(s1, ledger.snapshot())
         out["cut_each_side_s"] = cuts
         out["heal_to_one_plan_s"] = heals
         out["kill9_s"] = kills
@@ -189,6 +313,14 @@ def bench_sites(sites: int, per_site: int, trials: int, workdir: Path,
     finally:
         children.close()
         net.close()
+        out["load_avg_1m_at"] = {k: round(v, 1) for k, v in load.items()}
+        if fleet is not None:
+            out.setdefault("cpu_s_per_agent_s", {})["whole_run"] = CpuLedger.rate(
+                (0.0, 0.0), ledger.snapshot())
+            paths = [a.history for a in fleet.agents.values() if a.history is not None]
+            out["before_first_plan"] = history_counts(
+                paths, marks["spawn"], marks.get("first_plan", time.time()),
+                marks.get("spawned", marks["spawn"]))
 
 
 def bench_soak(runs: int, first_seed: int, faults: int, workdir: Path,
@@ -225,7 +357,7 @@ def soak_summary(rows: list[dict[str, Any]], wall_s: float, faults: int) -> dict
             "wall_s": round(wall_s, 1), "rows": rows}
 
 
-def main(argv: list[str] | None = None) -> int:
+def build_parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
     ap.add_argument("part", choices=("converge", "heal", "soak", "sites"))
     ap.add_argument("--sites", type=int, default=4)
@@ -236,11 +368,43 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--runs", type=int, default=50)
     ap.add_argument("--faults", type=int, default=4)
     ap.add_argument("--first-seed", type=int, default=100)
-    ap.add_argument("--wait", type=float, default=30.0,
+    d = SitesSettings()
+    ap.add_argument("--wait", type=float, default=d.wait_s,
                     help="sites: how long a cut, heal or kill -9 may take to one plan (s)")
+    ap.add_argument("--first-wait", type=float, default=d.first_wait_s,
+                    help=f"sites: how long the first covering plan may take after the spawn "
+                         f"(default {d.first_wait_s:g} s)")
+    ap.add_argument("--lease-ms", type=int, default=d.lease_ms,
+                    help=f"sites: the agents' and routers' zenoh lease (default {d.lease_ms}, "
+                         f"FAST's); a UAV is dropped 0.75-1 lease after it falls silent")
+    ap.add_argument("--set", dest="agent_set", action="append", default=[], type=parse_set,
+                    metavar="KEY=VALUE",
+                    help="sites: another agent config field over FAST (TOML value), e.g. "
+                         "status_fleet_hz=16; repeat")
     ap.add_argument("--out", type=Path)
     ap.add_argument("--keep", type=Path, help="keep run directories here (default: a temp dir)")
+    return ap
+
+
+def sites_settings(a: argparse.Namespace) -> SitesSettings:
+    """The sites time scale of parsed arguments (ValueError on a value the agent refuses)."""
+    st = SitesSettings(lease_ms=a.lease_ms, first_wait_s=a.first_wait, wait_s=a.wait,
+                       agent=tuple(a.agent_set))
+    if "lease_ms" in dict(st.agent):
+        raise ValueError("Expected the lease as --lease-ms (the routers run it too), not --set")
+    if st.first_wait_s <= 0 or st.wait_s <= 0:
+        raise ValueError(f"Expected --first-wait and --wait > 0, got {st.first_wait_s}, {st.wait_s}")
+    st.config()  # an unknown key or a value out of range: refused before anything starts
+    return st
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = build_parser()
     a = ap.parse_args(argv)
+    try:
+        settings = sites_settings(a)
+    except ValueError as e:
+        ap.error(str(e))
     # SIGTERM unwinds like Ctrl-C: every agent is reaped and every namespace deleted
     signal.signal(signal.SIGTERM, lambda signum, frame: sys.exit(128 + signum))
     out = a.out or ROOT / "benchmarks" / "out" / f"harness_{a.part}.json"
@@ -252,7 +416,7 @@ def main(argv: list[str] | None = None) -> int:
     elif a.part == "heal":
         result = bench_heal(a.trials, work, a.uavs if a.uavs != 32 else 6)
     elif a.part == "sites":
-        result = bench_sites(a.sites, a.per_site, a.trials, work, a.wait)
+        result = bench_sites(a.sites, a.per_site, a.trials, work, settings)
     else:
         result = bench_soak(a.runs, a.first_seed, a.faults, work, out)
     result = {"part": a.part, "date": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()),
