@@ -46,26 +46,35 @@ def _ephemeral_low() -> int:
 
 
 _PORTS = random.Random(os.getpid() ^ time.monotonic_ns())
+_HANDED: set[int] = set()  # every port free_port returned in this process
 
 
 def free_port(host: str = "127.0.0.1") -> int:
-    """A TCP port on `host` that was free a moment ago, never a fixed one.
+    """A TCP port on `host` that was free a moment ago, never a fixed one, and never one
+    this process was handed before.
 
     Drawn below the kernel's ephemeral range, so that no outgoing connection of the many
     processes a test runs takes it between this check and the listener's bind (a port from
     bind(0) is an ephemeral one, and was seen taken so: "Address already in use"); bind(0)
-    when that range is full.
+    when that range is full. The bind check runs in this process's namespace: a listener
+    in a site's network namespace (sim_harness.sites) is invisible to it, so two agents of
+    one site were once handed the same random port (26 draws per site from 22,768: about
+    one run of 4 x 25 agents in 18); no port is handed out twice.
     """
     low = 10_000
     high = _ephemeral_low()
     for _ in range(200):
         port = _PORTS.randrange(low, high) if high > low else 0
+        if port in _HANDED:
+            continue
         with socket.socket() as s:
             try:
                 s.bind((host, port))
             except OSError:
                 continue
-            return int(s.getsockname()[1])
+            got = int(s.getsockname()[1])
+        _HANDED.add(got)
+        return got
     with socket.socket() as s:
         s.bind((host, 0))
         return int(s.getsockname()[1])

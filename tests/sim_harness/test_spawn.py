@@ -16,6 +16,7 @@ from sim_harness.spawn import (
     AgentTls,
     Children,
     agent_argv,
+    free_port,
     stop_all,
     write_config,
 )
@@ -44,6 +45,14 @@ def test_the_agent_command_line_parses_to_the_config_written(tmp_path: Path) -> 
     assert args.start == (12.3, -5.0) and args.field_connect == "tcp/127.0.0.1:7100"
     assert args.sim_control and args.no_service and args.log_level == "DEBUG"
     assert (args.tls_ca, args.tls_peers) == (str(tmp_path / "ca.pem"), "uav-{0..3}")
+
+
+def test_free_port_never_hands_out_a_port_twice() -> None:
+    """Its bind check cannot see listeners in a site's network namespace, so the ports it
+    handed out before must never come back (two agents of one site got the same one)."""
+    ports = [free_port() for _ in range(2000)]
+    assert len(set(ports)) == len(ports)
+    assert all(10_000 <= p < 65536 for p in ports)
 
 
 def test_the_ladder_kills_what_ignores_sigterm_and_stops_a_paused_child(tmp_path: Path) -> None:
