@@ -132,6 +132,7 @@ class SitesSettings:
     first_wait_s: float = 120.0  # spawn -> one covering plan of every UAV
     wait_s: float = 30.0  # a cut (each side), a heal or a kill -9 -> one plan
     agent: tuple[tuple[str, Any], ...] = ()  # other AgentConfig fields (--set KEY=VALUE)
+    router_nice: int = 0  # the routers' niceness (negative: ahead of the agents)
 
     def config(self) -> AgentConfig:
         """FAST with the lease and every --set applied (ValueError on a bad key or value)."""
@@ -145,7 +146,8 @@ class SitesSettings:
         return {"preset": "fast", "agent_changed": changed, "lease_ms": cfg.lease_ms,
                 "keep_alive": cfg.keep_alive, "router_lease_ms": cfg.lease_ms,
                 "status_period_s": round(cfg.status_period_s(uavs), 3),
-                "first_wait_s": self.first_wait_s, "wait_s": self.wait_s}
+                "first_wait_s": self.first_wait_s, "wait_s": self.wait_s,
+                "router_nice": self.router_nice}
 
 
 def parse_set(item: str) -> tuple[str, Any]:
@@ -243,17 +245,29 @@ def bench_sites(sites: int, per_site: int, trials: int, workdir: Path,
     load: dict[str, float] = {}
     marks: dict[str, float] = {}  # wall times of the phases, for the histories' counts
     fleet = None
+    routers: dict[str, int] = {}
+    router_cpu: dict[str, float] = {}  # CPU seconds and age of each router, last read
+    router_age: dict[str, float] = {}
+
+    def read_routers() -> None:
+        for r, pid in routers.items():
+            if (c := proc_cpu_s(pid)) is not None and (a := proc_age_s(pid)) is not None:
+                router_cpu[r], router_age[r] = c, a
+
     try:
         t0, marks["spawn"] = time.monotonic(), time.time()
         fleet = start_sites(net, children, workdir, per_site, cfg, field,
-                            f"sites{os.getpid()}", rx_workers=rx_workers, insecure=True)
+                            f"sites{os.getpid()}", rx_workers=rx_workers, insecure=True,
+                            router_nice=st.router_nice)
         out["spawn_s"] = round(time.monotonic() - t0, 2)
         marks["spawned"] = time.time()
+        routers.update({r: c.pid for r, c in children.all.items() if r.startswith("router-")})
         everyone = sorted(fleet.agents)
         pids = {u: a.proc.pid for u, a in fleet.agents.items()}
         first = wait_for(fleet.agreeing(everyone), st.first_wait_s)
         marks["first_plan"] = time.time()
         ledger.read(pids)
+        read_routers()
         at_first = ledger.snapshot()
         load["first_plan"] = os.getloadavg()[0]
         out["first_plan_after_spawn_s"] = None if first is None else round(first, 2)
@@ -280,28 +294,37 @@ def bench_sites(sites: int, per_site: int, trials: int, workdir: Path,
         out["cpu_s_per_agent_s"]["idle"] = CpuLedger.rate(s0, s1)
         out["rss_mb_per_agent"] = stats(
             [r for r in (proc_rss_mb(p) for p in pids.values()) if r is not None])
-        cuts, heals, kills = [], [], []
+        cuts, heals, kills, settled = [], [], [], []
         for k in range(trials):
+            live = sorted(u for u in everyone if fleet.agents[u].alive())
+            # each fault starts from one agreed plan (at once where the last one healed)
+            settled.append(None if k == 0 else wait_for(fleet.agreeing(live), wait_s))
             site = 1 + k % (sites - 1)
+            marks[f"cut{k}"] = time.time()
             net.cut(site)
             mine = fleet.side(site)
             others = sorted(u for s in range(sites) if s != site for u in fleet.side(s))
             cut = wait_for(fleet.agreeing(mine, others), wait_s)
+            marks[f"heal{k}"] = time.time()
             net.heal(site)
-            live = sorted(u for u in everyone if fleet.agents[u].alive())
             heal = wait_for(fleet.agreeing(live), wait_s)
             cuts.append(cut)
             heals.append(heal)
         marks["cuts_end"] = time.time()
         for k in range(trials):
             alive = sorted(u for u in everyone if fleet.agents[u].alive())
+            settled.append(wait_for(fleet.agreeing(alive), wait_s))
             victim = alive[k * 5 % len(alive)]
             ledger.read(pids)  # the victim's last reading
+            marks[f"kill{k}"] = time.time()
             fleet.agents[victim].signal(9)
             live = sorted(u for u in everyone if u != victim and fleet.agents[u].alive())
             kills.append(wait_for(fleet.agreeing(live), wait_s))
             everyone = live
+        # before each cut (the first: agreed above) and each kill, how long until one plan
+        out["agreed_before_fault_s"] = settled
         ledger.read({u: pids[u] for u in everyone})
+        read_routers()
         load["end"] = os.getloadavg()[0]
         out["cpu_s_per_agent_s"]["faults"] = CpuLedger.rate(s1, ledger.snapshot())
         out["cut_each_side_s"] = cuts
@@ -314,6 +337,12 @@ def bench_sites(sites: int, per_site: int, trials: int, workdir: Path,
         children.close()
         net.close()
         out["load_avg_1m_at"] = {k: round(v, 1) for k, v in load.items()}
+        out["phases_after_spawn_s"] = {k: round(v - marks["spawned"], 1) for k, v in marks.items()
+                                       if "spawned" in marks and k not in ("spawn", "spawned")}
+        if routers:
+            out["router_cpu_pct"] = {r: round(100.0 * c / a, 1) for r in routers
+                                     if (c := router_cpu.get(r)) is not None
+                                     and (a := router_age.get(r))}
         if fleet is not None:
             out.setdefault("cpu_s_per_agent_s", {})["whole_run"] = CpuLedger.rate(
                 (0.0, 0.0), ledger.snapshot())
@@ -381,6 +410,9 @@ def build_parser() -> argparse.ArgumentParser:
                     metavar="KEY=VALUE",
                     help="sites: another agent config field over FAST (TOML value), e.g. "
                          "status_fleet_hz=16; repeat")
+    ap.add_argument("--router-nice", type=int, default=d.router_nice, metavar="N",
+                    help="sites: run the routers at niceness N (default 0; negative puts them "
+                         "ahead of the agents, as routers with computers of their own)")
     ap.add_argument("--out", type=Path)
     ap.add_argument("--keep", type=Path, help="keep run directories here (default: a temp dir)")
     return ap
@@ -389,7 +421,9 @@ def build_parser() -> argparse.ArgumentParser:
 def sites_settings(a: argparse.Namespace) -> SitesSettings:
     """The sites time scale of parsed arguments (ValueError on a value the agent refuses)."""
     st = SitesSettings(lease_ms=a.lease_ms, first_wait_s=a.first_wait, wait_s=a.wait,
-                       agent=tuple(a.agent_set))
+                       agent=tuple(a.agent_set), router_nice=a.router_nice)
+    if not -20 <= st.router_nice <= 19:
+        raise ValueError(f"Expected --router-nice in [-20, 19], got {st.router_nice}")
     if "lease_ms" in dict(st.agent):
         raise ValueError("Expected the lease as --lease-ms (the routers run it too), not --set")
     if st.first_wait_s <= 0 or st.wait_s <= 0:
