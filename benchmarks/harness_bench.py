@@ -4,11 +4,13 @@
     .venv/bin/python benchmarks/harness_bench.py heal --trials 3
     .venv/bin/python benchmarks/harness_bench.py soak --runs 50 [--first-seed 100]
     .venv/bin/python benchmarks/harness_bench.py sites --sites 4 --per-site 12 --trials 3
-    .venv/bin/python benchmarks/harness_bench.py sites --per-site 25 --lease-ms 3000 --first-wait 300 --wait 60
+    .venv/bin/python benchmarks/harness_bench.py sites --per-site 25 --trials 2 --lease-ms 3000 \
+        --set time_scale=1.0 --set status_timeout_s=20.0 --first-wait 300 --wait 120 --router-nice -10
 
 sites runs the FAST preset by default; --lease-ms (agents and routers), --first-wait, --wait
 and --set KEY=VALUE (any agent config field) give it a slower time scale for fleets that
-saturate the machine, and the JSON's "settings" says which was run.
+saturate the machine, --router-nice runs the routers ahead of the agents, and the JSON's
+"settings" says which was run (benchmarks/RESULTS.md, Sites, says why for 100 agents).
 
 Each part writes benchmarks/out/harness_<part>.json (or --out) and prints it. Nothing here is a
 timed test: the numbers come from the outside observer's history and from /proc.
