@@ -34,6 +34,7 @@ from shared_state.sync import delta_since, latest_stamp, state_digest, version_v
 
 EMPTY_ROWS: Any = FleetState().uavs
 REPLAN, STATUS, STATUS_SOON, REFINE = "replan", "status", "status_soon", "refine"
+PLAN_PULLS = 3  # plan queries an anti-entropy interval for a plan key already asked for
 GREET = "greet"  # a status for peers whose token just appeared
 MAX_CANDIDATES = 16  # plans held while our view catches up (the highest are kept)
 MAX_OPS_SEEN = 4096  # operator op ids remembered (a replay of one of them is refused)
@@ -76,6 +77,7 @@ class Node:
         self.own_job: ev.Job | None = None  # the job `own` answered
         self._tickets = 0
         self.last_query: dict[tuple[str, str], float] = {}
+        self._pulls: tuple[float, ev.PlanKey | None, int] = (-1e9, None, 0)  # see _pull
         self.counters: dict[str, int] = {"replans": 0, "adopted": 0}
         # ---- checking others' plans (agent/verify.py) ----
         self.limits = Limits(cfg.plan_cost_bound, cfg.refine_min_gain, cfg.refine_moved_share)
@@ -251,8 +253,11 @@ class Node:
             self.peer_epochs[e.uav] = e.plan[0]
         out: Effects = []
         mine = self.plan_key()
-        if e.plan is not None and (mine is None or e.plan > mine):
-            out += self._query(ev.QueryPlans(e.uav), now)
+        if e.plan is not None and (mine is None or e.plan > mine) and self._pull(e.plan, now):
+            pull = self._query(ev.QueryPlans(e.uav), now)
+            if pull:
+                self._pulled(e.plan, now)
+            out += pull
         if e.state_digest != self.state_digest():
             # a delta by version vector; _state_received asks for the full state if that
             # delta did not bring us level (docs/PROTOCOL.md 7)
@@ -355,6 +360,24 @@ class Node:
                 *self.servicing.follow((), ()), ev.PublishStatus(),
                 ev.Record("leave", {"reason": reason}), ev.Log(f"leaving: {reason}"),
                 ev.Leave(reason)]
+
+    def _pull(self, key: ev.PlanKey, now: float) -> bool:
+        """Whether a peer's status announcing plan `key` (newer than ours) is worth a query:
+        a key above every one we asked for in this anti-entropy interval always is; else at
+        most PLAN_PULLS queries an interval. Without it a lagging agent fetched the same plan
+        from every peer that announced it (62,079 plan queries for 157 plans, 100 agents,
+        benchmarks/RESULTS.md Sites); with it a liar announcing huge keys takes one query of
+        an interval, not the honest peers' turns."""
+        window, top, count = self._pulls
+        if now - window >= self.cfg.anti_entropy_interval_s:
+            return True
+        return top is None or key > top or count < PLAN_PULLS
+
+    def _pulled(self, key: ev.PlanKey, now: float) -> None:
+        window, top, count = self._pulls
+        if now - window >= self.cfg.anti_entropy_interval_s:
+            window, top, count = now, None, 0
+        self._pulls = (window, key if top is None or key > top else top, count + 1)
 
     def _query(self, q: ev.QueryPlans | ev.QueryState, now: float,
                kind: str | None = None) -> Effects:

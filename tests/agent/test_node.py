@@ -313,6 +313,29 @@ def test_status_with_a_higher_plan_or_other_digest_triggers_rate_limited_queries
     assert len([e for e in n.handle(st_, 2.0) if isinstance(e, queries)]) == 2
 
 
+def test_a_plan_many_peers_announce_is_pulled_from_a_few_and_a_liar_takes_one_turn() -> None:
+    # 100 agents: a lagging agent queried every peer that announced the newer plan (62,079
+    # plan queries for 157 plans); now at most PLAN_PULLS an interval for a key asked for
+    n = Node("uav-0", FAST, initial_state(FIELD), incarnation=1)
+    n.handle(ev.Started(), 0.0)
+    digest = n.state_digest()
+
+    def pulls(uavs: range, key: tuple[int, str], now: float) -> list[str]:
+        out = []
+        for i in uavs:
+            st_ = ev.StatusReceived(f"uav-{i}", 1, "active", key, digest)
+            out += [e.target for e in n.handle(st_, now) if isinstance(e, ev.QueryPlans)]
+        return out
+
+    assert pulls(range(1, 11), (3, "ab" * 16), 1.0) == ["uav-1", "uav-2", "uav-3"]
+    # a liar announces a huge key: asked once; honest peers still get their turns
+    assert pulls(range(20, 21), (2**40, "ff" * 16), 1.01) == ["uav-20"]
+    assert pulls(range(11, 13), (3, "ab" * 16), 1.02) == []  # three asked this interval
+    assert pulls(range(4, 9), (3, "ab" * 16), 1.0 + FAST.anti_entropy_interval_s) \
+        == ["uav-4", "uav-5", "uav-6"]
+    assert pulls(range(30, 31), (4, "ab" * 16), 1.6) == ["uav-30"]  # a newer one: at once
+
+
 def test_plan_and_state_queryables_answer() -> None:
     c = cluster(2)
     n = c.nodes["uav-0"]
