@@ -517,6 +517,8 @@ class Runtime:
     # ---- witnesses: the rows of UAVs no longer live, for those who never heard them ----
 
     def _keep_witness(self, uav: str, proof: bytes) -> None:
+        if len(proof) > StateReply.MAX_PROOF_BYTES:
+            return  # a row gossiped with a field's worth of sensor rows: not passed on
         self._witnesses[uav] = proof
         self._witnesses.move_to_end(uav)
         while len(self._witnesses) > MAX_WITNESSES_HELD:

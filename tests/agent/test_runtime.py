@@ -229,3 +229,21 @@ def test_a_refinement_on_the_worker_gives_way_to_a_newer_job() -> None:
         assert os.getpriority(os.PRIO_PROCESS, tids["planner"]) == os.getpriority(os.PRIO_PROCESS, 0)
     finally:
         worker.stop()
+
+
+def test_a_full_state_reply_passes_on_the_rows_of_uavs_no_longer_live_within_bounds() -> None:
+    from shared_state.messages import StateReply
+    from shared_state.model import FleetState, UavRecord
+
+    node = Node("uav-0", FAST, initial_state(SQUARE), incarnation=1)
+    rt = Runtime(node, "mem", FAST, SimVehicle(FAST.speed_mps, FAST.time_scale, FAST.fuel_s),
+                 PaperPlanner(), io.StringIO())
+    for u in ("uav-1", "uav-2"):  # rows heard from their owners; no token: not live
+        node.handle(ev.StateReceived(FleetState({}, {u: UavRecord(u, "active", 0.0, 0.0, 1.0,
+                                                                  5, 1)}), u), 1.0)
+    rt._keep_witness("uav-1", b"p1")
+    rt._keep_witness("uav-2", b"x" * (StateReply.MAX_PROOF_BYTES + 1))  # never passed on
+    rt._keep_witness("uav-0", b"mine")  # our own row is in the reply itself
+    rt._keep_witness("uav-9", b"p9")  # a UAV we hold no row of
+    assert rt._witnesses_for(2.0) == (("uav-1", b"p1"),)
+    StateReply("uav-0", FleetState(), True, node.state_digest(), rt._witnesses_for(2.0))
