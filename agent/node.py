@@ -34,6 +34,7 @@ from shared_state.sync import delta_since, latest_stamp, state_digest, version_v
 
 EMPTY_ROWS: Any = FleetState().uavs
 REPLAN, STATUS, STATUS_SOON, REFINE = "replan", "status", "status_soon", "refine"
+PEER_EPOCH_LEAD = 1024  # the most a peer's epoch may lead ours for our replan to go above it
 PLAN_PULLS = 3  # plan queries an anti-entropy interval for a plan key already asked for
 GREET = "greet"  # a status for peers whose token just appeared
 MAX_CANDIDATES = 16  # plans held while our view catches up (the highest are kept)
@@ -640,6 +641,11 @@ class Node:
             return []
         if plan is self.adopted:  # nothing changed here: the same paths, one epoch on
             plan = plan.with_epoch(plan.epoch + 1, plan.digest)
+        above = self._peers_epoch(plan.epoch)
+        if above >= plan.epoch:
+            # a live peer holds a later epoch (the other side of a healed partition): ours
+            # must be above it or that side refuses it and waits out its own rank delay
+            plan = plan.with_epoch(above + 1, plan.parent)
         if self.outbid >= plan.epoch:
             # an honest peer may hold the refused plan: ours must win the plan order
             if self.outbid + 1 >= MAX_EPOCH:
@@ -649,6 +655,13 @@ class Node:
         note = ev.Record("replan", {"epoch": plan.epoch, "digest": plan.digest,
                                     "exceptions": _exc_map(self.pending())})
         return [note, *self._adopt(plan, now, "own replan"), ev.PublishPlan(plan)]
+
+    def _peers_epoch(self, ours: int) -> int:
+        """The highest epoch a live peer's status reports holding, of those at most
+        PEER_EPOCH_LEAD above `ours` (a liar reporting a huge one moves no one's epochs
+        far: a plan more than MAX_EPOCH_STEP above what receivers hold is refused)."""
+        return max((e for u in self.view if u != self.me and (e := self.peer_epochs.get(u))
+                    is not None and e <= ours + PEER_EPOCH_LEAD), default=-1)
 
     def _status_soon(self, now: float) -> Effects:
         """A status now, or at most status_min_gap_s after the last one (a flood of plans

@@ -8,7 +8,7 @@ from hypothesis import strategies as st
 
 from agent import events as ev
 from agent.config import FAST
-from agent.node import REPLAN, Node, initial_state
+from agent.node import PEER_EPOCH_LEAD, REPLAN, Node, initial_state
 from agent.planning import PaperPlanner, compute
 from shared_state.exceptions import exceptions
 from shared_state.links import MAX_READINGS, DataMsg, Reading
@@ -392,6 +392,39 @@ def test_any_schedule_of_exceptions_converges_to_one_matching_plan(
     c.run(6.0)
     settled(c)
     assert len({nd.state_digest() for nd in c.nodes.values()}) == 1
+
+
+def test_a_heal_is_one_replan_when_the_other_side_holds_later_epochs() -> None:
+    # tls_bench heal: side B (uav-4..7) had replanned more while cut off; uav-0, lowest in
+    # the healed fleet, replanned at B's epoch - 1, which B refused as older, so B waited
+    # out uav-4's rank delay (0.4 s) to replan above it. Now uav-0 replans above B's epoch
+    c = cluster(8)
+    c.partition({f"uav-{i}" for i in range(4)})
+    c.run(2.0)
+    for k in range(3):  # side B moves on: three operator changes, three epochs
+        c.ops("uav-4", add=((f"n{k}", 40.0 + k, 50.0),))
+        c.run(1.0)
+    a, b = c.nodes["uav-0"].adopted, c.nodes["uav-4"].adopted
+    assert a is not None and b is not None
+    assert b.epoch > a.epoch, (a.epoch, b.epoch)
+    c.heal()
+    healed, elapsed = c.now, 0.0
+    while elapsed < 2.0:
+        c.run(0.01)
+        elapsed = c.now - healed
+        keys = c.plan_keys()
+        if len(keys) == 1 and all(len(nd.adopted.uavs()) == 8 for nd in c.nodes.values()
+                                  if nd.adopted is not None):
+            break
+    settled(c)
+    assert elapsed < 0.25, elapsed  # one replan's settle and compute, not a rank delay
+    assert c.nodes["uav-0"].adopted.epoch > b.epoch  # type: ignore[union-attr]
+    # a liar's huge epoch moves nobody's: a lead beyond PEER_EPOCH_LEAD is not followed
+    n = c.nodes["uav-0"]
+    held = n.adopted
+    assert held is not None
+    n.peer_epochs["uav-7"] = held.epoch + PEER_EPOCH_LEAD + 1
+    assert n._peers_epoch(held.epoch) < held.epoch + PEER_EPOCH_LEAD
 
 
 class BrokenPlanner:
