@@ -207,25 +207,36 @@ def signature_costs(pki: Path, n: int = 2000) -> dict[str, Any]:
             sink.append(verifier.open(key, e) if check else e)
         return 1e6 * (time.perf_counter() - t) / len(envs)
 
-    more = [signer.seal(key, body, False) for _ in range(5 * 60)]
+    from agent.tuning import SWITCH_INTERVAL_S
+
     spinner = threading.Thread(target=spin, daemon=True)
     spinner.start()
-    busy: dict[str, list[float]] = {"plain": [], "tls": []}
-    try:  # five rounds of 60 messages each, the two kinds alternating (the OS's noise)
-        for r in range(5):
-            busy["plain"].append(per_message(False, more[60 * r:60 * r + 30]))
-            busy["tls"].append(per_message(True, more[60 * r + 30:60 * r + 60]))
+    python_default = sys.getswitchinterval()
+    busy_at: dict[str, dict[str, float]] = {}
+    try:  # five rounds of 60 messages each, the two kinds alternating (the OS's noise), at
+        # Python's default switch interval and at the agent's (agent/tuning.py)
+        for interval in (python_default, SWITCH_INTERVAL_S):
+            sys.setswitchinterval(interval)
+            more = [signer.seal(key, body, False) for _ in range(5 * 60)]
+            busy: dict[str, list[float]] = {"plain": [], "tls": []}
+            for r in range(5):
+                busy["plain"].append(per_message(False, more[60 * r:60 * r + 30]))
+                busy["tls"].append(per_message(True, more[60 * r + 30:60 * r + 60]))
+            busy_at[f"{interval:g}"] = {m: statistics.median(v) for m, v in busy.items()}
     finally:
+        sys.setswitchinterval(python_default)
         stop.set()
         spinner.join()
-    busy_plain, busy_tls = statistics.median(busy["plain"]), statistics.median(busy["tls"])
+    busy_plain, busy_tls = busy_at[f"{python_default:g}"]["plain"], \
+        busy_at[f"{python_default:g}"]["tls"]
     return {"status_body_bytes": len(body), "envelope_bytes": len(plain[0]),
             "envelope_with_cert_bytes": len(with_cert), "cert_der_bytes": len(signer.identity.der),
             "seal_us": 1e6 * seal_wall / n, "seal_cpu_us": 1e6 * seal_cpu / n,
             "open_us": 1e6 * open_wall / n, "open_cpu_us": 1e6 * open_cpu / n,
-            "opened": opened, "switch_interval_s": sys.getswitchinterval(),
-            # median of the five rounds
+            "opened": opened, "switch_interval_s": python_default,
+            # median of the five rounds, at Python's switch interval, and by interval
             "busy_process_callback_us": {"plain": busy_plain, "tls": busy_tls},
+            "busy_process_callback_us_by_switch_interval": busy_at,
             "load": os.getloadavg()}
 
 
