@@ -21,13 +21,7 @@ from agent.config import PRESETS, AgentConfig, load_toml
 from agent.credentials import tls_from
 from agent.pki import CRL as CRL_FILE
 from agent.sd_notify import Notifier
-from agent.tuning import (
-    before_numpy,
-    freeze_heap,
-    limit_arenas,
-    reexec_optimized,
-    short_switch_interval,
-)
+from agent.tuning import before_numpy, freeze_heap, limit_arenas, reexec_optimized
 from agent.zenoh_config import EMPTY, ZenohSettings, leaves, settings
 from agent.zenoh_config import load as load_zenoh
 from shared_state.keys import Keys
@@ -199,7 +193,6 @@ def main(argv: Sequence[str] | None = None) -> int:
     for note in setup.notes:
         logging.getLogger(__name__).info("note: %s", note)
     trim = limit_arenas()
-    short_switch_interval()
     from agent.zenoh_transport import SessionError, ZenohTransport, close_within, open_session
 
     vehicle, mavlink, start = _vehicle(args, setup)

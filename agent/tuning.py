@@ -1,5 +1,4 @@
-"""Process tuning of a long-running agent: -OO, BLAS threads, malloc arenas, trim, the GC and
-the GIL's switch interval.
+"""Process tuning of a long-running agent: -OO, BLAS threads, malloc arenas, trim and the GC.
 
 Each measure was taken for the idle budget of an agent (<= 2 % of a core, <= 80 MB): a fleet
 of 16-32 Python processes shares two cores, so every resident page and wake-up counts.
@@ -15,11 +14,6 @@ import sys
 from collections.abc import Callable
 
 M_ARENA_MAX = -8  # glibc mallopt parameter (malloc.h)
-# How long a thread may hold the GIL while another waits for it. Python's 5 ms is paid by
-# every zenoh callback that arrives while the loop or the planner computes, and twice by
-# one that checks a signature (the Ed25519 verify releases the GIL and must get it back):
-# 5.0 and 10.7 ms a message in a busy process, 0.7 and 1.5 ms at 0.5 ms (tls_bench --costs).
-SWITCH_INTERVAL_S = 0.0005
 
 
 def reexec_optimized() -> None:
@@ -39,11 +33,6 @@ def reexec_optimized() -> None:
     sys.stdout.flush()
     sys.stderr.flush()
     os.execv(sys.executable, [sys.executable, "-OO", *orig[1:]])
-
-
-def short_switch_interval() -> None:
-    """Hand the GIL to a waiting thread after SWITCH_INTERVAL_S, not Python's 5 ms."""
-    sys.setswitchinterval(SWITCH_INTERVAL_S)
 
 
 def before_numpy() -> None:

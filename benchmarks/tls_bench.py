@@ -207,15 +207,15 @@ def signature_costs(pki: Path, n: int = 2000) -> dict[str, Any]:
             sink.append(verifier.open(key, e) if check else e)
         return 1e6 * (time.perf_counter() - t) / len(envs)
 
-    from agent.tuning import SWITCH_INTERVAL_S
+    short = 0.0005  # a shorter switch interval, measured against Python's (RESULTS.md)
 
     spinner = threading.Thread(target=spin, daemon=True)
     spinner.start()
     python_default = sys.getswitchinterval()
     busy_at: dict[str, dict[str, float]] = {}
     try:  # five rounds of 60 messages each, the two kinds alternating (the OS's noise), at
-        # Python's default switch interval and at the agent's (agent/tuning.py)
-        for interval in (python_default, SWITCH_INTERVAL_S):
+        # Python's default switch interval and at a shorter one
+        for interval in (python_default, short):
             sys.setswitchinterval(interval)
             more = [signer.seal(key, body, False) for _ in range(5 * 60)]
             busy: dict[str, list[float]] = {"plain": [], "tls": []}
