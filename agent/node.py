@@ -369,16 +369,19 @@ class Node:
         from every peer that announced it (62,079 plan queries for 157 plans, 100 agents,
         benchmarks/RESULTS.md Sites); with it a liar announcing huge keys takes one query of
         an interval, not the honest peers' turns."""
-        window, top, count = self._pulls
-        if now - window >= self.cfg.anti_entropy_interval_s:
-            return True
+        _, top, count = self._pull_window(now)
         return top is None or key > top or count < PLAN_PULLS
 
     def _pulled(self, key: ev.PlanKey, now: float) -> None:
-        window, top, count = self._pulls
-        if now - window >= self.cfg.anti_entropy_interval_s:
-            window, top, count = now, None, 0
+        window, top, count = self._pull_window(now)
         self._pulls = (window, key if top is None or key > top else top, count + 1)
+
+    def _pull_window(self, now: float) -> tuple[float, ev.PlanKey | None, int]:
+        """This interval's (start, highest key asked for, queries sent); a fresh one once
+        the last is anti_entropy_interval_s old."""
+        if now - self._pulls[0] >= self.cfg.anti_entropy_interval_s:
+            return (now, None, 0)
+        return self._pulls
 
     def _query(self, q: ev.QueryPlans | ev.QueryState, now: float,
                kind: str | None = None) -> Effects:
