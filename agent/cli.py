@@ -416,7 +416,8 @@ def _runtime(args: argparse.Namespace, setup: Setup, vehicle: Vehicle,
 
     cfg = setup.cfg
     node = Node(args.id, cfg, initial_state(setup.sensors), incarnation=int(time.time() * 1000),
-                position=start, service=not args.no_service)
+                position=start, service=not args.no_service,
+                witnesses=setup.session.tls is not None)
     return Runtime(node, args.fleet, cfg, vehicle, PaperPlanner(cfg.exponent, origin=setup.frame),
                    open_history(args.history), sim_control=args.sim_control)
 

@@ -54,8 +54,12 @@ class Node:
     """One agent's protocol state machine (DESIGN.md 4-5); every decision is made here."""
 
     def __init__(self, me: str, cfg: AgentConfig, state: FleetState, incarnation: int,
-                 position: ev.Point = (0.0, 0.0), service: bool = True) -> None:
+                 position: ev.Point = (0.0, 0.0), service: bool = True,
+                 witnesses: bool = True) -> None:
         self.me, self.cfg = me, cfg
+        # whether peers keep our signed rows as witnesses (off without signatures, where a
+        # greeting's re-put of our row would only cost every peer a merge: _greet)
+        self.witnesses = witnesses
         self.clock = Hlc(0, 0, me)
         self.incarnation = incarnation
         own = UavRecord(me, "active", position[0], position[1], 1.0, incarnation, 0)
@@ -301,7 +305,7 @@ class Node:
             return [ev.PublishStatus()]
         if name == GREET:
             self.last_status_at = self.greeted_at = now
-            return [ev.PublishStatus(), self._own_row()]
+            return self._greeting()
         if name == REPLAN and self.replan_at is not None and now >= self.replan_at - 1e-6:
             self.replan_at = None
             return self._replan(now)
@@ -682,13 +686,18 @@ class Node:
         often a member flaps its own. Its own timer: it never postpones an adoption's. With
         it goes our own row, signed by us: a put every peer keeps as the witness it passes on
         in its state replies once we are dead (the joiner, who never heard us, learns our
-        row and keeps our layer free: agent/flight_rules.py `layers`)."""
+        row and keeps our layer free: agent/flight_rules.py `layers`). Without signatures
+        there are no witnesses, and the row stays home (a heal of 48 UAVs made 1,700 such
+        puts, each a merge for its receiver: benchmarks/RESULTS.md Sites)."""
         due = max(now, self.last_status_at + self.cfg.status_min_gap_s,
                   self.greeted_at + self.cfg.status_interval_s)
         if due <= now + 1e-9:
             self.last_status_at = self.greeted_at = now
-            return [ev.PublishStatus(), self._own_row()]
+            return self._greeting()
         return [ev.SetTimer(GREET, due)]
+
+    def _greeting(self) -> Effects:
+        return [ev.PublishStatus(), self._own_row()] if self.witnesses else [ev.PublishStatus()]
 
     def _own_row(self) -> ev.PublishGossip:
         return ev.PublishGossip(FleetState({}, {self.me: self.state.uavs[self.me]}))

@@ -132,6 +132,20 @@ def test_the_status_period_grows_with_the_fleet_and_a_newcomer_hears_us_at_once(
         assert ("uav-01" in n.view) is (t < 20.0)
 
 
+@pytest.mark.parametrize("witnesses", [True, False])
+def test_a_greeting_re_puts_our_own_row_only_where_peers_keep_it_as_a_witness(
+        witnesses: bool) -> None:
+    from agent.node import GREET
+
+    n = Node("uav-0", FAST, initial_state(FIELD), incarnation=1, witnesses=witnesses)
+    n.handle(ev.Started(), 0.0)
+    for out in (step(n, ev.UavAlive("uav-1"), 1.0),  # at once, then by the greeting timer
+                step(n, ev.UavAlive("uav-2"), 1.01) + step(n, ev.TimerFired(GREET), 1.5)):
+        assert sum(isinstance(e, ev.PublishStatus) for e in out) == 1
+        rows = [e.delta.uavs for e in out if isinstance(e, ev.PublishGossip)]
+        assert rows == ([{"uav-0": n.state.uavs["uav-0"]}] if witnesses else [])
+
+
 def test_adopts_only_higher_plans() -> None:
     n = Node("uav-0", FAST, initial_state(FIELD), incarnation=1)
     n.handle(ev.Started(), 0.0)
