@@ -139,12 +139,14 @@ def trial(fleet: Fleet, obs: Observer, sensors: list[str], victim: str, sig: int
     return out
 
 
-def tcp_received() -> dict[tuple[int, str], int]:
+def tcp_received(netns: str | None = None) -> dict[tuple[int, str], int]:
     """Bytes received so far on every established TCP socket, by (pid, addresses): the
     kernel's own count (tcp_info bytes_received via `ss`), zenoh's framing and keep-alives
-    included."""
-    out = subprocess.run(["ss", "-tinpH", "state", "established"], capture_output=True,
-                         text=True, timeout=30, check=False).stdout
+    included. `netns`: the sockets of that network namespace (a site) instead of ours."""
+    argv = ["ss", "-tinpH", "state", "established"]
+    if netns is not None:
+        argv = ["ip", "netns", "exec", netns, *argv]
+    out = subprocess.run(argv, capture_output=True, text=True, timeout=30, check=False).stdout
     got: dict[tuple[int, str], int] = {}
     sock: tuple[int, str] | None = None
     for line in out.splitlines():

@@ -36,7 +36,7 @@ sys.path.insert(0, str(ROOT))
 
 from agent.config import FAST, AgentConfig  # noqa: E402
 from sim_harness.checkers import check_all, quantile  # noqa: E402
-from sim_harness.net import is_root  # noqa: E402
+from sim_harness.net import SitesNet, is_root  # noqa: E402
 from sim_harness.run import Run, run_scenario  # noqa: E402
 from sim_harness.scenario import Fault, Scenario, random_scenario  # noqa: E402
 
@@ -217,6 +217,16 @@ def history_counts(paths: list[Path], t0: float, t1: float, spawned: float,
             "last_start_after_spawn_s": round(max(starts) - spawned, 2) if starts else None}
 
 
+def site_received(net: SitesNet) -> dict[tuple[int, str], int]:
+    """`tcp_received` of every site's namespace: each agent's TCP bytes so far, by socket."""
+    from convergence_bench import tcp_received
+
+    got: dict[tuple[int, str], int] = {}
+    for s in range(net.sites):
+        got.update(tcp_received(net.ns_of(s)))
+    return got
+
+
 def bench_sites(sites: int, per_site: int, trials: int, workdir: Path,
                 settings: SitesSettings | None = None) -> dict[str, Any]:
     """Sites joined by uav-routers (netns, root): first plan, links, kill -9, cut and heal.
@@ -224,9 +234,8 @@ def bench_sites(sites: int, per_site: int, trials: int, workdir: Path,
     Judged from the agents' histories (sim_harness/sites.py): agreement is every agent's
     last adopted plan the same, for exactly the UAVs expected.
     """
-    from convergence_bench import wait_quiet  # a sibling script (mypy_path: benchmarks)
+    from convergence_bench import received_per_s, wait_quiet  # a sibling (mypy_path)
 
-    from sim_harness.net import SitesNet
     from sim_harness.sites import start_sites, wait_for
     from sim_harness.spawn import Children
 
@@ -284,8 +293,10 @@ def bench_sites(sites: int, per_site: int, trials: int, workdir: Path,
         ledger.read(pids)
         s0, w0 = ledger.snapshot(), time.monotonic()
         cpu0 = {u: proc_cpu_s(pid) for u, pid in pids.items()}
+        rx0 = site_received(net)
         time.sleep(10.0)
         cpu1, w1 = {u: proc_cpu_s(pid) for u, pid in pids.items()}, time.monotonic()
+        rx = received_per_s(rx0, site_received(net), pids, w1 - w0)
         ledger.read(pids)
         s1 = ledger.snapshot()
         load["idle"] = os.getloadavg()[0]
@@ -294,6 +305,7 @@ def bench_sites(sites: int, per_site: int, trials: int, workdir: Path,
             [100.0 * (b - a) / (w1 - w0) for u in pids
              if (a := cpu0[u]) is not None and (b := cpu1[u]) is not None])
         out["cpu_s_per_agent_s"]["idle"] = CpuLedger.rate(s0, s1)
+        out["rx_bytes_per_s_per_agent"] = stats(list(rx.values()))
         out["rss_mb_per_agent"] = stats(
             [r for r in (proc_rss_mb(p) for p in pids.values()) if r is not None])
         cuts, heals, kills, settled = [], [], [], []
