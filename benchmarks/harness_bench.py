@@ -306,6 +306,8 @@ def bench_sites(sites: int, per_site: int, trials: int, workdir: Path,
              if (a := cpu0[u]) is not None and (b := cpu1[u]) is not None])
         out["cpu_s_per_agent_s"]["idle"] = CpuLedger.rate(s0, s1)
         out["rx_bytes_per_s_per_agent"] = stats(list(rx.values()))
+        out["rx_bytes_per_s_top"] = {u: round(v) for u, v in
+                                     sorted(rx.items(), key=lambda kv: -kv[1])[:8]}
         out["rss_mb_per_agent"] = stats(
             [r for r in (proc_rss_mb(p) for p in pids.values()) if r is not None])
         cuts, heals, kills, settled = [], [], [], []
