@@ -296,7 +296,8 @@ def bench_sites(sites: int, per_site: int, trials: int, workdir: Path,
         rx0 = site_received(net)
         time.sleep(10.0)
         cpu1, w1 = {u: proc_cpu_s(pid) for u, pid in pids.items()}, time.monotonic()
-        rx = received_per_s(rx0, site_received(net), pids, w1 - w0)
+        rx1 = site_received(net)
+        rx = received_per_s(rx0, rx1, pids, w1 - w0)
         ledger.read(pids)
         s1 = ledger.snapshot()
         load["idle"] = os.getloadavg()[0]
@@ -308,6 +309,11 @@ def bench_sites(sites: int, per_site: int, trials: int, workdir: Path,
         out["rx_bytes_per_s_per_agent"] = stats(list(rx.values()))
         out["rx_bytes_per_s_top"] = {u: round(v) for u, v in
                                      sorted(rx.items(), key=lambda kv: -kv[1])[:8]}
+        if rx:  # where the busiest agent's bytes come from: its sockets (addresses, B/s)
+            top = pids[max(rx, key=lambda u: rx[u])]
+            out["rx_busiest_sockets"] = sorted(
+                ((k, round((n - rx0.get((pid, k), 0)) / (w1 - w0))) for (pid, k), n in rx1.items()
+                 if pid == top), key=lambda kv: -kv[1])[:6]
         out["rss_mb_per_agent"] = stats(
             [r for r in (proc_rss_mb(p) for p in pids.values()) if r is not None])
         cuts, heals, kills, settled = [], [], [], []
