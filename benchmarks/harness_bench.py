@@ -135,6 +135,7 @@ class SitesSettings:
     wait_s: float = 30.0  # a cut (each side), a heal or a kill -9 -> one plan
     agent: tuple[tuple[str, Any], ...] = ()  # other AgentConfig fields (--set KEY=VALUE)
     router_nice: int = 0  # the routers' niceness (negative: ahead of the agents)
+    router_zenoh: Path | None = None  # zenoh settings for the routers (--zenoh-config)
 
     def config(self) -> AgentConfig:
         """FAST with the lease and every --set applied (ValueError on a bad key or value)."""
@@ -149,7 +150,9 @@ class SitesSettings:
                 "keep_alive": cfg.keep_alive, "router_lease_ms": cfg.lease_ms,
                 "status_period_s": round(cfg.status_period_s(uavs), 3),
                 "first_wait_s": self.first_wait_s, "wait_s": self.wait_s,
-                "router_nice": self.router_nice}
+                "router_nice": self.router_nice,
+                "router_zenoh": None if self.router_zenoh is None
+                else json.loads(self.router_zenoh.read_text())}
 
 
 def parse_set(item: str) -> tuple[str, Any]:
@@ -269,7 +272,7 @@ def bench_sites(sites: int, per_site: int, trials: int, workdir: Path,
         t0, marks["spawn"] = time.monotonic(), time.time()
         fleet = start_sites(net, children, workdir, per_site, cfg, field,
                             f"sites{os.getpid()}", rx_workers=rx_workers, insecure=True,
-                            router_nice=st.router_nice)
+                            router_nice=st.router_nice, router_zenoh=st.router_zenoh)
         out["spawn_s"] = round(time.monotonic() - t0, 2)
         marks["spawned"] = time.time()
         routers.update({r: c.pid for r, c in children.all.items() if r.startswith("router-")})
@@ -435,6 +438,9 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--router-nice", type=int, default=d.router_nice, metavar="N",
                     help="sites: run the routers at niceness N (default 0; negative puts them "
                          "ahead of the agents, as routers with computers of their own)")
+    ap.add_argument("--router-zenoh", type=Path, metavar="FILE",
+                    help="sites: zenoh settings for the routers (uav-router --zenoh-config, "
+                         "JSON)")
     ap.add_argument("--out", type=Path)
     ap.add_argument("--keep", type=Path, help="keep run directories here (default: a temp dir)")
     return ap
@@ -443,7 +449,8 @@ def build_parser() -> argparse.ArgumentParser:
 def sites_settings(a: argparse.Namespace) -> SitesSettings:
     """The sites time scale of parsed arguments (ValueError on a value the agent refuses)."""
     st = SitesSettings(lease_ms=a.lease_ms, first_wait_s=a.first_wait, wait_s=a.wait,
-                       agent=tuple(a.agent_set), router_nice=a.router_nice)
+                       agent=tuple(a.agent_set), router_nice=a.router_nice,
+                       router_zenoh=a.router_zenoh)
     if not -20 <= st.router_nice <= 19:
         raise ValueError(f"Expected --router-nice in [-20, 19], got {st.router_nice}")
     if "lease_ms" in dict(st.agent):

@@ -109,12 +109,14 @@ def wait_for(pred: Callable[[], bool], timeout_s: float) -> float | None:
 
 def start_sites(net: SitesNet, children: Children, workdir: Path, per_site: int,
                 cfg: AgentConfig, sensors: Path, fleet: str, rx_workers: int = 16, *,
-                insecure: bool, router_nice: int = 0) -> Sites:
+                insecure: bool, router_nice: int = 0,
+                router_zenoh: Path | None = None) -> Sites:
     """A router and `per_site` agents in each site of `net` (agent i of site s is
     uav-<s * per_site + i>); each router dials the lower sites' routers. The routers run
     the agents' lease and keep-alives (`cfg.lease_ms`, `cfg.keep_alive`); `router_nice`
     runs them at that niceness (negative: ahead of the agents, as a router with a computer
-    of its own would be).
+    of its own would be); `router_zenoh` is a zenoh settings file for the routers
+    (`uav-router --zenoh-config`).
 
     Plain tcp/ only, and the caller says so (`insecure=True`: every router and agent runs
     `--insecure`): these sites measure routing and cuts; routers over mutual TLS are tested
@@ -131,6 +133,8 @@ def start_sites(net: SitesNet, children: Children, workdir: Path, per_site: int,
                              "--lease-ms", str(cfg.lease_ms), "--keep-alive", str(cfg.keep_alive))
         for other in range(s):
             argv += ["--connect", net.backhaul_endpoint(other)]
+        if router_zenoh is not None:
+            argv += ["--zenoh-config", str(router_zenoh)]
         if router_nice:
             argv = ["nice", "-n", str(router_nice), *argv]
         children.spawn(f"router-{s}", argv, pipe=False, netns=net.ns_of(s))
