@@ -320,19 +320,35 @@ def bench_sites(sites: int, per_site: int, trials: int, workdir: Path,
         out["rss_mb_per_agent"] = stats(
             [r for r in (proc_rss_mb(p) for p in pids.values()) if r is not None])
         cuts, heals, kills, settled = [], [], [], []
+        # the agents' CPU-seconds from each fault to its one plan, over the wall time: how many
+        # of the machine's cores the fleet's work for that fault kept busy
+        busy: dict[str, list[float | None]] = {"cut": [], "heal": [], "kill9": []}
+
+        def fleet_cpu() -> float:
+            ledger.read({u: pids[u] for u in everyone if fleet.agents[u].alive()})
+            return ledger.snapshot()[0]
+
+        def cores(kind: str, c0: float, took: float | None) -> None:
+            busy[kind].append(None if took is None or took <= 0
+                              else round((fleet_cpu() - c0) / took, 2))
+
         for k in range(trials):
             live = sorted(u for u in everyone if fleet.agents[u].alive())
             # each fault starts from one agreed plan (at once where the last one healed)
             settled.append(None if k == 0 else wait_for(fleet.agreeing(live), wait_s))
             site = 1 + k % (sites - 1)
+            c0 = fleet_cpu()
             marks[f"cut{k}"] = time.time()
             net.cut(site)
             mine = fleet.side(site)
             others = sorted(u for s in range(sites) if s != site for u in fleet.side(s))
             cut = wait_for(fleet.agreeing(mine, others), wait_s)
+            cores("cut", c0, cut)
+            c0 = fleet_cpu()
             marks[f"heal{k}"] = time.time()
             net.heal(site)
             heal = wait_for(fleet.agreeing(live), wait_s)
+            cores("heal", c0, heal)
             cuts.append(cut)
             heals.append(heal)
         marks["cuts_end"] = time.time()
@@ -341,13 +357,16 @@ def bench_sites(sites: int, per_site: int, trials: int, workdir: Path,
             settled.append(wait_for(fleet.agreeing(alive), wait_s))
             victim = alive[k * 5 % len(alive)]
             ledger.read(pids)  # the victim's last reading
+            c0 = ledger.snapshot()[0]
             marks[f"kill{k}"] = time.time()
             fleet.agents[victim].signal(9)
             live = sorted(u for u in everyone if u != victim and fleet.agents[u].alive())
             kills.append(wait_for(fleet.agreeing(live), wait_s))
             everyone = live
+            cores("kill9", c0, kills[-1])
         # before each cut (the first: agreed above) and each kill, how long until one plan
         out["agreed_before_fault_s"] = settled
+        out["cores_busy_to_one_plan"] = busy
         ledger.read({u: pids[u] for u in everyone})
         read_routers()
         load["end"] = os.getloadavg()[0]
