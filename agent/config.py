@@ -150,11 +150,6 @@ class AgentConfig:
     # (kill -9 DELETEs reach 16 agents within ~15 ms of each other) are planned once; small
     # against the 150 ms convergence target.
     settle_s: float = 0.015
-    # When UAVs only entered (a join, a launch, a healed partition), wait this long instead:
-    # nothing is uncovered meanwhile, and the UAVs of a heal or a launch come over a second
-    # or more (their statuses trickle in), which with settle_s made a 48-UAV heal replan 4
-    # epochs, each checked by every receiver (benchmarks/RESULTS.md, Sites).
-    join_settle_s: float = 0.3
     # Extra delay per rank (position of this UAV in the sorted live ids) before it replans:
     # the lowest-ranked live UAV plans first and the others cancel when its plan arrives.
     # On 2 cores a plan took up to 90 ms to reach 15 peers, so 40 ms let rank 1 replan in
@@ -237,8 +232,8 @@ class AgentConfig:
             "status_interval_s", "status_timeout_s", "query_timeout_s", "speed_mps", "time_scale",
             "step_s", "visit_radius_m", "anti_entropy_interval_s", "candidate_ttl_s",
             "plan_rate_hz", "ops_max_age_s", "refine_quiet_s"),
-            non_negative=("settle_s", "join_settle_s", "rank_delay_s", "initial_settle_s",
-                          "fuel_reserve_s", "penalty_s", "status_min_gap_s", "status_fleet_hz", "area_margin",
+            non_negative=("settle_s", "rank_delay_s", "initial_settle_s", "fuel_reserve_s",
+                          "penalty_s", "status_min_gap_s", "status_fleet_hz", "area_margin",
                           "area_margin_min_m", "refine_min_gain", "refine_moved_share"))
         if self.plan_cost_bound < 1.0:
             raise ValueError(f"Expected plan_cost_bound >= 1, got {self.plan_cost_bound}")

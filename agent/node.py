@@ -527,22 +527,13 @@ class Node:
         self.refine_at = None
         if self._waiting():
             return out  # its answer is on the way
-        wait = self.cfg.initial_settle_s if self.adopted is None else self._settle()
+        wait = self.cfg.initial_settle_s if self.adopted is None else self.cfg.settle_s
         start = max(self.changed_at, self.started_at) if self.adopted is None else self.changed_at
         at = max(start + wait + self._rank() * self.cfg.rank_delay_s, self.retry_at)
         if self.replan_at is not None and abs(self.replan_at - at) < 1e-9:
             return out
         self.replan_at = at
         return [*out, ev.SetTimer(REPLAN, at)]
-
-    def _settle(self) -> float:
-        """How long the view must stay as it is before we replan: settle_s, or join_settle_s
-        when UAVs only entered (nothing is uncovered meanwhile, and more are likely coming)."""
-        p = self.pending()
-        held = self.adopted.epoch if self.adopted is not None else -1
-        joins_only = bool(p.uavs_entered) and not (p.uavs_left or p.sensors_left
-                                                   or p.sensors_entered or self.outbid >= held)
-        return self.cfg.join_settle_s if joins_only else self.cfg.settle_s
 
     def _waiting(self) -> bool:
         """Whether a replan (not a refinement) for the current inputs is on the worker."""

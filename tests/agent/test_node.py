@@ -94,30 +94,6 @@ def test_replan_timer_is_settle_plus_rank_delay() -> None:
     assert step(n, ev.TimerFired(REPLAN), 12.0) == []
 
 
-def test_a_join_waits_for_the_view_to_be_quiet_longer_than_a_loss() -> None:
-    n = Node("uav-1", FAST, initial_state(FIELD), incarnation=1)
-    n.handle(ev.Started(), 10.0)
-    for u in ("uav-0", "uav-2"):
-        step(n, ev.UavAlive(u), 10.0)
-        step(n, ev.StatusReceived(u, 1, "active", None, n.state_digest()), 10.0)
-    step(n, ev.PlanReceived(PLANNER.first(FIELD, ["uav-0", "uav-1", "uav-2"]), "uav-0"), 10.1)
-
-    def replan_at(out: list[ev.Effect]) -> float:
-        return next(e.at_s for e in out if isinstance(e, ev.SetTimer) and e.name == REPLAN)
-
-    rank = FAST.rank_delay_s  # uav-1 is rank 1 of (uav-0, uav-1, ...)
-    step(n, ev.UavAlive("uav-3"), 11.0)  # a token alone changes no view
-    out = step(n, ev.StatusReceived("uav-3", 1, "active", None, n.state_digest()), 11.0)
-    assert replan_at(out) == pytest.approx(11.0 + FAST.join_settle_s + rank)
-    # another joiner within the settle moves the replan: one plan for both
-    step(n, ev.UavAlive("uav-4"), 11.2)
-    out = step(n, ev.StatusReceived("uav-4", 1, "active", None, n.state_digest()), 11.2)
-    assert replan_at(out) == pytest.approx(11.2 + FAST.join_settle_s + rank)
-    # a loss meanwhile leaves sensors uncovered: the short settle again
-    out = step(n, ev.UavLost("uav-2"), 11.3)
-    assert replan_at(out) == pytest.approx(11.3 + FAST.settle_s + rank)
-
-
 def test_the_status_period_grows_with_the_fleet_and_a_newcomer_hears_us_at_once() -> None:
     from agent.node import GREET, STATUS
 
