@@ -136,6 +136,7 @@ class SitesSettings:
     agent: tuple[tuple[str, Any], ...] = ()  # other AgentConfig fields (--set KEY=VALUE)
     router_nice: int = 0  # the routers' niceness (negative: ahead of the agents)
     router_zenoh: Path | None = None  # zenoh settings for the routers (--zenoh-config)
+    router_only: bool = False  # agents dial only their router (not their site's peers too)
 
     def config(self) -> AgentConfig:
         """FAST with the lease and every --set applied (ValueError on a bad key or value)."""
@@ -150,7 +151,7 @@ class SitesSettings:
                 "keep_alive": cfg.keep_alive, "router_lease_ms": cfg.lease_ms,
                 "status_period_s": round(cfg.status_period_s(uavs), 3),
                 "first_wait_s": self.first_wait_s, "wait_s": self.wait_s,
-                "router_nice": self.router_nice,
+                "router_nice": self.router_nice, "router_only": self.router_only,
                 "router_zenoh": None if self.router_zenoh is None
                 else json.loads(self.router_zenoh.read_text())}
 
@@ -272,7 +273,8 @@ def bench_sites(sites: int, per_site: int, trials: int, workdir: Path,
         t0, marks["spawn"] = time.monotonic(), time.time()
         fleet = start_sites(net, children, workdir, per_site, cfg, field,
                             f"sites{os.getpid()}", rx_workers=rx_workers, insecure=True,
-                            router_nice=st.router_nice, router_zenoh=st.router_zenoh)
+                            router_nice=st.router_nice, router_zenoh=st.router_zenoh,
+                            dial_peers=not st.router_only)
         out["spawn_s"] = round(time.monotonic() - t0, 2)
         marks["spawned"] = time.time()
         routers.update({r: c.pid for r, c in children.all.items() if r.startswith("router-")})
@@ -460,6 +462,9 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--router-zenoh", type=Path, metavar="FILE",
                     help="sites: zenoh settings for the routers (uav-router --zenoh-config, "
                          "JSON)")
+    ap.add_argument("--router-only", action="store_true",
+                    help="sites: agents are given only their site router's endpoint (they "
+                         "find their site's peers through its gossip)")
     ap.add_argument("--out", type=Path)
     ap.add_argument("--keep", type=Path, help="keep run directories here (default: a temp dir)")
     return ap
@@ -469,7 +474,7 @@ def sites_settings(a: argparse.Namespace) -> SitesSettings:
     """The sites time scale of parsed arguments (ValueError on a value the agent refuses)."""
     st = SitesSettings(lease_ms=a.lease_ms, first_wait_s=a.first_wait, wait_s=a.wait,
                        agent=tuple(a.agent_set), router_nice=a.router_nice,
-                       router_zenoh=a.router_zenoh)
+                       router_zenoh=a.router_zenoh, router_only=a.router_only)
     if not -20 <= st.router_nice <= 19:
         raise ValueError(f"Expected --router-nice in [-20, 19], got {st.router_nice}")
     if "lease_ms" in dict(st.agent):

@@ -110,13 +110,15 @@ def wait_for(pred: Callable[[], bool], timeout_s: float) -> float | None:
 def start_sites(net: SitesNet, children: Children, workdir: Path, per_site: int,
                 cfg: AgentConfig, sensors: Path, fleet: str, rx_workers: int = 16, *,
                 insecure: bool, router_nice: int = 0,
-                router_zenoh: Path | None = None) -> Sites:
+                router_zenoh: Path | None = None, dial_peers: bool = True) -> Sites:
     """A router and `per_site` agents in each site of `net` (agent i of site s is
     uav-<s * per_site + i>); each router dials the lower sites' routers. The routers run
     the agents' lease and keep-alives (`cfg.lease_ms`, `cfg.keep_alive`); `router_nice`
     runs them at that niceness (negative: ahead of the agents, as a router with a computer
     of its own would be); `router_zenoh` is a zenoh settings file for the routers
-    (`uav-router --zenoh-config`).
+    (`uav-router --zenoh-config`). Each agent dials its router and, with `dial_peers`, the
+    lower-index agents of its site (docs/DEPLOY.md advises both); without, only the router,
+    and it finds its site's peers through the router's gossip.
 
     Plain tcp/ only, and the caller says so (`insecure=True`: every router and agent runs
     `--insecure`): these sites measure routing and cuts; routers over mutual TLS are tested
@@ -143,7 +145,7 @@ def start_sites(net: SitesNet, children: Children, workdir: Path, per_site: int,
             index = s * per_site + j
             uav = f"uav-{index}"
             listen = f"tcp/127.0.0.1:{free_port()}"
-            spec = AgentSpec(uav, index, fleet, sensors, config, listen, connect=(local, *mine),
+            spec = AgentSpec(uav, index, fleet, sensors, config, listen, connect=(local, *(mine if dial_peers else ())),
                              history=workdir / f"{uav}.jsonl", service=False, insecure=True,
                              extra=("--site",))
             agents[uav] = spawn_agent(children, spec, netns=net.ns_of(s), rx_workers=rx_workers)
