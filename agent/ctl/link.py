@@ -40,6 +40,18 @@ CLOSE_DEADLINE_S = 1.0  # a client just cut off can block in close(): exit anywa
 QUERY_TIMEOUT_S = 2.0
 
 
+class _Undeclared:
+    """Closing it undeclares zenoh entities (subscribers, liveliness subscribers)."""
+
+    def __init__(self, entities: list[Any]) -> None:
+        self.entities = entities
+
+    def close(self) -> None:
+        for e in self.entities:
+            with contextlib.suppress(ZError):
+                e.undeclare()
+
+
 class Link:
     """Client sessions to the given endpoints; what they hear accumulates in `seen`."""
 
@@ -261,14 +273,15 @@ class Link:
         return sent
 
     def close(self) -> bool:
-        """Undeclare everything and close the sessions, bounded (True: all closed in time)."""
+        """Undeclare everything and close the sessions, bounded (True: all closed in time).
+
+        The undeclares run on the bounded closing thread too, as the agent's do: one can
+        wait on a subscriber callback still in flight, which would hold the command past its
+        Ctrl-C (test_watch_exits_0_on_ctrl_c once timed out after 10 s, under make test)."""
         if self._closed is not None:
             return self._closed
-        for e in reversed(self._entities):
-            with contextlib.suppress(ZError):
-                e.undeclare()
-        self._entities.clear()
-        self._closed = close_within(self.sessions, CLOSE_DEADLINE_S)
+        entities, self._entities = list(reversed(self._entities)), []
+        self._closed = close_within([_Undeclared(entities), *self.sessions], CLOSE_DEADLINE_S)
         return self._closed
 
     def __enter__(self) -> Link:
