@@ -147,12 +147,22 @@ def tcp_received(netns: str | None = None) -> dict[tuple[int, str], int]:
     if netns is not None:
         argv = ["ip", "netns", "exec", netns, *argv]
     out = subprocess.run(argv, capture_output=True, text=True, timeout=30, check=False).stdout
+    return parse_ss(out)
+
+
+def parse_ss(text: str) -> dict[tuple[int, str], int]:
+    """`ss -tinpH state established` as {(pid, "local peer"): bytes received}.
+
+    A socket is its two addresses: the queue columns before them (Recv-Q, Send-Q) change
+    from one snapshot to the next, and a key holding them made a socket with bytes queued
+    look new, so that all it had ever received counted as one window's (up to 800 kB/s
+    for an agent receiving 10 kB/s, in `rx_busiest_sockets`)."""
     got: dict[tuple[int, str], int] = {}
     sock: tuple[int, str] | None = None
-    for line in out.splitlines():
+    for line in text.splitlines():
         pid = re.search(r"pid=(\d+)", line)
         if pid is not None:
-            sock = (int(pid.group(1)), " ".join(line.split()[:4]))
+            sock = (int(pid.group(1)), " ".join(line.split()[2:4]))
             continue
         rx = re.search(r"bytes_received:(\d+)", line)
         if rx is not None and sock is not None:
