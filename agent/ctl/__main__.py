@@ -1,7 +1,5 @@
 """`python -m agent.ctl ...`: the same as `uav-ctl ...`."""
 
-import sys
+from agent.ctl import console
 
-from agent.ctl import main
-
-sys.exit(main())
+console()

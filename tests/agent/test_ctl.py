@@ -276,14 +276,14 @@ def test_tls_flags_need_tls_endpoints_and_no_peer_list(tmp_path: Path) -> None:
     assert spec is not None and spec.peers == ()
 
 
-def test_the_console_script_is_agent_ctl_main() -> None:
+def test_the_console_script_is_agent_ctl_console() -> None:
     import tomllib
 
-    from agent.ctl import main
+    from agent.ctl import console
     from tests.conftest import REPO
 
     scripts = tomllib.loads((REPO / "pyproject.toml").read_text())["project"]["scripts"]
-    assert scripts["uav-ctl"] == "agent.ctl:main" and callable(main)
+    assert scripts["uav-ctl"] == "agent.ctl:console" and callable(console)
 
 
 # --- real agents ------------------------------------------------------------------------
@@ -307,6 +307,17 @@ def fleet4(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Fleet]:
         yield f
     finally:
         f.close()
+
+
+def stacks(pid: int) -> str:
+    """The Python stacks of process `pid` (py-spy dump), or why there are none."""
+    spy = shutil.which("py-spy") or str(Path(sys.executable).with_name("py-spy"))
+    try:
+        r = subprocess.run([spy, "dump", "--pid", str(pid)], capture_output=True, text=True,
+                           timeout=30)
+    except (OSError, subprocess.TimeoutExpired) as e:
+        return f"(no stacks: {e})"
+    return r.stdout + r.stderr
 
 
 def on(f: Fleet, n: int = 2) -> list[str]:
@@ -440,7 +451,11 @@ def test_watch_exits_0_on_ctrl_c(fleet4: Fleet) -> None:
         first = proc.stdout.readline()  # the table's header: it is watching
         assert first.split()[:2] == ["UAV", "STATE"]
         proc.send_signal(signal.SIGINT)
-        assert proc.wait(timeout=10.0) == 0
+        try:
+            proc.wait(timeout=10.0)
+        except subprocess.TimeoutExpired:
+            pytest.fail(f"uav-ctl watch still running 10 s after SIGINT:\n{stacks(proc.pid)}")
+        assert proc.returncode == 0
         assert proc.stderr is not None and proc.stderr.read() == WARNING
     finally:
         if proc.poll() is None:
