@@ -553,6 +553,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         raise KeyboardInterrupt  # watch ends cleanly; the sessions are closed (bounded)
 
     signal.signal(signal.SIGTERM, on_term)
+    # Ctrl-C ends watch and view even when we were started with SIGINT ignored (a shell
+    # without job control ignores it in every background command and its children)
+    signal.signal(signal.SIGINT, signal.default_int_handler)
     try:
         code, closed = run(argv, sys.stdout)
     except KeyboardInterrupt:
