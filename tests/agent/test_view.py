@@ -289,6 +289,14 @@ class View:
         return code
 
 
+def drawn(b: Browser) -> list[list[Any]]:
+    """The page's path polygons: [uav, stroke colour, number of points] each."""
+    paths: list[list[Any]] = b.evaluate(
+        "[...document.querySelectorAll('#map polygon.path')]"
+        ".map(p => [p.dataset.uav, p.getAttribute('stroke'), p.points.numberOfItems])")
+    return paths
+
+
 def shown(b: Browser) -> dict[str, str]:
     """What the page says it shows (the attributes view.js writes on <body>)."""
     value = b.evaluate("JSON.stringify(Object.assign({}, document.body.dataset))")
@@ -380,18 +388,19 @@ def test_the_page_shows_the_fleet_live_in_headless_chromium(fleet4: Fleet, tmp_p
             assert r.headers["Content-Security-Policy"] == CSP
         with Browser(exe, tmp_path / "chromium-profile", timeout_s=45.0) as b:
             b.open(view.url)
-            # (after the partition test the fleet may still be refining: wait for agreement)
+            # (after the partition test the fleet may still be refining: wait for agreement,
+            # and for the paths drawn to be those of the agreed plan: each UAV's path is
+            # drawn from the plan it holds, so mid-refinement a sensor is on two of them)
             wait_until(lambda: (s := shown(b)).get("uavs") == "4" and s.get("paths") == "4"
                        and s.get("epoch") != "" and s.get("sensors") == "124"
-                       and s.get("agreed") == "true", 20.0,
+                       and s.get("agreed") == "true"
+                       and sum(p[2] for p in drawn(b)) == 124, 20.0,
                        "the page: 4 UAVs on one plan, a path each, 124 sensors", poll_s=0.1)
             first = shown(b)
             assert first["state"] == "live"
-            paths = b.evaluate("[...document.querySelectorAll('#map polygon.path')]"
-                               ".map(p => [p.dataset.uav, p.getAttribute('stroke'),"
-                               " p.points.numberOfItems])")
+            paths = drawn(b)
             assert [p[0] for p in paths] == ["uav-0", "uav-1", "uav-2", "uav-3"]
-            assert len({p[1] for p in paths}) == 4 and sum(p[2] for p in paths) == 124
+            assert len({p[1] for p in paths}) == 4
             rows = b.evaluate("[...document.querySelectorAll('#uavs tbody tr')]"
                               ".map(r => r.dataset.uav + ' ' + r.cells[3].textContent)")
             assert len(rows) == 4 and all(re.fullmatch(r"uav-\d \d+%", r) for r in rows), rows
