@@ -1,5 +1,7 @@
 """`python -m agent.ctl ...`: the same as `uav-ctl ...`."""
 
-from agent.ctl import console
+import sys
 
-console()
+from agent.ctl import main
+
+sys.exit(main())

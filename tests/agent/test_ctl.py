@@ -276,14 +276,14 @@ def test_tls_flags_need_tls_endpoints_and_no_peer_list(tmp_path: Path) -> None:
     assert spec is not None and spec.peers == ()
 
 
-def test_the_console_script_is_agent_ctl_console() -> None:
+def test_the_console_script_is_agent_ctl_main() -> None:
     import tomllib
 
-    from agent.ctl import console
+    from agent.ctl import main
     from tests.conftest import REPO
 
     scripts = tomllib.loads((REPO / "pyproject.toml").read_text())["project"]["scripts"]
-    assert scripts["uav-ctl"] == "agent.ctl:console" and callable(console)
+    assert scripts["uav-ctl"] == "agent.ctl:main" and callable(main)
 
 
 # --- real agents ------------------------------------------------------------------------
