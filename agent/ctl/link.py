@@ -276,8 +276,8 @@ class Link:
         """Undeclare everything and close the sessions, bounded (True: all closed in time).
 
         The undeclares run on the bounded closing thread too, as the agent's do: one can
-        wait on a subscriber callback still in flight, which would hold the command past its
-        Ctrl-C (test_watch_exits_0_on_ctrl_c once timed out after 10 s, under make test)."""
+        wait on a subscriber callback still in flight, and nothing after the command may
+        hold its exit past the deadline."""
         if self._closed is not None:
             return self._closed
         entities, self._entities = list(reversed(self._entities)), []
