@@ -145,7 +145,8 @@ def start_sites(net: SitesNet, children: Children, workdir: Path, per_site: int,
             index = s * per_site + j
             uav = f"uav-{index}"
             listen = f"tcp/127.0.0.1:{free_port()}"
-            spec = AgentSpec(uav, index, fleet, sensors, config, listen, connect=(local, *(mine if dial_peers else ())),
+            peers = mine if dial_peers else []
+            spec = AgentSpec(uav, index, fleet, sensors, config, listen, connect=(local, *peers),
                              history=workdir / f"{uav}.jsonl", service=False, insecure=True,
                              extra=("--site",))
             agents[uav] = spawn_agent(children, spec, netns=net.ns_of(s), rx_workers=rx_workers)
