@@ -31,6 +31,10 @@ Event = Mapping[str, Any]
 PlanKey = tuple[int, str]
 CHANGE_KINDS = ("run", "uav_up", "uav_down", "sensor_up", "sensor_down", "heal")
 MESSAGE_KINDS = ("plan", "gossip")
+# A status goes out at most status_min_gap_s after an adoption and comes every
+# status_interval_s (0.5 s) anyway: a plan first reported this long before the end had its
+# time to reach every UAV's report.
+SPREAD_S = 1.0
 
 
 @dataclass(frozen=True, slots=True)
@@ -179,9 +183,38 @@ def _replay(history: Iterable[Event]) -> FleetView:
     return fleet
 
 
+def _settled(history: Iterable[Event]) -> FleetView:
+    """The replayed state at the run's end, taken just before any plan still spreading then.
+
+    The end is the harness's `final` phase mark. A plan first reported less than SPREAD_S
+    before it, or after it, may be adopted by one UAV and not yet reported by the others: an
+    adoption in flight, not a disagreement (a refinement one UAV adopted 30 ms before the
+    observers stopped failed a run whose fleet had agreed for 3 s). Such a run is judged at
+    the moment before that plan's first report, where every earlier plan had had its time to
+    spread. A history without the mark (hand-written, or cut short) is judged as it stands.
+    """
+    events = _ordered(history)
+    marks = [float(e["t"]) for e in events if e["kind"] == "phase" and e.get("name") == "final"]
+    if not marks:
+        return _replay(events)
+    end = marks[-1]
+    first: dict[PlanKey, float] = {}
+    for e in events:
+        if e["kind"] in ("status", "plan") and e.get("epoch") is not None:
+            first.setdefault((int(e["epoch"]), str(e["digest"])), float(e["t"]))
+    cut = min((t for t in first.values() if t > end - SPREAD_S), default=math.inf)
+    fleet = FleetView()
+    for e in events:
+        if float(e["t"]) >= cut:
+            break
+        fleet.apply(e)
+    return fleet
+
+
 def check_agreement(history: Iterable[Event]) -> Check:
-    """At the end, every live UAV holds the same plan (unknown if one never reported)."""
-    fleet = _replay(history)
+    """At the end, every live UAV holds the same plan (unknown if one never reported); a
+    plan still spreading at the end is not judged yet (_settled)."""
+    fleet = _settled(history)
     held = {u: fleet.latest.get(u) for u in sorted(fleet.uavs)}
     if not held or any(k is None for k in held.values()):
         silent = sorted(u for u, k in held.items() if k is None)
@@ -192,8 +225,9 @@ def check_agreement(history: Iterable[Event]) -> Check:
 
 
 def check_coverage(history: Iterable[Event]) -> Check:
-    """At the end, the agreed plan puts every live sensor on exactly one live UAV's path."""
-    fleet = _replay(history)
+    """At the end (_settled), the agreed plan puts every live sensor on exactly one live UAV's
+    path."""
+    fleet = _settled(history)
     key = fleet.agreed()
     if key is None:
         return Check("coverage", None, {"reason": "no agreed plan"})

@@ -9,6 +9,7 @@ from hypothesis import given
 from hypothesis import strategies as st
 
 from sim_harness.checkers import (
+    SPREAD_S,
     check_agreement,
     check_all,
     check_churn,
@@ -59,6 +60,19 @@ def test_agreement_false_on_two_plans_and_unknown_on_a_silent_uav() -> None:
     h = [*converged_two(), plan(2.0, "uav-0", 2, "e2", P3)]
     assert check_agreement(h).valid is False
     assert check_agreement([run(), status(1.0, "uav-0", 1, "e1")]).valid is None
+
+
+def test_a_plan_still_spreading_at_the_end_is_judged_from_just_before_it() -> None:
+    # uav-0 adopts a refinement 30 ms before the final mark; uav-1's status with it is not out
+    h = [*converged_two(), status(3.0, "uav-1", 1, "e1"), plan(3.97, "uav-0", 2, "e2", P3),
+         {"t": 4.0, "kind": "phase", "name": "final"}, status(4.01, "uav-1", 1, "e1")]
+    for check in (check_agreement, check_coverage):
+        assert check(h).valid is True, check(h)
+    assert check_agreement(h).detail["plans"] == [[1, "e1"]]
+    # the same plan out for longer than SPREAD_S before the end: a disagreement
+    mark = 3.97 + SPREAD_S + 0.01
+    late = [*h[:-2], {"t": mark, "kind": "phase", "name": "final"}, status(mark, "uav-1", 1, "e1")]
+    assert check_agreement(late).valid is False
 
 
 def test_agreement_ignores_dead_uavs_and_uses_the_highest_key_reported() -> None:
@@ -225,6 +239,8 @@ def histories(draw: st.DrawFn) -> list[dict[str, Any]]:
             events.append({"t": t, "kind": "uav_down", "uav": "uav-1"})
         else:
             events.append({"t": t, "kind": "sensor_down", "sensor": draw(st.sampled_from("abcd"))})
+    if draw(st.booleans()):  # the harness's end of the run, somewhere among the records
+        events.append({"t": 0.75 + 0.5 * draw(st.integers(0, n)), "kind": "phase", "name": "final"})
     return events
 
 
@@ -248,6 +264,14 @@ def test_each_change_gets_one_nonnegative_latency_or_none(h: list[dict[str, Any]
 
 @given(histories())
 def test_agreement_true_iff_all_live_uavs_hold_the_same_highest_plan(h: list[dict[str, Any]]) -> None:
+    marks = [e["t"] for e in h if e["kind"] == "phase"]
+    if marks:  # judged before the first report of a plan first reported after end - SPREAD_S
+        first: dict[tuple[int, str], float] = {}
+        for e in sorted(h, key=lambda e: e["t"]):
+            if e["kind"] in ("plan", "status"):
+                first.setdefault((e["epoch"], e["digest"]), e["t"])
+        cut = min((t for t in first.values() if t > marks[0] - SPREAD_S), default=float("inf"))
+        h = [e for e in h if e["t"] < cut]
     live = {"uav-0"} | ({"uav-1"} if not any(e["kind"] == "uav_down" for e in h) else set())
     best: dict[str, tuple[int, str]] = {}
     for e in h:
