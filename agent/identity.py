@@ -30,6 +30,7 @@ from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
+from agent.ed25519 import SODIUM
 from shared_state import envelope
 from shared_state.envelope import KID_BYTES, Envelope
 from shared_state.keys import Keys
@@ -71,6 +72,25 @@ class Member:
     not_after: float
     public_key: Any = field(repr=False, compare=False)
     der: bytes = field(default=b"", repr=False, compare=False)  # the certificate itself
+    # the raw Ed25519 public key, for libsodium (agent.ed25519); None for other key types
+    ed25519: bytes | None = field(default=None, repr=False, compare=False)
+
+
+def _raw_public(public_key: Any) -> bytes | None:
+    from cryptography.hazmat.primitives import serialization
+    from cryptography.hazmat.primitives.asymmetric import ed25519
+
+    if not isinstance(public_key, ed25519.Ed25519PublicKey):
+        return None
+    return public_key.public_bytes(serialization.Encoding.Raw, serialization.PublicFormat.Raw)
+
+
+def _verify_by(m: Member, sig: bytes, data: bytes) -> bool:
+    """Whether `sig` is `m`'s signature of `data`: by libsodium keeping the GIL where it is
+    there and the key is Ed25519 (agent.ed25519), else by cryptography."""
+    if SODIUM is not None and m.ed25519 is not None:
+        return SODIUM.verify(m.ed25519, sig, data)
+    return _verify(m.public_key, sig, data)
 
 
 def _verify(public_key: Any, sig: bytes, data: bytes) -> bool:
@@ -116,9 +136,10 @@ def _member(cert: Any, der: bytes) -> Member:
     ous = cert.subject.get_attributes_for_oid(NameOID.ORGANIZATIONAL_UNIT_NAME)
     if ous and str(ous[0].value) != role:
         raise IdentityError(f"Expected OU {role} for CN {cn}, got {ous[0].value}")
+    public_key = cert.public_key()
     return Member(cn, role, cert.serial_number, kid_of(der),
                   cert.not_valid_before_utc.timestamp(), cert.not_valid_after_utc.timestamp(),
-                  cert.public_key(), der)
+                  public_key, der, _raw_public(public_key))
 
 
 class Identity:
@@ -135,6 +156,11 @@ class Identity:
             raise IdentityError(f"Expected a PEM certificate and key, got: {e}") from None
         self.der = cert.public_bytes(serialization.Encoding.DER)
         self.member = _member(cert, self.der)
+        self._secret: bytes | None = None  # libsodium's form of an Ed25519 key (agent.ed25519)
+        if SODIUM is not None and self.member.ed25519 is not None:
+            self._secret = SODIUM.secret_key(self._key.private_bytes(
+                serialization.Encoding.Raw, serialization.PrivateFormat.Raw,
+                serialization.NoEncryption()))
 
     @classmethod
     def load(cls, cert: str | Path, key: str | Path) -> Identity:
@@ -145,7 +171,10 @@ class Identity:
             raise IdentityError(f"cannot read {e.filename}: {e.strerror or e}") from None
 
     def sign(self, data: bytes) -> bytes:
-        """The signature of `data` with our key."""
+        """The signature of `data` with our key (the same bytes either way: Ed25519 is
+        deterministic)."""
+        if self._secret is not None and SODIUM is not None:
+            return SODIUM.sign(self._secret, data)
         return _sign(self._key, data)
 
 
@@ -304,7 +333,7 @@ class Verifier:
         if not allowed(kind, ident, m):
             self.refused.not_allowed += 1
             return None
-        if not _verify(m.public_key, env.sig,
+        if not _verify_by(m, env.sig,
                        envelope.signed_bytes(key, env.seq, env.body, reply)):
             self.refused.bad_signature += 1
             return None
