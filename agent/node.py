@@ -37,6 +37,7 @@ REPLAN, STATUS, STATUS_SOON, REFINE = "replan", "status", "status_soon", "refine
 PEER_EPOCH_LEAD = 1024  # the most a peer's epoch may lead ours for our replan to go above it
 PLAN_PULLS = 3  # plan queries an anti-entropy interval for a plan key already asked for
 GREET = "greet"  # a status for peers whose token just appeared
+OWN_ROW = "own_row"  # our signed row for peers of a life we had not heard (witnesses)
 MAX_CANDIDATES = 16  # plans held while our view catches up (the highest are kept)
 MAX_OPS_SEEN = 4096  # operator op ids remembered (a replay of one of them is refused)
 Effects = list[ev.Effect]
@@ -109,6 +110,8 @@ class Node:
                                 cfg.area_margin, cfg.area_margin_min_m)
         self.last_status_at = float("-inf")
         self.greeted_at = float("-inf")  # the last status sent for newly appeared peers
+        self.row_put_at = float("-inf")  # the last re-put of our own row (_new_life)
+        self.row_due = False  # an OWN_ROW timer is set
         self._resolved_key: Any = None  # the inputs the held plans were last decided on
 
     # ---- derived view ------------------------------------------------------------------
@@ -251,12 +254,13 @@ class Node:
         ]
 
     def _status(self, e: ev.StatusReceived, now: float) -> Effects:
+        new_life = e.uav != self.me and e.incarnation > self.members.lives.get(e.uav, 0)
         if e.uav == self.me or not self.members.heard(e.uav, e.incarnation,
                                                       e.state == "leaving", now):
             return []
         if e.plan is not None:
             self.peer_epochs[e.uav] = e.plan[0]
-        out: Effects = []
+        out: Effects = self._new_life(now) if new_life and self.witnesses else []
         mine = self.plan_key()
         if e.plan is not None and (mine is None or e.plan > mine) and self._pull(e.plan, now):
             pull = self._query(ev.QueryPlans(e.uav), now)
@@ -305,7 +309,10 @@ class Node:
             return [ev.PublishStatus()]
         if name == GREET:
             self.last_status_at = self.greeted_at = now
-            return self._greeting()
+            return [ev.PublishStatus()]
+        if name == OWN_ROW and self.witnesses:
+            self.row_due, self.row_put_at = False, now
+            return [self._own_row()]
         if name == REPLAN and self.replan_at is not None and now >= self.replan_at - 1e-6:
             self.replan_at = None
             return self._replan(now)
@@ -683,21 +690,32 @@ class Node:
         """A status soon after a peer's token appears, so a joiner or a healed side counts us
         live without waiting out our period (seconds in a large fleet); at most one per
         status_interval_s however many tokens come (a heal brings hundreds) and however
-        often a member flaps its own. Its own timer: it never postpones an adoption's. With
-        it goes our own row, signed by us: a put every peer keeps as the witness it passes on
-        in its state replies once we are dead (the joiner, who never heard us, learns our
-        row and keeps our layer free: agent/flight_rules.py `layers`). Without signatures
-        there are no witnesses, and the row stays home (a heal of 48 UAVs made 1,700 such
-        puts, each a merge for its receiver: benchmarks/RESULTS.md Sites)."""
+        often a member flaps its own. Its own timer: it never postpones an adoption's."""
         due = max(now, self.last_status_at + self.cfg.status_min_gap_s,
                   self.greeted_at + self.cfg.status_interval_s)
         if due <= now + 1e-9:
             self.last_status_at = self.greeted_at = now
-            return self._greeting()
+            return [ev.PublishStatus()]
         return [ev.SetTimer(GREET, due)]
 
-    def _greeting(self) -> Effects:
-        return [ev.PublishStatus(), self._own_row()] if self.witnesses else [ev.PublishStatus()]
+    def _new_life(self, now: float) -> Effects:
+        """Our own row, signed by us, for a peer whose life (incarnation) we hear for the
+        first time: a joiner, or a restarted UAV, that never received it. Every peer keeps
+        it as the witness it passes on in its state replies once we are dead (the joiner
+        learns our row and keeps our layer free: agent/flight_rules.py `layers`). At most
+        one per status_interval_s. A healed side's peers are lives we heard before the
+        split, and they hold our row: a heal of 16 UAVs no longer re-puts 16 rows (each a
+        signature check and a merge at 15 receivers). Without signatures there are no
+        witnesses, and the row stays home (a heal of 48 UAVs made 1,700 such puts:
+        benchmarks/RESULTS.md Sites)."""
+        due = self.row_put_at + self.cfg.status_interval_s
+        if now >= due - 1e-9:
+            self.row_put_at = now
+            return [self._own_row()]
+        if self.row_due:
+            return []
+        self.row_due = True
+        return [ev.SetTimer(OWN_ROW, due)]
 
     def _own_row(self) -> ev.PublishGossip:
         return ev.PublishGossip(FleetState({}, {self.me: self.state.uavs[self.me]}))

@@ -133,17 +133,34 @@ def test_the_status_period_grows_with_the_fleet_and_a_newcomer_hears_us_at_once(
 
 
 @pytest.mark.parametrize("witnesses", [True, False])
-def test_a_greeting_re_puts_our_own_row_only_where_peers_keep_it_as_a_witness(
+def test_a_peers_new_life_gets_our_own_row_where_peers_keep_it_as_a_witness(
         witnesses: bool) -> None:
-    from agent.node import GREET
+    from agent.node import GREET, OWN_ROW
 
     n = Node("uav-0", FAST, initial_state(FIELD), incarnation=1, witnesses=witnesses)
     n.handle(ev.Started(), 0.0)
-    for out in (step(n, ev.UavAlive("uav-1"), 1.0),  # at once, then by the greeting timer
+    own = {"uav-0": n.state.uavs["uav-0"]}
+
+    def rows(out: list[ev.Effect]) -> list[object]:
+        return [e.delta.uavs for e in out if isinstance(e, ev.PublishGossip)]
+
+    def heard(uav: str, incarnation: int, now: float) -> list[ev.Effect]:
+        return step(n, ev.StatusReceived(uav, incarnation, "active", None, n.state_digest()), now)
+
+    # a token appearing is greeted with a status at once, then by the greeting timer
+    for out in (step(n, ev.UavAlive("uav-1"), 1.0),
                 step(n, ev.UavAlive("uav-2"), 1.01) + step(n, ev.TimerFired(GREET), 1.5)):
-        assert sum(isinstance(e, ev.PublishStatus) for e in out) == 1
-        rows = [e.delta.uavs for e in out if isinstance(e, ev.PublishGossip)]
-        assert rows == ([{"uav-0": n.state.uavs["uav-0"]}] if witnesses else [])
+        assert sum(isinstance(e, ev.PublishStatus) for e in out) == 1 and rows(out) == []
+    # a life heard for the first time gets our row, at most one a status interval
+    assert rows(heard("uav-1", 7, 1.6)) == ([own] if witnesses else [])
+    later = heard("uav-2", 7, 1.7)
+    timers = [e for e in later if isinstance(e, ev.SetTimer) and e.name == OWN_ROW]
+    assert rows(later) == [] and timers == ([ev.SetTimer(OWN_ROW, 1.6 + FAST.status_interval_s)]
+                                            if witnesses else [])
+    assert rows(step(n, ev.TimerFired(OWN_ROW), 2.1)) == ([own] if witnesses else [])
+    # the same life again (a healed side) gets nothing; a restart (a new life) does
+    assert rows(heard("uav-1", 7, 3.0)) == []
+    assert rows(heard("uav-1", 8, 3.1)) == ([own] if witnesses else [])
 
 
 def test_adopts_only_higher_plans() -> None:
