@@ -176,13 +176,6 @@ def _ordered(history: Iterable[Event]) -> list[Event]:
     return sorted(history, key=lambda e: float(e["t"]))
 
 
-def _replay(history: Iterable[Event]) -> FleetView:
-    fleet = FleetView()
-    for e in _ordered(history):
-        fleet.apply(e)
-    return fleet
-
-
 def _settled(history: Iterable[Event]) -> FleetView:
     """The replayed state at the run's end, taken just before any plan still spreading then.
 
@@ -195,14 +188,13 @@ def _settled(history: Iterable[Event]) -> FleetView:
     """
     events = _ordered(history)
     marks = [float(e["t"]) for e in events if e["kind"] == "phase" and e.get("name") == "final"]
-    if not marks:
-        return _replay(events)
-    end = marks[-1]
-    first: dict[PlanKey, float] = {}
-    for e in events:
-        if e["kind"] in ("status", "plan") and e.get("epoch") is not None:
-            first.setdefault((int(e["epoch"]), str(e["digest"])), float(e["t"]))
-    cut = min((t for t in first.values() if t > end - SPREAD_S), default=math.inf)
+    cut = math.inf
+    if marks:
+        first: dict[PlanKey, float] = {}
+        for e in events:
+            if e["kind"] in ("status", "plan") and e.get("epoch") is not None:
+                first.setdefault((int(e["epoch"]), str(e["digest"])), float(e["t"]))
+        cut = min((t for t in first.values() if t > marks[-1] - SPREAD_S), default=math.inf)
     fleet = FleetView()
     for e in events:
         if float(e["t"]) >= cut:
