@@ -111,7 +111,6 @@ class Node:
         self.last_status_at = float("-inf")
         self.greeted_at = float("-inf")  # the last status sent for newly appeared peers
         self.row_put_at = float("-inf")  # the last re-put of our own row (_new_life)
-        self.row_due = False  # an OWN_ROW timer is set
         self._resolved_key: Any = None  # the inputs the held plans were last decided on
 
     # ---- derived view ------------------------------------------------------------------
@@ -311,7 +310,7 @@ class Node:
             self.last_status_at = self.greeted_at = now
             return [ev.PublishStatus()]
         if name == OWN_ROW and self.witnesses:
-            self.row_due, self.row_put_at = False, now
+            self.row_put_at = now
             return [self._own_row()]
         if name == REPLAN and self.replan_at is not None and now >= self.replan_at - 1e-6:
             self.replan_at = None
@@ -712,10 +711,7 @@ class Node:
         if now >= due - 1e-9:
             self.row_put_at = now
             return [self._own_row()]
-        if self.row_due:
-            return []
-        self.row_due = True
-        return [ev.SetTimer(OWN_ROW, due)]
+        return [ev.SetTimer(OWN_ROW, due)]  # the same time again for each life until then
 
     def _own_row(self) -> ev.PublishGossip:
         return ev.PublishGossip(FleetState({}, {self.me: self.state.uavs[self.me]}))
